@@ -1,0 +1,3 @@
+from rdv_mav.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,164 @@
+"""``rdv-mav``: command-line entry point.
+
+Exit codes: 0 success; 2 bad command line or config (one line on stderr naming the key and the
+fix); 3 the run produced a NaN/inf (the summary says when); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from rdv_mav import __version__
+
+EXIT_OK, EXIT_CONFIG, EXIT_NAN, EXIT_INTERRUPTED = 0, 2, 3, 130
+
+
+class Progress:
+    """Progress on stderr: a live line on a terminal, a line every 10 % otherwise."""
+
+    def __init__(self, label: str, stream=None) -> None:
+        self.label = label
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self.start = time.perf_counter()
+        self.last_decile = -1
+        self.shown = False
+
+    def __call__(self, t: float, t_end: float, spread: float) -> None:
+        wall = time.perf_counter() - self.start
+        speed = t / wall if wall > 0 else 0.0
+        eta = (t_end - t) / speed if speed > 0 else float("inf")
+        line = (
+            f"[{self.label}] t = {t:7.1f} / {t_end:.1f} s   spread {spread:9.3f} m   "
+            f"{speed:5.1f}x real time   ETA {eta:5.0f} s"
+        )
+        if self.tty:
+            self.stream.write("\r" + line)
+            self.shown = True
+        else:
+            decile = int(10 * t / t_end)
+            if decile > self.last_decile:
+                self.last_decile = decile
+                self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty and self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _add_scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="scenario file (TOML), e.g. configs/paper_table1.toml")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: simulation.duration_s)")
+    p.add_argument("--seed", type=int, metavar="N", help="disturbance seed (default: scenario.seed)")
+    p.add_argument("--no-disturbances", action="store_true", help="turn the disturbance model off")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, TOML syntax, e.g. --set controller.b=1.5 "
+        "--set vehicles.3.quaternion_wxyz=[1,0,0,0] (repeatable)",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="rdv-mav",
+        description="Distributed rendezvous control for thrust-propelled vehicles (Roza, Maggiore, Scardovi) "
+        "over MAVLink: in-process simulation, benchmarks.",
+    )
+    ap.add_argument("--version", action="version", version=f"rdv-mav {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser(
+        "simulate",
+        help="run a scenario in the in-process simulator (no sockets)",
+        description="Run a scenario with the controller in the loop and write summary.json, "
+        "trajectory.npz, scenario.json and figure.png into --out.",
+    )
+    _add_scenario_args(p)
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-simulate)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+    b = sub.add_parser(
+        "bench",
+        help="benchmarks (controller step time, simulator speed)",
+        description="Measure controller step time and simulator speed, each beside a baseline in the same run.",
+    )
+    b.add_argument("--suite", default="core", choices=["core"], help="benchmark suite (default: core)")
+    b.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    b.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run, not for reporting)")
+    return ap
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.control.errors import ClassConditionError
+    from rdv_mav.simulation import FixedStepSimulator
+    from rdv_mav.simulation.output import write_run
+
+    if args.duration is not None and not args.duration > 0:
+        print(f"rdv-mav simulate: --duration {args.duration}: must be > 0", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.seed is not None and args.seed < 0:
+        print(f"rdv-mav simulate: --seed {args.seed}: must be >= 0", file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        sc = load_scenario(args.config, args.set)
+        sim = FixedStepSimulator(sc, seed=args.seed, disturbances=False if args.no_disturbances else None)
+    except (ConfigError, ClassConditionError) as e:
+        print(f"rdv-mav simulate: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-simulate"
+    prog = None if args.quiet else Progress("simulate")
+    try:
+        res = sim.run(args.duration, progress=prog)
+    except KeyboardInterrupt:
+        if prog:
+            prog.close()
+        print("rdv-mav simulate: interrupted, nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if prog:
+        prog.close()
+    summary = write_run(out, res, sc, {"overrides": args.set})
+    s = summary
+    ttr = s.get("time_to_rendezvous_s")
+    print(f"wrote {out}/summary.json, trajectory.npz, scenario.json" + (", figure.png" if s.get("figure") else ""))
+    if s.get("figure_error"):
+        print(f"note: {s['figure_error']}", file=sys.stderr)
+    if s["nan_detected"]:
+        print(f"NaN/inf detected at t = {s['nan_time_s']:.3f} s; run stopped there", file=sys.stderr)
+        return EXIT_NAN
+    print(
+        f"t = {s['t_final_s']:.1f} s: max pairwise distance {s['max_pairwise_distance_m']:.3g} m, "
+        f"max pairwise speed {s['max_pairwise_speed_mps']:.3g} m/s, group speed {s['group_speed_mps']:.3f} m/s, "
+        f"time to rendezvous (< {s['rendezvous_tolerance_m']:g} m) "
+        + (f"{ttr:.2f} s" if ttr is not None else "not reached")
+        + f"; {s['realtime_factor']:.1f}x real time"
+    )
+    return EXIT_OK
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from rdv_mav.bench.core import run_core_suite
+
+    return run_core_suite(json_path=args.json, quick=args.quick)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if args.command is None:
+        ap.print_help()
+        return EXIT_CONFIG
+    if args.command == "simulate":
+        return _cmd_simulate(args)
+    if args.command == "bench":
+        return _cmd_bench(args)
+    ap.error(f"unknown command {args.command}")
+    return EXIT_CONFIG

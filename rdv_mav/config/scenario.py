@@ -1,0 +1,344 @@
+"""The scenario file (TOML): one file drives ``simulate`` and, later, the SITL and the bridges.
+
+The schema is documented in docs/config.md; every key carries its unit in its name.
+:func:`load_scenario` validates everything before anything starts: a bad value raises
+:class:`ConfigError` with one line naming the file, the key and the reason.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rdv_mav.config.errors import ConfigError
+from rdv_mav.config.reader import Table
+from rdv_mav.control.errors import ClassConditionError
+from rdv_mav.control.graph import check_weights
+from rdv_mav.dynamics.disturbances import DisturbanceParams
+from rdv_mav.geometry import quat_normalize
+
+SATURATIONS = ("tanh", "algebraic")
+THRUST_DIRECTION_LAWS = ("paper", "saturated_damping")
+OUTPUT_MODES = ("torque", "rate")
+NEIGHBOUR_DATA = ("previous_tick", "simultaneous")
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    mass_kg: float
+    inertia_kgm2: tuple[float, ...]  # row-major 3x3
+    max_thrust_N: float
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    vehicle_id: int  # 1-based
+    name: str
+    position_m: tuple[float, float, float]
+    velocity_mps: tuple[float, float, float]
+    quaternion_wxyz: tuple[float, float, float, float]
+    omega_radps: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    saturation: str
+    b: float
+    alpha_w_N: float
+    thrust_direction: str
+    k_q_Nm: float
+    K_omega_Nms: tuple[float, ...]
+    omega_sat_radps: float
+    output_mode: str
+    rate_gain_per_s: float
+    control_rate_hz: float
+    drift_removal: bool
+    drift_gain_N: float
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    duration_s: float
+    physics_substeps: int
+    trajectory_rate_hz: float
+    neighbour_data: str
+    rate_loop_bandwidth_radps: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    source: str
+    seed: int
+    gravity_mps2: float
+    vehicle: VehicleModel
+    vehicles: tuple[VehicleSpec, ...]
+    weights: tuple[tuple[float, ...], ...]
+    controller: ControllerSpec
+    disturbances: DisturbanceParams
+    simulation: SimulationSpec
+    rendezvous_tolerance_m: float
+    raw: dict[str, Any] = field(repr=False, compare=False, default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.vehicles)
+
+    def neighbours(self, i: int) -> list[int]:
+        """0-based neighbours of 0-based vehicle ``i``."""
+        return [j for j, a in enumerate(self.weights[i]) if a > 0.0]
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word: treat as a string
+
+
+def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> tuple[dict[str, Any], set[str]]:
+    """Apply ``--set dotted.key=value`` overrides (values parsed as TOML, else strings).
+
+    Array-of-table entries are addressed 1-based: ``vehicles.3.position_m=[0,0,5]``.
+    """
+    out = copy.deepcopy(raw)
+    keys: set[str] = set()
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected dotted.key=value, e.g. controller.b=1.5")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if not key or any(not p for p in parts):
+            raise ConfigError(f"--set {item!r}: empty key component")
+        node: Any = out
+        for depth, p in enumerate(parts[:-1]):
+            where = ".".join(parts[: depth + 1])
+            if isinstance(node, list):
+                if not p.isdigit() or not 1 <= int(p) <= len(node):
+                    raise ConfigError(f"--set {key}: '{where}' must be an index 1..{len(node)}")
+                node = node[int(p) - 1]
+            elif isinstance(node, dict):
+                if p not in node:
+                    node[p] = {}
+                node = node[p]
+            else:
+                raise ConfigError(f"--set {key}: '{where}' is a value, not a table")
+        last = parts[-1]
+        if isinstance(node, list):
+            if not last.isdigit() or not 1 <= int(last) <= len(node):
+                raise ConfigError(f"--set {key}: index must be 1..{len(node)}")
+            node[int(last) - 1] = _parse_value(text)
+        elif isinstance(node, dict):
+            node[last] = _parse_value(text)
+        else:
+            raise ConfigError(f"--set {key}: parent is a value, not a table")
+        keys.add(key)
+    return out, keys
+
+
+def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Read, override and validate a scenario file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read scenario file: {e.strerror}") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    raw, keys = apply_overrides(raw, overrides or [])
+    return parse_scenario(raw, str(p), keys)
+
+
+def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: set[str] | None = None) -> Scenario:
+    top = Table(raw, "", origin, overridden)
+    sc = top.table("scenario")
+    name = sc.string("name", Path(origin).stem)
+    description = sc.string("description", "")
+    seed = sc.integer("seed", 0, ge=0)
+    sc.done()
+
+    world = top.table("world")
+    g = world.number("gravity_mps2", 9.80665, gt=0.0)
+    world.done()
+
+    vt = top.table("vehicle", required=True)
+    mass = vt.number("mass_kg", gt=0.0)
+    J = _inertia(vt, "inertia_kgm2")
+    max_thrust = vt.number("max_thrust_N", gt=0.0)
+    vt.done()
+    model = VehicleModel(mass, J, max_thrust)
+
+    vehicles = []
+    for k, t in enumerate(top.tables("vehicles")):
+        q = t.vector("quaternion_wxyz", 4)
+        if not math.sqrt(sum(c * c for c in q)) > 1e-9:
+            raise t.fail("quaternion_wxyz", list(q), "must be a non-zero quaternion (w, x, y, z)")
+        nq = math.sqrt(sum(c * c for c in q))
+        if abs(nq - 1.0) > 1e-6:
+            raise t.fail("quaternion_wxyz", list(q), f"has norm {nq:.6g}; give a unit quaternion (w, x, y, z)")
+        vehicles.append(
+            VehicleSpec(
+                vehicle_id=k + 1,
+                name=t.string("name", f"uav{k + 1}"),
+                position_m=t.vector("position_m"),  # type: ignore[arg-type]
+                velocity_mps=t.vector("velocity_mps", 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+                quaternion_wxyz=quat_normalize(q),  # type: ignore[arg-type]
+                omega_radps=t.vector("omega_radps", 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+            )
+        )
+        t.done()
+    n = len(vehicles)
+    names = [v.name for v in vehicles]
+    for k, nm in enumerate(names):
+        if names.index(nm) != k:
+            raise ConfigError(f"{origin}: vehicles.{k + 1}.name = {nm!r}: duplicate vehicle name")
+
+    weights = _graph(top.table("graph", required=True), n, origin)
+
+    ct = top.table("controller", required=True)
+    saturation = ct.string("saturation", "tanh", choices=SATURATIONS)
+    b = ct.number("b")
+    if not b > 1.0:
+        raise ct.fail("b", b, "class CC needs b > 1")
+    alpha = ct.number("alpha_w_N", gt=0.0)
+    tdl = ct.string("thrust_direction", "paper", choices=THRUST_DIRECTION_LAWS)
+    k_q = ct.number("k_q_Nm", gt=0.0)
+    K_omega = _inertia(ct, "K_omega_Nms")
+    omega_sat = ct.number("omega_sat_radps", 2.0, gt=0.0)
+    output_mode = ct.string("output_mode", "torque", choices=OUTPUT_MODES)
+    rate_gain = ct.number("rate_gain_per_s", 4.0, gt=0.0)
+    rate_hz = ct.number("control_rate_hz", gt=0.0)
+    dr = ct.table("drift_removal")
+    drift_on = dr.boolean("enabled", False)
+    drift_gain = dr.number("gain_N", 1.0, gt=0.0)
+    dr.done()
+    ct.done()
+    controller = ControllerSpec(
+        saturation, b, alpha, tdl, k_q, K_omega, omega_sat, output_mode, rate_gain, rate_hz, drift_on, drift_gain
+    )
+    for i in range(n):
+        s = sum(weights[i])
+        lhs = 2.0 * s + (drift_gain if drift_on else 0.0)
+        if not lhs < alpha:
+            raise ConfigError(
+                f"{origin}: controller.alpha_w_N = {alpha:g}: vehicle {i + 1} violates the gain condition "
+                f"2·Σ_j a_{i + 1}j{' + drift_removal.gain_N' if drift_on else ''} = {lhs:g} < ‖α w‖ "
+                "(raise alpha_w_N or lower graph weights)"
+            )
+    if max_thrust <= alpha:
+        raise ConfigError(
+            f"{origin}: vehicle.max_thrust_N = {max_thrust:g}: must exceed controller.alpha_w_N = {alpha:g} "
+            "or the vehicle cannot hover"
+        )
+
+    dt = top.table("disturbances")
+    dist = DisturbanceParams(
+        enabled=dt.boolean("enabled", False),
+        force_max_N=dt.number("force_max_N", 0.5, ge=0.0),
+        torque_max_Nm=dt.number("torque_max_Nm", 0.5, ge=0.0),
+        attitude_max_rad=dt.number("attitude_noise_max_rad", 0.5, ge=0.0),
+        rate_max_radps=dt.number("rate_noise_max_radps", 0.5, ge=0.0),
+        gyro_bias_radps=dt.vector("gyro_bias_radps", 3, (0.1, 0.1, 0.1)),  # type: ignore[arg-type]
+        sample_period_s=dt.number("sample_period_s", 0.004, gt=0.0),
+    )
+    dt.done()
+
+    st = top.table("simulation")
+    sim = SimulationSpec(
+        duration_s=st.number("duration_s", 400.0, gt=0.0),
+        physics_substeps=st.integer("physics_substeps", 1, ge=1),
+        trajectory_rate_hz=st.number("trajectory_rate_hz", 50.0, gt=0.0),
+        neighbour_data=st.string("neighbour_data", "previous_tick", choices=NEIGHBOUR_DATA),
+        rate_loop_bandwidth_radps=st.number("rate_loop_bandwidth_radps", 40.0, gt=0.0),
+    )
+    st.done()
+    ratio = rate_hz / sim.trajectory_rate_hz
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(
+            f"{origin}: simulation.trajectory_rate_hz = {sim.trajectory_rate_hz:g}: must divide "
+            f"controller.control_rate_hz = {rate_hz:g} (e.g. 50 for 250 Hz)"
+        )
+
+    mt = top.table("metrics")
+    tol = mt.number("rendezvous_tolerance_m", 0.1, gt=0.0)
+    mt.done()
+
+    # Sections owned by later components are validated by them; keep their data intact.
+    for later in ("sitl", "bridge", "links"):
+        if top.has(later):
+            top.raw(later)
+    top.done()
+    return Scenario(
+        name, description, origin, seed, g, model, tuple(vehicles), weights, controller, dist, sim, tol, raw
+    )
+
+
+def _inertia(t: Table, name: str) -> tuple[float, ...]:
+    v = t.raw(name)
+    if isinstance(v, list) and len(v) == 3 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v):
+        vals = [float(c) for c in v]
+        if not all(math.isfinite(c) and c > 0 for c in vals):
+            raise t.fail(name, v, "diagonal entries must be finite and > 0")
+        return (vals[0], 0.0, 0.0, 0.0, vals[1], 0.0, 0.0, 0.0, vals[2])
+    if isinstance(v, list) and len(v) == 3 and all(isinstance(r, list) and len(r) == 3 for r in v):
+        flat = [float(c) for r in v for c in r]
+        if not all(math.isfinite(c) for c in flat):
+            raise t.fail(name, v, "entries must be finite")
+        from rdv_mav.control.thrust_direction import _symmetric_pd
+
+        try:
+            return _symmetric_pd(t.key(name), v)
+        except ClassConditionError as e:
+            raise t.fail(name, v, str(e).split(": ", 1)[-1]) from None
+    raise t.fail(name, v, "expected 3 diagonal entries or a 3x3 matrix")
+
+
+def _graph(t: Table, n: int, origin: str) -> tuple[tuple[float, ...], ...]:
+    if t.has("adjacency"):
+        if t.has("edges"):
+            raise t.fail("edges", t.raw("edges"), "give either graph.edges or graph.adjacency, not both")
+        adj = t.raw("adjacency")
+        if not (isinstance(adj, list) and len(adj) == n and all(isinstance(r, list) and len(r) == n for r in adj)):
+            raise t.fail("adjacency", adj, f"expected an {n}x{n} array (one row per vehicle)")
+        w = []
+        for i, row in enumerate(adj):
+            for j, a in enumerate(row):
+                if isinstance(a, bool) or not isinstance(a, (int, float)):
+                    raise ConfigError(f"{origin}: graph.adjacency[{i + 1}][{j + 1}] = {a!r}: expected a number")
+            w.append([float(a) for a in row])
+    else:
+        edges = t.raw("edges")
+        if not isinstance(edges, list) or not edges:
+            raise t.fail("edges", edges, "expected a non-empty array of [i, j] pairs (1-based vehicle ids)")
+        ew = t.raw("weights", None)
+        if ew is not None and (not isinstance(ew, list) or len(ew) != len(edges)):
+            raise t.fail("weights", ew, f"expected {len(edges)} numbers, one per edge")
+        w = [[0.0] * n for _ in range(n)]
+        for k, e in enumerate(edges):
+            if not (isinstance(e, list) and len(e) == 2 and all(isinstance(c, int) and not isinstance(c, bool) for c in e)):
+                raise ConfigError(f"{origin}: graph.edges[{k + 1}] = {e!r}: expected [i, j] with integer vehicle ids")
+            i, j = e
+            if not (1 <= i <= n and 1 <= j <= n):
+                raise ConfigError(f"{origin}: graph.edges[{k + 1}] = {e!r}: vehicle ids must be 1..{n}")
+            if i == j:
+                raise ConfigError(f"{origin}: graph.edges[{k + 1}] = {e!r}: a vehicle is not its own neighbour")
+            if w[i - 1][j - 1] != 0.0:
+                raise ConfigError(f"{origin}: graph.edges[{k + 1}] = {e!r}: duplicate edge")
+            a = 1.0 if ew is None else ew[k]
+            if isinstance(a, bool) or not isinstance(a, (int, float)) or not math.isfinite(a) or a <= 0:
+                raise ConfigError(f"{origin}: graph.weights[{k + 1}] = {a!r}: edge weights must be finite and > 0")
+            w[i - 1][j - 1] = w[j - 1][i - 1] = float(a)
+    t.done()
+    try:
+        check_weights(w)
+    except ClassConditionError as e:
+        raise ConfigError(f"{origin}: {e}") from None
+    return tuple(tuple(r) for r in w)

@@ -1,0 +1,195 @@
+"""The in-process simulator: n rigid bodies with the controller in the loop at a fixed rate.
+
+Timeline of control tick ``k`` (``t_k = k Δ``, ``Δ = 1/control_rate_hz``):
+
+1. each vehicle's sensors are sampled at ``t_k`` (attitude and gyro noise per the disturbance
+   model, zero-order hold over its sample period);
+2. each controller runs on its locally distributed input; neighbours' ``(u_j, u̇_j)`` are those
+   of tick ``k-1`` (``neighbour_data = "previous_tick"``, what a network delivers) or of tick
+   ``k`` itself (``"simultaneous"``, the continuous-time law);
+3. ``(u, τ)`` is held over ``[t_k, t_{k+1})`` (zero-order hold) while RK4 integrates the physics
+   in ``physics_substeps`` steps, with the disturbance force/torque in force at each substep.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rdv_mav.config.scenario import Scenario
+from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams, make_state
+from rdv_mav.geometry import orthonormality_error, quat_mul, quat_to_rot
+from rdv_mav.measurement import AbsoluteMeasurement
+from rdv_mav.simulation.metrics import rendezvous_metrics
+from rdv_mav.simulation.swarm import SwarmController, build_rigid_body, is_finite_output, rate_loop_torque
+
+ProgressFn = Callable[[float, float, float], None]
+"""``progress(t_sim_s, t_end_s, spread_m)``, called about every 0.5 s of wall time."""
+
+
+@dataclass
+class SimulationResult:
+    """A finished run: trajectory arrays (``K`` samples, ``N`` vehicles) and the summary."""
+
+    t: np.ndarray  # (K,) s
+    x: np.ndarray  # (K, N, 3) m, NED
+    v: np.ndarray  # (K, N, 3) m/s, NED
+    q: np.ndarray  # (K, N, 4) (w, x, y, z) body->NED
+    omega: np.ndarray  # (K, N, 3) rad/s, body
+    u: np.ndarray  # (K, N) N, thrust applied over the tick starting at t
+    tau: np.ndarray  # (K, N, 3) N m, torque applied over the tick starting at t
+    summary: dict = field(default_factory=dict)
+
+
+def initial_states(scenario: Scenario) -> list[tuple[float, ...]]:
+    return [make_state(v.position_m, v.velocity_mps, v.quaternion_wxyz, v.omega_radps) for v in scenario.vehicles]
+
+
+class FixedStepSimulator:
+    """Fixed-step, controller-in-the-loop simulation of a scenario.
+
+    Args:
+        scenario: the validated scenario.
+        seed: disturbance seed (defaults to ``scenario.seed``).
+        disturbances: override ``scenario.disturbances.enabled``.
+    """
+
+    def __init__(self, scenario: Scenario, *, seed: int | None = None, disturbances: bool | None = None) -> None:
+        self.scenario = scenario
+        self.seed = scenario.seed if seed is None else int(seed)
+        dp = scenario.disturbances
+        if disturbances is not None and disturbances != dp.enabled:
+            dp = DisturbanceParams(**{**dp.__dict__, "enabled": disturbances})
+        self.disturbance_params = dp
+        self.swarm = SwarmController(scenario)
+        self.body = build_rigid_body(scenario)
+
+    def run(self, duration_s: float | None = None, progress: ProgressFn | None = None) -> SimulationResult:
+        sc = self.scenario
+        n = sc.n
+        T_end = sc.simulation.duration_s if duration_s is None else float(duration_s)
+        rate = sc.controller.control_rate_hz
+        dt = 1.0 / rate
+        n_ticks = int(round(T_end * rate))
+        sub = sc.simulation.physics_substeps
+        h = dt / sub
+        rec_every = int(round(rate / sc.simulation.trajectory_rate_hz))
+        dist = DisturbanceModel(self.disturbance_params, n, self.seed)
+        noisy = self.disturbance_params.enabled
+        rate_mode = sc.controller.output_mode == "rate"
+        simultaneous = sc.simulation.neighbour_data == "simultaneous"
+        J = sc.vehicle.inertia_kgm2
+        bw = sc.simulation.rate_loop_bandwidth_radps
+        max_thrust = sc.vehicle.max_thrust_N
+        step = self.body.step
+        swarm = self.swarm
+        zero3 = (0.0, 0.0, 0.0)
+
+        states = initial_states(sc)
+        thrusts = [(0.0, 0.0)] * n
+        rec_t: list[float] = []
+        rec_s: list[list[tuple[float, ...]]] = []
+        rec_u: list[list[float]] = []
+        rec_tau: list[list[tuple[float, float, float]]] = []
+        worst_orth = 0.0
+        nan_at: float | None = None
+        wall0 = time.perf_counter()
+        next_report = wall0 + 0.5
+        u_cmd = [0.0] * n
+        tau_cmd = [zero3] * n
+
+        for k in range(n_ticks + 1):
+            t = k * dt
+            meas = []
+            samples = []
+            for i in range(n):
+                s = states[i]
+                q = (s[6], s[7], s[8], s[9])
+                R_true = quat_to_rot(q)
+                e = orthonormality_error(R_true)
+                if e > worst_orth:
+                    worst_orth = e
+                if noisy:
+                    d = dist.at_time(i, t)
+                    samples.append(d)
+                    R = quat_to_rot(quat_mul(q, d.attitude_noise))
+                    rn = d.rate_noise_radps
+                    w = (s[10] + rn[0], s[11] + rn[1], s[12] + rn[2])
+                else:
+                    R = R_true
+                    w = (s[10], s[11], s[12])
+                meas.append(AbsoluteMeasurement((s[0], s[1], s[2]), (s[3], s[4], s[5]), R, w, thrusts[i][0], thrusts[i][1]))
+            outs = swarm.evaluate_simultaneous(meas) if (simultaneous or k == 0) else swarm.evaluate(meas)
+            for i, o in enumerate(outs):
+                if not is_finite_output(o):
+                    nan_at = t
+                    break
+                if rate_mode:
+                    cmd = swarm.controllers[i].rate_command(o)
+                    u_cmd[i] = cmd.thrust_normalised * max_thrust
+                    tau_cmd[i] = rate_loop_torque(J, bw, cmd.omega_cmd, meas[i].omega_body)
+                else:
+                    u_cmd[i] = o.u
+                    tau_cmd[i] = o.tau
+            if nan_at is None and not all(math.isfinite(c) for s in states for c in s):
+                nan_at = t
+            if k % rec_every == 0 or k == n_ticks or nan_at is not None:
+                rec_t.append(t)
+                rec_s.append(list(states))
+                rec_u.append(list(u_cmd))
+                rec_tau.append(list(tau_cmd))
+            if nan_at is not None or k == n_ticks:
+                break
+            thrusts = [(o.u, o.u_dot) for o in outs]
+            for j in range(sub):
+                ts = t + j * h
+                for i in range(n):
+                    if noisy:
+                        d = samples[i] if j == 0 else dist.at_time(i, ts)
+                        states[i] = step(states[i], u_cmd[i], tau_cmd[i], h, d.force_N, d.torque_Nm)
+                    else:
+                        states[i] = step(states[i], u_cmd[i], tau_cmd[i], h)
+            if progress is not None:
+                now = time.perf_counter()
+                if now >= next_report:
+                    next_report = now + 0.5
+                    xs = [s[0:3] for s in states]
+                    spread = max(math.dist(a, b) for a in xs for b in xs)
+                    progress(t + dt, T_end, spread)
+        wall = time.perf_counter() - wall0
+
+        S = np.asarray(rec_s, dtype=float)
+        res = SimulationResult(
+            t=np.asarray(rec_t),
+            x=S[:, :, 0:3],
+            v=S[:, :, 3:6],
+            q=S[:, :, 6:10],
+            omega=S[:, :, 10:13],
+            u=np.asarray(rec_u, dtype=float),
+            tau=np.asarray(rec_tau, dtype=float),
+        )
+        summ = rendezvous_metrics(res.t, res.x, res.v, sc.rendezvous_tolerance_m) if nan_at is None else {}
+        summ.update(
+            {
+                "max_orthonormality_error": worst_orth,
+                "nan_detected": nan_at is not None,
+                "nan_time_s": nan_at,
+                "wall_time_s": wall,
+                "realtime_factor": (res.t[-1] / wall) if wall > 0 else None,
+                "seed": self.seed,
+                "disturbances": self.disturbance_params.enabled,
+                "control_rate_hz": rate,
+                "physics_substeps": sub,
+                "output_mode": sc.controller.output_mode,
+                "engine": "per-vehicle",
+                "clock": "in-process fixed-step",
+            }
+        )
+        if nan_at is not None:
+            summ.update({"t_final_s": float(res.t[-1]), "time_to_rendezvous_s": None})
+        res.summary = summ
+        return res

@@ -1,0 +1,80 @@
+"""Run folders: summary.json, trajectory.npz, scenario.json and figure.png (docs/outputs.md)."""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rdv_mav import __version__
+from rdv_mav.config.scenario import Scenario
+from rdv_mav.simulation.fixed_step import SimulationResult
+
+SUMMARY_SCHEMA_VERSION = 1
+
+
+def _clean(o):
+    """JSON-safe: numpy scalars to Python, non-finite floats to null."""
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def write_run(out_dir: str | Path, result: SimulationResult, scenario: Scenario, extra: dict | None = None) -> dict:
+    """Write a run folder; returns the summary that was written. A figure that cannot be drawn
+    (matplotlib missing) is reported in ``summary["figure"]`` instead of failing the run."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {
+        "schema_version": SUMMARY_SCHEMA_VERSION,
+        "scenario": scenario.name,
+        "config": scenario.source,
+        **result.summary,
+        **(extra or {}),
+        "vehicles": [v.name for v in scenario.vehicles],
+        "rdv_mav_version": __version__,
+        "python": sys.version.split()[0],
+        "machine": f"{platform.machine()} {platform.system()} {platform.release()}",
+    }
+    np.savez_compressed(
+        out / "trajectory.npz",
+        t_s=result.t,
+        position_ned_m=result.x,
+        velocity_ned_mps=result.v,
+        q_ned_from_frd_wxyz=result.q,
+        omega_frd_radps=result.omega,
+        thrust_N=result.u,
+        torque_frd_Nm=result.tau,
+        vehicle_names=np.array([v.name for v in scenario.vehicles]),
+    )
+    (out / "scenario.json").write_text(json.dumps(_clean(scenario.raw), indent=2) + "\n")
+    try:
+        from rdv_mav.plotting import plot_figure3
+
+        plot_figure3(
+            out / "figure.png",
+            result.t,
+            result.x,
+            result.v,
+            [v.name for v in scenario.vehicles],
+            title=f"{scenario.name}: seed {summary.get('seed')}, disturbances "
+            f"{'on' if summary.get('disturbances') else 'off'}, {summary.get('control_rate_hz'):g} Hz",
+            tolerance_m=summary.get("rendezvous_tolerance_m"),
+            time_to_rendezvous_s=summary.get("time_to_rendezvous_s"),
+        )
+        summary["figure"] = "figure.png"
+    except RuntimeError as e:
+        summary["figure"] = None
+        summary["figure_error"] = str(e)
+    (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2) + "\n")
+    return summary

@@ -1,0 +1,123 @@
+"""Controller-in-the-loop evaluation of a whole swarm from absolute states.
+
+Shared by the fixed-step simulator and the continuous reference so both run the same code.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from rdv_mav.config.scenario import Scenario
+from rdv_mav.control import (
+    AlgebraicSaturation,
+    NestedSaturationConsensus,
+    PaperTDC,
+    RCOutput,
+    RendezvousController,
+    SaturatedDampingTDC,
+    TanhSaturation,
+)
+from rdv_mav.dynamics import RigidBody, RigidBodyParams
+from rdv_mav.geometry import Vec3, quat_to_rot
+from rdv_mav.measurement import AbsoluteMeasurement, build_local_input
+
+
+def build_controller(scenario: Scenario, i: int) -> RendezvousController:
+    """The RC controller of 0-based vehicle ``i`` as the scenario configures it."""
+    c = scenario.controller
+    sat = TanhSaturation() if c.saturation == "tanh" else AlgebraicSaturation()
+    weights = {j + 1: a for j, a in enumerate(scenario.weights[i]) if a > 0.0}
+    cc = NestedSaturationConsensus(
+        i + 1,
+        weights,
+        alpha_N=c.alpha_w_N,
+        b=c.b,
+        mass_kg=scenario.vehicle.mass_kg,
+        gravity_mps2=scenario.gravity_mps2,
+        saturation=sat,
+        drift_gain_N=c.drift_gain_N if c.drift_removal else 0.0,
+    )
+    K = c.K_omega_Nms
+    if c.thrust_direction == "paper":
+        tdc: PaperTDC | SaturatedDampingTDC = PaperTDC(c.k_q_Nm, [list(K[0:3]), list(K[3:6]), list(K[6:9])])
+    else:
+        tdc = SaturatedDampingTDC(c.k_q_Nm, (K[0], K[4], K[8]), c.omega_sat_radps)
+    J = scenario.vehicle.inertia_kgm2
+    return RendezvousController(
+        cc,
+        tdc,
+        [list(J[0:3]), list(J[3:6]), list(J[6:9])],
+        max_thrust_N=scenario.vehicle.max_thrust_N,
+        rate_gain_per_s=c.rate_gain_per_s,
+    )
+
+
+def build_rigid_body(scenario: Scenario) -> RigidBody:
+    return RigidBody(RigidBodyParams(scenario.vehicle.mass_kg, scenario.vehicle.inertia_kgm2, scenario.gravity_mps2))
+
+
+class SwarmController:
+    """All vehicles' controllers plus the neighbour lists, evaluated from absolute measurements."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.controllers = [build_controller(scenario, i) for i in range(scenario.n)]
+        self.neighbours = [scenario.neighbours(i) for i in range(scenario.n)]
+        self.with_own_velocity = scenario.controller.drift_removal
+
+    def evaluate(self, meas: Sequence[AbsoluteMeasurement]) -> list[RCOutput]:
+        """Each vehicle's RC output, using the ``(u, u̇)`` carried in ``meas`` for its neighbours."""
+        wv = self.with_own_velocity
+        nb = self.neighbours
+        return [
+            c.compute(build_local_input(i, meas, nb[i], with_own_velocity=wv)) for i, c in enumerate(self.controllers)
+        ]
+
+    def evaluate_simultaneous(self, meas: Sequence[AbsoluteMeasurement]) -> list[RCOutput]:
+        """The continuous-time law: neighbours' ``(u_j, u̇_j)`` evaluated at the same instant.
+
+        ``u_i`` does not depend on neighbours' thrusts, ``u̇_i`` only on their ``u_j`` and
+        ``T̈_d`` on their ``u̇_j``, so three passes give the exact simultaneous values.
+        """
+        meas = list(meas)
+        out: list[RCOutput] = []
+        for _ in range(3):
+            out = self.evaluate(meas)
+            meas = [
+                AbsoluteMeasurement(m.position_m, m.velocity_mps, m.R, m.omega_body, o.u, o.u_dot)
+                for m, o in zip(meas, out)
+            ]
+        return out
+
+
+def truth_measurements(states: Sequence[Sequence[float]], thrusts: Sequence[tuple[float, float]]) -> list[AbsoluteMeasurement]:
+    """Noise-free measurements of rigid-body states (13-tuples)."""
+    return [
+        AbsoluteMeasurement(
+            (s[0], s[1], s[2]), (s[3], s[4], s[5]), quat_to_rot((s[6], s[7], s[8], s[9])), (s[10], s[11], s[12]), u, ud
+        )
+        for s, (u, ud) in zip(states, thrusts)
+    ]
+
+
+def is_finite_output(o: RCOutput) -> bool:
+    t = o.tau
+    return math.isfinite(o.u) and math.isfinite(o.u_dot) and math.isfinite(t[0] + t[1] + t[2])
+
+
+def rate_loop_torque(J: Sequence[float], bandwidth: float, omega_cmd: Vec3, omega: Vec3) -> Vec3:
+    """A simple inner rate loop (what an autopilot's rate controller does, idealised):
+    ``τ = J k (ω_cmd - ω) + ω × J ω``, giving first-order rate tracking with time constant 1/k."""
+    e0 = bandwidth * (omega_cmd[0] - omega[0])
+    e1 = bandwidth * (omega_cmd[1] - omega[1])
+    e2 = bandwidth * (omega_cmd[2] - omega[2])
+    w0, w1, w2 = omega
+    Jw0 = J[0] * w0 + J[1] * w1 + J[2] * w2
+    Jw1 = J[3] * w0 + J[4] * w1 + J[5] * w2
+    Jw2 = J[6] * w0 + J[7] * w1 + J[8] * w2
+    return (
+        J[0] * e0 + J[1] * e1 + J[2] * e2 + w1 * Jw2 - w2 * Jw1,
+        J[3] * e0 + J[4] * e1 + J[5] * e2 + w2 * Jw0 - w0 * Jw2,
+        J[6] * e0 + J[7] * e1 + J[8] * e2 + w0 * Jw1 - w1 * Jw0,
+    )
