@@ -14,25 +14,29 @@ series branch rather than a division by zero.
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import Protocol
 
-# Taylor coefficients of tanh(r)/r = sum c_n r^(2n) (Bernoulli numbers), n = 0..7.
-_TANH_C = (
-    1.0,
-    -1.0 / 3.0,
-    2.0 / 15.0,
-    -17.0 / 315.0,
-    62.0 / 2835.0,
-    -1382.0 / 155925.0,
-    21844.0 / 6081075.0,
-    -929569.0 / 638512875.0,
-)
+def _tanh_over_r_coefficients(terms: int) -> tuple[float, ...]:
+    """Taylor coefficients c_n of tanh(r)/r = sum c_n r^(2n), exactly, from Bernoulli numbers:
+    c_n = 2^(2n+2) (2^(2n+2) - 1) B_(2n+2) / (2n+2)!."""
+    B = [Fraction(1)]
+    for m in range(1, 2 * terms + 3):
+        B.append(-sum(Fraction(math.comb(m + 1, k)) * B[k] for k in range(m)) / (m + 1))
+    out = []
+    for n in range(terms):
+        m = 2 * n + 2
+        out.append(float(Fraction(2**m * (2**m - 1)) * B[m] / math.factorial(m)))
+    return tuple(out)
+
+
+_TANH_C = _tanh_over_r_coefficients(20)
 _S_SERIES = _TANH_C
-_H_SERIES = tuple(2 * n * _TANH_C[n] for n in range(1, 8))  # h = sum 2n c_n r^(2n-2)
-_K_SERIES = tuple(2 * n * (2 * n - 2) * _TANH_C[n] for n in range(2, 8))  # k = sum ... r^(2n-4)
-# Below this radius the closed forms lose digits (k loses ~eps/r^4); the series truncated
-# after r^14 is exact to < 1e-16 relative here.
-_SERIES_RADIUS = 0.1
+_H_SERIES = tuple(2 * n * _TANH_C[n] for n in range(1, len(_TANH_C)))  # h = sum 2n c_n r^(2n-2)
+_K_SERIES = tuple(2 * n * (2 * n - 2) * _TANH_C[n] for n in range(2, len(_TANH_C)))  # k = sum ... r^(2n-4)
+# Below this radius the closed forms lose digits (k loses ~eps/r^4, 3e-14 here); the series
+# (radius of convergence pi/2) truncated after r^38 is exact to rounding below it.
+_SERIES_RADIUS = 0.3
 
 
 def _poly(coeffs: tuple[float, ...], x: float) -> float:

@@ -1,0 +1,126 @@
+"""The in-process simulator: rendezvous, recovery, boundedness, accuracy, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from rdv_mav.dynamics import RigidBody, RigidBodyParams, make_state
+from rdv_mav.simulation import FixedStepSimulator, pairwise_max
+from rdv_mav.simulation.continuous import ContinuousReference
+from tests.conftest import paper, scenario_from, small_raw
+
+
+def test_paper_scenario_rendezvous_without_disturbances():
+    """The noise-free paper scenario (shortened to 150 s; the README shows the full 400 s run)."""
+    res = FixedStepSimulator(paper(), disturbances=False).run(150.0)
+    s = res.summary
+    assert not s["nan_detected"]
+    assert s["max_pairwise_distance_m"] < 0.01
+    assert s["max_pairwise_speed_mps"] < 0.01
+    assert s["time_to_rendezvous_s"] is not None and 60.0 < s["time_to_rendezvous_s"] < 130.0
+    assert s["max_orthonormality_error"] < 1e-12
+    # vehicle 3 starts upside down (thrust axis up) and flips
+    q3 = res.q[:, 2, :]
+    b3z = 1.0 - 2.0 * (q3[:, 1] ** 2 + q3[:, 2] ** 2)
+    assert b3z[0] == pytest.approx(-1.0) and b3z[-1] > 0.999
+    # the group keeps the common velocity the transient left (relative-only control)
+    assert 3.0 < s["group_speed_mps"] < 10.0
+
+
+def test_recovery_from_upside_down_start():
+    vehicles = [
+        {"position_m": [0.0, 0.0, 0.0], "quaternion_wxyz": [0.0, 1.0, 0.0, 0.0]},  # upside down
+        {"position_m": [3.0, 1.0, 0.0], "quaternion_wxyz": [1.0, 0.0, 0.0, 0.0]},
+    ]
+    sc = scenario_from(small_raw(vehicles, [[1, 2]]))
+    res = FixedStepSimulator(sc).run(100.0)  # it falls ~140 m below its neighbour while it flips
+    q = res.q[:, 0, :]
+    b3z = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)  # e3·R e3
+    assert b3z[0] == pytest.approx(-1.0)
+    flipped = np.nonzero(b3z > 0.99)[0]
+    assert len(flipped) and res.t[flipped[0]] < 10.0
+    assert res.summary["max_pairwise_distance_m"] < 0.01
+
+
+def test_rate_mode_rendezvous():
+    """The rate-level law through an idealised inner rate loop also reaches rendezvous."""
+    vehicles = [
+        {"position_m": [0.0, 0.0, 0.0], "quaternion_wxyz": [0.9238795325112867, 0.3826834323650898, 0.0, 0.0]},
+        {"position_m": [4.0, 0.0, -1.0], "velocity_mps": [0.0, 1.0, 0.0], "quaternion_wxyz": [1.0, 0.0, 0.0, 0.0]},
+        {"position_m": [0.0, 4.0, 1.0], "quaternion_wxyz": [1.0, 0.0, 0.0, 0.0]},
+    ]
+    sc = scenario_from(small_raw(vehicles, [[1, 2], [2, 3]], output_mode="rate"))
+    s = FixedStepSimulator(sc).run(80.0).summary
+    assert not s["nan_detected"] and s["max_pairwise_distance_m"] < 0.05
+
+
+def test_disturbed_run_stays_bounded():
+    res = FixedStepSimulator(paper()).run(80.0)
+    s = res.summary
+    assert not s["nan_detected"] and s["disturbances"]
+    spread = pairwise_max(res.x)
+    late = res.t >= 60.0
+    assert spread[late].max() < 15.0
+    assert np.linalg.norm(res.v, axis=2).max() < 60.0
+    assert s["max_orthonormality_error"] < 1e-12
+
+
+def test_fixed_step_converges_to_continuous_reference():
+    """ZOH at the control rate is first order in Δ: 4x the rate gives ~4x less error."""
+    sc = paper("disturbances.enabled=false", "simulation.neighbour_data='simultaneous'")
+    ref = ContinuousReference(sc)
+    T = 2.0  # includes vehicle 3's flip from near q~ = -e3, the most sensitive stretch
+    sol = ref.integrate(ref.initial_state(), 0.0, T, rtol=1e-11, atol=1e-11)
+    x_ref = sol.y[:, -1].reshape(sc.n, 13)[:, 0:3]
+    errs = []
+    for rate in (250.0, 1000.0):
+        s2 = paper("disturbances.enabled=false", "simulation.neighbour_data='simultaneous'",
+                   f"controller.control_rate_hz={rate}")  # fmt: skip
+        res = FixedStepSimulator(s2).run(T)
+        errs.append(float(np.abs(res.x[-1] - x_ref).max()))
+    assert errs[1] < 0.03
+    assert 3.5 < errs[0] / errs[1] < 4.5, errs  # measured 3.97
+
+
+def test_rk4_is_fourth_order_and_keeps_rotation_orthonormal():
+    body = RigidBody(RigidBodyParams(2.0, (1.0, 0.1, 0.0, 0.1, 1.5, 0.0, 0.0, 0.0, 2.0)))
+    s0 = make_state((0, 0, 0), (1, 0, 0), (0.9, 0.3, -0.2, 0.1), (1.0, -2.0, 3.0))
+    u, tau = 15.0, (0.3, -0.1, 0.2)
+
+    def rhs(t, y):
+        return body.derivative(y, u, tau, (0, 0, 0), (0, 0, 0))
+
+    T = 1.0
+    exact = solve_ivp(rhs, (0, T), s0, method="DOP853", rtol=1e-13, atol=1e-13).y[:, -1]
+    exact[6:10] /= np.linalg.norm(exact[6:10])
+    errs = []
+    for n in (50, 100):
+        s = s0
+        for _ in range(n):
+            s = body.step(s, u, tau, T / n)
+        errs.append(np.abs(np.array(s) - exact).max())
+        assert abs(np.linalg.norm(s[6:10]) - 1.0) < 1e-15
+    assert 12.0 < errs[0] / errs[1] < 20.0, errs
+
+
+def test_runs_are_reproducible_and_seeded():
+    sc = paper()
+    a = FixedStepSimulator(sc, seed=5).run(4.0)
+    b = FixedStepSimulator(sc, seed=5).run(4.0)
+    c = FixedStepSimulator(sc, seed=6).run(4.0)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.q, b.q) and np.array_equal(a.tau, b.tau)
+    assert not np.array_equal(a.x, c.x)
+
+
+def test_disturbance_streams_are_per_vehicle():
+    """Adding a vehicle does not change the noise another vehicle sees."""
+    from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams
+
+    p = DisturbanceParams()
+    m5, m6 = DisturbanceModel(p, 5, 9), DisturbanceModel(p, 6, 9)
+    for k in (0, 1, 700, 2000):
+        assert m5.sample(2, k) == m6.sample(2, k)
+    s = m5.sample(0, 3000)
+    assert np.linalg.norm(s.force_N) <= p.force_max_N and np.linalg.norm(s.torque_Nm) <= p.torque_max_Nm
