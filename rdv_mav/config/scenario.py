@@ -320,7 +320,7 @@ def _graph(t: Table, n: int, origin: str) -> tuple[tuple[float, ...], ...]:
             raise t.fail("edges", edges, "expected a non-empty array of [i, j] pairs (1-based vehicle ids)")
         ew = t.raw("weights", None)
         if ew is not None and (not isinstance(ew, list) or len(ew) != len(edges)):
-            raise t.fail("weights", ew, f"expected {len(edges)} numbers, one per edge")
+            raise t.fail("weights", ew, f"expected {len(edges)} number(s), one per graph.edges entry")
         w = [[0.0] * n for _ in range(n)]
         for k, e in enumerate(edges):
             if not (isinstance(e, list) and len(e) == 2 and all(isinstance(c, int) and not isinstance(c, bool) for c in e)):

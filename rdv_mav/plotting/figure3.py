@@ -41,6 +41,9 @@ def plot_figure3(
         t: (K,) s; x, v: (K, N, 3) NED position (m) and velocity (m/s).
     """
     plt = require_matplotlib()
+    # Diverged runs: keep what can be drawn, leave gaps where values are unusable.
+    x = np.where(np.abs(x) < 1e12, x, np.nan)
+    v = np.where(np.abs(v) < 1e12, v, np.nan)
     fig, axes = plt.subplots(4, 1, figsize=(8.5, 10), sharex=True)
     labels = ["x (north) [m]", "y (east) [m]", "z (down) [m]", "speed [m/s]"]
     speed = np.linalg.norm(v, axis=2)

@@ -73,8 +73,9 @@ def write_run(out_dir: str | Path, result: SimulationResult, scenario: Scenario,
             time_to_rendezvous_s=summary.get("time_to_rendezvous_s"),
         )
         summary["figure"] = "figure.png"
-    except RuntimeError as e:
+    except Exception as e:  # a figure must never cost the user the run's data
         summary["figure"] = None
-        summary["figure_error"] = str(e)
+        summary["figure_error"] = f"figure.png not drawn: {e}"
+        (out / "figure.png").unlink(missing_ok=True)
     (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2) + "\n")
     return summary
