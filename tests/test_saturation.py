@@ -10,6 +10,7 @@ import pytest
 
 from rdv_mav.control import AlgebraicSaturation, TanhSaturation
 
+
 def tanh_reference(r: float) -> tuple[float, float, float]:
     """Closed forms in 60-digit decimal arithmetic: the cancellation (~1e-60/r^4) is harmless."""
     with localcontext() as ctx:

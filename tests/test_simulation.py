@@ -124,3 +124,14 @@ def test_disturbance_streams_are_per_vehicle():
         assert m5.sample(2, k) == m6.sample(2, k)
     s = m5.sample(0, 3000)
     assert np.linalg.norm(s.force_N) <= p.force_max_N and np.linalg.norm(s.torque_Nm) <= p.torque_max_Nm
+
+
+def test_unrolled_rk4_matches_textbook_rk4():
+    rng = np.random.default_rng(4)
+    body = RigidBody(RigidBodyParams(2.0, (1.0, 0.1, 0.0, 0.1, 1.5, 0.0, 0.0, 0.0, 2.0)))
+    for _ in range(200):
+        s = make_state(rng.normal(0, 5, 3), rng.normal(0, 2, 3), rng.normal(size=4), rng.normal(0, 3, 3))
+        args = (float(rng.uniform(0, 40)), tuple(rng.normal(0, 2, 3)), float(rng.uniform(1e-4, 1e-2)),
+                tuple(rng.normal(0, 0.5, 3)), tuple(rng.normal(0, 0.5, 3)))  # fmt: skip
+        a, b = np.array(body.step(s, *args)), np.array(body.step_generic(s, *args))
+        assert np.abs(a - b).max() <= 1e-12 * (1 + np.abs(b).max())

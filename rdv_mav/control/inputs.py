@@ -1,4 +1,4 @@
-"""The controller's input and output types.
+"""The controller's input and output types (immutable NamedTuples: cheap to build per tick).
 
 :class:`LocalInput` holds exactly the *locally distributed* quantities of the paper's
 Definition 3 (plus the up direction the paper assumes available): everything is relative and
@@ -9,13 +9,12 @@ velocity or attitude can enter the controller through it, with one labelled exce
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from rdv_mav.geometry import Mat3, Vec3
 
 
-@dataclass(frozen=True, slots=True)
-class NeighbourInput:
+class NeighbourInput(NamedTuple):
     """What vehicle ``i`` knows about neighbour ``j`` at the control instant.
 
     Attributes:
@@ -39,8 +38,7 @@ class NeighbourInput:
     fade: float = 1.0
 
 
-@dataclass(frozen=True, slots=True)
-class LocalInput:
+class LocalInput(NamedTuple):
     """Vehicle ``i``'s locally distributed measurements (Definition 3).
 
     Attributes:
@@ -58,8 +56,7 @@ class LocalInput:
     v_own_body: Vec3 | None = None
 
 
-@dataclass(frozen=True, slots=True)
-class RCOutput:
+class RCOutput(NamedTuple):
     """Everything the RC composition (eq. 5) computes for one vehicle, all in its body frame.
 
     Inertial derivatives are expressed in body coordinates (``T_d_dot = R_i^T Ṫ_d``), except
@@ -80,8 +77,7 @@ class RCOutput:
     omega_tilde: Vec3  # rad/s, ω - ω_ref
 
 
-@dataclass(frozen=True, slots=True)
-class RateCommand:
+class RateCommand(NamedTuple):
     """Rate-mode setpoint: body rates (FRD, rad/s) and collective thrust normalised to [0, 1]."""
 
     omega_cmd: Vec3

@@ -63,7 +63,7 @@ def reference_compute(ctrl: RendezvousController, inp: LocalInput) -> dict[str, 
     # first derivative (Lemma 1)
     Td = np.zeros(3)
     vdots = []
-    for a, x, v, Rij, wj, uj, udj in terms:
+    for a, x, v, Rij, _wj, uj, _udj in terms:
         vdot = (u * E3 - uj * Rij @ E3) / m
         vdots.append(vdot)
         Td = Td + a * (_dsigma(_coeffs(ctrl, x), x) @ v + _dsigma(_coeffs(ctrl, v), v) @ vdot / b)

@@ -17,6 +17,7 @@ import math
 from fractions import Fraction
 from typing import Protocol
 
+
 def _tanh_over_r_coefficients(terms: int) -> tuple[float, ...]:
     """Taylor coefficients c_n of tanh(r)/r = sum c_n r^(2n), exactly, from Bernoulli numbers:
     c_n = 2^(2n+2) (2^(2n+2) - 1) B_(2n+2) / (2n+2)!."""

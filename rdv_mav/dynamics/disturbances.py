@@ -18,6 +18,7 @@ handed out in order, so results do not depend on the block size.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -37,8 +38,7 @@ class DisturbanceParams:
     sample_period_s: float = 0.004
 
 
-@dataclass(frozen=True, slots=True)
-class DisturbanceSample:
+class DisturbanceSample(NamedTuple):
     force_N: Vec3  # world (NED) frame
     torque_Nm: Vec3  # body (FRD) frame
     attitude_noise: Quat  # body-frame rotation applied to the measured attitude

@@ -7,7 +7,7 @@ invariance test in tests/test_invariance.py checks that nothing absolute leaks t
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from rdv_mav.control.inputs import LocalInput, NeighbourInput
 from rdv_mav.geometry import Mat3, Vec3, mat_t_mul
@@ -15,8 +15,7 @@ from rdv_mav.geometry import Mat3, Vec3, mat_t_mul
 GRAVITY_DIRECTION_NED: Vec3 = (0.0, 0.0, 1.0)
 
 
-@dataclass(frozen=True, slots=True)
-class AbsoluteMeasurement:
+class AbsoluteMeasurement(NamedTuple):
     """What one vehicle's sensors report in the world frame (possibly noisy).
 
     Attributes:

@@ -109,10 +109,6 @@ class FixedStepSimulator:
             for i in range(n):
                 s = states[i]
                 q = (s[6], s[7], s[8], s[9])
-                R_true = quat_to_rot(q)
-                e = orthonormality_error(R_true)
-                if e > worst_orth:
-                    worst_orth = e
                 if noisy:
                     d = dist.at_time(i, t)
                     samples.append(d)
@@ -120,7 +116,7 @@ class FixedStepSimulator:
                     rn = d.rate_noise_radps
                     w = (s[10] + rn[0], s[11] + rn[1], s[12] + rn[2])
                 else:
-                    R = R_true
+                    R = quat_to_rot(q)
                     w = (s[10], s[11], s[12])
                 meas.append(AbsoluteMeasurement((s[0], s[1], s[2]), (s[3], s[4], s[5]), R, w, thrusts[i][0], thrusts[i][1]))
             outs = swarm.evaluate_simultaneous(meas) if (simultaneous or k == 0) else swarm.evaluate(meas)
@@ -135,9 +131,14 @@ class FixedStepSimulator:
                 else:
                     u_cmd[i] = o.u
                     tau_cmd[i] = o.tau
-            if nan_at is None and not all(math.isfinite(c) for s in states for c in s):
-                nan_at = t
             if k % rec_every == 0 or k == n_ticks or nan_at is not None:
+                # R(q) is orthonormal by construction; measure it anyway at every recorded sample.
+                for s in states:
+                    e = orthonormality_error(quat_to_rot((s[6], s[7], s[8], s[9])))
+                    if not e <= worst_orth:
+                        worst_orth = e
+                if nan_at is None and not all(math.isfinite(c) for s in states for c in s):
+                    nan_at = t
                 rec_t.append(t)
                 rec_s.append(list(states))
                 rec_u.append(list(u_cmd))
