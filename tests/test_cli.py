@@ -73,3 +73,17 @@ def test_help_lists_commands():
     assert p.returncode == 0 and "simulate" in p.stdout and "bench" in p.stdout
     p = run("simulate", "--help")
     assert "--no-disturbances" in p.stdout and "--set" in p.stdout
+
+
+def test_bench_quick_writes_json(tmp_path):
+    out = tmp_path / "bench.json"
+    p = run("bench", "--quick", "--json", str(out), timeout=300)
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(out.read_text())
+    assert [r["neighbours"] for r in doc["controller"]] == [2, 4]
+    for r in doc["controller"]:
+        assert 0 < r["fast"]["median_us"] < r["numpy_reference"]["median_us"]
+    assert [r["control_rate_hz"] for r in doc["simulator"]] == [250.0, 1000.0]
+    assert all(r["closed_loop_realtime_factor_median"] > 0 for r in doc["simulator"])
+    assert "cpu" in doc["machine"] and set(doc["targets"]) == {
+        "controller_4_neighbours_median_le_50us", "paper_scenario_250Hz_ge_20x_realtime"}

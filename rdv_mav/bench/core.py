@@ -174,8 +174,8 @@ def run_core_suite(json_path: str | None = None, quick: bool = False) -> int:
         print(f"  {r['control_rate_hz']:>6.0f}Hz {r['closed_loop_realtime_factor_median']:>13.1f}x "
               f"{r['physics_only_realtime_factor_median']:>13.1f}x")  # fmt: skip
     targets = {
-        "controller_4_neighbours_median_le_50us": ctrl[1]["fast"]["median_us"] <= 50.0,
-        "paper_scenario_250Hz_ge_20x_realtime": sim[0]["closed_loop_realtime_factor_median"] >= 20.0,
+        "controller_4_neighbours_median_le_50us": bool(ctrl[1]["fast"]["median_us"] <= 50.0),
+        "paper_scenario_250Hz_ge_20x_realtime": bool(sim[0]["closed_loop_realtime_factor_median"] >= 20.0),
     }
     print("\ntargets: " + ", ".join(f"{k}: {'met' if v else 'NOT met'}" for k, v in targets.items()))
     if json_path:

@@ -180,7 +180,7 @@ class FixedStepSimulator:
                 "nan_detected": nan_at is not None,
                 "nan_time_s": nan_at,
                 "wall_time_s": wall,
-                "realtime_factor": (res.t[-1] / wall) if wall > 0 else None,
+                "realtime_factor": float(res.t[-1] / wall) if wall > 0 else None,
                 "seed": self.seed,
                 "disturbances": self.disturbance_params.enabled,
                 "control_rate_hz": rate,
