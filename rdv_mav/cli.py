@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="rdv-mav",
         description="Distributed rendezvous control for thrust-propelled vehicles (Roza, Maggiore, Scardovi) "
-        "over MAVLink: in-process simulation, benchmarks.",
+        "over MAVLink: in-process simulation, the bundled SITL, benchmarks.",
     )
     ap.add_argument("--version", action="version", version=f"rdv-mav {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
@@ -84,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-simulate)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+
+    from sim.cli import add_parser as add_sitl_parser
+
+    add_sitl_parser(sub)
 
     b = sub.add_parser(
         "bench",
@@ -160,5 +164,9 @@ def main(argv: list[str] | None = None) -> int:
         return _cmd_simulate(args)
     if args.command == "bench":
         return _cmd_bench(args)
+    if args.command == "sitl":
+        from sim.cli import run as run_sitl
+
+        return run_sitl(args)
     ap.error(f"unknown command {args.command}")
     return EXIT_CONFIG

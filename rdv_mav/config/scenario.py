@@ -42,6 +42,8 @@ class VehicleSpec:
     velocity_mps: tuple[float, float, float]
     quaternion_wxyz: tuple[float, float, float, float]
     omega_radps: tuple[float, float, float]
+    system_id: int  # MAVLink system id of the vehicle's autopilot
+    local_origin_ned_m: tuple[float, float, float]  # its LOCAL_POSITION_NED origin in the shared datum
 
 
 @dataclass(frozen=True)
@@ -192,10 +194,18 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
                 velocity_mps=t.vector("velocity_mps", 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
                 quaternion_wxyz=quat_normalize(q),  # type: ignore[arg-type]
                 omega_radps=t.vector("omega_radps", 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+                system_id=t.integer("system_id", k + 1, ge=1),
+                local_origin_ned_m=t.vector("local_origin_ned_m", 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
             )
         )
+        if vehicles[-1].system_id > 255:
+            raise t.fail("system_id", vehicles[-1].system_id, "MAVLink system ids are 1..255")
         t.done()
     n = len(vehicles)
+    ids = [v.system_id for v in vehicles]
+    for k, sid in enumerate(ids):
+        if ids.index(sid) != k:
+            raise ConfigError(f"{origin}: vehicles.{k + 1}.system_id = {sid}: already used by vehicles.{ids.index(sid) + 1}")
     names = [v.name for v in vehicles]
     for k, nm in enumerate(names):
         if names.index(nm) != k:

@@ -1,0 +1,51 @@
+"""A trivial in-process offboard client for the lockstep benchmark and determinism tests.
+
+It streams a constant body-rate/thrust setpoint in answer to each ATTITUDE_QUATERNION while
+waiting, arms and switches to OFFBOARD once it has streamed ``warmup`` setpoints, then answers
+every lockstep tick marker (SYSTEM_TIME) with a setpoint stamped with the tick.
+"""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import common as mavlink
+
+MSG_SYSTEM_TIME = 2
+MSG_ATTITUDE_QUATERNION = 31
+
+
+class HoverResponder:
+    def __init__(self, sysids: list[int], thrust: float, warmup: int = 60, rates=(0.0, 0.0, 0.0)) -> None:
+        self.sysids = sysids
+        self.thrust = thrust
+        self.rates = rates
+        self.warmup = warmup
+        self.mavs = [mavlink.MAVLink(None, srcSystem=245, srcComponent=190) for _ in sysids]
+        self.sent = [0] * len(sysids)
+        self.commanded = [False] * len(sysids)
+
+    def _setpoint(self, i: int, t_ms: int) -> bytes:
+        m = self.mavs[i]
+        r = self.rates
+        return m.set_attitude_target_encode(t_ms, self.sysids[i], 1, 128, [0.0, 0.0, 0.0, 0.0], r[0], r[1], r[2], self.thrust).pack(m)
+
+    def __call__(self, i: int, data: bytes) -> list[bytes]:
+        if len(data) < 14 or data[0] != 0xFD:
+            return []
+        msgid = data[7] | (data[8] << 8) | (data[9] << 16)
+        # MAVLink 2 truncates trailing zero bytes of a payload: pad it back before reading fields
+        payload = bytes(data[10 : 10 + data[1]]).ljust(32, b"\0")
+        if msgid == MSG_SYSTEM_TIME:
+            t_ms = int.from_bytes(payload[8:12], "little")
+            return [self._setpoint(i, t_ms)]
+        if msgid == MSG_ATTITUDE_QUATERNION and not self.commanded[i]:
+            t_ms = int.from_bytes(payload[0:4], "little")
+            out = [self._setpoint(i, t_ms)]
+            self.sent[i] += 1
+            if self.sent[i] >= self.warmup:
+                self.commanded[i] = True
+                m = self.mavs[i]
+                sid = self.sysids[i]
+                out.append(m.command_long_encode(sid, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(m))
+                out.append(m.command_long_encode(sid, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0).pack(m))
+            return out
+        return []

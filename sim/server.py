@@ -1,0 +1,713 @@
+"""The SITL process: N vehicles, their autopilots, MAVLink I/O, clocks, radio, ground truth.
+
+Clocks (docs/sitl.md):
+
+* ``realtime``: physics at ``physics_rate_hz`` paced by the wall clock times ``speed``; each
+  vehicle is released (starts moving) when it is armed and in OFFBOARD.
+* ``lockstep``: wall-paced (speed 1) until every vehicle is armed and in OFFBOARD, then all
+  are released together and time advances one control tick at a time: at tick ``t_k`` each
+  released vehicle gets the telemetry due at ``t_k``, the radio deliveries due, and a
+  SYSTEM_TIME with ``time_boot_ms = t_k`` that ends the burst. The tick ends when every waited-
+  for vehicle has sent a setpoint stamped ``t_k`` (SET_ATTITUDE_TARGET.time_boot_ms, or
+  SET_ACTUATOR_CONTROL_TARGET.time_usec // 1000), or after ``lockstep_timeout_s`` of wall time
+  (a lost setpoint, counted; the last valid setpoint is held). A vehicle that missed 3 ticks in
+  a row is no longer waited for until it answers again, so a dead controller slows the world
+  for at most three timeouts.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import signal
+import sys
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from rdv_mav.config.scenario import Scenario
+from rdv_mav.dynamics import DisturbanceModel
+from sim import autopilot as ap_mod
+from sim.autopilot import Autopilot, Mode, default_params
+from sim.config import STREAMS, SitlConfig
+from sim.telemetry import Telemetry
+from sim.transport import Addr, LoopbackTransport, UdpTransport
+from sim.vehicle import Setpoint, SimVehicle
+
+MAX_PEERS = 8
+MISSES_BEFORE_GIVING_UP = 3
+_STREAM_BY_ID = {mid: name for name, (mid, _) in STREAMS.items()}
+
+
+@dataclass
+class Counters:
+    rx_datagrams: int = 0
+    rx_packets: int = 0
+    rx_bad_data: int = 0  # garbage, bad CRC, bad length
+    rx_unknown_msgid: int = 0
+    rx_truncated: int = 0  # trailing bytes that never formed a packet
+    rx_other_target: int = 0  # commands/setpoints addressed to another system or component
+    rx_ignored: int = 0  # valid messages this SITL does not act on
+    setpoints_accepted: int = 0
+    setpoints_nonfinite: int = 0
+    setpoints_out_of_range: int = 0
+    setpoints_unsupported: int = 0
+    commands: int = 0
+    commands_unsupported: int = 0
+    lockstep_lost_setpoints: int = 0
+    radio_relayed: int = 0
+    tx_packets: int = 0
+    tx_by_message: dict = field(default_factory=lambda: defaultdict(int))
+
+    def dropped(self) -> int:
+        return (
+            self.rx_bad_data + self.rx_unknown_msgid + self.rx_truncated + self.rx_other_target
+            + self.setpoints_nonfinite + self.setpoints_out_of_range + self.setpoints_unsupported
+        )  # fmt: skip
+
+
+@dataclass
+class Slot:
+    index: int
+    sysid: int
+    vehicle: SimVehicle
+    ap: Autopilot
+    mav: mavlink.MAVLink
+    parser: mavlink.MAVLink
+    tel: Telemetry
+    peers: list[Addr]
+    offboard_addr: Addr
+    streams: dict[str, list[float]]  # name -> [interval_s, next_due_s]
+    counters: Counters = field(default_factory=Counters)
+    answered_ms: int = -1
+    misses: int = 0
+    wall_last_att: float | None = None
+    att_intervals: list[float] = field(default_factory=list)
+
+
+class Sitl:
+    """One SITL run. ``transport`` defaults to UDP sockets as configured."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        cfg: SitlConfig,
+        *,
+        clock: str = "realtime",
+        speed: float | None = None,
+        seed: int | None = None,
+        duration_s: float | None = None,
+        out_dir: str | Path | None = None,
+        disturbances: bool | None = None,
+        transport=None,
+        log=None,
+    ) -> None:
+        if clock not in ("realtime", "lockstep"):
+            raise ValueError(f"clock must be realtime or lockstep, got {clock!r}")
+        self.sc = scenario
+        self.cfg = cfg
+        self.clock = clock
+        self.speed = cfg.speed if speed is None else float(speed)
+        self.seed = scenario.seed if seed is None else int(seed)
+        self.duration_s = duration_s
+        self.out_dir = Path(out_dir) if out_dir else None
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        dp = scenario.disturbances
+        if disturbances is not None and disturbances != dp.enabled:
+            from rdv_mav.dynamics import DisturbanceParams
+
+            dp = DisturbanceParams(**{**dp.__dict__, "enabled": disturbances})
+        self.disturbance_params = dp
+        self.dist = DisturbanceModel(dp, scenario.n, self.seed)
+        self.h = 1.0 / cfg.physics_rate_hz
+        self.tick_s = 1.0 / scenario.controller.control_rate_hz
+        self.substeps = int(round(cfg.physics_rate_hz / scenario.controller.control_rate_hz))
+        self.tick_ms = int(round(1000.0 * self.tick_s))
+        self.t = 0.0  # simulated seconds since boot
+        self.k = 0  # physics steps since boot
+        self.t_release: float | None = None
+        self.stop_requested = False
+        self.exit_reason = ""
+        self.radio: list[tuple[float, int, bytes]] = []  # (deliver at t, from slot, packet)
+        self.slots = [self._make_slot(i) for i in range(scenario.n)]
+        self.transport = transport or UdpTransport(cfg.host, [cfg.bind_port_base + i for i in range(scenario.n)])
+        self.gt_rows = 0
+        self.gt_next = 0.0
+        self._gt_file = None
+        self._gt = None
+        self.neighbours = [scenario.neighbours(i) for i in range(scenario.n)]
+        self.wall_start = 0.0
+        self.wall_release: float | None = None
+
+    # --- setup ---------------------------------------------------------------------------------
+    def _make_slot(self, i: int) -> Slot:
+        spec = self.sc.vehicles[i]
+        cfg = self.cfg
+        v = SimVehicle(i, spec, self.sc, cfg, self.dist)
+        hover = self.sc.vehicle.mass_kg * self.sc.gravity_mps2 / self.sc.vehicle.max_thrust_N
+        ap = Autopilot(
+            spec.system_id,
+            cfg.offboard_loss_timeout_s,
+            cfg.failsafe_land_after_s,
+            default_params(spec.system_id, cfg.offboard_loss_timeout_s, cfg.failsafe_land_after_s, hover, cfg.land_speed_mps),
+        )
+        mav = mavlink.MAVLink(None, srcSystem=spec.system_id, srcComponent=1)
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        peers: list[Addr] = [(cfg.host, cfg.offboard_port_base + i)]
+        if cfg.gcs_port:
+            peers.append((cfg.gcs_host, cfg.gcs_port))
+        streams = {name: [cfg.stream_interval_s(name), 0.0] for name in STREAMS}
+        return Slot(i, spec.system_id, v, ap, mav, parser, Telemetry(mav, cfg, v), peers, peers[0], streams)
+
+    # --- output --------------------------------------------------------------------------------
+    def _send(self, slot: Slot, data: bytes, name: str, only: Addr | None = None) -> None:
+        targets = (only,) if only is not None else slot.peers
+        for addr in targets:
+            self.transport.send(slot.index, data, addr)
+        slot.counters.tx_packets += 1
+        slot.counters.tx_by_message[name] += 1
+
+    def _emit_stream(self, slot: Slot, name: str) -> None:
+        t_ms = int(round(self.t * 1000.0))
+        t_us = int(round(self.t * 1e6))
+        tel = slot.tel
+        ap = slot.ap
+        if name == "HEARTBEAT":
+            data = tel.heartbeat(ap)
+        elif name == "SYS_STATUS":
+            data = tel.sys_status(ap)
+        elif name == "SYSTEM_TIME":
+            data = tel.system_time(t_us)
+        elif name == "EXTENDED_SYS_STATE":
+            data = tel.extended_sys_state(ap)
+        elif name == "LOCAL_POSITION_NED":
+            data = tel.local_position_ned(t_ms)
+        else:
+            sens = slot.vehicle.sensors(self._t_scn())
+            if name == "ATTITUDE_QUATERNION":
+                data = tel.attitude_quaternion(t_ms, sens)
+                if self.clock == "realtime":
+                    now = time.perf_counter()
+                    if slot.wall_last_att is not None and len(slot.att_intervals) < 200000:
+                        slot.att_intervals.append(now - slot.wall_last_att)
+                    slot.wall_last_att = now
+            elif name == "ATTITUDE":
+                data = tel.attitude(t_ms, sens)
+            elif name == "GLOBAL_POSITION_INT":
+                data = tel.global_position_int(t_ms, sens)
+            else:  # HIGHRES_IMU
+                data = tel.highres_imu(t_us, sens)
+        self._send(slot, data, name)
+
+    def _telemetry_due(self) -> None:
+        t = self.t + 1e-9
+        for slot in self.slots:
+            for name, st in slot.streams.items():
+                iv = st[0]
+                if iv > 0.0 and t >= st[1]:
+                    self._emit_stream(slot, name)
+                    st[1] += iv
+                    if st[1] < self.t:
+                        st[1] = self.t + iv
+
+    def _t_scn(self) -> float:
+        return 0.0 if self.t_release is None else self.t - self.t_release
+
+    # --- input ---------------------------------------------------------------------------------
+    def _parse(self, slot: Slot, data: bytes) -> list:
+        p = slot.parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even with robust_parsing
+            slot.counters.rx_bad_data += 1
+            return []
+        if len(p.buf) - p.buf_index > 0:
+            slot.counters.rx_truncated += 1
+        return msgs
+
+    def handle_datagram(self, i: int, data: bytes, addr: Addr) -> None:
+        slot = self.slots[i]
+        c = slot.counters
+        c.rx_datagrams += 1
+        for m in self._parse(slot, data):
+            mtype = m.get_type()
+            if mtype == "BAD_DATA":
+                if "unknown MAVLink message ID" in str(getattr(m, "reason", "")):
+                    c.rx_unknown_msgid += 1
+                else:
+                    c.rx_bad_data += 1
+                continue
+            c.rx_packets += 1
+            if addr not in slot.peers and len(slot.peers) < MAX_PEERS:
+                slot.peers.append(addr)
+            mid = m.get_msgId()
+            if mid in self.cfg.radio_relay_msgids:
+                self._radio_submit(slot, m.get_msgbuf())
+                continue
+            handler = _HANDLERS.get(mtype)
+            if handler is None:
+                c.rx_ignored += 1
+            else:
+                handler(self, slot, m, addr)
+
+    def _for_me(self, slot: Slot, m, sys_field: str = "target_system", comp_field: str | None = "target_component") -> bool:
+        ts = getattr(m, sys_field)
+        tc = getattr(m, comp_field) if comp_field else 0
+        if ts not in (0, slot.sysid) or tc not in (0, 1):
+            slot.counters.rx_other_target += 1
+            return False
+        return True
+
+    def _ack(self, slot: Slot, m, result: int, command: int, addr: Addr) -> None:
+        data = slot.tel.command_ack(command, result, m.get_srcSystem(), m.get_srcComponent())
+        self._send(slot, data, "COMMAND_ACK")
+
+    def _on_command(self, slot: Slot, m, addr: Addr) -> None:
+        if not self._for_me(slot, m):
+            return
+        c = slot.counters
+        c.commands += 1
+        cmd = m.command
+        ap = slot.ap
+        p = (m.param1, m.param2, m.param3, m.param4)
+        after = None
+        if cmd == ap_mod.CMD_ARM_DISARM:
+            if not math.isfinite(p[0]) or p[0] not in (0.0, 1.0):
+                result = ap_mod.DENIED
+            else:
+                result = ap.arm(self.t, p[0] == 1.0, p[1] == ap_mod.FORCE_DISARM_MAGIC)
+        elif cmd == ap_mod.CMD_DO_SET_MODE:
+            result = ap.set_mode(self.t, p[0], p[1], p[2])
+        elif cmd == ap_mod.CMD_NAV_LAND:
+            result = ap.set_mode(self.t, 1, ap_mod.PX4_MAIN_AUTO, ap_mod.PX4_AUTO_LAND)
+        elif cmd == ap_mod.CMD_NAV_LOITER_UNLIM:
+            result = ap.set_mode(self.t, 1, ap_mod.PX4_MAIN_AUTO, ap_mod.PX4_AUTO_LOITER)
+        elif cmd == ap_mod.CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(slot, p[0], p[1])
+        elif cmd in (ap_mod.CMD_REQUEST_MESSAGE, ap_mod.CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            want = 148 if cmd == ap_mod.CMD_REQUEST_AUTOPILOT_CAPABILITIES else (int(p[0]) if math.isfinite(p[0]) else -1)
+            if want in (148, 242) or want in _STREAM_BY_ID:
+                result = ap_mod.ACCEPTED
+                after = want
+            else:
+                result = ap_mod.UNSUPPORTED
+        else:
+            result = ap_mod.UNSUPPORTED
+        if result == ap_mod.UNSUPPORTED:
+            c.commands_unsupported += 1
+        self._ack(slot, m, result, cmd, addr)
+        if after == 148:
+            self._send(slot, slot.tel.autopilot_version(), "AUTOPILOT_VERSION")
+        elif after == 242:
+            self._send(slot, slot.tel.home_position(int(self.t * 1e6)), "HOME_POSITION")
+        elif after is not None:
+            self._emit_stream(slot, _STREAM_BY_ID[after])
+        self._maybe_release()
+
+    def _set_interval(self, slot: Slot, msgid: float, interval_us: float) -> int:
+        if not (math.isfinite(msgid) and math.isfinite(interval_us)):
+            return ap_mod.DENIED
+        name = _STREAM_BY_ID.get(int(msgid))
+        if name is None:
+            return ap_mod.UNSUPPORTED
+        st = slot.streams[name]
+        if interval_us == -1:
+            st[0] = 0.0
+        elif interval_us == 0:
+            st[0] = self.cfg.stream_interval_s(name)
+        elif interval_us > 0:
+            finest = self.tick_s if self.clock == "lockstep" else self.h
+            st[0] = max(interval_us * 1e-6, finest)
+        else:
+            return ap_mod.DENIED
+        if name == "HEARTBEAT" and not 0 < st[0] <= 1.0:
+            st[0] = 1.0  # never let a client silence the heartbeat
+        st[1] = self.t
+        return ap_mod.ACCEPTED
+
+    def _on_set_attitude_target(self, slot: Slot, m, addr: Addr) -> None:
+        if not self._for_me(slot, m):
+            return
+        c = slot.counters
+        vals = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate, m.thrust)
+        if not all(math.isfinite(x) for x in vals) or not all(math.isfinite(x) for x in m.q):
+            c.setpoints_nonfinite += 1
+            return
+        tm = m.type_mask
+        if not (tm & 128) or (tm & 1) or (tm & 2) or (tm & 64):
+            c.setpoints_unsupported += 1  # attitude setpoints, or rates without roll+pitch or thrust
+            return
+        yaw = 0.0 if tm & 4 else m.body_yaw_rate
+        lim = self.cfg.max_rate_radps
+        if max(abs(m.body_roll_rate), abs(m.body_pitch_rate), abs(yaw)) > lim or not 0.0 <= m.thrust <= 1.0:
+            c.setpoints_out_of_range += 1
+            return
+        slot.vehicle.setpoint = Setpoint("rate", (m.body_roll_rate, m.body_pitch_rate, yaw), thrust=m.thrust, stamp_ms=m.time_boot_ms)
+        self._setpoint_ok(slot, m.time_boot_ms)
+
+    def _on_actuator_target(self, slot: Slot, m, addr: Addr) -> None:
+        if not self._for_me(slot, m):
+            return
+        c = slot.counters
+        ctl = m.controls
+        if not all(math.isfinite(x) for x in ctl[:4]):
+            c.setpoints_nonfinite += 1
+            return
+        if m.group_mlx != 0:
+            c.setpoints_unsupported += 1
+            return
+        mt = self.cfg.max_torque_Nm
+        if max(abs(ctl[0]), abs(ctl[1]), abs(ctl[2])) > mt or not 0.0 <= ctl[3] <= 1.0:
+            c.setpoints_out_of_range += 1
+            return
+        stamp = m.time_usec // 1000
+        slot.vehicle.setpoint = Setpoint("torque", torque=(ctl[0], ctl[1], ctl[2]), thrust=ctl[3], stamp_ms=stamp)
+        self._setpoint_ok(slot, stamp)
+
+    def _setpoint_ok(self, slot: Slot, stamp_ms: int) -> None:
+        slot.counters.setpoints_accepted += 1
+        slot.ap.setpoint_received(self.t)
+        if stamp_ms == int(round(self.t * 1000.0)):
+            slot.answered_ms = stamp_ms
+            slot.misses = 0
+
+    def _on_param_request_list(self, slot: Slot, m, addr: Addr) -> None:
+        if not self._for_me(slot, m):
+            return
+        ps = slot.ap.params
+        for k, p in enumerate(ps):
+            self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(ps)), "PARAM_VALUE")
+
+    def _on_param_request_read(self, slot: Slot, m, addr: Addr) -> None:
+        if not self._for_me(slot, m):
+            return
+        ps = slot.ap.params
+        name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode(errors="replace").rstrip("\x00")
+        idx = m.param_index
+        for k, p in enumerate(ps):
+            if (idx >= 0 and k == idx) or (idx < 0 and p.name == name):
+                self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(ps)), "PARAM_VALUE")
+                return
+
+    def _on_param_set(self, slot: Slot, m, addr: Addr) -> None:
+        if not self._for_me(slot, m):
+            return
+        import struct
+
+        name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode(errors="replace").rstrip("\x00")
+        p = slot.ap.param(name)
+        if p is None:
+            return
+        value = m.param_value
+        if p.is_int:
+            value = struct.unpack("<i", struct.pack("<f", value))[0]
+        p = slot.ap.set_param(name, value)
+        k = slot.ap.params.index(p)
+        self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(slot.ap.params)), "PARAM_VALUE")
+
+    def _on_timesync(self, slot: Slot, m, addr: Addr) -> None:
+        if m.tc1 == 0:
+            self._send(slot, slot.tel.timesync(int(self.t * 1e9), m.ts1), "TIMESYNC")
+
+    def _on_ignore(self, slot: Slot, m, addr: Addr) -> None:
+        pass  # heartbeats of clients: remembered as peers above
+
+    # --- radio ---------------------------------------------------------------------------------
+    def _radio_submit(self, slot: Slot, packet: bytes) -> None:
+        self.radio.append((self.t + self.cfg.radio_latency_ticks * self.tick_s - 1e-9, slot.index, packet))
+
+    def _radio_deliver(self) -> None:
+        if not self.radio:
+            return
+        keep = []
+        for due, src, pkt in self.radio:
+            if due <= self.t:
+                for j in self.neighbours[src]:
+                    dst = self.slots[j]
+                    self.transport.send(j, pkt, dst.offboard_addr)
+                    dst.counters.radio_relayed += 1
+            else:
+                keep.append((due, src, pkt))
+        self.radio = keep
+
+    # --- release, physics, ground truth ----------------------------------------------------------
+    def _ready(self, slot: Slot) -> bool:
+        return slot.ap.armed and slot.ap.mode == Mode.OFFBOARD
+
+    def _all_ready(self) -> bool:
+        return self.t_release is None and all(self._ready(s) for s in self.slots)
+
+    def _maybe_release(self) -> None:
+        if self.clock == "lockstep":
+            return  # released together at the next control-tick boundary (see run())
+        for s in self.slots:
+            if s.vehicle.frozen and self._ready(s):
+                if self.t_release is None:
+                    self.t_release = self.t
+                    self.wall_release = time.perf_counter()
+                s.vehicle.frozen = False
+                s.vehicle.released_at = self.t
+                self.log(f"[sitl] vehicle {s.index + 1} (sysid {s.sysid}) released at t = {self.t:.3f} s")
+
+    def _release_all(self) -> None:
+        self.t_release = self.t
+        self.wall_release = time.perf_counter()
+        for s in self.slots:
+            s.vehicle.frozen = False
+            s.vehicle.released_at = self.t
+            for st in s.streams.values():
+                st[1] = self.t  # stream phases aligned to the release: lockstep runs repeat exactly
+        self.log(f"[sitl] all {len(self.slots)} vehicles released together at t = {self.t:.3f} s (lockstep from now)")
+
+    def _physics_step(self) -> None:
+        t_scn = self._t_scn()
+        for s in self.slots:
+            s.vehicle.step(s.ap, t_scn, self.h)
+        self.k += 1
+        self.t = self.k * self.h
+        for s in self.slots:
+            s.ap.update(self.t)
+
+    def _open_ground_truth(self) -> None:
+        if self.out_dir is None:
+            return
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._gt_file = open(self.out_dir / "ground_truth.csv", "w", newline="")
+        self._gt = csv.writer(self._gt_file, lineterminator="\n")
+        self._gt.writerow(
+            ["t_s", "vehicle", "system_id", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "qw", "qx", "qy", "qz",
+             "wx_radps", "wy_radps", "wz_radps", "thrust_N", "armed", "mode", "released"]
+        )  # fmt: skip
+
+    def _ground_truth_due(self) -> None:
+        if self._gt is None or self.t_release is None:
+            return
+        t_scn = self._t_scn()
+        if t_scn + 1e-9 < self.gt_next:
+            return
+        self.gt_next += 1.0 / self.cfg.ground_truth_rate_hz
+        ts = f"{t_scn:.6f}"
+        for s in self.slots:
+            st = s.vehicle.state
+            self._gt.writerow(
+                [ts, s.index + 1, s.sysid, *(repr(float(c)) for c in st), repr(float(s.vehicle.u_act)),
+                 int(s.ap.armed), s.ap.mode.label, int(not s.vehicle.frozen)]
+            )  # fmt: skip
+            self.gt_rows += 1
+
+    def _done(self) -> bool:
+        if self.stop_requested:
+            return True
+        if self.duration_s is not None and self.t_release is not None and self._t_scn() >= self.duration_s - 1e-9:
+            self.exit_reason = "duration reached"
+            return True
+        if (
+            self.cfg.release_timeout_s > 0
+            and self.t_release is None
+            and time.perf_counter() - self.wall_start > self.cfg.release_timeout_s
+        ):
+            self.exit_reason = f"no release within sitl.release_timeout_s = {self.cfg.release_timeout_s:g} s"
+            return True
+        return False
+
+    # --- main loops ----------------------------------------------------------------------------
+    def _realtime_until(self, condition) -> None:
+        """Physics paced by the wall clock (times ``speed``; speed 1 in lockstep's warm-up)."""
+        speed = self.speed if self.clock == "realtime" else 1.0
+        wall0 = time.perf_counter()
+        k0 = self.k
+        poll = self.transport.poll
+        handle = self.handle_datagram
+        while not condition():
+            target = wall0 + (self.k + 1 - k0) * self.h / speed
+            now = time.perf_counter()
+            if now < target:
+                for i, data, addr in poll(target - now):
+                    handle(i, data, addr)
+                continue
+            for i, data, addr in poll(0.0):
+                handle(i, data, addr)
+            self._physics_step()
+            self._radio_deliver()
+            self._telemetry_due()
+            self._ground_truth_due()
+
+    def _lockstep_ticks(self) -> None:
+        while not self._done():
+            tick_ms = int(round(self.t * 1000.0))
+            self._radio_deliver()
+            self._telemetry_due()
+            self._ground_truth_due()
+            for s in self.slots:
+                self._send(s, s.tel.system_time(int(round(self.t * 1e6))), "SYSTEM_TIME(tick)", only=s.offboard_addr)
+            waiting = [s for s in self.slots if s.misses < MISSES_BEFORE_GIVING_UP and s.answered_ms != tick_ms]
+            deadline = time.perf_counter() + self.cfg.lockstep_timeout_s
+            while waiting and not self.stop_requested:
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    break
+                for i, data, addr in self.transport.poll(left):
+                    self.handle_datagram(i, data, addr)
+                waiting = [s for s in waiting if s.answered_ms != tick_ms]
+            for s in self.slots:
+                if s.answered_ms != tick_ms:
+                    s.counters.lockstep_lost_setpoints += 1
+                    s.misses += 1
+            for _ in range(self.substeps):
+                self._physics_step()
+            # commands that arrived during the tick are acted on at its boundary
+            for i, data, addr in self.transport.poll(0.0):
+                self.handle_datagram(i, data, addr)
+
+    def run(self) -> dict:
+        """Run until the duration is reached, ``stop()`` is called, or SIGINT/SIGTERM."""
+        self.transport.open()
+        self._open_ground_truth()
+        self.wall_start = time.perf_counter()
+        old = {}
+        if not isinstance(self.transport, LoopbackTransport):
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    old[sig] = signal.signal(sig, self._on_signal)
+                except ValueError:
+                    pass  # not the main thread
+        try:
+            self.log(self._banner())
+            if self.clock == "realtime":
+                self._realtime_until(self._done)
+            else:
+                self._realtime_until(lambda: self._done() or (self.k % self.substeps == 0 and self._all_ready()))
+                if self._all_ready() and not self.stop_requested:
+                    self._release_all()
+                    self._lockstep_ticks()
+        finally:
+            for sig, h in old.items():
+                signal.signal(sig, h)
+            self.transport.close()
+            if self._gt_file:
+                self._gt_file.close()
+        if not self.exit_reason:
+            self.exit_reason = "stopped" if self.stop_requested else "duration reached"
+        summary = self.summary()
+        if self.out_dir is not None:
+            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        self.log(self._counter_table())
+        return summary
+
+    def stop(self) -> None:
+        self.stop_requested = True
+
+    def _on_signal(self, signum, frame) -> None:
+        self.stop_requested = True
+        self.exit_reason = f"signal {signal.Signals(signum).name}"
+
+    # --- reporting -----------------------------------------------------------------------------
+    def _banner(self) -> str:
+        c = self.cfg
+        lines = [f"[sitl] {self.sc.name}: {self.sc.n} vehicles, clock {self.clock}"
+                 + (f" x{self.speed:g}" if self.clock == "realtime" else "")
+                 + f", physics {c.physics_rate_hz:g} Hz, control tick {self.tick_ms} ms, seed {self.seed}"]  # fmt: skip
+        for s in self.slots:
+            lines.append(
+                f"[sitl]   vehicle {s.index + 1} '{s.vehicle.spec.name}' sysid {s.sysid}: binds {c.host}:{c.bind_port_base + s.index}, "
+                f"offboard -> {s.offboard_addr[0]}:{s.offboard_addr[1]}" + (f", gcs -> {c.gcs_host}:{c.gcs_port}" if c.gcs_port else "")
+            )
+        lines.append("[sitl] vehicles stay frozen at their initial state until armed and in OFFBOARD"
+                     + (" (all of them, lockstep)" if self.clock == "lockstep" else ""))  # fmt: skip
+        return "\n".join(lines)
+
+    def _counter_table(self) -> str:
+        rows = ["[sitl] per-vehicle counters: rx packets / dropped (bad, unknown id, truncated, other target, "
+                "setpoint nonfinite, out of range, unsupported) / setpoints ok / lockstep lost / failsafes"]  # fmt: skip
+        for s in self.slots:
+            c = s.counters
+            rows.append(
+                f"[sitl]   {s.index + 1}: {c.rx_packets} / {c.dropped()} ({c.rx_bad_data}, {c.rx_unknown_msgid}, {c.rx_truncated}, "
+                f"{c.rx_other_target}, {c.setpoints_nonfinite}, {c.setpoints_out_of_range}, {c.setpoints_unsupported}) / "
+                f"{c.setpoints_accepted} / {c.lockstep_lost_setpoints} / {s.ap.failsafe_events}"
+            )
+        return "\n".join(rows)
+
+    def summary(self) -> dict:
+        wall = time.perf_counter() - self.wall_start
+        sim_since_release = self._t_scn() if self.t_release is not None else 0.0
+        wall_since_release = (time.perf_counter() - self.wall_release) if self.wall_release else None
+        vehicles = []
+        for s in self.slots:
+            c = s.counters
+            iv = sorted(s.att_intervals)
+            jitter = None
+            if len(iv) > 10:
+                jitter = {
+                    "p50_ms": 1e3 * iv[len(iv) // 2],
+                    "p99_ms": 1e3 * iv[min(len(iv) - 1, int(0.99 * len(iv)))],
+                    "max_ms": 1e3 * iv[-1],
+                    "samples": len(iv),
+                }
+            st = s.vehicle.state
+            vehicles.append(
+                {
+                    "vehicle": s.index + 1,
+                    "name": s.vehicle.spec.name,
+                    "system_id": s.sysid,
+                    "released_at_s": s.vehicle.released_at,
+                    "armed": s.ap.armed,
+                    "mode": s.ap.mode.label,
+                    "mode_changes": [
+                        {"t_s": t, "mode": md, "why": why, "last_setpoint_t_s": (ls if math.isfinite(ls) else None)}
+                        for t, md, why, ls in s.ap.mode_changes
+                    ],
+                    "failsafe_events": s.ap.failsafe_events,
+                    "touchdowns": s.vehicle.touchdowns,
+                    "crashed": s.vehicle.crashed,
+                    "nan_steps_rejected": s.vehicle.nan_rejected,
+                    "final_state": {"position_ned_m": list(st[0:3]), "velocity_ned_mps": list(st[3:6]),
+                                    "q_wxyz": list(st[6:10]), "omega_frd_radps": list(st[10:13])},  # fmt: skip
+                    "counters": {k: (dict(v) if isinstance(v, dict) else v) for k, v in c.__dict__.items()},
+                    "dropped_total": c.dropped(),
+                    "attitude_quaternion_wall_interval": jitter,
+                    "tx_rate_hz": {k: v / self.t for k, v in c.tx_by_message.items()} if self.t > 0 else {},
+                }
+            )
+        return {
+            "component": "sitl",
+            "scenario": self.sc.name,
+            "config": self.sc.source,
+            "clock": self.clock,
+            "speed": self.speed if self.clock == "realtime" else None,
+            "seed": self.seed,
+            "disturbances": self.disturbance_params.enabled,
+            "physics_rate_hz": self.cfg.physics_rate_hz,
+            "control_tick_ms": self.tick_ms,
+            "sim_time_s": self.t,
+            "release_time_s": self.t_release,
+            "scenario_time_s": sim_since_release,
+            "wall_time_s": wall,
+            "realtime_factor_since_release": (sim_since_release / wall_since_release) if wall_since_release else None,
+            "hover_throttle": self.sc.vehicle.mass_kg * self.sc.gravity_mps2 / self.sc.vehicle.max_thrust_N,
+            "ground_truth_rows": self.gt_rows,
+            "exit_reason": self.exit_reason,
+            "vehicles": vehicles,
+        }
+
+
+_HANDLERS = {
+    "COMMAND_LONG": Sitl._on_command,
+    "COMMAND_INT": Sitl._on_command,
+    "SET_ATTITUDE_TARGET": Sitl._on_set_attitude_target,
+    "SET_ACTUATOR_CONTROL_TARGET": Sitl._on_actuator_target,
+    "PARAM_REQUEST_LIST": Sitl._on_param_request_list,
+    "PARAM_REQUEST_READ": Sitl._on_param_request_read,
+    "PARAM_SET": Sitl._on_param_set,
+    "TIMESYNC": Sitl._on_timesync,
+    "HEARTBEAT": Sitl._on_ignore,
+}

@@ -1,0 +1,202 @@
+"""One simulated quadrotor: rigid body (shared with the in-process simulator), actuators, the
+autopilot's inner rate loop and its HOLD/LAND position controller, sensors, ground contact.
+
+Never imports :mod:`rdv_mav.control`: the SITL is the vehicle, not the product's controller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from rdv_mav.config.scenario import Scenario, VehicleSpec
+from rdv_mav.dynamics import DisturbanceModel, DisturbanceSample, RigidBody, RigidBodyParams, make_state
+from rdv_mav.geometry import Quat, Vec3, mat_t_vec, quat_mul, quat_to_rot
+from sim.autopilot import Autopilot, Mode
+from sim.config import SitlConfig
+
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(slots=True)
+class Setpoint:
+    """The last valid offboard setpoint. ``kind``: "rate" (SET_ATTITUDE_TARGET) or "torque"
+    (SET_ACTUATOR_CONTROL_TARGET group 0)."""
+
+    kind: str
+    rates: Vec3 = ZERO3  # rad/s, FRD
+    torque: Vec3 = ZERO3  # N m, FRD
+    thrust: float = 0.0  # normalised 0..1
+    stamp_ms: int = -1  # time_boot_ms (rate) or time_usec // 1000 (torque) the sender put on it
+
+
+@dataclass(slots=True)
+class Sensors:
+    q: Quat  # measured attitude (noisy)
+    gyro: Vec3  # measured body rate (noise + bias)
+    accel: Vec3  # specific force, FRD, m/s^2
+
+
+class SimVehicle:
+    def __init__(self, index: int, spec: VehicleSpec, scenario: Scenario, cfg: SitlConfig, dist: DisturbanceModel) -> None:
+        self.index = index
+        self.spec = spec
+        self.cfg = cfg
+        self.m = scenario.vehicle.mass_kg
+        self.g = scenario.gravity_mps2
+        self.J = scenario.vehicle.inertia_kgm2
+        self.max_thrust = scenario.vehicle.max_thrust_N
+        self.body = RigidBody(RigidBodyParams(self.m, self.J, self.g))
+        self.dist = dist
+        self.state = make_state(spec.position_m, spec.velocity_mps, spec.quaternion_wxyz, spec.omega_radps)
+        self.frozen = True  # held at the scenario's initial state until released
+        self.released_at: float | None = None
+        self.u_act = 0.0
+        self.tau_act = ZERO3
+        self.u_cmd = 0.0
+        self.setpoint: Setpoint | None = None
+        self.hold_target: Vec3 | None = None
+        self.force_ext: Vec3 = ZERO3  # disturbance force of the last step (for the IMU)
+        self.landed = False
+        self.crashed = False
+        self.touchdowns: list[dict] = []
+        self.nan_rejected = 0
+        self._lag = 0.0  # motor lag blend factor for the current step length
+        self._lag_h = -1.0
+
+    # --- sensors ---------------------------------------------------------------------------
+    def disturbance(self, t_scn: float) -> DisturbanceSample:
+        return self.dist.at_time(self.index, max(t_scn, 0.0))
+
+    def sensors(self, t_scn: float) -> Sensors:
+        s = self.state
+        d = self.disturbance(t_scn)
+        q = quat_mul((s[6], s[7], s[8], s[9]), d.attitude_noise)
+        R = quat_to_rot((s[6], s[7], s[8], s[9]))
+        if self.frozen or self.landed or self.crashed:
+            f = mat_t_vec(R, (0.0, 0.0, -self.g))  # held still: the support's reaction
+        else:
+            fb = mat_t_vec(R, self.force_ext)
+            im = 1.0 / self.m
+            f = (fb[0] * im, fb[1] * im, (fb[2] - self.u_act) * im)  # specific force, body
+        return Sensors(q, self.gyro(t_scn), f)
+
+    def gyro(self, t_scn: float) -> Vec3:
+        s = self.state
+        rn = self.disturbance(t_scn).rate_noise_radps
+        return (s[10] + rn[0], s[11] + rn[1], s[12] + rn[2])
+
+    # --- control inside the autopilot --------------------------------------------------------
+    def _rate_loop(self, w_cmd: Vec3, gyro: Vec3) -> Vec3:
+        """First-order rate tracking with time constant ``rate_time_constant_s`` (PX4's rate loop,
+        idealised): ``τ = J (ω_cmd - ω)/T + ω × J ω``."""
+        k = 1.0 / self.cfg.rate_time_constant_s
+        J = self.J
+        e0, e1, e2 = k * (w_cmd[0] - gyro[0]), k * (w_cmd[1] - gyro[1]), k * (w_cmd[2] - gyro[2])
+        w0, w1, w2 = gyro
+        Jw0 = J[0] * w0 + J[1] * w1 + J[2] * w2
+        Jw1 = J[3] * w0 + J[4] * w1 + J[5] * w2
+        Jw2 = J[6] * w0 + J[7] * w1 + J[8] * w2
+        return (
+            J[0] * e0 + J[1] * e1 + J[2] * e2 + w1 * Jw2 - w2 * Jw1,
+            J[3] * e0 + J[4] * e1 + J[5] * e2 + w2 * Jw0 - w0 * Jw2,
+            J[6] * e0 + J[7] * e1 + J[8] * e2 + w0 * Jw1 - w1 * Jw0,
+        )
+
+    def _position_controller(self, mode: Mode, sens: Sensors) -> tuple[float, Vec3]:
+        """HOLD: PD on position to the captured target; LAND: hold x/y, descend at land speed.
+        Thrust direction through body rates (like PX4's attitude loop), then the rate loop."""
+        s = self.state
+        if self.hold_target is None:
+            self.hold_target = (s[0], s[1], s[2])
+        c = self.cfg
+        tx, ty, tz = self.hold_target
+        ax = c.hold_kp_per_s2 * (tx - s[0]) - c.hold_kd_per_s * s[3]
+        ay = c.hold_kp_per_s2 * (ty - s[1]) - c.hold_kd_per_s * s[4]
+        if mode == Mode.LAND:
+            az = c.hold_kd_per_s * (c.land_speed_mps - s[5])
+        else:
+            az = c.hold_kp_per_s2 * (tz - s[2]) - c.hold_kd_per_s * s[5]
+        a = math.sqrt(ax * ax + ay * ay + az * az)
+        if a > 5.0:
+            ax, ay, az = ax * 5.0 / a, ay * 5.0 / a, az * 5.0 / a
+        F = (self.m * ax, self.m * ay, self.m * (az - self.g))  # desired force, NED
+        Fn = math.sqrt(F[0] * F[0] + F[1] * F[1] + F[2] * F[2])
+        R = quat_to_rot(sens.q)
+        qd = mat_t_vec(R, (-F[0] / Fn, -F[1] / Fn, -F[2] / Fn))  # desired thrust axis b3, body frame
+        sx, sy = -qd[1], qd[0]  # e3 × qd
+        sn = math.hypot(sx, sy)
+        angle = math.atan2(sn, qd[2])
+        if sn < 1e-9:
+            sx, sy, sn = (1.0, 0.0, 1.0) if qd[2] < 0 else (0.0, 0.0, 1.0)
+        k = c.hold_attitude_gain_per_s * angle / sn
+        w_cmd = (k * sx, k * sy, 0.0)
+        return max(0.0, Fn * qd[2]), self._rate_loop(w_cmd, sens.gyro)
+
+    def command(self, ap: Autopilot, t_scn: float) -> tuple[float, Vec3]:
+        """Thrust (N) and torque (N m) the autopilot commands now."""
+        if not ap.armed:
+            return 0.0, ZERO3
+        sp = self.setpoint
+        if ap.mode == Mode.OFFBOARD and sp is not None:
+            if sp.kind == "torque":
+                return sp.thrust * self.max_thrust, sp.torque
+            return sp.thrust * self.max_thrust, self._rate_loop(sp.rates, self.gyro(t_scn))
+        return self._position_controller(ap.mode, self.sensors(t_scn))
+
+    # --- physics -------------------------------------------------------------------------------
+    def step(self, ap: Autopilot, t_scn: float, h: float) -> None:
+        """Advance ``h`` seconds from scenario time ``t_scn`` (frozen, landed-disarmed and crashed
+        vehicles stay put)."""
+        if self.frozen or self.crashed:
+            return
+        if ap.mode == Mode.OFFBOARD and self.setpoint is not None:
+            self.hold_target = None  # re-captured on the next HOLD/LAND entry
+        u, tau = self.command(ap, t_scn)
+        u = min(max(u, 0.0), self.max_thrust)
+        mt = self.cfg.max_torque_Nm
+        tau = (min(max(tau[0], -mt), mt), min(max(tau[1], -mt), mt), min(max(tau[2], -mt), mt))
+        self.u_cmd = u
+        if self.cfg.motor_time_constant_s > 0.0:
+            if h != self._lag_h:
+                self._lag = 1.0 - math.exp(-h / self.cfg.motor_time_constant_s)
+                self._lag_h = h
+            b = self._lag
+            self.u_act += b * (u - self.u_act)
+            ta = self.tau_act
+            self.tau_act = (ta[0] + b * (tau[0] - ta[0]), ta[1] + b * (tau[1] - ta[1]), ta[2] + b * (tau[2] - ta[2]))
+        else:
+            self.u_act, self.tau_act = u, tau
+        if self.landed:
+            if self.u_act <= self.m * self.g * 1.02:
+                return  # resting on the ground
+            self.landed = False
+            ap.in_air = True
+        d = self.disturbance(t_scn)
+        new = self.body.step(self.state, self.u_act, self.tau_act, h, d.force_N, d.torque_Nm)
+        if not math.isfinite(sum(new)):
+            self.nan_rejected += 1  # never integrate a NaN: keep the last finite state
+            return
+        self.state = new
+        self.force_ext = d.force_N
+        if self.cfg.ground_enabled and new[2] >= self.cfg.ground_z_m:
+            self._touch_ground(ap, t_scn + h, quat_to_rot((new[6], new[7], new[8], new[9])))
+
+    def _touch_ground(self, ap: Autopilot, t: float, R) -> None:
+        s = self.state
+        speed = math.sqrt(s[3] * s[3] + s[4] * s[4] + s[5] * s[5])
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, R[8]))))
+        crash = speed > self.cfg.crash_speed_mps or tilt > 60.0
+        self.touchdowns.append({"t_s": t, "speed_mps": speed, "tilt_deg": tilt, "crash": crash})
+        yaw = math.atan2(R[3], R[0])
+        q = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)) if not crash else (s[6], s[7], s[8], s[9])
+        self.state = (s[0], s[1], self.cfg.ground_z_m, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0)
+        ap.in_air = False
+        if crash:
+            self.crashed = True
+            ap.crashed = True
+            ap.armed = False
+        else:
+            self.landed = True
+            if ap.mode == Mode.LAND:
+                ap.armed = False  # PX4 auto-disarms after landing
