@@ -239,6 +239,9 @@ class Sitl:
         c = slot.counters
         c.rx_datagrams += 1
         for m in self._parse(slot, data):
+            if isinstance(m, mavlink.MAVLink_unknown):
+                c.rx_unknown_msgid += 1  # well-framed, but no dialect here defines it
+                continue
             mtype = m.get_type()
             if mtype == "BAD_DATA":
                 if "unknown MAVLink message ID" in str(getattr(m, "reason", "")):
@@ -542,11 +545,13 @@ class Sitl:
             self._ground_truth_due()
 
     def _lockstep_ticks(self) -> None:
-        while not self._done():
+        while True:
             tick_ms = int(round(self.t * 1000.0))
             self._radio_deliver()
             self._telemetry_due()
             self._ground_truth_due()
+            if self._done():
+                break
             for s in self.slots:
                 self._send(s, s.tel.system_time(int(round(self.t * 1e6))), "SYSTEM_TIME(tick)", only=s.offboard_addr)
             waiting = [s for s in self.slots if s.misses < MISSES_BEFORE_GIVING_UP and s.answered_ms != tick_ms]

@@ -239,14 +239,14 @@ def run(args, result: dict[str, Any], holder: dict[str, Any]) -> None:
     # ---- discover vehicles ----------------------------------------------
     ev = mp.wait_for(lambda k, v: k == "detected" and v == args.arm_sysid, left(args.discover_timeout_s))
     if ev is None:
-        result["errors"].append(f"vehicle {args.arm_sysid} not detected within {args.discover_timeout_s}s "
+        result["errors"].append(f"vehicle {args.arm_sysid} not detected within {time.monotonic() - t:.1f}s "
                                 f"(seen {sorted(mp.vehicles)})")
         result["vehicles_seen"] = sorted(mp.vehicles)
         return
     timings["detect_arm_sysid"] = round(time.monotonic() - t, 3)
     # give the other vehicles one more heartbeat period or two to show up
     end = time.monotonic() + left(args.settle_s)
-    while time.monotonic() < end and len(mp.vehicles) < args.expect_vehicles:
+    while time.monotonic() < end and (args.expect_vehicles <= 0 or len(mp.vehicles) < args.expect_vehicles):
         time.sleep(0.1)
     result["vehicles_seen"] = sorted(mp.vehicles)
     timings["discover"] = round(time.monotonic() - t, 3)
@@ -287,7 +287,7 @@ def run(args, result: dict[str, Any], holder: dict[str, Any]) -> None:
     result["armed_said"] = bool(said)
     result["armed"] = bool(ack and ack[2] == "ACCEPTED" and hb)
     if hb is not None:
-        result["mode_after_arm"] = hb["prompt"] or ""
+        result["mode_after_arm"] = hb[2]["prompt"] or ""
     timings["arm"] = round(time.monotonic() - t, 3)
     log(f"arm ack={result['arm_ack']} armed-bit-seen={hb is not None} 'ARMED' said={result['armed_said']} "
         f"after {timings['arm']}s")
@@ -319,10 +319,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--port", type=int, default=14550, help="GCS UDP port the vehicles send to")
     ap.add_argument("--bind", default="127.0.0.1", help="address MAVProxy listens on (loopback)")
     ap.add_argument("--arm-sysid", type=int, default=1, help="vehicle to switch to and arm")
-    ap.add_argument("--expect-vehicles", type=int, default=1,
-                    help="fail unless at least this many vehicles are detected")
+    ap.add_argument("--expect-vehicles", type=int, default=0,
+                    help="fail unless at least this many vehicles are detected (0: don't check)")
     ap.add_argument("--settle-s", type=float, default=2.5,
-                    help="after the arm vehicle shows up, wait up to this long for --expect-vehicles")
+                    help="after the arm vehicle shows up, wait this long for other vehicles "
+                         "(less if --expect-vehicles is reached)")
     ap.add_argument("--all-modes", action=argparse.BooleanOptionalAction, default=True,
                     help="read the decoded mode of every vehicle seen (default) or only of --arm-sysid")
     ap.add_argument("--timeout-s", type=float, default=40.0, help="overall timeout")
@@ -345,13 +346,14 @@ def main(argv: list[str] | None = None) -> int:
     }
     holder: dict[str, Any] = {}
     printed = threading.Event()
-    out_lock = threading.Lock()
+    out_lock = threading.RLock()
 
     def cleanup():
         mp = holder.pop("mp", None)
         if mp is not None:
             mp.stop()
             result["raw_tail"] = mp.tail(40)
+            result["vehicles_seen"] = sorted(set(result["vehicles_seen"]) | set(mp.vehicles))
             result["mavproxy_exit_code"] = mp.proc.returncode
         home = holder.pop("home", None)
         if home:
