@@ -26,7 +26,9 @@ class HoverResponder:
     def _setpoint(self, i: int, t_ms: int) -> bytes:
         m = self.mavs[i]
         r = self.rates
-        return m.set_attitude_target_encode(t_ms, self.sysids[i], 1, 128, [0.0, 0.0, 0.0, 0.0], r[0], r[1], r[2], self.thrust).pack(m)
+        data = m.set_attitude_target_encode(t_ms, self.sysids[i], 1, 128, [0.0, 0.0, 0.0, 0.0], r[0], r[1], r[2], self.thrust).pack(m)
+        m.seq = (m.seq + 1) % 256
+        return data
 
     def __call__(self, i: int, data: bytes) -> list[bytes]:
         if len(data) < 14 or data[0] != 0xFD:

@@ -471,11 +471,13 @@ class Sitl:
                 st[1] = self.t  # stream phases aligned to the release: lockstep runs repeat exactly
         self.log(f"[sitl] all {len(self.slots)} vehicles released together at t = {self.t:.3f} s (lockstep from now)")
 
-    def _physics_step(self) -> None:
+    def _physics_step(self, n: int = 1) -> None:
+        """``n`` physics steps for every vehicle; the autopilots' offboard-loss checks run after
+        them (every physics step in realtime, every control tick in lockstep)."""
         t_scn = self._t_scn()
         for s in self.slots:
-            s.vehicle.step(s.ap, t_scn, self.h)
-        self.k += 1
+            s.vehicle.advance(s.ap, t_scn, self.h, n)
+        self.k += n
         self.t = self.k * self.h
         for s in self.slots:
             s.ap.update(self.t)
@@ -567,8 +569,7 @@ class Sitl:
                 if s.answered_ms != tick_ms:
                     s.counters.lockstep_lost_setpoints += 1
                     s.misses += 1
-            for _ in range(self.substeps):
-                self._physics_step()
+            self._physics_step(self.substeps)
             # commands that arrived during the tick are acted on at its boundary
             for i, data, addr in self.transport.poll(0.0):
                 self.handle_datagram(i, data, addr)

@@ -52,6 +52,12 @@ class Telemetry:
         self.v = vehicle
         self.origin = vehicle.spec.local_origin_ned_m
 
+    def _pack(self, msg) -> bytes:
+        """Pack and advance the sequence number (``msg.pack`` alone does not; ``mav.send`` would)."""
+        data = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
+
     def heartbeat(self, ap: Autopilot) -> bytes:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if ap.armed:
@@ -66,25 +72,25 @@ class Telemetry:
             status = mavlink.MAV_STATE_CRITICAL
         else:
             status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
-        return self.mav.heartbeat_encode(
+        return self._pack(self.mav.heartbeat_encode(
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, int(ap.mode), status, 3
-        ).pack(self.mav)
+        ))
 
     def attitude_quaternion(self, t_ms: int, s: Sensors) -> bytes:
         q, w = s.q, s.gyro
-        return self.mav.attitude_quaternion_encode(t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2]).pack(self.mav)
+        return self._pack(self.mav.attitude_quaternion_encode(t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2]))
 
     def attitude(self, t_ms: int, s: Sensors) -> bytes:
         r, p, y = quat_to_euler(s.q)
         w = s.gyro
-        return self.mav.attitude_encode(t_ms, r, p, y, w[0], w[1], w[2]).pack(self.mav)
+        return self._pack(self.mav.attitude_encode(t_ms, r, p, y, w[0], w[1], w[2]))
 
     def local_position_ned(self, t_ms: int) -> bytes:
         st = self.v.state
         o = self.origin
-        return self.mav.local_position_ned_encode(
+        return self._pack(self.mav.local_position_ned_encode(
             t_ms, st[0] - o[0], st[1] - o[1], st[2] - o[2], st[3], st[4], st[5]
-        ).pack(self.mav)
+        ))
 
     def _latlon(self) -> tuple[float, float]:
         c = self.cfg
@@ -98,10 +104,10 @@ class Telemetry:
         lat, lon = self._latlon()
         _, _, yaw = quat_to_euler(s.q)
         hdg = int(round(math.degrees(yaw) * 100)) % 36000
-        return self.mav.global_position_int_encode(
+        return self._pack(self.mav.global_position_int_encode(
             t_ms, _i32(lat * 1e7), _i32(lon * 1e7), _i32((self.cfg.home_alt_m - st[2]) * 1000), _i32(-st[2] * 1000),
             _i16(st[3] * 100), _i16(st[4] * 100), _i16(st[5] * 100), hdg,
-        ).pack(self.mav)  # fmt: skip
+        ))  # fmt: skip
 
     def highres_imu(self, t_us: int, s: Sensors) -> bytes:
         a, w = s.accel, s.gyro
@@ -109,13 +115,13 @@ class Telemetry:
         mag = mat_t_vec(quat_to_rot(s.q), (0.21, -0.03, 0.43))  # a plausible field, gauss, NED
         alt = self.cfg.home_alt_m - st[2]
         p = 1013.25 * math.exp(-_finite(alt) / 8434.0)
-        return self.mav.highres_imu_encode(
+        return self._pack(self.mav.highres_imu_encode(
             t_us, a[0], a[1], a[2], w[0], w[1], w[2], mag[0], mag[1], mag[2], p, 0.0, alt, 20.0, 0x1FFF
-        ).pack(self.mav)
+        ))
 
     def sys_status(self, ap: Autopilot) -> bytes:
         health = SENSORS if not ap.crashed else SENSORS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
-        return self.mav.sys_status_encode(SENSORS, SENSORS, health, 100, 16000, 1000, 90, 0, 0, 0, 0, 0, 0).pack(self.mav)
+        return self._pack(self.mav.sys_status_encode(SENSORS, SENSORS, health, 100, 16000, 1000, 90, 0, 0, 0, 0, 0, 0))
 
     def extended_sys_state(self, ap: Autopilot) -> bytes:
         v = self.v
@@ -125,18 +131,18 @@ class Telemetry:
             landed = mavlink.MAV_LANDED_STATE_LANDING
         else:
             landed = mavlink.MAV_LANDED_STATE_IN_AIR
-        return self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed).pack(self.mav)
+        return self._pack(self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed))
 
     def system_time(self, t_us: int) -> bytes:
-        return self.mav.system_time_encode(UNIX_EPOCH_US + t_us, t_us // 1000).pack(self.mav)
+        return self._pack(self.mav.system_time_encode(UNIX_EPOCH_US + t_us, t_us // 1000))
 
     def home_position(self, t_us: int) -> bytes:
         c = self.cfg
         o = self.origin
-        return self.mav.home_position_encode(
+        return self._pack(self.mav.home_position_encode(
             _i32(c.home_lat_deg * 1e7), _i32(c.home_lon_deg * 1e7), _i32(c.home_alt_m * 1000),
             -o[0], -o[1], -o[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us,
-        ).pack(self.mav)  # fmt: skip
+        ))  # fmt: skip
 
     def autopilot_version(self) -> bytes:
         caps = (
@@ -147,12 +153,12 @@ class Telemetry:
             | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         )
         sysid = self.mav.srcSystem
-        return self.mav.autopilot_version_encode(
+        return self._pack(self.mav.autopilot_version_encode(
             caps, (1 << 24) | (14 << 16) | (0 << 8) | 255, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x2DAE, 0x0001, sysid,
-        ).pack(self.mav)  # fmt: skip
+        ))  # fmt: skip
 
     def command_ack(self, command: int, result: int, target_system: int, target_component: int) -> bytes:
-        return self.mav.command_ack_encode(command, result, 0, 0, target_system, target_component).pack(self.mav)
+        return self._pack(self.mav.command_ack_encode(command, result, 0, 0, target_system, target_component))
 
     def param_value(self, name: str, value: float, is_int: bool, index: int, count: int) -> bytes:
         ptype = mavlink.MAV_PARAM_TYPE_INT32 if is_int else mavlink.MAV_PARAM_TYPE_REAL32
@@ -160,7 +166,7 @@ class Telemetry:
             # MAVLink carries every parameter in a float field: INT32 travels bytewise (PX4 convention,
             # advertised as MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
             value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        return self.mav.param_value_encode(name.encode(), value, ptype, count, index).pack(self.mav)
+        return self._pack(self.mav.param_value_encode(name.encode(), value, ptype, count, index))
 
     def timesync(self, tc1: int, ts1: int) -> bytes:
-        return self.mav.timesync_encode(tc1, ts1).pack(self.mav)
+        return self._pack(self.mav.timesync_encode(tc1, ts1))

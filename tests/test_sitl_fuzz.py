@@ -72,7 +72,7 @@ def test_fuzz_every_port_while_a_client_flies(tmp_path):
             stream_setpoints(c, 1, HOVER, 1.2)
             assert command(c, 1, 176, 1, 6, 0) == 0
             # vehicle 1 keeps flying offboard while every port takes bad input
-            for rnd in range(3):
+            for _round in range(3):
                 for i in range(sp.n):
                     for pkt in bad_packets(rng, i + 1):
                         fuzz.sendto(pkt, ("127.0.0.1", sp.bind + i))

@@ -29,6 +29,8 @@ def test_discovery_heartbeat_is_px4_quadrotor(vehicle_sitl):
             assert hb.autopilot == 12 and hb.type == 2  # MAV_AUTOPILOT_PX4, MAV_TYPE_QUADROTOR
             assert hb.base_mode & 1 and not hb.base_mode & 128 and hb.custom_mode == HOLD
             assert c.mavlink20()
+        seqs = [m.get_seq() for m in (conns[0].recv_match(blocking=True, timeout=1.0) for _ in range(20)) if m]
+        assert len(set(seqs)) == len(seqs) > 10  # sequence numbers advance (MAVProxy counts gaps as loss)
         # the ground-station port sees every vehicle
         gcs = client(vehicle_sitl.gcs)
         seen = set()

@@ -105,6 +105,12 @@ class DisturbanceModel:
         self._last[i] = (k, s)
         return s
 
+    def index_at(self, t_s: float) -> int:
+        """Index of the sample in force at ``t_s`` (constant 0 when disabled)."""
+        if not self.params.enabled:
+            return 0
+        return int(max(t_s, 0.0) / self.params.sample_period_s + 1e-9)
+
     def at_time(self, i: int, t_s: float) -> DisturbanceSample:
         """The sample in force at simulated time ``t_s`` (ZOH over ``sample_period_s``)."""
         return self.sample(i, int(t_s / self.params.sample_period_s + 1e-9))

@@ -13,8 +13,16 @@ State layout (13 floats, a tuple): ``x(3) v(3) q(4) ω(3)``.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+
+try:  # optional C kernels, bit-identical to the Python below (tests/test_fast_kernels.py)
+    if os.environ.get("RDV_MAV_PURE_PYTHON"):
+        raise ImportError("disabled by RDV_MAV_PURE_PYTHON")
+    from rdv_mav.dynamics import _rk4 as fast_kernels
+except ImportError:
+    fast_kernels = None
 
 State = tuple[float, ...]
 
@@ -64,6 +72,16 @@ class RigidBody:
         self._Jinv = _inverse3(self._J)
         self._inv_m = 1.0 / params.mass_kg
         self._g = float(params.gravity_mps2)
+        self.kernel_params = (self._J, self._Jinv, self._inv_m, self._g)
+        if fast_kernels is not None:
+            kp = self.kernel_params
+            c_step = fast_kernels.rk4_step
+
+            def step(s, u, tau, dt, f_ext=(0.0, 0.0, 0.0), tau_ext=(0.0, 0.0, 0.0)):
+                return c_step(s, u, tau, dt, f_ext, tau_ext, kp)
+
+            step.__doc__ = RigidBody.step.__doc__
+            self.step = step  # type: ignore[method-assign]
 
     def derivative(self, s: Sequence[float], u: float, tau: Sequence[float], f_ext: Sequence[float], tau_ext: Sequence[float]) -> State:
         """Right-hand side of eqs. 1-2 at state ``s`` (quaternion need not be exactly unit)."""

@@ -45,7 +45,8 @@ RE_PROMPT = re.compile(r"(?:(?<=\s)|^)([A-Za-z][A-Za-z0-9_():.]*)> ")
 RE_SET_VEHICLE = re.compile(r"Set vehicle (\d+)")
 RE_HEARTBEAT = re.compile(
     r"< HEARTBEAT \{type : (\d+), autopilot : (\d+), base_mode : (\d+), custom_mode : (\d+), "
-    r"system_status : (\d+)")
+    r"system_status : (\d+)"
+)
 RE_ARM_ACK = re.compile(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: (\w+)")
 RE_ARMED = re.compile(r"(?:^|> )(ARMED|DISARMED)\s*$")
 RE_MODE_SAY = re.compile(r"(?:^|> )Mode (\S+)\s*$")
@@ -63,16 +64,21 @@ class MavproxyProc:
     def __init__(self, cmd: list[str], env: dict[str, str], cwd: str):
         self.cmd = cmd
         self.proc = subprocess.Popen(
-            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            env=env, cwd=cwd, start_new_session=True,  # own session => own process group
+            cmd,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env=env,
+            cwd=cwd,
+            start_new_session=True,  # own session => own process group
         )
         self.pid = self.proc.pid
         self.lock = threading.Condition()
-        self.lines: list[str] = []      # complete output lines
-        self.partial = ""               # output not yet terminated by a newline
+        self.lines: list[str] = []  # complete output lines
+        self.partial = ""  # output not yet terminated by a newline
         # parsed events: (seq, kind, value) in output order
         self.events: list[tuple[int, str, Any]] = []
-        self.prompt = None              # latest prompt seen anywhere in the output
+        self.prompt = None  # latest prompt seen anywhere in the output
         self.vehicles: dict[int, set[int]] = {}
         self._reader = threading.Thread(target=self._read, name="mavproxy-reader", daemon=True)
         self._reader.start()
@@ -129,8 +135,9 @@ class MavproxyProc:
         if m := RE_SET_VEHICLE.search(body):
             self._event("set_vehicle", int(m.group(1)))
         if m := RE_HEARTBEAT.search(body):
-            hb = dict(zip(("type", "autopilot", "base_mode", "custom_mode", "system_status"),
-                          map(int, m.groups())))
+            hb = dict(
+                zip(("type", "autopilot", "base_mode", "custom_mode", "system_status"), map(int, m.groups()))
+            )
             hb["prompt"] = self.prompt
             self._event("heartbeat", hb)
         if m := RE_ARM_ACK.search(body):
@@ -211,7 +218,7 @@ def mavproxy_command(args) -> list[str]:
         base = [sys.executable, "-m", "MAVProxy.mavproxy"]
     return base + [
         f"--master=udpin:{args.bind}:{args.port}",
-        "--no-state",                       # no logs / state files
+        "--no-state",  # no logs / state files
         f"--default-modules={args.modules}",  # no terrain/adsb/ftp/param/... : nothing that could download
         f"--source-system={args.source_system}",
         "--mavversion=2.0",
@@ -226,8 +233,11 @@ def run(args, result: dict[str, Any], holder: dict[str, Any]) -> None:
 
     home = tempfile.mkdtemp(prefix="mavproxy_client_home_")
     holder["home"] = home
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("DISPLAY", "WAYLAND_DISPLAY", "DBUS_SESSION_BUS_ADDRESS", "MAVLINK09")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("DISPLAY", "WAYLAND_DISPLAY", "DBUS_SESSION_BUS_ADDRESS", "MAVLINK09")
+    }
     env.update(HOME=home, PYTHONUNBUFFERED="1", MAVLINK20="1", TERM="dumb", MPLBACKEND="Agg")
     cmd = mavproxy_command(args)
     log("starting: " + " ".join(cmd))
@@ -239,8 +249,10 @@ def run(args, result: dict[str, Any], holder: dict[str, Any]) -> None:
     # ---- discover vehicles ----------------------------------------------
     ev = mp.wait_for(lambda k, v: k == "detected" and v == args.arm_sysid, left(args.discover_timeout_s))
     if ev is None:
-        result["errors"].append(f"vehicle {args.arm_sysid} not detected within {time.monotonic() - t:.1f}s "
-                                f"(seen {sorted(mp.vehicles)})")
+        result["errors"].append(
+            f"vehicle {args.arm_sysid} not detected within {time.monotonic() - t:.1f}s "
+            f"(seen {sorted(mp.vehicles)})"
+        )
         result["vehicles_seen"] = sorted(mp.vehicles)
         return
     timings["detect_arm_sysid"] = round(time.monotonic() - t, 3)
@@ -265,8 +277,10 @@ def run(args, result: dict[str, Any], holder: dict[str, Any]) -> None:
             continue
         result["mode_seen"][str(sysid)] = hb["prompt"] or ""
         result["heartbeat_seen"][str(sysid)] = {k: hb[k] for k in ("base_mode", "custom_mode", "autopilot")}
-        log(f"vehicle {sysid}: MAVProxy mode {hb['prompt']!r} (custom_mode={hb['custom_mode']}, "
-            f"base_mode={hb['base_mode']})")
+        log(
+            f"vehicle {sysid}: MAVProxy mode {hb['prompt']!r} (custom_mode={hb['custom_mode']}, "
+            f"base_mode={hb['base_mode']})"
+        )
     timings["modes"] = round(time.monotonic() - t, 3)
 
     # ---- arm ---------------------------------------------------------------
@@ -281,24 +295,32 @@ def run(args, result: dict[str, Any], holder: dict[str, Any]) -> None:
     result["arm_ack"] = ack[2] if ack else None
     if ack is None or ack[2] != "ACCEPTED":
         result["errors"].append(f"arm not acknowledged as ACCEPTED (got {result['arm_ack']})")
-    hb = mp.wait_for(lambda k, v: k == "heartbeat" and bool(v["base_mode"] & MAV_MODE_FLAG_SAFETY_ARMED),
-                     left(args.step_timeout_s), since)
+    hb = mp.wait_for(
+        lambda k, v: k == "heartbeat" and bool(v["base_mode"] & MAV_MODE_FLAG_SAFETY_ARMED),
+        left(args.step_timeout_s),
+        since,
+    )
     said = mp.wait_for(lambda k, v: k == "armed" and v, 0.5 if hb else 0.0, since)
     result["armed_said"] = bool(said)
     result["armed"] = bool(ack and ack[2] == "ACCEPTED" and hb)
     if hb is not None:
         result["mode_after_arm"] = hb[2]["prompt"] or ""
     timings["arm"] = round(time.monotonic() - t, 3)
-    log(f"arm ack={result['arm_ack']} armed-bit-seen={hb is not None} 'ARMED' said={result['armed_said']} "
-        f"after {timings['arm']}s")
+    log(
+        f"arm ack={result['arm_ack']} armed-bit-seen={hb is not None} 'ARMED' said={result['armed_said']} "
+        f"after {timings['arm']}s"
+    )
     if not result["armed"]:
         result["errors"].append(f"vehicle {args.arm_sysid} not seen armed within {args.step_timeout_s}s")
 
     if args.disarm and result["armed"]:
         since = mp.mark()
         mp.send("disarm")
-        mp.wait_for(lambda k, v: k == "heartbeat" and not v["base_mode"] & MAV_MODE_FLAG_SAFETY_ARMED,
-                    left(args.step_timeout_s), since)
+        mp.wait_for(
+            lambda k, v: k == "heartbeat" and not v["base_mode"] & MAV_MODE_FLAG_SAFETY_ARMED,
+            left(args.step_timeout_s),
+            since,
+        )
     mp.send("watch")  # stop echoing
 
 
@@ -319,30 +341,53 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--port", type=int, default=14550, help="GCS UDP port the vehicles send to")
     ap.add_argument("--bind", default="127.0.0.1", help="address MAVProxy listens on (loopback)")
     ap.add_argument("--arm-sysid", type=int, default=1, help="vehicle to switch to and arm")
-    ap.add_argument("--expect-vehicles", type=int, default=0,
-                    help="fail unless at least this many vehicles are detected (0: don't check)")
-    ap.add_argument("--settle-s", type=float, default=2.5,
-                    help="after the arm vehicle shows up, wait this long for other vehicles "
-                         "(less if --expect-vehicles is reached)")
-    ap.add_argument("--all-modes", action=argparse.BooleanOptionalAction, default=True,
-                    help="read the decoded mode of every vehicle seen (default) or only of --arm-sysid")
+    ap.add_argument(
+        "--expect-vehicles",
+        type=int,
+        default=0,
+        help="fail unless at least this many vehicles are detected (0: don't check)",
+    )
+    ap.add_argument(
+        "--settle-s",
+        type=float,
+        default=2.5,
+        help="after the arm vehicle shows up, wait this long for other vehicles "
+        "(less if --expect-vehicles is reached)",
+    )
+    ap.add_argument(
+        "--all-modes",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="read the decoded mode of every vehicle seen (default) or only of --arm-sysid",
+    )
     ap.add_argument("--timeout-s", type=float, default=40.0, help="overall timeout")
     ap.add_argument("--discover-timeout-s", type=float, default=15.0)
     ap.add_argument("--step-timeout-s", type=float, default=5.0)
     ap.add_argument("--disarm", action="store_true", help="disarm again at the end")
     ap.add_argument("--source-system", type=int, default=255)
-    ap.add_argument("--modules", default="arm,mode",
-                    help="MAVProxy --default-modules (the link module is always loaded)")
-    ap.add_argument("--mavproxy", default=None,
-                    help="mavproxy executable (default: this python -m MAVProxy.mavproxy)")
+    ap.add_argument(
+        "--modules", default="arm,mode", help="MAVProxy --default-modules (the link module is always loaded)"
+    )
+    ap.add_argument(
+        "--mavproxy", default=None, help="mavproxy executable (default: this python -m MAVProxy.mavproxy)"
+    )
     args = ap.parse_args(argv)
     if args.mavproxy and not shutil.which(args.mavproxy) and not os.path.exists(args.mavproxy):
         ap.error(f"{args.mavproxy} not found")
 
     result: dict[str, Any] = {
-        "vehicles_seen": [], "mode_seen": {}, "heartbeat_seen": {}, "armed": False, "arm_sysid": args.arm_sysid,
-        "arm_ack": None, "armed_said": False, "mode_after_arm": "", "raw_tail": [], "timings_s": {},
-        "errors": [], "ok": False,
+        "vehicles_seen": [],
+        "mode_seen": {},
+        "heartbeat_seen": {},
+        "armed": False,
+        "arm_sysid": args.arm_sysid,
+        "arm_ack": None,
+        "armed_said": False,
+        "mode_after_arm": "",
+        "raw_tail": [],
+        "timings_s": {},
+        "errors": [],
+        "ok": False,
     }
     holder: dict[str, Any] = {}
     printed = threading.Event()
@@ -393,8 +438,12 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001
         result["errors"].append(f"{type(exc).__name__}: {exc}")
     dog.cancel()
-    ok = (not result["errors"] and result["armed"] and args.arm_sysid in result["vehicles_seen"]
-          and str(args.arm_sysid) in result["mode_seen"])
+    ok = (
+        not result["errors"]
+        and result["armed"]
+        and args.arm_sysid in result["vehicles_seen"]
+        and str(args.arm_sysid) in result["mode_seen"]
+    )
     return finish(0 if ok else 1)
 
 

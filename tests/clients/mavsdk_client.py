@@ -169,8 +169,10 @@ async def run(args, result: dict[str, Any]) -> None:
             return
         result["discovered"] = True
         result["system_id"] = await system.get_system_id()
-        log(f"discovered system {result['system_id']} autopilot={(await system.autopilot_type()).name} "
-            f"vehicle={(await system.vehicle_type()).name} after {timings['discover']}s")
+        log(
+            f"discovered system {result['system_id']} autopilot={(await system.autopilot_type()).name} "
+            f"vehicle={(await system.vehicle_type()).name} after {timings['discover']}s"
+        )
 
         telemetry = TelemetryAsync(system)
         action = ActionAsync(system)
@@ -196,14 +198,21 @@ async def run(args, result: dict[str, Any]) -> None:
         t = time.monotonic()
         try:
             q = await first_value(telemetry.subscribe_attitude_quaternion, tel_to)
-            result["attitude"]["quaternion"] = {"w": _finite(q.w), "x": _finite(q.x),
-                                                "y": _finite(q.y), "z": _finite(q.z)}
+            result["attitude"]["quaternion"] = {
+                "w": _finite(q.w),
+                "x": _finite(q.x),
+                "y": _finite(q.y),
+                "z": _finite(q.z),
+            }
         except asyncio.TimeoutError:
             result["errors"].append(f"no attitude quaternion within {tel_to}s")
         try:
             e = await first_value(telemetry.subscribe_attitude_euler, tel_to)
-            result["attitude"]["euler_deg"] = {"roll": _finite(e.roll_deg), "pitch": _finite(e.pitch_deg),
-                                               "yaw": _finite(e.yaw_deg)}
+            result["attitude"]["euler_deg"] = {
+                "roll": _finite(e.roll_deg),
+                "pitch": _finite(e.pitch_deg),
+                "yaw": _finite(e.yaw_deg),
+            }
         except asyncio.TimeoutError:
             result["errors"].append(f"no attitude euler within {tel_to}s")
         mark("attitude", t)
@@ -256,11 +265,15 @@ async def run(args, result: dict[str, Any]) -> None:
         mark("offboard_start", t)
         result["flight_mode_in_offboard"] = mode_name(mode_w.value)
         if not in_offboard:
-            result["errors"].append(f"flight mode did not become OFFBOARD within {args.state_timeout_s}s "
-                                    f"(is {result['flight_mode_in_offboard']})")
+            result["errors"].append(
+                f"flight mode did not become OFFBOARD within {args.state_timeout_s}s "
+                f"(is {result['flight_mode_in_offboard']})"
+            )
             return
-        log(f"offboard active={await offboard.is_active()} mode={result['flight_mode_in_offboard']} "
-            f"after {timings['offboard_start']}s")
+        log(
+            f"offboard active={await offboard.is_active()} mode={result['flight_mode_in_offboard']} "
+            f"after {timings['offboard_start']}s"
+        )
 
         # --- hold ------------------------------------------------------------
         held = 0.0
@@ -321,15 +334,20 @@ async def run(args, result: dict[str, Any]) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--port", type=int, default=14540, help="UDP port to listen on for the vehicle")
-    ap.add_argument("--bind", default="127.0.0.1",
-                    help="address to listen on (default 127.0.0.1; 0.0.0.0 also works)")
+    ap.add_argument(
+        "--bind", default="127.0.0.1", help="address to listen on (default 127.0.0.1; 0.0.0.0 also works)"
+    )
     ap.add_argument("--hold-s", type=float, default=4.0, help="how long to hold offboard")
     ap.add_argument("--thrust", type=float, default=0.5, help="collective thrust 0..1")
     ap.add_argument("--timeout-s", type=float, default=60.0, help="overall timeout")
     ap.add_argument("--discover-timeout-s", type=float, default=20.0)
     ap.add_argument("--telemetry-timeout-s", type=float, default=5.0)
-    ap.add_argument("--state-timeout-s", type=float, default=5.0,
-                    help="how long to wait for armed / mode changes to show in telemetry")
+    ap.add_argument(
+        "--state-timeout-s",
+        type=float,
+        default=5.0,
+        help="how long to wait for armed / mode changes to show in telemetry",
+    )
     ap.add_argument("--disarm", action="store_true", help="disarm after stopping offboard")
     ap.add_argument("-v", "--verbose", action="store_true", help="also show MAVSDK info/debug logs")
     args = ap.parse_args(argv)
