@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sim.fastpath import pack_set_attitude_target
+
 MSG_SYSTEM_TIME = 2
 MSG_ATTITUDE_QUATERNION = 31
 
@@ -26,9 +28,7 @@ class HoverResponder:
     def _setpoint(self, i: int, t_ms: int) -> bytes:
         m = self.mavs[i]
         r = self.rates
-        data = m.set_attitude_target_encode(t_ms, self.sysids[i], 1, 128, [0.0, 0.0, 0.0, 0.0], r[0], r[1], r[2], self.thrust).pack(m)
-        m.seq = (m.seq + 1) % 256
-        return data
+        return pack_set_attitude_target(m, t_ms, self.sysids[i], 1, 128, (0.0, 0.0, 0.0, 0.0), r[0], r[1], r[2], self.thrust)
 
     def __call__(self, i: int, data: bytes) -> list[bytes]:
         if len(data) < 14 or data[0] != 0xFD:

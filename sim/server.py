@@ -34,6 +34,7 @@ from rdv_mav.dynamics import DisturbanceModel
 from sim import autopilot as ap_mod
 from sim.autopilot import Autopilot, Mode, default_params
 from sim.config import STREAMS, SitlConfig
+from sim.fastpath import AttitudeTarget, decode_setpoint
 from sim.telemetry import Telemetry
 from sim.transport import Addr, LoopbackTransport, UdpTransport
 from sim.vehicle import Setpoint, SimVehicle
@@ -238,6 +239,16 @@ class Sitl:
         slot = self.slots[i]
         c = slot.counters
         c.rx_datagrams += 1
+        fast = decode_setpoint(data)
+        if fast is not None:
+            c.rx_packets += 1
+            if addr not in slot.peers and len(slot.peers) < MAX_PEERS:
+                slot.peers.append(addr)
+            if isinstance(fast, AttitudeTarget):
+                self._on_set_attitude_target(slot, fast, addr)
+            else:
+                self._on_actuator_target(slot, fast, addr)
+            return
         for m in self._parse(slot, data):
             if isinstance(m, mavlink.MAVLink_unknown):
                 c.rx_unknown_msgid += 1  # well-framed, but no dialect here defines it

@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from rdv_mav.geometry import mat_t_vec, quat_to_euler, quat_to_rot
 from sim.autopilot import Autopilot, Mode
 from sim.config import SitlConfig
+from sim.fastpath import pack_system_time
 from sim.vehicle import Sensors, SimVehicle
 
 EARTH_RADIUS_M = 6378137.0
@@ -134,7 +135,7 @@ class Telemetry:
         return self._pack(self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed))
 
     def system_time(self, t_us: int) -> bytes:
-        return self._pack(self.mav.system_time_encode(UNIX_EPOCH_US + t_us, t_us // 1000))
+        return pack_system_time(self.mav, UNIX_EPOCH_US + t_us, t_us // 1000)  # lockstep hot path
 
     def home_position(self, t_us: int) -> bytes:
         c = self.cfg

@@ -2,7 +2,8 @@
 
 * Lockstep, 1 kHz physics, a trivial in-process responder (:class:`sim.responder.HoverResponder`,
   no sockets) answering every tick: simulated seconds per wall second after release, for 5, 20
-  and 100 vehicles, beside a physics-only baseline (the same vehicles stepped with no MAVLink).
+  and 100 vehicles, beside a physics-only baseline (the same ticks of physics with no MAVLink,
+  autopilot I/O or responder), which bounds what the protocol side costs.
 * Realtime over real UDP (loopback): achieved telemetry rates and the wall-clock interval
   jitter of ATTITUDE_QUATERNION at 50 Hz and 250 Hz.
 """
@@ -53,10 +54,10 @@ def physics_only_speed(n: int, duration_s: float) -> float:
         slot.vehicle.frozen = False
         slot.vehicle.setpoint = Setpoint("rate", thrust=hover)
     s.t_release = 0.0
-    steps = int(round(duration_s * cfg.physics_rate_hz))
+    ticks = int(round(duration_s / s.tick_s))
     t0 = time.perf_counter()
-    for _ in range(steps):
-        s._physics_step()
+    for _ in range(ticks):
+        s._physics_step(s.substeps)  # exactly what a lockstep tick integrates
     return duration_s / (time.perf_counter() - t0)
 
 

@@ -1,0 +1,41 @@
+"""The SITL's fast setpoint decoder and packet framer agree with pymavlink byte for byte."""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim.fastpath import decode_setpoint, pack_set_attitude_target, pack_system_time
+
+
+def test_framing_matches_pymavlink():
+    a = mavlink.MAVLink(None, srcSystem=3, srcComponent=1)
+    b = mavlink.MAVLink(None, srcSystem=3, srcComponent=1)
+    for k, (unix, boot) in enumerate([(0, 0), (1767225600000000, 4000), (2**63, 2**32 - 1), (5, 256)]):
+        want = a.system_time_encode(unix, boot).pack(a)
+        a.seq += 1
+        assert pack_system_time(b, unix, boot) == want, k
+    for vals in [(4000, 1, 1, 128, (0, 0, 0, 0), 0.1, -0.2, 0.0, 0.49), (0, 0, 0, 0, (1, 0, 0, 0), 0, 0, 0, 0)]:
+        want = a.set_attitude_target_encode(vals[0], vals[1], vals[2], vals[3], list(vals[4]), *vals[5:]).pack(a)
+        a.seq += 1
+        assert pack_set_attitude_target(b, *vals) == want
+
+
+def test_decoder_matches_pymavlink_and_rejects_what_it_cannot_verify():
+    m = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    pkt = m.set_attitude_target_encode(1234, 2, 1, 128, [0, 0, 0, 0], 0.5, -0.25, 0.125, 0.6).pack(m)
+    d = decode_setpoint(pkt)
+    assert d is not None and (d.time_boot_ms, d.target_system, d.type_mask, d.src_system) == (1234, 2, 128, 245)
+    assert (d.body_roll_rate, d.body_pitch_rate, d.body_yaw_rate) == (0.5, -0.25, 0.125)
+    assert math.isclose(d.thrust, 0.6, rel_tol=1e-7)
+    act = m.set_actuator_control_target_encode(4_000_000, 0, 2, 1, [0.1, 0.2, 0.3, 0.5, 0, 0, 0, 0]).pack(m)
+    a = decode_setpoint(act)
+    assert a is not None and a.time_usec == 4_000_000 and a.group_mlx == 0 and a.controls[3] == 0.5
+    bad = bytearray(pkt)
+    bad[-1] ^= 1
+    assert decode_setpoint(bytes(bad)) is None  # bad CRC: left to pymavlink, which counts it
+    assert decode_setpoint(pkt + pkt) is None  # two packets in one datagram: full parser
+    assert decode_setpoint(pkt[:-3]) is None
+    hb = m.heartbeat_encode(2, 12, 0, 0, 0, 3).pack(m)
+    assert decode_setpoint(hb) is None
