@@ -66,7 +66,7 @@ class SitlConfig:
 
 def parse_sitl(scenario: Scenario) -> SitlConfig:
     raw = scenario.raw.get("sitl", {})
-    t = Table(raw, "sitl", scenario.source)
+    t = Table(raw, "sitl", scenario.source, set(scenario.overridden))
     st = t.table("streams_hz")
     rates = {}
     for name, (_, default) in STREAMS.items():

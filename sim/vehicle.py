@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from rdv_mav.config.scenario import Scenario, VehicleSpec
 from rdv_mav.dynamics import DisturbanceModel, DisturbanceSample, RigidBody, RigidBodyParams, make_state
 from rdv_mav.dynamics.rigid_body import fast_kernels
@@ -64,6 +66,11 @@ class SimVehicle:
         self.nan_rejected = 0
         self._lag = 0.0  # motor lag blend factor for the current step length
         self._lag_h = -1.0
+        # accelerometer noise: its own seeded stream (the paper's disturbance streams stay as
+        # rdv-mav simulate draws them), redrawn every disturbance sample period
+        self._acc_rng = np.random.default_rng([dist.seed, 0xACC, index])
+        self._acc_k = -1
+        self._acc_noise: Vec3 = ZERO3
 
     # --- sensors ---------------------------------------------------------------------------
     def disturbance(self, t_scn: float) -> DisturbanceSample:
@@ -80,6 +87,15 @@ class SimVehicle:
             fb = mat_t_vec(R, self.force_ext)
             im = 1.0 / self.m
             f = (fb[0] * im, fb[1] * im, (fb[2] - self.u_act) * im)  # specific force, body
+        an = self.cfg.accel_noise_max_mps2
+        if an > 0.0:
+            k = int(max(t_scn, 0.0) / self.dist.params.sample_period_s + 1e-9)
+            if k != self._acc_k:
+                d = self._acc_rng.standard_normal(3)
+                d *= an * float(np.cbrt(self._acc_rng.random())) / float(np.linalg.norm(d))
+                self._acc_noise = (float(d[0]), float(d[1]), float(d[2]))
+                self._acc_k = k
+            f = (f[0] + self._acc_noise[0], f[1] + self._acc_noise[1], f[2] + self._acc_noise[2])
         return Sensors(q, self.gyro(t_scn), f)
 
     def gyro(self, t_scn: float) -> Vec3:

@@ -129,3 +129,15 @@ def test_lockstep_ground_truth_is_identical_across_runs(tmp_path):
     assert a.count(b"\n") == 1 + 5 * 101  # header + 50 Hz x 2 s (+ t = 0) x 5 vehicles
     assert a == b
     assert a != c  # the seed drives the disturbances
+
+
+def test_imu_reports_specific_force_with_configured_noise():
+    sc, cfg, v, ap = make("sitl.motor_time_constant_s=0", "sitl.accel_noise_max_mps2=0.3")
+    hover = sc.vehicle.mass_kg * G / sc.vehicle.max_thrust_N
+    v.setpoint = Setpoint("rate", thrust=hover)
+    run(v, ap, 0.01)
+    samples = np.array([v.sensors(0.004 * k).accel for k in range(200)])
+    # hovering upright: specific force -g along body z, noise within its ball and not constant
+    assert np.allclose(samples.mean(axis=0), [0.0, 0.0, -G], atol=0.06)
+    dev = np.linalg.norm(samples - [0.0, 0.0, -G], axis=1)
+    assert dev.max() <= 0.3 + 1e-9 and dev.std() > 0.01

@@ -53,6 +53,7 @@ def physics_only_speed(n: int, duration_s: float) -> float:
         slot.ap.armed, slot.ap.mode = True, Mode.OFFBOARD
         slot.vehicle.frozen = False
         slot.vehicle.setpoint = Setpoint("rate", thrust=hover)
+        slot.ap.last_setpoint_t = float("inf")  # no client here: keep OFFBOARD (no failsafe)
     s.t_release = 0.0
     ticks = int(round(duration_s / s.tick_s))
     t0 = time.perf_counter()

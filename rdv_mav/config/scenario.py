@@ -86,6 +86,7 @@ class Scenario:
     simulation: SimulationSpec
     rendezvous_tolerance_m: float
     raw: dict[str, Any] = field(repr=False, compare=False, default_factory=dict)
+    overridden: frozenset[str] = frozenset()  # keys set with --set (error messages say so)
 
     @property
     def n(self) -> int:
@@ -287,7 +288,8 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
             top.raw(later)
     top.done()
     return Scenario(
-        name, description, origin, seed, g, model, tuple(vehicles), weights, controller, dist, sim, tol, raw
+        name, description, origin, seed, g, model, tuple(vehicles), weights, controller, dist, sim, tol, raw,
+        frozenset(overridden or ()),
     )
 
 
