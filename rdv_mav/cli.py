@@ -85,9 +85,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-simulate)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
+    from rdv_mav.bridge.cli import add_parser as add_bridge_parser
+    from rdv_mav.swarm.cli import add_parser as add_swarm_parser
     from sim.cli import add_parser as add_sitl_parser
 
     add_sitl_parser(sub)
+    add_bridge_parser(sub)
+    add_swarm_parser(sub)
 
     b = sub.add_parser(
         "bench",
@@ -172,5 +176,13 @@ def main(argv: list[str] | None = None) -> int:
         from sim.cli import run as run_sitl
 
         return run_sitl(args)
+    if args.command == "bridge":
+        from rdv_mav.bridge.cli import run as run_bridge
+
+        return run_bridge(args)
+    if args.command == "swarm":
+        from rdv_mav.swarm.cli import run as run_swarm
+
+        return run_swarm(args)
     ap.error(f"unknown command {args.command}")
     return EXIT_CONFIG

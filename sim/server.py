@@ -251,7 +251,13 @@ class Sitl:
             return
         for m in self._parse(slot, data):
             if isinstance(m, mavlink.MAVLink_unknown):
-                c.rx_unknown_msgid += 1  # well-framed, but no dialect here defines it
+                buf = m.get_msgbuf()  # pymavlink reports unknown ids as -2: read the id off the header
+                real_id = (buf[7] | (buf[8] << 8) | (buf[9] << 16)) if len(buf) > 10 and buf[0] == 0xFD else -1
+                if real_id in self.cfg.radio_relay_msgids:
+                    c.rx_packets += 1
+                    self._radio_submit(slot, m.get_msgbuf())  # e.g. the bridge's RDV_NEIGHBOUR_STATE
+                else:
+                    c.rx_unknown_msgid += 1  # well-framed, but no dialect here defines it
                 continue
             mtype = m.get_type()
             if mtype == "BAD_DATA":

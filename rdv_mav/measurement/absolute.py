@@ -41,6 +41,7 @@ def build_local_input(
     gravity_direction_world: Vec3 = GRAVITY_DIRECTION_NED,
     with_own_velocity: bool = False,
     fades: Sequence[float] | None = None,
+    ids: Sequence[int] | None = None,
 ) -> LocalInput:
     """Input of vehicle ``i`` (0-based) from the swarm's absolute measurements.
 
@@ -50,6 +51,7 @@ def build_local_input(
             Only ``R_i^T`` of it reaches the controller.
         with_own_velocity: also fill the ABSOLUTE ``v_own_body`` (drift removal only).
         fades: optional per-neighbour weight multipliers.
+        ids: optional 1-based vehicle ids of the neighbours (default: index + 1).
     """
     mi = meas[i]
     R = mi.R
@@ -72,7 +74,7 @@ def build_local_input(
         e2 = mj.velocity_mps[2] - vi2
         nbs.append(
             NeighbourInput(
-                j + 1,
+                j + 1 if ids is None else ids[k],
                 (R[0] * d0 + R[3] * d1 + R[6] * d2, R[1] * d0 + R[4] * d1 + R[7] * d2, R[2] * d0 + R[5] * d1 + R[8] * d2),
                 (R[0] * e0 + R[3] * e1 + R[6] * e2, R[1] * e0 + R[4] * e1 + R[7] * e2, R[2] * e0 + R[5] * e1 + R[8] * e2),
                 mat_t_mul(R, mj.R),

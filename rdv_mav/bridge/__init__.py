@@ -1,0 +1,1 @@
+"""The per-vehicle bridge daemon (``rdv-mav bridge``): docs/bridge.md."""

@@ -1,0 +1,49 @@
+"""``rdv-mav bridge CONFIG --vehicle I``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "bridge",
+        help="run the companion-computer daemon of one vehicle",
+        description="Fly vehicle I of a scenario with the rendezvous controller: autopilot link (PX4/ArduPilot/"
+        "the bundled SITL) and neighbour link over MAVLink UDP. Stops sending on SIGINT/SIGTERM so the "
+        "autopilot's failsafe takes over. Writes bridge.tlog and summary.json into --out (docs/bridge.md).",
+    )
+    p.add_argument("config", help="scenario file (TOML)")
+    p.add_argument("--vehicle", type=int, required=True, metavar="I", help="1-based index into the config's vehicles")
+    p.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime",
+                   help="lockstep: answer the SITL's tick markers (default: realtime, fixed-rate wall-clock loop)")  # fmt: skip
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value (repeatable)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-bridge<I>)")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from rdv_mav.bridge.config import parse_bridge
+    from rdv_mav.bridge.daemon import Bridge
+    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.control.errors import ClassConditionError
+
+    try:
+        sc = load_scenario(args.config, args.set)
+        cfg = parse_bridge(sc)
+        if not 1 <= args.vehicle <= sc.n:
+            print(f"rdv-mav bridge: --vehicle {args.vehicle}: the scenario has vehicles 1..{sc.n}", file=sys.stderr)
+            return 2
+        b = Bridge(sc, cfg, args.vehicle - 1, clock=args.clock, out_dir=Path(args.out) if args.out else None)
+    except (ConfigError, ClassConditionError) as e:
+        print(f"rdv-mav bridge: {e}", file=sys.stderr)
+        return 2
+    try:
+        b.run()
+    except OSError as e:
+        print(f"rdv-mav bridge: vehicle {args.vehicle}: {e} (is another bridge using the port? see bridge.autopilot_port_base)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    return 0

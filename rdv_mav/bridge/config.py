@@ -1,0 +1,68 @@
+"""The ``[bridge]`` section (docs/bridge.md lists every key)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rdv_mav.config import ConfigError, Scenario
+from rdv_mav.config.reader import Table
+
+AUTOPILOTS = ("px4", "ardupilot")
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    autopilot: str
+    autopilot_host: str
+    autopilot_port_base: int  # vehicle i's bridge listens here (+i) for its autopilot (PX4: 14540+i)
+    neighbour_host: str  # where peers' bridges listen (unicast); per vehicle: vehicles.N... later
+    neighbour_port_base: int  # vehicle i's bridge listens for neighbours on this (+i)
+    telemetry_rate_hz: float
+    fade_start_s: float
+    fade_end_s: float
+    max_extrapolation_s: float
+    max_rate_radps: float
+    thrust_min: float
+    thrust_max: float
+    max_torque_Nm: float
+    offboard_stream_s: float
+    retry_s: float
+    heartbeat_timeout_s: float
+    datum_lat_deg: float
+    datum_lon_deg: float
+    datum_alt_m: float
+
+
+def parse_bridge(sc: Scenario) -> BridgeConfig:
+    t = Table(sc.raw.get("bridge", {}), "bridge", sc.source, set(sc.overridden))
+    sitl = sc.raw.get("sitl", {}) if isinstance(sc.raw.get("sitl", {}), dict) else {}
+    cfg = BridgeConfig(
+        autopilot=t.string("autopilot", "px4", choices=AUTOPILOTS),
+        autopilot_host=t.string("autopilot_host", "127.0.0.1"),
+        autopilot_port_base=t.integer("autopilot_port_base", int(sitl.get("offboard_port_base", 14540)), ge=1, lt=65536),
+        neighbour_host=t.string("neighbour_host", "127.0.0.1"),
+        neighbour_port_base=t.integer("neighbour_port_base", 15540, ge=1, lt=65536),
+        telemetry_rate_hz=t.number("telemetry_rate_hz", sc.controller.control_rate_hz, gt=0.0),
+        fade_start_s=t.number("fade_start_s", 0.1, gt=0.0),
+        fade_end_s=t.number("fade_end_s", 0.5, gt=0.0),
+        max_extrapolation_s=t.number("max_extrapolation_s", 0.2, ge=0.0),
+        max_rate_radps=t.number("max_rate_radps", 8.0, gt=0.0),
+        thrust_min=t.number("thrust_min", 0.0, ge=0.0),
+        thrust_max=t.number("thrust_max", 1.0, gt=0.0),
+        max_torque_Nm=t.number("max_torque_Nm", float(sitl.get("max_torque_Nm", 100.0)), gt=0.0),
+        offboard_stream_s=t.number("offboard_stream_s", 1.2, gt=0.0),
+        retry_s=t.number("retry_s", 1.0, gt=0.0),
+        heartbeat_timeout_s=t.number("heartbeat_timeout_s", 10.0, gt=0.0),
+        datum_lat_deg=t.number("datum_lat_deg", float(sitl.get("home_lat_deg", 43.6629))),
+        datum_lon_deg=t.number("datum_lon_deg", float(sitl.get("home_lon_deg", -79.3957))),
+        datum_alt_m=t.number("datum_alt_m", float(sitl.get("home_alt_m", 150.0))),
+    )
+    t.done()
+    if not cfg.fade_start_s < cfg.fade_end_s:
+        raise ConfigError(f"{sc.source}: bridge.fade_start_s = {cfg.fade_start_s:g}: must be < bridge.fade_end_s = {cfg.fade_end_s:g}")
+    if not cfg.thrust_min < cfg.thrust_max <= 1.0:
+        raise ConfigError(f"{sc.source}: bridge.thrust_max = {cfg.thrust_max:g}: need thrust_min < thrust_max <= 1")
+    hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
+    if not cfg.thrust_min < hover < cfg.thrust_max:
+        raise ConfigError(f"{sc.source}: bridge thrust limits [{cfg.thrust_min:g}, {cfg.thrust_max:g}] must contain the hover throttle {hover:.3f}")
+    return cfg

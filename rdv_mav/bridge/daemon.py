@@ -1,0 +1,448 @@
+"""``rdv-mav bridge``: the per-vehicle companion-computer daemon.
+
+Autopilot link (UDP, the rdv-mav dialect = common + neighbour link): wait for the autopilot's
+heartbeat, request telemetry (SET_MESSAGE_INTERVAL), stream setpoints, arm, enter OFFBOARD
+(PX4) or GUIDED (ArduPilot), then run the rendezvous controller every control tick and send
+SET_ATTITUDE_TARGET (rate mode) or SET_ACTUATOR_CONTROL_TARGET (torque mode, SITL only).
+Neighbour link: one RDV_NEIGHBOUR_STATE per tick to each graph neighbour (unicast UDP in
+realtime; through the SITL's simulated radio in lockstep). Every packet in and out, plus one
+RDV_BRIDGE_TICK per tick, goes to ``bridge.tlog``. On SIGINT/SIGTERM the bridge stops sending,
+so the autopilot's own failsafe takes over; it never re-requests a mode someone else changed.
+Docs: docs/bridge.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import selectors
+import signal
+import socket
+import sys
+import time
+from enum import Enum
+from pathlib import Path
+
+from rdv_mav.bridge.config import BridgeConfig
+from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
+from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
+from rdv_mav.config.scenario import Scenario
+from rdv_mav.mavlink import dialect as mavlink
+from rdv_mav.mavlink.tlog import TlogWriter
+from rdv_mav.simulation.swarm import build_controller, is_finite_output
+
+UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated time (as the SITL)
+PX4_OFFBOARD = 6 << 16
+ARDUPILOT_GUIDED = 4
+COMP_ONBOARD_COMPUTER = 191
+
+
+class Phase(Enum):
+    WAIT_HEARTBEAT = "wait_heartbeat"
+    CONFIGURE = "configure"
+    STREAM = "stream"
+    ARM = "arm"
+    OFFBOARD = "offboard"
+    RUN = "run"
+    PAUSED = "paused"  # someone else changed the mode: we stay out
+
+
+def _pct(xs: list[float], scale: float = 1.0) -> dict | None:
+    if not xs:
+        return None
+    s = sorted(xs)
+    n = len(s)
+    return {"p50": scale * s[n // 2], "p99": scale * s[min(n - 1, int(0.99 * n))], "max": scale * s[-1], "n": n}
+
+
+class Bridge:
+    def __init__(self, sc: Scenario, cfg: BridgeConfig, index: int, *, clock: str = "realtime",
+                 out_dir: str | Path | None = None, log=None) -> None:  # fmt: skip
+        if clock not in ("realtime", "lockstep"):
+            raise ValueError(f"clock must be realtime or lockstep, got {clock!r}")
+        self.sc, self.cfg, self.i, self.clock = sc, cfg, index, clock
+        self.spec = sc.vehicles[index]
+        self.vid = index + 1
+        self.sysid = self.spec.system_id
+        self.ctrl = build_controller(sc, index)
+        self.nbr_ids = [j + 1 for j in sc.neighbours(index)]
+        self.meas = BridgeMeasurement(
+            self.vid, self.nbr_ids, mass_kg=sc.vehicle.mass_kg, gravity_mps2=sc.gravity_mps2,
+            fade_start_s=cfg.fade_start_s, fade_end_s=cfg.fade_end_s, max_extrapolation_s=cfg.max_extrapolation_s,
+            with_own_velocity=sc.controller.drift_removal,
+        )  # fmt: skip
+        self.hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
+        self.limits = GuardLimits(cfg.max_rate_radps, cfg.thrust_min, cfg.thrust_max, cfg.max_torque_Nm, self.hover)
+        self.gstats = GuardStats()
+        self.torque_mode = sc.controller.output_mode == "torque"
+        self.period = 1.0 / sc.controller.control_rate_hz
+        self.log = log or (lambda m: print(f"[bridge {self.vid}] {m}", file=sys.stderr, flush=True))
+        self.out = Path(out_dir) if out_dir else Path("runs") / f"{sc.name}-bridge{self.vid}"
+        self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=COMP_ONBOARD_COMPUTER)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.phase = Phase.WAIT_HEARTBEAT
+        self.stop_requested = False
+        self.ap_addr: tuple[str, int] | None = None
+        self.hb_mode: int | None = None
+        self.hb_armed = False
+        self.acks: dict[int, int] = {}
+        self.next_action = 0.0
+        self.phase_since = time.monotonic()
+        self.seq = 0
+        self.tick_count = 0
+        self.u, self.u_dot = 0.0, 0.0
+        self.last_tick_ms: int | None = None
+        self.ap_time_ms = 0  # newest autopilot time_boot_ms seen
+        self.counters = {"rx_packets": 0, "rx_malformed": 0, "rx_unknown": 0, "setpoints_sent": 0,
+                         "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
+                         "controller_nonfinite": 0}  # fmt: skip
+        self.compute_s: list[float] = []
+        self.tick_intervals_s: list[float] = []
+        self.att_age_s: list[float] = []
+        self.offboard_since_ms: int | None = None
+        self.offboard_ms = 0
+        self.mode_events: list[dict] = []
+        self._last_tick_wall: float | None = None
+
+    # --- sockets and logging ---------------------------------------------------------------
+    def _open(self) -> None:
+        c = self.cfg
+        self.sel = selectors.DefaultSelector()
+        self.ap_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.ap_sock.bind((c.autopilot_host, c.autopilot_port_base + self.i))
+        self.ap_sock.setblocking(False)
+        self.sel.register(self.ap_sock, selectors.EVENT_READ, "ap")
+        self.nb_sock = None
+        if self.clock == "realtime":
+            self.nb_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.nb_sock.bind((c.neighbour_host, c.neighbour_port_base + self.i))
+            self.nb_sock.setblocking(False)
+            self.sel.register(self.nb_sock, selectors.EVENT_READ, "nb")
+        self.tlog = TlogWriter(self.out / "bridge.tlog")
+
+    def _now_us(self) -> int:
+        if self.clock == "lockstep":
+            return UNIX_EPOCH_US + 1000 * self.ap_time_ms
+        return int(time.time() * 1e6)
+
+    def _send_ap(self, data: bytes) -> None:
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.tlog.write(self._now_us(), data)
+        if self.ap_addr is not None:
+            try:
+                self.ap_sock.sendto(data, self.ap_addr)
+            except OSError:
+                pass
+
+    def _pack(self, msg) -> bytes:
+        return msg.pack(self.mav)
+
+    # --- messages out ------------------------------------------------------------------------
+    def _command(self, cmd: int, *p: float) -> None:
+        params = list(p) + [0.0] * (7 - len(p))
+        self.acks.pop(cmd, None)
+        self._send_ap(self._pack(self.mav.command_long_encode(self.sysid, 1, cmd, 0, *params)))
+
+    def _setpoint(self, t_ms: int, rates, thrust: float, torque=None) -> None:
+        if torque is not None:
+            msg = self.mav.set_actuator_control_target_encode(t_ms * 1000, 0, self.sysid, 1, [*torque, thrust, 0, 0, 0, 0])
+        else:
+            msg = self.mav.set_attitude_target_encode(t_ms, self.sysid, 1, 128, [1.0, 0.0, 0.0, 0.0], *rates, thrust)
+        self._send_ap(self._pack(msg))
+        self.counters["setpoints_sent"] += 1
+
+    def _hover_setpoint(self) -> None:
+        self._setpoint(self.ap_time_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
+
+    def _neighbour_state(self, t_us: int) -> None:
+        o = self.meas.own
+        flags = 1 if self.phase == Phase.RUN else 0
+        msg = self.mav.rdv_neighbour_state_encode(
+            t_us, self.seq, *o.position_m, *o.velocity_mps, list(o.q), *o.omega, self.u, self.u_dot, self.vid, flags
+        )
+        data = self._pack(msg)
+        self.seq = (self.seq + 1) % 2**32
+        self.counters["neighbour_sent"] += 1
+        if self.clock == "lockstep":
+            self._send_ap(data)  # the SITL's radio relays it to our graph neighbours
+            return
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.tlog.write(self._now_us(), data)
+        for j in self.nbr_ids:
+            try:
+                self.nb_sock.sendto(data, (self.cfg.neighbour_host, self.cfg.neighbour_port_base + j - 1))
+            except OSError:
+                pass
+
+    # --- messages in -------------------------------------------------------------------------
+    def _parse(self, data: bytes) -> list:
+        p = self.parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+        try:
+            return p.parse_buffer(data) or []
+        except Exception:
+            self.counters["rx_malformed"] += 1
+            return []
+
+    def _handle(self, data: bytes, addr, origin: str) -> None:
+        self.tlog.write(self._now_us(), data)
+        for m in self._parse(data):
+            if isinstance(m, mavlink.MAVLink_unknown):
+                self.counters["rx_unknown"] += 1
+                continue
+            t = m.get_type()
+            if t == "BAD_DATA":
+                self.counters["rx_malformed"] += 1
+                continue
+            self.counters["rx_packets"] += 1
+            src = m.get_srcSystem()
+            if t == "RDV_NEIGHBOUR_STATE":
+                self._on_neighbour(m)
+                continue
+            if src != self.sysid or m.get_srcComponent() != 1:
+                continue  # not our autopilot
+            if origin == "ap":
+                self.ap_addr = addr
+            if t == "HEARTBEAT":
+                self._on_heartbeat(m)
+            elif t == "COMMAND_ACK":
+                self.acks[m.command] = m.result
+            elif t == "ATTITUDE_QUATERNION":
+                o = self.meas.own
+                self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
+                o.q = (m.q1, m.q2, m.q3, m.q4)
+                o.omega = (m.rollspeed, m.pitchspeed, m.yawspeed)
+                o.att_time_boot_ms = m.time_boot_ms
+                o.t_att_s = m.time_boot_ms / 1000.0 if self.clock == "lockstep" else time.time()
+            elif t == "LOCAL_POSITION_NED":
+                o = self.meas.own
+                org = self.spec.local_origin_ned_m
+                o.position_m = (m.x + org[0], m.y + org[1], m.z + org[2])
+                o.velocity_mps = (m.vx, m.vy, m.vz)
+                o.pos_time_boot_ms = m.time_boot_ms
+                o.t_pos_s = m.time_boot_ms / 1000.0 if self.clock == "lockstep" else time.time()
+            elif t == "SYSTEM_TIME":
+                self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
+                if self.clock == "lockstep" and self.phase in (Phase.RUN, Phase.PAUSED):
+                    self._tick(m.time_boot_ms / 1000.0, m.time_boot_ms)
+
+    def _on_neighbour(self, m) -> None:
+        t_s = m.time_usec / 1e6
+        s = NeighbourSample(m.vehicle_id, t_s, m.seq, (m.x, m.y, m.z), (m.vx, m.vy, m.vz), tuple(m.q),
+                            (m.rollspeed, m.pitchspeed, m.yawspeed), m.u, m.u_dot)  # fmt: skip
+        vid = s.vehicle_id
+        if not (1 <= vid <= self.sc.n) or self.sc.vehicles[vid - 1].system_id != m.get_srcSystem():
+            self.meas.table.unknown_sender += 1  # claims to be a vehicle it is not
+            return
+        self.meas.table.offer(s)
+
+    def _on_heartbeat(self, m) -> None:
+        mode = m.custom_mode
+        armed = bool(m.base_mode & 128)
+        if self.phase == Phase.WAIT_HEARTBEAT:
+            self.log(f"autopilot sysid {self.sysid} found ({'PX4' if m.autopilot == 12 else 'ArduPilot' if m.autopilot == 3 else m.autopilot})")
+            self._enter(Phase.CONFIGURE)
+        in_offboard = self._is_offboard(mode)
+        if in_offboard and self.offboard_since_ms is None:
+            self.offboard_since_ms = self.ap_time_ms
+        if not in_offboard and self.offboard_since_ms is not None:
+            self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
+            self.offboard_since_ms = None
+        if self.phase == Phase.RUN and self.hb_mode is not None and self._is_offboard(self.hb_mode) and not in_offboard:
+            self.mode_events.append({"t_ms": self.ap_time_ms, "event": "left offboard (not by us): stopped sending setpoints",
+                                     "custom_mode": mode})  # fmt: skip
+            self.log(f"autopilot left OFFBOARD (custom_mode {mode}); stopping setpoints, not re-entering")
+            self._enter(Phase.PAUSED)
+        self.hb_mode, self.hb_armed = mode, armed
+
+    def _is_offboard(self, mode: int) -> bool:
+        return mode == PX4_OFFBOARD if self.cfg.autopilot == "px4" else mode == ARDUPILOT_GUIDED
+
+    # --- the control tick ----------------------------------------------------------------------
+    def _tick(self, t_s: float, t_ms: int) -> None:
+        if self.clock == "lockstep" and self.last_tick_ms == t_ms:
+            return  # one answer per lockstep tick
+        w0 = time.perf_counter()
+        if self._last_tick_wall is not None:
+            if self.clock == "realtime":
+                self.tick_intervals_s.append(w0 - self._last_tick_wall)
+            else:
+                self.tick_intervals_s.append((t_ms - self.last_tick_ms) / 1000.0)
+        self._last_tick_wall = w0
+        self.last_tick_ms = t_ms
+        self.tick_count += 1
+        self.counters["ticks"] += 1
+        flags = 0
+        rates, thrust, torque = (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0)
+        used = []
+        if not self.meas.own.ready:
+            self.counters["ticks_without_telemetry"] += 1
+            self._hover_setpoint() if self.phase == Phase.RUN else None
+        else:
+            inp, used = self.meas.build(t_s)
+            out = self.ctrl.compute(inp)
+            if is_finite_output(out):
+                self.u, self.u_dot = out.u, out.u_dot
+            else:
+                self.counters["controller_nonfinite"] += 1
+            if self.torque_mode:
+                torque, thrust, g = guard_torque(out.tau, out.u / self.sc.vehicle.max_thrust_N, self.limits, self.gstats)
+            else:
+                cmd = self.ctrl.rate_command(out)
+                rates, thrust, g = guard_rate(cmd.omega_cmd, cmd.thrust_normalised, self.limits, self.gstats)
+            flags |= g
+            # the neighbour state first: in lockstep the SITL must hold it before it sees the
+            # setpoint that completes the tick (same socket, FIFO), or its radio slot slips a tick
+            self._neighbour_state(int(round(t_s * 1e6)))
+            if self.phase == Phase.RUN:
+                self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None)
+                flags |= FLAG_SENT
+            self.att_age_s.append(t_s - self.meas.own.t_att_s)
+        if self.hb_mode is not None and self._is_offboard(self.hb_mode):
+            flags |= FLAG_OFFBOARD
+        compute = time.perf_counter() - w0
+        self.compute_s.append(compute)
+        ids = [u[0] for u in used][:8] + [0] * (8 - min(8, len(used)))
+        seqs = [u[1] for u in used][:8] + [0] * (8 - min(8, len(used)))
+        fades = [u[2] for u in used][:8] + [0.0] * (8 - min(8, len(used)))
+        o = self.meas.own
+        rec = self.mav.rdv_bridge_tick_encode(
+            int(round(t_s * 1e6)) if self.clock == "lockstep" else self._now_us(), self.tick_count,
+            o.att_time_boot_ms, o.pos_time_boot_ms, ids, seqs, fades, list(rates), list(torque), thrust,
+            self.u, self.u_dot, min(65535, int(compute * 1e6)), flags,
+        ).pack(self.mav)  # fmt: skip
+        self.tlog.write(self._now_us(), rec)
+
+    # --- the offboard entry sequence ---------------------------------------------------------
+    def _enter(self, phase: Phase) -> None:
+        self.phase = phase
+        self.phase_since = time.monotonic()
+        self.next_action = 0.0
+
+    def _sequence(self, now: float) -> None:
+        c = self.cfg
+        ph = self.phase
+        if ph == Phase.WAIT_HEARTBEAT:
+            if now - self.phase_since > c.heartbeat_timeout_s and now >= self.next_action:
+                self.log(f"no heartbeat from sysid {self.sysid} on {c.autopilot_host}:{c.autopilot_port_base + self.i} yet")
+                self.next_action = now + c.heartbeat_timeout_s
+            return
+        if ph == Phase.CONFIGURE:
+            if self.acks.get(511) == 0 and now - self.phase_since > 0.05:
+                self._enter(Phase.STREAM)
+                return
+            if now >= self.next_action:
+                interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.clock == "lockstep" else c.telemetry_rate_hz)))
+                for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED
+                    self._command(511, msgid, interval)
+                if self.clock == "lockstep":
+                    self._command(511, 2, -1)  # the SITL's tick markers are the only SYSTEM_TIME we want
+                self.next_action = now + c.retry_s
+            return
+        if ph in (Phase.STREAM, Phase.ARM, Phase.OFFBOARD) or (ph == Phase.RUN and self.clock == "lockstep" and self.last_tick_ms is None):
+            if now >= getattr(self, "_next_stream", 0.0):
+                self._next_stream = now + 0.02  # 50 Hz before the controller runs
+                self._hover_setpoint()
+        if ph == Phase.STREAM and now - self.phase_since >= c.offboard_stream_s:
+            self._enter(Phase.ARM)
+        elif ph == Phase.ARM:
+            if self.acks.get(400) == 0 or self.hb_armed:
+                self._enter(Phase.OFFBOARD)
+            elif now >= self.next_action:
+                self._command(400, 1, 0)
+                self.next_action = now + c.retry_s
+        elif ph == Phase.OFFBOARD:
+            if self.acks.get(176) == 0:
+                self.log("OFFBOARD accepted; running the rendezvous controller")
+                self._enter(Phase.RUN)
+                self._next_tick = time.monotonic()
+            elif now >= self.next_action:
+                if c.autopilot == "px4":
+                    self._command(176, 1, 6, 0)
+                else:
+                    self._command(176, 1, ARDUPILOT_GUIDED, 0)
+                self.next_action = now + c.retry_s
+
+    # --- main loop -----------------------------------------------------------------------------
+    def run(self) -> dict:
+        self._open()
+        old = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                old[sig] = signal.signal(sig, lambda s, f: setattr(self, "stop_requested", True))
+            except ValueError:
+                pass
+        self.log(f"vehicle {self.vid} (sysid {self.sysid}): autopilot on {self.cfg.autopilot_host}:{self.cfg.autopilot_port_base + self.i}, "
+                 f"clock {self.clock}, {self.sc.controller.output_mode} mode, neighbours {self.nbr_ids}")  # fmt: skip
+        self._next_tick = time.monotonic()
+        try:
+            while not self.stop_requested:
+                now = time.monotonic()
+                timeout = 0.01
+                if self.clock == "realtime" and self.phase in (Phase.RUN, Phase.PAUSED):
+                    timeout = max(0.0, self._next_tick - now)
+                for key, _ in self.sel.select(timeout):
+                    sock = key.fileobj
+                    while True:
+                        try:
+                            data, addr = sock.recvfrom(65536)
+                        except (BlockingIOError, InterruptedError):
+                            break
+                        except OSError:
+                            break
+                        self._handle(data, addr, key.data)
+                now = time.monotonic()
+                self._sequence(now)
+                if self.clock == "realtime" and self.phase in (Phase.RUN, Phase.PAUSED) and now >= self._next_tick:
+                    late = now - self._next_tick
+                    if late > self.period:
+                        self.counters["overruns"] += 1
+                        self._next_tick = now  # do not burst to catch up
+                    self._next_tick += self.period
+                    self._tick(time.time(), self.ap_time_ms)
+        finally:
+            for sig, h in old.items():
+                signal.signal(sig, h)
+            self.tlog.close()
+            self.ap_sock.close()
+            if self.nb_sock:
+                self.nb_sock.close()
+            self.sel.close()
+        summary = self.summary()
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        self.log(f"stopped: {summary['counters']['ticks']} ticks, {summary['counters']['setpoints_sent']} setpoints sent, "
+                 f"phase {self.phase.value}; wrote {self.out}/summary.json and bridge.tlog")  # fmt: skip
+        return summary
+
+    def summary(self) -> dict:
+        if self.offboard_since_ms is not None:
+            self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
+            self.offboard_since_ms = None
+        nb = {}
+        for j, st in self.meas.table.stats.items():
+            nb[str(j)] = {"received": st.received, "duplicates": st.duplicates, "out_of_order": st.out_of_order,
+                          "malformed": st.malformed, "lost": st.lost, "stale_ticks": st.stale_ticks,
+                          "faded_out_ticks": st.faded_out_ticks, "age_ms": _pct(st.ages_s, 1e3)}  # fmt: skip
+        return {
+            "component": "bridge",
+            "vehicle": self.vid,
+            "system_id": self.sysid,
+            "clock": self.clock,
+            "output_mode": self.sc.controller.output_mode,
+            "autopilot": self.cfg.autopilot,
+            "phase": self.phase.value,
+            "counters": self.counters,
+            "guard": {"nonfinite_replaced_by_hover": self.gstats.nonfinite, "clipped": self.gstats.clipped},
+            "loop_period_ms": _pct(self.tick_intervals_s, 1e3),
+            "compute_us": _pct(self.compute_s, 1e6),
+            "telemetry_age_ms": _pct(self.att_age_s, 1e3),
+            "neighbours": nb,
+            "neighbour_unknown_sender": self.meas.table.unknown_sender,
+            "time_in_offboard_s": self.offboard_ms / 1000.0,
+            "mode_events": self.mode_events,
+            "tlog_records": self.tlog.records,
+        }

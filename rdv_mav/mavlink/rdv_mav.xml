@@ -1,0 +1,47 @@
+<?xml version="1.0"?>
+<!-- rdv-mav dialect: common.xml plus the neighbour link and the bridge's replay record.
+     Regenerate rdv_mav/mavlink/rdv_mav_dialect.py with:  python tools/gen_dialect.py
+     Message ids 44100-44199 are private to rdv-mav (unused by every dialect pymavlink ships). -->
+<mavlink>
+  <include>common.xml</include>
+  <version>3</version>
+  <dialect>44</dialect>
+  <messages>
+    <message id="44100" name="RDV_NEIGHBOUR_STATE">
+      <description>One vehicle's state and thrust values for its neighbours, all sampled at one control instant (atomic). Frame: the shared NED datum of the scenario (sitl.home / bridge datum), FRD body. Sent once per control tick, unicast to each configured neighbour (or through the SITL's simulated radio in lockstep).</description>
+      <field type="uint64_t" name="time_usec" units="us">Control instant the state refers to, on the sender's autopilot clock (time since boot).</field>
+      <field type="uint32_t" name="seq">Per-sender sequence number, +1 per message (detects loss, duplicates, reordering).</field>
+      <field type="double" name="x" units="m">Position north in the shared NED datum.</field>
+      <field type="double" name="y" units="m">Position east in the shared NED datum.</field>
+      <field type="double" name="z" units="m">Position down in the shared NED datum.</field>
+      <field type="float" name="vx" units="m/s">Velocity north.</field>
+      <field type="float" name="vy" units="m/s">Velocity east.</field>
+      <field type="float" name="vz" units="m/s">Velocity down.</field>
+      <field type="float[4]" name="q">Attitude estimate, unit quaternion (w, x, y, z), FRD body to NED.</field>
+      <field type="float" name="rollspeed" units="rad/s">Body rate about body x (gyro).</field>
+      <field type="float" name="pitchspeed" units="rad/s">Body rate about body y.</field>
+      <field type="float" name="yawspeed" units="rad/s">Body rate about body z.</field>
+      <field type="float" name="u" units="N">Thrust magnitude u of the rendezvous controller at this instant.</field>
+      <field type="float" name="u_dot" units="N/s">Its time derivative.</field>
+      <field type="uint8_t" name="vehicle_id">Sender's 1-based vehicle id in the scenario.</field>
+      <field type="uint8_t" name="flags">Bit 0: the sender's controller is active (in OFFBOARD); bit 1: the sender's own data was stale.</field>
+    </message>
+    <message id="44101" name="RDV_BRIDGE_TICK">
+      <description>The bridge's own record of one control tick, written to its .tlog only (never sent): what offline replay needs to re-execute the tick exactly.</description>
+      <field type="uint64_t" name="time_usec" units="us">Control instant, autopilot clock.</field>
+      <field type="uint32_t" name="tick">Tick counter since the bridge started.</field>
+      <field type="uint32_t" name="att_time_boot_ms" units="ms">Stamp of the ATTITUDE_QUATERNION used.</field>
+      <field type="uint32_t" name="pos_time_boot_ms" units="ms">Stamp of the LOCAL_POSITION_NED used.</field>
+      <field type="uint8_t[8]" name="neighbour_ids">Vehicle ids of the neighbour samples used (0 = none).</field>
+      <field type="uint32_t[8]" name="neighbour_seqs">Sequence numbers of the RDV_NEIGHBOUR_STATE samples used.</field>
+      <field type="float[8]" name="fades">Weight multiplier applied to each of those neighbours.</field>
+      <field type="float[3]" name="rates" units="rad/s">Body-rate setpoint sent (rate mode).</field>
+      <field type="float[3]" name="torque" units="N.m">Torque setpoint sent (torque mode).</field>
+      <field type="float" name="thrust">Normalised thrust sent.</field>
+      <field type="float" name="u" units="N">Controller thrust magnitude.</field>
+      <field type="float" name="u_dot" units="N/s">Its derivative.</field>
+      <field type="uint16_t" name="compute_us" units="us">Wall time spent computing the tick.</field>
+      <field type="uint8_t" name="flags">Bit 0: setpoint sent; bit 1: guard replaced a non-finite setpoint by hover; bit 2: guard clipped; bit 3: in OFFBOARD.</field>
+    </message>
+  </messages>
+</mavlink>

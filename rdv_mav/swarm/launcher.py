@@ -1,0 +1,201 @@
+"""Start the SITL and N bridge processes, supervise them, stop everything cleanly, score the run.
+
+Children are separate OS processes (as on real vehicles), each in its own session with a
+parent-death signal, so neither Ctrl-C, a crashed child nor a killed launcher leaves an orphan
+holding a port. Their output goes to ``<out>/<name>.log``.
+"""
+
+from __future__ import annotations
+
+import csv
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rdv_mav.config.scenario import Scenario
+from rdv_mav.simulation.metrics import rendezvous_metrics
+
+NEIGHBOUR_MSGID = 44100
+
+
+def _pdeathsig() -> None:
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+class Child:
+    def __init__(self, name: str, cmd: list[str], log_path: Path) -> None:
+        self.name = name
+        self.log_path = log_path
+        self.log = open(log_path, "w")
+        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     start_new_session=True, preexec_fn=_pdeathsig)  # fmt: skip
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def terminate(self) -> None:
+        if self.alive():
+            self.proc.send_signal(signal.SIGTERM)
+
+    def wait(self, timeout: float) -> int | None:
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+            return None
+
+    def close(self) -> None:
+        self.log.close()
+
+
+def read_ground_truth(path: Path, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``t (K,), x (K,N,3), v (K,N,3), q (K,N,4)`` from the SITL's ground_truth.csv (complete rows only)."""
+    rows: dict[str, list] = {}
+    with open(path, newline="") as f:
+        r = csv.reader(f)
+        next(r, None)
+        for row in r:
+            if len(row) >= 16:
+                rows.setdefault(row[0], []).append(row)
+    ts = [t for t, rs in rows.items() if len(rs) == n]
+    t = np.array([float(x) for x in ts])
+    x = np.array([[[float(c) for c in rr[3:6]] for rr in sorted(rows[k], key=lambda r: int(r[1]))] for k in ts])
+    v = np.array([[[float(c) for c in rr[6:9]] for rr in sorted(rows[k], key=lambda r: int(r[1]))] for k in ts])
+    q = np.array([[[float(c) for c in rr[9:13]] for rr in sorted(rows[k], key=lambda r: int(r[1]))] for k in ts])
+    return t, x, v, q
+
+
+def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed: int | None, no_disturbances: bool,
+              sets: list[str], out: Path, log=print) -> dict:  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    py = [sys.executable, "-m", "rdv_mav"]
+    common = [a for s in sets for a in ("--set", s)]
+    sitl_sets = list(common)
+    if clock == "lockstep":
+        sitl_sets += ["--set", f"sitl.radio.relay_msgids=[{NEIGHBOUR_MSGID}]"]
+    if not any(s.startswith("sitl.release_timeout_s") for s in sets):
+        sitl_sets += ["--set", "sitl.release_timeout_s=60"]
+    sitl_cmd = [*py, "sitl", config, "--clock", clock, "--duration", str(duration_s), "--out", str(out / "sitl"), *sitl_sets]
+    if seed is not None:
+        sitl_cmd += ["--seed", str(seed)]
+    if no_disturbances:
+        sitl_cmd += ["--no-disturbances"]
+    children: list[Child] = []
+    stop = {"why": None}
+
+    def on_signal(signum, frame):
+        stop["why"] = f"signal {signal.Signals(signum).name}"
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    wall0 = time.perf_counter()
+    result = {"children": {}}
+    try:
+        sitl = Child("sitl", sitl_cmd, out / "sitl.log")
+        children.append(sitl)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and sitl.alive() and "stay frozen" not in sitl.log_path.read_text():
+            time.sleep(0.05)
+        if not sitl.alive():
+            raise RuntimeError(f"the SITL exited at start (rc {sitl.proc.returncode}); see {sitl.log_path}")
+        for i in range(sc.n):
+            cmd = [*py, "bridge", config, "--vehicle", str(i + 1), "--clock", clock, "--out", str(out / f"bridge{i + 1}"), *common]
+            children.append(Child(f"bridge{i + 1}", cmd, out / f"bridge{i + 1}.log"))
+        log(f"[swarm] started the SITL and {sc.n} bridges ({clock}); logs in {out}/")
+        gt = out / "sitl" / "ground_truth.csv"
+        next_report = time.monotonic() + 2.0
+        while stop["why"] is None:
+            if not sitl.alive():
+                break
+            dead = [c for c in children[1:] if not c.alive()]
+            if dead:
+                stop["why"] = f"{dead[0].name} exited with rc {dead[0].proc.returncode} (see {dead[0].log_path})"
+                break
+            if time.monotonic() >= next_report:
+                next_report = time.monotonic() + 5.0
+                t_sim = _last_time(gt)
+                if t_sim is not None:
+                    wall = time.perf_counter() - wall0
+                    log(f"[swarm] t = {t_sim:7.1f} / {duration_s:g} s simulated, {wall:6.1f} s wall")
+            time.sleep(0.05)
+    finally:
+        for c in children[1:]:
+            c.terminate()
+        if stop["why"] is not None:
+            children[0].terminate() if children else None
+        for c in children:
+            rc = c.wait(15)
+            result["children"][c.name] = rc
+            c.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    result["stopped_by"] = stop["why"]
+    result["wall_time_s"] = time.perf_counter() - wall0
+    return result
+
+
+def _last_time(path: Path) -> float | None:
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            size = f.tell()
+            f.seek(max(0, size - 4096))
+            lines = f.read().decode(errors="replace").strip().splitlines()
+        return float(lines[-1].split(",")[0]) if len(lines) > 1 else None
+    except (OSError, ValueError):
+        return None
+
+
+def score(sc: Scenario, out: Path, launch: dict) -> dict:
+    """summary.json of the swarm run: rendezvous metrics on the SITL's ground truth."""
+    sitl_summary = json.loads((out / "sitl" / "summary.json").read_text()) if (out / "sitl" / "summary.json").exists() else {}
+    bridges = {}
+    for i in range(sc.n):
+        p = out / f"bridge{i + 1}" / "summary.json"
+        if p.exists():
+            bridges[str(i + 1)] = json.loads(p.read_text())
+    gt = out / "sitl" / "ground_truth.csv"
+    summ: dict = {"component": "swarm", "scenario": sc.name, "config": sc.source}
+    if gt.exists():
+        t, x, v, q = read_ground_truth(gt, sc.n)
+        if len(t) >= 2:
+            summ.update(rendezvous_metrics(t, x, v, sc.rendezvous_tolerance_m))
+            n = np.sqrt((q * q).sum(axis=-1))
+            summ["max_quaternion_norm_error"] = float(np.abs(n - 1).max())
+            summ["nan_detected"] = bool(not np.isfinite(x).all())
+            try:
+                from rdv_mav.plotting import plot_figure3
+
+                plot_figure3(out / "figure.png", t, x, v, [vv.name for vv in sc.vehicles],
+                             title=f"{sc.name}: swarm over MAVLink ({sitl_summary.get('clock')}), seed {sitl_summary.get('seed')}",
+                             tolerance_m=sc.rendezvous_tolerance_m, time_to_rendezvous_s=summ.get("time_to_rendezvous_s"))  # fmt: skip
+                summ["figure"] = "figure.png"
+            except Exception as e:  # the data matter more than the picture
+                summ["figure"] = None
+                summ["figure_error"] = str(e)
+    summ.update({
+        "clock": sitl_summary.get("clock"),
+        "seed": sitl_summary.get("seed"),
+        "disturbances": sitl_summary.get("disturbances"),
+        "wall_time_s": launch.get("wall_time_s"),
+        "realtime_factor": sitl_summary.get("realtime_factor_since_release"),
+        "sitl_exit_reason": sitl_summary.get("exit_reason"),
+        "stopped_by": launch.get("stopped_by"),
+        "exit_codes": launch.get("children"),
+        "lockstep_lost_setpoints": [vv["counters"]["lockstep_lost_setpoints"] for vv in sitl_summary.get("vehicles", [])],
+        "bridges": {k: {"phase": b["phase"], "ticks": b["counters"]["ticks"], "setpoints_sent": b["counters"]["setpoints_sent"],
+                        "compute_us": b["compute_us"], "loop_period_ms": b["loop_period_ms"],
+                        "time_in_offboard_s": b["time_in_offboard_s"], "guard": b["guard"]} for k, b in bridges.items()},
+    })  # fmt: skip
+    (out / "summary.json").write_text(json.dumps(summ, indent=2, default=str) + "\n")
+    return summ
