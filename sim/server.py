@@ -71,23 +71,41 @@ class Counters:
         )  # fmt: skip
 
 
+LINKS = ("offboard", "other")
+
+
 @dataclass
 class Slot:
+    """One vehicle. Like PX4's MAVLink instances, each link has its own stream rates and sequence
+    numbers: "offboard" (the client at 14540+i) and "other" (the ground-station port and anyone
+    else who talks to the vehicle). Replies go to the link the request came from."""
+
     index: int
     sysid: int
     vehicle: SimVehicle
     ap: Autopilot
-    mav: mavlink.MAVLink
     parser: mavlink.MAVLink
-    tel: Telemetry
-    peers: list[Addr]
+    tels: dict[str, Telemetry]
+    links: dict[str, list[Addr]]
     offboard_addr: Addr
-    streams: dict[str, list[float]]  # name -> [interval_s, next_due_s]
+    streams: dict[str, dict[str, list[float]]]  # link -> name -> [interval_s, next_due_s]
+    cur: str = "offboard"  # the link being served right now
     counters: Counters = field(default_factory=Counters)
     answered_ms: int = -1
     misses: int = 0
     wall_last_att: float | None = None
     att_intervals: list[float] = field(default_factory=list)
+
+    @property
+    def tel(self) -> Telemetry:
+        return self.tels[self.cur]
+
+    @property
+    def peers(self) -> list[Addr]:
+        return self.links[self.cur]
+
+    def link_of(self, addr: Addr) -> str:
+        return "offboard" if addr == self.offboard_addr else "other"
 
 
 class Sitl:
@@ -156,14 +174,13 @@ class Sitl:
             cfg.failsafe_land_after_s,
             default_params(spec.system_id, cfg.offboard_loss_timeout_s, cfg.failsafe_land_after_s, hover, cfg.land_speed_mps),
         )
-        mav = mavlink.MAVLink(None, srcSystem=spec.system_id, srcComponent=1)
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
-        peers: list[Addr] = [(cfg.host, cfg.offboard_port_base + i)]
-        if cfg.gcs_port:
-            peers.append((cfg.gcs_host, cfg.gcs_port))
-        streams = {name: [cfg.stream_interval_s(name), 0.0] for name in STREAMS}
-        return Slot(i, spec.system_id, v, ap, mav, parser, Telemetry(mav, cfg, v), peers, peers[0], streams)
+        off = (cfg.host, cfg.offboard_port_base + i)
+        links: dict[str, list[Addr]] = {"offboard": [off], "other": [(cfg.gcs_host, cfg.gcs_port)] if cfg.gcs_port else []}
+        tels = {k: Telemetry(mavlink.MAVLink(None, srcSystem=spec.system_id, srcComponent=1), cfg, v) for k in LINKS}
+        streams = {k: {name: [cfg.stream_interval_s(name), 0.0] for name in STREAMS} for k in LINKS}
+        return Slot(i, spec.system_id, v, ap, parser, tels, links, off, streams)
 
     # --- output --------------------------------------------------------------------------------
     def _send(self, slot: Slot, data: bytes, name: str, only: Addr | None = None) -> None:
@@ -174,6 +191,7 @@ class Sitl:
         slot.counters.tx_by_message[name] += 1
 
     def _emit_stream(self, slot: Slot, name: str) -> None:
+        """One sample of a stream on the link ``slot.cur``."""
         t_ms = int(round(self.t * 1000.0))
         t_us = int(round(self.t * 1e6))
         tel = slot.tel
@@ -192,7 +210,7 @@ class Sitl:
             sens = slot.vehicle.sensors(self._t_scn())
             if name == "ATTITUDE_QUATERNION":
                 data = tel.attitude_quaternion(t_ms, sens)
-                if self.clock == "realtime":
+                if self.clock == "realtime" and slot.cur == "offboard":
                     now = time.perf_counter()
                     if slot.wall_last_att is not None and len(slot.att_intervals) < 200000:
                         slot.att_intervals.append(now - slot.wall_last_att)
@@ -208,13 +226,17 @@ class Sitl:
     def _telemetry_due(self) -> None:
         t = self.t + 1e-9
         for slot in self.slots:
-            for name, st in slot.streams.items():
-                iv = st[0]
-                if iv > 0.0 and t >= st[1]:
-                    self._emit_stream(slot, name)
-                    st[1] += iv
-                    if st[1] < self.t:
-                        st[1] = self.t + iv
+            for link, streams in slot.streams.items():
+                if not slot.links[link]:
+                    continue
+                slot.cur = link
+                for name, st in streams.items():
+                    iv = st[0]
+                    if iv > 0.0 and t >= st[1]:
+                        self._emit_stream(slot, name)
+                        st[1] += iv
+                        if st[1] < self.t:
+                            st[1] = self.t + iv
 
     def _t_scn(self) -> float:
         return 0.0 if self.t_release is None else self.t - self.t_release
@@ -242,6 +264,7 @@ class Sitl:
         fast = decode_setpoint(data)
         if fast is not None:
             c.rx_packets += 1
+            slot.cur = slot.link_of(addr)
             if addr not in slot.peers and len(slot.peers) < MAX_PEERS:
                 slot.peers.append(addr)
             if isinstance(fast, AttitudeTarget):
@@ -267,6 +290,7 @@ class Sitl:
                     c.rx_bad_data += 1
                 continue
             c.rx_packets += 1
+            slot.cur = slot.link_of(addr)
             if addr not in slot.peers and len(slot.peers) < MAX_PEERS:
                 slot.peers.append(addr)
             mid = m.get_msgId()
@@ -339,7 +363,7 @@ class Sitl:
         name = _STREAM_BY_ID.get(int(msgid))
         if name is None:
             return ap_mod.UNSUPPORTED
-        st = slot.streams[name]
+        st = slot.streams[slot.cur][name]  # per link, as PX4
         if interval_us == -1:
             st[0] = 0.0
         elif interval_us == 0:
@@ -484,8 +508,9 @@ class Sitl:
         for s in self.slots:
             s.vehicle.frozen = False
             s.vehicle.released_at = self.t
-            for st in s.streams.values():
-                st[1] = self.t  # stream phases aligned to the release: lockstep runs repeat exactly
+            for streams in s.streams.values():
+                for st in streams.values():
+                    st[1] = self.t  # stream phases aligned to the release: lockstep runs repeat exactly
         self.log(f"[sitl] all {len(self.slots)} vehicles released together at t = {self.t:.3f} s (lockstep from now)")
 
     def _physics_step(self, n: int = 1) -> None:
@@ -572,7 +597,8 @@ class Sitl:
             if self._done():
                 break
             for s in self.slots:
-                self._send(s, s.tel.system_time(int(round(self.t * 1e6))), "SYSTEM_TIME(tick)", only=s.offboard_addr)
+                s.cur = "offboard"
+                self._send(s, s.tel.system_time(int(round(self.t * 1e6))), "SYSTEM_TIME(tick)")
             waiting = [s for s in self.slots if s.misses < MISSES_BEFORE_GIVING_UP and s.answered_ms != tick_ms]
             deadline = time.perf_counter() + self.cfg.lockstep_timeout_s
             while waiting and not self.stop_requested:

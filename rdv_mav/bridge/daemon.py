@@ -14,7 +14,6 @@ Docs: docs/bridge.md.
 from __future__ import annotations
 
 import json
-import math
 import selectors
 import signal
 import socket
@@ -28,6 +27,7 @@ from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardSta
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.mavlink import dialect as mavlink
+from rdv_mav.mavlink.fastcodec import FastDecoder
 from rdv_mav.mavlink.tlog import TlogWriter
 from rdv_mav.simulation.swarm import build_controller, is_finite_output
 
@@ -35,6 +35,8 @@ UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated
 PX4_OFFBOARD = 6 << 16
 ARDUPILOT_GUIDED = 4
 COMP_ONBOARD_COMPUTER = 191
+_FAST = FastDecoder([mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLink_local_position_ned_message,
+                     mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message])  # fmt: skip
 
 
 class Phase(Enum):
@@ -190,6 +192,10 @@ class Bridge:
 
     def _handle(self, data: bytes, addr, origin: str) -> None:
         self.tlog.write(self._now_us(), data)
+        fast = _FAST.decode(data)
+        if fast is not None:
+            self._handle_fast(fast, addr, origin)
+            return
         for m in self._parse(data):
             if isinstance(m, mavlink.MAVLink_unknown):
                 self.counters["rx_unknown"] += 1
@@ -217,28 +223,62 @@ class Bridge:
                 o.q = (m.q1, m.q2, m.q3, m.q4)
                 o.omega = (m.rollspeed, m.pitchspeed, m.yawspeed)
                 o.att_time_boot_ms = m.time_boot_ms
-                o.t_att_s = m.time_boot_ms / 1000.0 if self.clock == "lockstep" else time.time()
+                o.t_att_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else int(time.time() * 1e6)
             elif t == "LOCAL_POSITION_NED":
                 o = self.meas.own
                 org = self.spec.local_origin_ned_m
                 o.position_m = (m.x + org[0], m.y + org[1], m.z + org[2])
                 o.velocity_mps = (m.vx, m.vy, m.vz)
                 o.pos_time_boot_ms = m.time_boot_ms
-                o.t_pos_s = m.time_boot_ms / 1000.0 if self.clock == "lockstep" else time.time()
+                o.t_pos_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else int(time.time() * 1e6)
             elif t == "SYSTEM_TIME":
                 self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
                 if self.clock == "lockstep" and self.phase in (Phase.RUN, Phase.PAUSED):
-                    self._tick(m.time_boot_ms / 1000.0, m.time_boot_ms)
+                    self._tick(m.time_boot_ms * 1000, m.time_boot_ms)
 
-    def _on_neighbour(self, m) -> None:
-        t_s = m.time_usec / 1e6
-        s = NeighbourSample(m.vehicle_id, t_s, m.seq, (m.x, m.y, m.z), (m.vx, m.vy, m.vz), tuple(m.q),
-                            (m.rollspeed, m.pitchspeed, m.yawspeed), m.u, m.u_dot)  # fmt: skip
-        vid = s.vehicle_id
-        if not (1 <= vid <= self.sc.n) or self.sc.vehicles[vid - 1].system_id != m.get_srcSystem():
+    def _handle_fast(self, fast, addr, origin: str) -> None:
+        """The hot messages, decoded by struct (same semantics as the pymavlink path below)."""
+        name, f, src, comp = fast
+        self.counters["rx_packets"] += 1
+        if name == "RDV_NEIGHBOUR_STATE":
+            # time_usec, x, y, z, seq, vx, vy, vz, q[4], p, q, r, u, u_dot, vehicle_id, flags
+            self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
+                                  (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
+            return
+        if src != self.sysid or comp != 1:
+            return
+        if origin == "ap":
+            self.ap_addr = addr
+        if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
+            o = self.meas.own
+            if f[0] > self.ap_time_ms:
+                self.ap_time_ms = f[0]
+            o.q = (f[1], f[2], f[3], f[4])
+            o.omega = (f[5], f[6], f[7])
+            o.att_time_boot_ms = f[0]
+            o.t_att_us = f[0] * 1000 if self.clock == "lockstep" else int(time.time() * 1e6)
+        elif name == "LOCAL_POSITION_NED":  # time_boot_ms, x, y, z, vx, vy, vz
+            o = self.meas.own
+            org = self.spec.local_origin_ned_m
+            o.position_m = (f[1] + org[0], f[2] + org[1], f[3] + org[2])
+            o.velocity_mps = (f[4], f[5], f[6])
+            o.pos_time_boot_ms = f[0]
+            o.t_pos_us = f[0] * 1000 if self.clock == "lockstep" else int(time.time() * 1e6)
+        elif name == "SYSTEM_TIME":  # time_unix_usec, time_boot_ms
+            if f[1] > self.ap_time_ms:
+                self.ap_time_ms = f[1]
+            if self.clock == "lockstep" and self.phase in (Phase.RUN, Phase.PAUSED):
+                self._tick(f[1] * 1000, f[1])
+
+    def _offer_neighbour(self, src: int, vid: int, t_us: int, seq: int, pos, vel, q, w, u: float, u_dot: float) -> None:
+        if not (1 <= vid <= self.sc.n) or self.sc.vehicles[vid - 1].system_id != src:
             self.meas.table.unknown_sender += 1  # claims to be a vehicle it is not
             return
-        self.meas.table.offer(s)
+        self.meas.table.offer(NeighbourSample(vid, t_us, seq, pos, vel, q, w, u, u_dot))
+
+    def _on_neighbour(self, m) -> None:
+        self._offer_neighbour(m.get_srcSystem(), m.vehicle_id, m.time_usec, m.seq, (m.x, m.y, m.z),
+                              (m.vx, m.vy, m.vz), tuple(m.q), (m.rollspeed, m.pitchspeed, m.yawspeed), m.u, m.u_dot)  # fmt: skip
 
     def _on_heartbeat(self, m) -> None:
         mode = m.custom_mode
@@ -263,7 +303,8 @@ class Bridge:
         return mode == PX4_OFFBOARD if self.cfg.autopilot == "px4" else mode == ARDUPILOT_GUIDED
 
     # --- the control tick ----------------------------------------------------------------------
-    def _tick(self, t_s: float, t_ms: int) -> None:
+    def _tick(self, t_us: int, t_ms: int) -> None:
+        """One control tick at ``t_us`` (shared clock, µs); ``t_ms`` stamps the setpoint."""
         if self.clock == "lockstep" and self.last_tick_ms == t_ms:
             return  # one answer per lockstep tick
         w0 = time.perf_counter()
@@ -283,7 +324,7 @@ class Bridge:
             self.counters["ticks_without_telemetry"] += 1
             self._hover_setpoint() if self.phase == Phase.RUN else None
         else:
-            inp, used = self.meas.build(t_s)
+            inp, used = self.meas.build(t_us)
             out = self.ctrl.compute(inp)
             if is_finite_output(out):
                 self.u, self.u_dot = out.u, out.u_dot
@@ -297,11 +338,11 @@ class Bridge:
             flags |= g
             # the neighbour state first: in lockstep the SITL must hold it before it sees the
             # setpoint that completes the tick (same socket, FIFO), or its radio slot slips a tick
-            self._neighbour_state(int(round(t_s * 1e6)))
+            self._neighbour_state(t_us)
             if self.phase == Phase.RUN:
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None)
                 flags |= FLAG_SENT
-            self.att_age_s.append(t_s - self.meas.own.t_att_s)
+            self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
         if self.hb_mode is not None and self._is_offboard(self.hb_mode):
             flags |= FLAG_OFFBOARD
         compute = time.perf_counter() - w0
@@ -311,7 +352,7 @@ class Bridge:
         fades = [u[2] for u in used][:8] + [0.0] * (8 - min(8, len(used)))
         o = self.meas.own
         rec = self.mav.rdv_bridge_tick_encode(
-            int(round(t_s * 1e6)) if self.clock == "lockstep" else self._now_us(), self.tick_count,
+            t_us, self.tick_count,
             o.att_time_boot_ms, o.pos_time_boot_ms, ids, seqs, fades, list(rates), list(torque), thrust,
             self.u, self.u_dot, min(65535, int(compute * 1e6)), flags,
         ).pack(self.mav)  # fmt: skip
@@ -341,6 +382,8 @@ class Bridge:
                     self._command(511, msgid, interval)
                 if self.clock == "lockstep":
                     self._command(511, 2, -1)  # the SITL's tick markers are the only SYSTEM_TIME we want
+                    for msgid in (30, 33, 105):  # ATTITUDE, GLOBAL_POSITION_INT, HIGHRES_IMU: unused here
+                        self._command(511, msgid, -1)
                 self.next_action = now + c.retry_s
             return
         if ph in (Phase.STREAM, Phase.ARM, Phase.OFFBOARD) or (ph == Phase.RUN and self.clock == "lockstep" and self.last_tick_ms is None):
@@ -403,7 +446,7 @@ class Bridge:
                         self.counters["overruns"] += 1
                         self._next_tick = now  # do not burst to catch up
                     self._next_tick += self.period
-                    self._tick(time.time(), self.ap_time_ms)
+                    self._tick(int(time.time() * 1e6), self.ap_time_ms)
         finally:
             for sig, h in old.items():
                 signal.signal(sig, h)

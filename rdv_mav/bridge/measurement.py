@@ -9,7 +9,9 @@
 - Staleness: a neighbour's weight fades smoothly (``1 - smoothstep``) from 1 at age
   ``fade_start_s`` to 0 at ``fade_end_s`` and back when fresh data arrives; an abrupt drop would
   break the graph's symmetry and spike ``ω̇_ref``.
-Times are seconds on the swarm's shared clock (simulated time in lockstep, Unix time otherwise).
+Times are integer microseconds on the swarm's shared clock (simulated time in lockstep, Unix time
+otherwise): ages and extrapolation intervals are then exact differences, so a lockstep run does
+not depend on when (in absolute time) the release happened.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from rdv_mav.measurement.absolute import AbsoluteMeasurement, build_local_input
 @dataclass(slots=True)
 class NeighbourSample:
     vehicle_id: int
-    t_s: float
+    t_us: int
     seq: int
     position_m: Vec3
     velocity_mps: Vec3
@@ -68,8 +70,8 @@ def _advance_quat(q: Quat, w: Vec3, dt: float) -> Quat:
     return quat_normalize(quat_mul(q, (math.cos(a), wx * s, wy * s, wz * s)))
 
 
-def extrapolate(nb: NeighbourSample, t_s: float, mass_kg: float, g: float, max_dt: float) -> AbsoluteMeasurement:
-    dt = min(max(t_s - nb.t_s, 0.0), max_dt)
+def extrapolate(nb: NeighbourSample, t_us: int, mass_kg: float, g: float, max_dt: float) -> AbsoluteMeasurement:
+    dt = min(max((t_us - nb.t_us) * 1e-6, 0.0), max_dt)
     R = quat_to_rot(nb.q)
     if dt > 0.0:
         u_mid = nb.u + 0.5 * nb.u_dot * dt
@@ -98,7 +100,7 @@ class NeighbourTable:
         if st is None:
             self.unknown_sender += 1
             return False
-        vals = (*s.position_m, *s.velocity_mps, *s.q, *s.omega_body, s.u, s.u_dot, s.t_s)
+        vals = (*s.position_m, *s.velocity_mps, *s.q, *s.omega_body, s.u, s.u_dot)
         if not all(math.isfinite(x) for x in vals) or not sum(c * c for c in s.q) > 0.5:
             st.malformed += 1
             return False
@@ -118,18 +120,18 @@ class NeighbourTable:
 
 @dataclass
 class OwnState:
-    t_att_s: float = -math.inf
+    t_att_us: int | None = None
     att_time_boot_ms: int = 0
     q: Quat = (1.0, 0.0, 0.0, 0.0)
     omega: Vec3 = (0.0, 0.0, 0.0)
-    t_pos_s: float = -math.inf
+    t_pos_us: int | None = None
     pos_time_boot_ms: int = 0
     position_m: Vec3 = (0.0, 0.0, 0.0)  # shared datum
     velocity_mps: Vec3 = (0.0, 0.0, 0.0)
 
     @property
     def ready(self) -> bool:
-        return math.isfinite(self.t_att_s) and math.isfinite(self.t_pos_s)
+        return self.t_att_us is not None and self.t_pos_us is not None
 
 
 class BridgeMeasurement:
@@ -145,8 +147,8 @@ class BridgeMeasurement:
         self.max_dt = max_extrapolation_s
         self.with_own_velocity = with_own_velocity
 
-    def build(self, t_s: float, u_own: float = 0.0, u_dot_own: float = 0.0) -> tuple[LocalInput, list[tuple[int, int, float]]]:
-        """The controller input at ``t_s`` and, per neighbour, ``(id, seq used, fade)``."""
+    def build(self, t_us: int, u_own: float = 0.0, u_dot_own: float = 0.0) -> tuple[LocalInput, list[tuple[int, int, float]]]:
+        """The controller input at ``t_us`` and, per neighbour, ``(id, seq used, fade)``."""
         own = self.own
         meas = [AbsoluteMeasurement(own.position_m, own.velocity_mps, quat_to_rot(own.q), own.omega, u_own, u_dot_own)]
         ids, fades, used = [], [], []
@@ -157,7 +159,7 @@ class BridgeMeasurement:
                 st.faded_out_ticks += 1
                 used.append((j, 0, 0.0))
                 continue
-            age = t_s - nb.t_s
+            age = (t_us - nb.t_us) * 1e-6
             st.ages_s.append(age) if len(st.ages_s) < 500000 else None
             f = fade_weight(age, self.fade_start, self.fade_end)
             if f < 1.0:
@@ -167,7 +169,7 @@ class BridgeMeasurement:
             used.append((j, nb.seq, f))
             if f == 0.0:
                 continue
-            meas.append(extrapolate(nb, t_s, self.m, self.g, self.max_dt))
+            meas.append(extrapolate(nb, t_us, self.m, self.g, self.max_dt))
             ids.append(j)
             fades.append(f)
         inp = build_local_input(0, meas, list(range(1, len(meas))), with_own_velocity=self.with_own_velocity,

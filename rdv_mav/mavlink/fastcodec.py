@@ -1,0 +1,45 @@
+"""Fast decoding of a few hot MAVLink 2 messages with one ``struct`` call each.
+
+pymavlink's generic parser costs ~9 µs per packet; the bridge receives several every tick.
+:class:`FastDecoder` handles exactly one unsigned, CRC-valid packet per datagram of the message
+types it was built for and returns ``None`` for anything else (which then takes the full pymavlink
+path, where errors are counted). Field layouts and CRC extras come from the generated dialect.
+"""
+
+from __future__ import annotations
+
+import struct
+
+from rdv_mav.mavlink import dialect as mavlink
+
+
+class FastDecoder:
+    def __init__(self, message_classes) -> None:
+        self.table = {}
+        for cls in message_classes:
+            s = struct.Struct(cls.unpacker.format)
+            self.table[cls.id] = (cls.crc_extra, s, s.size, cls.msgname)
+
+    def decode(self, data: bytes):
+        """``(msgname, fields tuple (arrays flattened, wire order), src_system, src_component)`` or None."""
+        if len(data) < 12 or data[0] != 0xFD or data[2] != 0:
+            return None
+        plen = data[1]
+        n = 10 + plen
+        if len(data) != n + 2:
+            return None
+        entry = self.table.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        if entry is None:
+            return None
+        extra, s, size, name = entry
+        if plen > size:
+            return None
+        crc = mavlink.x25crc(data[1:n])
+        crc.accumulate(bytes((extra,)))
+        if crc.crc != (data[n] | (data[n + 1] << 8)):
+            return None
+        return name, s.unpack(bytes(data[10:n]).ljust(size, b"\0")), data[5], data[6]
+
+
+def wire_order(cls) -> list[str]:
+    return list(cls.ordered_fieldnames)
