@@ -36,6 +36,7 @@ class SitlConfig:
     physics_rate_hz: float
     speed: float
     lockstep_timeout_s: float
+    lockstep_release_s: float
     release_timeout_s: float
     stream_rates_hz: dict[str, float]
     home_lat_deg: float
@@ -85,6 +86,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         physics_rate_hz=t.number("physics_rate_hz", 1000.0, gt=0.0),
         speed=t.number("speed", 1.0, gt=0.0),
         lockstep_timeout_s=t.number("lockstep_timeout_s", 0.5, gt=0.0),
+        lockstep_release_s=t.number("lockstep_release_s", 10.0, ge=0.0),
         release_timeout_s=t.number("release_timeout_s", 0.0, ge=0.0),
         stream_rates_hz=rates,
         home_lat_deg=t.number("home_lat_deg", 43.6629, ge=-90.0, lt=90.0001),

@@ -502,6 +502,22 @@ class Sitl:
                 s.vehicle.released_at = self.t
                 self.log(f"[sitl] vehicle {s.index + 1} (sysid {s.sysid}) released at t = {self.t:.3f} s")
 
+    def _jump_to_release_time(self) -> None:
+        """Lockstep releases at simulated time ``sitl.lockstep_release_s`` whatever the wall-paced
+        warm-up took: the clock jumps forward to it (timers shifted with it, so no offboard loss is
+        seen across the jump), and every stamp after the release repeats from run to run."""
+        target_k = int(round(self.cfg.lockstep_release_s / self.h))
+        target_k -= target_k % self.substeps
+        if target_k < self.k:
+            self.log(f"[sitl] warm-up took longer than sitl.lockstep_release_s = {self.cfg.lockstep_release_s:g} s "
+                     f"of simulated time: releasing at t = {self.t:.3f} s (stamps will differ between runs)")  # fmt: skip
+            return
+        jump = (target_k - self.k) * self.h
+        self.k = target_k
+        self.t = self.k * self.h
+        for s in self.slots:
+            s.ap.last_setpoint_t += jump
+
     def _release_all(self) -> None:
         self.t_release = self.t
         self.wall_release = time.perf_counter()
@@ -636,6 +652,7 @@ class Sitl:
             else:
                 self._realtime_until(lambda: self._done() or (self.k % self.substeps == 0 and self._all_ready()))
                 if self._all_ready() and not self.stop_requested:
+                    self._jump_to_release_time()
                     self._release_all()
                     self._lockstep_ticks()
         finally:

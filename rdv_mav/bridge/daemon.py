@@ -308,6 +308,8 @@ class Bridge:
         if self.clock == "lockstep" and self.last_tick_ms == t_ms:
             return  # one answer per lockstep tick
         w0 = time.perf_counter()
+        if self.clock == "lockstep" and self.last_tick_ms is None:
+            self.mav.seq = 0  # the first packet after the release carries seq 0: lockstep output repeats byte for byte
         if self._last_tick_wall is not None:
             if self.clock == "realtime":
                 self.tick_intervals_s.append(w0 - self._last_tick_wall)
@@ -401,6 +403,8 @@ class Bridge:
         elif ph == Phase.OFFBOARD:
             if self.acks.get(176) == 0:
                 self.log("OFFBOARD accepted; running the rendezvous controller")
+                if self.offboard_since_ms is None:
+                    self.offboard_since_ms = self.ap_time_ms  # the ACK is ~1 s ahead of the next heartbeat
                 self._enter(Phase.RUN)
                 self._next_tick = time.monotonic()
             elif now >= self.next_action:

@@ -35,3 +35,24 @@ class TlogWriter:
         if not self._f.closed:
             self._f.flush()
             self._f.close()
+
+
+def iter_tlog(path: str | Path):
+    """Yield ``(t_unix_us, packet bytes)`` from a .tlog; stops cleanly at a truncated last record
+    and resynchronises on garbage (skipping bytes until a MAVLink start marker)."""
+    data = Path(path).read_bytes()
+    i, n = 0, len(data)
+    while i + 8 < n:
+        t = _TS.unpack_from(data, i)[0]
+        j = i + 8
+        if data[j] == 0xFD and j + 10 <= n:
+            ln = 12 + data[j + 1] + (13 if data[j + 2] & 1 else 0)
+        elif data[j] == 0xFE and j + 6 <= n:
+            ln = 8 + data[j + 1]
+        else:
+            i += 1  # not a record boundary: resynchronise
+            continue
+        if j + ln > n:
+            return  # truncated last record
+        yield t, data[j : j + ln]
+        i = j + ln

@@ -1,0 +1,128 @@
+"""The bridge end to end: one bridge against the real SITL, and the whole swarm (SITL + 5 bridge
+processes) over MAVLink UDP on 127.0.0.1, scored on the SITL's ground truth."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rdv_mav.mavlink.tlog import iter_tlog
+from tests.sitl_harness import ROOT, PAPER, free_port_block, sitl
+
+
+def _ports(n: int = 5) -> list[str]:
+    b, o, g = free_port_block(2 * n)  # 2n: the neighbour ports come from the same free block
+    return [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
+            f"bridge.neighbour_port_base={o + n}"]  # fmt: skip
+
+
+def swarm(out: Path, *sets: str, clock: str = "lockstep", duration: float = 5.0, timeout: float = 300):
+    args = [sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--clock", clock, "--duration", str(duration),
+            "--out", str(out), *[a for s in (*_ports(), *sets) for a in ("--set", s)]]  # fmt: skip
+    p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert p.returncode == 0, f"rc {p.returncode}\n{p.stdout}\n{p.stderr[-4000:]}"
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_one_bridge_flies_and_sigterm_hands_over_to_the_failsafe(tmp_path):
+    with sitl(tmp_path, "disturbances.enabled=false") as sp:
+        out = tmp_path / "bridge1"
+        cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(PAPER), "--vehicle", "1", "--out", str(out),
+               "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", "disturbances.enabled=false",
+               "--set", f"bridge.neighbour_port_base={sp.gcs + 10}"]  # fmt: skip
+        b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 20
+            line = ""
+            while time.monotonic() < deadline and "OFFBOARD accepted" not in line:
+                line = b.stderr.readline()
+                assert line or b.poll() is None, "bridge exited"
+            assert "OFFBOARD accepted" in line
+            time.sleep(2.0)
+            b.send_signal(signal.SIGTERM)
+            assert b.wait(10) == 0
+            time.sleep(1.5)  # > COM_OF_LOSS_T
+        finally:
+            if b.poll() is None:
+                b.kill()
+            b.stderr.close()
+            b.stdout.close()
+        sp.stop()
+    s = sp.summary()["vehicles"][0]
+    assert s["released_at_s"] is not None and s["armed"]
+    modes = [(mc["mode"], mc["why"]) for mc in s["mode_changes"]]
+    assert modes[0] == ("OFFBOARD", "commanded") and modes[1][0] == "HOLD" and modes[1][1].startswith("failsafe")
+    bs = json.loads((out / "summary.json").read_text())
+    assert bs["phase"] == "run" and bs["counters"]["ticks"] > 400  # 250 Hz for ~2 s
+    assert bs["time_in_offboard_s"] > 1.8 and bs["guard"]["nonfinite_replaced_by_hover"] == 0
+    # the neighbour never came: its weight stays at zero, counted
+    assert bs["neighbours"]["2"]["received"] == 0 and bs["neighbours"]["2"]["faded_out_ticks"] > 400
+    kinds = {p[7] | (p[8] << 8) | (p[9] << 16) for _, p in iter_tlog(out / "bridge.tlog")}
+    assert {0, 31, 32, 139, 44100, 44101} <= kinds  # heartbeat, telemetry, torque setpoints, neighbour, tick records
+
+
+@pytest.fixture(scope="module")
+def paper_swarm(tmp_path_factory):
+    """The paper scenario, torque mode, ideal actuators, no disturbances, lockstep (130 s)."""
+    out = tmp_path_factory.mktemp("swarm") / "run"
+    return out, swarm(out, "disturbances.enabled=false", "sitl.motor_time_constant_s=0", duration=130.0, timeout=600)
+
+
+def test_swarm_reaches_rendezvous_on_ground_truth(paper_swarm):
+    out, s = paper_swarm
+    assert s["max_pairwise_distance_m"] < 0.05, s
+    assert s["lockstep_lost_setpoints"] == [0, 0, 0, 0, 0]
+    assert all(rc == 0 for rc in s["exit_codes"].values())
+    assert (out / "figure.png").stat().st_size > 20000
+    for k, b in s["bridges"].items():
+        assert b["phase"] == "run" and b["ticks"] >= 130 * 250, k
+        assert b["loop_period_ms"]["p50"] == pytest.approx(4.0) and b["loop_period_ms"]["max"] == pytest.approx(4.0)
+
+
+def test_swarm_matches_the_in_process_simulator(paper_swarm):
+    out, s = paper_swarm
+    from rdv_mav.config import load_scenario
+    from rdv_mav.simulation import FixedStepSimulator
+
+    ref = FixedStepSimulator(load_scenario(PAPER), disturbances=False).run(130.0).summary
+    assert s["time_to_rendezvous_s"] == pytest.approx(ref["time_to_rendezvous_s"], rel=0.10)
+    assert abs(s["group_speed_mps"] - ref["group_speed_mps"]) < 0.3
+
+
+def _setpoints_after_release(tlog: Path) -> list[bytes]:
+    return [p for _, p in iter_tlog(tlog) if p[7] | (p[8] << 8) | (p[9] << 16) == 139
+            and int.from_bytes(p[10:18].ljust(8, b"\0"), "little") >= 10_000_000]  # fmt: skip
+
+
+def test_lockstep_runs_are_byte_identical(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    swarm(a, "disturbances.enabled=true", duration=3.0)
+    swarm(b, "disturbances.enabled=true", duration=3.0)
+    assert (a / "sitl" / "ground_truth.csv").read_bytes() == (b / "sitl" / "ground_truth.csv").read_bytes()
+    for i in range(1, 6):
+        sa, sb = _setpoints_after_release(a / f"bridge{i}" / "bridge.tlog"), _setpoints_after_release(b / f"bridge{i}" / "bridge.tlog")
+        assert len(sa) >= 3 * 250 and sa == sb, f"bridge {i}"
+
+
+def test_realtime_swarm_holds_the_setpoint_rate(tmp_path):
+    s = swarm(tmp_path / "rt", "disturbances.enabled=false", clock="realtime", duration=4.0)
+    sitl_summary = json.loads((tmp_path / "rt" / "sitl" / "summary.json").read_text())
+    for k, b in s["bridges"].items():
+        assert b["loop_period_ms"]["p50"] == pytest.approx(4.0, rel=0.02), k
+    for v in sitl_summary["vehicles"]:
+        cnt = v["counters"]["setpoints_accepted"]
+        # every vehicle released within the run; setpoints over the whole process life
+        assert cnt > 0
+    rates = []
+    for i in range(1, 6):
+        pk = [t for t, p in iter_tlog(tmp_path / "rt" / f"bridge{i}" / "bridge.tlog") if p[7] == 139 and p[8] == 0]
+        pk = np.array(pk[len(pk) // 4:]) / 1e6  # steady state
+        rates.append((len(pk) - 1) / (pk[-1] - pk[0]))
+    assert all(abs(r - 250.0) / 250.0 < 0.02 for r in rates), rates
