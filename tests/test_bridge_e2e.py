@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from rdv_mav.mavlink.tlog import iter_tlog
-from tests.sitl_harness import ROOT, PAPER, free_port_block, sitl
+from tests.sitl_harness import PAPER, ROOT, free_port_block, sitl
 
 
 def _ports(n: int = 5) -> list[str]:

@@ -6,8 +6,21 @@ import math
 
 import pytest
 
-from rdv_mav.bridge.guard import FLAG_CLIPPED, FLAG_NONFINITE, GuardLimits, GuardStats, guard_rate, guard_torque
-from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample, NeighbourTable, extrapolate, fade_weight
+from rdv_mav.bridge.guard import (
+    FLAG_CLIPPED,
+    FLAG_NONFINITE,
+    GuardLimits,
+    GuardStats,
+    guard_rate,
+    guard_torque,
+)
+from rdv_mav.bridge.measurement import (
+    BridgeMeasurement,
+    NeighbourSample,
+    NeighbourTable,
+    extrapolate,
+    fade_weight,
+)
 from rdv_mav.geometry import quat_to_rot
 
 G = 9.80665
