@@ -15,8 +15,9 @@ class BridgeConfig:
     autopilot: str
     autopilot_host: str
     autopilot_port_base: int  # vehicle i's bridge listens here (+i) for its autopilot (PX4: 14540+i)
-    neighbour_host: str  # where peers' bridges listen (unicast); per vehicle: vehicles.N... later
+    neighbour_host: str  # the address this bridge binds its neighbour socket to
     neighbour_port_base: int  # vehicle i's bridge listens for neighbours on this (+i)
+    peer_hosts: tuple[str, ...]  # where vehicle j's bridge listens (unicast; any host)
     telemetry_rate_hz: float
     fade_start_s: float
     fade_end_s: float
@@ -33,6 +34,15 @@ class BridgeConfig:
     datum_alt_m: float
 
 
+def _hosts(t: Table, n: int) -> tuple[str, ...]:
+    v = t.raw("peer_hosts", None)
+    if v is None:
+        return (t.data.get("neighbour_host", "127.0.0.1"),) * n
+    if not (isinstance(v, list) and len(v) == n and all(isinstance(h, str) and h for h in v)):
+        raise t.fail("peer_hosts", v, f"expected {n} host names or addresses, one per vehicle (where its bridge listens)")
+    return tuple(v)
+
+
 def parse_bridge(sc: Scenario) -> BridgeConfig:
     t = Table(sc.raw.get("bridge", {}), "bridge", sc.source, set(sc.overridden))
     sitl = sc.raw.get("sitl", {}) if isinstance(sc.raw.get("sitl", {}), dict) else {}
@@ -42,6 +52,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         autopilot_port_base=t.integer("autopilot_port_base", int(sitl.get("offboard_port_base", 14540)), ge=1, lt=65536),
         neighbour_host=t.string("neighbour_host", "127.0.0.1"),
         neighbour_port_base=t.integer("neighbour_port_base", 15540, ge=1, lt=65536),
+        peer_hosts=_hosts(t, sc.n),
         telemetry_rate_hz=t.number("telemetry_rate_hz", sc.controller.control_rate_hz, gt=0.0),
         fade_start_s=t.number("fade_start_s", 0.1, gt=0.0),
         fade_end_s=t.number("fade_end_s", 0.5, gt=0.0),

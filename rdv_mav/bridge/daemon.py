@@ -173,7 +173,7 @@ class Bridge:
         self.tlog.write(self._now_us(), data)
         for j in self.nbr_ids:
             try:
-                self.nb_sock.sendto(data, (self.cfg.neighbour_host, self.cfg.neighbour_port_base + j - 1))
+                self.nb_sock.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
             except OSError:
                 pass
 

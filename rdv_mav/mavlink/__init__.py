@@ -16,7 +16,11 @@ DIALECT_NAME = "rdv_mav_dialect"
 
 
 def register_with_pymavlink() -> None:
+    """Make ``pymavlink.dialects.v20.rdv_mav_dialect`` resolve to our module in this process."""
+    import pymavlink.dialects.v20 as v20
+
     sys.modules.setdefault(f"pymavlink.dialects.v20.{DIALECT_NAME}", dialect)
+    setattr(v20, DIALECT_NAME, dialect)
 
 
 __all__ = ["DIALECT_NAME", "dialect", "register_with_pymavlink"]
