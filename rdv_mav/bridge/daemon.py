@@ -155,7 +155,9 @@ class Bridge:
         self.counters["setpoints_sent"] += 1
 
     def _hover_setpoint(self) -> None:
-        self._setpoint(self.ap_time_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
+        # In lockstep, stamp 0: a pre-release stream setpoint must never look like the answer to a tick.
+        stamp = 0 if self.clock == "lockstep" else self.ap_time_ms
+        self._setpoint(stamp, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
 
     def _neighbour_state(self, t_us: int) -> None:
         o = self.meas.own
@@ -324,7 +326,8 @@ class Bridge:
         used = []
         if not self.meas.own.ready:
             self.counters["ticks_without_telemetry"] += 1
-            self._hover_setpoint() if self.phase == Phase.RUN else None
+            if self.phase == Phase.RUN:  # no telemetry yet: answer the tick with the safe hover setpoint
+                self._setpoint(t_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
         else:
             inp, used = self.meas.build(t_us)
             out = self.ctrl.compute(inp)
