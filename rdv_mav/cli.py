@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="benchmarks (controller step time, simulator speed)",
         description="Measure controller step time and simulator speed, each beside a baseline in the same run.",
     )
-    b.add_argument("--suite", default="core", choices=["core", "sitl"], help="benchmark suite (default: core)")
+    b.add_argument("--suite", default="core", choices=["core", "sitl", "swarm"], help="benchmark suite (default: core)")
     b.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run, not for reporting)")
     return ap
@@ -153,6 +153,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.suite == "swarm":
+        from rdv_mav.bench.swarm import run_swarm_suite
+
+        return run_swarm_suite(json_path=args.json, quick=args.quick)
     if args.suite == "sitl":
         from rdv_mav.bench.sitl import run_sitl_suite
 

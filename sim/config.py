@@ -37,6 +37,7 @@ class SitlConfig:
     speed: float
     lockstep_timeout_s: float
     lockstep_release_s: float
+    lockstep_bundle: bool
     release_timeout_s: float
     stream_rates_hz: dict[str, float]
     home_lat_deg: float
@@ -87,6 +88,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         speed=t.number("speed", 1.0, gt=0.0),
         lockstep_timeout_s=t.number("lockstep_timeout_s", 0.5, gt=0.0),
         lockstep_release_s=t.number("lockstep_release_s", 10.0, ge=0.0),
+        lockstep_bundle=t.boolean("lockstep_bundle", True),
         release_timeout_s=t.number("release_timeout_s", 0.0, ge=0.0),
         stream_rates_hz=rates,
         home_lat_deg=t.number("home_lat_deg", 43.6629, ge=-90.0, lt=90.0001),

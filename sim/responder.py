@@ -31,6 +31,15 @@ class HoverResponder:
         return pack_set_attitude_target(m, t_ms, self.sysids[i], 1, 128, (0.0, 0.0, 0.0, 0.0), r[0], r[1], r[2], self.thrust)
 
     def __call__(self, i: int, data: bytes) -> list[bytes]:
+        out: list[bytes] = []
+        k = 0
+        while k + 12 <= len(data) and data[k] == 0xFD:  # one or more frames per datagram
+            ln = 12 + data[k + 1] + (13 if data[k + 2] & 1 else 0)
+            out.extend(self._one(i, data[k : k + ln]))
+            k += ln
+        return out
+
+    def _one(self, i: int, data: bytes) -> list[bytes]:
         if len(data) < 14 or data[0] != 0xFD:
             return []
         msgid = data[7] | (data[8] << 8) | (data[9] << 16)

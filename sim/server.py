@@ -150,6 +150,7 @@ class Sitl:
         self.k = 0  # physics steps since boot
         self.t_release: float | None = None
         self.stop_requested = False
+        self._bundle: dict[int, list[bytes]] | None = None
         self.exit_reason = ""
         self.radio: list[tuple[float, int, bytes]] = []  # (deliver at t, from slot, packet)
         self.slots = [self._make_slot(i) for i in range(scenario.n)]
@@ -185,10 +186,23 @@ class Sitl:
     # --- output --------------------------------------------------------------------------------
     def _send(self, slot: Slot, data: bytes, name: str, only: Addr | None = None) -> None:
         targets = (only,) if only is not None else slot.peers
+        bundle = self._bundle
         for addr in targets:
-            self.transport.send(slot.index, data, addr)
+            if bundle is not None and addr == slot.offboard_addr:
+                bundle[slot.index].append(data)
+            else:
+                self.transport.send(slot.index, data, addr)
         slot.counters.tx_packets += 1
         slot.counters.tx_by_message[name] += 1
+
+    def _flush_bundles(self) -> None:
+        """Lockstep: each vehicle's tick burst (telemetry, radio deliveries, tick marker) leaves as
+        one datagram of concatenated MAVLink packets: one wake-up of its client per tick."""
+        bundle, self._bundle = self._bundle, None
+        for s in self.slots:
+            parts = bundle[s.index]
+            if parts:
+                self.transport.send(s.index, b"".join(parts), s.offboard_addr)
 
     def _emit_stream(self, slot: Slot, name: str) -> None:
         """One sample of a stream on the link ``slot.cur``."""
@@ -477,7 +491,10 @@ class Sitl:
             if due <= self.t:
                 for j in self.neighbours[src]:
                     dst = self.slots[j]
-                    self.transport.send(j, pkt, dst.offboard_addr)
+                    if self._bundle is not None:
+                        self._bundle[j].append(pkt)
+                    else:
+                        self.transport.send(j, pkt, dst.offboard_addr)
                     dst.counters.radio_relayed += 1
             else:
                 keep.append((due, src, pkt))
@@ -607,14 +624,19 @@ class Sitl:
     def _lockstep_ticks(self) -> None:
         while True:
             tick_ms = int(round(self.t * 1000.0))
+            self._bundle = {s.index: [] for s in self.slots} if self.cfg.lockstep_bundle else None
             self._radio_deliver()
             self._telemetry_due()
             self._ground_truth_due()
             if self._done():
+                if self._bundle is not None:
+                    self._flush_bundles()
                 break
             for s in self.slots:
                 s.cur = "offboard"
                 self._send(s, s.tel.system_time(int(round(self.t * 1e6))), "SYSTEM_TIME(tick)")
+            if self._bundle is not None:
+                self._flush_bundles()
             waiting = [s for s in self.slots if s.misses < MISSES_BEFORE_GIVING_UP and s.answered_ms != tick_ms]
             deadline = time.perf_counter() + self.cfg.lockstep_timeout_s
             while waiting and not self.stop_requested:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -41,7 +42,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"rdv-mav bridge: {e}", file=sys.stderr)
         return 2
     try:
-        b.run()
+        prof = os.environ.get("RDV_MAV_PROFILE_BRIDGE")  # developer aid: cProfile one bridge of a swarm
+        if prof and str(args.vehicle) == prof.split(":")[0]:
+            import cProfile
+
+            cProfile.runctx("b.run()", globals(), {"b": b}, prof.split(":", 1)[1])
+        else:
+            b.run()
     except OSError as e:
         print(f"rdv-mav bridge: vehicle {args.vehicle}: {e} (is another bridge using the port? see bridge.autopilot_port_base)",
               file=sys.stderr)  # fmt: skip

@@ -27,7 +27,7 @@ from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardSta
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.mavlink import dialect as mavlink
-from rdv_mav.mavlink.fastcodec import FastDecoder
+from rdv_mav.mavlink.fastcodec import FastDecoder, split_frames
 from rdv_mav.mavlink.tlog import TlogWriter
 from rdv_mav.simulation.swarm import build_controller, is_finite_output
 
@@ -193,11 +193,20 @@ class Bridge:
             return []
 
     def _handle(self, data: bytes, addr, origin: str) -> None:
-        self.tlog.write(self._now_us(), data)
-        fast = _FAST.decode(data)
-        if fast is not None:
-            self._handle_fast(fast, addr, origin)
+        frames = split_frames(data)
+        if frames is None:
+            self.tlog.write(self._now_us(), data)
+            self._handle_slow(data, addr, origin)
             return
+        for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
+            self.tlog.write(self._now_us(), frame)
+            fast = _FAST.decode(frame)
+            if fast is not None:
+                self._handle_fast(fast, addr, origin)
+            else:
+                self._handle_slow(frame, addr, origin)
+
+    def _handle_slow(self, data: bytes, addr, origin: str) -> None:
         for m in self._parse(data):
             if isinstance(m, mavlink.MAVLink_unknown):
                 self.counters["rx_unknown"] += 1
@@ -488,6 +497,7 @@ class Bridge:
             "counters": self.counters,
             "guard": {"nonfinite_replaced_by_hover": self.gstats.nonfinite, "clipped": self.gstats.clipped},
             "loop_period_ms": _pct(self.tick_intervals_s, 1e3),
+            "loop_jitter_ms": _pct([abs(x - self.period) for x in self.tick_intervals_s], 1e3),  # |period - nominal|
             "compute_us": _pct(self.compute_s, 1e6),
             "telemetry_age_ms": _pct(self.att_age_s, 1e3),
             "neighbours": nb,

@@ -43,3 +43,19 @@ class FastDecoder:
 
 def wire_order(cls) -> list[str]:
     return list(cls.ordered_fieldnames)
+
+
+def split_frames(data: bytes) -> list[bytes] | None:
+    """Split a datagram holding one or more whole MAVLink 2 frames; ``None`` if it holds anything
+    else (MAVLink 1, garbage, a truncated frame), which then goes to the full parser."""
+    out = []
+    i, n = 0, len(data)
+    while i < n:
+        if data[i] != 0xFD or i + 12 > n:
+            return None
+        ln = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        if i + ln > n:
+            return None
+        out.append(data[i : i + ln])
+        i += ln
+    return out

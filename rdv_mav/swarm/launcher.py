@@ -195,6 +195,7 @@ def score(sc: Scenario, out: Path, launch: dict) -> dict:
         "lockstep_lost_setpoints": [vv["counters"]["lockstep_lost_setpoints"] for vv in sitl_summary.get("vehicles", [])],
         "bridges": {k: {"phase": b["phase"], "ticks": b["counters"]["ticks"], "setpoints_sent": b["counters"]["setpoints_sent"],
                         "compute_us": b["compute_us"], "loop_period_ms": b["loop_period_ms"],
+                        "loop_jitter_ms": b.get("loop_jitter_ms"), "telemetry_age_ms": b.get("telemetry_age_ms"),
                         "time_in_offboard_s": b["time_in_offboard_s"], "guard": b["guard"]} for k, b in bridges.items()},
     })  # fmt: skip
     (out / "summary.json").write_text(json.dumps(summ, indent=2, default=str) + "\n")
