@@ -13,11 +13,10 @@ from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from rdv_mav.mavlink.fastcodec import FastDecoder, pack_v2
+
 _ATT = mavlink.MAVLink_set_attitude_target_message
 _ACT = mavlink.MAVLink_set_actuator_control_target_message
-_ATT_S = struct.Struct("<I4fffffBBB")
-_ACT_S = struct.Struct("<Q8fBBB")
-assert _ATT_S.format == _ATT.unpacker.format and _ACT_S.format == _ACT.unpacker.format
 
 
 class AttitudeTarget(NamedTuple):
@@ -44,52 +43,22 @@ class ActuatorTarget(NamedTuple):
     src_component: int
 
 
-def _crc_ok(data: bytes, n: int, extra: int) -> bool:
-    crc = mavlink.x25crc(data[1:n])
-    crc.accumulate(bytes((extra,)))
-    return crc.crc == (data[n] | (data[n + 1] << 8))
+_DECODER = FastDecoder([_ATT, _ACT])
 
 
 def decode_setpoint(data: bytes):
-    if len(data) < 12 or data[0] != 0xFD or data[2] != 0:
+    r = _DECODER.decode(data)
+    if r is None:
         return None
-    plen = data[1]
-    n = 10 + plen
-    if len(data) != n + 2:
-        return None
-    msgid = data[7] | (data[8] << 8) | (data[9] << 16)
-    if msgid == 82 and plen <= 39:
-        if not _crc_ok(data, n, _ATT.crc_extra):
-            return None
-        f = _ATT_S.unpack(bytes(data[10:n]).ljust(39, b"\0"))
-        return AttitudeTarget(f[0], f[1:5], f[5], f[6], f[7], f[8], f[9], f[10], f[11], data[5], data[6])
-    if msgid == 139 and plen <= 43:
-        if not _crc_ok(data, n, _ACT.crc_extra):
-            return None
-        f = _ACT_S.unpack(bytes(data[10:n]).ljust(43, b"\0"))
-        return ActuatorTarget(f[0], f[1:9], f[9], f[10], f[11], data[5], data[6])
-    return None
+    name, f, src, comp = r
+    if name == "SET_ATTITUDE_TARGET":  # time_boot_ms, q[4], roll, pitch, yaw, thrust, tsys, tcomp, type_mask
+        return AttitudeTarget(f[0], f[1:5], f[5], f[6], f[7], f[8], f[9], f[10], f[11], src, comp)
+    return ActuatorTarget(f[0], f[1:9], f[9], f[10], f[11], src, comp)  # time_usec, controls[8], group, tsys, tcomp
 
 
-_HDR = struct.Struct("<BBBBBBBHB")
 _SYSTEM_TIME = mavlink.MAVLink_system_time_message
 _SYSTEM_TIME_S = struct.Struct(_SYSTEM_TIME.unpacker.format)
 _ATT_PACK = struct.Struct(_ATT.unpacker.format)
-
-
-def pack_v2(mav: mavlink.MAVLink, msgid: int, crc_extra: int, payload: bytes) -> bytes:
-    """Frame an unsigned MAVLink 2 packet exactly as pymavlink does (trailing zero bytes of the
-    payload truncated, at least one kept) and advance ``mav.seq``."""
-    n = len(payload)
-    while n > 1 and payload[n - 1] == 0:
-        n -= 1
-    payload = payload[:n]
-    hdr = _HDR.pack(0xFD, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16)
-    crc = mavlink.x25crc(hdr[1:])
-    crc.accumulate(payload)
-    crc.accumulate(bytes((crc_extra,)))
-    mav.seq = (mav.seq + 1) % 256
-    return hdr + payload + struct.pack("<H", crc.crc)
 
 
 def pack_system_time(mav: mavlink.MAVLink, time_unix_usec: int, time_boot_ms: int) -> bytes:

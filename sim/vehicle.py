@@ -13,6 +13,7 @@ import numpy as np
 
 from rdv_mav.config.scenario import Scenario, VehicleSpec
 from rdv_mav.dynamics import DisturbanceModel, DisturbanceSample, RigidBody, RigidBodyParams, make_state
+from rdv_mav.dynamics.rate_loop import rate_loop_torque
 from rdv_mav.dynamics.rigid_body import fast_kernels
 from rdv_mav.geometry import Quat, Vec3, mat_t_vec, quat_mul, quat_to_rot
 from sim.autopilot import Autopilot, Mode
@@ -106,19 +107,8 @@ class SimVehicle:
     # --- control inside the autopilot --------------------------------------------------------
     def _rate_loop(self, w_cmd: Vec3, gyro: Vec3) -> Vec3:
         """First-order rate tracking with time constant ``rate_time_constant_s`` (PX4's rate loop,
-        idealised): ``τ = J (ω_cmd - ω)/T + ω × J ω``."""
-        k = 1.0 / self.cfg.rate_time_constant_s
-        J = self.J
-        e0, e1, e2 = k * (w_cmd[0] - gyro[0]), k * (w_cmd[1] - gyro[1]), k * (w_cmd[2] - gyro[2])
-        w0, w1, w2 = gyro
-        Jw0 = J[0] * w0 + J[1] * w1 + J[2] * w2
-        Jw1 = J[3] * w0 + J[4] * w1 + J[5] * w2
-        Jw2 = J[6] * w0 + J[7] * w1 + J[8] * w2
-        return (
-            J[0] * e0 + J[1] * e1 + J[2] * e2 + w1 * Jw2 - w2 * Jw1,
-            J[3] * e0 + J[4] * e1 + J[5] * e2 + w2 * Jw0 - w0 * Jw2,
-            J[6] * e0 + J[7] * e1 + J[8] * e2 + w0 * Jw1 - w1 * Jw0,
-        )
+        idealised), on the autopilot's own gyro."""
+        return rate_loop_torque(self.J, 1.0 / self.cfg.rate_time_constant_s, w_cmd, gyro)
 
     def _position_controller(self, mode: Mode, sens: Sensors) -> tuple[float, Vec3]:
         """HOLD: PD on position to the captured target; LAND: hold x/y, descend at land speed.

@@ -16,7 +16,7 @@ from typing import Any
 
 from rdv_mav.config.errors import ConfigError
 from rdv_mav.config.reader import Table
-from rdv_mav.control.errors import ClassConditionError
+from rdv_mav.control.errors import ClassConditionError, symmetric_pd
 from rdv_mav.control.graph import check_weights
 from rdv_mav.dynamics.disturbances import DisturbanceParams
 from rdv_mav.geometry import quat_normalize
@@ -304,10 +304,8 @@ def _inertia(t: Table, name: str) -> tuple[float, ...]:
         flat = [float(c) for r in v for c in r]
         if not all(math.isfinite(c) for c in flat):
             raise t.fail(name, v, "entries must be finite")
-        from rdv_mav.control.thrust_direction import _symmetric_pd
-
         try:
-            return _symmetric_pd(t.key(name), v)
+            return symmetric_pd(t.key(name), v)
         except ClassConditionError as e:
             raise t.fail(name, v, str(e).split(": ", 1)[-1]) from None
     raise t.fail(name, v, "expected 3 diagonal entries or a 3x3 matrix")

@@ -12,8 +12,9 @@ from collections.abc import Sequence
 
 from rdv_mav.control.consensus import NestedSaturationConsensus
 from rdv_mav.control.errors import ClassConditionError
+from rdv_mav.control.errors import symmetric_pd as _symmetric_pd
 from rdv_mav.control.inputs import LocalInput, RateCommand, RCOutput
-from rdv_mav.control.thrust_direction import PaperTDC, SaturatedDampingTDC, _symmetric_pd, rate_law
+from rdv_mav.control.thrust_direction import PaperTDC, SaturatedDampingTDC, rate_law
 
 
 class RendezvousController:

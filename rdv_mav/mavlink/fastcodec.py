@@ -41,10 +41,6 @@ class FastDecoder:
         return name, s.unpack(bytes(data[10:n]).ljust(size, b"\0")), data[5], data[6]
 
 
-def wire_order(cls) -> list[str]:
-    return list(cls.ordered_fieldnames)
-
-
 def split_frames(data: bytes) -> list[bytes] | None:
     """Split a datagram holding one or more whole MAVLink 2 frames; ``None`` if it holds anything
     else (MAVLink 1, garbage, a truncated frame), which then goes to the full parser."""
@@ -59,3 +55,21 @@ def split_frames(data: bytes) -> list[bytes] | None:
         out.append(data[i : i + ln])
         i += ln
     return out
+
+
+_HDR = struct.Struct("<BBBBBBBHB")
+
+
+def pack_v2(mav, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+    """Frame an unsigned MAVLink 2 packet exactly as pymavlink does (trailing zero bytes of the
+    payload truncated, at least one kept) and advance ``mav.seq``."""
+    n = len(payload)
+    while n > 1 and payload[n - 1] == 0:
+        n -= 1
+    payload = payload[:n]
+    hdr = _HDR.pack(0xFD, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16)
+    crc = mavlink.x25crc(hdr[1:])
+    crc.accumulate(payload)
+    crc.accumulate(bytes((crc_extra,)))
+    mav.seq = (mav.seq + 1) % 256
+    return hdr + payload + struct.pack("<H", crc.crc)

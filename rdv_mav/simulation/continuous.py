@@ -14,8 +14,9 @@ from scipy.integrate import solve_ivp
 
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.control import RCOutput
+from rdv_mav.dynamics.rate_loop import rate_loop_torque
 from rdv_mav.simulation.fixed_step import initial_states
-from rdv_mav.simulation.swarm import SwarmController, build_rigid_body, rate_loop_torque, truth_measurements
+from rdv_mav.simulation.swarm import SwarmController, build_rigid_body, truth_measurements
 
 _ZERO = (0.0, 0.0, 0.0)
 

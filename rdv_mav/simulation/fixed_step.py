@@ -22,10 +22,11 @@ import numpy as np
 
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams, make_state
+from rdv_mav.dynamics.rate_loop import rate_loop_torque
 from rdv_mav.geometry import orthonormality_error, quat_mul, quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement
 from rdv_mav.simulation.metrics import rendezvous_metrics
-from rdv_mav.simulation.swarm import SwarmController, build_rigid_body, is_finite_output, rate_loop_torque
+from rdv_mav.simulation.swarm import SwarmController, build_rigid_body, is_finite_output
 
 ProgressFn = Callable[[float, float, float], None]
 """``progress(t_sim_s, t_end_s, spread_m)``, called about every 0.5 s of wall time."""

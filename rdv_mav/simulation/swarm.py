@@ -19,7 +19,7 @@ from rdv_mav.control import (
     TanhSaturation,
 )
 from rdv_mav.dynamics import RigidBody, RigidBodyParams
-from rdv_mav.geometry import Vec3, quat_to_rot
+from rdv_mav.geometry import quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement, build_local_input
 
 
@@ -104,20 +104,3 @@ def truth_measurements(states: Sequence[Sequence[float]], thrusts: Sequence[tupl
 def is_finite_output(o: RCOutput) -> bool:
     t = o.tau
     return math.isfinite(o.u) and math.isfinite(o.u_dot) and math.isfinite(t[0] + t[1] + t[2])
-
-
-def rate_loop_torque(J: Sequence[float], bandwidth: float, omega_cmd: Vec3, omega: Vec3) -> Vec3:
-    """A simple inner rate loop (what an autopilot's rate controller does, idealised):
-    ``τ = J k (ω_cmd - ω) + ω × J ω``, giving first-order rate tracking with time constant 1/k."""
-    e0 = bandwidth * (omega_cmd[0] - omega[0])
-    e1 = bandwidth * (omega_cmd[1] - omega[1])
-    e2 = bandwidth * (omega_cmd[2] - omega[2])
-    w0, w1, w2 = omega
-    Jw0 = J[0] * w0 + J[1] * w1 + J[2] * w2
-    Jw1 = J[3] * w0 + J[4] * w1 + J[5] * w2
-    Jw2 = J[6] * w0 + J[7] * w1 + J[8] * w2
-    return (
-        J[0] * e0 + J[1] * e1 + J[2] * e2 + w1 * Jw2 - w2 * Jw1,
-        J[3] * e0 + J[4] * e1 + J[5] * e2 + w2 * Jw0 - w0 * Jw2,
-        J[6] * e0 + J[7] * e1 + J[8] * e2 + w0 * Jw1 - w1 * Jw0,
-    )
