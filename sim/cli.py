@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -50,7 +51,15 @@ def run(args: argparse.Namespace) -> int:
         disturbances=False if args.no_disturbances else None,
     )  # fmt: skip
     try:
-        summary = sitl.run()
+        prof = os.environ.get("RDV_MAV_PROFILE_SITL")  # developer aid: cProfile the SITL of a swarm
+        if prof:
+            import cProfile
+
+            box = {}
+            cProfile.runctx("box['s'] = sitl.run()", globals(), {"sitl": sitl, "box": box}, prof)
+            summary = box["s"]
+        else:
+            summary = sitl.run()
     except TransportError as e:
         print(f"rdv-mav sitl: {e}", file=sys.stderr)
         return EXIT_CONFIG

@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.dynamics import DisturbanceModel
+from rdv_mav.mavlink.fastcodec import split_frames
 from sim import autopilot as ap_mod
 from sim.autopilot import Autopilot, Mode, default_params
 from sim.config import STREAMS, SitlConfig
@@ -273,8 +274,21 @@ class Sitl:
 
     def handle_datagram(self, i: int, data: bytes, addr: Addr) -> None:
         slot = self.slots[i]
+        slot.counters.rx_datagrams += 1
+        frames = split_frames(data)
+        if frames is None or len(frames) == 1:
+            self._handle_frame(slot, data, addr)  # one frame, or anything else for the full parser
+        else:
+            for f in frames:  # a client may pack several frames in one datagram (the bridge does)
+                self._handle_frame(slot, f, addr)
+
+    def _handle_frame(self, slot: Slot, data: bytes, addr: Addr) -> None:
         c = slot.counters
-        c.rx_datagrams += 1
+        relay = self.cfg.radio_relay_msgids
+        if relay and len(data) > 12 and data[0] == 0xFD and (data[7] | (data[8] << 8) | (data[9] << 16)) in relay:
+            c.rx_packets += 1  # relayed as is: the SITL does not know the dialect, its receiver checks the CRC
+            self._radio_submit(slot, bytes(data))
+            return
         fast = decode_setpoint(data)
         if fast is not None:
             c.rx_packets += 1

@@ -106,6 +106,7 @@ class Bridge:
         self.offboard_ms = 0
         self.mode_events: list[dict] = []
         self._last_tick_wall: float | None = None
+        self._batch: list[bytes] | None = None
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -131,9 +132,21 @@ class Bridge:
     def _send_ap(self, data: bytes) -> None:
         self.mav.seq = (self.mav.seq + 1) % 256
         self.tlog.write(self._now_us(), data)
+        if self._batch is not None:
+            self._batch.append(data)
+            return
         if self.ap_addr is not None:
             try:
                 self.ap_sock.sendto(data, self.ap_addr)
+            except OSError:
+                pass
+
+    def _flush_batch(self) -> None:
+        """Lockstep: the tick's neighbour message and setpoint leave as one datagram (in that order)."""
+        batch, self._batch = self._batch, None
+        if batch and self.ap_addr is not None:
+            try:
+                self.ap_sock.sendto(b"".join(batch), self.ap_addr)
             except OSError:
                 pass
 
@@ -351,11 +364,15 @@ class Bridge:
                 rates, thrust, g = guard_rate(cmd.omega_cmd, cmd.thrust_normalised, self.limits, self.gstats)
             flags |= g
             # the neighbour state first: in lockstep the SITL must hold it before it sees the
-            # setpoint that completes the tick (same socket, FIFO), or its radio slot slips a tick
+            # setpoint that completes the tick (same datagram, in order), or its radio slot slips
+            if self.clock == "lockstep":
+                self._batch = []
             self._neighbour_state(t_us)
             if self.phase == Phase.RUN:
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None)
                 flags |= FLAG_SENT
+            if self._batch is not None:
+                self._flush_batch()
             self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
         if self.hb_mode is not None and self._is_offboard(self.hb_mode):
             flags |= FLAG_OFFBOARD

@@ -86,6 +86,10 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
         sitl_sets += ["--set", f"sitl.radio.relay_msgids=[{NEIGHBOUR_MSGID}]"]
     if not any(s.startswith("sitl.release_timeout_s") for s in sets):
         sitl_sets += ["--set", "sitl.release_timeout_s=60"]
+    if clock == "lockstep" and not any(s.startswith("sitl.gcs_port") for s in sets):
+        # nobody watches a lockstep run live: telemetry to an unread port costs the SITL a third of
+        # its time (ICMP unreachable per datagram). Pass --set sitl.gcs_port=14550 to watch anyway.
+        sitl_sets += ["--set", "sitl.gcs_port=0"]
     sitl_cmd = [*py, "sitl", config, "--clock", clock, "--duration", str(duration_s), "--out", str(out / "sitl"), *sitl_sets]
     if seed is not None:
         sitl_cmd += ["--seed", str(seed)]
