@@ -39,3 +39,29 @@ def test_decoder_matches_pymavlink_and_rejects_what_it_cannot_verify():
     assert decode_setpoint(pkt[:-3]) is None
     hb = m.heartbeat_encode(2, 12, 0, 0, 0, 3).pack(m)
     assert decode_setpoint(hb) is None
+
+
+def test_bridge_encoders_match_pymavlink():
+    from rdv_mav.mavlink import dialect as d
+    from rdv_mav.mavlink.fastcodec import FastEncoder
+
+    a, b = d.MAVLink(None, 3, 191), d.MAVLink(None, 3, 191)
+    cases = [
+        (d.MAVLink_rdv_neighbour_state_message, a.rdv_neighbour_state_encode,
+         (10_004_000, 7, 1.5, -2.25, 1000.125, 0.5, 0.25, -1.0, [1, 0, 0, 0], 0.1, 0.2, 0.3, 19.6, -0.5, 3, 1),
+         (10_004_000, 1.5, -2.25, 1000.125, 7, 0.5, 0.25, -1.0, 1, 0, 0, 0, 0.1, 0.2, 0.3, 19.6, -0.5, 3, 1)),
+        (d.MAVLink_set_actuator_control_target_message, a.set_actuator_control_target_encode,
+         (4_000_000, 0, 3, 1, [0.5, -0.25, 0.125, 0.49, 0, 0, 0, 0]),
+         (4_000_000, 0.5, -0.25, 0.125, 0.49, 0.0, 0.0, 0.0, 0.0, 0, 3, 1)),
+        (d.MAVLink_set_attitude_target_message, a.set_attitude_target_encode,
+         (4000, 3, 1, 128, [1, 0, 0, 0], 0.1, -0.2, 0.0, 0.49), (4000, 1, 0, 0, 0, 0.1, -0.2, 0.0, 0.49, 3, 1, 128)),
+        (d.MAVLink_rdv_bridge_tick_message, a.rdv_bridge_tick_encode,
+         (5, 6, 7, 8, [1, 2, 0, 0, 0, 0, 0, 0], [9, 10, 0, 0, 0, 0, 0, 0], [1.0, 0.5, 0, 0, 0, 0, 0, 0], [0.1, 0.2, 0.3],
+          [0.0, 0.0, 0.0], 0.49, 19.6, 0.1, 120, 9),
+         (5, 6, 7, 8, 9, 10, 0, 0, 0, 0, 0, 0, 1.0, 0.5, 0, 0, 0, 0, 0, 0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.49, 19.6, 0.1,
+          120, 1, 2, 0, 0, 0, 0, 0, 0, 9)),
+    ]  # fmt: skip
+    for cls, enc, args, wire in cases:
+        want = enc(*args).pack(a)
+        a.seq += 1
+        assert FastEncoder(cls).pack(b, *wire) == want, cls.msgname

@@ -27,7 +27,7 @@ from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardSta
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.mavlink import dialect as mavlink
-from rdv_mav.mavlink.fastcodec import FastDecoder, split_frames
+from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, split_frames
 from rdv_mav.mavlink.tlog import TlogWriter
 from rdv_mav.simulation.swarm import build_controller, is_finite_output
 
@@ -35,6 +35,10 @@ UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated
 PX4_OFFBOARD = 6 << 16
 ARDUPILOT_GUIDED = 4
 COMP_ONBOARD_COMPUTER = 191
+_ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
+_ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
+_ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
+_ENC_TICK = FastEncoder(mavlink.MAVLink_rdv_bridge_tick_message)
 _FAST = FastDecoder([mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLink_local_position_ned_message,
                      mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message])  # fmt: skip
 
@@ -159,12 +163,19 @@ class Bridge:
         self.acks.pop(cmd, None)
         self._send_ap(self._pack(self.mav.command_long_encode(self.sysid, 1, cmd, 0, *params)))
 
+    def _fast(self, enc: FastEncoder, *values) -> bytes:
+        """Pack without advancing the sequence (``_send_ap`` does, as for ``msg.pack``)."""
+        seq = self.mav.seq
+        data = enc.pack(self.mav, *values)
+        self.mav.seq = seq
+        return data
+
     def _setpoint(self, t_ms: int, rates, thrust: float, torque=None) -> None:
-        if torque is not None:
-            msg = self.mav.set_actuator_control_target_encode(t_ms * 1000, 0, self.sysid, 1, [*torque, thrust, 0, 0, 0, 0])
-        else:
-            msg = self.mav.set_attitude_target_encode(t_ms, self.sysid, 1, 128, [1.0, 0.0, 0.0, 0.0], *rates, thrust)
-        self._send_ap(self._pack(msg))
+        if torque is not None:  # wire order: time_usec, controls[8], group_mlx, target_system, target_component
+            data = self._fast(_ENC_ACT, t_ms * 1000, *torque, thrust, 0.0, 0.0, 0.0, 0.0, 0, self.sysid, 1)
+        else:  # time_boot_ms, q[4], roll, pitch, yaw, thrust, target_system, target_component, type_mask
+            data = self._fast(_ENC_ATT, t_ms, 1.0, 0.0, 0.0, 0.0, *rates, thrust, self.sysid, 1, 128)
+        self._send_ap(data)
         self.counters["setpoints_sent"] += 1
 
     def _hover_setpoint(self) -> None:
@@ -175,10 +186,9 @@ class Bridge:
     def _neighbour_state(self, t_us: int) -> None:
         o = self.meas.own
         flags = 1 if self.phase == Phase.RUN else 0
-        msg = self.mav.rdv_neighbour_state_encode(
-            t_us, self.seq, *o.position_m, *o.velocity_mps, list(o.q), *o.omega, self.u, self.u_dot, self.vid, flags
-        )
-        data = self._pack(msg)
+        # wire order: time_usec, x, y, z, seq, vx, vy, vz, q[4], rates, u, u_dot, vehicle_id, flags
+        data = self._fast(_ENC_NB, t_us, *o.position_m, self.seq, *o.velocity_mps, *o.q, *o.omega, self.u,
+                          self.u_dot, self.vid, flags)  # fmt: skip
         self.seq = (self.seq + 1) % 2**32
         self.counters["neighbour_sent"] += 1
         if self.clock == "lockstep":
@@ -382,11 +392,10 @@ class Bridge:
         seqs = [u[1] for u in used][:8] + [0] * (8 - min(8, len(used)))
         fades = [u[2] for u in used][:8] + [0.0] * (8 - min(8, len(used)))
         o = self.meas.own
-        rec = self.mav.rdv_bridge_tick_encode(
-            t_us, self.tick_count,
-            o.att_time_boot_ms, o.pos_time_boot_ms, ids, seqs, fades, list(rates), list(torque), thrust,
-            self.u, self.u_dot, min(65535, int(compute * 1e6)), flags,
-        ).pack(self.mav)  # fmt: skip
+        # wire order: time_usec, tick, att/pos stamps, seqs[8], fades[8], rates[3], torque[3], thrust, u, u_dot,
+        # compute_us, ids[8], flags
+        rec = self._fast(_ENC_TICK, t_us, self.tick_count, o.att_time_boot_ms, o.pos_time_boot_ms, *seqs, *fades,
+                         *rates, *torque, thrust, self.u, self.u_dot, min(65535, int(compute * 1e6)), *ids, flags)  # fmt: skip
         self.tlog.write(self._now_us(), rec)
 
     # --- the offboard entry sequence ---------------------------------------------------------

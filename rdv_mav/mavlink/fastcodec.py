@@ -73,3 +73,17 @@ def pack_v2(mav, msgid: int, crc_extra: int, payload: bytes) -> bytes:
     crc.accumulate(bytes((crc_extra,)))
     mav.seq = (mav.seq + 1) % 256
     return hdr + payload + struct.pack("<H", crc.crc)
+
+
+class FastEncoder:
+    """``pack(mav, *values)`` with the values in wire order (``cls.ordered_fieldnames``, arrays
+    flattened): the same bytes as ``mav.<msg>_encode(...).pack(mav)`` (tested), and ``mav.seq``
+    advances."""
+
+    def __init__(self, cls) -> None:
+        self.struct = struct.Struct(cls.unpacker.format)
+        self.msgid = cls.id
+        self.crc_extra = cls.crc_extra
+
+    def pack(self, mav, *values) -> bytes:
+        return pack_v2(mav, self.msgid, self.crc_extra, self.struct.pack(*values))
