@@ -29,28 +29,25 @@ def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
 
-def guard_rate(rates: Vec3, thrust: float, lim: GuardLimits, stats: GuardStats) -> tuple[Vec3, float, int]:
-    """Clip body rates and thrust; a NaN/inf anywhere gives the hover setpoint (level rates 0)."""
-    if not all(math.isfinite(x) for x in (*rates, thrust)):
+def _guard(v: Vec3, bound: float, thrust: float, lim: GuardLimits, stats: GuardStats) -> tuple[Vec3, float, int]:
+    """Clip each component of ``v`` to ±``bound`` and thrust to the limits; a NaN/inf anywhere gives
+    the hover setpoint (zero vector, hover thrust)."""
+    if not all(math.isfinite(x) for x in (*v, thrust)):
         stats.nonfinite += 1
         return (0.0, 0.0, 0.0), lim.hover_thrust, FLAG_NONFINITE
-    r = lim.max_rate_radps
-    out = (_clip(rates[0], -r, r), _clip(rates[1], -r, r), _clip(rates[2], -r, r))
+    out = (_clip(v[0], -bound, bound), _clip(v[1], -bound, bound), _clip(v[2], -bound, bound))
     t = _clip(thrust, lim.thrust_min, lim.thrust_max)
-    if out != tuple(rates) or t != thrust:
+    if out != tuple(v) or t != thrust:
         stats.clipped += 1
         return out, t, FLAG_CLIPPED
     return out, t, 0
+
+
+def guard_rate(rates: Vec3, thrust: float, lim: GuardLimits, stats: GuardStats) -> tuple[Vec3, float, int]:
+    """Body rates (rad/s) and normalised thrust for SET_ATTITUDE_TARGET."""
+    return _guard(rates, lim.max_rate_radps, thrust, lim, stats)
 
 
 def guard_torque(torque: Vec3, thrust: float, lim: GuardLimits, stats: GuardStats) -> tuple[Vec3, float, int]:
-    if not all(math.isfinite(x) for x in (*torque, thrust)):
-        stats.nonfinite += 1
-        return (0.0, 0.0, 0.0), lim.hover_thrust, FLAG_NONFINITE
-    m = lim.max_torque_Nm
-    out = (_clip(torque[0], -m, m), _clip(torque[1], -m, m), _clip(torque[2], -m, m))
-    t = _clip(thrust, lim.thrust_min, lim.thrust_max)
-    if out != tuple(torque) or t != thrust:
-        stats.clipped += 1
-        return out, t, FLAG_CLIPPED
-    return out, t, 0
+    """Body torque (N·m) and normalised thrust for SET_ACTUATOR_CONTROL_TARGET."""
+    return _guard(torque, lim.max_torque_Nm, thrust, lim, stats)
