@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from rdv_mav import __version__
+from rdv_mav.cli_args import add_scenario_args
 
 EXIT_OK, EXIT_CONFIG, EXIT_NAN, EXIT_INTERRUPTED = 0, 2, 3, 130
 
@@ -51,21 +52,6 @@ class Progress:
             self.stream.flush()
 
 
-def _add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", help="scenario file (TOML), e.g. configs/paper_table1.toml")
-    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: simulation.duration_s)")
-    p.add_argument("--seed", type=int, metavar="N", help="disturbance seed (default: scenario.seed)")
-    p.add_argument("--no-disturbances", action="store_true", help="turn the disturbance model off")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config value, TOML syntax, e.g. --set controller.b=1.5 "
-        "--set vehicles.3.quaternion_wxyz=[1,0,0,0] (repeatable)",
-    )
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="rdv-mav",
@@ -81,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run a scenario with the controller in the loop and write summary.json, "
         "trajectory.npz, scenario.json and figure.png into --out.",
     )
-    _add_scenario_args(p)
+    add_scenario_args(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-simulate)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 

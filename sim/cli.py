@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+from rdv_mav.cli_args import add_scenario_args
+
 EXIT_OK, EXIT_CONFIG, EXIT_NOT_RELEASED = 0, 2, 4
 
 
@@ -18,13 +20,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "14580+i, sends to 14540+i and to 14550 by default; see docs/sitl.md). Vehicles stay frozen at the "
         "scenario's initial state until armed and in OFFBOARD. Writes ground_truth.csv and summary.json into --out.",
     )
-    p.add_argument("config", help="scenario file (TOML)")
+    add_scenario_args(p, duration_help="stop S simulated seconds after release (default: run until Ctrl-C)")
     p.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime", help="default: realtime")
     p.add_argument("--speed", type=float, metavar="F", help="realtime speed-up (default: sitl.speed, 1.0)")
-    p.add_argument("--seed", type=int, metavar="N", help="disturbance seed (default: scenario.seed)")
-    p.add_argument("--duration", type=float, metavar="S", help="stop S simulated seconds after release (default: run until Ctrl-C)")
-    p.add_argument("--no-disturbances", action="store_true", help="turn the disturbance model off")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value (repeatable)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-sitl)")
     return p
 

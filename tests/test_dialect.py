@@ -29,7 +29,7 @@ def test_neighbour_state_round_trip_and_tlog_reader(tmp_path):
         log.write(1_000_000 + k, pkt)
     log.close()
     raw = (tmp_path / "x.tlog").read_bytes()
-    (tmp_path / "trunc.tlog").write_bytes(raw[:-7] )  # a truncated last record
+    (tmp_path / "trunc.tlog").write_bytes(raw[:-7])  # a truncated last record
     assert [t for t, _ in iter_tlog(tmp_path / "x.tlog")] == [1_000_000 + k for k in range(5)]
     assert len(list(iter_tlog(tmp_path / "trunc.tlog"))) == 4
     out = subprocess.run([sys.executable, "tools/mavlogdump.py", "--types", "RDV_NEIGHBOUR_STATE", str(tmp_path / "x.tlog")],

@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+from rdv_mav.cli_args import add_scenario_args
+
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
@@ -16,11 +18,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "the bundled SITL) and neighbour link over MAVLink UDP. Stops sending on SIGINT/SIGTERM so the "
         "autopilot's failsafe takes over. Writes bridge.tlog and summary.json into --out (docs/bridge.md).",
     )
-    p.add_argument("config", help="scenario file (TOML)")
+    add_scenario_args(p, run=False)
     p.add_argument("--vehicle", type=int, required=True, metavar="I", help="1-based index into the config's vehicles")
     p.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime",
                    help="lockstep: answer the SITL's tick markers (default: realtime, fixed-rate wall-clock loop)")  # fmt: skip
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value (repeatable)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-bridge<I>)")
     return p
 

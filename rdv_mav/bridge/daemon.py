@@ -111,6 +111,7 @@ class Bridge:
         self.mode_events: list[dict] = []
         self._last_tick_wall: float | None = None
         self._batch: list[bytes] | None = None
+        self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -427,7 +428,7 @@ class Bridge:
                 self.next_action = now + c.retry_s
             return
         if ph in (Phase.STREAM, Phase.ARM, Phase.OFFBOARD) or (ph == Phase.RUN and self.clock == "lockstep" and self.last_tick_ms is None):
-            if now >= getattr(self, "_next_stream", 0.0):
+            if now >= self._next_stream:
                 self._next_stream = now + 0.02  # 50 Hz before the controller runs
                 self._hover_setpoint()
         if ph == Phase.STREAM and now - self.phase_since >= c.offboard_stream_s:

@@ -160,7 +160,8 @@ class BridgeMeasurement:
                 used.append((j, 0, 0.0))
                 continue
             age = (t_us - nb.t_us) * 1e-6
-            st.ages_s.append(age) if len(st.ages_s) < 500000 else None
+            if len(st.ages_s) < 500000:  # bounded memory on long runs
+                st.ages_s.append(age)
             f = fade_weight(age, self.fade_start, self.fade_end)
             if f < 1.0:
                 st.stale_ticks += 1

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from rdv_mav.cli_args import add_scenario_args
+
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
@@ -15,12 +17,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "everything, and write one folder: every process's log and summary, a summary.json scored on the SITL's "
         "ground truth (same fields as rdv-mav simulate) and figure.png.",
     )
-    p.add_argument("config", help="scenario file (TOML)")
+    add_scenario_args(p, duration_help="simulated seconds after the release (default: simulation.duration_s)")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="default: lockstep")
-    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds after the release (default: simulation.duration_s)")
-    p.add_argument("--seed", type=int, metavar="N")
-    p.add_argument("--no-disturbances", action="store_true")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-swarm)")
     return p
 
