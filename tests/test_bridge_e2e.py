@@ -126,3 +126,8 @@ def test_realtime_swarm_holds_the_setpoint_rate(tmp_path):
         pk = np.array(pk[len(pk) // 4:]) / 1e6  # steady state
         rates.append((len(pk) - 1) / (pk[-1] - pk[0]))
     assert all(abs(r - 250.0) / 250.0 < 0.02 for r in rates), rates
+    # a realtime bridge re-executes bit-exactly from its log too (receive times are in the log)
+    from rdv_mav.replay.reexec import reexecute
+
+    rep = reexecute(tmp_path / "rt" / "bridge1" / "bridge.tlog")
+    assert rep.ticks_compared > 500 and rep.mismatches == 0, rep.as_dict()

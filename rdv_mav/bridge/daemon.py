@@ -31,6 +31,7 @@ from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, split_frames
 from rdv_mav.mavlink.tlog import TlogWriter
 from rdv_mav.simulation.swarm import build_controller, is_finite_output
 
+RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
 UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated time (as the SITL)
 PX4_OFFBOARD = 6 << 16
 ARDUPILOT_GUIDED = 4
@@ -112,6 +113,8 @@ class Bridge:
         self._last_tick_wall: float | None = None
         self._batch: list[bytes] | None = None
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
+        self._rx_us = 0  # receive time of the datagram being handled (realtime)
+        self.replaying = False  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -128,6 +131,17 @@ class Bridge:
             self.nb_sock.setblocking(False)
             self.sel.register(self.nb_sock, selectors.EVENT_READ, "nb")
         self.tlog = TlogWriter(self.out / "bridge.tlog")
+        self._write_run_config()
+
+    def _write_run_config(self) -> None:
+        """What ``rdv-mav replay`` needs to rebuild this bridge exactly: the scenario as parsed
+        (overrides applied), the vehicle index and the clock (docs/replay.md)."""
+        doc = {"format": RUN_CONFIG_FORMAT, "source": self.sc.source, "overridden": sorted(self.sc.overridden),
+               "vehicle_index": self.i, "clock": self.clock, "scenario": self.sc.raw}  # fmt: skip
+        (self.out / "run_config.json").write_text(json.dumps(doc, indent=1) + "\n")
+
+    def _rx_stamp(self) -> int:
+        return self._rx_us if self.clock == "realtime" else UNIX_EPOCH_US + 1000 * self.ap_time_ms
 
     def _now_us(self) -> int:
         if self.clock == "lockstep":
@@ -216,14 +230,19 @@ class Bridge:
             self.counters["rx_malformed"] += 1
             return []
 
-    def _handle(self, data: bytes, addr, origin: str) -> None:
+    def _handle(self, data: bytes, addr, origin: str, rx_us: int | None = None) -> None:
+        """One received datagram. ``rx_us``: its receive time on the shared clock (realtime: Unix µs,
+        taken once per datagram, so the tlog stamp and the sample time used by the measurement layer
+        are the same number and a replay can re-execute it exactly)."""
+        if self.clock == "realtime":
+            self._rx_us = int(time.time() * 1e6) if rx_us is None else rx_us
         frames = split_frames(data)
         if frames is None:
-            self.tlog.write(self._now_us(), data)
+            self.tlog.write(self._rx_stamp(), data)
             self._handle_slow(data, addr, origin)
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
-            self.tlog.write(self._now_us(), frame)
+            self.tlog.write(self._rx_stamp(), frame)
             fast = _FAST.decode(frame)
             if fast is not None:
                 self._handle_fast(fast, addr, origin)
@@ -258,17 +277,17 @@ class Bridge:
                 o.q = (m.q1, m.q2, m.q3, m.q4)
                 o.omega = (m.rollspeed, m.pitchspeed, m.yawspeed)
                 o.att_time_boot_ms = m.time_boot_ms
-                o.t_att_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else int(time.time() * 1e6)
+                o.t_att_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else self._rx_us
             elif t == "LOCAL_POSITION_NED":
                 o = self.meas.own
                 org = self.spec.local_origin_ned_m
                 o.position_m = (m.x + org[0], m.y + org[1], m.z + org[2])
                 o.velocity_mps = (m.vx, m.vy, m.vz)
                 o.pos_time_boot_ms = m.time_boot_ms
-                o.t_pos_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else int(time.time() * 1e6)
+                o.t_pos_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else self._rx_us
             elif t == "SYSTEM_TIME":
                 self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
-                if self.clock == "lockstep" and self.phase in (Phase.RUN, Phase.PAUSED):
+                if self.clock == "lockstep" and self.phase in (Phase.RUN, Phase.PAUSED) and not self.replaying:
                     self._tick(m.time_boot_ms * 1000, m.time_boot_ms)
 
     def _handle_fast(self, fast, addr, origin: str) -> None:
@@ -291,18 +310,18 @@ class Bridge:
             o.q = (f[1], f[2], f[3], f[4])
             o.omega = (f[5], f[6], f[7])
             o.att_time_boot_ms = f[0]
-            o.t_att_us = f[0] * 1000 if self.clock == "lockstep" else int(time.time() * 1e6)
+            o.t_att_us = f[0] * 1000 if self.clock == "lockstep" else self._rx_us
         elif name == "LOCAL_POSITION_NED":  # time_boot_ms, x, y, z, vx, vy, vz
             o = self.meas.own
             org = self.spec.local_origin_ned_m
             o.position_m = (f[1] + org[0], f[2] + org[1], f[3] + org[2])
             o.velocity_mps = (f[4], f[5], f[6])
             o.pos_time_boot_ms = f[0]
-            o.t_pos_us = f[0] * 1000 if self.clock == "lockstep" else int(time.time() * 1e6)
+            o.t_pos_us = f[0] * 1000 if self.clock == "lockstep" else self._rx_us
         elif name == "SYSTEM_TIME":  # time_unix_usec, time_boot_ms
             if f[1] > self.ap_time_ms:
                 self.ap_time_ms = f[1]
-            if self.clock == "lockstep" and self.phase in (Phase.RUN, Phase.PAUSED):
+            if self.clock == "lockstep" and self.phase in (Phase.RUN, Phase.PAUSED) and not self.replaying:
                 self._tick(f[1] * 1000, f[1])
 
     def _offer_neighbour(self, src: int, vid: int, t_us: int, seq: int, pos, vel, q, w, u: float, u_dot: float) -> None:
@@ -354,26 +373,13 @@ class Bridge:
         self.last_tick_ms = t_ms
         self.tick_count += 1
         self.counters["ticks"] += 1
-        flags = 0
-        rates, thrust, torque = (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0)
-        used = []
-        if not self.meas.own.ready:
+        ready = self.meas.own.ready
+        rates, thrust, torque, flags, used = self.control(t_us)
+        if not ready:
             self.counters["ticks_without_telemetry"] += 1
             if self.phase == Phase.RUN:  # no telemetry yet: answer the tick with the safe hover setpoint
                 self._setpoint(t_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
         else:
-            inp, used = self.meas.build(t_us)
-            out = self.ctrl.compute(inp)
-            if is_finite_output(out):
-                self.u, self.u_dot = out.u, out.u_dot
-            else:
-                self.counters["controller_nonfinite"] += 1
-            if self.torque_mode:
-                torque, thrust, g = guard_torque(out.tau, out.u / self.sc.vehicle.max_thrust_N, self.limits, self.gstats)
-            else:
-                cmd = self.ctrl.rate_command(out)
-                rates, thrust, g = guard_rate(cmd.omega_cmd, cmd.thrust_normalised, self.limits, self.gstats)
-            flags |= g
             # the neighbour state first: in lockstep the SITL must hold it before it sees the
             # setpoint that completes the tick (same datagram, in order), or its radio slot slips
             if self.clock == "lockstep":
@@ -398,6 +404,28 @@ class Bridge:
         rec = self._fast(_ENC_TICK, t_us, self.tick_count, o.att_time_boot_ms, o.pos_time_boot_ms, *seqs, *fades,
                          *rates, *torque, thrust, self.u, self.u_dot, min(65535, int(compute * 1e6)), *ids, flags)  # fmt: skip
         self.tlog.write(self._now_us(), rec)
+
+    def control(self, t_us: int) -> tuple[tuple[float, float, float], float, tuple[float, float, float], int, list]:
+        """The tick's computation, no I/O: measurement -> controller -> guard at ``t_us``.
+
+        Returns ``(rates, thrust, torque, guard flags, used)`` where ``used`` lists
+        ``(neighbour id, seq, fade)``; without own telemetry yet, the hover setpoint. Also what
+        ``rdv-mav replay`` re-executes (rdv_mav/replay/reexec.py)."""
+        rates, thrust, torque = (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0)
+        if not self.meas.own.ready:
+            return rates, thrust, torque, 0, []
+        inp, used = self.meas.build(t_us)
+        out = self.ctrl.compute(inp)
+        if is_finite_output(out):
+            self.u, self.u_dot = out.u, out.u_dot
+        else:
+            self.counters["controller_nonfinite"] += 1
+        if self.torque_mode:
+            torque, thrust, g = guard_torque(out.tau, out.u / self.sc.vehicle.max_thrust_N, self.limits, self.gstats)
+        else:
+            cmd = self.ctrl.rate_command(out)
+            rates, thrust, g = guard_rate(cmd.omega_cmd, cmd.thrust_normalised, self.limits, self.gstats)
+        return rates, thrust, torque, g, used
 
     # --- the offboard entry sequence ---------------------------------------------------------
     def _enter(self, phase: Phase) -> None:

@@ -1,0 +1,70 @@
+"""``rdv-mav replay --check``: a recorded bridge re-executes bit-exactly, and the check can fail."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from rdv_mav.replay.reexec import reexecute, replay_bridge_log
+from tests.test_bridge_e2e import swarm
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("replay") / "ls"
+    swarm(out, "disturbances.enabled=true", duration=2.0)
+    return out
+
+
+def test_every_bridge_of_a_lockstep_run_replays_bit_exactly(lockstep_run, capsys):
+    for i in range(1, 6):
+        tl = lockstep_run / f"bridge{i}" / "bridge.tlog"
+        assert replay_bridge_log(tl, check=True) == 0
+        rep = json.loads((tl.parent / "replay" / "replay_summary.json").read_text())
+        assert rep["ticks_compared"] >= 2 * 250 and rep["setpoints_compared"] == rep["ticks_compared"], rep
+        assert rep["mismatches"] == 0 and rep["max_abs_diff"] == 0.0
+        rows = (tl.parent / "replay" / "setpoints.csv").read_text().splitlines()
+        assert len(rows) == rep["ticks"] + 1
+    assert "bit-exact" in capsys.readouterr().out
+
+
+def test_a_changed_gain_is_reported_as_a_mismatch(lockstep_run, tmp_path, capsys):
+    d = tmp_path / "b1"
+    shutil.copytree(lockstep_run / "bridge1", d)
+    rc = json.loads((d / "run_config.json").read_text())
+    rc["scenario"]["controller"]["b"] = rc["scenario"]["controller"]["b"] * 1.01
+    (d / "run_config.json").write_text(json.dumps(rc))
+    assert replay_bridge_log(d / "bridge.tlog", check=True) == 1
+    rep = reexecute(d / "bridge.tlog")
+    assert rep.mismatched_ticks > 0 and rep.max_abs_diff > 0 and rep.first_mismatch is not None
+    assert "MISMATCH" in capsys.readouterr().out
+
+
+def test_a_tampered_neighbour_message_is_a_mismatch_not_a_crash(lockstep_run, tmp_path):
+    d = tmp_path / "b2"
+    shutil.copytree(lockstep_run / "bridge2", d)
+    data = bytearray((d / "bridge.tlog").read_bytes())
+    # drop every 7th received RDV_NEIGHBOUR_STATE record from the log: the replay then uses other samples
+    from rdv_mav.mavlink.tlog import iter_tlog
+
+    out, k = bytearray(), 0
+    for t, p in iter_tlog(d / "bridge.tlog"):
+        if p[0] == 0xFD and (p[7] | p[8] << 8 | p[9] << 16) == 44100 and p[5] != 2:
+            k += 1
+            if k % 7 == 0:
+                continue
+        out += t.to_bytes(8, "big") + p
+    assert len(out) < len(data)
+    (d / "bridge.tlog").write_bytes(bytes(out))
+    rep = reexecute(d / "bridge.tlog")
+    assert rep.mismatched_ticks > 0
+
+
+def test_missing_run_config_names_the_fix(lockstep_run, tmp_path, capsys):
+    d = tmp_path / "b3"
+    d.mkdir()
+    shutil.copy(lockstep_run / "bridge3" / "bridge.tlog", d / "bridge.tlog")
+    assert replay_bridge_log(d / "bridge.tlog", check=True) == 2
+    assert "run_config.json" in capsys.readouterr().err
