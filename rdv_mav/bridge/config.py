@@ -32,6 +32,9 @@ class BridgeConfig:
     datum_lat_deg: float
     datum_lon_deg: float
     datum_alt_m: float
+    reenter_after_failsafe: bool = True  # re-enter OFFBOARD after the autopilot's own failsafe (never after a pilot)
+    max_reentries: int = 5
+    link_loss_s: float = 0.5  # nothing from the autopilot for this long: the link is reported lost
 
 
 def _hosts(t: Table, n: int) -> tuple[str, ...]:
@@ -67,6 +70,9 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         datum_lat_deg=t.number("datum_lat_deg", float(sitl.get("home_lat_deg", 43.6629))),
         datum_lon_deg=t.number("datum_lon_deg", float(sitl.get("home_lon_deg", -79.3957))),
         datum_alt_m=t.number("datum_alt_m", float(sitl.get("home_alt_m", 150.0))),
+        reenter_after_failsafe=t.boolean("reenter_after_failsafe", True),
+        max_reentries=t.integer("max_reentries", 5, ge=0),
+        link_loss_s=t.number("link_loss_s", 0.5, gt=0.0),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:

@@ -36,6 +36,8 @@ UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated
 PX4_OFFBOARD = 6 << 16
 ARDUPILOT_GUIDED = 4
 COMP_ONBOARD_COMPUTER = 191
+ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after the OFFBOARD ACK may predate the mode change
+MAV_STATE_CRITICAL = 5  # PX4 and ArduPilot report an active failsafe with this heartbeat system_status
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
@@ -44,7 +46,7 @@ _FAST = FastDecoder([mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLin
                      mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message])  # fmt: skip
 
 
-class Phase(Enum):
+class Phase(Enum):  # noqa: D101
     WAIT_HEARTBEAT = "wait_heartbeat"
     CONFIGURE = "configure"
     STREAM = "stream"
@@ -52,6 +54,10 @@ class Phase(Enum):
     OFFBOARD = "offboard"
     RUN = "run"
     PAUSED = "paused"  # someone else changed the mode: we stay out
+    RECOVER = "recover"  # left OFFBOARD through the autopilot's failsafe: wait for the link, then re-enter
+
+
+RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # while failsafe_mode is set
 
 
 def _pct(xs: list[float], scale: float = 1.0) -> dict | None:
@@ -103,7 +109,8 @@ class Bridge:
         self.ap_time_ms = 0  # newest autopilot time_boot_ms seen
         self.counters = {"rx_packets": 0, "rx_malformed": 0, "rx_unknown": 0, "setpoints_sent": 0,
                          "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
-                         "controller_nonfinite": 0}  # fmt: skip
+                         "controller_nonfinite": 0, "autopilot_link_losses": 0, "failsafe_exits": 0,
+                         "offboard_reentries": 0}  # fmt: skip
         self.compute_s: list[float] = []
         self.tick_intervals_s: list[float] = []
         self.att_age_s: list[float] = []
@@ -114,7 +121,12 @@ class Bridge:
         self._batch: list[bytes] | None = None
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
         self._rx_us = 0  # receive time of the datagram being handled (realtime)
-        self.replaying = False  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
+        self.replaying = False
+        self._last_ap_rx: float | None = None  # monotonic time of the last packet from our autopilot
+        self.link_lost_since: float | None = None
+        self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
+        self.reentries = 0
+        self._offboard_ack_at = -1e9  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -287,7 +299,7 @@ class Bridge:
                 o.t_pos_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else self._rx_us
             elif t == "SYSTEM_TIME":
                 self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
-                if self.clock == "lockstep" and self.phase in (Phase.RUN, Phase.PAUSED) and not self.replaying:
+                if self.clock == "lockstep" and self._ticking() and not self.replaying:
                     self._tick(m.time_boot_ms * 1000, m.time_boot_ms)
 
     def _handle_fast(self, fast, addr, origin: str) -> None:
@@ -303,6 +315,7 @@ class Bridge:
             return
         if origin == "ap":
             self.ap_addr = addr
+        self._ap_alive()
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
             o = self.meas.own
             if f[0] > self.ap_time_ms:
@@ -321,7 +334,7 @@ class Bridge:
         elif name == "SYSTEM_TIME":  # time_unix_usec, time_boot_ms
             if f[1] > self.ap_time_ms:
                 self.ap_time_ms = f[1]
-            if self.clock == "lockstep" and self.phase in (Phase.RUN, Phase.PAUSED) and not self.replaying:
+            if self.clock == "lockstep" and self._ticking() and not self.replaying:
                 self._tick(f[1] * 1000, f[1])
 
     def _offer_neighbour(self, src: int, vid: int, t_us: int, seq: int, pos, vel, q, w, u: float, u_dot: float) -> None:
@@ -347,11 +360,53 @@ class Bridge:
             self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
             self.offboard_since_ms = None
         if self.phase == Phase.RUN and self.hb_mode is not None and self._is_offboard(self.hb_mode) and not in_offboard:
-            self.mode_events.append({"t_ms": self.ap_time_ms, "event": "left offboard (not by us): stopped sending setpoints",
-                                     "custom_mode": mode})  # fmt: skip
-            self.log(f"autopilot left OFFBOARD (custom_mode {mode}); stopping setpoints, not re-entering")
+            if time.monotonic() - self._offboard_ack_at < ACK_HEARTBEAT_GRACE_S:
+                return  # a heartbeat sent before the mode change took effect: the next one tells
+            self._left_offboard(mode, armed, m.system_status == MAV_STATE_CRITICAL)
+        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not in_offboard and m.system_status != MAV_STATE_CRITICAL \
+                and mode != self.failsafe_mode:  # fmt: skip
+            self._event(f"mode changed to {mode} during the re-entry, failsafe over: someone else has the vehicle; "
+                        "staying out", mode)  # fmt: skip
+            self.failsafe_mode = None
             self._enter(Phase.PAUSED)
         self.hb_mode, self.hb_armed = mode, armed
+
+    def _event(self, text: str, mode: int | None = None) -> None:
+        self.mode_events.append({"t_ms": self.ap_time_ms, "event": text, "custom_mode": mode})
+        self.log(text)
+
+    def _left_offboard(self, mode: int, armed: bool, failsafe: bool) -> None:
+        """We were flying in OFFBOARD and the heartbeat says we are not. Only the autopilot's own
+        failsafe (heartbeat system_status CRITICAL) lets us come back, and only while armed;
+        anything else is a pilot's or ground station's decision (docs/decisions.md D22)."""
+        if not failsafe:
+            self._event(f"left OFFBOARD (custom_mode {mode}), not by a failsafe: stopped sending setpoints, "
+                        "not re-entering", mode)  # fmt: skip
+            self._enter(Phase.PAUSED)
+            return
+        self.counters["failsafe_exits"] += 1
+        why = None
+        if not self.cfg.reenter_after_failsafe:
+            why = "bridge.reenter_after_failsafe = false"
+        elif not armed:
+            why = "the failsafe disarmed the vehicle"
+        elif self.reentries >= self.cfg.max_reentries:
+            why = f"bridge.max_reentries = {self.cfg.max_reentries} reached"
+        if why:
+            self._event(f"left OFFBOARD by the autopilot's failsafe (custom_mode {mode}); staying out: {why}", mode)
+            self._enter(Phase.PAUSED)
+            return
+        self.failsafe_mode = mode
+        self._event(f"left OFFBOARD by the autopilot's failsafe (custom_mode {mode}); will re-enter by the safe "
+                    "sequence (stream, arm, OFFBOARD) once the link is back", mode)  # fmt: skip
+        self._enter(Phase.RECOVER)
+
+    def _ap_alive(self) -> None:
+        now = time.monotonic()
+        if self.link_lost_since is not None:
+            self._event(f"autopilot link back after {now - self.link_lost_since:.2f} s")
+            self.link_lost_since = None
+        self._last_ap_rx = now
 
     def _is_offboard(self, mode: int) -> bool:
         return mode == PX4_OFFBOARD if self.cfg.autopilot == "px4" else mode == ARDUPILOT_GUIDED
@@ -428,7 +483,16 @@ class Bridge:
         return rates, thrust, torque, g, used
 
     # --- the offboard entry sequence ---------------------------------------------------------
+    def _ticking(self) -> bool:
+        """The control tick runs (and the neighbour state goes out) once flying, also while paused or
+        recovering from a failsafe; setpoints go out only in RUN."""
+        return self.phase in (Phase.RUN, Phase.PAUSED, Phase.RECOVER) or self.failsafe_mode is not None
+
     def _enter(self, phase: Phase) -> None:
+        if phase == Phase.ARM:
+            self.acks.pop(400, None)  # an ACK from an earlier entry must not count for this one
+        elif phase == Phase.OFFBOARD:
+            self.acks.pop(176, None)
         self.phase = phase
         self.phase_since = time.monotonic()
         self.next_action = 0.0
@@ -436,6 +500,17 @@ class Bridge:
     def _sequence(self, now: float) -> None:
         c = self.cfg
         ph = self.phase
+        if self._last_ap_rx is not None and self.link_lost_since is None and now - self._last_ap_rx > c.link_loss_s \
+                and not self.replaying:  # fmt: skip
+            self.link_lost_since = self._last_ap_rx
+            self.counters["autopilot_link_losses"] += 1
+            self._event(f"autopilot link lost: nothing for {now - self._last_ap_rx:.2f} s (phase {ph.value})")
+        if ph == Phase.RECOVER:
+            if self.link_lost_since is None and self._last_ap_rx is not None and now - self._last_ap_rx < 0.1:
+                self.reentries += 1
+                self._event(f"re-entry {self.reentries}: streaming setpoints before asking for OFFBOARD again")
+                self._enter(Phase.STREAM)
+            return
         if ph == Phase.WAIT_HEARTBEAT:
             if now - self.phase_since > c.heartbeat_timeout_s and now >= self.next_action:
                 self.log(f"no heartbeat from sysid {self.sysid} on {c.autopilot_host}:{c.autopilot_port_base + self.i} yet")
@@ -470,8 +545,15 @@ class Bridge:
         elif ph == Phase.OFFBOARD:
             if self.acks.get(176) == 0:
                 self.log("OFFBOARD accepted; running the rendezvous controller")
+                if self.failsafe_mode is not None:
+                    self.counters["offboard_reentries"] += 1
+                    self._event("re-entered OFFBOARD after the failsafe")
+                    self.failsafe_mode = None
                 if self.offboard_since_ms is None:
                     self.offboard_since_ms = self.ap_time_ms  # the ACK is ~1 s ahead of the next heartbeat
+                # from the ACK on we are in OFFBOARD: a mode change before the next heartbeat must count
+                self.hb_mode = PX4_OFFBOARD if c.autopilot == "px4" else ARDUPILOT_GUIDED
+                self._offboard_ack_at = time.monotonic()
                 self._enter(Phase.RUN)
                 self._next_tick = time.monotonic()
             elif now >= self.next_action:
@@ -497,7 +579,7 @@ class Bridge:
             while not self.stop_requested:
                 now = time.monotonic()
                 timeout = 0.01
-                if self.clock == "realtime" and self.phase in (Phase.RUN, Phase.PAUSED):
+                if self.clock == "realtime" and self._ticking():
                     timeout = max(0.0, self._next_tick - now)
                 for key, _ in self.sel.select(timeout):
                     sock = key.fileobj
@@ -511,7 +593,7 @@ class Bridge:
                         self._handle(data, addr, key.data)
                 now = time.monotonic()
                 self._sequence(now)
-                if self.clock == "realtime" and self.phase in (Phase.RUN, Phase.PAUSED) and now >= self._next_tick:
+                if self.clock == "realtime" and self._ticking() and now >= self._next_tick:
                     late = now - self._next_tick
                     if late > self.period:
                         self.counters["overruns"] += 1

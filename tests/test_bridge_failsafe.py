@@ -1,0 +1,142 @@
+"""The bridge and the autopilot's failsafe (real SITL, real bridge process, UDP on 127.0.0.1).
+
+- An outage longer than COM_OF_LOSS_T (here: the bridge process stopped with SIGSTOP, a
+  companion-computer hang) makes the SITL's failsafe take the vehicle out of OFFBOARD; the bridge
+  notices and re-enters OFFBOARD by the safe sequence, and reports it.
+- A mode change by a ground station is never overridden.
+- ``bridge.reenter_after_failsafe = false`` keeps the bridge out after a failsafe.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+
+from pymavlink import mavutil
+
+from tests.sitl_harness import PAPER, ROOT, command, sitl, wait
+
+PX4_OFFBOARD = 6 << 16
+
+
+@contextmanager
+def bridge(tmp_path, sp, *sets: str):
+    out = tmp_path / "bridge1"
+    cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(PAPER), "--vehicle", "1", "--out", str(out),
+           "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", "disturbances.enabled=false",
+           "--set", f"bridge.neighbour_port_base={sp.gcs + 10}", *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+    b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    q: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [q.put(line) for line in b.stderr], daemon=True).start()
+
+    def until(text: str, timeout: float = 20.0) -> bool:
+        """Wait for a stderr line containing ``text`` (never blocks past ``timeout``)."""
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                line = q.get(timeout=left)
+            except queue.Empty:
+                return False
+            lines.append(line)
+            if text in line:
+                return True
+        return False
+
+    try:
+        yield b, until, lines, out
+    finally:
+        if b.poll() is None:
+            os.kill(b.pid, signal.SIGCONT)
+            b.send_signal(signal.SIGTERM)
+            try:
+                b.wait(10)
+            except subprocess.TimeoutExpired:
+                b.kill()
+                b.wait(5)
+        b.stderr.close() if b.stderr.closed else None
+
+
+def _mode_changes(sp):
+    return [(mc["mode"], mc["why"]) for mc in sp.summary()["vehicles"][0]["mode_changes"]]
+
+
+def test_outage_past_the_offboard_timeout_then_safe_reentry(tmp_path):
+    with sitl(tmp_path, "disturbances.enabled=false") as sp:
+        with bridge(tmp_path, sp) as (b, until, lines, out):
+            assert until("OFFBOARD accepted"), "".join(lines)
+            time.sleep(1.0)
+            os.kill(b.pid, signal.SIGSTOP)  # the companion computer hangs: no setpoints for 2 s > COM_OF_LOSS_T
+            time.sleep(2.0)
+            os.kill(b.pid, signal.SIGCONT)
+            assert until("left OFFBOARD by the autopilot's failsafe"), "".join(lines)
+            assert until("re-entered OFFBOARD after the failsafe", 15), "".join(lines)
+            time.sleep(1.0)
+            b.send_signal(signal.SIGTERM)
+            assert b.wait(10) == 0
+        sp.stop()
+        modes = _mode_changes(sp)
+    assert modes[0] == ("OFFBOARD", "commanded")
+    assert modes[1][0] == "HOLD" and modes[1][1].startswith("failsafe")
+    assert modes[2] == ("OFFBOARD", "commanded")  # the bridge's re-entry, nothing in between
+    s = json.loads((out / "summary.json").read_text())
+    c = s["counters"]
+    assert c["failsafe_exits"] == 1 and c["offboard_reentries"] == 1, c
+    assert c["autopilot_link_losses"] >= 1, c  # the bridge noticed the silence
+    assert s["phase"] == "run"
+    ev = [e["event"] for e in s["mode_events"]]
+    assert any("autopilot link back" in e for e in ev) and any("re-entry 1" in e for e in ev), ev
+
+
+def test_a_ground_station_mode_change_is_never_overridden(tmp_path):
+    with sitl(tmp_path, "disturbances.enabled=false") as sp:
+        # a ground station on vehicle 1's GCS port: it talks to that vehicle's own socket
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sp.bind}", source_system=255, source_component=190)
+        try:
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS: the SITL now sends to us too
+            assert wait(gcs, "HEARTBEAT", 5) is not None
+            with bridge(tmp_path, sp) as (b, until, lines, out):
+                assert until("OFFBOARD accepted"), "".join(lines)
+                time.sleep(0.5)
+                while gcs.recv_match(blocking=False) is not None:
+                    pass  # drain: a full receive buffer would drop the ACK
+                gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
+                assert command(gcs, 1, 176, 1, 4, 3) == 0  # PX4 AUTO.LOITER, by the ground station
+                assert until("not by a failsafe"), "".join(lines)
+                time.sleep(2.5)  # the bridge must not try to come back
+                hb = wait(gcs, "HEARTBEAT", 3, lambda m: m.get_srcSystem() == 1)
+                assert hb is not None and hb.custom_mode != PX4_OFFBOARD
+                b.send_signal(signal.SIGTERM)
+                assert b.wait(10) == 0
+        finally:
+            gcs.close()
+        sp.stop()
+        modes = _mode_changes(sp)
+    assert [m for m, _ in modes] == ["OFFBOARD", "HOLD"], modes
+    s = json.loads((out / "summary.json").read_text())
+    assert s["phase"] == "paused" and s["counters"]["offboard_reentries"] == 0
+
+
+def test_reentry_can_be_switched_off(tmp_path):
+    with sitl(tmp_path, "disturbances.enabled=false") as sp:
+        with bridge(tmp_path, sp, "bridge.reenter_after_failsafe=false") as (b, until, lines, out):
+            assert until("OFFBOARD accepted"), "".join(lines)
+            os.kill(b.pid, signal.SIGSTOP)
+            time.sleep(2.0)
+            os.kill(b.pid, signal.SIGCONT)
+            assert until("staying out: bridge.reenter_after_failsafe = false"), "".join(lines)
+            time.sleep(2.0)
+            b.send_signal(signal.SIGTERM)
+            assert b.wait(10) == 0
+        sp.stop()
+        modes = _mode_changes(sp)
+    assert [m for m, _ in modes] == ["OFFBOARD", "HOLD"], modes
+    s = json.loads((out / "summary.json").read_text())
+    assert s["counters"]["failsafe_exits"] == 1 and s["counters"]["offboard_reentries"] == 0
