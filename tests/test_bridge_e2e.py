@@ -23,9 +23,10 @@ def _ports(n: int = 5) -> list[str]:
             f"bridge.neighbour_port_base={o + n}"]  # fmt: skip
 
 
-def swarm(out: Path, *sets: str, clock: str = "lockstep", duration: float = 5.0, timeout: float = 300):
+def swarm(out: Path, *sets: str, clock: str = "lockstep", duration: float = 5.0, timeout: float = 300,
+          extra: tuple[str, ...] = ()):  # fmt: skip
     args = [sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--clock", clock, "--duration", str(duration),
-            "--out", str(out), *[a for s in (*_ports(), *sets) for a in ("--set", s)]]  # fmt: skip
+            "--out", str(out), *[a for s in (*_ports(), *sets) for a in ("--set", s)], *extra]  # fmt: skip
     p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     assert p.returncode == 0, f"rc {p.returncode}\n{p.stdout}\n{p.stderr[-4000:]}"
     return json.loads((out / "summary.json").read_text())

@@ -56,13 +56,25 @@ def _s(vid, seq, t=0, x=0.0):
 
 def test_neighbour_table_rejects_duplicates_old_unknown_and_nonfinite():
     t = NeighbourTable([2, 4])
-    assert t.offer(_s(2, 10)) and not t.offer(_s(2, 10)) and not t.offer(_s(2, 9))
-    assert t.offer(_s(2, 13)) and t.stats[2].lost == 2
-    assert not t.offer(_s(3, 1)) and t.unknown_sender == 1
-    assert not t.offer(_s(4, 1, x=float("nan"))) and t.stats[4].malformed == 1
-    assert t.offer(_s(4, 2**32 - 1)) and t.offer(_s(4, 0))  # sequence wraps
+    T = 4000  # one message per 4 ms tick, stamped on the shared clock
+    assert t.offer(_s(2, 10, 10 * T)) and not t.offer(_s(2, 10, 10 * T)) and not t.offer(_s(2, 9, 9 * T))
+    assert t.offer(_s(2, 13, 13 * T)) and t.stats[2].lost == 2
+    assert not t.offer(_s(2, 14, 13 * T))  # a stamp not newer than the held one is not news
+    assert not t.offer(_s(3, 1, T)) and t.unknown_sender == 1
+    assert not t.offer(_s(4, 1, T, x=float("nan"))) and t.stats[4].malformed == 1
+    assert t.offer(_s(4, 2**32 - 1, T)) and t.offer(_s(4, 0, 2 * T))  # sequence wraps
+    assert t.stats[4].lost == 0 and t.stats[4].sender_restarts == 0
     st = t.stats[2]
-    assert (st.received, st.duplicates, st.out_of_order) == (2, 1, 1)
+    assert (st.received, st.duplicates, st.out_of_order) == (2, 1, 2)
+
+
+def test_a_restarted_neighbour_is_accepted_again_and_counted():
+    t = NeighbourTable([2])
+    assert t.offer(_s(2, 5000, 20_000_000))
+    assert t.offer(_s(2, 0, 25_000_000))  # its bridge restarted: seq from 0, later stamp
+    assert t.offer(_s(2, 1, 25_004_000))
+    st = t.stats[2]
+    assert (st.received, st.sender_restarts, st.lost, st.out_of_order) == (3, 1, 0, 0)
 
 
 def test_stale_neighbour_fades_out_and_back():

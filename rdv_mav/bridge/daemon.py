@@ -621,7 +621,7 @@ class Bridge:
         nb = {}
         for j, st in self.meas.table.stats.items():
             nb[str(j)] = {"received": st.received, "duplicates": st.duplicates, "out_of_order": st.out_of_order,
-                          "malformed": st.malformed, "lost": st.lost, "stale_ticks": st.stale_ticks,
+                          "malformed": st.malformed, "lost": st.lost, "sender_restarts": st.sender_restarts, "stale_ticks": st.stale_ticks,
                           "faded_out_ticks": st.faded_out_ticks, "age_ms": _pct(st.ages_s, 1e3)}  # fmt: skip
         return {
             "component": "bridge",

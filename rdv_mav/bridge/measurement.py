@@ -44,6 +44,7 @@ class NeighbourStats:
     out_of_order: int = 0  # older seq than the newest held
     malformed: int = 0  # non-finite fields, wrong sender
     lost: int = 0  # gaps in seq
+    sender_restarts: int = 0  # seq went back while the stamp moved on (the neighbour's bridge restarted)
     stale_ticks: int = 0  # ticks with 0 < fade < 1 or 0
     faded_out_ticks: int = 0  # ticks with fade == 0 (includes "never heard")
     ages_s: list[float] = field(default_factory=list)
@@ -95,7 +96,7 @@ class NeighbourTable:
         self.unknown_sender = 0
 
     def offer(self, s: NeighbourSample) -> bool:
-        """Accept a sample if it is from a neighbour, finite and newer than the one held."""
+        """Accept a sample if it is from a neighbour, finite and newer (by its stamp) than the one held."""
         st = self.stats.get(s.vehicle_id)
         if st is None:
             self.unknown_sender += 1
@@ -106,13 +107,18 @@ class NeighbourTable:
             return False
         old = self.latest.get(s.vehicle_id)
         if old is not None:
-            if s.seq == old.seq:
+            # order by the sender's stamp (the shared clock), losses by its sequence number
+            if s.seq == old.seq and s.t_us == old.t_us:
                 st.duplicates += 1
                 return False
-            if (s.seq - old.seq) % 2**32 > 2**31:  # older (wrap-safe)
+            if s.t_us <= old.t_us:
                 st.out_of_order += 1
                 return False
-            st.lost += (s.seq - old.seq - 1) % 2**32
+            gap = (s.seq - old.seq) % 2**32
+            if gap == 0 or gap > 2**31:  # newer stamp, older sequence: the sender restarted
+                st.sender_restarts += 1
+            else:
+                st.lost += gap - 1
         st.received += 1
         self.latest[s.vehicle_id] = s
         return True

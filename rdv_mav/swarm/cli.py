@@ -20,6 +20,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     add_scenario_args(p, duration_help="simulated seconds after the release (default: simulation.duration_s)")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="default: lockstep")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-swarm)")
+    p.add_argument("--kill-bridge", action="append", default=[], metavar="I@T[:R]",
+                   help="fault injection (repeatable): SIGKILL bridge I when the SITL's clock reaches T s and start it "
+                   "again R wall seconds later (default 2; 'never' for no restart); the restart logs to bridgeI-restartK/")  # fmt: skip
     return p
 
 
@@ -36,10 +39,17 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"rdv-mav swarm: {e}", file=sys.stderr)
         return 2
+    from rdv_mav.swarm.launcher import BridgeKill
+
+    try:
+        kills = [BridgeKill.parse(k, sc.n) for k in args.kill_bridge]
+    except ValueError as e:
+        print(f"rdv-mav swarm: {e}", file=sys.stderr)
+        return 2
     duration = args.duration if args.duration is not None else sc.simulation.duration_s
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-swarm"
     launch = run_swarm(sc, args.config, clock=args.clock, duration_s=duration, seed=args.seed,
-                       no_disturbances=args.no_disturbances, sets=args.set, out=out,
+                       no_disturbances=args.no_disturbances, sets=args.set, out=out, kills=kills,
                        log=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
     s = score(sc, out, launch)
     print(f"wrote {out}/summary.json" + (", figure.png" if s.get("figure") else "") + f" (logs: {out}/*.log)")

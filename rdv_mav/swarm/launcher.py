@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -76,8 +77,32 @@ def read_ground_truth(path: Path, n: int) -> tuple[np.ndarray, np.ndarray, np.nd
     return t, x, v, q
 
 
+@dataclass(frozen=True)
+class BridgeKill:
+    """Fault injection: SIGKILL bridge ``vehicle`` (1-based) when the SITL's time reaches
+    ``at_s``; start it again ``restart_after_s`` wall seconds later (never, if None)."""
+
+    vehicle: int
+    at_s: float
+    restart_after_s: float | None = 2.0
+
+    @staticmethod
+    def parse(text: str, n: int) -> BridgeKill:
+        """``I@T`` or ``I@T:R`` (``R = never``: no restart)."""
+        try:
+            vi, rest = text.split("@", 1)
+            at, _, r = rest.partition(":")
+            k = BridgeKill(int(vi), float(at), None if r == "never" else float(r) if r else 2.0)
+        except ValueError:
+            raise ValueError(f"--kill-bridge {text!r}: expected I@T or I@T:R (vehicle I, SITL time T s, restart "
+                             "after R wall s or 'never'), e.g. 3@40:2") from None  # fmt: skip
+        if not 1 <= k.vehicle <= n or not k.at_s >= 0 or (k.restart_after_s is not None and not k.restart_after_s >= 0):
+            raise ValueError(f"--kill-bridge {text!r}: vehicle must be in 1..{n}, T and R >= 0")
+        return k
+
+
 def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed: int | None, no_disturbances: bool,
-              sets: list[str], out: Path, log=print) -> dict:  # fmt: skip
+              sets: list[str], out: Path, log=print, kills: list[BridgeKill] | tuple = ()) -> dict:  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     py = [sys.executable, "-m", "rdv_mav"]
     common = [a for s in sets for a in ("--set", s)]
@@ -112,19 +137,46 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
             time.sleep(0.05)
         if not sitl.alive():
             raise RuntimeError(f"the SITL exited at start (rc {sitl.proc.returncode}); see {sitl.log_path}")
+        def bridge_child(i: int, name: str) -> Child:
+            cmd = [*py, "bridge", config, "--vehicle", str(i + 1), "--clock", clock, "--out", str(out / name), *common]
+            return Child(name, cmd, out / f"{name}.log")
+
         for i in range(sc.n):
-            cmd = [*py, "bridge", config, "--vehicle", str(i + 1), "--clock", clock, "--out", str(out / f"bridge{i + 1}"), *common]
-            children.append(Child(f"bridge{i + 1}", cmd, out / f"bridge{i + 1}.log"))
+            children.append(bridge_child(i, f"bridge{i + 1}"))
         log(f"[swarm] started the SITL and {sc.n} bridges ({clock}); logs in {out}/")
         gt = out / "sitl" / "ground_truth.csv"
         next_report = time.monotonic() + 2.0
+        pending = sorted(kills, key=lambda k: k.at_s)
+        killed: list[Child] = []  # SIGKILLed on purpose: their exit is not a crash
+        restarts: list[tuple[float, BridgeKill]] = []
+        result["faults"] = []
         while stop["why"] is None:
             if not sitl.alive():
                 break
-            dead = [c for c in children[1:] if not c.alive()]
+            dead = [c for c in children[1:] if not c.alive() and c not in killed]
             if dead:
                 stop["why"] = f"{dead[0].name} exited with rc {dead[0].proc.returncode} (see {dead[0].log_path})"
                 break
+            t_sim = _last_time(gt) if pending else None
+            while pending and t_sim is not None and t_sim >= pending[0].at_s:
+                k = pending.pop(0)
+                victim = [c for c in children[1:] if c.name.split("-")[0] == f"bridge{k.vehicle}" and c.alive()]
+                for c in victim:
+                    c.proc.kill()
+                    c.proc.wait(5)
+                    killed.append(c)
+                    result["faults"].append({"killed": c.name, "sitl_time_s": t_sim, "wall_s": time.perf_counter() - wall0})
+                    log(f"[swarm] fault injection: SIGKILL {c.name} at SITL t = {t_sim:.2f} s")
+                if k.restart_after_s is not None:
+                    restarts.append((time.monotonic() + k.restart_after_s, k))
+            for due, k in list(restarts):
+                if time.monotonic() >= due:
+                    restarts.remove((due, k))
+                    n_prev = sum(1 for c in children if c.name.startswith(f"bridge{k.vehicle}-restart"))
+                    c = bridge_child(k.vehicle - 1, f"bridge{k.vehicle}-restart{n_prev + 1}")
+                    children.append(c)
+                    result["faults"].append({"restarted": c.name, "sitl_time_s": _last_time(gt), "wall_s": time.perf_counter() - wall0})
+                    log(f"[swarm] fault injection: restarted bridge {k.vehicle} as {c.name}")
             if time.monotonic() >= next_report:
                 next_report = time.monotonic() + 5.0
                 t_sim = _last_time(gt)
@@ -164,10 +216,10 @@ def score(sc: Scenario, out: Path, launch: dict) -> dict:
     """summary.json of the swarm run: rendezvous metrics on the SITL's ground truth."""
     sitl_summary = json.loads((out / "sitl" / "summary.json").read_text()) if (out / "sitl" / "summary.json").exists() else {}
     bridges = {}
-    for i in range(sc.n):
-        p = out / f"bridge{i + 1}" / "summary.json"
-        if p.exists():
-            bridges[str(i + 1)] = json.loads(p.read_text())
+    for i in range(sc.n):  # "3", then its restarts "3-restart1", ... (a SIGKILLed bridge writes no summary)
+        for p in [out / f"bridge{i + 1}" / "summary.json", *sorted(out.glob(f"bridge{i + 1}-restart*/summary.json"))]:
+            if p.exists():
+                bridges[p.parent.name.removeprefix("bridge")] = json.loads(p.read_text())
     gt = out / "sitl" / "ground_truth.csv"
     summ: dict = {"component": "swarm", "scenario": sc.name, "config": sc.source}
     if gt.exists():
@@ -195,6 +247,7 @@ def score(sc: Scenario, out: Path, launch: dict) -> dict:
         "realtime_factor": sitl_summary.get("realtime_factor_since_release"),
         "sitl_exit_reason": sitl_summary.get("exit_reason"),
         "stopped_by": launch.get("stopped_by"),
+        "faults": launch.get("faults", []),
         "exit_codes": launch.get("children"),
         "lockstep_lost_setpoints": [vv["counters"]["lockstep_lost_setpoints"] for vv in sitl_summary.get("vehicles", [])],
         "bridges": {k: {"phase": b["phase"], "ticks": b["counters"]["ticks"], "setpoints_sent": b["counters"]["setpoints_sent"],
