@@ -20,19 +20,33 @@ from rdv_mav.config import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 
 
-def _ports() -> list[str]:
-    base = random.Random().randrange(30000, 50000)
-    return [f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + 20}", f"sitl.gcs_port={base + 40}",
-            f"bridge.neighbour_port_base={base + 60}"]  # fmt: skip
+def _ports(n: int = 5) -> list[str]:
+    w = max(20, n + 2)
+    base = random.Random().randrange(30000, 60000 - 4 * w)
+    return [f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + w}", f"sitl.gcs_port={base + 2 * w}",
+            f"bridge.neighbour_port_base={base + 3 * w}"]  # fmt: skip
 
 
-def _swarm(clock: str, rate: float, duration: float) -> dict:
+def n_vehicle_config(n: int, path: Path) -> Path:
+    """The paper's config with ``n`` vehicles: level, at rest, 10 m apart on a line, path graph."""
+    text = PAPER.read_text()
+    head = text[: text.index("[[vehicles]]")]
+    tail = text[text.index("[controller]") :]
+    veh = "".join(f'[[vehicles]]\nname = "uav{i + 1}"\nposition_m = [{10.0 * i}, 0.0, 0.0]\nvelocity_mps = [0.0, 0.0, 0.0]\n'
+                  f"quaternion_wxyz = [1.0, 0.0, 0.0, 0.0]\nomega_radps = [0.0, 0.0, 0.0]\n\n" for i in range(n))  # fmt: skip
+    graph = f"[graph]\nedges = {[[i + 1, i + 2] for i in range(n - 1)]}\nweights = {[1.0] * (n - 1)}\n\n"
+    tail = "\n".join(ln for ln in tail.splitlines() if not ln.strip().startswith("peer_hosts")) + "\n"
+    path.write_text(head + veh + graph + tail)
+    return path
+
+
+def _swarm(clock: str, rate: float, duration: float, config: Path = PAPER, n: int = 5) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        sets = [*_ports(), f"controller.control_rate_hz={rate}"]
+        sets = [*_ports(n), f"controller.control_rate_hz={rate}"]
         if 1000.0 % rate:
             raise ValueError(rate)
-        cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--clock", clock, "--duration", str(duration),
+        cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(config), "--clock", clock, "--duration", str(duration),
                "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
         if p.returncode != 0:
@@ -75,6 +89,21 @@ def run_swarm_suite(json_path: str | None = None, quick: bool = False) -> int:
         print(f"  {rate:>5.0f} Hz: period p50 {row['period_p50_ms']:.3f} ms (nominal {nominal:.3f}), jitter |period - nominal| "
               f"p99 {row['jitter_p99_ms']:.3f} ms, max {row['jitter_max_ms']:.2f} ms; telemetry age at use p99 "
               f"{row['telemetry_age_p99_ms']:.2f} ms, max {row['telemetry_age_max_ms']:.2f} ms", flush=True)  # fmt: skip
+    print(f"\nrealtime capacity at 250 Hz, {rdur:g} s per size: worst bridge's jitter p99 (limit 2 ms)")
+    cap = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in (5, 8, 10, 12, 15) if not quick else (5, 8):
+            s = _swarm("realtime", 250.0, rdur, n_vehicle_config(n, Path(tmp) / f"n{n}.toml"), n)
+            jit = [b["loop_jitter_ms"]["p99"] for b in s["bridges"].values() if b.get("loop_jitter_ms")]
+            row = {"vehicles": n, "jitter_p99_ms": max(jit) if len(jit) == n else None,
+                   "bridges_reporting": len(jit)}  # fmt: skip
+            cap.append(row)
+            print(f"  {n:>3} vehicles: jitter p99 {row['jitter_p99_ms'] if row['jitter_p99_ms'] is None else round(row['jitter_p99_ms'], 3)} ms"
+                  f" ({len(jit)}/{n} bridges)", flush=True)  # fmt: skip
+            if row["jitter_p99_ms"] is None or row["jitter_p99_ms"] > 2.0:
+                break
+    held = [r["vehicles"] for r in cap if r["jitter_p99_ms"] is not None and r["jitter_p99_ms"] <= 2.0]
+    print(f"  holds {max(held) if held else 'fewer than 5'} vehicles at 250 Hz with jitter p99 <= 2 ms")
     targets = {
         "lockstep_100Hz_ge_10x": bool(lock[0]["realtime_factor"] >= 10.0),
         "lockstep_250Hz_ge_4x": bool(lock[1]["realtime_factor"] >= 4.0),
@@ -83,6 +112,7 @@ def run_swarm_suite(json_path: str | None = None, quick: bool = False) -> int:
     print("\ntargets: " + ", ".join(f"{k}: {'met' if v else 'NOT met'}" for k, v in targets.items()))
     if json_path:
         Path(json_path).write_text(json.dumps({"suite": "swarm", "quick": quick, "machine": info, "lockstep": lock,
-                                               "realtime": rt, "targets": targets}, indent=2) + "\n")  # fmt: skip
+                                               "realtime": rt, "capacity_250Hz": cap,
+                                               "targets": targets}, indent=2) + "\n")  # fmt: skip
         print(f"wrote {json_path}")
     return 0
