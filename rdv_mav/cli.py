@@ -7,6 +7,7 @@ fix); 3 the run produced a NaN/inf (the summary says when); 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import time
 from pathlib import Path
@@ -15,6 +16,24 @@ from rdv_mav import __version__
 from rdv_mav.cli_args import add_scenario_args
 
 EXIT_OK, EXIT_CONFIG, EXIT_NAN, EXIT_INTERRUPTED = 0, 2, 3, 130
+
+# Subcommands living in their own packages: each module has add_parser(sub) and run(args) -> int.
+SUBCOMMANDS = {
+    "sitl": "sim.cli",
+    "bridge": "rdv_mav.bridge.cli",
+    "swarm": "rdv_mav.swarm.cli",
+    "link": "rdv_mav.link.cli",
+    "replay": "rdv_mav.replay.cli",
+    "plot": "rdv_mav.plotting.cli",
+}
+# rdv-mav bench --suite NAME: (module, function(json_path=, quick=) -> exit code)
+BENCH_SUITES = {
+    "core": ("rdv_mav.bench.core", "run_core_suite"),
+    "sitl": ("rdv_mav.bench.sitl", "run_sitl_suite"),
+    "swarm": ("rdv_mav.bench.swarm", "run_swarm_suite"),
+    "link": ("rdv_mav.link.bench", "run_link_bench"),
+    "scale": ("rdv_mav.bench.scale", "run_scale_bench"),
+}
 
 
 class Progress:
@@ -70,21 +89,19 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenario_args(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-simulate)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--engine", choices=["per-vehicle", "batched"], default="per-vehicle",
+                   help="per-vehicle: the reference controller and integrator, the faster one below ~20 vehicles "
+                   "(default); batched: numpy over all vehicles at once, for large swarms (docs/batched.md)")  # fmt: skip
 
-    from rdv_mav.bridge.cli import add_parser as add_bridge_parser
-    from rdv_mav.swarm.cli import add_parser as add_swarm_parser
-    from sim.cli import add_parser as add_sitl_parser
-
-    add_sitl_parser(sub)
-    add_bridge_parser(sub)
-    add_swarm_parser(sub)
+    for module in SUBCOMMANDS.values():
+        importlib.import_module(module).add_parser(sub)
 
     b = sub.add_parser(
         "bench",
         help="benchmarks (controller step time, simulator speed)",
         description="Measure controller step time and simulator speed, each beside a baseline in the same run.",
     )
-    b.add_argument("--suite", default="core", choices=["core", "sitl", "swarm"], help="benchmark suite (default: core)")
+    b.add_argument("--suite", default="core", choices=list(BENCH_SUITES), help="benchmark suite (default: core)")
     b.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run, not for reporting)")
     return ap
@@ -96,6 +113,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from rdv_mav.simulation import FixedStepSimulator
     from rdv_mav.simulation.output import write_run
 
+    if args.engine == "batched":
+        from rdv_mav.batched import BatchedSimulator as Simulator
+    else:
+        Simulator = FixedStepSimulator
+
     if args.duration is not None and not args.duration > 0:
         print(f"rdv-mav simulate: --duration {args.duration}: must be > 0", file=sys.stderr)
         return EXIT_CONFIG
@@ -104,7 +126,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         return EXIT_CONFIG
     try:
         sc = load_scenario(args.config, args.set)
-        sim = FixedStepSimulator(sc, seed=args.seed, disturbances=False if args.no_disturbances else None)
+        sim = Simulator(sc, seed=args.seed, disturbances=False if args.no_disturbances else None)
     except (ConfigError, ClassConditionError) as e:
         print(f"rdv-mav simulate: {e}", file=sys.stderr)
         return EXIT_CONFIG
@@ -139,17 +161,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    if args.suite == "swarm":
-        from rdv_mav.bench.swarm import run_swarm_suite
-
-        return run_swarm_suite(json_path=args.json, quick=args.quick)
-    if args.suite == "sitl":
-        from rdv_mav.bench.sitl import run_sitl_suite
-
-        return run_sitl_suite(json_path=args.json, quick=args.quick)
-    from rdv_mav.bench.core import run_core_suite
-
-    return run_core_suite(json_path=args.json, quick=args.quick)
+    module, func = BENCH_SUITES[args.suite]
+    return getattr(importlib.import_module(module), func)(json_path=args.json, quick=args.quick)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -162,17 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         return _cmd_simulate(args)
     if args.command == "bench":
         return _cmd_bench(args)
-    if args.command == "sitl":
-        from sim.cli import run as run_sitl
-
-        return run_sitl(args)
-    if args.command == "bridge":
-        from rdv_mav.bridge.cli import run as run_bridge
-
-        return run_bridge(args)
-    if args.command == "swarm":
-        from rdv_mav.swarm.cli import run as run_swarm
-
-        return run_swarm(args)
+    if args.command in SUBCOMMANDS:
+        return importlib.import_module(SUBCOMMANDS[args.command]).run(args)
     ap.error(f"unknown command {args.command}")
     return EXIT_CONFIG

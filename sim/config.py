@@ -6,10 +6,12 @@ control rate) through :mod:`rdv_mav.config` and its own section here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
+from rdv_mav.link.impairment import ImpairmentSpec
+from rdv_mav.link.spec import parse_link_policy
 
 CLOCKS = ("realtime", "lockstep")
 STREAMS = {
@@ -60,6 +62,8 @@ class SitlConfig:
     ground_truth_rate_hz: float
     radio_latency_ticks: int
     radio_relay_msgids: tuple[int, ...]
+    # link impairments (rdv_mav.link, docs/link.md): spec per directed graph edge, 0-based (src, dst)
+    radio_links: dict[tuple[int, int], ImpairmentSpec] = field(default_factory=dict)
 
     def stream_interval_s(self, name: str) -> float:
         r = self.stream_rates_hz[name]
@@ -111,6 +115,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         ground_truth_rate_hz=t.number("ground_truth_rate_hz", 50.0, gt=0.0),
         radio_latency_ticks=ra.integer("latency_ticks", 1, ge=1),
         radio_relay_msgids=tuple(int(m) for m in _int_list(ra, "relay_msgids")),
+        radio_links=_radio_links(ra, scenario),
     )
     gr.done()
     ra.done()
@@ -137,6 +142,16 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
     if max(ports) > 65535:
         raise ConfigError(f"{scenario.source}: sitl ports exceed 65535 for {scenario.n} vehicles")
     return cfg
+
+
+def _radio_links(ra: Table, scenario: Scenario) -> dict[tuple[int, int], ImpairmentSpec]:
+    """``[sitl.radio]`` spec keys (every link) and ``[[sitl.radio.links]]`` rules, resolved for
+    every directed graph edge (so an inconsistent combination is an error before anything runs)."""
+    policy = parse_link_policy(ra, scenario.n)
+    if policy.ideal:
+        return {}
+    specs = {(i, j): policy.spec_for(i + 1, j + 1) for i in range(scenario.n) for j in scenario.neighbours(i)}
+    return {k: v for k, v in specs.items() if not v.ideal}
 
 
 def _int_list(t: Table, name: str) -> list[int]:

@@ -18,6 +18,7 @@ Clocks (docs/sitl.md):
 from __future__ import annotations
 
 import csv
+import heapq
 import json
 import math
 import signal
@@ -31,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.dynamics import DisturbanceModel
+from rdv_mav.link.impairment import IDEAL, ChannelCounters, ImpairedChannel, derive_seed
 from rdv_mav.mavlink.fastcodec import split_frames
 from sim import autopilot as ap_mod
 from sim.autopilot import Autopilot, Mode, default_params
@@ -153,7 +155,9 @@ class Sitl:
         self.stop_requested = False
         self._bundle: dict[int, list[bytes]] | None = None
         self.exit_reason = ""
-        self.radio: list[tuple[float, int, bytes]] = []  # (deliver at t, from slot, packet)
+        self.radio: list[tuple[float, int, int, bytes]] = []  # heap: (deliver at t, order, to slot, packet)
+        self.radio_order = 0  # ties in delivery time go in submission order
+        self.radio_channels: dict[tuple[int, int], ImpairedChannel] | None = None  # (src, dst) slots; from the release
         self.slots = [self._make_slot(i) for i in range(scenario.n)]
         self.transport = transport or UdpTransport(cfg.host, [cfg.bind_port_base + i for i in range(scenario.n)])
         self.gt_rows = 0
@@ -495,24 +499,70 @@ class Sitl:
 
     # --- radio ---------------------------------------------------------------------------------
     def _radio_submit(self, slot: Slot, packet: bytes) -> None:
-        self.radio.append((self.t + self.cfg.radio_latency_ticks * self.tick_s - 1e-9, slot.index, packet))
+        """Relay ``packet`` to the client of every graph neighbour of ``slot``: at the first tick
+        (realtime: physics step) at or after its delivery time, never before ``latency_ticks``
+        ticks. From the release on, each directed edge is an :class:`ImpairedChannel` on scenario
+        time (seconds since the release), seeded from the run seed and the edge alone, so lockstep
+        runs repeat exactly and the warm-up (wall-paced, variable) never consumes draws."""
+        floor = self.t + self.cfg.radio_latency_ticks * self.tick_s - 1e-9
+        src = slot.index
+        q = self.radio
+        chans = self.radio_channels
+        if chans is None and self.t_release is not None:
+            chans = self.radio_channels = self._radio_open()
+        for j in self.neighbours[src]:
+            if chans is None:
+                self.radio_order += 1
+                heapq.heappush(q, (floor, self.radio_order, j, packet))
+                continue
+            t_rel = self.t_release
+            for t_d, pkt in chans[src, j].submit(self.t - t_rel, packet):
+                due = t_rel + t_d - 1e-9
+                self.radio_order += 1
+                heapq.heappush(q, (due if due > floor else floor, self.radio_order, j, pkt))
+
+    def _radio_open(self) -> dict[tuple[int, int], ImpairedChannel]:
+        """One channel per directed graph edge, told how the radio delivers (at least
+        ``latency_ticks`` later, on the tick grid; realtime: on the physics-step grid), so that
+        partitions are judged on the instants packets really arrive."""
+        specs = self.cfg.radio_links
+        floor = self.cfg.radio_latency_ticks * self.tick_s
+        grid = self.tick_s if self.clock == "lockstep" else self.h
+        return {
+            (i, j): ImpairedChannel(specs.get((i, j), IDEAL), derive_seed(self.seed, "sitl.radio", i + 1, j + 1),
+                                    min_delay_s=floor, grid_s=grid)  # fmt: skip
+            for i in range(len(self.slots))
+            for j in self.neighbours[i]
+        }
 
     def _radio_deliver(self) -> None:
-        if not self.radio:
+        q = self.radio
+        if not q or q[0][0] > self.t:
             return
-        keep = []
-        for due, src, pkt in self.radio:
-            if due <= self.t:
-                for j in self.neighbours[src]:
-                    dst = self.slots[j]
-                    if self._bundle is not None:
-                        self._bundle[j].append(pkt)
-                    else:
-                        self.transport.send(j, pkt, dst.offboard_addr)
-                    dst.counters.radio_relayed += 1
+        bundle = self._bundle
+        slots = self.slots
+        while q and q[0][0] <= self.t:
+            _, _, j, pkt = heapq.heappop(q)
+            if bundle is not None:
+                bundle[j].append(pkt)
             else:
-                keep.append((due, src, pkt))
-        self.radio = keep
+                self.transport.send(j, pkt, slots[j].offboard_addr)
+            slots[j].counters.radio_relayed += 1
+
+    def _radio_summary(self, slot: Slot) -> dict:
+        """Impairment counters of the links into and out of ``slot`` since the release (vehicle
+        ids 1-based); ``in`` and ``out`` are their sums."""
+        chans = self.radio_channels or {}
+        inbound, outbound = ChannelCounters(), ChannelCounters()
+        links_in = {}
+        for (i, j), ch in sorted(chans.items()):
+            if j == slot.index:
+                links_in[str(i + 1)] = ch.counters.as_dict()
+                inbound.add(ch.counters)
+            if i == slot.index:
+                outbound.add(ch.counters)
+        return {"impaired": bool(self.cfg.radio_links), "in": inbound.as_dict(), "out": outbound.as_dict(),
+                "links_in": links_in, "pending": sum(1 for e in self.radio if e[2] == slot.index)}  # fmt: skip
 
     # --- release, physics, ground truth ----------------------------------------------------------
     def _ready(self, slot: Slot) -> bool:
@@ -694,6 +744,7 @@ class Sitl:
         finally:
             for sig, h in old.items():
                 signal.signal(sig, h)
+            self._power_off()
             self.transport.close()
             if self._gt_file:
                 self._gt_file.close()
@@ -707,6 +758,20 @@ class Sitl:
 
     def stop(self) -> None:
         self.stop_requested = True
+
+    def _power_off(self) -> None:
+        """A last HEARTBEAT with MAV_STATE_POWEROFF on every link, as an autopilot shutting down
+        announces it: a bridge then stops its loop instead of flying on telemetry that will never
+        come again (which would also pollute its timing statistics)."""
+        self._bundle = None
+        for s in self.slots:
+            for link, tel in s.tels.items():
+                data = tel.heartbeat(s.ap, power_off=True)
+                for addr in s.links[link]:
+                    try:
+                        self.transport.send(s.index, data, addr)
+                    except OSError:
+                        pass
 
     def _on_signal(self, signum, frame) -> None:
         self.stop_requested = True
@@ -775,6 +840,7 @@ class Sitl:
                     "final_state": {"position_ned_m": list(st[0:3]), "velocity_ned_mps": list(st[3:6]),
                                     "q_wxyz": list(st[6:10]), "omega_frd_radps": list(st[10:13])},  # fmt: skip
                     "counters": {k: (dict(v) if isinstance(v, dict) else v) for k, v in c.__dict__.items()},
+                    "radio": self._radio_summary(s),
                     "dropped_total": c.dropped(),
                     "attitude_quaternion_wall_interval": jitter,
                     "tx_rate_hz": {k: v / self.t for k, v in c.tx_by_message.items()} if self.t > 0 else {},

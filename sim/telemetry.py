@@ -59,7 +59,7 @@ class Telemetry:
         self.mav.seq = (self.mav.seq + 1) % 256
         return data
 
-    def heartbeat(self, ap: Autopilot) -> bytes:
+    def heartbeat(self, ap: Autopilot, power_off: bool = False) -> bytes:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if ap.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -73,6 +73,8 @@ class Telemetry:
             status = mavlink.MAV_STATE_CRITICAL
         else:
             status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
+        if power_off:
+            status = mavlink.MAV_STATE_POWEROFF  # the SITL is shutting down: clients stop using its data
         return self._pack(self.mav.heartbeat_encode(
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, int(ap.mode), status, 3
         ))

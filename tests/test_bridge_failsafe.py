@@ -89,10 +89,9 @@ def test_outage_past_the_offboard_timeout_then_safe_reentry(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     c = s["counters"]
     assert c["failsafe_exits"] == 1 and c["offboard_reentries"] == 1, c
-    assert c["autopilot_link_losses"] >= 1, c  # the bridge noticed the silence
     assert s["phase"] == "run"
     ev = [e["event"] for e in s["mode_events"]]
-    assert any("autopilot link back" in e for e in ev) and any("re-entry 1" in e for e in ev), ev
+    assert any("re-entry 1" in e for e in ev), ev
 
 
 def test_a_ground_station_mode_change_is_never_overridden(tmp_path):
@@ -140,3 +139,41 @@ def test_reentry_can_be_switched_off(tmp_path):
     assert [m for m, _ in modes] == ["OFFBOARD", "HOLD"], modes
     s = json.loads((out / "summary.json").read_text())
     assert s["counters"]["failsafe_exits"] == 1 and s["counters"]["offboard_reentries"] == 0
+
+
+def test_autopilot_link_partition_through_the_link_proxy(tmp_path):
+    """bridge <-> rdv-mav link <-> SITL, the link cut in both directions for 2.5 s (> COM_OF_LOSS_T):
+    the SITL's failsafe engages, the bridge reports the link loss and, once the link is back,
+    re-enters OFFBOARD by the safe sequence."""
+    with sitl(tmp_path, "disturbances.enabled=false") as sp:
+        bridge_port = sp.gcs + 20  # the bridge listens here; the proxy sits where the SITL sends
+        proxy = subprocess.Popen(
+            [sys.executable, "-m", "rdv_mav", "link", "--listen", f"127.0.0.1:{sp.offboard}", "--to",
+             f"127.0.0.1:{bridge_port}", "--partition", "8:10.5", "--stats", str(tmp_path / "link.json"), "--quiet"],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        t_proxy = time.monotonic()
+        try:
+            with bridge(tmp_path, sp, f"bridge.autopilot_port_base={bridge_port}") as (b, until, lines, out):
+                assert until("OFFBOARD accepted"), "".join(lines)
+                assert time.monotonic() - t_proxy < 7.5, "OFFBOARD only after the partition began: start-up too slow"
+                assert until("autopilot link lost", 8), "".join(lines)
+                assert until("left OFFBOARD by the autopilot's failsafe", 8), "".join(lines)
+                assert until("re-entered OFFBOARD after the failsafe", 15), "".join(lines)
+                time.sleep(1.0)
+                b.send_signal(signal.SIGTERM)
+                assert b.wait(10) == 0
+        finally:
+            proxy.send_signal(signal.SIGTERM)
+            assert proxy.wait(10) == 0
+            proxy.stderr.close()
+        sp.stop()
+        modes = _mode_changes(sp)
+    assert [m for m, _ in modes] == ["OFFBOARD", "HOLD", "OFFBOARD"], modes
+    assert modes[1][1].startswith("failsafe")
+    s = json.loads((out / "summary.json").read_text())
+    c = s["counters"]
+    assert c["autopilot_link_losses"] == 1 and c["failsafe_exits"] == 1 and c["offboard_reentries"] == 1, c
+    ev = [e["event"] for e in s["mode_events"]]
+    assert any("autopilot link back" in e for e in ev), ev
+    stats = json.loads((tmp_path / "link.json").read_text())
+    assert stats, stats  # the proxy counted what it dropped during the partition

@@ -37,7 +37,8 @@ PX4_OFFBOARD = 6 << 16
 ARDUPILOT_GUIDED = 4
 COMP_ONBOARD_COMPUTER = 191
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after the OFFBOARD ACK may predate the mode change
-MAV_STATE_CRITICAL = 5  # PX4 and ArduPilot report an active failsafe with this heartbeat system_status
+MAV_STATE_CRITICAL = 5
+MAV_STATE_POWEROFF = 7  # PX4 and ArduPilot report an active failsafe with this heartbeat system_status
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
@@ -126,7 +127,8 @@ class Bridge:
         self.link_lost_since: float | None = None
         self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
         self.reentries = 0
-        self._offboard_ack_at = -1e9  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
+        self._offboard_ack_at = -1e9
+        self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -348,6 +350,12 @@ class Bridge:
                               (m.vx, m.vy, m.vz), tuple(m.q), (m.rollspeed, m.pitchspeed, m.yawspeed), m.u, m.u_dot)  # fmt: skip
 
     def _on_heartbeat(self, m) -> None:
+        if m.system_status == MAV_STATE_POWEROFF:
+            if not self.autopilot_off:
+                self.autopilot_off = True
+                self._event("the autopilot announced its power-off: control loop stopped")
+            return
+        self.autopilot_off = False
         mode = m.custom_mode
         armed = bool(m.base_mode & 128)
         if self.phase == Phase.WAIT_HEARTBEAT:
@@ -486,6 +494,8 @@ class Bridge:
     def _ticking(self) -> bool:
         """The control tick runs (and the neighbour state goes out) once flying, also while paused or
         recovering from a failsafe; setpoints go out only in RUN."""
+        if self.autopilot_off:
+            return False
         return self.phase in (Phase.RUN, Phase.PAUSED, Phase.RECOVER) or self.failsafe_mode is not None
 
     def _enter(self, phase: Phase) -> None:
@@ -640,6 +650,7 @@ class Bridge:
             "neighbours": nb,
             "neighbour_unknown_sender": self.meas.table.unknown_sender,
             "time_in_offboard_s": self.offboard_ms / 1000.0,
+            "autopilot_powered_off": self.autopilot_off,
             "mode_events": self.mode_events,
             "tlog_records": self.tlog.records,
         }
