@@ -8,6 +8,9 @@ from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
 
 AUTOPILOTS = ("px4", "ardupilot")
+# ArduPilot Copter GUIDED: thrust is normalised collective thrust only with GUID_OPTIONS bit 3, and
+# the autopilot must not divide it by cos(tilt) on top of the controller's own law (PROTOCOL.md).
+DEFAULT_PARAMS = {"px4": {}, "ardupilot": {"GUID_OPTIONS": 8, "ATC_ANGLE_BOOST": 0}}
 
 
 @dataclass(frozen=True)
@@ -35,6 +38,21 @@ class BridgeConfig:
     reenter_after_failsafe: bool = True  # re-enter OFFBOARD after the autopilot's own failsafe (never after a pilot)
     max_reentries: int = 5
     link_loss_s: float = 0.5  # nothing from the autopilot for this long: the link is reported lost
+    # parameters the bridge sets (and confirms) on its autopilot before streaming (PROTOCOL.md)
+    autopilot_params: tuple[tuple[str, float], ...] = ()
+
+
+def _params(t: Table) -> tuple[tuple[str, float], ...]:
+    ap = t.data.get("autopilot", "px4")
+    v = t.raw("autopilot_params", None)
+    if v is None:
+        return tuple(DEFAULT_PARAMS.get(ap, {}).items())
+    ok = isinstance(v, dict) and all(isinstance(k, str) and 0 < len(k) <= 16 and isinstance(x, (int, float))
+                                     and not isinstance(x, bool) for k, x in v.items())  # fmt: skip
+    if not ok:
+        raise t.fail("autopilot_params", v, "expected an inline table of parameter names (<= 16 characters) and "
+                     'numbers, e.g. {GUID_OPTIONS = 8, ATC_ANGLE_BOOST = 0}; {} sets nothing')  # fmt: skip
+    return tuple((k, float(x)) for k, x in v.items())
 
 
 def _hosts(t: Table, n: int) -> tuple[str, ...]:
@@ -73,6 +91,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         reenter_after_failsafe=t.boolean("reenter_after_failsafe", True),
         max_reentries=t.integer("max_reentries", 5, ge=0),
         link_loss_s=t.number("link_loss_s", 0.5, gt=0.0),
+        autopilot_params=_params(t),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:

@@ -17,6 +17,7 @@ import json
 import selectors
 import signal
 import socket
+import struct
 import sys
 import time
 from enum import Enum
@@ -38,7 +39,8 @@ ARDUPILOT_GUIDED = 4
 COMP_ONBOARD_COMPUTER = 191
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after the OFFBOARD ACK may predate the mode change
 MAV_STATE_CRITICAL = 5
-MAV_STATE_POWEROFF = 7  # PX4 and ArduPilot report an active failsafe with this heartbeat system_status
+MAV_STATE_POWEROFF = 7
+INT_PARAM_TYPES = (1, 2, 3, 4, 5, 6)  # MAV_PARAM_TYPE_UINT8 .. INT32  # PX4 and ArduPilot report an active failsafe with this heartbeat system_status
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
@@ -128,6 +130,11 @@ class Bridge:
         self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
         self.reentries = 0
         self._offboard_ack_at = -1e9
+        # autopilot parameters to set before streaming: name -> target; confirmed values; tries
+        self.params_pending = dict(cfg.autopilot_params)
+        self.params_confirmed: dict[str, float] = {}
+        self.param_types: dict[str, int] = {}
+        self.param_tries = 0
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
 
     # --- sockets and logging ---------------------------------------------------------------
@@ -285,6 +292,8 @@ class Bridge:
                 self._on_heartbeat(m)
             elif t == "COMMAND_ACK":
                 self.acks[m.command] = m.result
+            elif t == "PARAM_VALUE":
+                self._on_param_value(m)
             elif t == "ATTITUDE_QUATERNION":
                 o = self.meas.own
                 self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
@@ -348,6 +357,50 @@ class Bridge:
     def _on_neighbour(self, m) -> None:
         self._offer_neighbour(m.get_srcSystem(), m.vehicle_id, m.time_usec, m.seq, (m.x, m.y, m.z),
                               (m.vx, m.vy, m.vz), tuple(m.q), (m.rollspeed, m.pitchspeed, m.yawspeed), m.u, m.u_dot)  # fmt: skip
+
+    # --- autopilot parameters --------------------------------------------------------------
+    def _param_wire(self, ptype: int, value: float) -> float:
+        """The float a PARAM_SET/PARAM_VALUE carries: PX4 sends integer types bytewise, ArduPilot
+        casts them to float."""
+        if self.cfg.autopilot == "px4" and ptype in INT_PARAM_TYPES:
+            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return float(value)
+
+    def _param_value(self, ptype: int, wire: float) -> float:
+        if self.cfg.autopilot == "px4" and ptype in INT_PARAM_TYPES:
+            return float(struct.unpack("<i", struct.pack("<f", wire))[0])
+        return float(wire)
+
+    def _on_param_value(self, m) -> None:
+        name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode(errors="replace").rstrip("\x00")
+        if name not in self.params_pending:
+            return
+        self.param_types[name] = m.param_type
+        value = self._param_value(m.param_type, m.param_value)
+        target = self.params_pending[name]
+        if abs(value - target) <= 1e-6 * max(1.0, abs(target)):
+            del self.params_pending[name]
+            self.params_confirmed[name] = value
+            self.log(f"autopilot parameter {name} = {value:g} confirmed")
+        else:
+            self._send_ap(self._pack(self.mav.param_set_encode(self.sysid, 1, name.encode(), self._param_wire(
+                m.param_type, target), m.param_type)))  # fmt: skip
+
+    def _request_params(self) -> None:
+        """(Re)ask for every parameter not confirmed yet: read it first (its type decides the
+        encoding), then set it; the PARAM_VALUE echo confirms."""
+        self.param_tries += 1
+        for name, target in self.params_pending.items():
+            ptype = self.param_types.get(name)
+            if ptype is None:
+                self._send_ap(self._pack(self.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1)))
+            else:
+                self._send_ap(self._pack(self.mav.param_set_encode(self.sysid, 1, name.encode(),
+                                                                   self._param_wire(ptype, target), ptype)))  # fmt: skip
+        if self.param_tries in (5, 20) or self.param_tries % 60 == 0:
+            self.log(f"autopilot has not confirmed {', '.join(f'{k} = {v:g}' for k, v in self.params_pending.items())} "
+                     f"after {self.param_tries} tries: not streaming until it does (does it have these parameters? "
+                     "see bridge.autopilot_params)")  # fmt: skip
 
     def _on_heartbeat(self, m) -> None:
         if m.system_status == MAV_STATE_POWEROFF:
@@ -527,10 +580,12 @@ class Bridge:
                 self.next_action = now + c.heartbeat_timeout_s
             return
         if ph == Phase.CONFIGURE:
-            if self.acks.get(511) == 0 and now - self.phase_since > 0.05:
+            if self.acks.get(511) == 0 and not self.params_pending and now - self.phase_since > 0.05:
                 self._enter(Phase.STREAM)
                 return
             if now >= self.next_action:
+                if self.params_pending:
+                    self._request_params()
                 interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.clock == "lockstep" else c.telemetry_rate_hz)))
                 for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED
                     self._command(511, msgid, interval)
@@ -651,6 +706,7 @@ class Bridge:
             "neighbour_unknown_sender": self.meas.table.unknown_sender,
             "time_in_offboard_s": self.offboard_ms / 1000.0,
             "autopilot_powered_off": self.autopilot_off,
+            "autopilot_params": {"confirmed": self.params_confirmed, "not_confirmed": self.params_pending},
             "mode_events": self.mode_events,
             "tlog_records": self.tlog.records,
         }
