@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from rdv_mav.geometry import mat_t_vec, quat_to_euler, quat_to_rot
 from sim.autopilot import Autopilot, Mode
 from sim.config import SitlConfig
+from rdv_mav.mavlink.fastcodec import FastEncoder
 from sim.fastpath import pack_system_time
 from sim.vehicle import Sensors, SimVehicle
 
@@ -42,6 +43,10 @@ def _i32(x: float) -> int:
 
 def _finite(x: float, default: float = 0.0) -> float:
     return x if math.isfinite(x) else default
+
+# the two streams sent every tick: one struct call each, byte-identical to pymavlink (tests/test_fastpath.py)
+_ENC_ATTQ = FastEncoder(mavlink.MAVLink_attitude_quaternion_message)
+_ENC_LPOS = FastEncoder(mavlink.MAVLink_local_position_ned_message)
 
 
 class Telemetry:
@@ -80,8 +85,8 @@ class Telemetry:
         ))
 
     def attitude_quaternion(self, t_ms: int, s: Sensors) -> bytes:
-        q, w = s.q, s.gyro
-        return self._pack(self.mav.attitude_quaternion_encode(t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2]))
+        q, w = s.q, s.gyro  # wire order: time_boot_ms, q1..q4, rates, repr_offset_q[4] (extension, zero)
+        return _ENC_ATTQ.pack(self.mav, t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2], 0.0, 0.0, 0.0, 0.0)
 
     def attitude(self, t_ms: int, s: Sensors) -> bytes:
         r, p, y = quat_to_euler(s.q)
@@ -91,9 +96,7 @@ class Telemetry:
     def local_position_ned(self, t_ms: int) -> bytes:
         st = self.v.state
         o = self.origin
-        return self._pack(self.mav.local_position_ned_encode(
-            t_ms, st[0] - o[0], st[1] - o[1], st[2] - o[2], st[3], st[4], st[5]
-        ))
+        return _ENC_LPOS.pack(self.mav, t_ms, st[0] - o[0], st[1] - o[1], st[2] - o[2], st[3], st[4], st[5])
 
     def _latlon(self) -> tuple[float, float]:
         c = self.cfg

@@ -154,30 +154,40 @@ class SimVehicle:
     # --- physics -------------------------------------------------------------------------------
     def advance(self, ap: Autopilot, t_scn: float, h: float, n: int) -> None:
         """``n`` physics steps of ``h`` from scenario time ``t_scn``; same result as ``n`` calls of
-        :meth:`step`. With an offboard setpoint held and the disturbance sample constant over the
-        interval, the C kernel integrates all ``n`` steps in one call (bit-identical)."""
+        :meth:`step`. With an offboard setpoint held, the C kernel integrates each run of steps
+        that share one disturbance sample in one call (bit-identical)."""
         sp = self.setpoint
-        if (
+        if not (
             fast_kernels is not None
             and not (self.frozen or self.crashed or self.landed or self.cfg.ground_enabled)
             and ap.armed
             and ap.mode == Mode.OFFBOARD
             and sp is not None
-            and self.dist.index_at(t_scn) == self.dist.index_at(t_scn + (n - 1) * h)
         ):
-            self.hold_target = None
-            d = self.disturbance(t_scn)
-            T = self.cfg.motor_time_constant_s
-            if T > 0.0:
-                if h != self._lag_h:
-                    self._lag = 1.0 - math.exp(-h / T)
-                    self._lag_h = h
-                lag = self._lag
-            else:
-                lag = -1.0
-            torque = sp.kind == "torque"
+            for j in range(n):
+                self.step(ap, t_scn + j * h, h)
+            return
+        self.hold_target = None
+        T = self.cfg.motor_time_constant_s
+        if T > 0.0:
+            if h != self._lag_h:
+                self._lag = 1.0 - math.exp(-h / T)
+                self._lag_h = h
+            lag = self._lag
+        else:
+            lag = -1.0
+        torque = sp.kind == "torque"
+        index_at = self.dist.index_at
+        j = 0
+        while j < n:
+            t0 = t_scn + j * h
+            k0 = index_at(t0)
+            m = 1
+            while j + m < n and index_at(t_scn + (j + m) * h) == k0:
+                m += 1
+            d = self.disturbance(t0)
             state, u_act, tau_act, ok = fast_kernels.rate_substeps(
-                self.state, n, h, sp.thrust * self.max_thrust, sp.rates, d.rate_noise_radps,
+                self.state, m, h, sp.thrust * self.max_thrust, sp.rates, d.rate_noise_radps,
                 1.0 / self.cfg.rate_time_constant_s, torque, sp.torque, lag, self.u_act, self.tau_act,
                 d.force_N, d.torque_Nm, self.max_thrust, self.cfg.max_torque_Nm, self.body.kernel_params,
             )  # fmt: skip
@@ -186,9 +196,8 @@ class SimVehicle:
             self.force_ext = d.force_N
             if not ok:
                 self.nan_rejected += 1
-            return
-        for j in range(n):
-            self.step(ap, t_scn + j * h, h)
+                return
+            j += m
 
     def step(self, ap: Autopilot, t_scn: float, h: float) -> None:
         """Advance ``h`` seconds from scenario time ``t_scn`` (frozen, landed-disarmed and crashed

@@ -41,7 +41,8 @@ def test_rk4_step_bit_identical():
 @needs_c
 @pytest.mark.parametrize("kind", ["rate", "torque"])
 @pytest.mark.parametrize("lag", ["0", "0.02"])
-def test_held_setpoint_substeps_bit_identical(kind, lag, monkeypatch):
+@pytest.mark.parametrize("steps", [4, 10, 3])  # a 250 Hz tick = one 4 ms disturbance sample; 100 Hz spans 3
+def test_held_setpoint_substeps_bit_identical(kind, lag, steps, monkeypatch):
     sc = load_scenario(PAPER, [f"sitl.motor_time_constant_s={lag}"])
     cfg = parse_sitl(sc)
     v = SimVehicle(1, sc.vehicles[1], sc, cfg, DisturbanceModel(sc.disturbances, sc.n, 2))
@@ -49,9 +50,9 @@ def test_held_setpoint_substeps_bit_identical(kind, lag, monkeypatch):
     ap = Autopilot(2, 1.0, 5.0, armed=True, mode=Mode.OFFBOARD)
     v.setpoint = Setpoint(kind, rates=(0.3, -0.2, 0.1), torque=(0.4, -0.3, 0.2), thrust=0.6)
     w = copy.deepcopy(v)
-    for k in range(250):  # 250 ticks of 4 substeps at 1 kHz, disturbances on
-        v.advance(ap, k * 0.004, 0.001, 4)
+    for k in range(1000 // steps):  # 1 s of ticks of `steps` substeps at 1 kHz, disturbances on
+        v.advance(ap, k * steps * 0.001, 0.001, steps)
     monkeypatch.setattr(sim_vehicle, "fast_kernels", None)
-    for k in range(250):
-        w.advance(ap, k * 0.004, 0.001, 4)
+    for k in range(1000 // steps):
+        w.advance(ap, k * steps * 0.001, 0.001, steps)
     assert v.state == w.state and v.u_act == w.u_act and v.tau_act == w.tau_act

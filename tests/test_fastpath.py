@@ -65,3 +65,39 @@ def test_bridge_encoders_match_pymavlink():
         want = enc(*args).pack(a)
         a.seq += 1
         assert FastEncoder(cls).pack(b, *wire) == want, cls.msgname
+
+
+def test_sitl_telemetry_encoders_match_pymavlink():
+    """The SITL's per-tick ATTITUDE_QUATERNION and LOCAL_POSITION_NED (struct encoders) are the
+    bytes pymavlink would send, sequence numbers included."""
+    import random
+
+    from pymavlink.dialects.v20 import common
+
+    from rdv_mav.config import load_scenario
+    from sim.config import parse_sitl
+    from sim.telemetry import Telemetry
+    from sim.vehicle import Sensors, SimVehicle
+    from rdv_mav.dynamics import DisturbanceModel
+    from tests.conftest import PAPER
+
+    sc = load_scenario(PAPER)
+    cfg = parse_sitl(sc)
+    v = SimVehicle(2, sc.vehicles[2], sc, cfg, DisturbanceModel(sc.disturbances, sc.n, 1))
+    tel = Telemetry(common.MAVLink(None, srcSystem=3, srcComponent=1), cfg, v)
+    ref = common.MAVLink(None, srcSystem=3, srcComponent=1)
+    rng = random.Random(5)
+    for k in range(200):
+        q = tuple(rng.uniform(-1, 1) for _ in range(4))
+        w = tuple(rng.uniform(-9, 9) for _ in range(3))
+        v.state = tuple(rng.uniform(-500, 500) for _ in range(13))
+        t_ms = rng.randrange(0, 2**32)
+        a = tel.attitude_quaternion(t_ms, Sensors(q, w, (0.0, 0.0, 0.0)))
+        b = ref.attitude_quaternion_encode(t_ms, *q, *w).pack(ref)
+        ref.seq = (ref.seq + 1) % 256
+        assert a == b, k
+        st, o = v.state, v.spec.local_origin_ned_m
+        a = tel.local_position_ned(t_ms)
+        b = ref.local_position_ned_encode(t_ms, st[0] - o[0], st[1] - o[1], st[2] - o[2], *st[3:6]).pack(ref)
+        ref.seq = (ref.seq + 1) % 256
+        assert a == b, k
