@@ -18,6 +18,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from rdv_mav.simulation.metrics import metrics_from_spread
+
 _SMALL = 64  # swarms up to this size: the dense formula, batched over swarms of equal size
 _BLOCK = 512  # candidate block for the pairwise search (512² distances at a time)
 
@@ -90,24 +92,7 @@ def summary_from_spread(
 ) -> dict:
     """The :func:`~rdv_mav.simulation.metrics.rendezvous_metrics` keys from the spreads at the
     sample times ``t`` and the last sample's velocities ``v_last (3, n)`` (m/s, NED)."""
-    above = np.nonzero(spread >= tolerance_m)[0]
-    if len(above) == 0:
-        ttr: float | None = float(t[0])
-    elif above[-1] == len(t) - 1:
-        ttr = None
-    else:
-        ttr = float(t[above[-1] + 1])
-    vmean = v_last.mean(axis=1)
-    return {
-        "t_final_s": float(t[-1]),
-        "max_pairwise_distance_m": float(spread[-1]),
-        "max_pairwise_speed_mps": diameter(v_last),
-        "group_speed_mps": float(np.linalg.norm(vmean)),
-        "group_velocity_mps": [float(c) for c in vmean],
-        "rendezvous_tolerance_m": float(tolerance_m),
-        "time_to_rendezvous_s": ttr,
-        "peak_spread_m": float(spread.max()),
-    }
+    return metrics_from_spread(t, spread, diameter(v_last), v_last.mean(axis=1), tolerance_m)
 
 
 def nan_summary(t: Sequence[float], spread: Sequence[float], nan_time_s: float, tolerance_m: float) -> dict:

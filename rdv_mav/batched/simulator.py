@@ -30,7 +30,7 @@ from rdv_mav.batched.params import BatchParams
 from rdv_mav.batched.rotations import orthonormality_error, quat_mul, quat_to_rot
 from rdv_mav.batched.spec import SwarmSpec
 from rdv_mav.config.scenario import Scenario
-from rdv_mav.simulation.fixed_step import ProgressFn, SimulationResult
+from rdv_mav.simulation.fixed_step import ProgressFn, SimulationResult, run_fields
 
 TrialProgressFn = Callable[[float, float], None]
 """``progress(t_sim_s, t_end_s)``, called about every 0.5 s of wall time."""
@@ -262,22 +262,8 @@ class BatchedSimulator:
             summ = summary_from_spread(res.t, spread[:kk], res.v[-1].T, sc.rendezvous_tolerance_m)
         else:
             summ = {}
-        summ.update(
-            {
-                "max_orthonormality_error": worst_orth,
-                "nan_detected": nan_at is not None,
-                "nan_time_s": nan_at,
-                "wall_time_s": wall,
-                "realtime_factor": float(res.t[-1] / wall) if wall > 0 else None,
-                "seed": self.seed,
-                "disturbances": self.disturbance_params.enabled,
-                "control_rate_hz": rate,
-                "physics_substeps": eng.substeps,
-                "output_mode": sc.controller.output_mode,
-                "engine": ENGINE,
-                "clock": "in-process fixed-step",
-            }
-        )
+        summ.update(run_fields(worst_orth, nan_at, wall, float(res.t[-1]), self.seed, self.disturbance_params.enabled,
+                               rate, eng.substeps, sc.controller.output_mode, ENGINE))  # fmt: skip
         if nan_at is not None:
             summ.update({"t_final_s": float(res.t[-1]), "time_to_rendezvous_s": None})
         res.summary = summ

@@ -63,6 +63,13 @@ def plot_figure3(
             xy=(time_to_rendezvous_s, 0), xycoords=("data", "axes fraction"), xytext=(4, 4),
             textcoords="offset points", fontsize=8,
         )  # fmt: skip
+    return save_figure(fig, path, title)
+
+
+def save_figure(fig, path: str | Path, title: str = "") -> Path:
+    """Title, lay out, write (110 dpi) and close ``fig``; returns the path written."""
+    plt = require_matplotlib()
+
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

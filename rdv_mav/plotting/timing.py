@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rdv_mav.plotting.figure3 import require_matplotlib
+from rdv_mav.plotting.figure3 import require_matplotlib, save_figure
 from rdv_mav.replay.reader import PayloadDecoder, TlogReader, message_table
 
 LOCAL_POSITION_NED_ID = 32
@@ -170,13 +170,7 @@ def plot_bridge_timing(path: str | Path, series: list, names: list[str] | None =
         axes[3].legend([Line2D([], [], color="k", ls=ls) for ls, _ in styles], [s for _, s in styles], loc="upper left", fontsize=7)
     clock = series[0].clock if series else ""
     axes[-1].set_xlabel("time since the first control tick [s]" + (" (simulated)" if clock == "lockstep" else ""))
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path, title)
 
 
 def plot_source_timing(path: str | Path, sources: list[SourceSeries], title: str = "", max_sources: int = 12) -> Path:
@@ -203,10 +197,4 @@ def plot_source_timing(path: str | Path, sources: list[SourceSeries], title: str
     axes[0].legend(loc="upper right", fontsize=7)
     axes[2].legend(loc="upper left", ncol=3, fontsize=7)
     axes[-1].set_xlabel("time since the first record [s]")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path, title)

@@ -46,6 +46,25 @@ class SimulationResult:
     summary: dict = field(default_factory=dict)
 
 
+def run_fields(max_orth: float, nan_at: float | None, wall_s: float, t_end_s: float, seed: int, disturbances: bool,
+               rate_hz: float, substeps: int, output_mode: str, engine: str) -> dict:  # fmt: skip
+    """The summary.json fields that describe the run itself (both engines; docs/outputs.md)."""
+    return {
+        "max_orthonormality_error": max_orth,
+        "nan_detected": nan_at is not None,
+        "nan_time_s": nan_at,
+        "wall_time_s": wall_s,
+        "realtime_factor": t_end_s / wall_s if wall_s > 0 else None,
+        "seed": seed,
+        "disturbances": disturbances,
+        "control_rate_hz": rate_hz,
+        "physics_substeps": substeps,
+        "output_mode": output_mode,
+        "engine": engine,
+        "clock": "in-process fixed-step",
+    }
+
+
 def initial_states(scenario: Scenario) -> list[tuple[float, ...]]:
     return [make_state(v.position_m, v.velocity_mps, v.quaternion_wxyz, v.omega_radps) for v in scenario.vehicles]
 
@@ -175,22 +194,8 @@ class FixedStepSimulator:
             tau=np.asarray(rec_tau, dtype=float),
         )
         summ = rendezvous_metrics(res.t, res.x, res.v, sc.rendezvous_tolerance_m) if nan_at is None else {}
-        summ.update(
-            {
-                "max_orthonormality_error": worst_orth,
-                "nan_detected": nan_at is not None,
-                "nan_time_s": nan_at,
-                "wall_time_s": wall,
-                "realtime_factor": float(res.t[-1] / wall) if wall > 0 else None,
-                "seed": self.seed,
-                "disturbances": self.disturbance_params.enabled,
-                "control_rate_hz": rate,
-                "physics_substeps": sub,
-                "output_mode": sc.controller.output_mode,
-                "engine": "per-vehicle",
-                "clock": "in-process fixed-step",
-            }
-        )
+        summ.update(run_fields(worst_orth, nan_at, wall, float(res.t[-1]), self.seed, self.disturbance_params.enabled,
+                               rate, sub, sc.controller.output_mode, "per-vehicle"))  # fmt: skip
         if nan_at is not None:
             summ.update({"t_final_s": float(res.t[-1]), "time_to_rendezvous_s": None})
         res.summary = summ

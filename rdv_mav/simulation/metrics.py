@@ -17,22 +17,31 @@ def rendezvous_metrics(t: np.ndarray, x: np.ndarray, v: np.ndarray, tolerance_m:
     Args:
         t: (K,) sample times, s; x, v: (K, N, 3) positions (m) and velocities (m/s), world frame.
     """
-    spread = pairwise_max(x)
-    vspread = pairwise_max(v[-1:])[0]
+    return metrics_from_spread(t, pairwise_max(x), float(pairwise_max(v[-1:])[0]), v[-1].mean(axis=0), tolerance_m)
+
+
+def time_to_rendezvous(t: np.ndarray, spread: np.ndarray, tolerance_m: float) -> float | None:
+    """The first sample time from which the spread stays below ``tolerance_m`` to the end of the
+    run (None if it is not below at the end)."""
     above = np.nonzero(spread >= tolerance_m)[0]
     if len(above) == 0:
-        ttr: float | None = float(t[0])
-    elif above[-1] == len(t) - 1:
-        ttr = None
-    else:
-        ttr = float(t[above[-1] + 1])
+        return float(t[0])
+    if above[-1] == len(t) - 1:
+        return None
+    return float(t[above[-1] + 1])
+
+
+def metrics_from_spread(t: np.ndarray, spread: np.ndarray, final_speed_spread: float, group_velocity,
+                        tolerance_m: float) -> dict:  # fmt: skip
+    """The summary fields from the spread series (m) at the sample times ``t``, the final
+    max pairwise speed (m/s) and the final mean velocity (m/s, NED); shared by both engines."""
     return {
         "t_final_s": float(t[-1]),
         "max_pairwise_distance_m": float(spread[-1]),
-        "max_pairwise_speed_mps": float(vspread),
-        "group_speed_mps": float(np.linalg.norm(v[-1].mean(axis=0))),
-        "group_velocity_mps": [float(c) for c in v[-1].mean(axis=0)],
+        "max_pairwise_speed_mps": float(final_speed_spread),
+        "group_speed_mps": float(np.linalg.norm(group_velocity)),
+        "group_velocity_mps": [float(c) for c in group_velocity],
         "rendezvous_tolerance_m": float(tolerance_m),
-        "time_to_rendezvous_s": ttr,
+        "time_to_rendezvous_s": time_to_rendezvous(t, spread, tolerance_m),
         "peak_spread_m": float(spread.max()),
     }
