@@ -34,7 +34,7 @@ from rdv_mav.config import load_scenario  # noqa: E402
 from rdv_mav.swarm.launcher import run_swarm, score  # noqa: E402
 
 CONFIG = ROOT / "configs" / "paper_table1.toml"
-BASE = ["disturbances.enabled=false", "controller.control_rate_hz=100"]
+BASE = ["disturbances.enabled=false", "controller.control_rate_hz=100", "sitl.lockstep_timeout_s=5"]  # no missed ticks under load
 LOSSES = [0.1, 0.2, 0.35, 0.5]
 DELAYS_MS = [50, 100, 200, 300, 500, 1000]
 BURST_LEN = 10
@@ -155,7 +155,39 @@ def write_docs(rows: list[dict], duration: float, seed: int, tol: float, command
         lines.append(f"| {r['family']} | {100 * r['loss']:.0f} % | {r['kind']} | {r['delay_ms']} | "
                      f"{fmt(r['time_to_rendezvous_s'], '.1f')} | {fmt(r['final_spread_m'], '.3g')} | "
                      f"{fmt(r['peak_spread_m'], '.1f')} | {fmt(r['group_speed_mps'], '.3f')} | {fmt(r['wall_s'], '.0f')} |")  # fmt: skip
-    lines += ["", "Every run's numbers, with each bridge's per-neighbour counters: `docs/degradation.json`.", ""]
+    def last_ok(rs, field):
+        ok = [r[field] for r in rs if r["time_to_rendezvous_s"] is not None]
+        bad = [r[field] for r in rs if r["time_to_rendezvous_s"] is None]
+        return (max(ok) if ok else None), (min(bad) if bad else None)
+
+    lines += ["", "## Where it stops converging", ""]
+    for fam, kind, lab in (("loss", "random", "random loss"), ("loss", "bursty", "bursty loss"),
+                           ("delay", "none", "delay, no loss"), ("delay+loss", "random", "delay, 20 % random loss"),
+                           ("delay+loss", "bursty", "delay, 20 % bursty loss")):  # fmt: skip
+        rs = [r for r in rows if r["family"] == fam and r["kind"] == kind]
+        f = "loss" if fam == "loss" else "delay_ms"
+        ok, bad = last_ok(rs, f)
+        unit = (lambda x: f"{100 * x:.0f} %") if f == "loss" else (lambda x: f"{x} ms")
+        lines.append(f"- {lab}: rendezvous up to {unit(ok) if ok is not None else '—'}"
+                     + (f"; none from {unit(bad)}" if bad is not None else f" (the largest level run)"))  # fmt: skip
+    lines += [
+        "",
+        "How to read it:",
+        "- Neighbour states are extrapolated to the control instant with the thrust they carry, so i.i.d.",
+        "  loss costs little: a lost message is replaced by the next one 10 ms later. Bursts age the data by",
+        "  their length and cost more.",
+        "- Data older than `bridge.fade_start_s` (0.1 s) fade out smoothly and are gone at `fade_end_s`",
+        "  (0.5 s). From about 0.4 s of delay the neighbours are mostly or entirely faded out: the weights of",
+        "  the consensus law shrink and the graph falls apart; at 1 s every neighbour is faded out at every",
+        "  tick (`faded_out_ticks` in docs/degradation.json), so the numbers do not depend on loss. With no",
+        "  neighbour, vehicle 3 (which starts exactly upside down, noise-free) sits on the thrust-direction",
+        "  law's measure-zero equilibrium `q̃ = -e3` and thrusts itself downward at 2 g: 250 s x 2 g / 5",
+        "  vehicles = 981 m/s is the group speed in those rows, and the 6e5 m spread. Widening the fade window would separate the controller's own delay tolerance from this",
+        "  policy; it is a config value, not a property of the law.",
+        "",
+        "Every run's numbers, with each bridge's per-neighbour counters: `docs/degradation.json`.",
+        "",
+    ]
     (ROOT / "docs" / "degradation.md").write_text("\n".join(lines))
 
 
