@@ -92,7 +92,7 @@ def run_swarm_suite(json_path: str | None = None, quick: bool = False) -> int:
     print(f"\nrealtime capacity at 250 Hz, {rdur:g} s per size: worst bridge's jitter p99 (limit 2 ms)")
     cap = []
     with tempfile.TemporaryDirectory() as tmp:
-        for n in (5, 8, 10, 12, 15) if not quick else (5, 8):
+        for n in (5, 6, 7, 8, 10, 12, 15) if not quick else (5, 8):
             s = _swarm("realtime", 250.0, rdur, n_vehicle_config(n, Path(tmp) / f"n{n}.toml"), n)
             jit = [b["loop_jitter_ms"]["p99"] for b in s["bridges"].values() if b.get("loop_jitter_ms")]
             row = {"vehicles": n, "jitter_p99_ms": max(jit) if len(jit) == n else None,
