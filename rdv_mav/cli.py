@@ -25,6 +25,7 @@ SUBCOMMANDS = {
     "link": "rdv_mav.link.cli",
     "replay": "rdv_mav.replay.cli",
     "plot": "rdv_mav.plotting.cli",
+    "montecarlo": "rdv_mav.montecarlo.cli",
 }
 # rdv-mav bench --suite NAME: (module, function(json_path=, quick=) -> exit code)
 BENCH_SUITES = {

@@ -161,6 +161,13 @@ def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scena
 
 
 def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: set[str] | None = None) -> Scenario:
+    """Validate a scenario table. ``[initial_conditions]`` and ``graph.generator`` are expanded
+    first (seeded by ``scenario.seed`` unless they name their own), so ``Scenario.raw`` holds the
+    explicit vehicles and edges that were run."""
+    if _needs_expansion(raw):
+        from rdv_mav.scenarios.generate import expand  # numpy; only scenarios that generate pay for it
+
+        raw = expand(raw, origin, overridden).raw
     top = Table(raw, "", origin, overridden)
     sc = top.table("scenario")
     name = sc.string("name", Path(origin).stem)
@@ -282,8 +289,9 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
     tol = mt.number("rendezvous_tolerance_m", 0.1, gt=0.0)
     mt.done()
 
-    # Sections owned by later components are validated by them; keep their data intact.
-    for later in ("sitl", "bridge", "links"):
+    # Sections owned by other components are validated by them (the Monte Carlo runner reads
+    # [montecarlo]); keep their data intact.
+    for later in ("sitl", "bridge", "links", "montecarlo"):
         if top.has(later):
             top.raw(later)
     top.done()
@@ -291,6 +299,11 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
         name, description, origin, seed, g, model, tuple(vehicles), weights, controller, dist, sim, tol, raw,
         frozenset(overridden or ()),
     )
+
+
+def _needs_expansion(raw: dict[str, Any]) -> bool:
+    g = raw.get("graph")
+    return "initial_conditions" in raw or (isinstance(g, dict) and "generator" in g)
 
 
 def _inertia(t: Table, name: str) -> tuple[float, ...]:
