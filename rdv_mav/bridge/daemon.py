@@ -656,6 +656,10 @@ class Bridge:
                         except OSError:
                             break
                         self._handle(data, addr, key.data)
+                        if self.phase not in (Phase.RUN, Phase.PAUSED):
+                            # the start-up sequence reacts to each packet: a command goes out as
+                            # soon as the heartbeat that allows it is in, before later packets
+                            self._sequence(time.monotonic())
                 now = time.monotonic()
                 self._sequence(now)
                 if self.clock == "realtime" and self._ticking() and now >= self._next_tick:
