@@ -38,9 +38,9 @@ PX4_OFFBOARD = 6 << 16
 ARDUPILOT_GUIDED = 4
 COMP_ONBOARD_COMPUTER = 191
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after the OFFBOARD ACK may predate the mode change
-MAV_STATE_CRITICAL = 5
+MAV_STATE_CRITICAL = 5  # PX4 and ArduPilot report an active failsafe with this heartbeat system_status
 MAV_STATE_POWEROFF = 7
-INT_PARAM_TYPES = (1, 2, 3, 4, 5, 6)  # MAV_PARAM_TYPE_UINT8 .. INT32  # PX4 and ArduPilot report an active failsafe with this heartbeat system_status
+INT_PARAM_TYPES = (1, 2, 3, 4, 5, 6)  # MAV_PARAM_TYPE_UINT8 .. INT32
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
@@ -49,7 +49,7 @@ _FAST = FastDecoder([mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLin
                      mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message])  # fmt: skip
 
 
-class Phase(Enum):  # noqa: D101
+class Phase(Enum):
     WAIT_HEARTBEAT = "wait_heartbeat"
     CONFIGURE = "configure"
     STREAM = "stream"
@@ -124,7 +124,7 @@ class Bridge:
         self._batch: list[bytes] | None = None
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
         self._rx_us = 0  # receive time of the datagram being handled (realtime)
-        self.replaying = False
+        self.replaying = False  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
         self._last_ap_rx: float | None = None  # monotonic time of the last packet from our autopilot
         self.link_lost_since: float | None = None
         self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
@@ -135,7 +135,7 @@ class Bridge:
         self.params_confirmed: dict[str, float] = {}
         self.param_types: dict[str, int] = {}
         self.param_tries = 0
-        self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
+        self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -415,14 +415,14 @@ class Bridge:
             self.log(f"autopilot sysid {self.sysid} found ({'PX4' if m.autopilot == 12 else 'ArduPilot' if m.autopilot == 3 else m.autopilot})")
             self._enter(Phase.CONFIGURE)
         in_offboard = self._is_offboard(mode)
+        if not in_offboard and self.phase == Phase.RUN and time.monotonic() - self._offboard_ack_at < ACK_HEARTBEAT_GRACE_S:
+            return  # sent before the OFFBOARD the ACK confirmed took effect: the next heartbeat tells
         if in_offboard and self.offboard_since_ms is None:
             self.offboard_since_ms = self.ap_time_ms
         if not in_offboard and self.offboard_since_ms is not None:
             self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
             self.offboard_since_ms = None
         if self.phase == Phase.RUN and self.hb_mode is not None and self._is_offboard(self.hb_mode) and not in_offboard:
-            if time.monotonic() - self._offboard_ack_at < ACK_HEARTBEAT_GRACE_S:
-                return  # a heartbeat sent before the mode change took effect: the next one tells
             self._left_offboard(mode, armed, m.system_status == MAV_STATE_CRITICAL)
         elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not in_offboard and m.system_status != MAV_STATE_CRITICAL \
                 and mode != self.failsafe_mode:  # fmt: skip
@@ -563,8 +563,7 @@ class Bridge:
     def _sequence(self, now: float) -> None:
         c = self.cfg
         ph = self.phase
-        if self._last_ap_rx is not None and self.link_lost_since is None and now - self._last_ap_rx > c.link_loss_s \
-                and not self.replaying:  # fmt: skip
+        if self._last_ap_rx is not None and self.link_lost_since is None and now - self._last_ap_rx > c.link_loss_s:
             self.link_lost_since = self._last_ap_rx
             self.counters["autopilot_link_losses"] += 1
             self._event(f"autopilot link lost: nothing for {now - self._last_ap_rx:.2f} s (phase {ph.value})")

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder
-from rdv_mav.mavlink.tlog import iter_tlog
+from rdv_mav.replay.reader import TlogReader
 
 TICK_ID = 44101
 SET_ATTITUDE_TARGET_ID = 82
@@ -80,15 +80,6 @@ class ReplayReport:
         d = {k: v for k, v in self.__dict__.items()}
         d["mismatches"] = self.mismatches
         return d
-
-
-def _header(frame: bytes) -> tuple[int, int, int] | None:
-    """``(sysid, compid, msgid)`` of a MAVLink v1/v2 frame."""
-    if len(frame) >= 10 and frame[0] == 0xFD:
-        return frame[5], frame[6], frame[7] | (frame[8] << 8) | (frame[9] << 16)
-    if len(frame) >= 6 and frame[0] == 0xFE:
-        return frame[3], frame[4], frame[5]
-    return None
 
 
 def load_run_config(tlog: Path, config: Path | None = None):
@@ -145,11 +136,8 @@ def reexecute(tlog: Path, *, config: Path | None = None, rows: list | None = Non
                     rep.first_mismatch = {"tick": tick, "field": key, "replayed": a, "recorded": r}
         return ok
 
-    for t_us_log, frame in iter_tlog(tlog):
-        h = _header(frame)
-        if h is None:
-            continue
-        sysid, compid, msgid = h
+    for rec in TlogReader(tlog):  # CRC-checked frames with their header fields (rdv_mav/replay/reader.py)
+        t_us_log, frame, msgid, sysid, compid = rec.t_us, rec.frame, rec.msgid, rec.sysid, rec.compid
         if sysid == own and compid == COMP_ONBOARD_COMPUTER:  # sent by the bridge itself
             rep.frames_out += 1
             if msgid in (SET_ATTITUDE_TARGET_ID, SET_ACTUATOR_CONTROL_TARGET_ID):
