@@ -17,12 +17,13 @@ import json
 import selectors
 import signal
 import socket
-import struct
 import sys
 import time
 from enum import Enum
 from pathlib import Path
 
+from rdv_mav.bridge.autopilot import ParamSync, make_adapter
+from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
@@ -34,13 +35,8 @@ from rdv_mav.simulation.swarm import build_controller, is_finite_output
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
 UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated time (as the SITL)
-PX4_OFFBOARD = 6 << 16
-ARDUPILOT_GUIDED = 4
 COMP_ONBOARD_COMPUTER = 191
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after the OFFBOARD ACK may predate the mode change
-MAV_STATE_CRITICAL = 5  # PX4 and ArduPilot report an active failsafe with this heartbeat system_status
-MAV_STATE_POWEROFF = 7
-INT_PARAM_TYPES = (1, 2, 3, 4, 5, 6)  # MAV_PARAM_TYPE_UINT8 .. INT32
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
@@ -80,6 +76,7 @@ class Bridge:
         self.spec = sc.vehicles[index]
         self.vid = index + 1
         self.sysid = self.spec.system_id
+        self.ap = make_adapter(cfg.autopilot)  # everything PX4/ArduPilot-specific (rdv_mav/bridge/autopilot)
         self.ctrl = build_controller(sc, index)
         self.nbr_ids = [j + 1 for j in sc.neighbours(index)]
         self.meas = BridgeMeasurement(
@@ -130,11 +127,7 @@ class Bridge:
         self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
         self.reentries = 0
         self._offboard_ack_at = -1e9
-        # autopilot parameters to set before streaming: name -> target; confirmed values; tries
-        self.params_pending = dict(cfg.autopilot_params)
-        self.params_confirmed: dict[str, float] = {}
-        self.param_types: dict[str, int] = {}
-        self.param_tries = 0
+        self.params = ParamSync(self.ap, dict(cfg.autopilot_params))  # set and confirmed before streaming
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
 
     # --- sockets and logging ---------------------------------------------------------------
@@ -359,62 +352,39 @@ class Bridge:
                               (m.vx, m.vy, m.vz), tuple(m.q), (m.rollspeed, m.pitchspeed, m.yawspeed), m.u, m.u_dot)  # fmt: skip
 
     # --- autopilot parameters --------------------------------------------------------------
-    def _param_wire(self, ptype: int, value: float) -> float:
-        """The float a PARAM_SET/PARAM_VALUE carries: PX4 sends integer types bytewise, ArduPilot
-        casts them to float."""
-        if self.cfg.autopilot == "px4" and ptype in INT_PARAM_TYPES:
-            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        return float(value)
-
-    def _param_value(self, ptype: int, wire: float) -> float:
-        if self.cfg.autopilot == "px4" and ptype in INT_PARAM_TYPES:
-            return float(struct.unpack("<i", struct.pack("<f", wire))[0])
-        return float(wire)
+    def _param_set(self, ps: ParamSet) -> None:
+        self._send_ap(self._pack(self.mav.param_set_encode(self.sysid, 1, ps.name.encode(), ps.wire, ps.ptype)))
 
     def _on_param_value(self, m) -> None:
         name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode(errors="replace").rstrip("\x00")
-        if name not in self.params_pending:
-            return
-        self.param_types[name] = m.param_type
-        value = self._param_value(m.param_type, m.param_value)
-        target = self.params_pending[name]
-        if abs(value - target) <= 1e-6 * max(1.0, abs(target)):
-            del self.params_pending[name]
-            self.params_confirmed[name] = value
-            self.log(f"autopilot parameter {name} = {value:g} confirmed")
-        else:
-            self._send_ap(self._pack(self.mav.param_set_encode(self.sysid, 1, name.encode(), self._param_wire(
-                m.param_type, target), m.param_type)))  # fmt: skip
+        r = self.params.on_value(name, m.param_type, m.param_value)
+        if isinstance(r, ParamSet):
+            self._param_set(r)
+        elif r is not None:
+            self.log(f"autopilot parameter {name} = {r:g} confirmed")
 
     def _request_params(self) -> None:
-        """(Re)ask for every parameter not confirmed yet: read it first (its type decides the
-        encoding), then set it; the PARAM_VALUE echo confirms."""
-        self.param_tries += 1
-        for name, target in self.params_pending.items():
-            ptype = self.param_types.get(name)
-            if ptype is None:
-                self._send_ap(self._pack(self.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1)))
+        for req in self.params.requests():
+            if isinstance(req, ParamSet):
+                self._param_set(req)
             else:
-                self._send_ap(self._pack(self.mav.param_set_encode(self.sysid, 1, name.encode(),
-                                                                   self._param_wire(ptype, target), ptype)))  # fmt: skip
-        if self.param_tries in (5, 20) or self.param_tries % 60 == 0:
-            self.log(f"autopilot has not confirmed {', '.join(f'{k} = {v:g}' for k, v in self.params_pending.items())} "
-                     f"after {self.param_tries} tries: not streaming until it does (does it have these parameters? "
-                     "see bridge.autopilot_params)")  # fmt: skip
+                self._send_ap(self._pack(self.mav.param_request_read_encode(self.sysid, 1, req.name.encode(), -1)))
+        msg = self.params.stalled()
+        if msg:
+            self.log(msg)
 
     def _on_heartbeat(self, m) -> None:
-        if m.system_status == MAV_STATE_POWEROFF:
+        hb = self.ap.heartbeat(m.custom_mode, m.base_mode, m.system_status)
+        if hb.powered_off:
             if not self.autopilot_off:
                 self.autopilot_off = True
                 self._event("the autopilot announced its power-off: control loop stopped")
             return
         self.autopilot_off = False
-        mode = m.custom_mode
-        armed = bool(m.base_mode & 128)
+        mode, armed, in_offboard = hb.custom_mode, hb.armed, hb.in_control_mode
         if self.phase == Phase.WAIT_HEARTBEAT:
             self.log(f"autopilot sysid {self.sysid} found ({'PX4' if m.autopilot == 12 else 'ArduPilot' if m.autopilot == 3 else m.autopilot})")
             self._enter(Phase.CONFIGURE)
-        in_offboard = self._is_offboard(mode)
         if not in_offboard and self.phase == Phase.RUN and time.monotonic() - self._offboard_ack_at < ACK_HEARTBEAT_GRACE_S:
             return  # sent before the OFFBOARD the ACK confirmed took effect: the next heartbeat tells
         if in_offboard and self.offboard_since_ms is None:
@@ -422,9 +392,9 @@ class Bridge:
         if not in_offboard and self.offboard_since_ms is not None:
             self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
             self.offboard_since_ms = None
-        if self.phase == Phase.RUN and self.hb_mode is not None and self._is_offboard(self.hb_mode) and not in_offboard:
-            self._left_offboard(mode, armed, m.system_status == MAV_STATE_CRITICAL)
-        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not in_offboard and m.system_status != MAV_STATE_CRITICAL \
+        if self.phase == Phase.RUN and self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode) and not in_offboard:
+            self._left_offboard(mode, armed, hb.failsafe)
+        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not in_offboard and not hb.failsafe \
                 and mode != self.failsafe_mode:  # fmt: skip
             self._event(f"mode changed to {mode} during the re-entry, failsafe over: someone else has the vehicle; "
                         "staying out", mode)  # fmt: skip
@@ -469,9 +439,6 @@ class Bridge:
             self.link_lost_since = None
         self._last_ap_rx = now
 
-    def _is_offboard(self, mode: int) -> bool:
-        return mode == PX4_OFFBOARD if self.cfg.autopilot == "px4" else mode == ARDUPILOT_GUIDED
-
     # --- the control tick ----------------------------------------------------------------------
     def _tick(self, t_us: int, t_ms: int) -> None:
         """One control tick at ``t_us`` (shared clock, µs); ``t_ms`` stamps the setpoint."""
@@ -507,7 +474,7 @@ class Bridge:
             if self._batch is not None:
                 self._flush_batch()
             self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
-        if self.hb_mode is not None and self._is_offboard(self.hb_mode):
+        if self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode):
             flags |= FLAG_OFFBOARD
         compute = time.perf_counter() - w0
         self.compute_s.append(compute)
@@ -579,11 +546,11 @@ class Bridge:
                 self.next_action = now + c.heartbeat_timeout_s
             return
         if ph == Phase.CONFIGURE:
-            if self.acks.get(511) == 0 and not self.params_pending and now - self.phase_since > 0.05:
+            if self.acks.get(511) == 0 and self.params.done and now - self.phase_since > 0.05:
                 self._enter(Phase.STREAM)
                 return
             if now >= self.next_action:
-                if self.params_pending:
+                if not self.params.done:
                     self._request_params()
                 interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.clock == "lockstep" else c.telemetry_rate_hz)))
                 for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED
@@ -604,7 +571,8 @@ class Bridge:
             if self.acks.get(400) == 0 or self.hb_armed:
                 self._enter(Phase.OFFBOARD)
             elif now >= self.next_action:
-                self._command(400, 1, 0)
+                cmd = self.ap.arm()
+                self._command(cmd.command, *cmd.params)
                 self.next_action = now + c.retry_s
         elif ph == Phase.OFFBOARD:
             if self.acks.get(176) == 0:
@@ -616,15 +584,13 @@ class Bridge:
                 if self.offboard_since_ms is None:
                     self.offboard_since_ms = self.ap_time_ms  # the ACK is ~1 s ahead of the next heartbeat
                 # from the ACK on we are in OFFBOARD: a mode change before the next heartbeat must count
-                self.hb_mode = PX4_OFFBOARD if c.autopilot == "px4" else ARDUPILOT_GUIDED
+                self.hb_mode = self.ap.control_mode
                 self._offboard_ack_at = time.monotonic()
                 self._enter(Phase.RUN)
                 self._next_tick = time.monotonic()
             elif now >= self.next_action:
-                if c.autopilot == "px4":
-                    self._command(176, 1, 6, 0)
-                else:
-                    self._command(176, 1, ARDUPILOT_GUIDED, 0)
+                cmd = self.ap.set_control_mode()
+                self._command(cmd.command, *cmd.params)
                 self.next_action = now + c.retry_s
 
     # --- main loop -----------------------------------------------------------------------------
@@ -709,7 +675,7 @@ class Bridge:
             "neighbour_unknown_sender": self.meas.table.unknown_sender,
             "time_in_offboard_s": self.offboard_ms / 1000.0,
             "autopilot_powered_off": self.autopilot_off,
-            "autopilot_params": {"confirmed": self.params_confirmed, "not_confirmed": self.params_pending},
+            "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
             "mode_events": self.mode_events,
             "tlog_records": self.tlog.records,
         }
