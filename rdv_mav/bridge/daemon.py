@@ -19,14 +19,16 @@ import signal
 import socket
 import sys
 import time
+from collections import deque
 from enum import Enum
 from pathlib import Path
 
-from rdv_mav.bridge.autopilot import ParamSync, make_adapter
+from rdv_mav.bridge.autopilot import MAV_RESULT, ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
+from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, split_frames
@@ -36,7 +38,10 @@ from rdv_mav.simulation.swarm import build_controller, is_finite_output
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
 UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated time (as the SITL)
 COMP_ONBOARD_COMPUTER = 191
-ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after the OFFBOARD ACK may predate the mode change
+ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
+MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
+SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+STATUSTEXT_FRESH_S = 3.0  # an autopilot message this recent is taken as the reason for a refusal
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
@@ -54,6 +59,7 @@ class Phase(Enum):
     RUN = "run"
     PAUSED = "paused"  # someone else changed the mode: we stay out
     RECOVER = "recover"  # left OFFBOARD through the autopilot's failsafe: wait for the link, then re-enter
+    FAILED = "failed"  # the autopilot refused to arm bridge.max_arm_attempts times: nothing more is tried
 
 
 RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # while failsafe_mode is set
@@ -110,7 +116,8 @@ class Bridge:
         self.counters = {"rx_packets": 0, "rx_malformed": 0, "rx_unknown": 0, "setpoints_sent": 0,
                          "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
                          "controller_nonfinite": 0, "autopilot_link_losses": 0, "failsafe_exits": 0,
-                         "offboard_reentries": 0}  # fmt: skip
+                         "offboard_reentries": 0, "autopilot_resumed": 0, "arm_refusals": 0, "mode_refusals": 0,
+                         "acks_not_for_us": 0, "disarmed_stops": 0}  # fmt: skip
         self.compute_s: list[float] = []
         self.tick_intervals_s: list[float] = []
         self.att_age_s: list[float] = []
@@ -129,6 +136,17 @@ class Bridge:
         self._offboard_ack_at = -1e9
         self.params = ParamSync(self.ap, dict(cfg.autopilot_params))  # set and confirmed before streaming
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
+        self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
+        self._arm_ack_at = -1e9
+        self._link_back_at = -1e9
+        self.statustext: deque[dict] = deque(maxlen=50)  # the autopilot's last messages (STATUSTEXT)
+        self._statustext_at = -1e9  # monotonic time of the last one
+        self.failure: str | None = None
+        self.foreign_sysids: dict[int, int] = {}  # heartbeats from other autopilots on our port: sysid -> count
+        self.timesync = TimeSync()
+        self._next_timesync = 0.0
+        self.att_age_ap_s: list[float] = []  # telemetry age at use from the autopilot's own stamp (TIMESYNC offset)
+        self.nb_lag_us: dict[int, list[int]] = {}  # per neighbour: receive time - its stamp (realtime)
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -278,13 +296,20 @@ class Bridge:
                 self._on_neighbour(m)
                 continue
             if src != self.sysid or m.get_srcComponent() != 1:
+                if t == "HEARTBEAT" and origin == "ap" and m.get_srcComponent() == 1 and m.type != MAV_TYPE_GCS \
+                        and m.autopilot != MAV_AUTOPILOT_INVALID:  # fmt: skip
+                    self._foreign_heartbeat(src)
                 continue  # not our autopilot
             if origin == "ap":
                 self.ap_addr = addr
             if t == "HEARTBEAT":
                 self._on_heartbeat(m)
             elif t == "COMMAND_ACK":
-                self.acks[m.command] = m.result
+                self._on_ack(m)
+            elif t == "STATUSTEXT":
+                self._on_statustext(m)
+            elif t == "TIMESYNC":
+                self._on_timesync(m.tc1, m.ts1)
             elif t == "PARAM_VALUE":
                 self._on_param_value(m)
             elif t == "ATTITUDE_QUATERNION":
@@ -346,6 +371,10 @@ class Bridge:
             self.meas.table.unknown_sender += 1  # claims to be a vehicle it is not
             return
         self.meas.table.offer(NeighbourSample(vid, t_us, seq, pos, vel, q, w, u, u_dot))
+        if self.clock == "realtime":
+            lag = self.nb_lag_us.setdefault(vid, [])
+            if len(lag) < 100_000:
+                lag.append(self._rx_us - t_us)  # one-way delay + the two companion computers' clock offset
 
     def _on_neighbour(self, m) -> None:
         self._offer_neighbour(m.get_srcSystem(), m.vehicle_id, m.time_usec, m.seq, (m.x, m.y, m.z),
@@ -373,6 +402,64 @@ class Bridge:
         if msg:
             self.log(msg)
 
+    # --- what the autopilot says ------------------------------------------------------------
+    def _foreign_heartbeat(self, src: int) -> None:
+        """An autopilot with another system id talks to our port: say exactly what to change."""
+        n = self.foreign_sysids.get(src, 0)
+        self.foreign_sysids[src] = n + 1
+        if n == 0 and self.phase == Phase.WAIT_HEARTBEAT:
+            self.log(f"an autopilot with system id {src} is on this port, but vehicle {self.vid} is configured as system "
+                     f"id {self.sysid}: {self.ap.sysid_advice(self.sysid, src)}")  # fmt: skip
+
+    def _on_ack(self, m) -> None:
+        """COMMAND_ACK from our autopilot: ours only if addressed to us (a ground station's is not)."""
+        if m.target_system not in (0, self.sysid) or m.target_component not in (0, COMP_ONBOARD_COMPUTER):
+            self.counters["acks_not_for_us"] += 1
+            return
+        self.acks[m.command] = m.result
+        if m.result in (0, 5):  # ACCEPTED, IN_PROGRESS
+            if m.command == 400 and self.phase == Phase.ARM:
+                self.hb_armed = True  # the ACK counts as armed; the next heartbeat may predate it
+                self._arm_ack_at = time.monotonic()
+            return
+        result = MAV_RESULT.get(m.result, str(m.result))
+        if m.command == 400 and self.phase == Phase.ARM:
+            self.counters["arm_refusals"] += 1
+            k, n = self.counters["arm_refusals"], self.cfg.max_arm_attempts
+            self._event(f"arming refused ({result}): {self._reason()} (attempt {k} of {n})")
+            if k >= n:
+                self.failure = (f"the autopilot refused to arm {k} times (last: {result}, {self._reason()}); fix the "
+                                "cause it names, or raise bridge.max_arm_attempts")  # fmt: skip
+                self._event(f"giving up: {self.failure}")
+                self._enter(Phase.FAILED)
+        elif m.command == 176 and self.phase == Phase.OFFBOARD:
+            self.counters["mode_refusals"] += 1
+            if self.counters["mode_refusals"] in (1, 2, 5) or self.counters["mode_refusals"] % 20 == 0:
+                self._event(f"{self.ap.control_mode_name} refused ({result}, {self.counters['mode_refusals']} so far): "
+                            f"{self._reason()}; retrying every {self.cfg.retry_s:g} s")  # fmt: skip
+
+    def _reason(self) -> str:
+        if self.statustext and time.monotonic() - self._statustext_at < STATUSTEXT_FRESH_S:
+            return f"the autopilot says '{self.statustext[-1]['text']}'"
+        return "the autopilot gave no reason (no STATUSTEXT)"
+
+    def _on_statustext(self, m) -> None:
+        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+        text = text.rstrip("\x00").strip()
+        sev = SEVERITY[m.severity] if 0 <= m.severity < len(SEVERITY) else str(m.severity)
+        repeat = bool(self.statustext) and self.statustext[-1]["text"] == text
+        self.statustext.append({"t_ms": self.ap_time_ms, "severity": sev, "text": text})
+        self._statustext_at = time.monotonic()
+        if not repeat:
+            self.log(f"autopilot [{sev}]: {text}")
+
+    def _on_timesync(self, tc1: int, ts1: int) -> None:
+        now_ns = self._now_us() * 1000 if self.clock == "lockstep" else time.time_ns()
+        if tc1 == 0:  # the autopilot asks (PX4 does, at 10 Hz): answer with our time
+            self._send_ap(self._pack(self.mav.timesync_encode(now_ns, ts1)))
+        else:
+            self.timesync.reply(tc1, ts1, now_ns)
+
     def _on_heartbeat(self, m) -> None:
         hb = self.ap.heartbeat(m.custom_mode, m.base_mode, m.system_status)
         if hb.powered_off:
@@ -387,6 +474,8 @@ class Bridge:
             self._enter(Phase.CONFIGURE)
         if not in_offboard and self.phase == Phase.RUN and time.monotonic() - self._offboard_ack_at < ACK_HEARTBEAT_GRACE_S:
             return  # sent before the OFFBOARD the ACK confirmed took effect: the next heartbeat tells
+        if not armed and self.hb_armed and time.monotonic() - self._arm_ack_at < ACK_HEARTBEAT_GRACE_S:
+            return  # sent before the arming the ACK confirmed
         if in_offboard and self.offboard_since_ms is None:
             self.offboard_since_ms = self.ap_time_ms
         if not in_offboard and self.offboard_since_ms is not None:
@@ -394,11 +483,31 @@ class Bridge:
             self.offboard_since_ms = None
         if self.phase == Phase.RUN and self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode) and not in_offboard:
             self._left_offboard(mode, armed, hb.failsafe)
+        elif self.phase == Phase.RUN and not armed:
+            # e.g. ArduPilot auto-disarmed on the ground and still reports GUIDED: never stream to a disarmed vehicle
+            self.counters["disarmed_stops"] += 1
+            self._event(f"the vehicle is disarmed in {self.ap.mode_name(mode)}: stopped sending setpoints, "
+                        "not re-arming", mode)  # fmt: skip
+            self._enter(Phase.PAUSED)
+        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and in_offboard and armed \
+                and self.ap.resumes_control_by_itself:  # fmt: skip
+            self.counters["autopilot_resumed"] += 1
+            self._event(f"{self.ap.label} returned to {self.ap.control_mode_name} by itself after its failsafe; "
+                        "commanding as before", mode)  # fmt: skip
+            self.failsafe_mode = None
+            self._resuming = False
+            self._start_running(via_ack=False)
+        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not armed:
+            self._event(f"the vehicle was disarmed during the failsafe ({self.ap.mode_name(mode)}): staying out", mode)
+            self.failsafe_mode = None
+            self._resuming = False
+            self._enter(Phase.PAUSED)
         elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not in_offboard and not hb.failsafe \
                 and mode != self.failsafe_mode:  # fmt: skip
-            self._event(f"mode changed to {mode} during the re-entry, failsafe over: someone else has the vehicle; "
-                        "staying out", mode)  # fmt: skip
+            self._event(f"mode changed to {self.ap.mode_name(mode)} during the re-entry, failsafe over: someone else "
+                        "has the vehicle; staying out", mode)  # fmt: skip
             self.failsafe_mode = None
+            self._resuming = False
             self._enter(Phase.PAUSED)
         self.hb_mode, self.hb_armed = mode, armed
 
@@ -410,8 +519,9 @@ class Bridge:
         """We were flying in OFFBOARD and the heartbeat says we are not. Only the autopilot's own
         failsafe (heartbeat system_status CRITICAL) lets us come back, and only while armed;
         anything else is a pilot's or ground station's decision (docs/decisions.md D22)."""
+        name = f"{self.ap.mode_name(mode)}, custom_mode {mode}"
         if not failsafe:
-            self._event(f"left OFFBOARD (custom_mode {mode}), not by a failsafe: stopped sending setpoints, "
+            self._event(f"left {self.ap.control_mode_name} ({name}), not by a failsafe: stopped sending setpoints, "
                         "not re-entering", mode)  # fmt: skip
             self._enter(Phase.PAUSED)
             return
@@ -424,12 +534,20 @@ class Bridge:
         elif self.reentries >= self.cfg.max_reentries:
             why = f"bridge.max_reentries = {self.cfg.max_reentries} reached"
         if why:
-            self._event(f"left OFFBOARD by the autopilot's failsafe (custom_mode {mode}); staying out: {why}", mode)
+            self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); staying out: {why}", mode)
             self._enter(Phase.PAUSED)
             return
         self.failsafe_mode = mode
-        self._event(f"left OFFBOARD by the autopilot's failsafe (custom_mode {mode}); will re-enter by the safe "
-                    "sequence (stream, arm, OFFBOARD) once the link is back", mode)  # fmt: skip
+        if self.ap.resumes_control_by_itself:
+            # PX4 goes back to OFFBOARD by itself once setpoints arrive again (docs/autopilot-facts.md): keep
+            # commanding; ask explicitly only if it has not come back bridge.resume_wait_s after the link is good
+            self.reentries += 1
+            self._resuming = True
+            self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); still commanding: "
+                        f"{self.ap.label} returns by itself when setpoints resume", mode)  # fmt: skip
+        else:
+            self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); will re-enter by the "
+                        f"safe sequence (stream, {self.ap.control_mode_name} and arm) once the link is back", mode)  # fmt: skip
         self._enter(Phase.RECOVER)
 
     def _ap_alive(self) -> None:
@@ -437,6 +555,7 @@ class Bridge:
         if self.link_lost_since is not None:
             self._event(f"autopilot link back after {now - self.link_lost_since:.2f} s")
             self.link_lost_since = None
+            self._link_back_at = now
         self._last_ap_rx = now
 
     # --- the control tick ----------------------------------------------------------------------
@@ -460,7 +579,7 @@ class Bridge:
         rates, thrust, torque, flags, used = self.control(t_us)
         if not ready:
             self.counters["ticks_without_telemetry"] += 1
-            if self.phase == Phase.RUN:  # no telemetry yet: answer the tick with the safe hover setpoint
+            if self._commanding():  # no telemetry yet: answer the tick with the safe hover setpoint
                 self._setpoint(t_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
         else:
             # the neighbour state first: in lockstep the SITL must hold it before it sees the
@@ -468,12 +587,16 @@ class Bridge:
             if self.clock == "lockstep":
                 self._batch = []
             self._neighbour_state(t_us)
-            if self.phase == Phase.RUN:
+            if self._commanding():
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None)
                 flags |= FLAG_SENT
             if self._batch is not None:
                 self._flush_batch()
             self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
+            off = self.timesync.offset_ns
+            if off is not None and self.clock == "realtime" and len(self.att_age_ap_s) < 1_000_000:
+                # the attitude's own stamp (autopilot boot time) on our clock through the TIMESYNC offset
+                self.att_age_ap_s.append(t_us * 1e-6 - (self.meas.own.att_time_boot_ms * 1e6 - off) * 1e-9)
         if self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode):
             flags |= FLAG_OFFBOARD
         compute = time.perf_counter() - w0
@@ -511,6 +634,10 @@ class Bridge:
         return rates, thrust, torque, g, used
 
     # --- the offboard entry sequence ---------------------------------------------------------
+    def _commanding(self) -> bool:
+        """Control setpoints go out in RUN, and while PX4's failsafe waits for them to come back."""
+        return self.phase == Phase.RUN or (self._resuming and self.phase == Phase.RECOVER)
+
     def _ticking(self) -> bool:
         """The control tick runs (and the neighbour state goes out) once flying, also while paused or
         recovering from a failsafe; setpoints go out only in RUN."""
@@ -534,15 +661,33 @@ class Bridge:
             self.link_lost_since = self._last_ap_rx
             self.counters["autopilot_link_losses"] += 1
             self._event(f"autopilot link lost: nothing for {now - self._last_ap_rx:.2f} s (phase {ph.value})")
+        if self.clock == "realtime" and ph != Phase.WAIT_HEARTBEAT and now >= self._next_timesync:
+            # TIMESYNC: 5 quick samples, then 1 Hz (lockstep runs on the SITL's clock: offset 0 by construction)
+            self._next_timesync = now + (0.2 if self.timesync.requests < 5 else 1.0)
+            self._send_ap(self._pack(self.mav.timesync_encode(0, self.timesync.request(time.time_ns()))))
+        if ph == Phase.FAILED:
+            return
         if ph == Phase.RECOVER:
-            if self.link_lost_since is None and self._last_ap_rx is not None and now - self._last_ap_rx < 0.1:
+            link_ok = self.link_lost_since is None and self._last_ap_rx is not None and now - self._last_ap_rx < 0.1
+            if self._resuming:
+                if link_ok and now - max(self.phase_since, self._link_back_at) > c.resume_wait_s:
+                    self._resuming = False
+                    self._event(f"{self.ap.label} has not returned to {self.ap.control_mode_name} by itself "
+                                f"{c.resume_wait_s:g} s into the failsafe: asking for it")  # fmt: skip
+                    self._enter(Phase.OFFBOARD)
+            elif link_ok:
                 self.reentries += 1
-                self._event(f"re-entry {self.reentries}: streaming setpoints before asking for OFFBOARD again")
+                self._event(f"re-entry {self.reentries}: streaming setpoints before asking for "
+                            f"{self.ap.control_mode_name} again")  # fmt: skip
                 self._enter(Phase.STREAM)
             return
         if ph == Phase.WAIT_HEARTBEAT:
             if now - self.phase_since > c.heartbeat_timeout_s and now >= self.next_action:
-                self.log(f"no heartbeat from sysid {self.sysid} on {c.autopilot_host}:{c.autopilot_port_base + self.i} yet")
+                other = ""
+                if self.foreign_sysids:
+                    seen = max(self.foreign_sysids, key=self.foreign_sysids.get)
+                    other = f"; heartbeats from system id {seen} arrive instead: {self.ap.sysid_advice(self.sysid, seen)}"
+                self.log(f"no heartbeat from sysid {self.sysid} on {c.autopilot_host}:{c.autopilot_port_base + self.i} yet{other}")
                 self.next_action = now + c.heartbeat_timeout_s
             return
         if ph == Phase.CONFIGURE:
@@ -565,33 +710,47 @@ class Bridge:
             if now >= self._next_stream:
                 self._next_stream = now + 0.02  # 50 Hz before the controller runs
                 self._hover_setpoint()
+        # PX4: stream, arm, OFFBOARD. ArduPilot: stream, GUIDED, arm (arming needs GUIDED's position check,
+        # and an armed vehicle left on the ground auto-disarms: docs/autopilot-facts.md)
+        mode_first = self.ap.mode_before_arm
         if ph == Phase.STREAM and now - self.phase_since >= c.offboard_stream_s:
-            self._enter(Phase.ARM)
+            self._enter(Phase.OFFBOARD if mode_first else Phase.ARM)
         elif ph == Phase.ARM:
             if self.acks.get(400) == 0 or self.hb_armed:
-                self._enter(Phase.OFFBOARD)
+                if mode_first:
+                    self._start_running(via_ack=False)
+                else:
+                    self._enter(Phase.OFFBOARD)
             elif now >= self.next_action:
                 cmd = self.ap.arm()
                 self._command(cmd.command, *cmd.params)
                 self.next_action = now + c.retry_s
         elif ph == Phase.OFFBOARD:
             if self.acks.get(176) == 0:
-                self.log("OFFBOARD accepted; running the rendezvous controller")
-                if self.failsafe_mode is not None:
-                    self.counters["offboard_reentries"] += 1
-                    self._event("re-entered OFFBOARD after the failsafe")
-                    self.failsafe_mode = None
-                if self.offboard_since_ms is None:
-                    self.offboard_since_ms = self.ap_time_ms  # the ACK is ~1 s ahead of the next heartbeat
-                # from the ACK on we are in OFFBOARD: a mode change before the next heartbeat must count
+                # from the ACK on we are in the control mode: a mode change before the next heartbeat must count
                 self.hb_mode = self.ap.control_mode
                 self._offboard_ack_at = time.monotonic()
-                self._enter(Phase.RUN)
-                self._next_tick = time.monotonic()
+                if mode_first and not self.hb_armed:
+                    self._enter(Phase.ARM)
+                else:
+                    self._start_running(via_ack=True)
             elif now >= self.next_action:
                 cmd = self.ap.set_control_mode()
                 self._command(cmd.command, *cmd.params)
                 self.next_action = now + c.retry_s
+
+    def _start_running(self, via_ack: bool) -> None:
+        """In the control mode and armed: the controller's setpoints go out from the next tick."""
+        self.log(f"{self.ap.control_mode_name} {'accepted' if via_ack else 'and armed'}; running the rendezvous controller")
+        if self.failsafe_mode is not None:
+            self.counters["offboard_reentries"] += 1
+            self._event(f"re-entered {self.ap.control_mode_name} after the failsafe")
+            self.failsafe_mode = None
+        if self.offboard_since_ms is None:
+            self.offboard_since_ms = self.ap_time_ms  # the ACK is ~1 s ahead of the next heartbeat
+        self.hb_mode = self.ap.control_mode
+        self._enter(Phase.RUN)
+        self._next_tick = time.monotonic()
 
     # --- main loop -----------------------------------------------------------------------------
     def run(self) -> dict:
@@ -676,6 +835,12 @@ class Bridge:
             "time_in_offboard_s": self.offboard_ms / 1000.0,
             "autopilot_powered_off": self.autopilot_off,
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
+            "failure": self.failure,
+            "autopilot_statustext": list(self.statustext),
+            "foreign_autopilot_sysids": {str(k): v for k, v in self.foreign_sysids.items()},
+            "timesync": self.timesync.summary() if self.clock == "realtime" else None,
+            "telemetry_age_autopilot_clock_ms": _pct(self.att_age_ap_s, 1e3),
+            "neighbour_stamp_lag_ms": {str(j): _pct([x * 1e-3 for x in v]) for j, v in self.nb_lag_us.items()},
             "mode_events": self.mode_events,
             "tlog_records": self.tlog.records,
         }
