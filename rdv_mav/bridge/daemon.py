@@ -23,6 +23,7 @@ from collections import deque
 from enum import Enum
 from pathlib import Path
 
+from rdv_mav.bridge import realtime
 from rdv_mav.bridge.autopilot import MAV_RESULT, ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
@@ -147,6 +148,8 @@ class Bridge:
         self._next_timesync = 0.0
         self.att_age_ap_s: list[float] = []  # telemetry age at use from the autopilot's own stamp (TIMESYNC offset)
         self.nb_lag_us: dict[int, list[int]] = {}  # per neighbour: receive time - its stamp (realtime)
+        self.rt_report: dict | None = None
+        self.rcvbuf_bytes: int | None = None
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -154,16 +157,28 @@ class Bridge:
         self.sel = selectors.DefaultSelector()
         self.ap_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.ap_sock.bind((c.autopilot_host, c.autopilot_port_base + self.i))
+        self._rcvbuf(self.ap_sock)
         self.ap_sock.setblocking(False)
         self.sel.register(self.ap_sock, selectors.EVENT_READ, "ap")
         self.nb_sock = None
         if self.clock == "realtime":
             self.nb_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.nb_sock.bind((c.neighbour_host, c.neighbour_port_base + self.i))
+            self._rcvbuf(self.nb_sock)
             self.nb_sock.setblocking(False)
             self.sel.register(self.nb_sock, selectors.EVENT_READ, "nb")
         self.tlog = TlogWriter(self.out / "bridge.tlog")
         self._write_run_config()
+
+    def _rcvbuf(self, sock: socket.socket) -> None:
+        """Ask for a receive buffer that holds a burst (the kernel caps it at net.core.rmem_max; what
+        was granted is in summary.json): heartbeats queued behind a stall must not be dropped."""
+        if self.cfg.socket_rcvbuf_bytes:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.cfg.socket_rcvbuf_bytes)
+            except OSError:
+                pass
+        self.rcvbuf_bytes = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
     def _write_run_config(self) -> None:
         """What ``rdv-mav replay`` needs to rebuild this bridge exactly: the scenario as parsed
@@ -763,6 +778,9 @@ class Bridge:
                 pass
         self.log(f"vehicle {self.vid} (sysid {self.sysid}): autopilot on {self.cfg.autopilot_host}:{self.cfg.autopilot_port_base + self.i}, "
                  f"clock {self.clock}, {self.sc.controller.output_mode} mode, neighbours {self.nbr_ids}")  # fmt: skip
+        self.rt_report = realtime.apply(self.cfg.realtime, self.log)
+        loop_gc = realtime.LoopGc(self.cfg.realtime)
+        loop_gc.start()
         self._next_tick = time.monotonic()
         try:
             while not self.stop_requested:
@@ -793,7 +811,10 @@ class Bridge:
                         self._next_tick = now  # do not burst to catch up
                     self._next_tick += self.period
                     self._tick(int(time.time() * 1e6), self.ap_time_ms)
+                    loop_gc.after_tick(self._next_tick - time.monotonic())
         finally:
+            loop_gc.stop()
+            self.rt_report["gc_collections_in_loop"] = loop_gc.collections
             for sig, h in old.items():
                 signal.signal(sig, h)
             self.tlog.close()
@@ -836,6 +857,8 @@ class Bridge:
             "autopilot_powered_off": self.autopilot_off,
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
             "failure": self.failure,
+            "realtime": self.rt_report,
+            "socket_rcvbuf_bytes": self.rcvbuf_bytes,
             "autopilot_statustext": list(self.statustext),
             "foreign_autopilot_sysids": {str(k): v for k, v in self.foreign_sysids.items()},
             "timesync": self.timesync.summary() if self.clock == "realtime" else None,
