@@ -43,6 +43,7 @@ class BridgeConfig:
     resume_wait_s: float = 2.0  # PX4 failsafe: ask for OFFBOARD if not back by itself this long after the link is good
     # parameters the bridge sets (and confirms) on its autopilot before streaming (PROTOCOL.md)
     autopilot_params: tuple[tuple[str, float], ...] = ()
+    frame_origin: str = "auto"  # auto | autopilot | config: where the vehicle's offset in the shared frame comes from
     realtime: RealtimeOptions = RealtimeOptions()  # [bridge.realtime]: SCHED_FIFO, mlockall, GC (docs/realtime.md)
     socket_rcvbuf_bytes: int = 4 << 20  # receive buffers sized for bursts: a 2.5 s stall at 250 Hz fits
 
@@ -99,6 +100,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         max_arm_attempts=t.integer("max_arm_attempts", 10, ge=1),
         resume_wait_s=t.number("resume_wait_s", 2.0, gt=0.0),
         autopilot_params=_params(t),
+        frame_origin=t.string("frame_origin", "auto", choices=("auto", "autopilot", "config")),
         realtime=parse_realtime(t.table("realtime")),
         socket_rcvbuf_bytes=t.integer("socket_rcvbuf_bytes", 4 << 20, ge=0, lt=1 << 31),
     )

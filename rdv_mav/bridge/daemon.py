@@ -14,6 +14,7 @@ Docs: docs/bridge.md.
 from __future__ import annotations
 
 import json
+import math
 import selectors
 import signal
 import socket
@@ -31,6 +32,7 @@ from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardSta
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.scenario import Scenario
+from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, split_frames
 from rdv_mav.mavlink.tlog import TlogWriter
@@ -149,6 +151,13 @@ class Bridge:
         self.att_age_ap_s: list[float] = []  # telemetry age at use from the autopilot's own stamp (TIMESYNC offset)
         self.nb_lag_us: dict[int, list[int]] = {}  # per neighbour: receive time - its stamp (realtime)
         self.rt_report: dict | None = None
+        # this vehicle's LOCAL_POSITION_NED origin in the shared frame: from the autopilot's GPS_GLOBAL_ORIGIN
+        # and the datum (bridge.frame_origin), else vehicles.N.local_origin_ned_m
+        self.origin_ned = tuple(self.spec.local_origin_ned_m)
+        self.origin_source = "config"
+        self.origin_geodetic: tuple[float, float, float] | None = None
+        self.origin_tries = 0
+        self.origin_wanted = cfg.frame_origin != "config"
         self.rcvbuf_bytes: int | None = None
 
     # --- sockets and logging ---------------------------------------------------------------
@@ -325,6 +334,8 @@ class Bridge:
                 self._on_statustext(m)
             elif t == "TIMESYNC":
                 self._on_timesync(m.tc1, m.ts1)
+            elif t == "GPS_GLOBAL_ORIGIN":
+                self._on_origin(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
             elif t == "PARAM_VALUE":
                 self._on_param_value(m)
             elif t == "ATTITUDE_QUATERNION":
@@ -336,7 +347,7 @@ class Bridge:
                 o.t_att_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else self._rx_us
             elif t == "LOCAL_POSITION_NED":
                 o = self.meas.own
-                org = self.spec.local_origin_ned_m
+                org = self.origin_ned
                 o.position_m = (m.x + org[0], m.y + org[1], m.z + org[2])
                 o.velocity_mps = (m.vx, m.vy, m.vz)
                 o.pos_time_boot_ms = m.time_boot_ms
@@ -370,7 +381,7 @@ class Bridge:
             o.t_att_us = f[0] * 1000 if self.clock == "lockstep" else self._rx_us
         elif name == "LOCAL_POSITION_NED":  # time_boot_ms, x, y, z, vx, vy, vz
             o = self.meas.own
-            org = self.spec.local_origin_ned_m
+            org = self.origin_ned
             o.position_m = (f[1] + org[0], f[2] + org[1], f[3] + org[2])
             o.velocity_mps = (f[4], f[5], f[6])
             o.pos_time_boot_ms = f[0]
@@ -474,6 +485,48 @@ class Bridge:
             self._send_ap(self._pack(self.mav.timesync_encode(now_ns, ts1)))
         else:
             self.timesync.reply(tc1, ts1, now_ns)
+
+    def _on_origin(self, lat: float, lon: float, alt: float) -> None:
+        """GPS_GLOBAL_ORIGIN: where this autopilot's LOCAL_POSITION_NED is zero. Its offset from the
+        datum places the vehicle in the shared frame; recomputed whenever the origin changes."""
+        if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)) or abs(lat) > 90 or abs(lon) > 180:
+            self.counters["rx_malformed"] += 1
+            return
+        if self.origin_geodetic == (lat, lon, alt) or self.cfg.frame_origin == "config":
+            return
+        c = self.cfg
+        new = ned_from_geodetic(lat, lon, alt, c.datum_lat_deg, c.datum_lon_deg, c.datum_alt_m)
+        if self.origin_geodetic is not None:
+            moved = math.dist(new, self.origin_ned)
+            self._event(f"the autopilot's EKF origin moved by {moved:.2f} m: shared-frame offset now "
+                        f"({new[0]:.2f}, {new[1]:.2f}, {new[2]:.2f}) m")  # fmt: skip
+        else:
+            cfg_org = self.spec.local_origin_ned_m
+            if math.dist(new, cfg_org) > 0.05 and any(cfg_org):
+                self.log(f"warning: vehicles.{self.vid}.local_origin_ned_m = {list(cfg_org)} but the autopilot's origin "
+                         f"is at ({new[0]:.2f}, {new[1]:.2f}, {new[2]:.2f}) m from the datum: using the autopilot's")  # fmt: skip
+            self.log(f"shared frame: EKF origin {lat:.7f}, {lon:.7f}, {alt:.2f} m is ({new[0]:.2f}, {new[1]:.2f}, "
+                     f"{new[2]:.2f}) m NED from the datum")  # fmt: skip
+        self.origin_geodetic = (lat, lon, alt)
+        self.origin_ned = new
+        self.origin_source = "autopilot"
+        self.origin_wanted = False
+
+    def _ask_origin(self) -> None:
+        """REQUEST_MESSAGE GPS_GLOBAL_ORIGIN (49). ``auto`` falls back to the config after 5 tries or
+        a refusal; ``autopilot`` waits for it (the shared frame is wrong without it)."""
+        refused = self.acks.get(512) not in (None, 0)
+        if self.cfg.frame_origin == "auto" and (refused or self.origin_tries >= 5):
+            why = "refused it" if refused else f"did not send it after {self.origin_tries} requests"
+            self.log(f"the autopilot {why} (GPS_GLOBAL_ORIGIN): using vehicles.{self.vid}.local_origin_ned_m = "
+                     f"{list(self.spec.local_origin_ned_m)} as this vehicle's offset in the shared frame")  # fmt: skip
+            self.origin_wanted = False
+            return
+        if self.origin_tries and self.origin_tries % 5 == 0:
+            self.log(f"waiting for GPS_GLOBAL_ORIGIN ({self.origin_tries} requests; bridge.frame_origin = \"autopilot\"): "
+                     "has the autopilot's EKF an origin (GNSS fix)?")  # fmt: skip
+        self.origin_tries += 1
+        self._command(512, 49)
 
     def _on_heartbeat(self, m) -> None:
         hb = self.ap.heartbeat(m.custom_mode, m.base_mode, m.system_status)
@@ -706,12 +759,14 @@ class Bridge:
                 self.next_action = now + c.heartbeat_timeout_s
             return
         if ph == Phase.CONFIGURE:
-            if self.acks.get(511) == 0 and self.params.done and now - self.phase_since > 0.05:
+            if self.acks.get(511) == 0 and self.params.done and not self.origin_wanted and now - self.phase_since > 0.05:
                 self._enter(Phase.STREAM)
                 return
             if now >= self.next_action:
                 if not self.params.done:
                     self._request_params()
+                if self.origin_wanted:
+                    self._ask_origin()
                 interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.clock == "lockstep" else c.telemetry_rate_hz)))
                 for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED
                     self._command(511, msgid, interval)
@@ -857,6 +912,8 @@ class Bridge:
             "autopilot_powered_off": self.autopilot_off,
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
             "failure": self.failure,
+            "frame_origin": {"source": self.origin_source, "offset_ned_m": list(self.origin_ned),
+                             "ekf_origin_lat_lon_alt": list(self.origin_geodetic) if self.origin_geodetic else None},
             "realtime": self.rt_report,
             "socket_rcvbuf_bytes": self.rcvbuf_bytes,
             "autopilot_statustext": list(self.statustext),
