@@ -46,6 +46,9 @@ class BridgeConfig:
     frame_origin: str = "auto"  # auto | autopilot | config: where the vehicle's offset in the shared frame comes from
     realtime: RealtimeOptions = RealtimeOptions()  # [bridge.realtime]: SCHED_FIFO, mlockall, GC (docs/realtime.md)
     socket_rcvbuf_bytes: int = 4 << 20  # receive buffers sized for bursts: a 2.5 s stall at 250 Hz fits
+    max_datagrams_per_poll: int = 64  # per socket and loop pass; the rest waits for the next pass (counted)
+    max_bytes_per_poll: int = 256 << 10
+    relock_after_s: float = 5.0  # the autopilot's address may change only after this long silent
 
 
 def _params(t: Table) -> tuple[tuple[str, float], ...]:
@@ -103,6 +106,9 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         frame_origin=t.string("frame_origin", "auto", choices=("auto", "autopilot", "config")),
         realtime=parse_realtime(t.table("realtime")),
         socket_rcvbuf_bytes=t.integer("socket_rcvbuf_bytes", 4 << 20, ge=0, lt=1 << 31),
+        max_datagrams_per_poll=t.integer("max_datagrams_per_poll", 64, ge=1),
+        max_bytes_per_poll=t.integer("max_bytes_per_poll", 256 << 10, ge=1 << 10),
+        relock_after_s=t.number("relock_after_s", 5.0, gt=0.0),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:

@@ -17,7 +17,6 @@ import json
 import math
 import selectors
 import signal
-import socket
 import sys
 import time
 from collections import deque
@@ -29,6 +28,7 @@ from rdv_mav.bridge.autopilot import MAV_RESULT, ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
+from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.scenario import Scenario
@@ -120,7 +120,10 @@ class Bridge:
                          "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
                          "controller_nonfinite": 0, "autopilot_link_losses": 0, "failsafe_exits": 0,
                          "offboard_reentries": 0, "autopilot_resumed": 0, "arm_refusals": 0, "mode_refusals": 0,
-                         "acks_not_for_us": 0, "disarmed_stops": 0}  # fmt: skip
+                         "acks_not_for_us": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
+                         "rx_neighbour_on_autopilot_link": 0, "rx_not_neighbour_on_neighbour_link": 0,
+                         "heartbeats_sent": 0}  # fmt: skip
+        self.authority = AutopilotAuthority(cfg.relock_after_s)
         self.compute_s: list[float] = []
         self.tick_intervals_s: list[float] = []
         self.att_age_s: list[float] = []
@@ -158,36 +161,22 @@ class Bridge:
         self.origin_geodetic: tuple[float, float, float] | None = None
         self.origin_tries = 0
         self.origin_wanted = cfg.frame_origin != "config"
-        self.rcvbuf_bytes: int | None = None
+        self._next_heartbeat = 0.0
+        self._hb_second = -1
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
         c = self.cfg
         self.sel = selectors.DefaultSelector()
-        self.ap_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.ap_sock.bind((c.autopilot_host, c.autopilot_port_base + self.i))
-        self._rcvbuf(self.ap_sock)
-        self.ap_sock.setblocking(False)
-        self.sel.register(self.ap_sock, selectors.EVENT_READ, "ap")
-        self.nb_sock = None
+        caps = {"rcvbuf": c.socket_rcvbuf_bytes, "max_datagrams": c.max_datagrams_per_poll, "max_bytes": c.max_bytes_per_poll}
+        self.ap_ep = UdpEndpoint(c.autopilot_host, c.autopilot_port_base + self.i, **caps)
+        self.sel.register(self.ap_ep.sock, selectors.EVENT_READ, ("ap", self.ap_ep))
+        self.nb_ep = None
         if self.clock == "realtime":
-            self.nb_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.nb_sock.bind((c.neighbour_host, c.neighbour_port_base + self.i))
-            self._rcvbuf(self.nb_sock)
-            self.nb_sock.setblocking(False)
-            self.sel.register(self.nb_sock, selectors.EVENT_READ, "nb")
+            self.nb_ep = UdpEndpoint(c.neighbour_host, c.neighbour_port_base + self.i, **caps)
+            self.sel.register(self.nb_ep.sock, selectors.EVENT_READ, ("nb", self.nb_ep))
         self.tlog = TlogWriter(self.out / "bridge.tlog")
         self._write_run_config()
-
-    def _rcvbuf(self, sock: socket.socket) -> None:
-        """Ask for a receive buffer that holds a burst (the kernel caps it at net.core.rmem_max; what
-        was granted is in summary.json): heartbeats queued behind a stall must not be dropped."""
-        if self.cfg.socket_rcvbuf_bytes:
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.cfg.socket_rcvbuf_bytes)
-            except OSError:
-                pass
-        self.rcvbuf_bytes = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
     def _write_run_config(self) -> None:
         """What ``rdv-mav replay`` needs to rebuild this bridge exactly: the scenario as parsed
@@ -211,19 +200,13 @@ class Bridge:
             self._batch.append(data)
             return
         if self.ap_addr is not None:
-            try:
-                self.ap_sock.sendto(data, self.ap_addr)
-            except OSError:
-                pass
+            self.ap_ep.sendto(data, self.ap_addr)
 
     def _flush_batch(self) -> None:
         """Lockstep: the tick's neighbour message and setpoint leave as one datagram (in that order)."""
         batch, self._batch = self._batch, None
         if batch and self.ap_addr is not None:
-            try:
-                self.ap_sock.sendto(b"".join(batch), self.ap_addr)
-            except OSError:
-                pass
+            self.ap_ep.sendto(b"".join(batch), self.ap_addr)
 
     def _pack(self, msg) -> bytes:
         return msg.pack(self.mav)
@@ -268,10 +251,7 @@ class Bridge:
         self.mav.seq = (self.mav.seq + 1) % 256
         self.tlog.write(self._now_us(), data)
         for j in self.nbr_ids:
-            try:
-                self.nb_sock.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
-            except OSError:
-                pass
+            self.nb_ep.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
 
     # --- messages in -------------------------------------------------------------------------
     def _parse(self, data: bytes) -> list:
@@ -292,10 +272,18 @@ class Bridge:
         are the same number and a replay can re-execute it exactly)."""
         if self.clock == "realtime":
             self._rx_us = int(time.time() * 1e6) if rx_us is None else rx_us
+        if origin == "ap" and not self.authority.admit(addr, time.monotonic()):
+            return  # not our autopilot's address: dropped before parsing or logging (counted)
         frames = split_frames(data)
         if frames is None:
-            self.tlog.write(self._rx_stamp(), data)
-            self._handle_slow(data, addr, origin)
+            msgs = self._parse(data)
+            if any(not isinstance(m, mavlink.MAVLink_unknown) and m.get_type() != "BAD_DATA" for m in msgs) \
+                    or len(data) <= LOG_PREFIX:  # fmt: skip
+                self.tlog.write(self._rx_stamp(), data)
+            else:  # garbage is logged truncated, never whole (a flood must not fill the disk)
+                self.counters["rx_logged_truncated"] += 1
+                self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+            self._handle_slow(msgs, addr, origin)
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
             self.tlog.write(self._rx_stamp(), frame)
@@ -303,10 +291,30 @@ class Bridge:
             if fast is not None:
                 self._handle_fast(fast, addr, origin)
             else:
-                self._handle_slow(frame, addr, origin)
+                self._handle_slow(self._parse(frame), addr, origin)
 
-    def _handle_slow(self, data: bytes, addr, origin: str) -> None:
-        for m in self._parse(data):
+    def _neighbour_allowed(self, origin: str) -> bool:
+        """Neighbour messages arrive on the neighbour socket (realtime) or through the SITL's radio on
+        the autopilot link (lockstep); replay ("log") feeds both as recorded."""
+        if origin == "nb" or origin == "log" or self.clock == "lockstep":
+            return True
+        self.counters["rx_neighbour_on_autopilot_link"] += 1
+        return False
+
+    def _from_autopilot(self, addr, is_heartbeat: bool) -> bool:
+        """A frame from our system id, component 1: believed only from the locked address (links.py)."""
+        use, moved = self.authority.believe(addr, is_heartbeat, time.monotonic())
+        if not use:
+            return False
+        if moved:
+            self._event(f"the autopilot now speaks from {addr} (the old address was silent "
+                        f"{self.authority.relock_after_s:g} s)")  # fmt: skip
+        self.ap_addr = self.authority.address
+        self._ap_alive()
+        return True
+
+    def _handle_slow(self, msgs: list, addr, origin: str) -> None:
+        for m in msgs:
             if isinstance(m, mavlink.MAVLink_unknown):
                 self.counters["rx_unknown"] += 1
                 continue
@@ -317,15 +325,19 @@ class Bridge:
             self.counters["rx_packets"] += 1
             src = m.get_srcSystem()
             if t == "RDV_NEIGHBOUR_STATE":
-                self._on_neighbour(m)
+                if self._neighbour_allowed(origin):
+                    self._on_neighbour(m)
+                continue
+            if origin == "nb":
+                self.counters["rx_not_neighbour_on_neighbour_link"] += 1
                 continue
             if src != self.sysid or m.get_srcComponent() != 1:
-                if t == "HEARTBEAT" and origin == "ap" and m.get_srcComponent() == 1 and m.type != MAV_TYPE_GCS \
+                if t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != MAV_TYPE_GCS \
                         and m.autopilot != MAV_AUTOPILOT_INVALID:  # fmt: skip
                     self._foreign_heartbeat(src)
                 continue  # not our autopilot
-            if origin == "ap":
-                self.ap_addr = addr
+            if not self._from_autopilot(addr, t == "HEARTBEAT"):
+                continue
             if t == "HEARTBEAT":
                 self._on_heartbeat(m)
             elif t == "COMMAND_ACK":
@@ -363,14 +375,15 @@ class Bridge:
         self.counters["rx_packets"] += 1
         if name == "RDV_NEIGHBOUR_STATE":
             # time_usec, x, y, z, seq, vx, vy, vz, q[4], p, q, r, u, u_dot, vehicle_id, flags
-            self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
-                                  (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
+            if self._neighbour_allowed(origin):
+                self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
+                                      (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
             return
-        if src != self.sysid or comp != 1:
+        if origin == "nb":
+            self.counters["rx_not_neighbour_on_neighbour_link"] += 1
             return
-        if origin == "ap":
-            self.ap_addr = addr
-        self._ap_alive()
+        if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
+            return
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
             o = self.meas.own
             if f[0] > self.ap_time_ms:
@@ -654,6 +667,9 @@ class Bridge:
             # setpoint that completes the tick (same datagram, in order), or its radio slot slips
             if self.clock == "lockstep":
                 self._batch = []
+                if t_ms // 1000 != self._hb_second:  # 1 Hz on simulated time: lockstep output still repeats
+                    self._hb_second = t_ms // 1000
+                    self._heartbeat_out()
             self._neighbour_state(t_us)
             if self._commanding():
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None)
@@ -702,6 +718,12 @@ class Bridge:
         return rates, thrust, torque, g, used
 
     # --- the offboard entry sequence ---------------------------------------------------------
+    def _heartbeat_out(self) -> None:
+        """Our own 1 Hz HEARTBEAT: an onboard controller, not a second vehicle (type ONBOARD_CONTROLLER,
+        autopilot INVALID), so ground stations and SDKs list it as a component of this system."""
+        self.counters["heartbeats_sent"] += 1
+        self._send_ap(self._pack(self.mav.heartbeat_encode(18, MAV_AUTOPILOT_INVALID, 0, 0, 4)))
+
     def _commanding(self) -> bool:
         """Control setpoints go out in RUN, and while PX4's failsafe waits for them to come back."""
         return self.phase == Phase.RUN or (self._resuming and self.phase == Phase.RECOVER)
@@ -733,6 +755,9 @@ class Bridge:
             # TIMESYNC: 5 quick samples, then 1 Hz (lockstep runs on the SITL's clock: offset 0 by construction)
             self._next_timesync = now + (0.2 if self.timesync.requests < 5 else 1.0)
             self._send_ap(self._pack(self.mav.timesync_encode(0, self.timesync.request(time.time_ns()))))
+        if now >= self._next_heartbeat and (self.clock == "realtime" or self.last_tick_ms is None):
+            self._next_heartbeat = now + 1.0  # lockstep after the release: on simulated time, in the tick
+            self._heartbeat_out()
         if ph == Phase.FAILED:
             return
         if ph == Phase.RECOVER:
@@ -844,15 +869,9 @@ class Bridge:
                 if self.clock == "realtime" and self._ticking():
                     timeout = max(0.0, self._next_tick - now)
                 for key, _ in self.sel.select(timeout):
-                    sock = key.fileobj
-                    while True:
-                        try:
-                            data, addr = sock.recvfrom(65536)
-                        except (BlockingIOError, InterruptedError):
-                            break
-                        except OSError:
-                            break
-                        self._handle(data, addr, key.data)
+                    origin, ep = key.data
+                    for data, addr in ep.read():  # bounded: a flood is deferred, never the tick (links.py)
+                        self._handle(data, addr, origin)
                         if self.phase not in (Phase.RUN, Phase.PAUSED):
                             # the start-up sequence reacts to each packet: a command goes out as
                             # soon as the heartbeat that allows it is in, before later packets
@@ -873,9 +892,9 @@ class Bridge:
             for sig, h in old.items():
                 signal.signal(sig, h)
             self.tlog.close()
-            self.ap_sock.close()
-            if self.nb_sock:
-                self.nb_sock.close()
+            self.ap_ep.close()
+            if self.nb_ep:
+                self.nb_ep.close()
             self.sel.close()
         summary = self.summary()
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -915,7 +934,10 @@ class Bridge:
             "frame_origin": {"source": self.origin_source, "offset_ned_m": list(self.origin_ned),
                              "ekf_origin_lat_lon_alt": list(self.origin_geodetic) if self.origin_geodetic else None},
             "realtime": self.rt_report,
-            "socket_rcvbuf_bytes": self.rcvbuf_bytes,
+            "links": {"autopilot": self.ap_ep.counts() if hasattr(self, "ap_ep") else None,
+                      "neighbour": self.nb_ep.counts() if getattr(self, "nb_ep", None) else None,
+                      "autopilot_address": list(self.authority.address) if self.authority.address else None,
+                      "autopilot_wrong_source": self.authority.wrong_source, "autopilot_relocks": self.authority.relocks},
             "autopilot_statustext": list(self.statustext),
             "foreign_autopilot_sysids": {str(k): v for k, v in self.foreign_sysids.items()},
             "timesync": self.timesync.summary() if self.clock == "realtime" else None,

@@ -185,7 +185,7 @@ def reexecute(tlog: Path, *, config: Path | None = None, rows: list | None = Non
                     rows.append((tick, t_us, *rates, *torque, thrust, b.u, b.u_dot, g, *seqs))
         else:
             rep.frames_in += 1
-            b._handle(frame, None, "ap", rx_us=t_us_log)
+            b._handle(frame, None, "log", rx_us=t_us_log)  # routed by message type, as recorded
     if rep.ticks == 0:
         raise ReplayError(f"{tlog}: no RDV_BRIDGE_TICK records (not a bridge log, or the bridge never ran a tick)")
     return rep

@@ -1,0 +1,118 @@
+"""The bridge's sockets and who may speak on them (docs/SECURITY.md, docs/bridge.md "Links").
+
+Two jobs, kept apart from the daemon's phase and tick logic:
+
+- :class:`UdpEndpoint`: one UDP socket with bounded reads. Each call returns at most
+  ``max_datagrams`` datagrams / ``max_bytes`` bytes and counts the calls that left data waiting
+  (``deferred``), so a flood can delay packets but never the control tick.
+- :class:`AutopilotAuthority`: which source address speaks for our autopilot. Until the first
+  HEARTBEAT from the configured system id, component 1, arrives, only heartbeats are believed;
+  that heartbeat's address is then the lock, and every datagram from another address is dropped
+  before it is parsed or logged (``wrong_source``). A different address takes over only after
+  the locked one has been silent for ``relock_after_s`` and a heartbeat comes from the new one
+  (an autopilot restarted on another port), which is reported. Without signing this stops a
+  spoofer on another port, not one who can forge the source address (docs/SECURITY.md).
+"""
+
+from __future__ import annotations
+
+import socket
+
+Addr = tuple[str, int]
+_UNLOCKED = object()
+MAX_FRAME = 280  # the longest MAVLink 2 frame (signed); longer unparseable datagrams are logged truncated
+LOG_PREFIX = 64
+
+
+class UdpEndpoint:
+    def __init__(self, host: str, port: int, *, rcvbuf: int, max_datagrams: int, max_bytes: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.setblocking(False)
+        if rcvbuf:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+            except OSError:
+                pass
+        self.rcvbuf = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        self.max_datagrams = max_datagrams
+        self.max_bytes = max_bytes
+        self.datagrams = 0
+        self.bytes = 0
+        self.deferred = 0  # reads that stopped at the cap with more waiting
+
+    def read(self) -> list[tuple[bytes, Addr]]:
+        out: list[tuple[bytes, Addr]] = []
+        n = 0
+        recv = self.sock.recvfrom
+        while len(out) < self.max_datagrams and n < self.max_bytes:
+            try:
+                data, addr = recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:  # e.g. ICMP port unreachable reported on the socket
+                return out
+            out.append((data, addr))
+            n += len(data)
+        self.datagrams += len(out)
+        self.bytes += n
+        try:
+            self.sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT)
+            self.deferred += 1
+        except OSError:
+            pass
+        return out
+
+    def sendto(self, data: bytes, addr: Addr) -> None:
+        try:
+            self.sock.sendto(data, addr)
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def counts(self) -> dict:
+        return {"datagrams": self.datagrams, "bytes": self.bytes, "deferred_reads": self.deferred,
+                "rcvbuf_bytes": self.rcvbuf}  # fmt: skip
+
+
+class AutopilotAuthority:
+    def __init__(self, relock_after_s: float = 5.0) -> None:
+        self.lock: object = _UNLOCKED
+        self.relock_after_s = relock_after_s
+        self.last_heard = -1e18
+        self.wrong_source = 0
+        self.relocks = 0
+
+    @property
+    def locked(self) -> bool:
+        return self.lock is not _UNLOCKED
+
+    @property
+    def address(self) -> Addr | None:
+        return None if self.lock is _UNLOCKED else self.lock  # type: ignore[return-value]
+
+    def admit(self, addr, now: float) -> bool:
+        """Before parsing: may a datagram from ``addr`` be looked at?"""
+        if self.lock is _UNLOCKED or addr == self.lock:
+            return True
+        if now - self.last_heard > self.relock_after_s:
+            return True  # the lock is silent: let heartbeats from elsewhere be considered
+        self.wrong_source += 1
+        return False
+
+    def believe(self, addr, is_heartbeat: bool, now: float) -> tuple[bool, bool]:
+        """A valid frame from our autopilot's system id and component 1 arrived from ``addr``:
+        ``(use it, the lock moved)``. Before the lock only heartbeats count."""
+        if addr == self.lock:
+            self.last_heard = now
+            return True, False
+        if is_heartbeat and (self.lock is _UNLOCKED or now - self.last_heard > self.relock_after_s):
+            moved = self.lock is not _UNLOCKED
+            self.relocks += moved
+            self.lock = addr
+            self.last_heard = now
+            return True, moved
+        self.wrong_source += 1
+        return False, False
