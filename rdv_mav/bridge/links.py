@@ -45,22 +45,23 @@ class UdpEndpoint:
         out: list[tuple[bytes, Addr]] = []
         n = 0
         recv = self.sock.recvfrom
+        capped = True
         while len(out) < self.max_datagrams and n < self.max_bytes:
             try:
                 data, addr = recv(65536)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError:  # e.g. ICMP port unreachable reported on the socket
-                return out
+            except OSError:  # nothing waiting (BlockingIOError), or e.g. an ICMP error reported on the socket
+                capped = False
+                break
             out.append((data, addr))
             n += len(data)
         self.datagrams += len(out)
         self.bytes += n
-        try:
-            self.sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT)
-            self.deferred += 1
-        except OSError:
-            pass
+        if capped:
+            try:
+                self.sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT)
+                self.deferred += 1
+            except OSError:
+                pass
         return out
 
     def sendto(self, data: bytes, addr: Addr) -> None:
