@@ -1,7 +1,13 @@
-"""A minimal PX4-like autopilot: arming, modes, OFFBOARD entry/loss rules, commands, parameters.
+"""What every autopilot personality shares: command and result ids, parameters, health faults,
+the flight task the vehicle's own controller flies, and the :class:`Autopilot` interface.
 
-Pure logic on simulated time (no sockets, no physics). Mode encoding follows PX4's
-``px4_custom_mode.h``: ``custom_mode = main_mode << 16 | sub_mode << 24``.
+A personality (``sim/personality/px4.py``, ``sim/personality/ardupilot.py``) is pure logic on
+simulated time (no sockets, no physics): it turns commands, setpoints, touchdowns and time into
+mode, armed, failsafe, landed state, health, STATUSTEXT and heartbeat fields. The server hands it
+every command and setpoint; the vehicle asks it which flight task to fly
+(:meth:`Autopilot.flight_task`) and tells it when it touches down or lifts off.
+
+Facts are cited as "autopilot-facts §N" (docs/autopilot-facts.md).
 """
 
 from __future__ import annotations
@@ -10,36 +16,49 @@ import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-# PX4 main modes / auto sub modes
+# PX4 main modes / auto sub modes (px4_custom_mode.h; autopilot-facts §2.1)
 PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_AUTO, PX4_MAIN_ACRO, PX4_MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
 PX4_MAIN_STABILIZED = 7
-PX4_AUTO_LOITER, PX4_AUTO_LAND = 3, 6
+PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_LAND = 2, 3, 6
 
 
 class Mode(IntEnum):
-    """Modes this SITL flies, by PX4 custom_mode value."""
+    """PX4 modes this SITL flies, by custom_mode value (autopilot-facts §2.1)."""
 
     HOLD = (PX4_MAIN_AUTO << 16) | (PX4_AUTO_LOITER << 24)  # AUTO.LOITER, 50593792
+    TAKEOFF = (PX4_MAIN_AUTO << 16) | (PX4_AUTO_TAKEOFF << 24)  # AUTO.TAKEOFF, 33816576
     LAND = (PX4_MAIN_AUTO << 16) | (PX4_AUTO_LAND << 24)  # AUTO.LAND, 100925440
+    POSCTL = PX4_MAIN_POSCTL << 16  # 196608 (the offboard-loss failsafe's mode)
     OFFBOARD = PX4_MAIN_OFFBOARD << 16  # 393216
 
     @property
     def label(self) -> str:
-        return {Mode.HOLD: "HOLD", Mode.LAND: "LAND", Mode.OFFBOARD: "OFFBOARD"}[self]
+        return self.name
 
 
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 
-# MAV_CMD ids handled here
-CMD_ARM_DISARM = 400
+# MAV_CMD ids
+CMD_NAV_LOITER_UNLIM = 17
+CMD_NAV_LAND = 21
+CMD_NAV_TAKEOFF = 22
 CMD_DO_SET_MODE = 176
+CMD_ARM_DISARM = 400
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-CMD_NAV_LAND = 21
-CMD_NAV_LOITER_UNLIM = 17
 FORCE_DISARM_MAGIC = 21196
+
+# MAV_STATE
+STATE_UNINIT, STATE_BOOT, STATE_CALIBRATING, STATE_STANDBY, STATE_ACTIVE, STATE_CRITICAL, STATE_EMERGENCY = range(7)
+STATE_POWEROFF = 8
+# MAV_LANDED_STATE (autopilot-facts §2.23)
+LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = range(5)
+# MAV_SEVERITY
+SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 3, 4, 5, 6
+# MAV_MODE_FLAG
+FLAG_CUSTOM, FLAG_TEST, FLAG_AUTO, FLAG_GUIDED, FLAG_STABILIZE, FLAG_HIL, FLAG_MANUAL, FLAG_ARMED = (1 << k for k in range(8))
 
 
 @dataclass
@@ -48,117 +67,167 @@ class Param:
     value: float
     is_int: bool
     doc: str
+    read_only: bool = False
+    positive: bool = False  # values <= 0 are refused (answered with the unchanged value)
 
 
-def default_params(sysid: int, of_loss_t: float, land_after: float, hover_throttle: float, land_speed: float) -> list[Param]:
-    return [
-        Param("MAV_SYS_ID", sysid, True, "MAVLink system id (read-only here)"),
-        Param("SYS_AUTOSTART", 4001, True, "airframe: generic quadrotor"),
-        Param("COM_OF_LOSS_T", of_loss_t, False, "offboard loss timeout, s"),
-        Param("COM_OBL_RC_ACT", 4, True, "offboard loss action: 4 = hold (then land after SIM_FS_LAND_T)"),
-        Param("SIM_FS_LAND_T", land_after, False, "rdv-mav SITL: seconds in failsafe hold before landing"),
-        Param("MPC_THR_HOVER", hover_throttle, False, "hover throttle (m g / max thrust), read-only here"),
-        Param("MPC_LAND_SPEED", land_speed, False, "landing descent speed, m/s"),
-    ]
+@dataclass(frozen=True)
+class Fault:
+    """An injected health fault (``[[sitl.faults]]``): arming is refused with ``text`` as a
+    STATUSTEXT while simulated time is in ``[from_s, until_s)`` (``until_s`` inf: the whole run)."""
+
+    text: str
+    from_s: float = 0.0
+    until_s: float = math.inf
+
+    def active(self, t: float) -> bool:
+        return self.from_s <= t < self.until_s
+
+
+@dataclass(frozen=True)
+class FlightTask:
+    """What the autopilot's own position controller flies when setpoints are not in charge.
+
+    ``kind``: "hold" (position hold; ``z_m`` overrides the captured altitude), "descend" (hold
+    x/y, descend at ``speed_mps``), "climb" (hold x/y, climb at ``speed_mps`` to ``z_m``, NED),
+    "level" (level attitude, hold the captured altitude, no horizontal correction)."""
+
+    kind: str
+    speed_mps: float = 0.0
+    z_m: float | None = None
+
+
+HOLD_TASK = FlightTask("hold")
 
 
 @dataclass
 class Autopilot:
-    """Per-vehicle autopilot state. Times are simulated seconds since boot."""
+    """State every personality keeps; the personality methods are overridden below it.
+    Times are simulated seconds since boot."""
 
     sysid: int
-    offboard_loss_timeout_s: float
-    failsafe_land_after_s: float
     params: list[Param] = field(default_factory=list)
+    faults: tuple[Fault, ...] = ()
     armed: bool = False
-    mode: Mode = Mode.HOLD
     last_setpoint_t: float = -math.inf
     in_failsafe: bool = False
-    failsafe_since: float = 0.0
     failsafe_events: int = 0
     mode_changes: list[tuple[float, str, str, float]] = field(default_factory=list)  # (t, mode, why, last setpoint t)
     in_air: bool = True
     crashed: bool = False
+    armed_at: float = -math.inf
+    landed_at: float | None = None  # touchdown time while armed, for the auto-disarm timer
+    took_off: bool = False  # in the air since the last arming
+    statustext: list[tuple[int, str]] = field(default_factory=list)  # (severity, text) to send, drained by the server
+    arming_refusals: int = 0
+    home_z_m: float = 0.0  # NED z of home (take-off altitudes are relative to it)
+    home_alt_m: float = 0.0  # AMSL altitude of home
+    z_m: float = 0.0  # the vehicle's NED z as last reported by the vehicle (take-off targets)
+    now: float = 0.0  # simulated time of the last update()
+    param_bytewise: bool = True  # INT32 parameters travel bytewise (PX4) or as float values (ArduPilot)
 
+    thrust_scale = None  # or a method cos(tilt) -> factor on the setpoint thrust (ArduPilot's angle boost)
+
+    # --- parameters -------------------------------------------------------------------------
     def param(self, name: str) -> Param | None:
         for p in self.params:
             if p.name == name:
                 return p
         return None
 
+    def pval(self, name: str) -> float:
+        p = self.param(name)
+        assert p is not None, name
+        return p.value
+
     def set_param(self, name: str, value: float) -> Param | None:
         """PARAM_SET; returns the parameter (changed, or unchanged if read-only/invalid) or None."""
         p = self.param(name)
         if p is None:
             return None
-        if name in ("MAV_SYS_ID", "SYS_AUTOSTART", "MPC_THR_HOVER") or not math.isfinite(value):
-            return p
-        if name in ("COM_OF_LOSS_T", "SIM_FS_LAND_T", "MPC_LAND_SPEED") and not value > 0:
+        if p.read_only or not math.isfinite(value) or (p.positive and not value > 0):
             return p
         p.value = round(value) if p.is_int else float(value)
-        if name == "COM_OF_LOSS_T":
-            self.offboard_loss_timeout_s = float(value)
-        elif name == "SIM_FS_LAND_T":
-            self.failsafe_land_after_s = float(value)
         return p
 
-    def _set_mode(self, t: float, mode: Mode, why: str) -> None:
-        if mode != self.mode:
-            self.mode = mode
-            self.mode_changes.append((t, mode.label, why, self.last_setpoint_t))
+    # --- shared helpers -----------------------------------------------------------------------
+    def say(self, severity: int, text: str) -> None:
+        self.statustext.append((severity, text[:50]))
+
+    def _record(self, t: float, label: str, why: str) -> None:
+        self.mode_changes.append((t, label, why, self.last_setpoint_t))
+
+    def active_fault(self, t: float) -> Fault | None:
+        for f in self.faults:
+            if f.active(t):
+                return f
+        return None
+
+    def _do_arm(self, t: float) -> None:
+        self.armed = True
+        self.armed_at = t
+        self.took_off = self.in_air
+        self.landed_at = None if self.in_air else t
+
+    def _do_disarm(self, t: float, why: str) -> None:
+        if self.armed:
+            self.armed = False
+            self.landed_at = None
+            self.say(SEV_INFO, f"Disarmed by {why}")
 
     def setpoint_received(self, t: float) -> None:
         """A valid setpoint arrived: refreshes the offboard timer in every mode (as PX4)."""
         self.last_setpoint_t = t
 
-    def offboard_signal_ok(self, t: float) -> bool:
-        return t - self.last_setpoint_t <= self.offboard_loss_timeout_s
+    def on_touchdown(self, crash: bool) -> None:
+        """The vehicle touched the ground (at ``self.now``, the last update: within one tick)."""
+        self.in_air = False
+        if crash:
+            self.crashed = True
+            self.armed = False
+        elif self.armed:
+            self.landed_at = self.now
 
-    def arm(self, t: float, arm: bool, force: bool) -> int:
-        if arm:
-            if self.crashed:
-                return DENIED
-            self.armed = True
-            return ACCEPTED
-        if not self.armed:
-            return ACCEPTED
-        if self.in_air and not force:
-            return DENIED  # PX4 refuses to disarm in flight unless forced (param2 = 21196)
-        self.armed = False
-        return ACCEPTED
+    def on_liftoff(self) -> None:
+        self.in_air = True
+        self.took_off = True
+        self.landed_at = None
 
-    def set_mode(self, t: float, base_mode: float, main: float, sub: float) -> int:
-        """MAV_CMD_DO_SET_MODE with PX4 custom main/sub modes."""
-        if not (math.isfinite(base_mode) and int(base_mode) & 1):
-            return UNSUPPORTED  # only custom modes
-        if not math.isfinite(main):
-            return DENIED
-        main_i = int(main)
-        sub_i = int(sub) if math.isfinite(sub) else 0
-        if main_i == PX4_MAIN_OFFBOARD:
-            if not self.offboard_signal_ok(t):
-                return TEMPORARILY_REJECTED  # no recent setpoint stream (PX4 offboardCheck)
-            self.in_failsafe = False
-            self._set_mode(t, Mode.OFFBOARD, "commanded")
-            return ACCEPTED
-        if main_i == PX4_MAIN_AUTO and sub_i in (PX4_AUTO_LOITER, 0):
-            self.in_failsafe = False
-            self._set_mode(t, Mode.HOLD, "commanded")
-            return ACCEPTED
-        if main_i == PX4_MAIN_AUTO and sub_i == PX4_AUTO_LAND:
-            self.in_failsafe = False
-            self._set_mode(t, Mode.LAND, "commanded")
-            return ACCEPTED
-        if main_i in (PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_ACRO, PX4_MAIN_STABILIZED):
-            return DENIED  # needs a pilot (RC), which this SITL does not have
-        return UNSUPPORTED
+    # --- the personality interface (overridden) -----------------------------------------------
+    @property
+    def mode_label(self) -> str:
+        raise NotImplementedError
+
+    def offboard_active(self) -> bool:
+        """True while the vehicle flies the client's setpoints (if it has one)."""
+        raise NotImplementedError
+
+    def ready_for_release(self) -> bool:
+        """Armed and in the mode where the client flies it: the frozen start ends (docs/sitl.md)."""
+        raise NotImplementedError
+
+    def flight_task(self) -> FlightTask:
+        return HOLD_TASK
+
+    def command(self, t: float, cmd: int, p: tuple[float, ...]) -> int | None:
+        """A COMMAND_LONG/INT for the autopilot: its MAV_RESULT, or None if it is not one
+        (stream and message requests stay with the server)."""
+        raise NotImplementedError
+
+    def setpoint_problem(self, type_mask: int) -> str | None:
+        """Why a SET_ATTITUDE_TARGET with this type_mask is not flown (None: it is)."""
+        return None
+
+    def heartbeat(self) -> tuple[int, int, int, int]:
+        """``(autopilot, base_mode, custom_mode, system_status)`` of the next HEARTBEAT."""
+        raise NotImplementedError
+
+    def landed_state(self, on_ground: bool) -> int:
+        raise NotImplementedError
 
     def update(self, t: float) -> None:
-        """Offboard-loss failsafe: leave OFFBOARD for HOLD, then LAND after the configured time."""
-        if self.mode == Mode.OFFBOARD and not self.offboard_signal_ok(t):
-            self.in_failsafe = True
-            self.failsafe_since = t
-            self.failsafe_events += 1
-            self._set_mode(t, Mode.HOLD, "failsafe: offboard setpoints lost")
-        elif self.in_failsafe and self.mode == Mode.HOLD and t - self.failsafe_since >= self.failsafe_land_after_s:
-            self._set_mode(t, Mode.LAND, "failsafe: hold timed out")
+        """Timers: offboard loss, auto-disarm, take-off completion (personalities call this first)."""
+        self.now = t
+
+    def hover_learn(self, h: float, thrust_norm: float, vz: float) -> None:
+        """Called every physics step while armed and in the air (ArduPilot learns its hover)."""

@@ -6,26 +6,64 @@ control rate) through :mod:`rdv_mav.config` and its own section here.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
 from rdv_mav.link.impairment import ImpairmentSpec
 from rdv_mav.link.spec import parse_link_policy
+from sim.autopilot import Fault
+from sim.personality.ardupilot import ArduOptions
+from sim.personality.px4 import Px4Options
 
 CLOCKS = ("realtime", "lockstep")
+AUTOPILOTS = ("px4", "ardupilot")
+SYSIDS = ("configured", "autopilot_default")
 STREAMS = {
-    # message name: (MAVLink id, default rate Hz)
-    "HEARTBEAT": (0, 1.0),
-    "SYS_STATUS": (1, 1.0),
-    "SYSTEM_TIME": (2, 1.0),
-    "ATTITUDE": (30, 10.0),
-    "ATTITUDE_QUATERNION": (31, 50.0),
-    "LOCAL_POSITION_NED": (32, 50.0),
-    "GLOBAL_POSITION_INT": (33, 10.0),
-    "HIGHRES_IMU": (105, 50.0),
-    "EXTENDED_SYS_STATE": (245, 1.0),
+    # message name: MAVLink id (every stream the SITL can send; rates per personality below)
+    "HEARTBEAT": 0,
+    "SYS_STATUS": 1,
+    "SYSTEM_TIME": 2,
+    "GPS_RAW_INT": 24,
+    "GPS_STATUS": 25,
+    "ATTITUDE": 30,
+    "ATTITUDE_QUATERNION": 31,
+    "LOCAL_POSITION_NED": 32,
+    "GLOBAL_POSITION_INT": 33,
+    "SERVO_OUTPUT_RAW": 36,
+    "NAV_CONTROLLER_OUTPUT": 62,
+    "VFR_HUD": 74,
+    "POSITION_TARGET_LOCAL_NED": 85,
+    "ATTITUDE_TARGET": 83,
+    "HIGHRES_IMU": 105,
+    "TIMESYNC": 111,
+    "BATTERY_STATUS": 147,
+    "ALTITUDE": 141,
+    "ESTIMATOR_STATUS": 230,
+    "WIND_COV": 231,
+    "VIBRATION": 241,
+    "HOME_POSITION": 242,
+    "EXTENDED_SYS_STATE": 245,
+    "ODOMETRY": 331,
+    "UTM_GLOBAL_POSITION": 340,
 }
+# PX4's "onboard" MAVLink mode on the offboard link (autopilot-facts §2.8, §2.9), Hz
+PX4_STREAM_RATES = {
+    "HEARTBEAT": 1.0, "SYS_STATUS": 5.0, "SYSTEM_TIME": 1.0, "GPS_RAW_INT": 10.0, "GPS_STATUS": 1.0,
+    "ATTITUDE": 100.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 30.0, "GLOBAL_POSITION_INT": 50.0,
+    "SERVO_OUTPUT_RAW": 10.0, "NAV_CONTROLLER_OUTPUT": 10.0, "VFR_HUD": 10.0, "POSITION_TARGET_LOCAL_NED": 10.0,
+    "ATTITUDE_TARGET": 10.0, "HIGHRES_IMU": 50.0, "TIMESYNC": 10.0, "BATTERY_STATUS": 0.5, "ALTITUDE": 10.0,
+    "ESTIMATOR_STATUS": 1.0, "WIND_COV": 10.0, "VIBRATION": 0.5, "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 5.0,
+    "ODOMETRY": 30.0, "UTM_GLOBAL_POSITION": 1.0,
+}  # fmt: skip
+# ArduCopter streams almost nothing unasked (autopilot-facts §3.13)
+ARDUPILOT_STREAM_RATES = {name: 0.0 for name in STREAMS} | {"HEARTBEAT": 1.0}
+DEFAULT_STREAM_RATES = {"px4": PX4_STREAM_RATES, "ardupilot": ARDUPILOT_STREAM_RATES}
+PX4_DEFAULT_BIND_BASE = 14580  # the PX4 SITL layout (autopilot-facts §2.11)
+PX4_GCS_BIND_BASE = 18570
+ARDUPILOT_TCP_BASE = 5760  # ArduPilot SITL serial0, instance i at 5760 + 10 i (autopilot-facts §3.14)
+TCP_STRIDE = 10
 
 
 @dataclass(frozen=True)
@@ -45,9 +83,14 @@ class SitlConfig:
     home_lat_deg: float
     home_lon_deg: float
     home_alt_m: float
-    offboard_loss_timeout_s: float  # COM_OF_LOSS_T
-    failsafe_land_after_s: float
-    land_speed_mps: float
+    autopilot: str  # "px4" | "ardupilot": the personality (sim/personality/)
+    sysid: str  # "configured" (vehicles.N.system_id) | "autopilot_default" (PX4 1 + i, ArduPilot 1)
+    px4: Px4Options
+    ardupilot: ArduOptions
+    local_position_max_hz: float  # 0 = uncapped
+    gcs_bind_port_base: int  # vehicle i's ground-station socket binds this + i (0: an OS-chosen port)
+    tcp_port_base: int  # -1: no TCP listener; 0: OS-chosen; else vehicle i listens on this + 10 i
+    start_on_ground: tuple[bool, ...]  # per vehicle
     rate_time_constant_s: float
     motor_time_constant_s: float
     max_torque_Nm: float
@@ -64,6 +107,11 @@ class SitlConfig:
     radio_relay_msgids: tuple[int, ...]
     # link impairments (rdv_mav.link, docs/link.md): spec per directed graph edge, 0-based (src, dst)
     radio_links: dict[tuple[int, int], ImpairmentSpec] = field(default_factory=dict)
+    faults: dict[int, tuple[Fault, ...]] = field(default_factory=dict)  # 0-based vehicle -> arming faults
+
+    @property
+    def offboard_loss_timeout_s(self) -> float:
+        return self.px4.offboard_loss_timeout_s
 
     def stream_interval_s(self, name: str) -> float:
         r = self.stream_rates_hz[name]
@@ -73,18 +121,42 @@ class SitlConfig:
 def parse_sitl(scenario: Scenario) -> SitlConfig:
     raw = scenario.raw.get("sitl", {})
     t = Table(raw, "sitl", scenario.source, set(scenario.overridden))
+    autopilot = t.string("autopilot", "px4", choices=AUTOPILOTS)
     st = t.table("streams_hz")
     rates = {}
-    for name, (_, default) in STREAMS.items():
+    for name, default in DEFAULT_STREAM_RATES[autopilot].items():
         rates[name] = st.number(name, default, ge=0.0)
     st.done()
     if rates["HEARTBEAT"] < 1.0:
         raise st.fail("HEARTBEAT", rates["HEARTBEAT"], "clients drop a vehicle after ~3 s of silence: keep >= 1 Hz")
     gr = t.table("ground")
     ra = t.table("radio")
+    bind_base = t.integer("bind_port_base", PX4_DEFAULT_BIND_BASE, ge=1, lt=65536)
+    px4_layout = bind_base == PX4_DEFAULT_BIND_BASE
+    ground_start = _ground_start(t, scenario.n)
+    px4 = Px4Options(
+        offboard_loss_timeout_s=t.number("COM_OF_LOSS_T_s", 1.0, gt=0.0),
+        failsafe_delay_s=t.number("px4_failsafe_delay_s", 0.4, ge=0.0),
+        failsafe_clear_s=t.number("px4_failsafe_clear_s", 0.5, ge=0.0),
+        failsafe_descend_mps=t.number("px4_failsafe_descend_mps", 0.85, gt=0.0),
+        failsafe_land_after_s=t.number("failsafe_land_after_s", 0.0, ge=0.0),
+        hover_thrust=t.number("hover_thrust_param", 0.5 if autopilot == "px4" else 0.39, gt=0.0, lt=1.0),
+        land_speed_mps=t.number("land_speed_mps", 0.7, gt=0.0),
+        takeoff_speed_mps=t.number("takeoff_speed_mps", 1.5, gt=0.0),
+        takeoff_alt_m=t.number("takeoff_alt_m", 2.5, gt=0.0),
+        disarm_land_s=t.number("disarm_land_s", 2.0),
+        disarm_preflight_s=t.number("disarm_preflight_s", 10.0),
+    )
+    ardu = ArduOptions(
+        position_ready_s=t.number("ekf_position_ready_s", 20.0, ge=0.0),
+        hover_thrust=px4.hover_thrust,
+        hover_learn=t.integer("hover_learn", 2, ge=0, lt=3),
+        guid_timeout_s=t.number("guid_timeout_s", 3.0, gt=0.0),
+        disarm_delay_s=t.integer("disarm_delay_s", 10, ge=0),
+    )
     cfg = SitlConfig(
         host=t.string("host", "127.0.0.1"),
-        bind_port_base=t.integer("bind_port_base", 14580, ge=1, lt=65536),
+        bind_port_base=bind_base,
         offboard_port_base=t.integer("offboard_port_base", 14540, ge=1, lt=65536),
         gcs_host=t.string("gcs_host", "127.0.0.1"),
         gcs_port=t.integer("gcs_port", 14550, ge=0, lt=65536),
@@ -98,9 +170,15 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         home_lat_deg=t.number("home_lat_deg", 43.6629, ge=-90.0, lt=90.0001),
         home_lon_deg=t.number("home_lon_deg", -79.3957, ge=-180.0, lt=180.0001),
         home_alt_m=t.number("home_alt_m", 150.0),
-        offboard_loss_timeout_s=t.number("COM_OF_LOSS_T_s", 1.0, gt=0.0),
-        failsafe_land_after_s=t.number("failsafe_land_after_s", 5.0, ge=0.0),
-        land_speed_mps=t.number("land_speed_mps", 0.7, gt=0.0),
+        autopilot=autopilot,
+        sysid=t.string("sysid", "configured", choices=SYSIDS),
+        px4=px4,
+        ardupilot=ardu,
+        local_position_max_hz=t.number("local_position_max_hz", 125.0 if autopilot == "px4" else 0.0, ge=0.0),
+        gcs_bind_port_base=t.integer("gcs_bind_port_base", PX4_GCS_BIND_BASE if px4_layout else 0, ge=0, lt=65536),
+        tcp_port_base=t.integer("tcp_port_base", (ARDUPILOT_TCP_BASE if px4_layout else 0) if autopilot == "ardupilot"
+                                else -1, ge=-1, lt=65536),
+        start_on_ground=ground_start,
         rate_time_constant_s=t.number("rate_time_constant_s", 0.03, gt=0.0),
         motor_time_constant_s=t.number("motor_time_constant_s", 0.02, ge=0.0),
         max_torque_Nm=t.number("max_torque_Nm", 100.0, gt=0.0),
@@ -109,17 +187,20 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         hold_kp_per_s2=t.number("hold_kp_per_s2", 1.0, gt=0.0),
         hold_kd_per_s=t.number("hold_kd_per_s", 1.8, gt=0.0),
         hold_attitude_gain_per_s=t.number("hold_attitude_gain_per_s", 6.0, gt=0.0),
-        ground_enabled=gr.boolean("enabled", False),
+        ground_enabled=gr.boolean("enabled", any(ground_start)),
         ground_z_m=gr.number("z_m", 0.0),
         crash_speed_mps=gr.number("crash_speed_mps", 3.0, gt=0.0),
         ground_truth_rate_hz=t.number("ground_truth_rate_hz", 50.0, gt=0.0),
         radio_latency_ticks=ra.integer("latency_ticks", 1, ge=1),
         radio_relay_msgids=tuple(int(m) for m in _int_list(ra, "relay_msgids")),
         radio_links=_radio_links(ra, scenario),
+        faults=_faults(t, scenario.n),
     )
     gr.done()
     ra.done()
     t.done()
+    if any(ground_start) and not cfg.ground_enabled:
+        raise ConfigError(f"{scenario.source}: sitl.start_on_ground needs the ground plane: remove sitl.ground.enabled = false")
     ratio = cfg.physics_rate_hz / scenario.controller.control_rate_hz
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ConfigError(
@@ -134,11 +215,16 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
             "(e.g. 100, 125, 200, 250, 500, 1000)"
         )
     ports = [cfg.bind_port_base + i for i in range(scenario.n)] + [cfg.offboard_port_base + i for i in range(scenario.n)]
+    if cfg.gcs_bind_port_base:
+        ports += [cfg.gcs_bind_port_base + i for i in range(scenario.n)]
     if len(set(ports)) != len(ports) or cfg.gcs_port in ports:
         raise ConfigError(
             f"{scenario.source}: sitl port ranges overlap: bind {cfg.bind_port_base}+i, offboard "
-            f"{cfg.offboard_port_base}+i, gcs {cfg.gcs_port} for {scenario.n} vehicles"
+            f"{cfg.offboard_port_base}+i, gcs bind {cfg.gcs_bind_port_base or 'any'}+i, gcs {cfg.gcs_port} "
+            f"for {scenario.n} vehicles"
         )
+    if cfg.tcp_port_base > 0 and cfg.tcp_port_base + TCP_STRIDE * (scenario.n - 1) > 65535:
+        raise ConfigError(f"{scenario.source}: sitl.tcp_port_base = {cfg.tcp_port_base}: ports exceed 65535 for {scenario.n} vehicles")
     if max(ports) > 65535:
         raise ConfigError(f"{scenario.source}: sitl ports exceed 65535 for {scenario.n} vehicles")
     return cfg
@@ -152,6 +238,47 @@ def _radio_links(ra: Table, scenario: Scenario) -> dict[tuple[int, int], Impairm
         return {}
     specs = {(i, j): policy.spec_for(i + 1, j + 1) for i in range(scenario.n) for j in scenario.neighbours(i)}
     return {k: v for k, v in specs.items() if not v.ideal}
+
+
+def _ground_start(t: Table, n: int) -> tuple[bool, ...]:
+    """``start_on_ground``: false (the paper's frozen mid-air start), true (every vehicle), or an
+    array of 1-based vehicle ids."""
+    v = t.raw("start_on_ground", False)
+    if isinstance(v, bool):
+        return (v,) * n
+    if isinstance(v, list) and all(isinstance(c, int) and not isinstance(c, bool) and 1 <= c <= n for c in v):
+        return tuple(i + 1 in v for i in range(n))
+    raise t.fail("start_on_ground", v, f"expected true, false or an array of vehicle ids 1..{n}")
+
+
+def _faults(t: Table, n: int) -> dict[int, tuple[Fault, ...]]:
+    """``[[sitl.faults]]``: ``vehicle`` (1-based id, array of ids, or "*"), ``text`` (the reason
+    the autopilot gives), ``from_s`` (simulated s since boot, default 0), ``until_s`` (default:
+    until the end of the run)."""
+    if not t.has("faults"):
+        return {}
+    out: dict[int, list[Fault]] = {}
+    for ft in t.tables("faults"):
+        who = ft.raw("vehicle")
+        if who == "*":
+            ids = list(range(1, n + 1))
+        elif isinstance(who, int) and not isinstance(who, bool):
+            ids = [who]
+        elif isinstance(who, list):
+            ids = who
+        else:
+            ids = None
+        if ids is None or not all(isinstance(c, int) and not isinstance(c, bool) and 1 <= c <= n for c in ids):
+            raise ft.fail("vehicle", who, f"expected a vehicle id 1..{n}, an array of them, or \"*\"")
+        text = ft.string("text")
+        if not 0 < len(text) <= 35:
+            raise ft.fail("text", text, "expected 1..35 characters (it goes into a 50-character STATUSTEXT)")
+        start = ft.number("from_s", 0.0, ge=0.0)
+        until = ft.number("until_s", math.inf, gt=start) if ft.has("until_s") else math.inf
+        ft.done()
+        for i in ids:
+            out.setdefault(i - 1, []).append(Fault(text, start, until))
+    return {k: tuple(v) for k, v in out.items()}
 
 
 def _int_list(t: Table, name: str) -> list[int]:

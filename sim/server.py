@@ -35,16 +35,17 @@ from rdv_mav.dynamics import DisturbanceModel
 from rdv_mav.link.impairment import IDEAL, ChannelCounters, ImpairedChannel, derive_seed
 from rdv_mav.mavlink.fastcodec import split_frames
 from sim import autopilot as ap_mod
-from sim.autopilot import Autopilot, Mode, default_params
-from sim.config import STREAMS, SitlConfig
+from sim.autopilot import Autopilot
+from sim.config import STREAMS, TCP_STRIDE, SitlConfig
 from sim.fastpath import AttitudeTarget, decode_setpoint
+from sim.personality import make_autopilot
 from sim.telemetry import Telemetry
 from sim.transport import Addr, LoopbackTransport, UdpTransport
 from sim.vehicle import Setpoint, SimVehicle
 
 MAX_PEERS = 8
 MISSES_BEFORE_GIVING_UP = 3
-_STREAM_BY_ID = {mid: name for name, (mid, _) in STREAMS.items()}
+_STREAM_BY_ID = {mid: name for name, mid in STREAMS.items()}
 
 
 @dataclass
@@ -159,7 +160,16 @@ class Sitl:
         self.radio_order = 0  # ties in delivery time go in submission order
         self.radio_channels: dict[tuple[int, int], ImpairedChannel] | None = None  # (src, dst) slots; from the release
         self.slots = [self._make_slot(i) for i in range(scenario.n)]
-        self.transport = transport or UdpTransport(cfg.host, [cfg.bind_port_base + i for i in range(scenario.n)])
+        n = scenario.n
+        self.transport = transport or UdpTransport(
+            cfg.host, [cfg.bind_port_base + i for i in range(n)],
+            gcs_ports=[cfg.gcs_bind_port_base + i if cfg.gcs_bind_port_base else 0 for i in range(n)] if cfg.gcs_port else None,
+            tcp_ports=[cfg.tcp_port_base + TCP_STRIDE * i if cfg.tcp_port_base else 0 for i in range(n)]
+            if cfg.tcp_port_base >= 0 else None,
+        )  # fmt: skip
+        if clock == "realtime" and any(cfg.start_on_ground):
+            self.t_release = 0.0  # vehicles on the ground are live from boot: scenario time = time since boot
+            self.wall_release = None
         self.gt_rows = 0
         self.gt_next = 0.0
         self._gt_file = None
@@ -173,20 +183,14 @@ class Sitl:
         spec = self.sc.vehicles[i]
         cfg = self.cfg
         v = SimVehicle(i, spec, self.sc, cfg, self.dist)
-        hover = self.sc.vehicle.mass_kg * self.sc.gravity_mps2 / self.sc.vehicle.max_thrust_N
-        ap = Autopilot(
-            spec.system_id,
-            cfg.offboard_loss_timeout_s,
-            cfg.failsafe_land_after_s,
-            default_params(spec.system_id, cfg.offboard_loss_timeout_s, cfg.failsafe_land_after_s, hover, cfg.land_speed_mps),
-        )
+        ap = make_autopilot(cfg, i, spec.system_id, v.home_z_m)
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
         off = (cfg.host, cfg.offboard_port_base + i)
         links: dict[str, list[Addr]] = {"offboard": [off], "other": [(cfg.gcs_host, cfg.gcs_port)] if cfg.gcs_port else []}
-        tels = {k: Telemetry(mavlink.MAVLink(None, srcSystem=spec.system_id, srcComponent=1), cfg, v) for k in LINKS}
+        tels = {k: Telemetry(mavlink.MAVLink(None, srcSystem=ap.sysid, srcComponent=1), cfg, v) for k in LINKS}
         streams = {k: {name: [cfg.stream_interval_s(name), 0.0] for name in STREAMS} for k in LINKS}
-        return Slot(i, spec.system_id, v, ap, parser, tels, links, off, streams)
+        return Slot(i, ap.sysid, v, ap, parser, tels, links, off, streams)
 
     # --- output --------------------------------------------------------------------------------
     def _send(self, slot: Slot, data: bytes, name: str, only: Addr | None = None) -> None:
@@ -196,7 +200,7 @@ class Sitl:
             if bundle is not None and addr == slot.offboard_addr:
                 bundle[slot.index].append(data)
             else:
-                self.transport.send(slot.index, data, addr)
+                self.transport.send(slot.index, data, addr, slot.cur == "other")
         slot.counters.tx_packets += 1
         slot.counters.tx_by_message[name] += 1
 
@@ -215,32 +219,46 @@ class Sitl:
         t_us = int(round(self.t * 1e6))
         tel = slot.tel
         ap = slot.ap
-        if name == "HEARTBEAT":
+        if name == "LOCAL_POSITION_NED":
+            data = tel.local_position_ned(t_ms)
+        elif name == "ATTITUDE_QUATERNION":
+            data = tel.attitude_quaternion(t_ms, slot.vehicle.sensors(self._t_scn()))
+            if self.clock == "realtime" and slot.cur == "offboard":
+                now = time.perf_counter()
+                if slot.wall_last_att is not None and len(slot.att_intervals) < 200000:
+                    slot.att_intervals.append(now - slot.wall_last_att)
+                slot.wall_last_att = now
+        elif name in _SENSOR_STREAMS:
+            data = _SENSOR_STREAMS[name](tel, t_ms, t_us, slot.vehicle.sensors(self._t_scn()))
+        elif name == "HEARTBEAT":
             data = tel.heartbeat(ap)
         elif name == "SYS_STATUS":
-            data = tel.sys_status(ap)
+            data = tel.sys_status(ap, self.t)
         elif name == "SYSTEM_TIME":
             data = tel.system_time(t_us)
         elif name == "EXTENDED_SYS_STATE":
             data = tel.extended_sys_state(ap)
-        elif name == "LOCAL_POSITION_NED":
-            data = tel.local_position_ned(t_ms)
+        elif name == "TIMESYNC":
+            data = tel.timesync_request(int(round(self.t * 1e9)))
+        elif name == "HOME_POSITION":
+            data = tel.home_position(t_us)
+        elif name in ("SERVO_OUTPUT_RAW", "UTM_GLOBAL_POSITION"):
+            data = tel.servo_output_raw(t_us, ap) if name == "SERVO_OUTPUT_RAW" else tel.utm_global_position(t_us, ap)
         else:
-            sens = slot.vehicle.sensors(self._t_scn())
-            if name == "ATTITUDE_QUATERNION":
-                data = tel.attitude_quaternion(t_ms, sens)
-                if self.clock == "realtime" and slot.cur == "offboard":
-                    now = time.perf_counter()
-                    if slot.wall_last_att is not None and len(slot.att_intervals) < 200000:
-                        slot.att_intervals.append(now - slot.wall_last_att)
-                    slot.wall_last_att = now
-            elif name == "ATTITUDE":
-                data = tel.attitude(t_ms, sens)
-            elif name == "GLOBAL_POSITION_INT":
-                data = tel.global_position_int(t_ms, sens)
-            else:  # HIGHRES_IMU
-                data = tel.highres_imu(t_us, sens)
+            data = _STATE_STREAMS[name](tel, t_ms, t_us)
         self._send(slot, data, name)
+
+    def _send_statustext(self, slot: Slot) -> None:
+        """The autopilot's STATUSTEXT messages, on every link (as PX4 and ArduPilot send them)."""
+        texts, slot.ap.statustext = slot.ap.statustext, []
+        cur = slot.cur
+        for sev, text in texts:
+            self.log(f"[sitl] vehicle {slot.index + 1} STATUSTEXT: {text}")
+            for link in LINKS:
+                if slot.links[link]:
+                    slot.cur = link
+                    self._send(slot, slot.tel.statustext(sev, text), "STATUSTEXT")
+        slot.cur = cur
 
     def _telemetry_due(self) -> None:
         t = self.t + 1e-9
@@ -353,20 +371,12 @@ class Sitl:
         c = slot.counters
         c.commands += 1
         cmd = m.command
-        ap = slot.ap
-        p = (m.param1, m.param2, m.param3, m.param4)
+        p = (m.param1, m.param2, m.param3, m.param4, float(m.param5 if hasattr(m, "param5") else m.x),
+             float(m.param6 if hasattr(m, "param6") else m.y), m.param7 if hasattr(m, "param7") else m.z)  # fmt: skip
         after = None
-        if cmd == ap_mod.CMD_ARM_DISARM:
-            if not math.isfinite(p[0]) or p[0] not in (0.0, 1.0):
-                result = ap_mod.DENIED
-            else:
-                result = ap.arm(self.t, p[0] == 1.0, p[1] == ap_mod.FORCE_DISARM_MAGIC)
-        elif cmd == ap_mod.CMD_DO_SET_MODE:
-            result = ap.set_mode(self.t, p[0], p[1], p[2])
-        elif cmd == ap_mod.CMD_NAV_LAND:
-            result = ap.set_mode(self.t, 1, ap_mod.PX4_MAIN_AUTO, ap_mod.PX4_AUTO_LAND)
-        elif cmd == ap_mod.CMD_NAV_LOITER_UNLIM:
-            result = ap.set_mode(self.t, 1, ap_mod.PX4_MAIN_AUTO, ap_mod.PX4_AUTO_LOITER)
+        result = slot.ap.command(self.t, cmd, p)  # the personality's commands (arming, modes, take-off, landing)
+        if result is not None:
+            pass
         elif cmd == ap_mod.CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(slot, p[0], p[1])
         elif cmd in (ap_mod.CMD_REQUEST_MESSAGE, ap_mod.CMD_REQUEST_AUTOPILOT_CAPABILITIES):
@@ -381,8 +391,10 @@ class Sitl:
         if result == ap_mod.UNSUPPORTED:
             c.commands_unsupported += 1
         self._ack(slot, m, result, cmd, addr)
+        if slot.ap.statustext:
+            self._send_statustext(slot)
         if after == 148:
-            self._send(slot, slot.tel.autopilot_version(), "AUTOPILOT_VERSION")
+            self._send(slot, slot.tel.autopilot_version(slot.ap.param_bytewise), "AUTOPILOT_VERSION")
         elif after == 242:
             self._send(slot, slot.tel.home_position(int(self.t * 1e6)), "HOME_POSITION")
         elif after is not None:
@@ -403,6 +415,9 @@ class Sitl:
         elif interval_us > 0:
             finest = self.tick_s if self.clock == "lockstep" else self.h
             st[0] = max(interval_us * 1e-6, finest)
+            cap = self.cfg.local_position_max_hz
+            if name == "LOCAL_POSITION_NED" and cap > 0:
+                st[0] = max(st[0], 1.0 / cap)  # PX4 publishes its local position at ~124 Hz at most (§2.10)
         else:
             return ap_mod.DENIED
         if name == "HEARTBEAT" and not 0 < st[0] <= 1.0:
@@ -419,15 +434,20 @@ class Sitl:
             c.setpoints_nonfinite += 1
             return
         tm = m.type_mask
-        if not (tm & 128) or (tm & 1) or (tm & 2) or (tm & 64):
-            c.setpoints_unsupported += 1  # attitude setpoints, or rates without roll+pitch or thrust
+        if not (tm & 128) or (tm & 1) or (tm & 2) or (tm & 64) or slot.ap.setpoint_problem(tm) is not None:
+            c.setpoints_unsupported += 1  # attitude setpoints, rates without roll+pitch or thrust, or the personality's
             return
         yaw = 0.0 if tm & 4 else m.body_yaw_rate
         lim = self.cfg.max_rate_radps
         if max(abs(m.body_roll_rate), abs(m.body_pitch_rate), abs(yaw)) > lim or not 0.0 <= m.thrust <= 1.0:
             c.setpoints_out_of_range += 1
             return
-        slot.vehicle.setpoint = Setpoint("rate", (m.body_roll_rate, m.body_pitch_rate, yaw), thrust=m.thrust, stamp_ms=m.time_boot_ms)
+        thrust = m.thrust
+        scale = slot.ap.thrust_scale
+        if scale is not None:
+            st = slot.vehicle.state  # ArduPilot's angle boost: R[2][2] = cos(tilt)
+            thrust = min(1.0, thrust * scale(1.0 - 2.0 * (st[7] * st[7] + st[8] * st[8])))
+        slot.vehicle.setpoint = Setpoint("rate", (m.body_roll_rate, m.body_pitch_rate, yaw), thrust=thrust, stamp_ms=m.time_boot_ms)
         self._setpoint_ok(slot, m.time_boot_ms)
 
     def _on_actuator_target(self, slot: Slot, m, addr: Addr) -> None:
@@ -460,8 +480,9 @@ class Sitl:
         if not self._for_me(slot, m):
             return
         ps = slot.ap.params
+        bw = slot.ap.param_bytewise
         for k, p in enumerate(ps):
-            self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(ps)), "PARAM_VALUE")
+            self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(ps), bw), "PARAM_VALUE")
 
     def _on_param_request_read(self, slot: Slot, m, addr: Addr) -> None:
         if not self._for_me(slot, m):
@@ -471,7 +492,7 @@ class Sitl:
         idx = m.param_index
         for k, p in enumerate(ps):
             if (idx >= 0 and k == idx) or (idx < 0 and p.name == name):
-                self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(ps)), "PARAM_VALUE")
+                self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(ps), slot.ap.param_bytewise), "PARAM_VALUE")
                 return
 
     def _on_param_set(self, slot: Slot, m, addr: Addr) -> None:
@@ -484,11 +505,12 @@ class Sitl:
         if p is None:
             return
         value = m.param_value
-        if p.is_int:
+        if p.is_int and slot.ap.param_bytewise:
             value = struct.unpack("<i", struct.pack("<f", value))[0]
         p = slot.ap.set_param(name, value)
         k = slot.ap.params.index(p)
-        self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(slot.ap.params)), "PARAM_VALUE")
+        self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(slot.ap.params), slot.ap.param_bytewise),
+                   "PARAM_VALUE")  # fmt: skip
 
     def _on_timesync(self, slot: Slot, m, addr: Addr) -> None:
         if m.tc1 == 0:
@@ -566,7 +588,7 @@ class Sitl:
 
     # --- release, physics, ground truth ----------------------------------------------------------
     def _ready(self, slot: Slot) -> bool:
-        return slot.ap.armed and slot.ap.mode == Mode.OFFBOARD
+        return slot.ap.ready_for_release()
 
     def _all_ready(self) -> bool:
         return self.t_release is None and all(self._ready(s) for s in self.slots)
@@ -620,6 +642,8 @@ class Sitl:
         self.t = self.k * self.h
         for s in self.slots:
             s.ap.update(self.t)
+            if s.ap.statustext:
+                self._send_statustext(s)
 
     def _open_ground_truth(self) -> None:
         if self.out_dir is None:
@@ -644,7 +668,7 @@ class Sitl:
             st = s.vehicle.state
             self._gt.writerow(
                 [ts, s.index + 1, s.sysid, *(repr(float(c)) for c in st), repr(float(s.vehicle.u_act)),
-                 int(s.ap.armed), s.ap.mode.label, int(not s.vehicle.frozen)]
+                 int(s.ap.armed), s.ap.mode_label, int(not s.vehicle.frozen)]
             )  # fmt: skip
             self.gt_rows += 1
 
@@ -828,7 +852,8 @@ class Sitl:
                     "system_id": s.sysid,
                     "released_at_s": s.vehicle.released_at,
                     "armed": s.ap.armed,
-                    "mode": s.ap.mode.label,
+                    "mode": s.ap.mode_label,
+                    "arming_refusals": s.ap.arming_refusals,
                     "mode_changes": [
                         {"t_s": t, "mode": md, "why": why, "last_setpoint_t_s": (ls if math.isfinite(ls) else None)}
                         for t, md, why, ls in s.ap.mode_changes
@@ -867,6 +892,26 @@ class Sitl:
             "vehicles": vehicles,
         }
 
+
+_SENSOR_STREAMS = {  # streams that read the (noisy) sensors
+    "ATTITUDE": lambda tel, t_ms, t_us, sens: tel.attitude(t_ms, sens),
+    "GLOBAL_POSITION_INT": lambda tel, t_ms, t_us, sens: tel.global_position_int(t_ms, sens),
+    "HIGHRES_IMU": lambda tel, t_ms, t_us, sens: tel.highres_imu(t_us, sens),
+    "ODOMETRY": lambda tel, t_ms, t_us, sens: tel.odometry(t_us, sens),
+    "VFR_HUD": lambda tel, t_ms, t_us, sens: tel.vfr_hud(sens),
+    "NAV_CONTROLLER_OUTPUT": lambda tel, t_ms, t_us, sens: tel.nav_controller_output(sens),
+}
+_STATE_STREAMS = {  # streams from the true state or constants
+    "GPS_RAW_INT": lambda tel, t_ms, t_us: tel.gps_raw_int(t_us),
+    "GPS_STATUS": lambda tel, t_ms, t_us: tel.gps_status(),
+    "POSITION_TARGET_LOCAL_NED": lambda tel, t_ms, t_us: tel.position_target_local_ned(t_ms),
+    "ATTITUDE_TARGET": lambda tel, t_ms, t_us: tel.attitude_target(t_ms),
+    "BATTERY_STATUS": lambda tel, t_ms, t_us: tel.battery_status(),
+    "ALTITUDE": lambda tel, t_ms, t_us: tel.altitude(t_us),
+    "ESTIMATOR_STATUS": lambda tel, t_ms, t_us: tel.estimator_status(t_us),
+    "WIND_COV": lambda tel, t_ms, t_us: tel.wind_cov(t_us),
+    "VIBRATION": lambda tel, t_ms, t_us: tel.vibration(t_us),
+}
 
 _HANDLERS = {
     "COMMAND_LONG": Sitl._on_command,

@@ -8,9 +8,9 @@ import struct
 from pymavlink.dialects.v20 import common as mavlink
 
 from rdv_mav.geometry import mat_t_vec, quat_to_euler, quat_to_rot
-from sim.autopilot import Autopilot, Mode
-from sim.config import SitlConfig
 from rdv_mav.mavlink.fastcodec import FastEncoder
+from sim.autopilot import LANDED_ON_GROUND, STATE_POWEROFF, Autopilot
+from sim.config import SitlConfig
 from sim.fastpath import pack_system_time
 from sim.vehicle import Sensors, SimVehicle
 
@@ -65,24 +65,10 @@ class Telemetry:
         return data
 
     def heartbeat(self, ap: Autopilot, power_off: bool = False) -> bytes:
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if ap.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if ap.mode in (Mode.OFFBOARD, Mode.HOLD, Mode.LAND):
-            base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-            if ap.mode != Mode.OFFBOARD:
-                base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-        if ap.crashed:
-            status = mavlink.MAV_STATE_EMERGENCY
-        elif ap.in_failsafe:
-            status = mavlink.MAV_STATE_CRITICAL
-        else:
-            status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
+        autopilot, base, custom, status = ap.heartbeat()  # the personality's fields (docs/autopilot-facts.md)
         if power_off:
-            status = mavlink.MAV_STATE_POWEROFF  # the SITL is shutting down: clients stop using its data
-        return self._pack(self.mav.heartbeat_encode(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, int(ap.mode), status, 3
-        ))
+            status = STATE_POWEROFF  # the SITL is shutting down: clients stop using its data
+        return self._pack(self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, autopilot, base, custom, status, 3))
 
     def attitude_quaternion(self, t_ms: int, s: Sensors) -> bytes:
         q, w = s.q, s.gyro  # wire order: time_boot_ms, q1..q4, rates, repr_offset_q[4] (extension, zero)
@@ -125,19 +111,117 @@ class Telemetry:
             t_us, a[0], a[1], a[2], w[0], w[1], w[2], mag[0], mag[1], mag[2], p, 0.0, alt, 20.0, 0x1FFF
         ))
 
-    def sys_status(self, ap: Autopilot) -> bytes:
-        health = SENSORS if not ap.crashed else SENSORS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    def sys_status(self, ap: Autopilot, t: float) -> bytes:
+        ok = not ap.crashed and ap.active_fault(t) is None
+        health = SENSORS if ok else SENSORS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
         return self._pack(self.mav.sys_status_encode(SENSORS, SENSORS, health, 100, 16000, 1000, 90, 0, 0, 0, 0, 0, 0))
 
     def extended_sys_state(self, ap: Autopilot) -> bytes:
         v = self.v
-        if v.frozen or v.landed or v.crashed:
-            landed = mavlink.MAV_LANDED_STATE_ON_GROUND
-        elif ap.mode == Mode.LAND and ap.armed:
-            landed = mavlink.MAV_LANDED_STATE_LANDING
-        else:
-            landed = mavlink.MAV_LANDED_STATE_IN_AIR
-        return self._pack(self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed))
+        landed = ap.landed_state(v.frozen or v.landed or v.crashed)
+        return self._pack(self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_MC, landed))
+
+    def statustext(self, severity: int, text: str) -> bytes:
+        return self._pack(self.mav.statustext_encode(severity, text.encode()[:50], 0, 0))
+
+    # --- the rest of PX4's onboard streams (autopilot-facts §2.9): real values from the state ---
+    def _amsl(self) -> float:
+        return self.cfg.home_alt_m - self.v.state[2]
+
+    def gps_raw_int(self, t_us: int) -> bytes:
+        st = self.v.state
+        lat, lon = self._latlon()
+        gs = math.hypot(st[3], st[4])
+        cog = int(round(math.degrees(math.atan2(st[4], st[3])) * 100)) % 36000 if gs > 0.05 else 65535
+        return self._pack(self.mav.gps_raw_int_encode(
+            t_us, mavlink.GPS_FIX_TYPE_3D_FIX, _i32(lat * 1e7), _i32(lon * 1e7), _i32(_finite(self._amsl()) * 1000),
+            80, 120, min(65534, int(gs * 100)), cog, 12,
+        ))  # fmt: skip
+
+    def gps_status(self) -> bytes:
+        z = [0] * 20
+        return self._pack(self.mav.gps_status_encode(12, z, z, z, z, z))
+
+    def servo_output_raw(self, t_us: int, ap: Autopilot) -> bytes:
+        v = self.v
+        pwm = (1000 + int(round(1000 * min(max(v.u_act / v.max_thrust, 0.0), 1.0)))) if ap.armed else 900
+        return self._pack(self.mav.servo_output_raw_encode(t_us % (1 << 32), 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0))
+
+    def nav_controller_output(self, s: Sensors) -> bytes:
+        r, p, y = quat_to_euler(s.q)
+        return self._pack(self.mav.nav_controller_output_encode(math.degrees(r), math.degrees(p), 0, 0, 0, 0.0, 0.0, 0.0))
+
+    def vfr_hud(self, s: Sensors) -> bytes:
+        st = self.v.state
+        gs = math.hypot(st[3], st[4])
+        _, _, yaw = quat_to_euler(s.q)
+        throttle = int(round(100 * min(max(self.v.u_act / self.v.max_thrust, 0.0), 1.0)))
+        return self._pack(self.mav.vfr_hud_encode(gs, gs, int(round(math.degrees(yaw))) % 360, throttle,
+                                                  _finite(self._amsl()), -st[5]))  # fmt: skip
+
+    def position_target_local_ned(self, t_ms: int) -> bytes:
+        st = self.v.state
+        o = self.origin
+        tgt = self.v.hold_target or (st[0], st[1], st[2])
+        return self._pack(self.mav.position_target_local_ned_encode(
+            t_ms, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, tgt[0] - o[0], tgt[1] - o[1], tgt[2] - o[2],
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        ))  # fmt: skip
+
+    def attitude_target(self, t_ms: int) -> bytes:
+        sp = self.v.setpoint
+        rates = sp.rates if sp is not None else (0.0, 0.0, 0.0)
+        thrust = sp.thrust if sp is not None else 0.0
+        return self._pack(self.mav.attitude_target_encode(t_ms, 128, [1.0, 0.0, 0.0, 0.0], *rates, thrust))
+
+    def battery_status(self) -> bytes:
+        return self._pack(self.mav.battery_status_encode(
+            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, [4000] * 4 + [65535] * 6,
+            1000, -1, -1, 90,
+        ))  # fmt: skip
+
+    def altitude(self, t_us: int) -> bytes:
+        st = self.v.state
+        amsl = _finite(self._amsl())
+        rel = _finite(self.v.home_z_m - st[2])
+        return self._pack(self.mav.altitude_encode(t_us, amsl, amsl, -(st[2] - self.origin[2]), rel, math.nan, math.nan))
+
+    def estimator_status(self, t_us: int) -> bytes:
+        flags = 1 | 2 | 4 | 8 | 16 | 32 | 256 | 512  # attitude, velocity, position (rel/abs), predicted: all good
+        return self._pack(self.mav.estimator_status_encode(t_us, flags, 0.1, 0.1, 0.1, 0.05, 0.0, 0.0, 0.5, 0.8))
+
+    def wind_cov(self, t_us: int) -> bytes:
+        return self._pack(self.mav.wind_cov_encode(t_us, 0.0, 0.0, 0.0, 0.0, 0.0, _finite(self._amsl()), 0.0, 0.0))
+
+    def vibration(self, t_us: int) -> bytes:
+        a = self.cfg.accel_noise_max_mps2
+        return self._pack(self.mav.vibration_encode(t_us, a, a, a, 0, 0, 0))
+
+    def odometry(self, t_us: int, s: Sensors) -> bytes:
+        st = self.v.state
+        o = self.origin
+        vb = mat_t_vec(quat_to_rot(s.q), (st[3], st[4], st[5]))  # velocity in the child (body FRD) frame
+        w = s.gyro
+        nan21 = [math.nan] * 21
+        return self._pack(self.mav.odometry_encode(
+            t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, st[0] - o[0], st[1] - o[1], st[2] - o[2],
+            list(s.q), vb[0], vb[1], vb[2], w[0], w[1], w[2], nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+        ))  # fmt: skip
+
+    def utm_global_position(self, t_us: int, ap: Autopilot) -> bytes:
+        st = self.v.state
+        lat, lon = self._latlon()
+        alt = _i32(_finite(self._amsl()) * 1000)
+        state = 2 if ap.landed_state(self.v.frozen or self.v.landed) == LANDED_ON_GROUND else 3  # ground / airborne
+        return self._pack(self.mav.utm_global_position_encode(
+            UNIX_EPOCH_US + t_us, bytes(18), _i32(lat * 1e7), _i32(lon * 1e7), alt, _i32(-st[2] * 1000),
+            _i16(st[3] * 100), _i16(st[4] * 100), _i16(st[5] * 100), 80, 120, 30, _i32(lat * 1e7), _i32(lon * 1e7),
+            alt, 100, state, 0b11111,
+        ))  # fmt: skip
+
+    def timesync_request(self, t_ns: int) -> bytes:
+        """PX4 sends TIMESYNC requests itself (tc1 = 0, ts1 = its time in ns) at 10 Hz."""
+        return self._pack(self.mav.timesync_encode(0, t_ns))
 
     def system_time(self, t_us: int) -> bytes:
         return pack_system_time(self.mav, UNIX_EPOCH_US + t_us, t_us // 1000)  # lockstep hot path
@@ -150,29 +234,30 @@ class Telemetry:
             -o[0], -o[1], -o[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us,
         ))  # fmt: skip
 
-    def autopilot_version(self) -> bytes:
+    def autopilot_version(self, bytewise: bool = True) -> bytes:
         caps = (
-            mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if bytewise else mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
             | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
             | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
             | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
             | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         )
         sysid = self.mav.srcSystem
+        version = (1 << 24) | (14 << 16) | (0 << 8) | 255 if bytewise else (4 << 24) | (6 << 16) | (0 << 8) | 255
         return self._pack(self.mav.autopilot_version_encode(
-            caps, (1 << 24) | (14 << 16) | (0 << 8) | 255, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x2DAE, 0x0001, sysid,
+            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x2DAE, 0x0001, sysid,
         ))  # fmt: skip
 
     def command_ack(self, command: int, result: int, target_system: int, target_component: int) -> bytes:
         return self._pack(self.mav.command_ack_encode(command, result, 0, 0, target_system, target_component))
 
-    def param_value(self, name: str, value: float, is_int: bool, index: int, count: int) -> bytes:
+    def param_value(self, name: str, value: float, is_int: bool, index: int, count: int, bytewise: bool = True) -> bytes:
         ptype = mavlink.MAV_PARAM_TYPE_INT32 if is_int else mavlink.MAV_PARAM_TYPE_REAL32
-        if is_int:
-            # MAVLink carries every parameter in a float field: INT32 travels bytewise (PX4 convention,
-            # advertised as MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+        if is_int and bytewise:
+            # MAVLink carries every parameter in a float field: PX4 sends INT32 bytewise (advertised as
+            # MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); ArduPilot sends the value as a float
             value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        return self._pack(self.mav.param_value_encode(name.encode(), value, ptype, count, index))
+        return self._pack(self.mav.param_value_encode(name.encode(), float(value), ptype, count, index))
 
     def timesync(self, tc1: int, ts1: int) -> bytes:
         return self._pack(self.mav.timesync_encode(tc1, ts1))

@@ -14,59 +14,166 @@ class TransportError(RuntimeError):
     pass
 
 
-class UdpTransport:
-    """One UDP socket per vehicle, bound to ``(host, bind_port_base + i)``."""
+def _frames_end(buf: bytearray) -> int:
+    """Length of the leading run of complete MAVLink frames in ``buf`` (garbage before a start
+    byte is kept for the parser to count as bad data)."""
+    k = 0
+    n = len(buf)
+    while k < n:
+        b = buf[k]
+        if b == 0xFD:
+            if k + 3 > n:
+                break
+            size = 12 + buf[k + 1] + (13 if buf[k + 2] & 1 else 0)
+        elif b == 0xFE:
+            if k + 2 > n:
+                break
+            size = 8 + buf[k + 1]
+        else:
+            k += 1
+            continue
+        if k + size > n:
+            break
+        k += size
+    return k
 
-    def __init__(self, host: str, ports: list[int]) -> None:
+
+class UdpTransport:
+    """Per vehicle ``i``: the offboard UDP socket bound to ``(host, ports[i])``; optionally a
+    ground-station socket (``gcs_ports[i]``, 0 = an OS-chosen port: PX4 SITL sends its GCS link
+    from 18570+i, autopilot-facts §2.11) and a TCP listener (``tcp_ports[i]``: ArduPilot SITL's
+    serial0 at 5760+10 i, autopilot-facts §3.14). A TCP peer's address is ``("tcp:" + host, port)``.
+    Replies leave from the socket the peer last used; ``send(..., gcs=True)`` to a peer never
+    heard from uses the ground-station socket."""
+
+    def __init__(self, host: str, ports: list[int], gcs_ports: list[int] | None = None,
+                 tcp_ports: list[int] | None = None) -> None:  # fmt: skip
         self.host = host
         self.ports = ports
+        self.gcs_ports = gcs_ports
+        self.tcp_ports = tcp_ports
         self.socks: list[socket.socket] = []
+        self.gcs_socks: list[socket.socket] = []
+        self.listeners: list[socket.socket] = []
+        self.tcp: dict[Addr, tuple[int, socket.socket, bytearray]] = {}
+        self.via: list[dict[Addr, socket.socket]] = [{} for _ in ports]
         self.sel = selectors.DefaultSelector()
         self.tx_errors = [0] * len(ports)
 
+    def _bind(self, kind: int, port: int, i: int, what: str, key: str) -> socket.socket:
+        s = socket.socket(socket.AF_INET, kind)
+        if kind == socket.SOCK_STREAM:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((self.host, port))
+        except OSError as e:
+            s.close()
+            self.close()
+            hint = f" (another SITL or autopilot instance running? change sitl.{key})" if e.errno == errno.EADDRINUSE else ""
+            raise TransportError(f"cannot bind {what} {self.host}:{port} for vehicle {i + 1}: {e.strerror}{hint}") from None
+        s.setblocking(False)
+        return s
+
     def open(self) -> None:
         for i, port in enumerate(self.ports):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            try:
-                s.bind((self.host, port))
-            except OSError as e:
-                s.close()
-                self.close()
-                hint = " (another SITL or PX4 instance running? change sitl.bind_port_base)" if e.errno == errno.EADDRINUSE else ""
-                raise TransportError(f"cannot bind UDP {self.host}:{port} for vehicle {i + 1}: {e.strerror}{hint}") from None
-            s.setblocking(False)
+            s = self._bind(socket.SOCK_DGRAM, port, i, "UDP", "bind_port_base")
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
             self.socks.append(s)
-            self.sel.register(s, selectors.EVENT_READ, i)
+            self.sel.register(s, selectors.EVENT_READ, ("udp", i))
+        for i, port in enumerate(self.gcs_ports or ()):
+            s = self._bind(socket.SOCK_DGRAM, port, i, "UDP (ground-station link)", "gcs_bind_port_base")
+            self.gcs_socks.append(s)
+            self.sel.register(s, selectors.EVENT_READ, ("udp", i))
+        for i, port in enumerate(self.tcp_ports or ()):
+            s = self._bind(socket.SOCK_STREAM, port, i, "TCP", "tcp_port_base")
+            s.listen(4)
+            self.listeners.append(s)
+            self.sel.register(s, selectors.EVENT_READ, ("listen", i))
 
-    def send(self, i: int, data: bytes, addr: Addr) -> None:
+    def bound_port(self, kind: str, i: int) -> int:
+        socks = {"gcs": self.gcs_socks, "tcp": self.listeners, "udp": self.socks}[kind]
+        return socks[i].getsockname()[1] if i < len(socks) else 0
+
+    def send(self, i: int, data: bytes, addr: Addr, gcs: bool = False) -> None:
+        conn = self.tcp.get(addr)
         try:
-            self.socks[i].sendto(data, addr)
+            if conn is not None:
+                conn[1].send(data)  # non-blocking: a client that stops reading loses data (counted)
+                return
+            s = self.via[i].get(addr)
+            if s is None:
+                s = self.gcs_socks[i] if gcs and self.gcs_socks else self.socks[i]
+            s.sendto(data, addr)
         except OSError:
             self.tx_errors[i] += 1
 
     def poll(self, timeout: float) -> list[tuple[int, bytes, Addr]]:
         out = []
         for key, _ in self.sel.select(max(0.0, timeout)):
+            kind, i = key.data
             s = key.fileobj
-            while True:
-                try:
-                    data, addr = s.recvfrom(65536)  # type: ignore[union-attr]
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    break  # e.g. ICMP port unreachable reported on a later read: not a packet
-                out.append((key.data, data, addr))
+            if kind == "listen":
+                self._accept(i, s)  # type: ignore[arg-type]
+            elif kind == "tcp":
+                self._read_tcp(i, s, out)  # type: ignore[arg-type]
+            else:
+                while True:
+                    try:
+                        data, addr = s.recvfrom(65536)  # type: ignore[union-attr]
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        break  # e.g. ICMP port unreachable reported on a later read: not a packet
+                    self.via[i][addr] = s  # type: ignore[assignment]
+                    out.append((i, data, addr))
         return out
 
+    def _accept(self, i: int, listener: socket.socket) -> None:
+        try:
+            conn, (host, port) = listener.accept()
+        except OSError:
+            return
+        conn.setblocking(False)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        addr = (f"tcp:{host}", port)
+        self.tcp[addr] = (i, conn, bytearray())
+        self.sel.register(conn, selectors.EVENT_READ, ("tcp", i))
+
+    def _read_tcp(self, i: int, conn: socket.socket, out: list) -> None:
+        addr = next((a for a, c in self.tcp.items() if c[1] is conn), None)
+        if addr is None:
+            return
+        buf = self.tcp[addr][2]
+        try:
+            data = conn.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self.sel.unregister(conn)
+            conn.close()
+            del self.tcp[addr]
+            return
+        buf += data
+        end = _frames_end(buf)
+        if end:
+            out.append((i, bytes(buf[:end]), addr))
+            del buf[:end]
+        if len(buf) > 1 << 16:
+            buf.clear()  # a stream that never forms a frame: drop it rather than grow without bound
+
+    def tcp_peers(self, i: int) -> list[Addr]:
+        return [a for a, c in self.tcp.items() if c[0] == i]
+
     def close(self) -> None:
-        for s in self.socks:
+        for s in [*self.socks, *self.gcs_socks, *self.listeners, *(c[1] for c in self.tcp.values())]:
             try:
                 self.sel.unregister(s)
             except (KeyError, ValueError):
                 pass
             s.close()
-        self.socks = []
+        self.socks, self.gcs_socks, self.listeners, self.tcp = [], [], [], {}
         self.sel.close()
 
 
@@ -84,7 +191,7 @@ class LoopbackTransport:
     def open(self) -> None:
         pass
 
-    def send(self, i: int, data: bytes, addr: Addr) -> None:
+    def send(self, i: int, data: bytes, addr: Addr, gcs: bool = False) -> None:
         ca = self.client_addr(i)
         if addr == ca:
             for reply in self.responder(i, data):
@@ -93,6 +200,9 @@ class LoopbackTransport:
     def poll(self, timeout: float) -> list[tuple[int, bytes, Addr]]:
         q, self.queue = self.queue, []
         return q
+
+    def bound_port(self, kind: str, i: int) -> int:
+        return 0
 
     def close(self) -> None:
         pass

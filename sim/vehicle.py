@@ -16,7 +16,7 @@ from rdv_mav.dynamics import DisturbanceModel, DisturbanceSample, RigidBody, Rig
 from rdv_mav.dynamics.rate_loop import rate_loop_torque
 from rdv_mav.dynamics.rigid_body import fast_kernels
 from rdv_mav.geometry import Quat, Vec3, mat_t_vec, quat_mul, quat_to_rot
-from sim.autopilot import Autopilot, Mode
+from sim.autopilot import Autopilot, FlightTask
 from sim.config import SitlConfig
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -52,16 +52,23 @@ class SimVehicle:
         self.max_thrust = scenario.vehicle.max_thrust_N
         self.body = RigidBody(RigidBodyParams(self.m, self.J, self.g))
         self.dist = dist
-        self.state = make_state(spec.position_m, spec.velocity_mps, spec.quaternion_wxyz, spec.omega_radps)
-        self.frozen = True  # held at the scenario's initial state until released
-        self.released_at: float | None = None
+        self.on_ground_start = cfg.start_on_ground[index]
+        if self.on_ground_start:
+            # on the ground, level, at rest, live from boot (take-off and landing: docs/sitl.md)
+            p = spec.position_m
+            self.state = make_state((p[0], p[1], cfg.ground_z_m), ZERO3, (1.0, 0.0, 0.0, 0.0), ZERO3)
+        else:
+            self.state = make_state(spec.position_m, spec.velocity_mps, spec.quaternion_wxyz, spec.omega_radps)
+        self.home_z_m = self.state[2]  # NED z of home: take-off altitudes are relative to it
+        self.frozen = not self.on_ground_start  # held at the scenario's initial state until released
+        self.released_at: float | None = 0.0 if self.on_ground_start else None
         self.u_act = 0.0
         self.tau_act = ZERO3
         self.u_cmd = 0.0
         self.setpoint: Setpoint | None = None
         self.hold_target: Vec3 | None = None
         self.force_ext: Vec3 = ZERO3  # disturbance force of the last step (for the IMU)
-        self.landed = False
+        self.landed = self.on_ground_start
         self.crashed = False
         self.touchdowns: list[dict] = []
         self.nan_rejected = 0
@@ -110,19 +117,31 @@ class SimVehicle:
         idealised), on the autopilot's own gyro."""
         return rate_loop_torque(self.J, 1.0 / self.cfg.rate_time_constant_s, w_cmd, gyro)
 
-    def _position_controller(self, mode: Mode, sens: Sensors) -> tuple[float, Vec3]:
-        """HOLD: PD on position to the captured target; LAND: hold x/y, descend at land speed.
-        Thrust direction through body rates (like PX4's attitude loop), then the rate loop."""
+    def _position_controller(self, task: FlightTask, sens: Sensors) -> tuple[float, Vec3]:
+        """The autopilot's own flight task (:class:`sim.autopilot.FlightTask`): "hold" PD on position
+        to the captured target, "descend" holds x/y and descends at the task's speed, "climb" holds
+        x/y and climbs at up to its speed to its altitude, "level" levels and holds the captured
+        altitude. Thrust direction through body rates (like PX4's attitude loop), then the rate loop."""
         s = self.state
         if self.hold_target is None:
             self.hold_target = (s[0], s[1], s[2])
         c = self.cfg
         tx, ty, tz = self.hold_target
-        ax = c.hold_kp_per_s2 * (tx - s[0]) - c.hold_kd_per_s * s[3]
-        ay = c.hold_kp_per_s2 * (ty - s[1]) - c.hold_kd_per_s * s[4]
-        if mode == Mode.LAND:
-            az = c.hold_kd_per_s * (c.land_speed_mps - s[5])
+        kind = task.kind
+        if kind == "level":
+            ax = ay = 0.0
         else:
+            ax = c.hold_kp_per_s2 * (tx - s[0]) - c.hold_kd_per_s * s[3]
+            ay = c.hold_kp_per_s2 * (ty - s[1]) - c.hold_kd_per_s * s[4]
+        if kind == "descend":
+            az = c.hold_kd_per_s * (task.speed_mps - s[5])
+        elif kind == "climb":
+            v = task.speed_mps
+            vz_cmd = min(max((task.z_m - s[2]) * c.hold_kp_per_s2 / c.hold_kd_per_s, -v), v)
+            az = c.hold_kd_per_s * (vz_cmd - s[5])
+        else:
+            if task.z_m is not None:
+                tz = task.z_m
             az = c.hold_kp_per_s2 * (tz - s[2]) - c.hold_kd_per_s * s[5]
         a = math.sqrt(ax * ax + ay * ay + az * az)
         if a > 5.0:
@@ -145,24 +164,27 @@ class SimVehicle:
         if not ap.armed:
             return 0.0, ZERO3
         sp = self.setpoint
-        if ap.mode == Mode.OFFBOARD and sp is not None:
+        if sp is not None and ap.offboard_active():
             if sp.kind == "torque":
                 return sp.thrust * self.max_thrust, sp.torque
             return sp.thrust * self.max_thrust, self._rate_loop(sp.rates, self.gyro(t_scn))
-        return self._position_controller(ap.mode, self.sensors(t_scn))
+        ap.z_m = self.state[2]
+        return self._position_controller(ap.flight_task(), self.sensors(t_scn))
 
     # --- physics -------------------------------------------------------------------------------
     def advance(self, ap: Autopilot, t_scn: float, h: float, n: int) -> None:
         """``n`` physics steps of ``h`` from scenario time ``t_scn``; same result as ``n`` calls of
         :meth:`step`. With an offboard setpoint held, the C kernel integrates each run of steps
         that share one disturbance sample in one call (bit-identical)."""
+        if ap.armed and not (self.frozen or self.landed or self.crashed):
+            ap.hover_learn(h * n, self.u_act / self.max_thrust, self.state[5])  # ArduPilot's MOT_THST_HOVER
         sp = self.setpoint
         if not (
             fast_kernels is not None
             and not (self.frozen or self.crashed or self.landed or self.cfg.ground_enabled)
             and ap.armed
-            and ap.mode == Mode.OFFBOARD
             and sp is not None
+            and ap.offboard_active()
         ):
             for j in range(n):
                 self.step(ap, t_scn + j * h, h)
@@ -204,7 +226,7 @@ class SimVehicle:
         vehicles stay put)."""
         if self.frozen or self.crashed:
             return
-        if ap.mode == Mode.OFFBOARD and self.setpoint is not None:
+        if self.setpoint is not None and ap.offboard_active():
             self.hold_target = None  # re-captured on the next HOLD/LAND entry
         u, tau = self.command(ap, t_scn)
         u = min(max(u, 0.0), self.max_thrust)
@@ -225,7 +247,7 @@ class SimVehicle:
             if self.u_act <= self.m * self.g * 1.02:
                 return  # resting on the ground
             self.landed = False
-            ap.in_air = True
+            ap.on_liftoff()
         d = self.disturbance(t_scn)
         new = self.body.step(self.state, self.u_act, self.tau_act, h, d.force_N, d.torque_Nm)
         if not math.isfinite(sum(new)):
@@ -245,12 +267,8 @@ class SimVehicle:
         yaw = math.atan2(R[3], R[0])
         q = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)) if not crash else (s[6], s[7], s[8], s[9])
         self.state = (s[0], s[1], self.cfg.ground_z_m, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0)
-        ap.in_air = False
+        ap.on_touchdown(crash)
         if crash:
             self.crashed = True
-            ap.crashed = True
-            ap.armed = False
         else:
             self.landed = True
-            if ap.mode == Mode.LAND:
-                ap.armed = False  # PX4 auto-disarms after landing
