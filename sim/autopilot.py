@@ -120,6 +120,7 @@ class Autopilot:
     took_off: bool = False  # in the air since the last arming
     statustext: list[tuple[int, str]] = field(default_factory=list)  # (severity, text) to send, drained by the server
     arming_refusals: int = 0
+    arming_events: list[tuple[float, bool, str]] = field(default_factory=list)  # (t, armed, why)
     home_z_m: float = 0.0  # NED z of home (take-off altitudes are relative to it)
     home_alt_m: float = 0.0  # AMSL altitude of home
     z_m: float = 0.0  # the vehicle's NED z as last reported by the vehicle (take-off targets)
@@ -164,6 +165,7 @@ class Autopilot:
         return None
 
     def _do_arm(self, t: float) -> None:
+        self.arming_events.append((t, True, "command"))
         self.armed = True
         self.armed_at = t
         self.took_off = self.in_air
@@ -173,6 +175,7 @@ class Autopilot:
         if self.armed:
             self.armed = False
             self.landed_at = None
+            self.arming_events.append((t, False, why))
             self.say(SEV_INFO, f"Disarmed by {why}")
 
     def setpoint_received(self, t: float) -> None:
@@ -184,6 +187,8 @@ class Autopilot:
         self.in_air = False
         if crash:
             self.crashed = True
+            if self.armed:
+                self.arming_events.append((self.now, False, "crash"))
             self.armed = False
         elif self.armed:
             self.landed_at = self.now

@@ -854,6 +854,7 @@ class Sitl:
                     "armed": s.ap.armed,
                     "mode": s.ap.mode_label,
                     "arming_refusals": s.ap.arming_refusals,
+                    "arming_events": [{"t_s": t, "armed": a, "why": why} for t, a, why in s.ap.arming_events],
                     "mode_changes": [
                         {"t_s": t, "mode": md, "why": why, "last_setpoint_t_s": (ls if math.isfinite(ls) else None)}
                         for t, md, why, ls in s.ap.mode_changes

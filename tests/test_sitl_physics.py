@@ -10,7 +10,8 @@ import pytest
 
 from rdv_mav.config import load_scenario
 from rdv_mav.dynamics import DisturbanceModel
-from sim.autopilot import Autopilot, Mode
+from sim.autopilot import Mode
+from sim.personality import Px4Autopilot
 from sim.config import parse_sitl
 from sim.responder import HoverResponder
 from sim.server import Sitl
@@ -25,14 +26,17 @@ def make(*sets, index=0):
     sc = load_scenario(PAPER, ["disturbances.enabled=false", *sets])
     cfg = parse_sitl(sc)
     v = SimVehicle(index, sc.vehicles[index], sc, cfg, DisturbanceModel(sc.disturbances, sc.n, 0))
-    ap = Autopilot(index + 1, cfg.offboard_loss_timeout_s, cfg.failsafe_land_after_s, armed=True, mode=Mode.OFFBOARD)
+    ap = Px4Autopilot(index + 1, cfg.px4, armed=True, took_off=True)  # armed in flight (the frozen mid-air start)
+    ap.mode = Mode.OFFBOARD
+    ap.last_setpoint_t = math.inf  # no offboard loss in these in-process runs
     v.frozen = False
     return sc, cfg, v, ap
 
 
-def run(v, ap, seconds, h=0.001):
+def run(v, ap, seconds, h=0.001, t0=0.0):
     for k in range(int(round(seconds / h))):
-        v.step(ap, k * h, h)
+        v.step(ap, t0 + k * h, h)
+        ap.update(t0 + (k + 1) * h)
 
 
 def test_hover_at_hover_throttle_holds_altitude():
@@ -106,8 +110,13 @@ def test_ground_plane_touchdown_and_crash():
     assert v.crashed and v.touchdowns[0]["crash"] and not ap.armed
     sc, cfg, v, ap = make("sitl.ground.enabled=true", "sitl.ground.z_m=2.0", "vehicles.1.velocity_mps=[0,0,0]")
     ap.mode = Mode.LAND
-    run(v, ap, 12.0)
-    assert v.landed and not v.crashed and v.touchdowns[0]["speed_mps"] < 1.5 and not ap.armed
+    run(v, ap, 4.0)
+    assert v.landed and not v.crashed and v.touchdowns[0]["speed_mps"] < 1.5 and ap.armed  # 2 m at 0.7 m/s: ~3 s
+    t_td = v.touchdowns[0]["t_s"]
+    run(v, ap, t_td + 1.9 - 4.0, t0=4.0)
+    assert ap.armed  # COM_DISARM_LAND = 2 s after touchdown (docs/autopilot-facts.md §2.22)
+    run(v, ap, 0.3, t0=t_td + 1.9)
+    assert not ap.armed
 
 
 def _lockstep_run(tmp_path, seed, name):

@@ -292,8 +292,7 @@ class Px4Autopilot(Autopilot):
             self._set_mode(t, Mode.HOLD, why)
         elif act in (OBL_TERMINATE, OBL_DISARM):
             self._set_mode(t, Mode.HOLD, why)
-            self.armed = False  # motors off: it falls
-            self.say(SEV_CRITICAL, "Disarmed by failsafe")
+            self._do_disarm(t, "failsafe")  # motors off: it falls
         else:
             self._set_mode(t, Mode.POSCTL, why)  # Position (§2.14): no RC, descends (§2.15)
             self.say(SEV_WARNING, "Matching flight task was not able to run")
@@ -309,8 +308,9 @@ class Px4Autopilot(Autopilot):
                 if self.signal_back_since is None:
                     self.signal_back_since = self.last_setpoint_t
                 if t - self.signal_back_since >= self.o.failsafe_clear_s:
+                    why = f"failsafe cleared: setpoints resumed at {self.signal_back_since:.3f} s"
                     self._leave_failsafe()
-                    self._set_mode(t, Mode.OFFBOARD, "failsafe cleared: setpoints resumed")
+                    self._set_mode(t, Mode.OFFBOARD, why)
             else:
                 self.signal_back_since = None
         elif act == OBL_HOLD:
