@@ -59,7 +59,7 @@ def test_one_bridge_flies_and_sigterm_hands_over_to_the_failsafe(tmp_path):
     s = sp.summary()["vehicles"][0]
     assert s["released_at_s"] is not None and s["armed"]
     modes = [(mc["mode"], mc["why"]) for mc in s["mode_changes"]]
-    assert modes[0] == ("OFFBOARD", "commanded") and modes[1][0] == "HOLD" and modes[1][1].startswith("failsafe")
+    assert modes[0] == ("OFFBOARD", "commanded") and modes[1][0] == "POSCTL" and modes[1][1].startswith("failsafe")
     bs = json.loads((out / "summary.json").read_text())
     assert bs["phase"] == "run" and bs["counters"]["ticks"] > 400  # 250 Hz for ~2 s
     assert bs["time_in_offboard_s"] > 1.8 and bs["guard"]["nonfinite_replaced_by_hover"] == 0

@@ -1,8 +1,8 @@
 """The bridge and the autopilot's failsafe (real SITL, real bridge process, UDP on 127.0.0.1).
 
 - An outage longer than COM_OF_LOSS_T (here: the bridge process stopped with SIGSTOP, a
-  companion-computer hang) makes the SITL's failsafe take the vehicle out of OFFBOARD; the bridge
-  notices and re-enters OFFBOARD by the safe sequence, and reports it.
+  companion-computer hang) makes PX4's failsafe take the vehicle to POSCTL; the bridge notices,
+  keeps commanding, and PX4 returns to OFFBOARD by itself (as measured on PX4 SIH).
 - A mode change by a ground station is never overridden.
 - ``bridge.reenter_after_failsafe = false`` keeps the bridge out after a failsafe.
 """
@@ -68,7 +68,11 @@ def _mode_changes(sp):
     return [(mc["mode"], mc["why"]) for mc in sp.summary()["vehicles"][0]["mode_changes"]]
 
 
-def test_outage_past_the_offboard_timeout_then_safe_reentry(tmp_path):
+def test_outage_past_the_offboard_timeout_then_px4_resumes_by_itself(tmp_path):
+    """The companion computer hangs (SIGSTOP) for 2 s > COM_OF_LOSS_T: PX4 goes to POSCTL (CRITICAL)
+    and returns to OFFBOARD by itself once setpoints come back (docs/autopilot-facts.md). The bridge
+    hears the failsafe first (it reads what arrived during the stall before commanding again), keeps
+    commanding, and never sends a mode request of its own."""
     with sitl(tmp_path, "disturbances.enabled=false") as sp:
         with bridge(tmp_path, sp) as (b, until, lines, out):
             assert until("OFFBOARD accepted"), "".join(lines)
@@ -77,21 +81,22 @@ def test_outage_past_the_offboard_timeout_then_safe_reentry(tmp_path):
             time.sleep(2.0)
             os.kill(b.pid, signal.SIGCONT)
             assert until("left OFFBOARD by the autopilot's failsafe"), "".join(lines)
-            assert until("re-entered OFFBOARD after the failsafe", 15), "".join(lines)
+            assert until("returned to OFFBOARD by itself", 15), "".join(lines)
             time.sleep(1.0)
             b.send_signal(signal.SIGTERM)
             assert b.wait(10) == 0
         sp.stop()
         modes = _mode_changes(sp)
-    assert modes[0] == ("OFFBOARD", "commanded")
-    assert modes[1][0] == "HOLD" and modes[1][1].startswith("failsafe")
-    assert modes[2] == ("OFFBOARD", "commanded")  # the bridge's re-entry, nothing in between
+    assert [m for m, _ in modes] == ["OFFBOARD", "POSCTL", "OFFBOARD"], modes
+    assert modes[0][1] == "commanded" and modes[1][1].startswith("failsafe")
+    assert not modes[2][1].startswith("commanded"), modes  # PX4 came back by itself, not on a request
     s = json.loads((out / "summary.json").read_text())
     c = s["counters"]
-    assert c["failsafe_exits"] == 1 and c["offboard_reentries"] == 1, c
+    assert c["failsafe_exits"] == 1 and c["autopilot_resumed"] == 1 and c["offboard_reentries"] == 0, c
+    assert c["stalls"] >= 1, c
     assert s["phase"] == "run"
     ev = [e["event"] for e in s["mode_events"]]
-    assert any("re-entry 1" in e for e in ev), ev
+    assert not any("asking for it" in e for e in ev), ev
 
 
 def test_a_ground_station_mode_change_is_never_overridden(tmp_path):
@@ -124,6 +129,9 @@ def test_a_ground_station_mode_change_is_never_overridden(tmp_path):
 
 
 def test_reentry_can_be_switched_off(tmp_path):
+    """With bridge.reenter_after_failsafe = false the bridge stays out after PX4's failsafe, and sends
+    nothing that would bring PX4 back: after the stall it reads the failsafe heartbeat before its
+    next tick, so not one setpoint reaches the autopilot."""
     with sitl(tmp_path, "disturbances.enabled=false") as sp:
         with bridge(tmp_path, sp, "bridge.reenter_after_failsafe=false") as (b, until, lines, out):
             assert until("OFFBOARD accepted"), "".join(lines)
@@ -136,15 +144,16 @@ def test_reentry_can_be_switched_off(tmp_path):
             assert b.wait(10) == 0
         sp.stop()
         modes = _mode_changes(sp)
-    assert [m for m, _ in modes] == ["OFFBOARD", "HOLD"], modes
     s = json.loads((out / "summary.json").read_text())
+    assert [m for m, _ in modes] == ["OFFBOARD", "POSCTL"], (modes, s["mode_events"])
     assert s["counters"]["failsafe_exits"] == 1 and s["counters"]["offboard_reentries"] == 0
+    assert s["counters"]["autopilot_resumed"] == 0 and s["phase"] == "paused"
 
 
 def test_autopilot_link_partition_through_the_link_proxy(tmp_path):
     """bridge <-> rdv-mav link <-> SITL, the link cut in both directions for 2.5 s (> COM_OF_LOSS_T):
-    the SITL's failsafe engages, the bridge reports the link loss and, once the link is back,
-    re-enters OFFBOARD by the safe sequence."""
+    PX4's failsafe engages, the bridge reports the link loss and keeps commanding, and once the link
+    is back PX4 returns to OFFBOARD by itself."""
     with sitl(tmp_path, "disturbances.enabled=false") as sp:
         bridge_port = sp.gcs + 20  # the bridge listens here; the proxy sits where the SITL sends
         proxy = subprocess.Popen(
@@ -157,9 +166,8 @@ def test_autopilot_link_partition_through_the_link_proxy(tmp_path):
                 assert until("OFFBOARD accepted"), "".join(lines)
                 assert time.monotonic() - t_proxy < 7.5, "OFFBOARD only after the partition began: start-up too slow"
                 assert until("autopilot link lost", 8), "".join(lines)
-                assert until("left OFFBOARD by the autopilot's failsafe", 8), "".join(lines)
-                assert until("re-entered OFFBOARD after the failsafe", 15), "".join(lines)
-                time.sleep(1.0)
+                assert until("autopilot link back", 8), "".join(lines)
+                time.sleep(2.0)
                 b.send_signal(signal.SIGTERM)
                 assert b.wait(10) == 0
         finally:
@@ -168,11 +176,17 @@ def test_autopilot_link_partition_through_the_link_proxy(tmp_path):
             proxy.stderr.close()
         sp.stop()
         modes = _mode_changes(sp)
-    assert [m for m, _ in modes] == ["OFFBOARD", "HOLD", "OFFBOARD"], modes
-    assert modes[1][1].startswith("failsafe")
+    # PX4 left OFFBOARD during the partition and came back by itself when the bridge's setpoints (sent
+    # all along) got through again
+    assert [m for m, _ in modes] == ["OFFBOARD", "POSCTL", "OFFBOARD"], modes
+    assert modes[1][1].startswith("failsafe") and not modes[2][1].startswith("commanded"), modes
     s = json.loads((out / "summary.json").read_text())
     c = s["counters"]
-    assert c["autopilot_link_losses"] == 1 and c["failsafe_exits"] == 1 and c["offboard_reentries"] == 1, c
+    assert c["autopilot_link_losses"] == 1 and c["offboard_reentries"] == 0, c
+    # whether the bridge saw a POSCTL heartbeat depends on when PX4's 1 Hz heartbeat fell; if it did,
+    # it also saw the return, and it never asked for OFFBOARD itself
+    assert c["failsafe_exits"] == c["autopilot_resumed"] <= 1, c
+    assert s["phase"] == "run"
     ev = [e["event"] for e in s["mode_events"]]
     assert any("autopilot link back" in e for e in ev), ev
     stats = json.loads((tmp_path / "link.json").read_text())

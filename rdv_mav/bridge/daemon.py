@@ -122,7 +122,7 @@ class Bridge:
                          "offboard_reentries": 0, "autopilot_resumed": 0, "arm_refusals": 0, "mode_refusals": 0,
                          "acks_not_for_us": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
                          "rx_neighbour_on_autopilot_link": 0, "rx_not_neighbour_on_neighbour_link": 0,
-                         "heartbeats_sent": 0}  # fmt: skip
+                         "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0}  # fmt: skip
         self.authority = AutopilotAuthority(cfg.relock_after_s)
         self.compute_s: list[float] = []
         self.tick_intervals_s: list[float] = []
@@ -143,6 +143,9 @@ class Bridge:
         self.params = ParamSync(self.ap, dict(cfg.autopilot_params))  # set and confirmed before streaming
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
         self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
+        self._await_heartbeat = False  # after a stall with re-entry off: no setpoint before a fresh heartbeat
+        self._stall_pending = False  # a pass stalled after its check: catch up before the next tick
+        self._tick_w0 = 0.0
         self._arm_ack_at = -1e9
         self._link_back_at = -1e9
         self.statustext: deque[dict] = deque(maxlen=50)  # the autopilot's last messages (STATUSTEXT)
@@ -224,7 +227,13 @@ class Bridge:
         self.mav.seq = seq
         return data
 
-    def _setpoint(self, t_ms: int, rates, thrust: float, torque=None) -> None:
+    def _setpoint(self, t_ms: int, rates, thrust: float, torque=None, in_tick: bool = False) -> None:
+        if in_tick and self.clock == "realtime" and time.perf_counter() - self._tick_w0 > self.cfg.link_loss_s:
+            # the process stalled inside this tick: its setpoint is stale, and the autopilot may have failed
+            # over meanwhile (PX4 returns to OFFBOARD on the first setpoint): hear it first
+            self.counters["setpoints_withheld_after_stall"] += 1
+            self._stall_pending = True
+            return
         if torque is not None:  # wire order: time_usec, controls[8], group_mlx, target_system, target_component
             data = self._fast(_ENC_ACT, t_ms * 1000, *torque, thrust, 0.0, 0.0, 0.0, 0.0, 0, self.sysid, 1)
         else:  # time_boot_ms, q[4], roll, pitch, yaw, thrust, target_system, target_component, type_mask
@@ -550,6 +559,7 @@ class Bridge:
             return
         self.autopilot_off = False
         mode, armed, in_offboard = hb.custom_mode, hb.armed, hb.in_control_mode
+        self._await_heartbeat = False
         if self.phase == Phase.WAIT_HEARTBEAT:
             self.log(f"autopilot sysid {self.sysid} found ({'PX4' if m.autopilot == 12 else 'ArduPilot' if m.autopilot == 3 else m.autopilot})")
             self._enter(Phase.CONFIGURE)
@@ -577,7 +587,7 @@ class Bridge:
                         "commanding as before", mode)  # fmt: skip
             self.failsafe_mode = None
             self._resuming = False
-            self._start_running(via_ack=False)
+            self._start_running("resumed by the autopilot")
         elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not armed:
             self._event(f"the vehicle was disarmed during the failsafe ({self.ap.mode_name(mode)}): staying out", mode)
             self.failsafe_mode = None
@@ -644,7 +654,7 @@ class Bridge:
         """One control tick at ``t_us`` (shared clock, µs); ``t_ms`` stamps the setpoint."""
         if self.clock == "lockstep" and self.last_tick_ms == t_ms:
             return  # one answer per lockstep tick
-        w0 = time.perf_counter()
+        w0 = self._tick_w0 = time.perf_counter()
         if self.clock == "lockstep" and self.last_tick_ms is None:
             self.mav.seq = 0  # the first packet after the release carries seq 0: lockstep output repeats byte for byte
         if self._last_tick_wall is not None:
@@ -661,7 +671,7 @@ class Bridge:
         if not ready:
             self.counters["ticks_without_telemetry"] += 1
             if self._commanding():  # no telemetry yet: answer the tick with the safe hover setpoint
-                self._setpoint(t_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
+                self._setpoint(t_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None, True)
         else:
             # the neighbour state first: in lockstep the SITL must hold it before it sees the
             # setpoint that completes the tick (same datagram, in order), or its radio slot slips
@@ -672,7 +682,7 @@ class Bridge:
                     self._heartbeat_out()
             self._neighbour_state(t_us)
             if self._commanding():
-                self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None)
+                self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None, True)
                 flags |= FLAG_SENT
             if self._batch is not None:
                 self._flush_batch()
@@ -726,6 +736,8 @@ class Bridge:
 
     def _commanding(self) -> bool:
         """Control setpoints go out in RUN, and while PX4's failsafe waits for them to come back."""
+        if self._await_heartbeat:
+            return False
         return self.phase == Phase.RUN or (self._resuming and self.phase == Phase.RECOVER)
 
     def _ticking(self) -> bool:
@@ -813,7 +825,7 @@ class Bridge:
         elif ph == Phase.ARM:
             if self.acks.get(400) == 0 or self.hb_armed:
                 if mode_first:
-                    self._start_running(via_ack=False)
+                    self._start_running("and armed")
                 else:
                     self._enter(Phase.OFFBOARD)
             elif now >= self.next_action:
@@ -828,15 +840,36 @@ class Bridge:
                 if mode_first and not self.hb_armed:
                     self._enter(Phase.ARM)
                 else:
-                    self._start_running(via_ack=True)
+                    self._start_running("accepted")
             elif now >= self.next_action:
                 cmd = self.ap.set_control_mode()
                 self._command(cmd.command, *cmd.params)
                 self.next_action = now + c.retry_s
 
-    def _start_running(self, via_ack: bool) -> None:
+    def _catch_up(self, late: float) -> None:
+        """The loop stalled (the process was stopped or starved) for longer than bridge.link_loss_s: hear
+        everything the autopilot said meanwhile (e.g. its failsafe, a pilot's mode change) before the
+        next tick commands anything. Bounded: at most 8192 datagrams per socket."""
+        self.counters["stalls"] += 1
+        self._stall_pending = False
+        self._event(f"control loop stalled for {late:.2f} s: reading what arrived meanwhile before commanding")
+        for key in list(self.sel.get_map().values()):
+            origin, ep = key.data
+            for _ in range(8192 // ep.max_datagrams):
+                got = ep.read()
+                for data, addr in got:
+                    self._handle(data, addr, origin)
+                if len(got) < ep.max_datagrams:
+                    break
+        self._sequence(time.monotonic())
+        if self.phase == Phase.RUN and not self.cfg.reenter_after_failsafe:
+            # the autopilot may have failed over during the stall without a heartbeat saying so yet, and PX4
+            # returns to OFFBOARD on the first setpoint: with re-entry off, wait for a fresh heartbeat
+            self._await_heartbeat = True
+
+    def _start_running(self, how: str) -> None:
         """In the control mode and armed: the controller's setpoints go out from the next tick."""
-        self.log(f"{self.ap.control_mode_name} {'accepted' if via_ack else 'and armed'}; running the rendezvous controller")
+        self.log(f"{self.ap.control_mode_name} {how}; running the rendezvous controller")
         if self.failsafe_mode is not None:
             self.counters["offboard_reentries"] += 1
             self._event(f"re-entered {self.ap.control_mode_name} after the failsafe")
@@ -863,8 +896,10 @@ class Bridge:
         loop_gc.start()
         self._next_tick = time.monotonic()
         try:
+            last_pass = time.monotonic()
             while not self.stop_requested:
                 now = time.monotonic()
+                last_pass = now
                 timeout = 0.01
                 if self.clock == "realtime" and self._ticking():
                     timeout = max(0.0, self._next_tick - now)
@@ -877,6 +912,9 @@ class Bridge:
                             # soon as the heartbeat that allows it is in, before later packets
                             self._sequence(time.monotonic())
                 now = time.monotonic()
+                if self.clock == "realtime" and (now - last_pass > self.cfg.link_loss_s or self._stall_pending):
+                    self._catch_up(now - last_pass)  # the process was stopped or starved: hear first, then act
+                    now = time.monotonic()
                 self._sequence(now)
                 if self.clock == "realtime" and self._ticking() and now >= self._next_tick:
                     late = now - self._next_tick
@@ -886,6 +924,8 @@ class Bridge:
                     self._next_tick += self.period
                     self._tick(int(time.time() * 1e6), self.ap_time_ms)
                     loop_gc.after_tick(self._next_tick - time.monotonic())
+                if self.clock == "realtime" and time.monotonic() - last_pass > self.cfg.link_loss_s:
+                    self._stall_pending = True  # stalled after the check above: catch up before the next tick
         finally:
             loop_gc.stop()
             self.rt_report["gc_collections_in_loop"] = loop_gc.collections
