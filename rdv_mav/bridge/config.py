@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from pathlib import Path
 
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
@@ -40,6 +42,20 @@ class BridgeConfig:
     link_loss_s: float = 0.5  # nothing from the autopilot for this long: the link is reported lost
     # parameters the bridge sets (and confirms) on its autopilot before streaming (PROTOCOL.md)
     autopilot_params: tuple[tuple[str, float], ...] = ()
+    # neighbour validation (docs/SECURITY.md, docs/decisions.md D25c): defaults are what parse_bridge sets
+    neighbour_future_tolerance_s: float = 0.05  # stamps further ahead of the receiver's clock are dropped
+    neighbour_max_position_m: float = 1e5  # |p| in the shared NED datum
+    neighbour_max_speed_mps: float = 50.0  # |v| and position jumps
+    neighbour_max_accel_mps2: float = 60.0  # velocity jumps (parse_bridge: 2 (max_thrust/m + g))
+    neighbour_max_thrust_N: float = math.inf  # u_max (parse_bridge: max(max_thrust_N, 2 alpha_w_N))
+    neighbour_max_thrust_rate_Nps: float = 1000.0  # |u_dot|
+    neighbour_max_rate_radps: float = 35.0  # |omega|: a 2000 deg/s gyro's full scale
+    neighbour_quaternion_tolerance: float = 0.01  # | |q| - 1 |
+    neighbour_jump_slack_s: float = 0.05  # added to the stamp difference in the jump checks
+    neighbour_quarantine_samples: int = 10  # consecutive consistent samples that end a quarantine
+    # MAVLink 2 signing (docs/SECURITY.md): the folder of the key files (rdv-mav keygen), relative to
+    # the config file's folder; "" = no signing. Never a key itself.
+    signing_key_dir: str = ""
 
 
 def _params(t: Table) -> tuple[tuple[str, float], ...]:
@@ -67,6 +83,7 @@ def _hosts(t: Table, n: int) -> tuple[str, ...]:
 def parse_bridge(sc: Scenario) -> BridgeConfig:
     t = Table(sc.raw.get("bridge", {}), "bridge", sc.source, set(sc.overridden))
     sitl = sc.raw.get("sitl", {}) if isinstance(sc.raw.get("sitl", {}), dict) else {}
+    vmax_accel = sc.vehicle.max_thrust_N / sc.vehicle.mass_kg + sc.gravity_mps2  # thrust and gravity aligned
     cfg = BridgeConfig(
         autopilot=t.string("autopilot", "px4", choices=AUTOPILOTS),
         autopilot_host=t.string("autopilot_host", "127.0.0.1"),
@@ -92,6 +109,17 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         max_reentries=t.integer("max_reentries", 5, ge=0),
         link_loss_s=t.number("link_loss_s", 0.5, gt=0.0),
         autopilot_params=_params(t),
+        neighbour_future_tolerance_s=t.number("neighbour_future_tolerance_s", 0.05, ge=0.0, lt=1.0),
+        neighbour_max_position_m=t.number("neighbour_max_position_m", 1e5, gt=0.0),
+        neighbour_max_speed_mps=t.number("neighbour_max_speed_mps", 50.0, gt=0.0),
+        neighbour_max_accel_mps2=t.number("neighbour_max_accel_mps2", 2.0 * (vmax_accel), gt=0.0),
+        neighbour_max_thrust_N=t.number("neighbour_max_thrust_N", max(sc.vehicle.max_thrust_N, 2.0 * sc.controller.alpha_w_N), gt=0.0),
+        neighbour_max_thrust_rate_Nps=t.number("neighbour_max_thrust_rate_Nps", 1000.0, gt=0.0),
+        neighbour_max_rate_radps=t.number("neighbour_max_rate_radps", 35.0, gt=0.0),
+        neighbour_quaternion_tolerance=t.number("neighbour_quaternion_tolerance", 0.01, gt=0.0, lt=1.0),
+        neighbour_jump_slack_s=t.number("neighbour_jump_slack_s", 0.05, ge=0.0),
+        neighbour_quarantine_samples=t.integer("neighbour_quarantine_samples", 10, ge=1),
+        signing_key_dir=t.string("signing_key_dir", ""),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:
@@ -101,4 +129,25 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
     hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
     if not cfg.thrust_min < hover < cfg.thrust_max:
         raise ConfigError(f"{sc.source}: bridge thrust limits [{cfg.thrust_min:g}, {cfg.thrust_max:g}] must contain the hover throttle {hover:.3f}")
+    for key, base in (("autopilot_port_base", cfg.autopilot_port_base), ("neighbour_port_base", cfg.neighbour_port_base)):
+        if base + sc.n - 1 > 65535:
+            raise ConfigError(f"{sc.source}: bridge.{key} = {base}: vehicle {sc.n} would listen on port {base + sc.n - 1} "
+                              f"> 65535; use bridge.{key} <= {65536 - sc.n}")  # fmt: skip
+    lockout = cfg.neighbour_quarantine_samples / sc.controller.control_rate_hz + cfg.neighbour_future_tolerance_s
+    if not lockout < 1.0:
+        raise ConfigError(f"{sc.source}: bridge.neighbour_quarantine_samples = {cfg.neighbour_quarantine_samples}: at "
+                          f"{sc.controller.control_rate_hz:g} Hz plus bridge.neighbour_future_tolerance_s = "
+                          f"{cfg.neighbour_future_tolerance_s:g} one hostile packet could keep a neighbour out for "
+                          f"{lockout:.2f} s; the sum must stay < 1 s")  # fmt: skip
     return cfg
+
+
+def signing_dir(sc: Scenario, cfg: BridgeConfig) -> Path | None:
+    """The key folder of ``bridge.signing_key_dir`` (relative to the config file's folder), or None
+    when signing is off."""
+    if not cfg.signing_key_dir:
+        return None
+    d = Path(cfg.signing_key_dir).expanduser()
+    if not d.is_absolute() and sc.source and Path(sc.source).parent.exists():
+        d = Path(sc.source).parent / d
+    return d

@@ -39,15 +39,63 @@ class NeighbourSample:
 
 @dataclass
 class NeighbourStats:
-    received: int = 0
+    received: int = 0  # accepted samples
     duplicates: int = 0  # same seq again
     out_of_order: int = 0  # older seq than the newest held
-    malformed: int = 0  # non-finite fields, wrong sender
+    malformed: int = 0  # non-finite fields, wrong sender (non-finite also quarantines)
     lost: int = 0  # gaps in seq
     sender_restarts: int = 0  # seq went back while the stamp moved on (the neighbour's bridge restarted)
     stale_ticks: int = 0  # ticks with 0 < fade < 1 or 0
     faded_out_ticks: int = 0  # ticks with fade == 0 (includes "never heard")
     ages_s: list[float] = field(default_factory=list)
+    future: int = 0  # stamped more than the tolerance ahead of the receiver's clock: dropped
+    sequence_resets: int = 0  # seq jumped further than the stamps allow: a reset, not losses
+    rejected: dict[str, int] = field(default_factory=dict)  # out-of-bound samples by reason
+    quarantines: int = 0  # times the neighbour entered quarantine
+    rejoins: int = 0  # times it left quarantine (N consistent samples)
+    quarantined_ticks: int = 0  # control ticks while in quarantine
+    last_reject: str = ""  # reason of the newest rejected sample
+
+
+@dataclass(frozen=True, slots=True)
+class NeighbourLimits:
+    """What a neighbour sample must satisfy to steer this vehicle (docs/SECURITY.md; the
+    ``bridge.neighbour_*`` keys, docs/config.md). Every bound is a necessary condition for a real
+    vehicle of the scenario, so genuine data never fails one; a sample that does is evidence of a
+    fault or a lie and quarantines its sender (docs/decisions.md D25c)."""
+
+    future_tolerance_us: int  # a stamp this far ahead of the receiver's clock (shared clock) is refused
+    max_position_m: float  # |p| in the shared NED datum
+    max_speed_mps: float  # |v|, and |Δp| / (Δt + jump_slack_s) between consecutive samples
+    max_accel_mps2: float  # |Δv| / (Δt + jump_slack_s)
+    u_max_N: float  # 0 <= u <= u_max
+    max_u_dot_Nps: float  # |u̇|
+    max_rate_radps: float  # |ω| (body rate, gyro)
+    quat_norm_tol: float  # | ‖q‖ - 1 |
+    jump_slack_s: float  # added to Δt in the jump checks (telemetry and clock granularity)
+    quarantine_samples: int  # N consecutive consistent samples end a quarantine
+    send_rate_hz: float  # the senders' message rate: a seq jump beyond 2 Δt rate + 8 is a reset
+
+    @classmethod
+    def from_config(cls, cfg, send_rate_hz: float) -> NeighbourLimits:
+        """From a :class:`rdv_mav.bridge.config.BridgeConfig` (its ``neighbour_*`` fields)."""
+        return cls(int(round(cfg.neighbour_future_tolerance_s * 1e6)), cfg.neighbour_max_position_m,
+                   cfg.neighbour_max_speed_mps, cfg.neighbour_max_accel_mps2, cfg.neighbour_max_thrust_N,
+                   cfg.neighbour_max_thrust_rate_Nps, cfg.neighbour_max_rate_radps, cfg.neighbour_quaternion_tolerance,
+                   cfg.neighbour_jump_slack_s, cfg.neighbour_quarantine_samples, send_rate_hz)  # fmt: skip
+
+
+class _Track:
+    """Per-neighbour validation state (the accepted sample itself lives in ``NeighbourTable.latest``)."""
+
+    __slots__ = ("quarantined", "candidate", "streak", "seen_t", "seen_seq")
+
+    def __init__(self) -> None:
+        self.quarantined = False
+        self.candidate: NeighbourSample | None = None  # newest in-bound sample while quarantined
+        self.streak = 0  # consecutive consistent in-bound samples while quarantined
+        self.seen_t: int | None = None  # newest in-order stamp and its seq (loss accounting)
+        self.seen_seq = 0
 
 
 def fade_weight(age_s: float, start_s: float, end_s: float) -> float:
@@ -87,20 +135,100 @@ def extrapolate(nb: NeighbourSample, t_us: int, mass_kg: float, g: float, max_dt
 
 
 class NeighbourTable:
-    """Newest sample per neighbour, with sequence checks and statistics."""
+    """Newest accepted sample per neighbour, with sequence checks, validation and statistics.
 
-    def __init__(self, neighbour_ids: list[int]) -> None:
+    Without ``limits`` only the original checks run (finite, newer stamp). With them
+    (docs/decisions.md D25c): a stamp beyond the tolerance ahead of ``rx_us`` is dropped; a sample
+    outside a bound, or inconsistent with the accepted one (position/velocity jump), quarantines
+    its sender: nothing it sends is accepted, so its last accepted sample ages and fades out as a
+    stale neighbour's does, until ``quarantine_samples`` consecutive in-bound samples that agree
+    with each other arrive; the newest of them is then accepted. A single packet therefore costs
+    the genuine sender at most ``quarantine_samples + 1`` of its messages, or the future tolerance.
+    """
+
+    def __init__(self, neighbour_ids: list[int], limits: NeighbourLimits | None = None) -> None:
         self.ids = list(neighbour_ids)
         self.latest: dict[int, NeighbourSample] = {}
         self.stats = {j: NeighbourStats() for j in self.ids}
         self.unknown_sender = 0
+        self.limits = limits
+        self.tracks = {j: _Track() for j in self.ids}
 
-    def offer(self, s: NeighbourSample) -> bool:
-        """Accept a sample if it is from a neighbour, finite and newer (by its stamp) than the one held."""
+    def offer(self, s: NeighbourSample, rx_us: int | None = None) -> bool:
+        """Accept a sample if it is from a neighbour, finite, within the limits and newer (by its
+        stamp) than the one held. ``rx_us``: its receive time on the shared clock (the future-stamp
+        check is skipped without it)."""
         st = self.stats.get(s.vehicle_id)
         if st is None:
             self.unknown_sender += 1
             return False
+        lim = self.limits
+        if lim is None:
+            return self._offer_plain(s, st)
+        if rx_us is not None and s.t_us - rx_us > lim.future_tolerance_us:
+            st.future += 1
+            return False
+        tr = self.tracks[s.vehicle_id]
+        ref = tr.candidate if tr.quarantined else self.latest.get(s.vehicle_id)
+        if ref is not None:
+            if s.seq == ref.seq and s.t_us == ref.t_us:
+                st.duplicates += 1
+                return False
+            if s.t_us <= ref.t_us:
+                st.out_of_order += 1
+                return False
+        self._count_sequence(s, st, tr, lim)
+        why = _out_of_bounds(s, lim)
+        if why is not None:
+            if why == "nonfinite":
+                st.malformed += 1
+            self._reject(st, tr, why, None)
+            return False
+        if ref is not None:
+            why = _jump(ref, s, lim)
+            if why is not None:
+                self._reject(st, tr, why, s)
+                return False
+        if tr.quarantined:
+            tr.candidate = s
+            tr.streak += 1
+            if tr.streak < lim.quarantine_samples:
+                return False
+            tr.quarantined, tr.candidate, tr.streak = False, None, 0
+            st.rejoins += 1
+        st.received += 1
+        self.latest[s.vehicle_id] = s
+        return True
+
+    def quarantined(self, j: int) -> bool:
+        return self.tracks[j].quarantined
+
+    def _reject(self, st: NeighbourStats, tr: _Track, why: str, restart: NeighbourSample | None) -> None:
+        """Count ``why`` and (re)start the quarantine; ``restart`` (an in-bound sample that failed a
+        jump check) begins the streak that can end it."""
+        st.rejected[why] = st.rejected.get(why, 0) + 1
+        st.last_reject = why
+        if not tr.quarantined:
+            tr.quarantined = True
+            st.quarantines += 1
+        tr.candidate = restart
+        tr.streak = 0 if restart is None else 1
+
+    @staticmethod
+    def _count_sequence(s: NeighbourSample, st: NeighbourStats, tr: _Track, lim: NeighbourLimits) -> None:
+        """Losses by sequence between consecutive in-order samples (accepted or not)."""
+        if tr.seen_t is not None and s.t_us > tr.seen_t:
+            gap = (s.seq - tr.seen_seq) % 2**32
+            if gap == 0 or gap > 2**31:  # newer stamp, older sequence: the sender restarted
+                st.sender_restarts += 1
+            elif gap > 2.0 * (s.t_us - tr.seen_t) * 1e-6 * lim.send_rate_hz + 8.0:
+                st.sequence_resets += 1  # more messages than the stamps leave room for: not losses
+            else:
+                st.lost += gap - 1
+        if tr.seen_t is None or s.t_us > tr.seen_t:
+            tr.seen_t, tr.seen_seq = s.t_us, s.seq
+
+    def _offer_plain(self, s: NeighbourSample, st: NeighbourStats) -> bool:
         vals = (*s.position_m, *s.velocity_mps, *s.q, *s.omega_body, s.u, s.u_dot)
         if not all(math.isfinite(x) for x in vals) or not sum(c * c for c in s.q) > 0.5:
             st.malformed += 1
@@ -124,6 +252,50 @@ class NeighbourTable:
         return True
 
 
+_isfinite = math.isfinite
+
+
+def _out_of_bounds(s: NeighbourSample, lim: NeighbourLimits) -> str | None:
+    """The first bound ``s`` violates, or None. Plain float arithmetic: the per-packet path."""
+    px, py, pz = s.position_m
+    vx, vy, vz = s.velocity_mps
+    q0, q1, q2, q3 = s.q
+    wx, wy, wz = s.omega_body
+    u, ud = s.u, s.u_dot
+    if not (_isfinite(px + py + pz + vx + vy + vz + u + ud) and _isfinite(q0 + q1 + q2 + q3 + wx + wy + wz)):
+        return "nonfinite"
+    # squares of finite floats can overflow to inf: inf > bound is then still a violation
+    if px * px + py * py + pz * pz > lim.max_position_m * lim.max_position_m:
+        return "position"
+    if vx * vx + vy * vy + vz * vz > lim.max_speed_mps * lim.max_speed_mps:
+        return "velocity"
+    if not 0.0 <= u <= lim.u_max_N:
+        return "thrust"
+    if abs(ud) > lim.max_u_dot_Nps:
+        return "thrust_rate"
+    if wx * wx + wy * wy + wz * wz > lim.max_rate_radps * lim.max_rate_radps:
+        return "body_rate"
+    if abs(math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3) - 1.0) > lim.quat_norm_tol:
+        return "quaternion"
+    return None
+
+
+def _jump(a: NeighbourSample, b: NeighbourSample, lim: NeighbourLimits) -> str | None:
+    """Whether ``b`` (stamped after ``a``) is reachable from ``a`` by a vehicle within the speed and
+    acceleration limits; the name of the failed check, or None."""
+    h = (b.t_us - a.t_us) * 1e-6 + lim.jump_slack_s
+    ap, bp, av, bv = a.position_m, b.position_m, a.velocity_mps, b.velocity_mps
+    dx, dy, dz = bp[0] - ap[0], bp[1] - ap[1], bp[2] - ap[2]
+    r = lim.max_speed_mps * h
+    if dx * dx + dy * dy + dz * dz > r * r:
+        return "position_jump"
+    dx, dy, dz = bv[0] - av[0], bv[1] - av[1], bv[2] - av[2]
+    r = lim.max_accel_mps2 * h
+    if dx * dx + dy * dy + dz * dz > r * r:
+        return "velocity_jump"
+    return None
+
+
 @dataclass
 class OwnState:
     t_att_us: int | None = None
@@ -142,10 +314,11 @@ class OwnState:
 
 class BridgeMeasurement:
     def __init__(self, vehicle_id: int, neighbour_ids: list[int], *, mass_kg: float, gravity_mps2: float,
-                 fade_start_s: float, fade_end_s: float, max_extrapolation_s: float, with_own_velocity: bool) -> None:  # fmt: skip
+                 fade_start_s: float, fade_end_s: float, max_extrapolation_s: float, with_own_velocity: bool,
+                 limits: NeighbourLimits | None = None) -> None:  # fmt: skip
         self.vehicle_id = vehicle_id
         self.own = OwnState()
-        self.table = NeighbourTable(neighbour_ids)
+        self.table = NeighbourTable(neighbour_ids, limits)
         self.m = mass_kg
         self.g = gravity_mps2
         self.fade_start = fade_start_s
@@ -160,6 +333,8 @@ class BridgeMeasurement:
         ids, fades, used = [], [], []
         for j in self.table.ids:
             st = self.table.stats[j]
+            if self.table.tracks[j].quarantined:
+                st.quarantined_ticks += 1
             nb = self.table.latest.get(j)
             if nb is None:
                 st.faded_out_ticks += 1

@@ -1,0 +1,266 @@
+"""MAVLink 2 message signing: key files, a :class:`Signer` and a :class:`Verifier` that counts
+every rejection by reason.
+
+The format is the MAVLink signing spec's (https://mavlink.io/en/guide/message_signing.html), as
+pymavlink (``MAVLink_message.sign_packet``, ``MAVLink.check_signature``) and the C library
+implement it, byte for byte (tests/test_signing.py signs with pymavlink and verifies here, and
+the other way round):
+
+- a signed frame has bit 0x01 of the incompatibility flags set (the CRC covers that byte) and a
+  13-byte block after the CRC: link id (1 byte), timestamp (6 bytes, little endian, units of
+  10 µs since 2015-01-01 00:00 UTC), signature (6 bytes);
+- ``signature = SHA-256(secret key (32 bytes) + header + payload + CRC + link id + timestamp)[:6]``;
+- timestamps increase by at least 1 per frame on a link; a receiver keeps the newest one per
+  stream ``(system id, component id, link id)`` and rejects anything not newer.
+
+Keys: one per vehicle for what it sends (the verifier picks the key by the frame's system id, so a
+stolen key lets its holder speak only as that vehicle), and one per autopilot link. Key files hold
+the 32 raw bytes, mode 0600 (``rdv-mav keygen``); a key never appears in a config, log, summary
+or tlog. Times here are integer Unix µs on the link's clock: Unix time in realtime; in lockstep the
+bridge's fixed epoch plus simulated time, so signed lockstep runs stay byte-identical.
+
+Where this differs from pymavlink, deliberately: the signature is checked BEFORE the stream's
+timestamp is advanced (pymavlink advances it first, so one forged frame with a far-future
+timestamp would lock the genuine sender's stream out), and rejections are counted by reason
+(pymavlink lumps them into ``badsig_count``/``reject_count``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import secrets
+import struct
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+
+from rdv_mav.mavlink import dialect as mavlink
+
+KEY_LEN = 32
+IFLAG_SIGNED = 0x01
+SIGNATURE_LEN = 13
+MAVLINK_EPOCH_UNIX_US = 1_420_070_400 * 1_000_000  # 2015-01-01 00:00 UTC
+TS_PER_S = 100_000  # signing timestamps are in 10 µs units
+NEW_STREAM_WINDOW = 60 * TS_PER_S  # a new stream more than a minute behind our clock is stale (spec, pymavlink)
+REORDER_WINDOW = TS_PER_S  # an old timestamp within 1 s of the stream's newest: counted as reordered
+SAVE_EVERY_S = 30.0  # the spec asks for at least once a minute
+MSG_RADIO_STATUS = 109  # the one message accepted unsigned (radios inject it; spec)
+MSG_SETUP_SIGNING = 256  # never accepted from the network, signed or not
+REJECT_REASONS = ("mavlink1", "not_mavlink2", "truncated", "unsigned", "setup_signing", "unknown_key",
+                  "bad_signature", "replayed", "reordered", "duplicate", "stale_stream")  # fmt: skip
+
+_HDR = struct.Struct("<BBBBBBBHB")
+_TS = struct.Struct("<Q")
+
+
+class KeyFileError(Exception):
+    """A key file that is missing, of the wrong size or readable by others."""
+
+
+def neighbour_key_path(key_dir: str | Path, vehicle_id: int) -> Path:
+    """The key vehicle ``vehicle_id`` (1-based) signs its neighbour messages with."""
+    return Path(key_dir) / f"vehicle{vehicle_id}.key"
+
+
+def autopilot_key_path(key_dir: str | Path, vehicle_id: int) -> Path:
+    """The key of vehicle ``vehicle_id``'s autopilot link (bridge and autopilot/SITL both hold it)."""
+    return Path(key_dir) / f"autopilot{vehicle_id}.key"
+
+
+def write_key(path: str | Path, *, overwrite: bool = False) -> Path:
+    """A new random 32-byte key at ``path``, created with mode 0600 (never world- or group-readable,
+    not even for an instant). Refuses to replace an existing key unless ``overwrite``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
+    try:
+        fd = os.open(path, flags, 0o600)
+    except FileExistsError:
+        raise KeyFileError(f"{path}: a key exists already (use --force to replace it; every holder of the old "
+                           "key then needs the new one)") from None  # fmt: skip
+    try:
+        os.fchmod(fd, 0o600)  # O_TRUNC on an existing file keeps its old mode
+        os.write(fd, secrets.token_bytes(KEY_LEN))
+    finally:
+        os.close(fd)
+    return path
+
+
+def read_key(path: str | Path) -> bytes:
+    """The 32-byte key in ``path``; refused when the file is readable by group or others."""
+    path = Path(path)
+    try:
+        st = path.stat()
+        data = path.read_bytes()
+    except OSError as e:
+        raise KeyFileError(f"{path}: cannot read the signing key ({e.strerror}); make one with `rdv-mav keygen`") from None
+    if st.st_mode & 0o077:
+        raise KeyFileError(f"{path}: mode {st.st_mode & 0o777:04o} lets others read the signing key; chmod 600 {path}")
+    if len(data) != KEY_LEN:
+        raise KeyFileError(f"{path}: {len(data)} bytes, a MAVLink signing key has {KEY_LEN}; make one with `rdv-mav keygen`")
+    return data
+
+
+def timestamp_of(unix_us: int) -> int:
+    """A signing timestamp (10 µs units since 2015-01-01 UTC) from Unix µs."""
+    return max(0, (unix_us - MAVLINK_EPOCH_UNIX_US) // 10)
+
+
+class TimestampStore:
+    """The newest signing timestamp used with a key, kept beside it in ``<key>.timestamp`` (text)
+    so that a restarted sender never reuses one (the spec: start at max(clock, saved + 1), save at
+    least once a minute)."""
+
+    def __init__(self, key_path: str | Path) -> None:
+        self.path = Path(str(key_path) + ".timestamp")
+
+    def load(self) -> int:
+        try:
+            text = self.path.read_text().strip()
+        except FileNotFoundError:
+            return 0
+        if not text.isdigit():
+            raise KeyFileError(f"{self.path}: not a signing timestamp ({text[:20]!r}); delete it only if no frame "
+                               "signed with this key can be replayed (the clock is then the only guard)")  # fmt: skip
+        return int(text)
+
+    def save(self, ts: int) -> None:
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(f"{ts}\n")
+        os.replace(tmp, self.path)
+
+
+class Signer:
+    """Signs the frames one sender puts on one link.
+
+    ``clock_us()``: Unix µs on the link's clock, read once per frame. The timestamp of a frame is
+    ``max(previous + 1, clock)``, starting above ``start`` (realtime: the saved one, see
+    :meth:`for_realtime`; lockstep: 0, so the signed stream is a function of simulated time only).
+    """
+
+    __slots__ = ("key", "link_id", "clock_us", "last", "store", "_saved", "signed")
+
+    def __init__(self, key: bytes, link_id: int, clock_us: Callable[[], int], *, start: int = 0,
+                 store: TimestampStore | None = None) -> None:  # fmt: skip
+        if len(key) != KEY_LEN:
+            raise ValueError(f"a MAVLink signing key has {KEY_LEN} bytes, got {len(key)}")
+        if not 0 <= link_id <= 255:
+            raise ValueError(f"link id {link_id}: must be 0..255")
+        self.key = bytes(key)
+        self.link_id = link_id
+        self.clock_us = clock_us
+        self.last = start
+        self.store = store
+        self._saved = start
+        self.signed = 0
+
+    @classmethod
+    def for_realtime(cls, key_path: str | Path, link_id: int, clock_us: Callable[[], int]) -> Signer:
+        """A signer on Unix time that resumes above the timestamp saved beside the key."""
+        store = TimestampStore(key_path)
+        return cls(read_key(key_path), link_id, clock_us, start=store.load(), store=store)
+
+    def sign(self, frame: bytes) -> bytes:
+        """The signed form of one unsigned MAVLink 2 frame (incompat flag set, CRC recomputed)."""
+        if len(frame) < 12 or frame[0] != 0xFD or frame[2] & IFLAG_SIGNED or len(frame) != frame[1] + 12:
+            raise ValueError("sign() takes one whole unsigned MAVLink 2 frame")
+        msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        cls = mavlink.mavlink_map.get(msgid)
+        if cls is None:
+            raise ValueError(f"message id {msgid} is not in the rdv-mav dialect: its CRC extra is unknown")
+        extra = cls.crc_extra
+        head = bytearray(frame[:-2])
+        head[2] |= IFLAG_SIGNED
+        crc = mavlink.x25crc(head[1:])
+        crc.accumulate(bytes((extra,)))
+        ts = timestamp_of(self.clock_us())
+        if ts <= self.last:
+            ts = self.last + 1
+        self.last = ts
+        head += struct.pack("<HB", crc.crc, self.link_id)
+        head += _TS.pack(ts)[:6]
+        head += hashlib.sha256(self.key + head).digest()[:6]
+        self.signed += 1
+        if self.store is not None and ts - self._saved >= SAVE_EVERY_S * TS_PER_S:
+            self.save()
+        return bytes(head)
+
+    def save(self) -> None:
+        """Persist the newest timestamp (also done every 30 s of timestamps while signing)."""
+        if self.store is not None:
+            self.store.save(self.last)
+            self._saved = self.last
+
+
+class Verifier:
+    """Accepts a frame of one link only if it is MAVLink 2, signed with the key of its system id,
+    and newer than the newest accepted frame of its stream ``(sysid, compid, link id)``.
+
+    ``keys``: system id -> key. Unsigned frames are accepted only for the message ids in
+    ``allow_unsigned`` (RADIO_STATUS); SETUP_SIGNING never. Every rejection is counted in
+    :attr:`rejected` by reason (:data:`REJECT_REASONS`); a duplicate (the newest frame of a stream
+    again, e.g. from a link that duplicates) and a reordered frame (an older timestamp within 1 s)
+    are counted apart from replays (older still) so link faults do not read as attacks. Hot path:
+    one SHA-256 over the frame per signed frame, no other allocation beyond the digest.
+    """
+
+    __slots__ = ("keys", "allow_unsigned", "streams", "rejected", "accepted", "accepted_unsigned")
+
+    def __init__(self, keys: Mapping[int, bytes], *, allow_unsigned: Iterable[int] = (MSG_RADIO_STATUS,)) -> None:
+        for sysid, k in keys.items():
+            if len(k) != KEY_LEN:
+                raise ValueError(f"system id {sysid}: a MAVLink signing key has {KEY_LEN} bytes, got {len(k)}")
+        self.keys = dict(keys)
+        self.allow_unsigned = frozenset(allow_unsigned) - {MSG_SETUP_SIGNING}
+        self.streams: dict[tuple[int, int, int], tuple[int, bytes]] = {}  # newest timestamp, its signature
+        self.rejected = dict.fromkeys(REJECT_REASONS, 0)
+        self.accepted = 0
+        self.accepted_unsigned = 0
+
+    def check(self, frame: bytes, rx_us: int | None = None) -> bool:
+        """Whether to accept one whole frame. ``rx_us`` (Unix µs, the link's clock): a stream not
+        seen before must not be more than a minute behind it (a recording from an earlier session)."""
+        why = self._why(frame, rx_us)
+        if why is None:
+            return True
+        self.rejected[why] += 1
+        return False
+
+    def _why(self, frame: bytes, rx_us: int | None) -> str | None:
+        n = len(frame)
+        if n < 12 or frame[0] != 0xFD:
+            return "mavlink1" if n and frame[0] == 0xFE else "not_mavlink2"
+        msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        if msgid == MSG_SETUP_SIGNING:
+            return "setup_signing"
+        if not frame[2] & IFLAG_SIGNED:
+            if msgid in self.allow_unsigned and n == frame[1] + 12:
+                self.accepted_unsigned += 1
+                return None
+            return "unsigned"
+        if n != frame[1] + 12 + SIGNATURE_LEN:
+            return "truncated"
+        key = self.keys.get(frame[5])
+        if key is None:
+            return "unknown_key"
+        sig = frame[-6:]
+        if hashlib.sha256(key + frame[:-6]).digest()[:6] != sig:
+            return "bad_signature"
+        ts = int.from_bytes(frame[-12:-6], "little")
+        stream = (frame[5], frame[6], frame[-13])
+        held = self.streams.get(stream)
+        if held is None:
+            if rx_us is not None and ts + NEW_STREAM_WINDOW < timestamp_of(rx_us):
+                return "stale_stream"
+        elif ts <= held[0]:
+            if ts == held[0]:
+                return "duplicate" if sig == held[1] else "replayed"
+            return "reordered" if held[0] - ts <= REORDER_WINDOW else "replayed"
+        self.streams[stream] = (ts, sig)
+        self.accepted += 1
+        return None
+
+    def counts(self) -> dict:
+        """For summary.json: accepted, accepted unsigned, and rejected by reason."""
+        return {"accepted": self.accepted, "accepted_unsigned": self.accepted_unsigned, "rejected": dict(self.rejected)}
+
