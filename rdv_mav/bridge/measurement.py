@@ -42,7 +42,7 @@ class NeighbourStats:
     received: int = 0  # accepted samples
     duplicates: int = 0  # same seq again
     out_of_order: int = 0  # older seq than the newest held
-    malformed: int = 0  # non-finite fields, wrong sender (non-finite also quarantines)
+    malformed: int = 0  # non-finite fields (with limits: also rejected["nonfinite"], and quarantines)
     lost: int = 0  # gaps in seq
     sender_restarts: int = 0  # seq went back while the stamp moved on (the neighbour's bridge restarted)
     stale_ticks: int = 0  # ticks with 0 < fade < 1 or 0
