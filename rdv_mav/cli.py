@@ -26,6 +26,7 @@ SUBCOMMANDS = {
     "replay": "rdv_mav.replay.cli",
     "plot": "rdv_mav.plotting.cli",
     "montecarlo": "rdv_mav.montecarlo.cli",
+    "keygen": "rdv_mav.mavlink.keygen",
 }
 # rdv-mav bench --suite NAME: (module, function(json_path=, quick=) -> exit code)
 BENCH_SUITES = {

@@ -116,7 +116,11 @@ def test_position_1e300_never_reaches_the_controller(limits, stamp):
     assert not bm.table.offer(hostile(g, t_us=g.t_us + dt, position_m=(1e300, 0.0, 0.0)), g.t_us + 1000)
     inp, _ = bm.build(g.t_us + 1000)
     assert max(abs(c) for c in inp.neighbours[0].x_rel_body) < 100.0
+    st = bm.table.stats[2]
+    assert (st.future, st.rejected) == ((1, {}) if stamp == "future" else (0, {"position": 1}))
     assert first_accepted_after(bm.table, 51) <= limits.quarantine_samples
+    fresh = NeighbourTable([2], limits)  # as the very first sample, with nothing to compare it with
+    assert not fresh.offer(hostile(g, position_m=(1e300, 0.0, 0.0)), g.t_us) and fresh.stats[2].rejected == {"position": 1}
 
 
 @pytest.mark.parametrize("field,value,reason", [
@@ -165,7 +169,7 @@ def test_a_hostile_first_sample_does_not_anchor_the_track(limits):
     t = NeighbourTable([2], limits)
     g = genuine(0)
     assert t.offer(hostile(g, position_m=(500.0, 500.0, -5.0)), g.t_us + 1000)  # nothing to compare with yet
-    assert first_accepted_after(t, 1) <= limits.quarantine_samples
+    assert first_accepted_after(t, 1) == limits.quarantine_samples - 1  # the first genuine one starts the streak
     assert t.latest[2].position_m[0] == 0.0 and t.stats[2].rejected == {"position_jump": 1}
 
 

@@ -145,9 +145,6 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
 def signing_dir(sc: Scenario, cfg: BridgeConfig) -> Path | None:
     """The key folder of ``bridge.signing_key_dir`` (relative to the config file's folder), or None
     when signing is off."""
-    if not cfg.signing_key_dir:
-        return None
-    d = Path(cfg.signing_key_dir).expanduser()
-    if not d.is_absolute() and sc.source and Path(sc.source).parent.exists():
-        d = Path(sc.source).parent / d
-    return d
+    from rdv_mav.mavlink.signing import resolve_key_dir
+
+    return resolve_key_dir(sc.source, cfg.signing_key_dir)

@@ -57,6 +57,17 @@ class KeyFileError(Exception):
     """A key file that is missing, of the wrong size or readable by others."""
 
 
+def resolve_key_dir(config_source: str, key_dir: str) -> Path | None:
+    """The key folder named by a config (``bridge.signing_key_dir``), relative to the config
+    file's folder; None when it is empty (signing off)."""
+    if not key_dir:
+        return None
+    d = Path(key_dir).expanduser()
+    if not d.is_absolute() and config_source and Path(config_source).parent.exists():
+        d = Path(config_source).parent / d
+    return d
+
+
 def neighbour_key_path(key_dir: str | Path, vehicle_id: int) -> Path:
     """The key vehicle ``vehicle_id`` (1-based) signs its neighbour messages with."""
     return Path(key_dir) / f"vehicle{vehicle_id}.key"
