@@ -6,6 +6,7 @@ pymavlink-built frames."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import socket
@@ -171,6 +172,24 @@ def test_a_hostile_first_sample_does_not_anchor_the_track(limits):
     assert t.offer(hostile(g, position_m=(500.0, 500.0, -5.0)), g.t_us + 1000)  # nothing to compare with yet
     assert first_accepted_after(t, 1) == limits.quarantine_samples - 1  # the first genuine one starts the streak
     assert t.latest[2].position_m[0] == 0.0 and t.stats[2].rejected == {"position_jump": 1}
+
+
+def test_only_mutually_consistent_samples_end_a_quarantine(limits):
+    lim = dataclasses.replace(limits, quarantine_samples=2)
+    t = NeighbourTable([2], lim)
+    for k in range(20):
+        assert t.offer(genuine(k), genuine(k).t_us + 1000)
+    far = (300.0, 10.0, -5.0)
+    g = genuine(20)
+    assert not t.offer(hostile(g, position_m=far), g.t_us + 1000)  # starts the streak
+    g = genuine(21)
+    assert not t.offer(g, g.t_us + 1000)  # does not agree with the far sample: a new streak
+    for k in (22, 24, 26):  # a liar alternating with the genuine sender never completes a streak
+        h, g = genuine(k), genuine(k + 1)
+        assert not t.offer(hostile(h, position_m=far), h.t_us + 1000)
+        assert not t.offer(g, g.t_us + 1000)
+    g = genuine(28)
+    assert t.offer(g, g.t_us + 1000) and t.latest[2].position_m[0] == 0.0  # two genuine in a row
 
 
 def test_a_restarted_neighbour_rejoins_at_once_and_duplicates_are_not_attacks(limits):
