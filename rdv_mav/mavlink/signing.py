@@ -49,8 +49,24 @@ MSG_SETUP_SIGNING = 256  # never accepted from the network, signed or not
 REJECT_REASONS = ("mavlink1", "not_mavlink2", "truncated", "unsigned", "setup_signing", "unknown_key",
                   "bad_signature", "replayed", "reordered", "duplicate", "stale_stream")  # fmt: skip
 
-_HDR = struct.Struct("<BBBBBBBHB")
 _TS = struct.Struct("<Q")
+_CRC_LINK = struct.Struct("<HB")
+_mcrf4xx = getattr(mavlink, "mcrf4xx", None)  # the C CRC pymavlink uses when fastcrc is installed
+
+
+def _crc16(data: bytes) -> int:
+    """X.25 CRC (CRC-16/MCRF4XX) of ``data``, as pymavlink's ``x25crc``."""
+    return _mcrf4xx(data, 0xFFFF) if _mcrf4xx is not None else mavlink.x25crc(data).crc
+
+
+_EXTRA = {msgid: bytes((cls.crc_extra,)) for msgid, cls in mavlink.mavlink_map.items()}  # built once
+
+
+def _crc_extra(msgid: int) -> bytes:
+    e = _EXTRA.get(msgid)
+    if e is None:
+        raise ValueError(f"message id {msgid} is not in the rdv-mav dialect: its CRC extra is unknown")
+    return e
 
 
 class KeyFileError(Exception):
@@ -173,28 +189,20 @@ class Signer:
 
     def sign(self, frame: bytes) -> bytes:
         """The signed form of one unsigned MAVLink 2 frame (incompat flag set, CRC recomputed)."""
-        if len(frame) < 12 or frame[0] != 0xFD or frame[2] & IFLAG_SIGNED or len(frame) != frame[1] + 12:
+        n = len(frame)
+        if n < 12 or frame[0] != 0xFD or frame[2] & IFLAG_SIGNED or n != frame[1] + 12:
             raise ValueError("sign() takes one whole unsigned MAVLink 2 frame")
-        msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
-        cls = mavlink.mavlink_map.get(msgid)
-        if cls is None:
-            raise ValueError(f"message id {msgid} is not in the rdv-mav dialect: its CRC extra is unknown")
-        extra = cls.crc_extra
-        head = bytearray(frame[:-2])
-        head[2] |= IFLAG_SIGNED
-        crc = mavlink.x25crc(head[1:])
-        crc.accumulate(bytes((extra,)))
+        extra = _crc_extra(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+        body = bytes((frame[1], frame[2] | IFLAG_SIGNED)) + frame[3 : n - 2]  # header from LEN on + payload
         ts = timestamp_of(self.clock_us())
         if ts <= self.last:
             ts = self.last + 1
         self.last = ts
-        head += struct.pack("<HB", crc.crc, self.link_id)
-        head += _TS.pack(ts)[:6]
-        head += hashlib.sha256(self.key + head).digest()[:6]
+        head = b"\xfd" + body + _CRC_LINK.pack(_crc16(body + extra), self.link_id) + _TS.pack(ts)[:6]
         self.signed += 1
         if self.store is not None and ts - self._saved >= SAVE_EVERY_S * TS_PER_S:
             self.save()
-        return bytes(head)
+        return head + hashlib.sha256(self.key + head).digest()[:6]
 
     def save(self) -> None:
         """Persist the newest timestamp (also done every 30 s of timestamps while signing)."""
