@@ -260,3 +260,30 @@ def test_over_udp_with_pymavlink_setup_signing_in_another_process(tmp_path):
 
 def test_the_epoch_is_2015():
     assert MAVLINK_EPOCH_UNIX_US == 1420070400 * 10**6 and timestamp_of(MAVLINK_EPOCH_UNIX_US + 10) == 1
+
+
+def test_signed_neighbour_link_takes_only_the_senders_key_and_still_bounds_an_authenticated_liar():
+    """Lockstep-style clocks: stamps in simulated µs, signing timestamps on the bridge's epoch."""
+    from rdv_mav.bridge.measurement import NeighbourLimits
+
+    epoch = 1767225600 * 1_000_000
+    lim = NeighbourLimits(50_000, 1e5, 50.0, 60.0, 40.0, 1000.0, 35.0, 0.01, 0.05, 10, 250.0)
+    link = NeighbourLink(NeighbourTable([2], lim), [1, 2, 3], verifier=Verifier({2: K2, 3: K3}), verifier_epoch_us=epoch)
+    sim = [0]
+    own, thief = Signer(K2, 0, lambda: epoch + sim[0]), Signer(K3, 0, lambda: epoch + sim[0])
+    mav = mavlink.MAVLink(None, srcSystem=2, srcComponent=191)
+
+    def nb(k, u=19.6):
+        return mav.rdv_neighbour_state_encode(10_000_000 + 4000 * k, k, 0, 10, -5, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, u, 0, 2,
+                                              1).pack(mav)  # fmt: skip
+
+    for k in range(20):
+        sim[0] = 10_000_000 + 4000 * k
+        assert link.frame(own.sign(nb(k)), sim[0] + 1000)
+    sim[0] += 4000
+    assert not link.frame(nb(20), sim[0])  # unsigned
+    assert not link.frame(thief.sign(nb(20)), sim[0])  # vehicle 3's key, claims to be 2
+    assert not link.frame(own.sign(nb(20, u=3e38)), sim[0])  # authenticated, but no vehicle has that thrust
+    assert link.verifier.rejected["unsigned"] == 1 and link.verifier.rejected["bad_signature"] == 1
+    assert link.drops["signature"] == 2 and link.table.stats[2].rejected == {"thrust": 1}
+    assert link.table.latest[2].u == pytest.approx(19.6)

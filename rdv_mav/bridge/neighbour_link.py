@@ -54,14 +54,19 @@ class NeighbourLink:
             (lockstep, where the SITL's radio is the only path and the autopilot link's address
             lock applies).
         verifier: checks signatures (keys by system id) when signing is on.
+        verifier_epoch_us: added to ``rx_us`` for the verifier, whose clock is Unix µs: 0 in
+            realtime; in lockstep the bridge's fixed epoch (the neighbour stamps are simulated µs
+            from 0, the signing timestamps that epoch plus simulated time).
     """
 
     def __init__(self, table: NeighbourTable, system_ids: Sequence[int], *,
-                 peers: Mapping[int, tuple[str, int]] | None = None, verifier: Verifier | None = None) -> None:  # fmt: skip
+                 peers: Mapping[int, tuple[str, int]] | None = None, verifier: Verifier | None = None,
+                 verifier_epoch_us: int = 0) -> None:  # fmt: skip
         self.table = table
         self.system_ids = tuple(system_ids)
         self.peer_of = None if peers is None else {addr: j for j, addr in peers.items()}
         self.verifier = verifier
+        self.verifier_epoch_us = verifier_epoch_us
         self.drops = dict.fromkeys(DROP_REASONS, 0)
         self.accepted = 0
 
@@ -96,7 +101,7 @@ class NeighbourLink:
 
     def frame(self, f: bytes, rx_us: int, peer: int = 0) -> bool:
         """One whole MAVLink 2 frame (e.g. from the SITL's radio in lockstep, ``peer`` 0)."""
-        if self.verifier is not None and not self.verifier.check(f, rx_us):
+        if self.verifier is not None and not self.verifier.check(f, rx_us + self.verifier_epoch_us):
             self.drops["signature"] += 1  # the reason is in verifier.rejected
             return False
         if (f[7] | (f[8] << 8) | (f[9] << 16)) != _NB_ID:
