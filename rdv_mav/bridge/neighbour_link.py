@@ -19,7 +19,7 @@ from collections.abc import Mapping, Sequence
 from rdv_mav.bridge.measurement import NeighbourSample, NeighbourTable
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import split_frames
-from rdv_mav.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, Verifier
+from rdv_mav.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, Verifier, crc_x25
 
 _NB = mavlink.MAVLink_rdv_neighbour_state_message
 _NB_ID = _NB.id
@@ -112,12 +112,11 @@ class NeighbourLink:
         if len(f) != end + 2 + (SIGNATURE_LEN if f[2] & IFLAG_SIGNED else 0) or plen > _NB_SIZE:
             self.drops["not_mavlink2"] += 1
             return False
-        crc = mavlink.x25crc(f[1:end])
-        crc.accumulate(_NB_EXTRA)
-        if crc.crc != (f[end] | (f[end + 1] << 8)):
+        f = bytes(f)
+        if crc_x25(f[1:end] + _NB_EXTRA) != (f[end] | (f[end + 1] << 8)):
             self.drops["bad_crc"] += 1
             return False
-        v = _NB_STRUCT.unpack(bytes(f[10:end]).ljust(_NB_SIZE, b"\0"))
+        v = _NB_STRUCT.unpack(f[10:end] if plen == _NB_SIZE else f[10:end].ljust(_NB_SIZE, b"\0"))
         # wire order: time_usec, x, y, z, seq, vx, vy, vz, q[4], p, q, r, u, u_dot, vehicle_id, flags
         return self.offer(f[5], v[17], v[0], v[4], (v[1], v[2], v[3]), (v[5], v[6], v[7]), (v[8], v[9], v[10], v[11]),
                           (v[12], v[13], v[14]), v[15], v[16], rx_us, peer)  # fmt: skip

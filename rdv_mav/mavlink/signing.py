@@ -54,8 +54,8 @@ _CRC_LINK = struct.Struct("<HB")
 _mcrf4xx = getattr(mavlink, "mcrf4xx", None)  # the C CRC pymavlink uses when fastcrc is installed
 
 
-def _crc16(data: bytes) -> int:
-    """X.25 CRC (CRC-16/MCRF4XX) of ``data``, as pymavlink's ``x25crc``."""
+def crc_x25(data: bytes) -> int:
+    """X.25 CRC (CRC-16/MCRF4XX) of ``data``, as pymavlink's ``x25crc`` (one C call with fastcrc)."""
     return _mcrf4xx(data, 0xFFFF) if _mcrf4xx is not None else mavlink.x25crc(data).crc
 
 
@@ -198,7 +198,7 @@ class Signer:
         if ts <= self.last:
             ts = self.last + 1
         self.last = ts
-        head = b"\xfd" + body + _CRC_LINK.pack(_crc16(body + extra), self.link_id) + _TS.pack(ts)[:6]
+        head = b"\xfd" + body + _CRC_LINK.pack(crc_x25(body + extra), self.link_id) + _TS.pack(ts)[:6]
         self.signed += 1
         if self.store is not None and ts - self._saved >= SAVE_EVERY_S * TS_PER_S:
             self.save()
