@@ -166,6 +166,17 @@ def test_no_single_packet_keeps_the_genuine_sender_out_for_a_second(limits):
     assert worst * T <= limits.future_tolerance_us + (limits.quarantine_samples + 1) * T
 
 
+def test_the_worst_single_packet_plausible_stamped_ahead_and_off_track(limits):
+    """Accepted (in bounds, reachable), it holds the genuine sender off until its stamps pass it,
+    then the genuine sample fails the jump check and N of them end the quarantine."""
+    t = primed(limits)
+    g = genuine(50)
+    assert t.offer(hostile(g, t_us=g.t_us + 1000 + limits.future_tolerance_us, position_m=(3.0, 10.0, -5.0)), g.t_us + 1000)
+    k = first_accepted_after(t, 51) + 1
+    assert k * T <= limits.future_tolerance_us + (limits.quarantine_samples + 1) * T and k * T < 100_000
+    assert t.latest[2].position_m[0] == 0.0 and t.stats[2].rejoins == 1
+
+
 def test_a_hostile_first_sample_does_not_anchor_the_track(limits):
     t = NeighbourTable([2], limits)
     g = genuine(0)

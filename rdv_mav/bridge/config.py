@@ -133,7 +133,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         if base + sc.n - 1 > 65535:
             raise ConfigError(f"{sc.source}: bridge.{key} = {base}: vehicle {sc.n} would listen on port {base + sc.n - 1} "
                               f"> 65535; use bridge.{key} <= {65536 - sc.n}")  # fmt: skip
-    lockout = cfg.neighbour_quarantine_samples / sc.controller.control_rate_hz + cfg.neighbour_future_tolerance_s
+    lockout = (cfg.neighbour_quarantine_samples + 1) / sc.controller.control_rate_hz + cfg.neighbour_future_tolerance_s
     if not lockout < 1.0:
         raise ConfigError(f"{sc.source}: bridge.neighbour_quarantine_samples = {cfg.neighbour_quarantine_samples}: at "
                           f"{sc.controller.control_rate_hz:g} Hz plus bridge.neighbour_future_tolerance_s = "
