@@ -143,7 +143,7 @@ class NeighbourTable:
     its sender: nothing it sends is accepted, so its last accepted sample ages and fades out as a
     stale neighbour's does, until ``quarantine_samples`` consecutive in-bound samples that agree
     with each other arrive; the newest of them is then accepted. A single packet therefore costs
-    the genuine sender at most ``quarantine_samples + 1`` of its messages, or the future tolerance.
+    the genuine sender at most the future tolerance plus ``quarantine_samples + 1`` of its messages.
     """
 
     def __init__(self, neighbour_ids: list[int], limits: NeighbourLimits | None = None) -> None:
