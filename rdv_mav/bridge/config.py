@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from pathlib import Path
 
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
@@ -37,17 +35,12 @@ class BridgeConfig:
     datum_lat_deg: float
     datum_lon_deg: float
     datum_alt_m: float
-    reenter_after_failsafe: bool = True  # re-enter OFFBOARD after the autopilot's own failsafe (never after a pilot)
-    max_reentries: int = 5
-    link_loss_s: float = 0.5  # nothing from the autopilot for this long: the link is reported lost
-    # parameters the bridge sets (and confirms) on its autopilot before streaming (PROTOCOL.md)
-    autopilot_params: tuple[tuple[str, float], ...] = ()
     # neighbour validation (docs/SECURITY.md, docs/decisions.md D25c): defaults are what parse_bridge sets
     neighbour_future_tolerance_s: float = 0.05  # stamps further ahead of the receiver's clock are dropped
     neighbour_max_position_m: float = 1e5  # |p| in the shared NED datum
     neighbour_max_speed_mps: float = 50.0  # |v| and position jumps
     neighbour_max_accel_mps2: float = 60.0  # velocity jumps (parse_bridge: 2 (max_thrust/m + g))
-    neighbour_max_thrust_N: float = math.inf  # u_max (parse_bridge: max(max_thrust_N, 2 alpha_w_N))
+    neighbour_max_thrust_N: float = float("inf")  # u_max (parse_bridge: max(max_thrust_N, 2 alpha_w_N))
     neighbour_max_thrust_rate_Nps: float = 1000.0  # |u_dot|
     neighbour_max_rate_radps: float = 35.0  # |omega|: a 2000 deg/s gyro's full scale
     neighbour_quaternion_tolerance: float = 0.01  # | |q| - 1 |
@@ -56,6 +49,11 @@ class BridgeConfig:
     # MAVLink 2 signing (docs/SECURITY.md): the folder of the key files (rdv-mav keygen), relative to
     # the config file's folder; "" = no signing. Never a key itself.
     signing_key_dir: str = ""
+    reenter_after_failsafe: bool = True  # re-enter OFFBOARD after the autopilot's own failsafe (never after a pilot)
+    max_reentries: int = 5
+    link_loss_s: float = 0.5  # nothing from the autopilot for this long: the link is reported lost
+    # parameters the bridge sets (and confirms) on its autopilot before streaming (PROTOCOL.md)
+    autopilot_params: tuple[tuple[str, float], ...] = ()
 
 
 def _params(t: Table) -> tuple[tuple[str, float], ...]:
@@ -105,10 +103,6 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         datum_lat_deg=t.number("datum_lat_deg", float(sitl.get("home_lat_deg", 43.6629))),
         datum_lon_deg=t.number("datum_lon_deg", float(sitl.get("home_lon_deg", -79.3957))),
         datum_alt_m=t.number("datum_alt_m", float(sitl.get("home_alt_m", 150.0))),
-        reenter_after_failsafe=t.boolean("reenter_after_failsafe", True),
-        max_reentries=t.integer("max_reentries", 5, ge=0),
-        link_loss_s=t.number("link_loss_s", 0.5, gt=0.0),
-        autopilot_params=_params(t),
         neighbour_future_tolerance_s=t.number("neighbour_future_tolerance_s", 0.05, ge=0.0, lt=1.0),
         neighbour_max_position_m=t.number("neighbour_max_position_m", 1e5, gt=0.0),
         neighbour_max_speed_mps=t.number("neighbour_max_speed_mps", 50.0, gt=0.0),
@@ -120,6 +114,10 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         neighbour_jump_slack_s=t.number("neighbour_jump_slack_s", 0.05, ge=0.0),
         neighbour_quarantine_samples=t.integer("neighbour_quarantine_samples", 10, ge=1),
         signing_key_dir=t.string("signing_key_dir", ""),
+        reenter_after_failsafe=t.boolean("reenter_after_failsafe", True),
+        max_reentries=t.integer("max_reentries", 5, ge=0),
+        link_loss_s=t.number("link_loss_s", 0.5, gt=0.0),
+        autopilot_params=_params(t),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:
@@ -140,11 +138,3 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
                           f"{cfg.neighbour_future_tolerance_s:g} one hostile packet could keep a neighbour out for "
                           f"{lockout:.2f} s; the sum must stay < 1 s")  # fmt: skip
     return cfg
-
-
-def signing_dir(sc: Scenario, cfg: BridgeConfig) -> Path | None:
-    """The key folder of ``bridge.signing_key_dir`` (relative to the config file's folder), or None
-    when signing is off."""
-    from rdv_mav.mavlink.signing import resolve_key_dir
-
-    return resolve_key_dir(sc.source, cfg.signing_key_dir)

@@ -28,13 +28,19 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rdv_mav.bridge.config import parse_bridge, signing_dir
+    from rdv_mav.bridge.config import parse_bridge
     from rdv_mav.config import ConfigError, load_scenario
-    from rdv_mav.mavlink.signing import KeyFileError, autopilot_key_path, neighbour_key_path, write_key
+    from rdv_mav.mavlink.signing import (
+        KeyFileError,
+        autopilot_key_path,
+        neighbour_key_path,
+        resolve_key_dir,
+        write_key,
+    )
 
     try:
         sc = load_scenario(args.config, args.set)
-        d = signing_dir(sc, parse_bridge(sc))
+        d = resolve_key_dir(sc.source, parse_bridge(sc).signing_key_dir)
     except ConfigError as e:
         print(f"rdv-mav keygen: {e}", file=sys.stderr)
         return 2
