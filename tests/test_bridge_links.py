@@ -90,5 +90,6 @@ def test_spoofed_heartbeat_and_attitude_do_not_pause_or_steer_the_bridge(tmp_pat
     links = s["links"]
     assert links["autopilot_address"] == ["127.0.0.1", sp.bind]  # still the SITL's, not the sender's
     assert links["autopilot_wrong_source"] >= 103, links
-    assert s["counters"]["rx_not_neighbour_on_neighbour_link"] == 100, s["counters"]
+    # on the neighbour port the sender's address is not a configured peer: dropped before parsing
+    assert s["neighbour_link"]["dropped"]["wrong_source"] == 100, s["neighbour_link"]
     assert not any("left OFFBOARD" in e["event"] for e in s["mode_events"]), s["mode_events"]

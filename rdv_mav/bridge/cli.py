@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"rdv-mav bridge: --vehicle {args.vehicle}: the scenario has vehicles 1..{sc.n}", file=sys.stderr)
             return 2
         b = Bridge(sc, cfg, args.vehicle - 1, clock=args.clock, out_dir=Path(args.out) if args.out else None)
-    except (ConfigError, ClassConditionError) as e:
+    except (ConfigError, ClassConditionError, ValueError) as e:  # ValueError: a peer host that does not resolve
         print(f"rdv-mav bridge: {e}", file=sys.stderr)
         return 2
     try:

@@ -29,7 +29,8 @@ from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
-from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
+from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
+from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry.geodetic import ned_from_geodetic
@@ -92,7 +93,12 @@ class Bridge:
             self.vid, self.nbr_ids, mass_kg=sc.vehicle.mass_kg, gravity_mps2=sc.gravity_mps2,
             fade_start_s=cfg.fade_start_s, fade_end_s=cfg.fade_end_s, max_extrapolation_s=cfg.max_extrapolation_s,
             with_own_velocity=sc.controller.drift_removal,
+            limits=NeighbourLimits.from_config(cfg, sc.controller.control_rate_hz),
         )  # fmt: skip
+        # the neighbour link's checks before the table (docs/SECURITY.md): the sender's address (realtime),
+        # the claimed vehicle id against its system id; the table then checks stamps, bounds and jumps
+        peers = peer_addresses(cfg.peer_hosts, cfg.neighbour_port_base, self.nbr_ids) if clock == "realtime" else None
+        self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers)
         self.hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
         self.limits = GuardLimits(cfg.max_rate_radps, cfg.thrust_min, cfg.thrust_max, cfg.max_torque_Nm, self.hover)
         self.gstats = GuardStats()
@@ -283,6 +289,9 @@ class Bridge:
             self._rx_us = int(time.time() * 1e6) if rx_us is None else rx_us
         if origin == "ap" and not self.authority.admit(addr, time.monotonic()):
             return  # not our autopilot's address: dropped before parsing or logging (counted)
+        if origin == "nb":
+            self._neighbour_datagram(data, addr)
+            return
         frames = split_frames(data)
         if frames is None:
             msgs = self._parse(data)
@@ -302,10 +311,33 @@ class Bridge:
             else:
                 self._handle_slow(self._parse(frame), addr, origin)
 
+    def _neighbour_datagram(self, data: bytes, addr) -> None:
+        """Realtime neighbour socket: only the configured peers' addresses (checked before parsing or
+        logging), only RDV_NEIGHBOUR_STATE, each claiming the vehicle its address belongs to."""
+        peer = self.nlink.source(addr)
+        if peer is None:
+            return
+        frames = split_frames(data)
+        if frames is None:
+            self.nlink.drops["not_mavlink2"] += 1
+            self.counters["rx_logged_truncated"] += len(data) > LOG_PREFIX
+            self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+            return
+        for frame in frames:
+            self.tlog.write(self._rx_stamp(), frame)
+            fast = _FAST.decode(frame)
+            if fast is None or fast[0] != "RDV_NEIGHBOUR_STATE":
+                self.counters["rx_not_neighbour_on_neighbour_link"] += 1
+                continue
+            self.counters["rx_packets"] += 1
+            f, src = fast[1], fast[2]
+            self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
+                                  (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16], peer)  # fmt: skip
+
     def _neighbour_allowed(self, origin: str) -> bool:
-        """Neighbour messages arrive on the neighbour socket (realtime) or through the SITL's radio on
-        the autopilot link (lockstep); replay ("log") feeds both as recorded."""
-        if origin == "nb" or origin == "log" or self.clock == "lockstep":
+        """On the autopilot link, neighbour messages are accepted only through the SITL's radio (lockstep)
+        or from a replay ("log", which feeds both links as recorded); realtime: neighbour socket only."""
+        if origin == "log" or self.clock == "lockstep":
             return True
         self.counters["rx_neighbour_on_autopilot_link"] += 1
         return False
@@ -336,9 +368,6 @@ class Bridge:
             if t == "RDV_NEIGHBOUR_STATE":
                 if self._neighbour_allowed(origin):
                     self._on_neighbour(m)
-                continue
-            if origin == "nb":
-                self.counters["rx_not_neighbour_on_neighbour_link"] += 1
                 continue
             if src != self.sysid or m.get_srcComponent() != 1:
                 if t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != MAV_TYPE_GCS \
@@ -388,9 +417,6 @@ class Bridge:
                 self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
                                       (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
             return
-        if origin == "nb":
-            self.counters["rx_not_neighbour_on_neighbour_link"] += 1
-            return
         if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
             return
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
@@ -414,11 +440,12 @@ class Bridge:
             if self.clock == "lockstep" and self._ticking() and not self.replaying:
                 self._tick(f[1] * 1000, f[1])
 
-    def _offer_neighbour(self, src: int, vid: int, t_us: int, seq: int, pos, vel, q, w, u: float, u_dot: float) -> None:
-        if not (1 <= vid <= self.sc.n) or self.sc.vehicles[vid - 1].system_id != src:
-            self.meas.table.unknown_sender += 1  # claims to be a vehicle it is not
+    def _offer_neighbour(self, src: int, vid: int, t_us: int, seq: int, pos, vel, q, w, u: float, u_dot: float,
+                         peer: int = 0) -> None:  # fmt: skip
+        # the receive time on the neighbour stamps' clock: simulated µs in lockstep, Unix µs in realtime
+        rx = 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us
+        if not self.nlink.offer(src, vid, t_us, seq, pos, vel, q, w, u, u_dot, rx, peer):
             return
-        self.meas.table.offer(NeighbourSample(vid, t_us, seq, pos, vel, q, w, u, u_dot))
         if self.clock == "realtime":
             lag = self.nb_lag_us.setdefault(vid, [])
             if len(lag) < 100_000:
@@ -950,7 +977,10 @@ class Bridge:
         for j, st in self.meas.table.stats.items():
             nb[str(j)] = {"received": st.received, "duplicates": st.duplicates, "out_of_order": st.out_of_order,
                           "malformed": st.malformed, "lost": st.lost, "sender_restarts": st.sender_restarts, "stale_ticks": st.stale_ticks,
-                          "faded_out_ticks": st.faded_out_ticks, "age_ms": _pct(st.ages_s, 1e3)}  # fmt: skip
+                          "faded_out_ticks": st.faded_out_ticks, "age_ms": _pct(st.ages_s, 1e3), "future": st.future,
+                          "sequence_resets": st.sequence_resets, "rejected": st.rejected, "quarantines": st.quarantines,
+                          "rejoins": st.rejoins, "quarantined_ticks": st.quarantined_ticks,
+                          "last_reject": st.last_reject}  # fmt: skip
         return {
             "component": "bridge",
             "vehicle": self.vid,
@@ -966,7 +996,8 @@ class Bridge:
             "compute_us": _pct(self.compute_s, 1e6),
             "telemetry_age_ms": _pct(self.att_age_s, 1e3),
             "neighbours": nb,
-            "neighbour_unknown_sender": self.meas.table.unknown_sender,
+            "neighbour_unknown_sender": self.nlink.drops["wrong_sender"],
+            "neighbour_link": self.nlink.counts(),
             "time_in_offboard_s": self.offboard_ms / 1000.0,
             "autopilot_powered_off": self.autopilot_off,
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
