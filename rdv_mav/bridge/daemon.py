@@ -45,6 +45,10 @@ COMP_ONBOARD_COMPUTER = 191
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
 MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
 SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+# SYSTEM_TIME, GPS_RAW_INT, GPS_STATUS, ATTITUDE, GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW, NAV_CONTROLLER_OUTPUT,
+# VFR_HUD, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, HIGHRES_IMU, TIMESYNC, ALTITUDE, BATTERY_STATUS,
+# ESTIMATOR_STATUS, WIND_COV, VIBRATION, HOME_POSITION, ODOMETRY, UTM_GLOBAL_POSITION
+LOCKSTEP_UNUSED_STREAMS = (2, 24, 25, 30, 33, 36, 62, 74, 83, 85, 105, 111, 141, 147, 230, 231, 241, 242, 331, 340)
 STATUSTEXT_FRESH_S = 3.0  # an autopilot message this recent is taken as the reason for a refusal
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
@@ -832,12 +836,14 @@ class Bridge:
                 if self.origin_wanted:
                     self._ask_origin()
                 interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.clock == "lockstep" else c.telemetry_rate_hz)))
-                for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED
-                    self._command(511, msgid, interval)
                 if self.clock == "lockstep":
-                    self._command(511, 2, -1)  # the SITL's tick markers are the only SYSTEM_TIME we want
-                    for msgid in (30, 33, 105):  # ATTITUDE, GLOBAL_POSITION_INT, HIGHRES_IMU: unused here
+                    # the SITL's tick markers are the only SYSTEM_TIME we want; PX4's other default streams
+                    # are unused here and would make every tick's burst longer (and TIMESYNC requests answered
+                    # on the wall clock would make lockstep output differ between runs)
+                    for msgid in LOCKSTEP_UNUSED_STREAMS:
                         self._command(511, msgid, -1)
+                for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED (last: theirs is the ACK awaited)
+                    self._command(511, msgid, interval)
                 self.next_action = now + c.retry_s
             return
         if ph in (Phase.STREAM, Phase.ARM, Phase.OFFBOARD) or (ph == Phase.RUN and self.clock == "lockstep" and self.last_tick_ms is None):
