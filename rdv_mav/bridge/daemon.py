@@ -49,7 +49,8 @@ SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INF
 # VFR_HUD, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, HIGHRES_IMU, TIMESYNC, ALTITUDE, BATTERY_STATUS,
 # ESTIMATOR_STATUS, WIND_COV, VIBRATION, HOME_POSITION, ODOMETRY, UTM_GLOBAL_POSITION
 LOCKSTEP_UNUSED_STREAMS = (2, 24, 25, 30, 33, 36, 62, 74, 83, 85, 105, 111, 141, 147, 230, 231, 241, 242, 331, 340)
-STATUSTEXT_FRESH_S = 3.0  # an autopilot message this recent is taken as the reason for a refusal
+STATUSTEXT_FRESH_S = 3.0
+REASON_WAIT_S = 0.3  # a refusal's STATUSTEXT is taken from this long before or after its ACK  # an autopilot message this recent is taken as the reason for a refusal
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
@@ -154,7 +155,8 @@ class Bridge:
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
         self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
         self._await_heartbeat = False  # after a stall with re-entry off: no setpoint before a fresh heartbeat
-        self._stall_pending = False  # a pass stalled after its check: catch up before the next tick
+        self._stall_pending = 0.0  # a pass stalled (s) after its check: catch up before the next tick
+        self._refusal: tuple[int, int, float] | None = None  # (command, MAV_RESULT, monotonic) awaiting its reason
         self._tick_w0 = 0.0
         self._arm_ack_at = -1e9
         self._link_back_at = -1e9
@@ -242,7 +244,7 @@ class Bridge:
             # the process stalled inside this tick: its setpoint is stale, and the autopilot may have failed
             # over meanwhile (PX4 returns to OFFBOARD on the first setpoint): hear it first
             self.counters["setpoints_withheld_after_stall"] += 1
-            self._stall_pending = True
+            self._stall_pending = max(self._stall_pending, time.perf_counter() - self._tick_w0)
             return
         if torque is not None:  # wire order: time_usec, controls[8], group_mlx, target_system, target_component
             data = self._fast(_ENC_ACT, t_ms * 1000, *torque, thrust, 0.0, 0.0, 0.0, 0.0, 0, self.sysid, 1)
@@ -501,8 +503,17 @@ class Bridge:
                 self.hb_armed = True  # the ACK counts as armed; the next heartbeat may predate it
                 self._arm_ack_at = time.monotonic()
             return
-        result = MAV_RESULT.get(m.result, str(m.result))
-        if m.command == 400 and self.phase == Phase.ARM:
+        if (m.command == 400 and self.phase == Phase.ARM) or (m.command == 176 and self.phase == Phase.OFFBOARD):
+            # the reason (STATUSTEXT) may come just before or just after the ACK: report when it is in
+            self._refusal = (m.command, m.result, time.monotonic())
+            if time.monotonic() - self._statustext_at < REASON_WAIT_S:
+                self._report_refusal()
+
+    def _report_refusal(self) -> None:
+        command, code, _ = self._refusal
+        self._refusal = None
+        result = MAV_RESULT.get(code, str(code))
+        if command == 400:
             self.counters["arm_refusals"] += 1
             k, n = self.counters["arm_refusals"], self.cfg.max_arm_attempts
             self._event(f"arming refused ({result}): {self._reason()} (attempt {k} of {n})")
@@ -511,7 +522,7 @@ class Bridge:
                                 "cause it names, or raise bridge.max_arm_attempts")  # fmt: skip
                 self._event(f"giving up: {self.failure}")
                 self._enter(Phase.FAILED)
-        elif m.command == 176 and self.phase == Phase.OFFBOARD:
+        else:
             self.counters["mode_refusals"] += 1
             if self.counters["mode_refusals"] in (1, 2, 5) or self.counters["mode_refusals"] % 20 == 0:
                 self._event(f"{self.ap.control_mode_name} refused ({result}, {self.counters['mode_refusals']} so far): "
@@ -531,6 +542,8 @@ class Bridge:
         self._statustext_at = time.monotonic()
         if not repeat:
             self.log(f"autopilot [{sev}]: {text}")
+        if self._refusal is not None:
+            self._report_refusal()
 
     def _on_timesync(self, tc1: int, ts1: int) -> None:
         now_ns = self._now_us() * 1000 if self.clock == "lockstep" else time.time_ns()
@@ -801,6 +814,8 @@ class Bridge:
         if now >= self._next_heartbeat and (self.clock == "realtime" or self.last_tick_ms is None):
             self._next_heartbeat = now + 1.0  # lockstep after the release: on simulated time, in the tick
             self._heartbeat_out()
+        if self._refusal is not None and now - self._refusal[2] > REASON_WAIT_S:
+            self._report_refusal()  # no STATUSTEXT came with it
         if ph == Phase.FAILED:
             return
         if ph == Phase.RECOVER:
@@ -884,7 +899,8 @@ class Bridge:
         everything the autopilot said meanwhile (e.g. its failsafe, a pilot's mode change) before the
         next tick commands anything. Bounded: at most 8192 datagrams per socket."""
         self.counters["stalls"] += 1
-        self._stall_pending = False
+        late = max(late, self._stall_pending)
+        self._stall_pending = 0.0
         self._event(f"control loop stalled for {late:.2f} s: reading what arrived meanwhile before commanding")
         for key in list(self.sel.get_map().values()):
             origin, ep = key.data
@@ -958,7 +974,7 @@ class Bridge:
                     self._tick(int(time.time() * 1e6), self.ap_time_ms)
                     loop_gc.after_tick(self._next_tick - time.monotonic())
                 if self.clock == "realtime" and time.monotonic() - last_pass > self.cfg.link_loss_s:
-                    self._stall_pending = True  # stalled after the check above: catch up before the next tick
+                    self._stall_pending = time.monotonic() - last_pass  # stalled after the check: catch up next pass
         finally:
             loop_gc.stop()
             self.rt_report["gc_collections_in_loop"] = loop_gc.collections

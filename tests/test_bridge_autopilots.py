@@ -1,0 +1,149 @@
+"""The bridge's autopilot adapters end to end against the bundled SITL's personalities (real SITL,
+real bridge process, UDP on 127.0.0.1): what docs/autopilot-facts.md says PX4 and ArduCopter do,
+and what the bridge must do about it (docs/decisions.md D25-D27)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from pymavlink import mavutil
+
+from rdv_mav.mavlink.tlog import iter_tlog
+from tests.sitl_harness import PAPER, ROOT, command, sitl, wait
+from tests.test_bridge_failsafe import _mode_changes, bridge
+
+ARDU = ("sitl.autopilot=\"ardupilot\"", "sitl.ekf_position_ready_s=6.0", "controller.output_mode=\"rate\"",
+        "disturbances.enabled=false")  # fmt: skip
+BRIDGE_ARDU = ("bridge.autopilot=\"ardupilot\"", "controller.output_mode=\"rate\"")
+SETPOINT_IDS = (82, 139)
+
+
+def _msgid(p: bytes) -> int:
+    return p[7] | (p[8] << 8) | (p[9] << 16)
+
+
+def test_ardupilot_guided_first_then_arm_and_guid_timeout_only_holds(tmp_path):
+    """ArduPilot: GUIDED is refused until the EKF has a position (the reason is logged), the bridge
+    enters GUIDED before arming, and a 4 s stall (> GUID_TIMEOUT 3 s) only makes the vehicle level and
+    hold: no mode change, no failsafe, and the bridge resumes commanding."""
+    with sitl(tmp_path, *ARDU) as sp:
+        with bridge(tmp_path, sp, *BRIDGE_ARDU) as (b, until, lines, out):
+            assert until("GUIDED refused", 20), "".join(lines)
+            assert until("GUIDED and armed; running the rendezvous controller", 20), "".join(lines)
+            time.sleep(1.0)
+            os.kill(b.pid, signal.SIGSTOP)
+            time.sleep(4.0)
+            os.kill(b.pid, signal.SIGCONT)
+            time.sleep(2.0)
+            b.send_signal(signal.SIGTERM)
+            assert b.wait(10) == 0
+        sp.stop()
+        modes = _mode_changes(sp)
+        veh = sp.summary()["vehicles"][0]
+    assert [m for m, _ in modes] == ["GUIDED"], modes  # GUID_TIMEOUT is not a mode change
+    assert veh["armed"], veh
+    s = json.loads((out / "summary.json").read_text())
+    c = s["counters"]
+    assert s["phase"] == "run" and c["failsafe_exits"] == 0 and c["stalls"] >= 1, (s["phase"], c)
+    assert c["mode_refusals"] >= 1 and c["arm_refusals"] == 0, c
+    refusal = [e["event"] for e in s["mode_events"] if "GUIDED refused" in e["event"]]
+    assert refusal and "requires position" in refusal[0], s["mode_events"]
+    assert s["autopilot_params"]["confirmed"] == {"GUID_OPTIONS": 8.0, "ATC_ANGLE_BOOST": 0.0}
+    # order on the wire: the accepted DO_SET_MODE comes before the first ARM the bridge sends
+    t_guided = t_arm = None
+    for t, p in iter_tlog(out / "bridge.tlog"):
+        mid = _msgid(p)
+        if mid == 77 and p[6] == 1 and t_guided is None:  # COMMAND_ACK from the autopilot
+            cmd, result = p[10] | (p[11] << 8), p[12]
+            if cmd == 176 and result == 0:
+                t_guided = t
+        if mid == 76 and p[6] == 191 and t_arm is None and (p[10 + 28] | (p[10 + 29] << 8)) == 400:
+            t_arm = t  # COMMAND_LONG: 7 floats, then command (uint16)
+    assert t_guided is not None and t_arm is not None and t_guided < t_arm, (t_guided, t_arm)
+
+
+def test_ardupilot_disarmed_in_guided_is_never_streamed_to(tmp_path):
+    """A ground station force-disarms the vehicle: ArduPilot stays in GUIDED, disarmed. The bridge
+    must stop streaming at the first disarmed heartbeat (the issue saw 8,469 setpoints streamed to a
+    disarmed ArduCopter)."""
+    with sitl(tmp_path, *ARDU) as sp:
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sp.bind}", source_system=255, source_component=190)
+        try:
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
+            assert wait(gcs, "HEARTBEAT", 5) is not None
+            with bridge(tmp_path, sp, *BRIDGE_ARDU) as (b, until, lines, out):
+                assert until("running the rendezvous controller", 25), "".join(lines)
+                time.sleep(1.0)
+                while gcs.recv_match(blocking=False) is not None:
+                    pass
+                assert command(gcs, 1, 400, 0, 21196) == 0  # force disarm
+                assert until("disarmed", 5), "".join(lines)
+                time.sleep(1.5)
+                b.send_signal(signal.SIGTERM)
+                assert b.wait(10) == 0
+        finally:
+            gcs.close()
+        sp.stop()
+        veh = sp.summary()["vehicles"][0]
+    assert not veh["armed"] and veh["mode"] == "GUIDED", veh
+    s = json.loads((out / "summary.json").read_text())
+    assert s["phase"] == "paused" and s["counters"]["disarmed_stops"] == 1, s["counters"]
+    # no setpoint after the first disarmed heartbeat from the autopilot (after it had been armed)
+    armed_seen, first_disarmed, late = False, None, 0
+    for t, p in iter_tlog(out / "bridge.tlog"):
+        mid = _msgid(p)
+        if mid == 0 and p[6] == 1 and len(p) >= 10 + 9:
+            armed = bool(p[10 + 6] & 128)  # HEARTBEAT payload: custom_mode u32, type, autopilot, base_mode
+            armed_seen |= armed
+            if armed_seen and not armed and first_disarmed is None:
+                first_disarmed = t
+        elif mid in SETPOINT_IDS and p[6] == 191 and first_disarmed is not None:
+            late += 1
+    assert first_disarmed is not None and late == 0, (first_disarmed, late)
+
+
+def test_an_arming_refusal_is_surfaced_bounded_and_ends_failed(tmp_path):
+    """PX4 refuses to arm for health, with a STATUSTEXT reason: the bridge logs the reason with each
+    refusal, stops after bridge.max_arm_attempts, and ends in phase failed with the reason."""
+    fault = 'sitl.faults=[{vehicle = 1, text = "No valid data from Baro 0"}]'
+    with sitl(tmp_path, "disturbances.enabled=false", fault) as sp:
+        with bridge(tmp_path, sp, "bridge.max_arm_attempts=3", "bridge.retry_s=0.3") as (b, until, lines, out):
+            assert until("giving up", 25), "".join(lines)
+            time.sleep(0.5)
+            b.send_signal(signal.SIGTERM)
+            assert b.wait(10) == 0
+        sp.stop()
+        veh = sp.summary()["vehicles"][0]
+    assert not veh["armed"]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["phase"] == "failed" and s["counters"]["arm_refusals"] == 3, (s["phase"], s["counters"])
+    assert "No valid data from Baro 0" in s["failure"], s["failure"]
+    refusals = [e["event"] for e in s["mode_events"] if e["event"].startswith("arming refused")]
+    assert len(refusals) == 3 and all("Baro 0" in r and "TEMPORARILY_REJECTED" in r for r in refusals), refusals
+    assert s["counters"]["setpoints_sent"] > 0  # the pre-arm stream, then nothing more was tried
+    assert any(m["text"].startswith("Arming denied") for m in s["autopilot_statustext"])
+
+
+def test_a_wrong_system_id_is_named_with_the_fix(tmp_path):
+    """ArduPilot instances come up as system id 1 unless MAV_SYSID / --sysid is set: the bridge of
+    vehicle 2 says exactly that instead of looping 'no heartbeat from sysid 2'."""
+    with sitl(tmp_path, *ARDU, "sitl.sysid=\"autopilot_default\"") as sp:
+        out = tmp_path / "bridge2"
+        cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(PAPER), "--vehicle", "2", "--out", str(out),
+               "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", f"bridge.neighbour_port_base={sp.gcs + 10}",
+               "--set", "bridge.heartbeat_timeout_s=1.0", *[a for s in BRIDGE_ARDU for a in ("--set", s)]]  # fmt: skip
+        p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            time.sleep(4.0)
+        finally:
+            p.send_signal(signal.SIGTERM)
+            _, err = p.communicate(timeout=10)
+    assert "system id 1 is on this port, but vehicle 2 is configured as system id 2" in err, err
+    assert "MAV_SYSID = 2" in err and "--sysid 2" in err, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["phase"] == "wait_heartbeat" and s["foreign_autopilot_sysids"].get("1", 0) >= 2, s
