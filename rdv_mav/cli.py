@@ -9,8 +9,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-import time
-from pathlib import Path
 
 from rdv_mav import __version__
 from rdv_mav.cli_args import add_scenario_args
@@ -37,39 +35,39 @@ BENCH_SUITES = {
 }
 
 
-class Progress:
-    """Progress on stderr: a live line on a terminal, a line every 10 % otherwise."""
+class SimProgress:
+    """The simulators' ``progress(t_s, t_end_s, spread_m)`` callback as :class:`rdv_mav.progress.Progress` lines."""
 
-    def __init__(self, label: str, stream=None) -> None:
-        self.label = label
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty()
-        self.start = time.perf_counter()
-        self.last_decile = -1
-        self.shown = False
+    def __init__(self, prog) -> None:
+        self.prog = prog
 
     def __call__(self, t: float, t_end: float, spread: float) -> None:
-        wall = time.perf_counter() - self.start
+        wall = self.prog.elapsed()
         speed = t / wall if wall > 0 else 0.0
-        eta = (t_end - t) / speed if speed > 0 else float("inf")
-        line = (
-            f"[{self.label}] t = {t:7.1f} / {t_end:.1f} s   spread {spread:9.3f} m   "
-            f"{speed:5.1f}x real time   ETA {eta:5.0f} s"
-        )
-        if self.tty:
-            self.stream.write("\r" + line)
-            self.shown = True
-        else:
-            decile = int(10 * t / t_end)
-            if decile > self.last_decile:
-                self.last_decile = decile
-                self.stream.write(line + "\n")
-        self.stream.flush()
+        self.prog.update(f"t = {t:7.1f} / {t_end:.1f} s   spread {spread:9.3f} m   {speed:5.1f}x real time   "
+                         f"ETA {self.prog.eta(t / t_end if t_end > 0 else 1.0)}")  # fmt: skip
 
-    def close(self) -> None:
-        if self.tty and self.shown:
-            self.stream.write("\n")
-            self.stream.flush()
+
+def check_run_size(sc, duration_s: float, engine: str) -> None:
+    """Refuse (ConfigError) a run whose recorded trajectory would not fit in half this machine's
+    memory, before anything is allocated: 17 float64 per vehicle and sample (x, v, ω, q, u, τ) in
+    the batched engine, about 5 times that as Python objects in the per-vehicle one."""
+    import os
+
+    from rdv_mav.config import ConfigError
+
+    samples = duration_s * sc.simulation.trajectory_rate_hz + 2
+    need = samples * sc.n * 17 * 8 * (1 if engine == "batched" else 5)
+    try:
+        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return
+    if need > have / 2:
+        raise ConfigError(
+            f"{sc.source}: {duration_s:g} s x {sc.simulation.trajectory_rate_hz:g} Hz x {sc.n} vehicles: the recorded "
+            f"trajectory would take about {need / 2**30:.3g} GB, more than half this machine's memory "
+            f"({have / 2**30:.3g} GB); shorten --duration or lower simulation.trajectory_rate_hz"
+        )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -89,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_scenario_args(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-simulate)")
+    p.add_argument("--force", action="store_true", help="write into --out even if it holds another run's files")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--engine", choices=["per-vehicle", "batched"], default="per-vehicle",
                    help="per-vehicle: the reference controller and integrator, the faster one below ~20 vehicles "
@@ -111,8 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from rdv_mav.config import ConfigError, load_scenario
     from rdv_mav.control.errors import ClassConditionError
+    from rdv_mav.progress import Progress
     from rdv_mav.simulation import FixedStepSimulator
-    from rdv_mav.simulation.output import write_run
+    from rdv_mav.simulation.output import OutDirError, check_out_dir, default_out_dir, write_run
 
     if args.engine == "batched":
         from rdv_mav.batched import BatchedSimulator as Simulator
@@ -126,22 +126,23 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         print(f"rdv-mav simulate: --seed {args.seed}: must be >= 0", file=sys.stderr)
         return EXIT_CONFIG
     try:
-        sc = load_scenario(args.config, args.set)
+        sc = load_scenario(args.config, args.set, mavlink=False)
+        duration = sc.simulation.duration_s if args.duration is None else args.duration
+        check_run_size(sc, duration, args.engine)
+        out = check_out_dir(args.out if args.out else default_out_dir(sc.name, "simulate"), "simulate", force=args.force)
         sim = Simulator(sc, seed=args.seed, disturbances=False if args.no_disturbances else None)
-    except (ConfigError, ClassConditionError) as e:
+    except (ConfigError, ClassConditionError, OutDirError) as e:
         print(f"rdv-mav simulate: {e}", file=sys.stderr)
         return EXIT_CONFIG
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-simulate"
-    prog = None if args.quiet else Progress("simulate")
+    prog = Progress("simulate", enabled=not args.quiet)
+    prog.phase(f"{sc.n} vehicles, {duration:g} s simulated at {sc.controller.control_rate_hz:g} Hz ({args.engine} engine)")
     try:
-        res = sim.run(args.duration, progress=prog)
+        res = sim.run(args.duration, progress=None if args.quiet else SimProgress(prog))
     except KeyboardInterrupt:
-        if prog:
-            prog.close()
+        prog.close()
         print("rdv-mav simulate: interrupted, nothing written", file=sys.stderr)
         return EXIT_INTERRUPTED
-    if prog:
-        prog.close()
+    prog.phase(f"simulated in {prog.elapsed():.1f} s; writing {out}/")
     summary = write_run(out, res, sc, {"overrides": args.set})
     s = summary
     ttr = s.get("time_to_rendezvous_s")

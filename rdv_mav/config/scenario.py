@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,12 @@ SATURATIONS = ("tanh", "algebraic")
 THRUST_DIRECTION_LAWS = ("paper", "saturated_damping")
 OUTPUT_MODES = ("torque", "rate")
 NEIGHBOUR_DATA = ("previous_tick", "simultaneous")
+
+MAVLINK_MAX_VEHICLES = 255  # MAVLink system ids are 1..255: the limit of sitl, bridge and swarm
+MAX_VEHICLES = 2000  # in-process (simulate, montecarlo): Scenario.weights is a dense N x N table (2000: 13 s, 280 MB)
+MAX_CONFIG_BYTES = 64 * 1024 * 1024  # a scenario file larger than this is refused before parsing
+_VEHICLE_TABLE = re.compile(rb"^[ \t]*\[\[[ \t]*vehicles[ \t]*\]\]", re.MULTILINE)
+_NAME_FORBIDDEN = re.compile(r"[/\\\x00-\x1f\x7f]")
 
 
 @dataclass(frozen=True)
@@ -145,32 +152,90 @@ def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> tuple[dict[str
     return out, keys
 
 
-def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
-    """Read, override and validate a scenario file."""
+def read_toml_file(path: str | Path, what: str = "scenario file") -> dict[str, Any]:
+    """Read a TOML file, refusing what cannot be one before parsing it: unreadable, larger than
+    :data:`MAX_CONFIG_BYTES`, not UTF-8 text (a binary file), or with more ``[[vehicles]]`` tables
+    than :data:`MAX_VEHICLES` (counted on the raw bytes, before anything is allocated per vehicle).
+
+    Raises:
+        ConfigError: one line naming the file and the fix.
+    """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        size = p.stat().st_size
+        if size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{p}: {size / 2**20:.0f} MB: too large for a {what} (at most "
+                              f"{MAX_CONFIG_BYTES // 2**20} MB); generate large swarms with [initial_conditions]")  # fmt: skip
+        data = p.read_bytes()
     except OSError as e:
-        raise ConfigError(f"{p}: cannot read scenario file: {e.strerror}") from None
+        raise ConfigError(f"{p}: cannot read {what}: {e.strerror}") from None
+    tables = len(_VEHICLE_TABLE.findall(data))
+    if tables > MAX_VEHICLES:
+        raise ConfigError(f"{p}: {tables} [[vehicles]] tables: at most {MAX_VEHICLES} vehicles in one scenario")
     try:
-        raw = tomllib.loads(text)
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{p}: not a text file (byte 0x{data[e.start]:02x} at offset {e.start} is not UTF-8); "
+                          f"give a TOML {what}, e.g. configs/paper_table1.toml") from None  # fmt: skip
+    if "\x00" in text:
+        raise ConfigError(f"{p}: not a text file (NUL byte at offset {text.index(chr(0))}); give a TOML {what}")
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
+
+
+def check_run_name(name: str, fail) -> str:
+    """``name`` as used in default output folders (``runs/<name>-simulate``): refused, through
+    ``fail(reason) -> ConfigError``, if it is empty, ``.``/``..``, or holds a path separator or a
+    control character, so that no name can steer a run's files outside ``runs/``."""
+    if not name.strip() or name in (".", "..") or _NAME_FORBIDDEN.search(name):
+        raise fail("names the default output folder (runs/<name>-...): use a non-empty name without '/', "
+                   "'\\' or control characters, and not '.' or '..'")  # fmt: skip
+    return name
+
+
+def check_vehicle_count(n: int, origin: str, *, mavlink: bool) -> None:
+    """Refuse ``n`` vehicles before anything is built per vehicle: more than :data:`MAX_VEHICLES`,
+    or, with ``mavlink`` (sitl, bridge, swarm), more than MAVLink's system ids can address."""
+    if n > MAX_VEHICLES:
+        raise ConfigError(f"{origin}: {n} vehicles: at most {MAX_VEHICLES} in one scenario "
+                          "(the scenario's graph is a dense N x N table)")  # fmt: skip
+    if mavlink and n > MAVLINK_MAX_VEHICLES:
+        raise ConfigError(
+            f"{origin}: {n} vehicles: over MAVLink (sitl, bridge, swarm) each vehicle needs a system id "
+            f"1..{MAVLINK_MAX_VEHICLES}, so at most {MAVLINK_MAX_VEHICLES} vehicles; run larger swarms in-process "
+            "(rdv-mav simulate --engine batched)"
+        )
+
+
+def load_scenario(path: str | Path, overrides: list[str] | None = None, *, mavlink: bool = True) -> Scenario:
+    """Read, override and validate a scenario file. With ``mavlink`` (the default: sitl, bridge,
+    swarm) the scenario must also fit MAVLink's system ids;
+    in-process runs pass ``mavlink=False`` and may hold up to :data:`MAX_VEHICLES` vehicles
+    (:func:`check_vehicle_count`)."""
+    p = Path(path)
+    raw = read_toml_file(p)
     raw, keys = apply_overrides(raw, overrides or [])
-    return parse_scenario(raw, str(p), keys)
+    return parse_scenario(raw, str(p), keys, mavlink=mavlink)
 
 
-def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: set[str] | None = None) -> Scenario:
+def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: set[str] | None = None, *,
+                   mavlink: bool = True) -> Scenario:  # fmt: skip
     """Validate a scenario table. ``[initial_conditions]`` and ``graph.generator`` are expanded
     first (seeded by ``scenario.seed`` unless they name their own), so ``Scenario.raw`` holds the
-    explicit vehicles and edges that were run."""
+    explicit vehicles and edges that were run. ``mavlink``: as in :func:`load_scenario`."""
     if _needs_expansion(raw):
         from rdv_mav.scenarios.generate import expand  # numpy; only scenarios that generate pay for it
 
         raw = expand(raw, origin, overridden).raw
+    if isinstance(raw.get("vehicles"), list):
+        check_vehicle_count(len(raw["vehicles"]), origin, mavlink=mavlink)
     top = Table(raw, "", origin, overridden)
     sc = top.table("scenario")
     name = sc.string("name", Path(origin).stem)
+    if sc.has("name"):
+        check_run_name(name, lambda reason: sc.fail("name", name, reason))
     description = sc.string("description", "")
     seed = sc.integer("seed", 0, ge=0)
     sc.done()
@@ -206,18 +271,18 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
                 local_origin_ned_m=t.vector("local_origin_ned_m", 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
             )
         )
-        if vehicles[-1].system_id > 255:
-            raise t.fail("system_id", vehicles[-1].system_id, "MAVLink system ids are 1..255")
+        if t.has("system_id") and vehicles[-1].system_id > MAVLINK_MAX_VEHICLES:
+            raise t.fail("system_id", vehicles[-1].system_id, f"MAVLink system ids are 1..{MAVLINK_MAX_VEHICLES}")
         t.done()
     n = len(vehicles)
-    ids = [v.system_id for v in vehicles]
-    for k, sid in enumerate(ids):
-        if ids.index(sid) != k:
-            raise ConfigError(f"{origin}: vehicles.{k + 1}.system_id = {sid}: already used by vehicles.{ids.index(sid) + 1}")
-    names = [v.name for v in vehicles]
-    for k, nm in enumerate(names):
-        if names.index(nm) != k:
-            raise ConfigError(f"{origin}: vehicles.{k + 1}.name = {nm!r}: duplicate vehicle name")
+    first_id: dict[int, int] = {}
+    first_name: dict[str, int] = {}
+    for k, v in enumerate(vehicles):
+        if first_id.setdefault(v.system_id, k) != k:
+            raise ConfigError(f"{origin}: vehicles.{k + 1}.system_id = {v.system_id}: already used by "
+                              f"vehicles.{first_id[v.system_id] + 1}")  # fmt: skip
+        if first_name.setdefault(v.name, k) != k:
+            raise ConfigError(f"{origin}: vehicles.{k + 1}.name = {v.name!r}: duplicate vehicle name")
 
     weights = _graph(top.table("graph", required=True), n, origin)
 
