@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
-from pathlib import Path
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -25,14 +23,16 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, required=True, metavar="K", help="number of trials (0..K-1)")
     p.add_argument("--workers", type=int, metavar="W", help="local worker processes (default: the machine's cores)")
     p.add_argument("--dask", metavar="ADDRESS", help="run on an existing dask.distributed cluster, e.g. tcp://127.0.0.1:8786")
-    p.add_argument("--out", metavar="DIR", help="results folder (default: runs/<study>-montecarlo)")
+    p.add_argument("--out", metavar="DIR", help="results folder (default: runs/<study>-montecarlo); rerunning into "
+                   "the same folder resumes the study")
+    p.add_argument("--force", action="store_true", help="use --out even if it holds another command's run files")
     p.add_argument("--engine", choices=["batched", "per-vehicle"], help="default: montecarlo.engine (batched)")
     p.add_argument("--chunk-size", type=int, metavar="N", help="trials per task (default: montecarlo.chunk_size)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds per trial (default: montecarlo.duration_s)")
     p.add_argument("--base-seed", type=int, metavar="N", help="default: montecarlo.base_seed")
     p.add_argument("--no-disturbances", action="store_true", help="turn the disturbance model off")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument(
         "--set",
         action="append",
@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from rdv_mav.montecarlo.results import StoreMismatch
     from rdv_mav.montecarlo.runner import ClusterUnavailable, default_workers, run_study, write_regressions
     from rdv_mav.montecarlo.study import load_study
+    from rdv_mav.simulation.output import OutDirError, check_out_dir, default_out_dir, write_json_atomic
 
     if args.trials < 1:
         return _fail(f"--trials {args.trials}: must be >= 1")
@@ -73,9 +74,10 @@ def run(args: argparse.Namespace) -> int:
                            base_seed=args.base_seed)  # fmt: skip
         engine = args.engine or study.default_engine
         get_engine(engine)
-    except (ConfigError, EngineUnavailable) as e:
+        out = check_out_dir(args.out if args.out else default_out_dir(study.name, "montecarlo"), "montecarlo",
+                            force=args.force)  # fmt: skip
+    except (ConfigError, EngineUnavailable, OutDirError) as e:
         return _fail(str(e))
-    out = Path(args.out) if args.out else Path("runs") / f"{study.name}-montecarlo"
     log = (lambda m: None) if args.quiet else (lambda m: print(f"[montecarlo] {m}", file=sys.stderr, flush=True))
     old = signal.signal(signal.SIGTERM, _sigterm)
     try:
@@ -95,12 +97,14 @@ def run(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGTERM, old)
     s = res.summary
-    s_out = {"study": study.name, "config": study.origin, **study.identity(engine, args.chunk_size or study.default_chunk_size), "trials_requested": args.trials,
+    s_out = {"component": "montecarlo", "study": study.name, "config": study.origin, **study.identity(engine, args.chunk_size or study.default_chunk_size), "trials_requested": args.trials,
              "ran_now": res.ran_now, "resumed_from": res.resumed_from, "errors": res.errors, **s}  # fmt: skip
-    (out / "summary.json").write_text(json.dumps(s_out, indent=2) + "\n")
+    write_json_atomic(out / "summary.json", s_out)
     regs = write_regressions(study, res.records, out / "nonconverged")
     written = ["results.csv", "results.jsonl", "summary.json"]
     if not args.no_plots:
+        if not args.quiet:
+            print("[montecarlo] drawing the figures", file=sys.stderr, flush=True)
         from rdv_mav.montecarlo.plots import write_plots
         from rdv_mav.plotting.figure3 import PlotsUnavailable
 

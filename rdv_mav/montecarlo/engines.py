@@ -47,7 +47,8 @@ def run_per_vehicle(
     duration_s: float | None = None,
     progress: Callable[..., None] | None = None,
 ) -> list[TrialOutcome]:
-    """Run each scenario on the fixed-step simulator with its disturbance seed.
+    """Run each scenario on the fixed-step simulator with its disturbance seed;
+    ``progress(t_sim_s, t_end_s)`` over the trials in turn (and once as each trial ends).
 
     ``min_thrust_N``/``max_thrust_N`` are taken over the recorded samples
     (``simulation.trajectory_rate_hz``, 50 Hz by default): the thrust held over each recorded
@@ -58,8 +59,13 @@ def run_per_vehicle(
     if len(seeds) != len(scenarios):
         raise ValueError(f"{len(scenarios)} scenarios but {len(seeds)} seeds")
     out = []
-    for sc, seed in zip(scenarios, seeds):
-        res = FixedStepSimulator(sc, seed=int(seed), disturbances=disturbances).run(duration_s)
+    for k, (sc, seed) in enumerate(zip(scenarios, seeds)):
+        T = sc.simulation.duration_s if duration_s is None else float(duration_s)
+        # progress over the whole call: trial k at t is k·T + t of len·T simulated seconds
+        cb = None if progress is None else (lambda t, t_end, spread, k=k, T=T: progress(k * T + t, len(scenarios) * T))
+        res = FixedStepSimulator(sc, seed=int(seed), disturbances=disturbances).run(duration_s, progress=cb)
+        if progress is not None:
+            progress((k + 1) * T, len(scenarios) * T)
         s = dict(res.summary)
         u = res.u[np.isfinite(res.u)]
         s["min_thrust_N"] = float(u.min()) if u.size else None

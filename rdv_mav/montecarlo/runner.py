@@ -9,12 +9,9 @@ the chunk size or where a chunk ran.
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import os
 import signal
-import sys
-import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,9 +22,15 @@ from rdv_mav.control.errors import ClassConditionError
 from rdv_mav.montecarlo.engines import get_engine
 from rdv_mav.montecarlo.results import ResultsStore, failed_record, make_record, summarize
 from rdv_mav.montecarlo.study import StudySpec, build_trial, trial_seed
+from rdv_mav.progress import Progress, hms
+
+ChunkProgressFn = Callable[[int, float], None]
+"""``progress(first_index, fraction)``: the chunk starting at trial ``first_index`` is that far
+(0..1, in simulated time summed over its trials)."""
 
 
-def run_chunk(study: StudySpec, engine: str, indices: Sequence[int]) -> list[dict[str, Any]]:
+def run_chunk(study: StudySpec, engine: str, indices: Sequence[int],
+              progress: ChunkProgressFn | None = None) -> list[dict[str, Any]]:  # fmt: skip
     """Build and run trials ``indices`` of ``study``; one record per index, in index order.
 
     A trial whose scenario cannot be built (disconnected after ``graph.max_draws``, gain
@@ -48,8 +51,10 @@ def run_chunk(study: StudySpec, engine: str, indices: Sequence[int]) -> list[dic
     if members:
         scs = [built[i][1] for i in members]
         seeds = [built[i][2] for i in members]
+        first = indices[0]
+        on_t = None if progress is None else (lambda t, t_end: progress(first, t / t_end if t_end > 0 else 1.0))
         try:
-            outs = run(scs, seeds=seeds, disturbances=study.disturbances, duration_s=study.duration_s)
+            outs = run(scs, seeds=seeds, disturbances=study.disturbances, duration_s=study.duration_s, progress=on_t)
         except Exception as e:  # noqa: BLE001 - recorded, retried on resume, and reported by the CLI
             outs = None
             for i in members:
@@ -71,11 +76,25 @@ def chunks_to_run(trials: int, size: int, done: set[int]) -> list[list[int]]:
     return [c for c in ([i for i in blk if i not in done] for blk in blocks) if c]
 
 
+# A pool worker's queue for progress messages, set once by _worker_init in each worker process
+# (a pool passes per-process state only through its initializer).
+_worker_progress: Any = None
+
+
+def _post_progress(first: int, fraction: float) -> None:
+    try:
+        _worker_progress.put_nowait((first, fraction))
+    except Exception:  # noqa: BLE001 - progress must never cost a trial
+        pass
+
+
 def _run_chunk_args(args: tuple[StudySpec, str, list[int]]) -> list[dict[str, Any]]:
-    return run_chunk(*args)
+    return run_chunk(*args, progress=_post_progress if _worker_progress is not None else None)
 
 
-def _worker_init() -> None:
+def _worker_init(progress_queue: Any = None) -> None:
+    global _worker_progress
+    _worker_progress = progress_queue
     # Ctrl-C reaches the whole foreground group: only the parent handles it (and terminates us).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # If the parent is killed outright, do not keep computing for nobody (Linux prctl PR_SET_PDEATHSIG).
@@ -87,15 +106,31 @@ def _worker_init() -> None:
         pass
 
 
-def _local(study: StudySpec, engine: str, chunks: list[list[int]], workers: int) -> Iterator[list[dict[str, Any]]]:
+def _local(study: StudySpec, engine: str, chunks: list[list[int]], workers: int,
+           progress: ChunkProgressFn | None = None) -> Iterator[list[dict[str, Any]]]:  # fmt: skip
     if workers <= 1:
         for c in chunks:
-            yield run_chunk(study, engine, c)
+            yield run_chunk(study, engine, c, progress)
         return
     ctx = mp.get_context("spawn")  # no forked copies of the parent's state (threads, open files)
-    pool = ctx.Pool(processes=workers, initializer=_worker_init)
+    queue = ctx.Queue() if progress is not None else None
+    pool = ctx.Pool(processes=workers, initializer=_worker_init, initargs=(queue,))
     try:
-        yield from pool.imap_unordered(_run_chunk_args, [(study, engine, c) for c in chunks], chunksize=1)
+        it = pool.imap_unordered(_run_chunk_args, [(study, engine, c) for c in chunks], chunksize=1)
+        left = len(chunks)
+        while left:
+            try:
+                recs = it.next(timeout=0.5)
+            except mp.TimeoutError:
+                recs = None
+            while queue is not None and progress is not None:  # workers' progress since the last look
+                try:
+                    progress(*queue.get_nowait())
+                except Exception:  # noqa: BLE001 - queue.Empty, or a message torn by a dying worker
+                    break
+            if recs is not None:
+                left -= 1
+                yield recs
         pool.close()
     finally:
         pool.terminate()
@@ -143,52 +178,59 @@ def _dask(study: StudySpec, engine: str, chunks: list[list[int]], client: Any) -
         client.close()
 
 
-class Progress:
-    """One line on stderr per update: trials done, not converged so far, rate and ETA. On a
-    terminal the line is rewritten in place; otherwise a line at most every ``every_s``."""
+class StudyProgress:
+    """Montecarlo's progress lines (:class:`rdv_mav.progress.Progress`): trials done, those not
+    converged, the running chunks' simulated time, and an ETA from the work done so far (running
+    chunks included), so a study of one chunk is not silent until it ends. A line is forced
+    whenever a trial finishes: at the end of each chunk, and with a ``sequential`` engine
+    (per-vehicle: a chunk's trials run one after another) after each trial within a chunk."""
 
-    def __init__(self, total: int, done_before: int, stream: TextIO | None = None, every_s: float = 2.0) -> None:
+    def __init__(self, prog: Progress, total: int, done_before: int, to_run: int, *, sequential: bool) -> None:
+        self.prog = prog
         self.total = total
         self.done = done_before
-        self.done_before = done_before
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty()
-        self.t0 = time.monotonic()
-        self.every_s = every_s
-        self.last = -math.inf
-        self.printed = -1  # trials done at the last line shown
-        self.shown = False
+        self.to_run = max(to_run, 1)
+        self.sequential = sequential
+        self.finished_now = 0
+        self.running: dict[int, tuple[int, float]] = {}  # first index -> (trials, fraction simulated)
+        self.not_converged = 0
+        self._shown: tuple[int, int] | None = None
 
-    @staticmethod
-    def _hms(s: float) -> str:
-        if not math.isfinite(s):
-            return "?"
-        s = int(round(s))
-        return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+    def _done(self) -> int:
+        within = sum(int(n * f + 1e-9) for n, f in self.running.values()) if self.sequential else 0
+        return self.done + within
 
-    def update(self, n_new: int, not_converged: int, force: bool = False) -> None:
-        self.done += n_new
-        now = time.monotonic()
-        if not (force or self.tty or now - self.last >= self.every_s) or (force and self.printed == self.done):
+    def chunk(self, first: int, fraction: float, size: int) -> None:
+        before = self._done()
+        self.running[first] = (size, min(max(fraction, 0.0), 1.0))
+        self._show(force=self._done() > before)
+
+    def finished(self, first: int, n: int, not_converged: int) -> None:
+        self.running.pop(first, None)
+        self.finished_now += n
+        self.done += n
+        self.not_converged = not_converged
+        self._show(force=True)
+
+    def _show(self, force: bool) -> None:
+        done = self._done()
+        if force and self._shown == (done, self.not_converged):
             return
-        self.printed = self.done
-        self.last = now
-        ran = self.done - self.done_before
-        wall = now - self.t0
-        rate = ran / wall if wall > 0 else 0.0
-        eta = (self.total - self.done) / rate if rate > 0 else math.inf
-        line = (
-            f"[montecarlo] {self.done}/{self.total} trials ({100.0 * self.done / max(self.total, 1):.1f} %), "
-            f"{not_converged} not converged, {rate:.2f} trials/s, elapsed {self._hms(wall)}, ETA {self._hms(eta)}"
-        )
-        self.stream.write(("\r" + line) if self.tty else line + "\n")
-        self.stream.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.tty and self.shown:
-            self.stream.write("\n")
-            self.stream.flush()
+        work = self.finished_now + sum(n * f for n, f in self.running.values())
+        wall = self.prog.elapsed()
+        rate = self.finished_now / wall if wall > 0 and self.finished_now else 0.0
+        running = ""
+        if self.running and not self.sequential:
+            n = sum(n for n, _ in self.running.values())
+            f = sum(n * f for n, f in self.running.values()) / n
+            running = f", {n} running ({100.0 * f:.0f} % simulated)"
+        if self.prog.update(
+            f"{done}/{self.total} trials done ({100.0 * done / max(self.total, 1):.1f} %){running}, "
+            f"{self.not_converged} not converged" + (f", {rate:.2f} trials/s" if rate else "")
+            + f", elapsed {hms(wall)}, ETA {self.prog.eta(work / self.to_run)}",
+            force=force,
+        ):
+            self._shown = (done, self.not_converged)
 
 
 @dataclass
@@ -235,11 +277,21 @@ def run_study(
     chunks = chunks_to_run(trials, size, store.done)
     if log and done_before:
         log(f"resuming: {done_before} of {trials} trials already in {out}, {sum(map(len, chunks))} to run")
-    prog = Progress(trials, done_before, progress_stream) if progress_stream is not None else None
+    to_run = sum(map(len, chunks))
+    prog = None
+    if progress_stream is not None:
+        prog = StudyProgress(Progress("montecarlo", stream=progress_stream), trials, done_before, to_run,
+                             sequential=engine == "per-vehicle" and client is None)  # fmt: skip
+        where = f"Dask cluster {dask_address}" if client is not None else f"{min(workers, max(len(chunks), 1))} worker(s)"
+        prog.prog.phase(f"running {to_run} trial(s) of {trials} in {len(chunks)} chunk(s) of up to {size} on {where}, "
+                        f"engine {engine}, {study.duration_s:g} s simulated each")  # fmt: skip
+    sizes = {c[0]: len(c) for c in chunks}
+    on_chunk = None if prog is None else (lambda first, f: prog.chunk(first, f, sizes.get(first, 1)))
     not_conv = sum(1 for i, r in store.records.items() if i < trials and r["status"] == "ok" and not r["converged"])
     errors = 0
     ran = 0
-    source = _dask(study, engine, chunks, client) if client is not None else _local(study, engine, chunks, workers)
+    source = (_dask(study, engine, chunks, client) if client is not None
+              else _local(study, engine, chunks, workers, on_chunk))  # fmt: skip
     try:
         for recs in source:
             for r in recs:
@@ -250,17 +302,16 @@ def run_study(
             ran += len(good)
             not_conv += sum(1 for r in good if r["status"] == "ok" and not r["converged"])
             if prog:
-                prog.update(len(recs), not_conv)
+                prog.not_converged = not_conv
+                prog.finished(recs[0]["trial"], len(recs), not_conv)
             bad = [r for r in recs if r["status"] == "error"]
             if bad and log:
                 log(f"engine error in trial(s) {[r['trial'] for r in bad]} (run again on resume): {bad[0]['diagnosis']}")
-        if prog:
-            prog.update(0, not_conv, force=True)
     finally:
         if hasattr(source, "close"):
             source.close()  # stops the pool / cancels cluster tasks if we leave early
         if prog:
-            prog.close()
+            prog.prog.close()
         store.close()
     records = [store.records[i] for i in sorted(store.records) if i < trials]
     return StudyRun(Path(out), records, summarize(records), ran, done_before, errors)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,7 @@ import numpy as np
 
 from rdv_mav.config.errors import ConfigError
 from rdv_mav.config.reader import Table
-from rdv_mav.config.scenario import Scenario, apply_overrides, parse_scenario
+from rdv_mav.config.scenario import Scenario, apply_overrides, check_run_name, parse_scenario, read_toml_file
 from rdv_mav.montecarlo.engines import ENGINES
 from rdv_mav.scenarios.generate import Generated, expand
 
@@ -85,7 +84,7 @@ def build_trial(study: StudySpec, index: int) -> tuple[Generated, Scenario, int]
         gen = expand(raw, study.origin, set(study.overridden), seed=seed)
     else:
         gen = Generated(raw, len(raw.get("vehicles", [])), None, 1, ("given",) * len(raw.get("vehicles", [])), seed)
-    sc = parse_scenario(gen.raw, study.origin, set(study.overridden))
+    sc = parse_scenario(gen.raw, study.origin, set(study.overridden), mavlink=False)  # in-process engines only
     return gen, sc, seed
 
 
@@ -100,12 +99,7 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def _read_toml(p: Path, what: str) -> dict[str, Any]:
-    try:
-        return tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read {what}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    return read_toml_file(p, what)
 
 
 def load_study(
@@ -138,6 +132,8 @@ def load_study(
         raw = _deep_merge(base, raw)
     raw, sc_keys = apply_overrides(raw, sc_sets)
     name = mt.string("name", p.stem)
+    if mt.has("name"):
+        check_run_name(name, lambda reason: mt.fail("name", name, reason))
     seed = mt.integer("base_seed", 0, ge=0)
     if base_seed is not None:
         seed = int(base_seed)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from rdv_mav.cli_args import add_scenario_args
 
@@ -20,6 +19,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     add_scenario_args(p, duration_help="simulated seconds after the release (default: simulation.duration_s)")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="default: lockstep")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-swarm)")
+    p.add_argument("--force", action="store_true", help="write into --out even if it holds another run's files")
+    p.add_argument("--quiet", action="store_true", help="no progress lines (events such as a killed child are still reported)")
     p.add_argument("--kill-bridge", action="append", default=[], metavar="I@T[:R]",
                    help="fault injection (repeatable): SIGKILL bridge I when the SITL's clock reaches T s and start it "
                    "again R wall seconds later (default 2; 'never' for no restart); the restart logs to bridgeI-restartK/")  # fmt: skip
@@ -29,14 +30,17 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from rdv_mav.bridge.config import parse_bridge
     from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.progress import Progress
+    from rdv_mav.simulation.output import OutDirError, check_out_dir, default_out_dir
     from rdv_mav.swarm.launcher import run_swarm, score
     from sim.config import parse_sitl
 
     try:
-        sc = load_scenario(args.config, args.set)
+        sc = load_scenario(args.config, args.set)  # mavlink=True: at most 255 vehicles
         parse_sitl(sc)
         parse_bridge(sc)
-    except ConfigError as e:
+        out = check_out_dir(args.out if args.out else default_out_dir(sc.name, "swarm"), "swarm", force=args.force)
+    except (ConfigError, OutDirError) as e:
         print(f"rdv-mav swarm: {e}", file=sys.stderr)
         return 2
     from rdv_mav.swarm.launcher import BridgeKill
@@ -46,13 +50,20 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"rdv-mav swarm: {e}", file=sys.stderr)
         return 2
+    if args.duration is not None and not args.duration > 0:
+        print(f"rdv-mav swarm: --duration {args.duration}: must be > 0", file=sys.stderr)
+        return 2
     duration = args.duration if args.duration is not None else sc.simulation.duration_s
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-swarm"
     launch = run_swarm(sc, args.config, clock=args.clock, duration_s=duration, seed=args.seed,
                        no_disturbances=args.no_disturbances, sets=args.set, out=out, kills=kills,
-                       log=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
+                       log=lambda m: print(m, file=sys.stderr, flush=True),
+                       progress=Progress("swarm", enabled=not args.quiet))  # fmt: skip
     s = score(sc, out, launch)
     print(f"wrote {out}/summary.json" + (", figure.png" if s.get("figure") else "") + f" (logs: {out}/*.log)")
+    if s.get("partial"):
+        what = [f"{n}: no summary ({launch['ended'].get(n, 'did not run')})" for n in s["missing_summaries"]]
+        what += [f"{n}: partial summary" for n in s["partial_summaries"]]
+        print("rdv-mav swarm: summary.json is marked partial: " + "; ".join(what), file=sys.stderr)
     if launch["stopped_by"]:
         print(f"rdv-mav swarm: stopped early: {launch['stopped_by']}", file=sys.stderr)
         return 130 if launch["stopped_by"].startswith("signal") else 1

@@ -21,7 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from rdv_mav.config.scenario import Scenario
+from rdv_mav.progress import Progress
 from rdv_mav.simulation.metrics import rendezvous_metrics
+from rdv_mav.simulation.output import write_json_atomic
 
 NEIGHBOUR_MSGID = 44100
 
@@ -35,6 +37,8 @@ def _pdeathsig() -> None:
 
 class Child:
     def __init__(self, name: str, cmd: list[str], log_path: Path) -> None:
+        # a rerun into the same folder: an earlier run's summary must not pass for this child's
+        (log_path.parent / name / "summary.json").unlink(missing_ok=True)
         self.name = name
         self.log_path = log_path
         self.log = open(log_path, "w")
@@ -58,6 +62,16 @@ class Child:
 
     def close(self) -> None:
         self.log.close()
+
+    def how_it_ended(self) -> str:
+        """``exited with rc 1`` or ``was killed by SIGKILL`` (a negative return code is a signal)."""
+        rc = self.proc.returncode
+        if rc is not None and rc < 0:
+            try:
+                return f"was killed by {signal.Signals(-rc).name}"
+            except ValueError:
+                return f"was killed by signal {-rc}"
+        return f"exited with rc {rc}"
 
 
 def read_ground_truth(path: Path, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -102,7 +116,11 @@ class BridgeKill:
 
 
 def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed: int | None, no_disturbances: bool,
-              sets: list[str], out: Path, log=print, kills: list[BridgeKill] | tuple = ()) -> dict:  # fmt: skip
+              sets: list[str], out: Path, log=print, kills: list[BridgeKill] | tuple = (),
+              progress: Progress | None = None) -> dict:  # fmt: skip
+    """Run the swarm into ``out``; returns what the launch did (children's exit codes, faults,
+    ``stopped_by``: None, or why the run ended early). ``log`` gets one-line events; ``progress``
+    (if given) the simulated time every few seconds."""
     out.mkdir(parents=True, exist_ok=True)
     py = [sys.executable, "-m", "rdv_mav"]
     common = [a for s in sets for a in ("--set", s)]
@@ -128,7 +146,7 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     wall0 = time.perf_counter()
-    result = {"children": {}}
+    result: dict = {"children": {}, "ended": {}, "faults": []}
     try:
         sitl = Child("sitl", sitl_cmd, out / "sitl.log")
         children.append(sitl)
@@ -136,7 +154,8 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
         while time.monotonic() < deadline and sitl.alive() and "stay frozen" not in sitl.log_path.read_text():
             time.sleep(0.05)
         if not sitl.alive():
-            raise RuntimeError(f"the SITL exited at start (rc {sitl.proc.returncode}); see {sitl.log_path}")
+            stop["why"] = f"the SITL {sitl.how_it_ended()} at start (see {sitl.log_path})"
+            return result
         def bridge_child(i: int, name: str) -> Child:
             cmd = [*py, "bridge", config, "--vehicle", str(i + 1), "--clock", clock, "--out", str(out / name), *common]
             return Child(name, cmd, out / f"{name}.log")
@@ -149,13 +168,14 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
         pending = sorted(kills, key=lambda k: k.at_s)
         killed: list[Child] = []  # SIGKILLed on purpose: their exit is not a crash
         restarts: list[tuple[float, BridgeKill]] = []
-        result["faults"] = []
         while stop["why"] is None:
             if not sitl.alive():
+                if sitl.proc.returncode != 0:
+                    stop["why"] = f"the SITL {sitl.how_it_ended()} (see {sitl.log_path})"
                 break
             dead = [c for c in children[1:] if not c.alive() and c not in killed]
             if dead:
-                stop["why"] = f"{dead[0].name} exited with rc {dead[0].proc.returncode} (see {dead[0].log_path})"
+                stop["why"] = f"{dead[0].name} {dead[0].how_it_ended()} (see {dead[0].log_path})"
                 break
             t_sim = _last_time(gt) if pending else None
             while pending and t_sim is not None and t_sim >= pending[0].at_s:
@@ -177,26 +197,30 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
                     children.append(c)
                     result["faults"].append({"restarted": c.name, "sitl_time_s": _last_time(gt), "wall_s": time.perf_counter() - wall0})
                     log(f"[swarm] fault injection: restarted bridge {k.vehicle} as {c.name}")
-            if time.monotonic() >= next_report:
-                next_report = time.monotonic() + 5.0
+            if progress is not None and time.monotonic() >= next_report:
+                next_report = time.monotonic() + 1.0  # Progress itself limits plain lines to one per 5 s
                 t_sim = _last_time(gt)
                 if t_sim is not None:
                     wall = time.perf_counter() - wall0
-                    log(f"[swarm] t = {t_sim:7.1f} / {duration_s:g} s simulated, {wall:6.1f} s wall")
+                    progress.update(f"t = {t_sim:7.1f} / {duration_s:g} s simulated, {wall:6.1f} s wall, "
+                                    f"ETA {progress.eta(t_sim / duration_s if duration_s > 0 else 1.0)}")  # fmt: skip
             time.sleep(0.05)
     finally:
         for c in children[1:]:
             c.terminate()
         if stop["why"] is not None:
             children[0].terminate() if children else None
+        if progress is not None:
+            progress.close()
         for c in children:
             rc = c.wait(15)
             result["children"][c.name] = rc
+            result["ended"][c.name] = c.how_it_ended() if rc is not None else "did not stop in 15 s and was SIGKILLed"
             c.close()
         for s, h in old.items():
             signal.signal(s, h)
-    result["stopped_by"] = stop["why"]
-    result["wall_time_s"] = time.perf_counter() - wall0
+        result["stopped_by"] = stop["why"]
+        result["wall_time_s"] = time.perf_counter() - wall0
     return result
 
 
@@ -212,16 +236,41 @@ def _last_time(path: Path) -> float | None:
         return None
 
 
+def _read_summary(path: Path) -> dict | None:
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return d if isinstance(d, dict) else None
+
+
 def score(sc: Scenario, out: Path, launch: dict) -> dict:
-    """summary.json of the swarm run: rendezvous metrics on the SITL's ground truth."""
-    sitl_summary = json.loads((out / "sitl" / "summary.json").read_text()) if (out / "sitl" / "summary.json").exists() else {}
-    bridges = {}
-    for i in range(sc.n):  # "3", then its restarts "3-restart1", ... (a SIGKILLed bridge writes no summary)
-        for p in [out / f"bridge{i + 1}" / "summary.json", *sorted(out.glob(f"bridge{i + 1}-restart*/summary.json"))]:
-            if p.exists():
-                bridges[p.parent.name.removeprefix("bridge")] = json.loads(p.read_text())
+    """summary.json of the swarm run: rendezvous metrics on the SITL's ground truth.
+
+    Children are those of this launch (``launch["children"]``), so a stale folder of an earlier
+    run is never read. The summary is ``"partial": true``, with ``missing_summaries`` and
+    ``partial_summaries`` naming the children, when a child left no summary (killed) or only a
+    partial one (a PartialSummary written while it ran); a bridge SIGKILLed by ``--kill-bridge``
+    is expected to leave none and is not counted."""
+    names = list(launch.get("children") or {}) or ["sitl", *(f"bridge{i + 1}" for i in range(sc.n))]
+    injected = {f["killed"] for f in launch.get("faults", []) if "killed" in f}
+    found: dict[str, dict] = {}
+    missing, partial = [], []
+    for name in names:
+        d = _read_summary(out / name / "summary.json")
+        if d is None:
+            if name not in injected:
+                missing.append(name)
+            continue
+        found[name] = d
+        if d.get("partial"):
+            partial.append(name)
+    sitl_summary = found.get("sitl", {})
+    bridges = {k.removeprefix("bridge"): b for k, b in found.items() if k.startswith("bridge")}
     gt = out / "sitl" / "ground_truth.csv"
     summ: dict = {"component": "swarm", "scenario": sc.name, "config": sc.source}
+    if missing or partial:
+        summ.update({"partial": True, "missing_summaries": missing, "partial_summaries": partial})
     if gt.exists():
         t, x, v, q = read_ground_truth(gt, sc.n)
         if len(t) >= 2:
@@ -249,11 +298,18 @@ def score(sc: Scenario, out: Path, launch: dict) -> dict:
         "stopped_by": launch.get("stopped_by"),
         "faults": launch.get("faults", []),
         "exit_codes": launch.get("children"),
-        "lockstep_lost_setpoints": [vv["counters"]["lockstep_lost_setpoints"] for vv in sitl_summary.get("vehicles", [])],
-        "bridges": {k: {"phase": b["phase"], "ticks": b["counters"]["ticks"], "setpoints_sent": b["counters"]["setpoints_sent"],
-                        "compute_us": b["compute_us"], "loop_period_ms": b["loop_period_ms"],
-                        "loop_jitter_ms": b.get("loop_jitter_ms"), "telemetry_age_ms": b.get("telemetry_age_ms"),
-                        "time_in_offboard_s": b["time_in_offboard_s"], "guard": b["guard"]} for k, b in bridges.items()},
+        "ended": launch.get("ended"),
+        "lockstep_lost_setpoints": [vv.get("counters", {}).get("lockstep_lost_setpoints") for vv in sitl_summary.get("vehicles", [])],
+        "bridges": {k: _bridge_digest(b) for k, b in bridges.items()},
     })  # fmt: skip
-    (out / "summary.json").write_text(json.dumps(summ, indent=2, default=str) + "\n")
+    write_json_atomic(out / "summary.json", summ, default=str)
     return summ
+
+
+def _bridge_digest(b: dict) -> dict:
+    """The swarm summary's view of one bridge's summary (a partial one may lack some keys)."""
+    c = b.get("counters", {})
+    return {"phase": b.get("phase"), "ticks": c.get("ticks"), "setpoints_sent": c.get("setpoints_sent"),
+            "compute_us": b.get("compute_us"), "loop_period_ms": b.get("loop_period_ms"),
+            "loop_jitter_ms": b.get("loop_jitter_ms"), "telemetry_age_ms": b.get("telemetry_age_ms"),
+            "time_in_offboard_s": b.get("time_in_offboard_s"), "guard": b.get("guard"), "partial": bool(b.get("partial"))}  # fmt: skip
