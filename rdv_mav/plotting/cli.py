@@ -36,6 +36,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("source", metavar="RUN_DIR_OR_TLOG", help="a run folder or a .tlog file")
     p.add_argument("--out", metavar="DIR", help="write the PNGs here (default: beside the input)")
     p.add_argument("--only", choices=["figure3", "timing"], help="draw just one of the two")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return p
 
 
@@ -62,10 +63,16 @@ def _is_bridge_log(tlog: Path) -> bool:
 
 
 class _Plotter:
-    def __init__(self, out: Path, stem: str) -> None:
+    def __init__(self, out: Path, stem: str, prog=None) -> None:
+        from rdv_mav.progress import Progress
+
         self.out, self.stem = out, stem
         self.written: list[Path] = []
         self.notes: list[str] = []
+        self.prog = prog or Progress("plot", enabled=False)
+
+    def phase(self, text: str) -> None:
+        self.prog.phase(text)
 
     def target(self, kind: str) -> Path:
         return self.out / (f"{self.stem}_{kind}.png" if self.stem else f"{kind}.png")
@@ -78,6 +85,7 @@ def _figure3_ground_truth(pl: _Plotter, gt: Path, sitl_summary: dict) -> None:
     from rdv_mav.plotting import plot_figure3
     from rdv_mav.swarm.launcher import read_ground_truth
 
+    pl.phase(f"reading {gt} ({gt.stat().st_size / 1e6:.1f} MB)")
     vehicles = sitl_summary.get("vehicles") or []
     n = len(vehicles) if vehicles else _count_vehicles(gt)
     if n == 0:
@@ -89,6 +97,7 @@ def _figure3_ground_truth(pl: _Plotter, gt: Path, sitl_summary: dict) -> None:
         return
     names = [vv.get("name") or f"vehicle {k + 1}" for k, vv in enumerate(vehicles)] or [f"vehicle {k + 1}" for k in range(n)]
     title = f"{sitl_summary.get('scenario', gt.parent.name)}: ground truth ({sitl_summary.get('clock', '?')}), seed {sitl_summary.get('seed', '?')}"
+    pl.phase(f"drawing {pl.target('figure3').name} ({len(t)} instants, {n} vehicles)")
     pl.written.append(plot_figure3(pl.target("figure3"), t, x, v, names, title=title))
 
 
@@ -110,6 +119,7 @@ def _figure3_trajectory(pl: _Plotter, npz: Path, summary: dict) -> None:
 
     from rdv_mav.plotting import plot_figure3
 
+    pl.phase(f"reading {npz} and drawing {pl.target('figure3').name}")
     tr = np.load(npz)
     names = [str(s) for s in tr["vehicle_names"]]
     title = f"{summary.get('scenario', npz.parent.name)}: in-process simulation, seed {summary.get('seed', '?')}"
@@ -127,6 +137,7 @@ def _figure3_tracks(pl: _Plotter, tracks: dict, names: dict, title: str, what: s
     except ValueError:
         pl.note(f"no Figure 3: no {what} in the log")
         return
+    pl.phase(f"drawing {pl.target('figure3').name}")
     pl.written.append(plot_figure3(pl.target("figure3"), t, x, v, nm, title=title))
 
 
@@ -137,6 +148,7 @@ def _bridge_timing(pl: _Plotter, tlogs: list[Path], title: str, names: list[str]
     if series is None:
         series, kept = [], []
         for k, p in enumerate(tlogs):
+            pl.phase(f"reading bridge log {k + 1}/{len(tlogs)}: {p} ({p.stat().st_size / 1e6:.1f} MB)")
             try:
                 series.append(bridge_series(p))
                 kept.append(k)
@@ -146,12 +158,16 @@ def _bridge_timing(pl: _Plotter, tlogs: list[Path], title: str, names: list[str]
     if not series:
         pl.note("no timing plot: no bridge log with control ticks")
         return
+    pl.phase(f"drawing {pl.target('timing').name}")
     pl.written.append(plot_bridge_timing(pl.target("timing"), series, names, title=title))
 
 
 def run(args: argparse.Namespace) -> int:
     from rdv_mav.plotting.figure3 import PlotsUnavailable, require_matplotlib
+    from rdv_mav.progress import Progress
+    from rdv_mav.simulation.output import OutDirError, check_out_dir
 
+    prog = Progress("plot", enabled=not getattr(args, "quiet", False))
     src = Path(args.source)
     if not src.exists():
         print(f"rdv-mav plot: {src}: no such file or folder", file=sys.stderr)
@@ -161,13 +177,19 @@ def run(args: argparse.Namespace) -> int:
     except PlotsUnavailable as e:
         print(f"rdv-mav plot: {e}", file=sys.stderr)
         return EXIT_USAGE
+    if args.out:
+        try:
+            check_out_dir(args.out, "plot", force=True)  # figures only replace figures; a file is refused
+        except OutDirError as e:
+            print(f"rdv-mav plot: {e}", file=sys.stderr)
+            return EXIT_USAGE
     want_fig = args.only in (None, "figure3")
     want_timing = args.only in (None, "timing")
     if src.is_dir() and (src / "bridge.tlog").is_file() and not (src / "sitl").is_dir():
         src = src / "bridge.tlog"  # a bridge's own output folder
     if src.is_dir():
         out = Path(args.out) if args.out else src
-        pl = _Plotter(out, "")
+        pl = _Plotter(out, "", prog)
         gt = src / "sitl" / "ground_truth.csv" if (src / "sitl" / "ground_truth.csv").is_file() else src / "ground_truth.csv"
         sitl_summary = _json(gt.parent / "summary.json")
         bridges = _bridge_dirs(src)
@@ -197,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         out = Path(args.out) if args.out else src.parent
         out.mkdir(parents=True, exist_ok=True)
-        pl = _Plotter(out, src.stem)
+        pl = _Plotter(out, src.stem, prog)
         try:
             bridge = _is_bridge_log(src)
         except OSError as e:
@@ -206,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
         if bridge:
             from rdv_mav.replay.summary import bridge_series
 
+            pl.phase(f"reading {src} ({src.stat().st_size / 1e6:.1f} MB)")
             b = bridge_series(src)
             if want_fig:
                 names = {j: f"vehicle {j}" + (" (recorder)" if j == b.vehicle_id else "") for j in b.states}
@@ -216,6 +239,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             from rdv_mav.plotting.timing import local_position_tracks, plot_source_timing, source_series
 
+            pl.phase(f"reading {src} ({src.stat().st_size / 1e6:.1f} MB)")
             if want_fig:
                 tracks = local_position_tracks(src)
                 _figure3_tracks(pl, tracks, {s: f"system {s}" for s in tracks},
@@ -226,6 +250,7 @@ def run(args: argparse.Namespace) -> int:
                     pl.written.append(plot_source_timing(pl.target("timing"), ss, title=f"{src}: per-source timing"))
                 else:
                     pl.note(f"no timing plot: {src} has no source with 10 or more frames")
+    prog.close()
     for n in pl.notes:
         print(f"rdv-mav plot: {n}", file=sys.stderr)
     for p in pl.written:

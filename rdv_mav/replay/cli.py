@@ -46,7 +46,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     g.add_argument("--max-gap", type=float, default=None, metavar="S", help="shorten gaps in the log longer than S seconds to S")
     g.add_argument("--include-log-records", action="store_true",
                    help="also send RDV_BRIDGE_TICK, the bridge's log-only record (left out by default)")  # fmt: skip
-    g.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    g.add_argument("--quiet", action="store_true", help="no progress on stderr (also for reading, --check and --out)")
     return p
 
 
@@ -68,8 +68,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from rdv_mav.progress import Progress
     from rdv_mav.replay.play import PlayError, Selection, parse_udp_target, play
     from rdv_mav.replay.summary import format_summary, summarise
+    from rdv_mav.simulation.output import OutDirError, check_out_dir, write_json_atomic
 
     path = Path(args.tlog)
     if path.is_dir():
@@ -88,6 +90,14 @@ def _run(args: argparse.Namespace) -> int:
         return _err("--run-config only applies with --check or --out")
     if args.top_gaps < 0:
         return _err(f"--top-gaps {args.top_gaps}: must be >= 0")
+    try:
+        if args.out:
+            check_out_dir(args.out, "replay", force=True)  # its own outputs only; a file is refused
+        if args.json and args.json != "-" and Path(args.json).is_dir():
+            raise OutDirError(f"--json {args.json}: is a folder; name a file")
+    except OutDirError as e:
+        return _err(str(e))
+    prog = Progress("replay", enabled=not args.quiet)
     target = select = None
     if args.play is not None:
         try:
@@ -103,9 +113,11 @@ def _run(args: argparse.Namespace) -> int:
             return _err(str(e))
 
     try:
+        prog.phase(f"reading {path} ({path.stat().st_size / 1e6:.1f} MB)")
         s = summarise(path, top_gaps=args.top_gaps)
     except OSError as e:
         return _err(f"{path}: cannot read ({e.strerror or e})")
+    prog.phase(f"read {s.stats.records} records in {prog.elapsed():.1f} s")
     d = s.as_dict()
     json_to_stdout = args.json == "-"
     report = sys.stderr if json_to_stdout else sys.stdout  # stdout holds only the JSON then
@@ -114,7 +126,7 @@ def _run(args: argparse.Namespace) -> int:
     else:
         print(format_summary(s))
         if args.json:
-            Path(args.json).write_text(json.dumps(d, indent=2) + "\n")
+            write_json_atomic(Path(args.json), d)
             print(f"wrote {args.json}")
     if s.stats.records == 0:
         what = "is empty" if s.stats.file_bytes == 0 else "holds no MAVLink record"
@@ -122,7 +134,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "log_summary.json").write_text(json.dumps(d, indent=2) + "\n")
+        write_json_atomic(out / "log_summary.json", d)
         print(f"wrote {out / 'log_summary.json'}", file=report)
 
     if args.check or args.out:
@@ -143,7 +155,11 @@ def _run(args: argparse.Namespace) -> int:
             kwargs["config"] = Path(args.run_config)
         if json_to_stdout and "stream" in params:
             kwargs["stream"] = sys.stderr
-        return replay_bridge_log(path, **kwargs)
+        prog.phase("re-executing the bridge from its log" + (" and comparing its setpoints" if args.check else ""))
+        prog.restart()
+        rc = replay_bridge_log(path, **kwargs)
+        prog.phase(f"re-executed in {prog.elapsed():.1f} s")
+        return rc
     if target is not None:
         print(f"playing {path} to {target[0]}:{target[1]} (speed {1.0 if args.speed is None else args.speed:g}) ...", file=report)
         try:
