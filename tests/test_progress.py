@@ -18,8 +18,9 @@ MC = ROOT / "configs" / "montecarlo_paper.toml"
 
 
 def run(*args, timeout=300, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "rdv_mav", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout)  # fmt: skip
+    # bytes, decoded here: text=True would turn a "\r" into "\n" and hide it
+    p = subprocess.run([sys.executable, "-m", "rdv_mav", *args], cwd=cwd, capture_output=True, timeout=timeout)
+    return subprocess.CompletedProcess(p.args, p.returncode, p.stdout.decode(), p.stderr.decode())
 
 
 class FakeClock:
