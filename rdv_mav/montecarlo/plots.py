@@ -82,7 +82,7 @@ def plot_worst_attitudes(records: Sequence[dict[str, Any]], path: str | Path, k:
     bad = worst(records, k)
     cols = min(3, max(1, len(bad)))
     rows = max(1, math.ceil(len(bad) / cols))
-    fig = plt.figure(figsize=(3.6 * cols, 3.7 * rows))
+    fig = plt.figure(figsize=(max(3.6 * cols, 7.5), 3.9 * rows + 0.9), layout="constrained")
     for m, r in enumerate(bad):
         ax = fig.add_subplot(rows, cols, m + 1, projection="polar")
         a = thrust_axis_ned(np.asarray(r["quaternions_wxyz"], dtype=float))
@@ -90,7 +90,11 @@ def plot_worst_attitudes(records: Sequence[dict[str, Any]], path: str | Path, k:
         az = np.arctan2(a[:, 1], a[:, 0])
         ax.set_theta_zero_location("N")
         ax.set_theta_direction(-1)  # clockwise: east at 90°, as a compass
-        ax.scatter(az, tilt, c=np.where(tilt > 90, "C3", "C0"), s=18, zorder=3)
+        up = tilt <= 90
+        ax.scatter(az[up], tilt[up], c="C0", s=18, zorder=3, label="tilt <= 90° (upright side)")
+        ax.scatter(az[~up], tilt[~up], c="C3", s=18, zorder=3, label="tilt > 90° (inverted)")
+        ax.set_thetagrids([0, 90, 180, 270], ["N", "E", "S", "W"], fontsize=7)
+        ax.set_rlabel_position(112.5)
         if len(tilt) <= 12:
             for i, (x, y) in enumerate(zip(az, tilt)):
                 ax.annotate(str(i + 1), (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
@@ -100,9 +104,15 @@ def plot_worst_attitudes(records: Sequence[dict[str, Any]], path: str | Path, k:
         outcome = (f"t_rdv {r['time_to_rendezvous_s']:.0f} s" if r["converged"]
                    else f"NOT converged ({(r['diagnosis'] or '').split(':')[0]})")  # fmt: skip
         ax.set_title(f"trial {r['trial']} (seed {r['seed']}), n={r['n_vehicles']}\n{outcome}", fontsize=8)
-    fig.suptitle((title + ": " if title else "") + "worst trials, initial thrust axis tilt (°) from down; red = inverted",
-                 fontsize=9)  # fmt: skip
-    fig.tight_layout()
+    fig.suptitle((title + ": " if title else "") + "worst trials: initial thrust axis R e3 of each vehicle (numbered), "
+                 "polar: angle = azimuth of the lean, radius = tilt from down", fontsize=9)  # fmt: skip
+    if bad:
+        from matplotlib.lines import Line2D
+
+        fig.legend([Line2D([], [], ls="", marker="o", color=c) for c in ("C0", "C3")],
+                   ["blue: tilt <= 90° (upright side)", "red: tilt > 90° (inverted)"], loc="outside lower center", ncol=2,
+                   fontsize=8, title_fontsize=7, title="angle: azimuth the thrust axis leans to (compass: N = 0°, E = 90°); "
+                   "radius: its tilt from world down, ° (0 = level, 180 = upside down)")  # fmt: skip
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)

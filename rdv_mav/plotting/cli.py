@@ -82,7 +82,6 @@ class _Plotter:
 
 
 def _figure3_ground_truth(pl: _Plotter, gt: Path, sitl_summary: dict) -> None:
-    from rdv_mav.plotting import plot_figure3
     from rdv_mav.swarm.launcher import read_ground_truth
 
     pl.phase(f"reading {gt} ({gt.stat().st_size / 1e6:.1f} MB)")
@@ -98,7 +97,7 @@ def _figure3_ground_truth(pl: _Plotter, gt: Path, sitl_summary: dict) -> None:
     names = [vv.get("name") or f"vehicle {k + 1}" for k, vv in enumerate(vehicles)] or [f"vehicle {k + 1}" for k in range(n)]
     title = f"{sitl_summary.get('scenario', gt.parent.name)}: ground truth ({sitl_summary.get('clock', '?')}), seed {sitl_summary.get('seed', '?')}"
     pl.phase(f"drawing {pl.target('figure3').name} ({len(t)} instants, {n} vehicles)")
-    pl.written.append(plot_figure3(pl.target("figure3"), t, x, v, names, title=title))
+    _both(pl, t, x, v, names, title=title, tolerance_m=sitl_summary.get("rendezvous_tolerance_m"))
 
 
 def _count_vehicles(gt: Path) -> int:
@@ -117,19 +116,16 @@ def _count_vehicles(gt: Path) -> int:
 def _figure3_trajectory(pl: _Plotter, npz: Path, summary: dict) -> None:
     import numpy as np
 
-    from rdv_mav.plotting import plot_figure3
 
     pl.phase(f"reading {npz} and drawing {pl.target('figure3').name}")
     tr = np.load(npz)
     names = [str(s) for s in tr["vehicle_names"]]
     title = f"{summary.get('scenario', npz.parent.name)}: in-process simulation, seed {summary.get('seed', '?')}"
-    pl.written.append(plot_figure3(pl.target("figure3"), tr["t_s"], tr["position_ned_m"], tr["velocity_ned_mps"], names,
-                                   title=title, tolerance_m=summary.get("rendezvous_tolerance_m"),
-                                   time_to_rendezvous_s=summary.get("time_to_rendezvous_s")))  # fmt: skip
+    _both(pl, tr["t_s"], tr["position_ned_m"], tr["velocity_ned_mps"], names, title=title,
+          tolerance_m=summary.get("rendezvous_tolerance_m"), time_to_rendezvous_s=summary.get("time_to_rendezvous_s"))
 
 
 def _figure3_tracks(pl: _Plotter, tracks: dict, names: dict, title: str, what: str) -> None:
-    from rdv_mav.plotting import plot_figure3
     from rdv_mav.plotting.timing import resample_tracks
 
     try:
@@ -138,7 +134,15 @@ def _figure3_tracks(pl: _Plotter, tracks: dict, names: dict, title: str, what: s
         pl.note(f"no Figure 3: no {what} in the log")
         return
     pl.phase(f"drawing {pl.target('figure3').name}")
-    pl.written.append(plot_figure3(pl.target("figure3"), t, x, v, nm, title=title))
+    _both(pl, t, x, v, nm, title=title)
+
+
+def _both(pl: _Plotter, t, x, v, names, **kw) -> None:
+    """Figure 3 in the shared frame and in the group's moving frame (``figure3_centroid``)."""
+    from rdv_mav.plotting import plot_figure3
+
+    pl.written.append(plot_figure3(pl.target("figure3"), t, x, v, names, **kw))
+    pl.written.append(plot_figure3(pl.target("figure3_centroid"), t, x, v, names, **kw, centroid_frame=True))
 
 
 def _bridge_timing(pl: _Plotter, tlogs: list[Path], title: str, names: list[str] | None = None, series: list | None = None) -> None:

@@ -25,6 +25,36 @@ def require_matplotlib():
     return plt
 
 
+def spread_series(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(max_pairwise (K,), to_centroid (K, N))``, m: the largest distance between two vehicles
+    and each vehicle's distance to the group centroid ``mean_i x_i``, at each sample of ``x`` (K, N, 3)."""
+    from rdv_mav.simulation.metrics import pairwise_max
+
+    c = np.nanmean(x, axis=1, keepdims=True)
+    return pairwise_max(x), np.linalg.norm(x - c, axis=2)
+
+
+def _spread_panel(ax, t, x, names, tolerance_m) -> None:
+    """Max pairwise distance (black) and each vehicle's distance to the centroid (its colour), log y."""
+    pmax, dc = spread_series(x)
+    dc = np.where(dc > 0, dc, np.nan)  # exactly at the centroid: no point on a log axis
+    for i, nm in enumerate(names):
+        ax.plot(t, dc[:, i], lw=0.9, color=f"C{i % 10}", label=f"{nm} to centroid")
+    ax.plot(t, np.where(pmax > 0, pmax, np.nan), lw=1.8, color="k", label="max pairwise distance")
+    if tolerance_m is not None:
+        ax.axhline(tolerance_m, color="0.4", ls="--", lw=0.8, label=f"tolerance {tolerance_m:g} m")
+    ax.set_yscale("log")
+    finite = dc[np.isfinite(dc)]
+    if finite.size and np.isfinite(pmax).any():
+        lo = float(np.percentile(finite, 0.5))
+        if tolerance_m is not None:
+            lo = min(lo, tolerance_m / 3)
+        hi = float(np.nanmax(pmax))
+        ax.set_ylim(lo / 2, hi * 100)  # the decades above the data hold the legend
+    ax.set_ylabel("spread [m] (log)")
+    ax.legend(loc="upper right", ncol=3 if len(names) > 4 else 2, fontsize=7, framealpha=0.9)
+
+
 def plot_figure3(
     path: str | Path,
     t: np.ndarray,
@@ -34,8 +64,16 @@ def plot_figure3(
     title: str = "",
     tolerance_m: float | None = None,
     time_to_rendezvous_s: float | None = None,
+    *,
+    centroid_frame: bool = False,
 ) -> Path:
-    """Write the Figure-3-style plot to ``path`` (PNG).
+    """Write the Figure-3-style plot to ``path`` (PNG): x, y, z (NED) and speed per vehicle, and a
+    fifth panel with the spread (max pairwise distance and distance to the centroid, log scale), so
+    that metres of spread stay visible beside kilometres of common drift.
+
+    With ``centroid_frame``, positions and velocities are drawn relative to the group's centroid
+    (``x_i - mean_j x_j``, ``v_i - mean_j v_j``): the group's moving frame, where the common drift
+    is removed and only the rendezvous shows.
 
     Args:
         t: (K,) s; x, v: (K, N, 3) NED position (m) and velocity (m/s).
@@ -44,18 +82,25 @@ def plot_figure3(
     # Diverged runs: keep what can be drawn, leave gaps where values are unusable.
     x = np.where(np.abs(x) < 1e12, x, np.nan)
     v = np.where(np.abs(v) < 1e12, v, np.nan)
-    fig, axes = plt.subplots(4, 1, figsize=(8.5, 10), sharex=True)
-    labels = ["x (north) [m]", "y (east) [m]", "z (down) [m]", "speed [m/s]"]
+    spread_x = x
+    if centroid_frame:
+        x = x - np.nanmean(x, axis=1, keepdims=True)
+        v = v - np.nanmean(v, axis=1, keepdims=True)
+    fig, axes = plt.subplots(5, 1, figsize=(8.5, 12), sharex=True)
+    rel = " rel. centroid" if centroid_frame else ""
+    labels = [f"x (north){rel} [m]", f"y (east){rel} [m]", f"z (down){rel} [m]", f"speed{rel} [m/s]"]
     speed = np.linalg.norm(v, axis=2)
-    for k, ax in enumerate(axes):
+    for k, ax in enumerate(axes[:4]):
         data = x[:, :, k] if k < 3 else speed
         for i, nm in enumerate(names):
-            ax.plot(t, data[:, i], lw=1.1, label=nm)
+            ax.plot(t, data[:, i], lw=1.1, color=f"C{i % 10}", label=nm)
         ax.set_ylabel(labels[k])
+    _spread_panel(axes[4], t, spread_x, names, tolerance_m)
+    for ax in axes:
         ax.grid(True, alpha=0.3)
         if time_to_rendezvous_s is not None:
             ax.axvline(time_to_rendezvous_s, color="k", ls=":", lw=0.8)
-    axes[0].legend(loc="upper right", ncol=min(len(names), 5), fontsize=8)
+    axes[0].legend(loc="upper right", ncol=min(len(names), 5), fontsize=8, title="vehicle (colour)", title_fontsize=7)
     axes[-1].set_xlabel("time [s]")
     if time_to_rendezvous_s is not None and tolerance_m is not None:
         axes[-1].annotate(
@@ -63,6 +108,8 @@ def plot_figure3(
             xy=(time_to_rendezvous_s, 0), xycoords=("data", "axes fraction"), xytext=(4, 4),
             textcoords="offset points", fontsize=8,
         )  # fmt: skip
+    if centroid_frame:
+        title = (title + "\n" if title else "") + "in the group's moving frame (relative to the centroid)"
     return save_figure(fig, path, title)
 
 

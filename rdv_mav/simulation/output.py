@@ -98,14 +98,14 @@ class PartialSummary:
 
 # What each command writes at the top of its --out folder (glob patterns); docs/outputs.md.
 RUN_OUTPUTS: dict[str, tuple[str, ...]] = {
-    "simulate": ("summary.json", "trajectory.npz", "scenario.json", "figure.png"),
-    "swarm": ("summary.json", "figure.png", "sitl", "sitl.log", "bridge[0-9]*"),
+    "simulate": ("summary.json", "trajectory.npz", "scenario.json", "figure.png", "figure_centroid.png"),
+    "swarm": ("summary.json", "figure.png", "figure_centroid.png", "sitl", "sitl.log", "bridge[0-9]*"),
     "sitl": ("summary.json", "ground_truth.csv"),
     "bridge": ("summary.json", "bridge.tlog", "run_config.json"),
     "montecarlo": ("summary.json", "manifest.json", "results.jsonl", "results.csv", "convergence.png",
                    "time_to_rendezvous.png", "worst_attitudes.png", "nonconverged"),  # fmt: skip
     "replay": ("log_summary.json", "setpoints.csv", "replay_summary.json"),
-    "plot": ("figure3.png", "timing.png", "*_figure3.png", "*_timing.png", "*_centroid.png", "centroid.png"),
+    "plot": ("figure3.png", "figure3_centroid.png", "timing.png", "*_figure3.png", "*_figure3_centroid.png", "*_timing.png"),
 }
 _ALL_OUTPUTS = sorted({pat for pats in RUN_OUTPUTS.values() for pat in pats})
 
@@ -219,25 +219,23 @@ def write_run(out_dir: str | Path, result: SimulationResult, scenario: Scenario,
         torque_frd_Nm=result.tau,
         vehicle_names=np.array([v.name for v in scenario.vehicles]),
     )
-    (out / "scenario.json").write_text(json.dumps(_clean(scenario.raw), indent=2) + "\n")
+    write_json_atomic(out / "scenario.json", _clean(scenario.raw))
     try:
         from rdv_mav.plotting import plot_figure3
 
-        plot_figure3(
-            out / "figure.png",
-            result.t,
-            result.x,
-            result.v,
-            [v.name for v in scenario.vehicles],
-            title=f"{scenario.name}: seed {summary.get('seed')}, disturbances "
-            f"{'on' if summary.get('disturbances') else 'off'}, {summary.get('control_rate_hz'):g} Hz",
-            tolerance_m=summary.get("rendezvous_tolerance_m"),
-            time_to_rendezvous_s=summary.get("time_to_rendezvous_s"),
-        )
+        args = (result.t, result.x, result.v, [v.name for v in scenario.vehicles])
+        kw = dict(title=f"{scenario.name}: seed {summary.get('seed')}, disturbances "
+                  f"{'on' if summary.get('disturbances') else 'off'}, {summary.get('control_rate_hz'):g} Hz",
+                  tolerance_m=summary.get("rendezvous_tolerance_m"),
+                  time_to_rendezvous_s=summary.get("time_to_rendezvous_s"))  # fmt: skip
+        plot_figure3(out / "figure.png", *args, **kw)
+        plot_figure3(out / "figure_centroid.png", *args, **kw, centroid_frame=True)
         summary["figure"] = "figure.png"
+        summary["figure_centroid"] = "figure_centroid.png"
     except Exception as e:  # a figure must never cost the user the run's data
-        summary["figure"] = None
+        summary["figure"] = summary["figure_centroid"] = None
         summary["figure_error"] = f"figure.png not drawn: {e}"
         (out / "figure.png").unlink(missing_ok=True)
+        (out / "figure_centroid.png").unlink(missing_ok=True)
     write_json_atomic(out / "summary.json", _clean(summary))
     return summary

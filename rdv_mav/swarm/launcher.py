@@ -281,10 +281,12 @@ def score(sc: Scenario, out: Path, launch: dict) -> dict:
             try:
                 from rdv_mav.plotting import plot_figure3
 
-                plot_figure3(out / "figure.png", t, x, v, [vv.name for vv in sc.vehicles],
-                             title=f"{sc.name}: swarm over MAVLink ({sitl_summary.get('clock')}), seed {sitl_summary.get('seed')}",
-                             tolerance_m=sc.rendezvous_tolerance_m, time_to_rendezvous_s=summ.get("time_to_rendezvous_s"))  # fmt: skip
+                kw = dict(title=f"{sc.name}: swarm over MAVLink ({sitl_summary.get('clock')}), seed {sitl_summary.get('seed')}",
+                          tolerance_m=sc.rendezvous_tolerance_m, time_to_rendezvous_s=summ.get("time_to_rendezvous_s"))  # fmt: skip
+                plot_figure3(out / "figure.png", t, x, v, [vv.name for vv in sc.vehicles], **kw)
+                plot_figure3(out / "figure_centroid.png", t, x, v, [vv.name for vv in sc.vehicles], **kw, centroid_frame=True)
                 summ["figure"] = "figure.png"
+                summ["figure_centroid"] = "figure_centroid.png"
             except Exception as e:  # the data matter more than the picture
                 summ["figure"] = None
                 summ["figure_error"] = str(e)
