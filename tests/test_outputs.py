@@ -230,3 +230,59 @@ def test_swarm_reports_a_killed_bridge_and_writes_a_partial_summary(tmp_path):
     assert s["ended"]["bridge3"] == "was killed by SIGKILL"
     assert sorted(s["bridges"]) == ["1", "2", "4", "5"]
     assert "Traceback" not in stderr
+
+
+# --- figures and the replay rate column (issue 13, item 5) ---------------------------------------
+
+
+def test_spread_series_is_max_pairwise_and_distance_to_centroid():
+    import numpy as np
+
+    from rdv_mav.plotting.figure3 import spread_series
+
+    x = np.array([[[0.0, 0, 0], [4, 0, 0], [0, 3, 0]], [[1e6, 0, 0], [1e6 + 1, 0, 0], [1e6 + 2, 0, 0]]])
+    pmax, dc = spread_series(x)
+    assert pmax.tolist() == [5.0, 2.0]  # metres of spread, however far the group has drifted
+    c0 = np.array([4 / 3, 1.0, 0.0])
+    assert dc[0] == pytest.approx([np.linalg.norm(p - c0) for p in x[0]])
+    assert dc[1] == pytest.approx([1.0, 0.0, 1.0])
+
+
+def test_simulate_draws_the_moving_frame_variant(tmp_path):
+    out = tmp_path / "run"
+    p = run("simulate", str(PAPER), "--duration", "2", "--out", str(out), "--quiet")
+    assert p.returncode == 0, p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["figure"] == "figure.png" and s["figure_centroid"] == "figure_centroid.png"
+    for name in ("figure.png", "figure_centroid.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "figure.png").read_bytes() != (out / "figure_centroid.png").read_bytes()
+
+
+def test_replay_rate_of_a_burst_is_not_a_rate(tmp_path):
+    from tests.sitl_harness import PAPER as _  # noqa: F401  (sets MAVLINK20=1 before pymavlink is imported)
+    from pymavlink.dialects.v20 import common  # noqa: E402
+
+    from rdv_mav.replay.reader import pack_record
+    from rdv_mav.replay.summary import MIN_RATE_COUNT, summarise
+
+    m = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    t0 = 1_700_000_000_000_000
+    recs = []
+    for k in range(101):  # a steady 10 Hz heartbeat over 10 s
+        recs.append((t0 + 100_000 * k, bytes(m.heartbeat_encode(2, 12, 0, 0, 4).pack(m))))
+        m.seq = (m.seq + 1) % 256
+    for k in range(3):  # three STATUSTEXT in one 2 ms burst
+        recs.append((t0 + 5_000_000 + 1000 * k, bytes(m.statustext_encode(6, b"hello").pack(m))))
+        m.seq = (m.seq + 1) % 256
+    recs.sort()
+    log = tmp_path / "burst.tlog"
+    log.write_bytes(b"".join(pack_record(t, f) for t, f in recs))
+    d = summarise(log).as_dict()
+    st, hb = d["by_type"]["STATUSTEXT"], d["by_type"]["HEARTBEAT"]
+    assert st["count"] == 3 < MIN_RATE_COUNT and st["rate_hz"] is None  # not "1000 Hz"
+    assert st["log_rate_hz"] == pytest.approx(3 / 10.0)
+    assert hb["rate_hz"] == pytest.approx(10.0) and hb["log_rate_hz"] == pytest.approx(101 / 10.0)
+    p = run("replay", str(log), "--quiet")
+    row = next(ln for ln in p.stdout.splitlines() if ln.strip().startswith("STATUSTEXT"))
+    assert row.split()[3:5] == ["-", "0.3"], row

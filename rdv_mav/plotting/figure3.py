@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -25,13 +26,19 @@ def require_matplotlib():
     return plt
 
 
+def _centroid(a: np.ndarray) -> np.ndarray:
+    """``mean_i a_i`` per sample, (K, 1, 3), ignoring NaN (a vehicle not yet heard from); NaN where none is known."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN sample: NaN, which is right
+        return np.nanmean(a, axis=1, keepdims=True)
+
+
 def spread_series(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(max_pairwise (K,), to_centroid (K, N))``, m: the largest distance between two vehicles
     and each vehicle's distance to the group centroid ``mean_i x_i``, at each sample of ``x`` (K, N, 3)."""
     from rdv_mav.simulation.metrics import pairwise_max
 
-    c = np.nanmean(x, axis=1, keepdims=True)
-    return pairwise_max(x), np.linalg.norm(x - c, axis=2)
+    return pairwise_max(x), np.linalg.norm(x - _centroid(x), axis=2)
 
 
 def _spread_panel(ax, t, x, names, tolerance_m) -> None:
@@ -84,8 +91,8 @@ def plot_figure3(
     v = np.where(np.abs(v) < 1e12, v, np.nan)
     spread_x = x
     if centroid_frame:
-        x = x - np.nanmean(x, axis=1, keepdims=True)
-        v = v - np.nanmean(v, axis=1, keepdims=True)
+        x = x - _centroid(x)
+        v = v - _centroid(v)
     fig, axes = plt.subplots(5, 1, figsize=(8.5, 12), sharex=True)
     rel = " rel. centroid" if centroid_frame else ""
     labels = [f"x (north){rel} [m]", f"y (east){rel} [m]", f"z (down){rel} [m]", f"speed{rel} [m/s]"]

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import heapq
 import math
-from array import array
 import time
+from array import array
 from collections import Counter
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -29,6 +29,7 @@ NEIGHBOUR_ID, TICK_ID = 44100, 44101
 COMP_AUTOPILOT, COMP_ONBOARD_COMPUTER = 1, 191
 _PLAUSIBLE_US = (946684800 * 10**6, 4102444800 * 10**6)  # 2000-01-01 .. 2100-01-01 (Unix µs)
 _LOCKSTEP_LIMIT_US = 10**15  # tick stamps below this are time since boot (lockstep), above Unix time
+MIN_RATE_COUNT = 10  # frames below which a type's or source's rate_hz is not given (a burst has no rate)
 
 
 @dataclass
@@ -84,7 +85,14 @@ class LogSummary:
 
     def as_dict(self) -> dict:
         def rate(count, a, b):
-            return (count - 1) / ((b - a) * 1e-6) if count >= 2 and b > a else None
+            # a rate from a handful of frames sent in one burst (3 STATUSTEXT within 2 ms: "992 Hz")
+            # says nothing; below MIN_RATE_COUNT frames only log_rate_hz is given
+            return (count - 1) / ((b - a) * 1e-6) if count >= MIN_RATE_COUNT and b > a else None
+
+        span_us = None if self.first_us is None else self.last_us - self.first_us
+
+        def log_rate(count):
+            return count / (span_us * 1e-6) if span_us else None
 
         table = message_table()
         d = {
@@ -103,12 +111,12 @@ class LogSummary:
                        "signed": self.stats.signed_frames},  # fmt: skip
             "by_type": {
                 name: {"msgid": table.ids_by_name.get(name), "count": t.count, "rate_hz": rate(t.count, t.first_us, t.last_us),
-                       "max_gap_s": t.max_gap_us * 1e-6, "sources": len(t.sources)}
+                       "log_rate_hz": log_rate(t.count), "max_gap_s": t.max_gap_us * 1e-6, "sources": len(t.sources)}
                 for name, t in sorted(self.types.items(), key=lambda kv: (-kv[1].count, kv[0]))
             },  # fmt: skip
             "by_source": {
                 f"{s}:{c}": {"system": s, "component": c, "count": v.count, "rate_hz": rate(v.count, v.first_us, v.last_us),
-                             "max_gap_s": v.max_gap_us * 1e-6, "seq_lost": v.seq_lost, "seq_other": v.seq_other,
+                             "log_rate_hz": log_rate(v.count), "max_gap_s": v.max_gap_us * 1e-6, "seq_lost": v.seq_lost, "seq_other": v.seq_other,
                              "mavlink1_frames": v.v1, "unknown_id_frames": v.unknown,
                              "mav_type": _enum("MAV_TYPE", v.heartbeat[0]) if v.heartbeat else None,
                              "autopilot": _enum("MAV_AUTOPILOT", v.heartbeat[1]) if v.heartbeat else None,
@@ -452,14 +460,16 @@ def format_summary(s: LogSummary, *, max_types: int = 40) -> str:
         out.append(f"warning: {d['implausible_stamps']} of {d['records']} stamps are not Unix times in 2000-2100: "
                    "is this a raw MAVLink stream (e.g. MAVProxy's .tlog.raw) rather than a .tlog?")  # fmt: skip
     out.append("")
-    out.append(f"{'messages by type':<32}{'id':>7}{'count':>9}{'rate Hz':>10}{'max gap s':>11}{'sources':>9}   (rate: all sources together)")
+    out.append(f"{'messages by type':<32}{'id':>7}{'count':>9}{'rate Hz':>10}{'log Hz':>10}{'max gap s':>11}{'sources':>9}   "
+               f"(all sources together; rate: while sent, from {MIN_RATE_COUNT} frames; log: count / log span)")  # fmt: skip
     for k, (name, t) in enumerate(d["by_type"].items()):
         if k == max_types:
             out.append(f"  ... {len(d['by_type']) - max_types} more types (--json has them all)")
             break
-        out.append(f"  {name:<30}{t['msgid']:>7}{t['count']:>9}{_f(t['rate_hz'], '.1f'):>10}{t['max_gap_s']:>11.3f}{t['sources']:>9}")
+        out.append(f"  {name:<30}{t['msgid']:>7}{t['count']:>9}{_f(t['rate_hz'], '.1f'):>10}{_f(t['log_rate_hz'], '.3g'):>10}"
+                   f"{t['max_gap_s']:>11.3f}{t['sources']:>9}")  # fmt: skip
     out.append("")
-    out.append(f"{'by source (system:component)':<32}{'count':>9}{'rate Hz':>10}{'max gap s':>11}{'seq lost':>10}{'seq other':>10}  "
+    out.append(f"{'by source (system:component)':<32}{'count':>9}{'rate Hz':>10}{'log Hz':>10}{'max gap s':>11}{'seq lost':>10}{'seq other':>10}  "
                "autopilot / type; top messages")  # fmt: skip
     for key, v in d["by_source"].items():
         who = f"{v['autopilot']} / {v['mav_type']}; " if v["autopilot"] else ""
@@ -467,7 +477,7 @@ def format_summary(s: LogSummary, *, max_types: int = 40) -> str:
         extra = f" (+{len(v['types']) - 3} types)" if len(v["types"]) > 3 else ""
         unk = f"; {v['unknown_id_frames']} unknown-id frames" if v["unknown_id_frames"] else ""
         v1 = f"; {v['mavlink1_frames']} MAVLink 1" if v["mavlink1_frames"] else ""
-        out.append(f"  {key:<30}{v['count']:>9}{_f(v['rate_hz'], '.1f'):>10}{v['max_gap_s']:>11.3f}{v['seq_lost']:>10}"
+        out.append(f"  {key:<30}{v['count']:>9}{_f(v['rate_hz'], '.1f'):>10}{_f(v['log_rate_hz'], '.3g'):>10}{v['max_gap_s']:>11.3f}{v['seq_lost']:>10}"
                    f"{v['seq_other']:>10}  {who}{top}{extra}{unk}{v1}")  # fmt: skip
     if s.is_bridge_log:
         shared = [k for k, v in d["by_source"].items() if v["component"] == COMP_ONBOARD_COMPUTER and v["seq_lost"]
