@@ -14,7 +14,6 @@ from pathlib import Path
 import pytest
 
 from rdv_mav.simulation import output
-from rdv_mav.swarm.launcher import _last_time
 from rdv_mav.simulation.output import (
     OutDirError,
     PartialSummary,
@@ -23,6 +22,7 @@ from rdv_mav.simulation.output import (
     foreign_files,
     write_json_atomic,
 )
+from rdv_mav.swarm.launcher import _last_time
 from tests.conftest import PAPER, ROOT
 from tests.sitl_harness import free_port_block
 
@@ -260,8 +260,7 @@ def test_simulate_draws_the_moving_frame_variant(tmp_path):
 
 
 def test_replay_rate_of_a_burst_is_not_a_rate(tmp_path):
-    from tests.sitl_harness import PAPER as _  # noqa: F401  (sets MAVLINK20=1 before pymavlink is imported)
-    from pymavlink.dialects.v20 import common  # noqa: E402
+    from pymavlink.dialects.v20 import common  # MAVLINK20=1 is set by tests.sitl_harness, imported above
 
     from rdv_mav.replay.reader import pack_record
     from rdv_mav.replay.summary import MIN_RATE_COUNT, summarise
