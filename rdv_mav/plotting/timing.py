@@ -158,7 +158,8 @@ def plot_bridge_timing(path: str | Path, series: list, names: list[str] | None =
     axes[3].set_ylabel("cumulative count")
     for ax in axes:
         ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="upper right", ncol=min(len(series), 5), fontsize=7)
+    axes[0].legend(loc="upper right", ncol=min(len(series), 5), fontsize=7, title="colour = vehicle, in every panel",
+                   title_fontsize=7)  # fmt: skip
     axes[2].legend(loc="upper right", ncol=2, fontsize=6)
     if single:
         axes[3].legend(loc="upper left", fontsize=7)
@@ -167,7 +168,11 @@ def plot_bridge_timing(path: str | Path, series: list, names: list[str] | None =
 
         styles = [("-", "neighbour messages lost"), ("--", "neighbour-ticks stale or missing"), (":", "autopilot link lost"),
                   ("-.", "OFFBOARD ticks without setpoint")]  # fmt: skip
-        axes[3].legend([Line2D([], [], color="k", ls=ls) for ls, _ in styles], [s for _, s in styles], loc="upper left", fontsize=7)
+        vehicles = [(colours[i % len(colours)], (names[i] if names else None) or f"vehicle {b.vehicle_id or b.system_id}")
+                    for i, b in enumerate(series)]  # fmt: skip
+        axes[3].legend([Line2D([], [], color="k", ls=ls) for ls, _ in styles] + [Line2D([], [], color=c) for c, _ in vehicles],
+                       [f"style: {s}" for _, s in styles] + [f"colour: {nm}" for _, nm in vehicles], loc="upper left",
+                       fontsize=6, ncol=2)  # fmt: skip
     clock = series[0].clock if series else ""
     axes[-1].set_xlabel("time since the first control tick [s]" + (" (simulated)" if clock == "lockstep" else ""))
     return save_figure(fig, path, title)
