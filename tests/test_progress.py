@@ -169,3 +169,37 @@ def test_plot_progress_per_phase_and_quiet(swarm_run, tmp_path):
     assert lines[7] == "[plot] drawing timing.png"
     q = run("plot", str(swarm_run), "--out", str(tmp_path / "b"), "--quiet")
     assert q.returncode == 0 and "[plot]" not in q.stderr
+
+
+def test_montecarlo_progress_from_pool_workers(tmp_path):
+    # two worker processes: progress comes back through the pool's queue; finished trials always shown
+    p = run("montecarlo", str(MC), "--trials", "4", "--duration", "2", "--set", "montecarlo.min_hold_s=1", "--workers", "2",
+            "--engine", "per-vehicle", "--chunk-size", "2", "--no-plots", "--out", str(tmp_path / "a"))  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    lines = progress_lines(p.stderr, "montecarlo")
+    assert lines[0].startswith("[montecarlo] running 4 trial(s) of 4 in 2 chunk(s) of up to 2 on 2 worker(s)")
+    assert lines[-1].startswith("[montecarlo] 4/4 trials done (100.0 %)") and "ETA 0s" in lines[-1]
+
+
+def test_montecarlo_progress_on_a_terminal_is_rewritten_in_place(tmp_path):
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    args = [sys.executable, "-m", "rdv_mav", "montecarlo", str(MC), "--trials", "2", "--duration", "2", "--set",
+            "montecarlo.min_hold_s=1", "--workers", "1", "--engine", "per-vehicle", "--no-plots", "--out", str(tmp_path / "a")]  # fmt: skip
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=slave, stdin=subprocess.DEVNULL)
+    os.close(slave)
+    got = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not chunk:
+            break
+        got += chunk
+    os.close(master)
+    assert proc.wait(timeout=120) == 0
+    text = got.decode()
+    assert "\r[montecarlo] 1/2 trials done" in text and "\r[montecarlo] 2/2 trials done" in text, text
