@@ -109,10 +109,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config.outdir import OutDirError, check_out_dir, default_out_dir
     from rdv_mav.control.errors import ClassConditionError
     from rdv_mav.progress import Progress
     from rdv_mav.simulation import FixedStepSimulator
-    from rdv_mav.simulation.output import OutDirError, check_out_dir, default_out_dir, write_run
+    from rdv_mav.simulation.output import write_run
 
     if args.engine == "batched":
         from rdv_mav.batched import BatchedSimulator as Simulator

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from rdv_mav.simulation import output
-from rdv_mav.simulation.output import (
+from rdv_mav.config import outdir as output
+from rdv_mav.config.outdir import (
     OutDirError,
     PartialSummary,
     check_out_dir,
@@ -169,7 +169,7 @@ def test_out_holding_another_runs_files_needs_force(tmp_path):
         p = run("simulate", str(PAPER), "--duration", "0.2", "--out", str(fresh), "--quiet")
         assert p.returncode == 0, p.stderr
     p = run("montecarlo", str(ROOT / "configs" / "montecarlo_paper.toml"), "--trials", "1", "--out", str(fresh))
-    assert p.returncode == 2 and "summary.json (of simulate)" in p.stderr
+    assert p.returncode == 2 and "holds another run's files (figure.png, figure_centroid.png" in p.stderr, p.stderr
 
 
 # --- swarm: a killed child --------------------------------------------------------------------
@@ -285,3 +285,13 @@ def test_replay_rate_of_a_burst_is_not_a_rate(tmp_path):
     p = run("replay", str(log), "--quiet")
     row = next(ln for ln in p.stdout.splitlines() if ln.strip().startswith("STATUSTEXT"))
     assert row.split()[3:5] == ["-", "0.3"], row
+
+
+def test_the_sitl_can_use_the_run_folder_helpers_without_the_controller():
+    # the SITL must not import the controller or the simulator (tests/test_layering.py)
+    code = ("import sys, json; from rdv_mav.config.outdir import PartialSummary, write_json_atomic, check_out_dir; "
+            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('rdv_mav.simulation', 'rdv_mav.bridge', "
+            "'rdv_mav.control.rendezvous')))))")  # fmt: skip
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout) == []

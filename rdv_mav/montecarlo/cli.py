@@ -55,11 +55,11 @@ def _sigterm(signum, frame):  # noqa: ARG001
 
 def run(args: argparse.Namespace) -> int:
     from rdv_mav.config import ConfigError
+    from rdv_mav.config.outdir import OutDirError, check_out_dir, default_out_dir, write_json_atomic
     from rdv_mav.montecarlo.engines import EngineUnavailable, get_engine
     from rdv_mav.montecarlo.results import StoreMismatch
     from rdv_mav.montecarlo.runner import ClusterUnavailable, default_workers, run_study, write_regressions
     from rdv_mav.montecarlo.study import load_study
-    from rdv_mav.simulation.output import OutDirError, check_out_dir, default_out_dir, write_json_atomic
 
     if args.trials < 1:
         return _fail(f"--trials {args.trials}: must be >= 1")

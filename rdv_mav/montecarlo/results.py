@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from rdv_mav.config.outdir import write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.scenarios.generate import Generated
 from rdv_mav.scenarios.initial_conditions import tilt_rad
@@ -213,7 +214,7 @@ class ResultsStore:
                         f"{v!r} now); resume with the same config, seed, duration, disturbances and engine, or choose another --out"
                     )
         else:
-            man.write_text(json.dumps({"name": name, "identity": identity}, indent=2) + "\n")
+            write_json_atomic(man, {"name": name, "identity": identity})
         self.records: dict[int, dict[str, Any]] = {}
         self._load()
         self._rewrite_csv()

@@ -167,9 +167,9 @@ def _bridge_timing(pl: _Plotter, tlogs: list[Path], title: str, names: list[str]
 
 
 def run(args: argparse.Namespace) -> int:
+    from rdv_mav.config.outdir import OutDirError, check_out_dir
     from rdv_mav.plotting.figure3 import PlotsUnavailable, require_matplotlib
     from rdv_mav.progress import Progress
-    from rdv_mav.simulation.output import OutDirError, check_out_dir
 
     prog = Progress("plot", enabled=not getattr(args, "quiet", False))
     src = Path(args.source)

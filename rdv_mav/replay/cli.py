@@ -68,10 +68,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from rdv_mav.config.outdir import OutDirError, check_out_dir, write_json_atomic
     from rdv_mav.progress import Progress
     from rdv_mav.replay.play import PlayError, Selection, parse_udp_target, play
     from rdv_mav.replay.summary import format_summary, summarise
-    from rdv_mav.simulation.output import OutDirError, check_out_dir, write_json_atomic
 
     path = Path(args.tlog)
     if path.is_dir():

@@ -1,28 +1,29 @@
 """Run folders: summary.json, trajectory.npz, scenario.json and figure.png (docs/outputs.md).
 
-Also what every command that writes a run folder shares: :func:`write_json_atomic` (a reader,
-or a process killed mid-write, never sees half a summary), :class:`PartialSummary` (a
-long-running process keeps a marked partial summary on disk) and :func:`check_out_dir` (``--out``
-is refused before the run if it is a file or holds another run's files).
+The helpers every command's run folder shares (:func:`write_json_atomic`, :class:`PartialSummary`,
+:func:`check_out_dir`) live in :mod:`rdv_mav.config.outdir` and are re-exported here.
 """
 
 from __future__ import annotations
 
-import fnmatch
-import json
 import math
-import os
 import platform
 import sys
-import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from rdv_mav import __version__
+from rdv_mav.config.outdir import (  # noqa: F401  (re-exported: one implementation for every command)
+    RUN_OUTPUTS,
+    OutDirError,
+    PartialSummary,
+    check_out_dir,
+    default_out_dir,
+    foreign_files,
+    summary_kind,
+    write_json_atomic,
+)
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.simulation.fixed_step import SimulationResult
 
@@ -40,155 +41,6 @@ def _clean(o):
     if isinstance(o, float) and not math.isfinite(o):
         return None
     return o
-
-
-def write_json_atomic(path: str | Path, obj: Any, **dumps_kw: Any) -> Path:
-    """Write ``obj`` as JSON to ``path`` atomically: into a temporary file in the same folder, then
-    ``os.replace`` over ``path``. A reader sees the old file or the new one, never a torn one, and
-    a process killed mid-write leaves the old file (plus, at worst, a ``.<name>.*.tmp`` file).
-    ``dumps_kw`` goes to ``json.dumps`` (default ``indent=2``)."""
-    path = Path(path)
-    text = json.dumps(obj, **{"indent": 2, **dumps_kw}) + "\n"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-class PartialSummary:
-    """Keeps a long-running process's ``summary.json`` on disk while it runs, so that a SIGKILL
-    leaves a marked partial summary instead of none.
-
-    :meth:`update` rewrites the file atomically with ``"partial": true`` at most every
-    ``every_s`` seconds (``clock``: monotonic seconds); :meth:`final` writes the last one without
-    the mark, whenever it is called. ``build`` is called only when a write is due, so calling
-    :meth:`update` from a control loop costs one clock read per call.
-    """
-
-    def __init__(self, path: str | Path, every_s: float = 5.0, *, clock: Callable[[], float] = time.monotonic) -> None:
-        if not every_s > 0:
-            raise ValueError(f"every_s = {every_s}: must be > 0")
-        self.path = Path(path)
-        self.every_s = every_s
-        self.clock = clock
-        self._next = -math.inf
-        self.writes = 0
-
-    def update(self, build: Callable[[], dict], *, force: bool = False) -> bool:
-        """Write ``{**build(), "partial": True}`` if ``every_s`` has passed since the last write
-        (or ``force``); returns whether it wrote."""
-        now = self.clock()
-        if not force and now < self._next:
-            return False
-        self._next = now + self.every_s
-        write_json_atomic(self.path, _clean({**build(), "partial": True}))
-        self.writes += 1
-        return True
-
-    def final(self, summary: dict) -> Path:
-        """Write the complete summary (``"partial"`` removed if the caller left it in)."""
-        self.writes += 1
-        return write_json_atomic(self.path, _clean({k: v for k, v in summary.items() if k != "partial"}))
-
-
-# What each command writes at the top of its --out folder (glob patterns); docs/outputs.md.
-RUN_OUTPUTS: dict[str, tuple[str, ...]] = {
-    "simulate": ("summary.json", "trajectory.npz", "scenario.json", "figure.png", "figure_centroid.png"),
-    "swarm": ("summary.json", "figure.png", "figure_centroid.png", "sitl", "sitl.log", "bridge[0-9]*"),
-    "sitl": ("summary.json", "ground_truth.csv"),
-    "bridge": ("summary.json", "bridge.tlog", "run_config.json"),
-    "montecarlo": ("summary.json", "manifest.json", "results.jsonl", "results.csv", "convergence.png",
-                   "time_to_rendezvous.png", "worst_attitudes.png", "nonconverged"),  # fmt: skip
-    "replay": ("log_summary.json", "setpoints.csv", "replay_summary.json"),
-    "plot": ("figure3.png", "figure3_centroid.png", "timing.png", "*_figure3.png", "*_figure3_centroid.png", "*_timing.png"),
-}
-_ALL_OUTPUTS = sorted({pat for pats in RUN_OUTPUTS.values() for pat in pats})
-
-
-class OutDirError(ValueError):
-    """``--out`` cannot be used; the message names the path and the fix."""
-
-
-def summary_kind(summary: Any) -> str | None:
-    """Which command wrote a summary.json: its ``component`` key (sitl, bridge, swarm, simulate,
-    link), else recognised by content (simulate before it wrote ``component``, montecarlo)."""
-    if not isinstance(summary, dict):
-        return None
-    if isinstance(summary.get("component"), str):
-        return summary["component"]
-    if summary.get("clock") == "in-process fixed-step":
-        return "simulate"
-    if "study" in summary and "overall" in summary:
-        return "montecarlo"
-    return None
-
-
-def foreign_files(out: Path, command: str) -> list[str]:
-    """The entries of folder ``out`` that belong to another run than a rerun of ``command``:
-
-    - a known output of any rdv-mav command (:data:`RUN_OUTPUTS`) that ``command`` does not write
-      itself (it would stay behind, stale, beside the new files), and
-    - a ``summary.json`` written by another command (or unreadable as one).
-
-    A rerun of the same command into its own folder replaces every file it finds, so it is not
-    refused; other files (a user's notes) are not run files and are ignored."""
-    own = RUN_OUTPUTS[command]
-    found = []
-    for entry in sorted(out.iterdir()):
-        name = entry.name
-        if not any(fnmatch.fnmatch(name, pat) for pat in _ALL_OUTPUTS):
-            continue
-        if not any(fnmatch.fnmatch(name, pat) for pat in own):
-            found.append(name)
-        elif name == "summary.json":
-            try:
-                kind = summary_kind(json.loads(entry.read_text(encoding="utf-8")))
-            except (OSError, ValueError):
-                kind = None
-            if kind != command:
-                found.append(f"summary.json (of {kind or 'an unknown run'})")
-    return found
-
-
-def check_out_dir(out: str | Path, command: str, *, force: bool = False, flag: str = "--out") -> Path:
-    """Refuse ``out`` before a run starts (:class:`OutDirError`, one line) if it is an existing
-    file, lies under a file, or is a folder holding another run's files (:func:`foreign_files`)
-    and ``force`` is not given. Returns ``out`` as a Path; creates nothing."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise OutDirError(f"{flag} {out}: is a file, not a folder; name a folder (it is created if missing)")
-    parent = out
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if parent.exists() and not parent.is_dir():
-        raise OutDirError(f"{flag} {out}: {parent} is a file, so the folder cannot be created; name another folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutDirError(f"{flag} {out}: {parent} is not writable; name a folder you can write to")
-    if out.is_dir() and not force:
-        foreign = foreign_files(out, command)
-        if foreign:
-            more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
-            raise OutDirError(
-                f"{flag} {out}: holds another run's files ({', '.join(foreign[:3])}{more}); name a new folder, "
-                "or add --force to write into it anyway (files this run does not write are left as they are)"
-            )
-    return out
-
-
-def default_out_dir(name: str, command: str, root: str | Path = "runs") -> Path:
-    """``runs/<name>-<command>``; refuses (ValueError) a name that would leave ``root``. Scenario
-    names are checked when the config is read (:func:`rdv_mav.config.check_run_name`); this is
-    the last guard for names from elsewhere."""
-    root = Path(root)
-    out = root / f"{name}-{command}"
-    if out.parent != root or os.path.normpath(out) != str(out) or out.resolve().parent != root.resolve():
-        raise OutDirError(f"name {name!r}: would put the output folder outside {root}/; give --out DIR")
-    return out
 
 
 def write_run(out_dir: str | Path, result: SimulationResult, scenario: Scenario, extra: dict | None = None) -> dict:

@@ -30,8 +30,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from rdv_mav.bridge.config import parse_bridge
     from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config.outdir import OutDirError, check_out_dir, default_out_dir
     from rdv_mav.progress import Progress
-    from rdv_mav.simulation.output import OutDirError, check_out_dir, default_out_dir
     from rdv_mav.swarm.launcher import run_swarm, score
     from sim.config import parse_sitl
 

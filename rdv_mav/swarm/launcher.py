@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from rdv_mav.config.outdir import write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.progress import Progress
 from rdv_mav.simulation.metrics import rendezvous_metrics
-from rdv_mav.simulation.output import write_json_atomic
 
 NEIGHBOUR_MSGID = 44100
 
