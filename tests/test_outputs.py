@@ -295,3 +295,25 @@ def test_the_sitl_can_use_the_run_folder_helpers_without_the_controller():
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout) == []
+
+
+def test_swarm_score_marks_partial_and_reads_only_this_launchs_children(tmp_path):
+    from rdv_mav.swarm.launcher import score
+    from tests.conftest import paper
+
+    sc = paper()
+    out = tmp_path / "swarm"
+    bridge = {"component": "bridge", "phase": "run", "counters": {"ticks": 10, "setpoints_sent": 10}}
+    for name, extra in [("bridge1", {}), ("bridge2", {"partial": True}), ("bridge4", {}), ("bridge5", {}),
+                        ("bridge3-restart1", {}), ("bridge9-restart1", {})]:  # fmt: skip
+        (out / name).mkdir(parents=True)
+        (out / name / "summary.json").write_text(json.dumps({**bridge, **extra}))
+    launch = {"children": {"sitl": -9, "bridge1": 0, "bridge2": -9, "bridge3": -9, "bridge3-restart1": 0, "bridge4": 0,
+                           "bridge5": 0},
+              "ended": {}, "faults": [{"killed": "bridge3"}, {"restarted": "bridge3-restart1"}]}  # fmt: skip
+    s = score(sc, out, launch)
+    # the SITL was killed (no summary); bridge2 left only its partial one; bridge3 was killed on purpose
+    assert s["partial"] is True and s["missing_summaries"] == ["sitl"] and s["partial_summaries"] == ["bridge2"]
+    assert sorted(s["bridges"]) == ["1", "2", "3-restart1", "4", "5"]  # not the stale bridge9-restart1
+    assert s["bridges"]["2"]["partial"] is True
+    assert json.loads((out / "summary.json").read_text())["partial"] is True
