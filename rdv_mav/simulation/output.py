@@ -1,8 +1,11 @@
-"""Run folders: summary.json, trajectory.npz, scenario.json and figure.png (docs/outputs.md)."""
+"""Run folders: summary.json, trajectory.npz, scenario.json and figure.png (docs/outputs.md).
+
+The helpers every command's run folder shares (:func:`write_json_atomic`, :class:`PartialSummary`,
+:func:`check_out_dir`) live in :mod:`rdv_mav.config.outdir` and are re-exported here.
+"""
 
 from __future__ import annotations
 
-import json
 import math
 import platform
 import sys
@@ -11,6 +14,16 @@ from pathlib import Path
 import numpy as np
 
 from rdv_mav import __version__
+from rdv_mav.config.outdir import (  # noqa: F401  (re-exported: one implementation for every command)
+    RUN_OUTPUTS,
+    OutDirError,
+    PartialSummary,
+    check_out_dir,
+    default_out_dir,
+    foreign_files,
+    summary_kind,
+    write_json_atomic,
+)
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.simulation.fixed_step import SimulationResult
 
@@ -37,6 +50,7 @@ def write_run(out_dir: str | Path, result: SimulationResult, scenario: Scenario,
     out.mkdir(parents=True, exist_ok=True)
     summary = {
         "schema_version": SUMMARY_SCHEMA_VERSION,
+        "component": "simulate",
         "scenario": scenario.name,
         "config": scenario.source,
         **result.summary,
@@ -57,25 +71,23 @@ def write_run(out_dir: str | Path, result: SimulationResult, scenario: Scenario,
         torque_frd_Nm=result.tau,
         vehicle_names=np.array([v.name for v in scenario.vehicles]),
     )
-    (out / "scenario.json").write_text(json.dumps(_clean(scenario.raw), indent=2) + "\n")
+    write_json_atomic(out / "scenario.json", _clean(scenario.raw))
     try:
         from rdv_mav.plotting import plot_figure3
 
-        plot_figure3(
-            out / "figure.png",
-            result.t,
-            result.x,
-            result.v,
-            [v.name for v in scenario.vehicles],
-            title=f"{scenario.name}: seed {summary.get('seed')}, disturbances "
-            f"{'on' if summary.get('disturbances') else 'off'}, {summary.get('control_rate_hz'):g} Hz",
-            tolerance_m=summary.get("rendezvous_tolerance_m"),
-            time_to_rendezvous_s=summary.get("time_to_rendezvous_s"),
-        )
+        args = (result.t, result.x, result.v, [v.name for v in scenario.vehicles])
+        kw = dict(title=f"{scenario.name}: seed {summary.get('seed')}, disturbances "
+                  f"{'on' if summary.get('disturbances') else 'off'}, {summary.get('control_rate_hz'):g} Hz",
+                  tolerance_m=summary.get("rendezvous_tolerance_m"),
+                  time_to_rendezvous_s=summary.get("time_to_rendezvous_s"))  # fmt: skip
+        plot_figure3(out / "figure.png", *args, **kw)
+        plot_figure3(out / "figure_centroid.png", *args, **kw, centroid_frame=True)
         summary["figure"] = "figure.png"
+        summary["figure_centroid"] = "figure_centroid.png"
     except Exception as e:  # a figure must never cost the user the run's data
-        summary["figure"] = None
+        summary["figure"] = summary["figure_centroid"] = None
         summary["figure_error"] = f"figure.png not drawn: {e}"
         (out / "figure.png").unlink(missing_ok=True)
-    (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2) + "\n")
+        (out / "figure_centroid.png").unlink(missing_ok=True)
+    write_json_atomic(out / "summary.json", _clean(summary))
     return summary
