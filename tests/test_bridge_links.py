@@ -93,3 +93,15 @@ def test_spoofed_heartbeat_and_attitude_do_not_pause_or_steer_the_bridge(tmp_pat
     # on the neighbour port the sender's address is not a configured peer: dropped before parsing
     assert s["neighbour_link"]["dropped"]["wrong_source"] == 100, s["neighbour_link"]
     assert not any("left OFFBOARD" in e["event"] for e in s["mode_events"]), s["mode_events"]
+
+
+def test_a_killed_bridge_leaves_a_marked_partial_summary(tmp_path):
+    with sitl(tmp_path, "disturbances.enabled=false") as sp:
+        with bridge(tmp_path, sp) as (b, until, lines, out):
+            assert until("OFFBOARD accepted"), "".join(lines)
+            time.sleep(1.0)
+            b.kill()
+            b.wait(10)
+        s = json.loads((out / "summary.json").read_text())
+    assert s["partial"] is True and s["component"] == "bridge" and s["phase"] == "run", s
+    assert s["counters"]["ticks"] > 0 and s["counters"]["setpoints_sent"] > 0

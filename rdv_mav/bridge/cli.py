@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from pathlib import Path
 
 from rdv_mav.cli_args import add_scenario_args
 
@@ -23,6 +22,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime",
                    help="lockstep: answer the SITL's tick markers (default: realtime, fixed-rate wall-clock loop)")  # fmt: skip
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-bridge<I>)")
+    p.add_argument("--force", action="store_true", help="write into --out even if it holds another command's files")
     return p
 
 
@@ -30,6 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from rdv_mav.bridge.config import parse_bridge
     from rdv_mav.bridge.daemon import Bridge
     from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config.outdir import check_out_dir, default_out_dir
     from rdv_mav.control.errors import ClassConditionError
 
     try:
@@ -38,8 +39,9 @@ def run(args: argparse.Namespace) -> int:
         if not 1 <= args.vehicle <= sc.n:
             print(f"rdv-mav bridge: --vehicle {args.vehicle}: the scenario has vehicles 1..{sc.n}", file=sys.stderr)
             return 2
-        b = Bridge(sc, cfg, args.vehicle - 1, clock=args.clock, out_dir=Path(args.out) if args.out else None)
-    except (ConfigError, ClassConditionError, ValueError) as e:  # ValueError: a peer host that does not resolve
+        out = check_out_dir(args.out or default_out_dir(sc.name, f"bridge{args.vehicle}"), "bridge", force=args.force)
+        b = Bridge(sc, cfg, args.vehicle - 1, clock=args.clock, out_dir=out)
+    except (ConfigError, ClassConditionError, ValueError) as e:  # OutDirError is a ValueError  # ValueError: a peer host that does not resolve
         print(f"rdv-mav bridge: {e}", file=sys.stderr)
         return 2
     try:

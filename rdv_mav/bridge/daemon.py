@@ -13,7 +13,6 @@ Docs: docs/bridge.md.
 
 from __future__ import annotations
 
-import json
 import math
 import selectors
 import signal
@@ -32,6 +31,7 @@ from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.timesync import TimeSync
+from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink import dialect as mavlink
@@ -192,13 +192,15 @@ class Bridge:
             self.sel.register(self.nb_ep.sock, selectors.EVENT_READ, ("nb", self.nb_ep))
         self.tlog = TlogWriter(self.out / "bridge.tlog")
         self._write_run_config()
+        # a marked partial summary every 5 s, so that a SIGKILL leaves one (docs/outputs.md)
+        self._partial = PartialSummary(self.out / "summary.json", every_s=5.0)
 
     def _write_run_config(self) -> None:
         """What ``rdv-mav replay`` needs to rebuild this bridge exactly: the scenario as parsed
         (overrides applied), the vehicle index and the clock (docs/replay.md)."""
         doc = {"format": RUN_CONFIG_FORMAT, "source": self.sc.source, "overridden": sorted(self.sc.overridden),
                "vehicle_index": self.i, "clock": self.clock, "scenario": self.sc.raw}  # fmt: skip
-        (self.out / "run_config.json").write_text(json.dumps(doc, indent=1) + "\n")
+        write_json_atomic(self.out / "run_config.json", doc, indent=1)
 
     def _rx_stamp(self) -> int:
         return self._rx_us if self.clock == "realtime" else UNIX_EPOCH_US + 1000 * self.ap_time_ms
@@ -611,8 +613,8 @@ class Bridge:
             return  # sent before the OFFBOARD the ACK confirmed took effect: the next heartbeat tells
         if not armed and self.hb_armed and time.monotonic() - self._arm_ack_at < ACK_HEARTBEAT_GRACE_S:
             return  # sent before the arming the ACK confirmed
-        if in_offboard and self.offboard_since_ms is None:
-            self.offboard_since_ms = self.ap_time_ms
+        if in_offboard and self.offboard_since_ms is None and self._commanding():
+            self.offboard_since_ms = self.ap_time_ms  # our own control time: not while someone else flies GUIDED
         if not in_offboard and self.offboard_since_ms is not None:
             self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
             self.offboard_since_ms = None
@@ -973,6 +975,8 @@ class Bridge:
                     self._next_tick += self.period
                     self._tick(int(time.time() * 1e6), self.ap_time_ms)
                     loop_gc.after_tick(self._next_tick - time.monotonic())
+                    if self._next_tick - time.monotonic() > 0.5 * self.period:  # only in the tick's slack
+                        self._partial.update(self.partial_summary)
                 if self.clock == "realtime" and time.monotonic() - last_pass > self.cfg.link_loss_s:
                     self._stall_pending = time.monotonic() - last_pass  # stalled after the check: catch up next pass
         finally:
@@ -986,15 +990,24 @@ class Bridge:
                 self.nb_ep.close()
             self.sel.close()
         summary = self.summary()
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        self._partial.final(summary)
         self.log(f"stopped: {summary['counters']['ticks']} ticks, {summary['counters']['setpoints_sent']} setpoints sent, "
                  f"phase {self.phase.value}; wrote {self.out}/summary.json and bridge.tlog")  # fmt: skip
         return summary
 
+    def _offboard_s(self) -> float:
+        """Time this bridge has been commanding in the control mode (its own control time only)."""
+        ms = self.offboard_ms + (self.ap_time_ms - self.offboard_since_ms if self.offboard_since_ms is not None else 0)
+        return ms / 1000.0
+
+    def partial_summary(self) -> dict:
+        """What a running bridge keeps on disk (cheap: no percentiles over the run's samples)."""
+        return {"component": "bridge", "vehicle": self.vid, "system_id": self.sysid, "clock": self.clock,
+                "autopilot": self.cfg.autopilot, "phase": self.phase.value, "counters": dict(self.counters),
+                "time_in_offboard_s": self._offboard_s(), "failure": self.failure,
+                "mode_events": list(self.mode_events)}  # fmt: skip
+
     def summary(self) -> dict:
-        if self.offboard_since_ms is not None:
-            self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
-            self.offboard_since_ms = None
         nb = {}
         for j, st in self.meas.table.stats.items():
             nb[str(j)] = {"received": st.received, "duplicates": st.duplicates, "out_of_order": st.out_of_order,
@@ -1020,7 +1033,7 @@ class Bridge:
             "neighbours": nb,
             "neighbour_unknown_sender": self.nlink.drops["wrong_sender"],
             "neighbour_link": self.nlink.counts(),
-            "time_in_offboard_s": self.offboard_ms / 1000.0,
+            "time_in_offboard_s": self._offboard_s(),
             "autopilot_powered_off": self.autopilot_off,
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
             "failure": self.failure,

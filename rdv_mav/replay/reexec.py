@@ -24,6 +24,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from rdv_mav.config.outdir import write_json_atomic
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder
 from rdv_mav.replay.reader import TlogReader
@@ -214,7 +215,7 @@ def replay_bridge_log(tlog: Path, *, out: Path | None = None, check: bool = Fals
         w = csv.writer(fh)
         w.writerow(CSV_HEADER)
         w.writerows((*r[:2], *(repr(x) for x in r[2:11]), *r[11:]) for r in rows)
-    (out / "replay_summary.json").write_text(json.dumps(rep.as_dict(), indent=2) + "\n")
+    write_json_atomic(out / "replay_summary.json", rep.as_dict())
     print(f"re-executed vehicle {rep.vehicle} ({rep.clock}): {rep.ticks} ticks from {rep.frames_in} received frames; "
           f"wrote {out}/setpoints.csv", file=stream)  # fmt: skip
     if check:
