@@ -74,8 +74,10 @@ def _ic_spec(t: Table, given: bool, default_seed: int) -> _ICSpec:
             raise t.fail("vehicles", v, "expected a vehicle count or [min, max] (drawn uniformly, inclusive)")
         if not 2 <= count[0] <= count[1]:
             raise t.fail("vehicles", v, "needs 2 <= min <= max")
-        if count[1] > 255:
-            raise t.fail("vehicles", v, "at most 255 vehicles (MAVLink system ids)")
+        from rdv_mav.config.scenario import MAX_VEHICLES  # the MAVLink limit is checked where MAVLink is used
+
+        if count[1] > MAX_VEHICLES:
+            raise t.fail("vehicles", v, f"at most {MAX_VEHICLES} vehicles in-process (sitl, bridge and swarm: 255)")
     elif not given:
         raise ConfigError(f"{t.origin}: initial_conditions.vehicles: required when there are no [[vehicles]] tables")
     dflt = "given" if given else None
