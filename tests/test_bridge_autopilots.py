@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import signal
 import subprocess
 import sys
 import time
 
+import pytest
 from pymavlink import mavutil
 
 from rdv_mav.mavlink.tlog import iter_tlog
@@ -147,3 +149,37 @@ def test_a_wrong_system_id_is_named_with_the_fix(tmp_path):
     assert "MAV_SYSID = 2" in err and "--sysid 2" in err, err
     s = json.loads((out / "summary.json").read_text())
     assert s["phase"] == "wait_heartbeat" and s["foreign_autopilot_sysids"].get("1", 0) >= 2, s
+
+
+THREE = ROOT / "configs" / "three_rate.toml"
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_three_vehicles_in_rate_mode_fly_both_personalities_with_one_config(tmp_path, autopilot, clock):
+    """configs/three_rate.toml, the same config apart from sitl.autopilot (the bridges follow it):
+    each personality is entered its own way (PX4: arm, OFFBOARD; ArduPilot: GUIDED after the EKF
+    position, then arm) and the swarm meets when the in-process simulator says it does."""
+    from rdv_mav.config import load_scenario
+    from rdv_mav.simulation import FixedStepSimulator
+
+    ref = FixedStepSimulator(load_scenario(THREE)).run(16.0).summary["time_to_rendezvous_s"]
+    out = tmp_path / "run"
+    w = 10
+    base = random.Random().randrange(30000, 60000 - 4 * w)
+    sets = [f'sitl.autopilot="{autopilot}"', f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + w}",
+            f"sitl.gcs_port={base + 2 * w}", f"bridge.neighbour_port_base={base + 3 * w}"]  # fmt: skip
+    cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(THREE), "--clock", clock, "--duration", "16", "--quiet",
+           "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["time_to_rendezvous_s"] == pytest.approx(ref, rel=0.05), (s["time_to_rendezvous_s"], ref)
+    assert s["max_pairwise_distance_m"] < 0.01
+    mode = "OFFBOARD" if autopilot == "px4" else "GUIDED"
+    for i in (1, 2, 3):
+        b = json.loads((out / f"bridge{i}" / "summary.json").read_text())
+        assert b["autopilot"] == autopilot and b["phase"] == "run" and b["counters"]["failsafe_exits"] == 0, b["phase"]
+        assert b["output_mode"] == "rate" and b["counters"]["disarmed_stops"] == 0
+    sitl_modes = [[m["mode"] for m in v["mode_changes"]] for v in json.loads((out / "sitl" / "summary.json").read_text())["vehicles"]]
+    assert all(m == [mode] for m in sitl_modes), sitl_modes

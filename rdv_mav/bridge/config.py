@@ -65,8 +65,7 @@ class BridgeConfig:
     relock_after_s: float = 5.0  # the autopilot's address may change only after this long silent
 
 
-def _params(t: Table) -> tuple[tuple[str, float], ...]:
-    ap = t.data.get("autopilot", "px4")
+def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:
     v = t.raw("autopilot_params", None)
     if v is None:
         return tuple(DEFAULT_PARAMS.get(ap, {}).items())
@@ -87,12 +86,18 @@ def _hosts(t: Table, n: int) -> tuple[str, ...]:
     return tuple(v)
 
 
+def _sitl_autopilot(sitl: dict) -> str:
+    ap = sitl.get("autopilot", "px4")
+    return ap if ap in AUTOPILOTS else "px4"  # a bad sitl.autopilot is the SITL's error to report
+
+
 def parse_bridge(sc: Scenario) -> BridgeConfig:
     t = Table(sc.raw.get("bridge", {}), "bridge", sc.source, set(sc.overridden))
     sitl = sc.raw.get("sitl", {}) if isinstance(sc.raw.get("sitl", {}), dict) else {}
     vmax_accel = sc.vehicle.max_thrust_N / sc.vehicle.mass_kg + sc.gravity_mps2  # thrust and gravity aligned
     cfg = BridgeConfig(
-        autopilot=t.string("autopilot", "px4", choices=AUTOPILOTS),
+        # the bundled SITL's personality by default: one key (sitl.autopilot) switches both sides
+        autopilot=t.string("autopilot", _sitl_autopilot(sitl), choices=AUTOPILOTS),
         autopilot_host=t.string("autopilot_host", "127.0.0.1"),
         autopilot_port_base=t.integer("autopilot_port_base", int(sitl.get("offboard_port_base", 14540)), ge=1, lt=65536),
         neighbour_host=t.string("neighbour_host", "127.0.0.1"),
@@ -128,7 +133,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         link_loss_s=t.number("link_loss_s", 0.5, gt=0.0),
         max_arm_attempts=t.integer("max_arm_attempts", 10, ge=1),
         resume_wait_s=t.number("resume_wait_s", 2.0, gt=0.0),
-        autopilot_params=_params(t),
+        autopilot_params=_params(t, t.data.get("autopilot", _sitl_autopilot(sitl))),
         frame_origin=t.string("frame_origin", "auto", choices=("auto", "autopilot", "config")),
         realtime=parse_realtime(t.table("realtime")),
         socket_rcvbuf_bytes=t.integer("socket_rcvbuf_bytes", 4 << 20, ge=0, lt=1 << 31),
