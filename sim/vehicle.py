@@ -20,6 +20,8 @@ from sim.autopilot import Autopilot, FlightTask
 from sim.config import SitlConfig
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
+CLIMB_KP_PER_S = 2.0  # take-off: altitude error -> climb-rate command
+CLIMB_KV_PER_S = 4.0  # take-off: climb-rate error -> vertical acceleration
 
 
 @dataclass(slots=True)
@@ -136,9 +138,10 @@ class SimVehicle:
         if kind == "descend":
             az = c.hold_kd_per_s * (task.speed_mps - s[5])
         elif kind == "climb":
+            # a velocity loop at the take-off speed, slowing over the last speed / CLIMB_KP metres
             v = task.speed_mps
-            vz_cmd = min(max((task.z_m - s[2]) * c.hold_kp_per_s2 / c.hold_kd_per_s, -v), v)
-            az = c.hold_kd_per_s * (vz_cmd - s[5])
+            vz_cmd = min(max((task.z_m - s[2]) * CLIMB_KP_PER_S, -v), v)
+            az = CLIMB_KV_PER_S * (vz_cmd - s[5])
         else:
             if task.z_m is not None:
                 tz = task.z_m

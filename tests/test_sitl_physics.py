@@ -11,8 +11,8 @@ import pytest
 from rdv_mav.config import load_scenario
 from rdv_mav.dynamics import DisturbanceModel
 from sim.autopilot import Mode
-from sim.personality import Px4Autopilot
 from sim.config import parse_sitl
+from sim.personality import Px4Autopilot
 from sim.responder import HoverResponder
 from sim.server import Sitl
 from sim.transport import LoopbackTransport

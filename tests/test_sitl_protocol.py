@@ -9,7 +9,7 @@ import pytest
 from tests.sitl_harness import client, command, rate_setpoint, sitl, stream_setpoints, wait
 
 HOVER = 2.0 * 9.80665 / 40.0
-OFFBOARD, HOLD, LAND = 393216, 50593792, 100925440
+OFFBOARD, HOLD, LAND, POSCTL = 393216, 50593792, 100925440, 196608
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED = 0, 1, 2, 3
 
 
@@ -50,11 +50,11 @@ def test_arm_offboard_rules_and_failsafe_timing(vehicle_sitl):
     c = client(vehicle_sitl.offboard + 0)
     try:
         assert wait(c, "HEARTBEAT", 3.0)
-        # OFFBOARD refused without a setpoint stream
-        assert command(c, 1, 176, 1, 6, 0) == TEMPORARILY_REJECTED
+        # armed without a setpoint stream, OFFBOARD is refused (PX4: docs/autopilot-facts.md §2.13)
         assert command(c, 1, 400, 1) == ACCEPTED
-        hb = wait(c, "HEARTBEAT", 2.0)
-        assert hb.base_mode & 128
+        hb = wait(c, "HEARTBEAT", 2.0, lambda m: m.base_mode & 128)
+        assert hb is not None
+        assert command(c, 1, 176, 1, 6, 0) == TEMPORARILY_REJECTED
         # stream for > 1 s, then OFFBOARD is accepted and the vehicle is released
         stream_setpoints(c, 1, HOVER, 1.2)
         rate_setpoint(c, 1, HOVER)
@@ -64,8 +64,8 @@ def test_arm_offboard_rules_and_failsafe_timing(vehicle_sitl):
         assert hb is not None
         # disarming in flight is refused unless forced
         assert command(c, 1, 400, 0) == DENIED
-        # stop the stream: the failsafe puts the vehicle in HOLD after COM_OF_LOSS_T
-        hb = wait(c, "HEARTBEAT", 3.0, lambda m: m.custom_mode == HOLD)
+        # stop the stream: the failsafe puts the vehicle in POSCTL COM_OF_LOSS_T + 0.4 s later (§2.14)
+        hb = wait(c, "HEARTBEAT", 3.0, lambda m: m.custom_mode == POSCTL)
         assert hb is not None, "failsafe did not engage"
     finally:
         c.close()
@@ -74,7 +74,7 @@ def test_arm_offboard_rules_and_failsafe_timing(vehicle_sitl):
     fs = [mc for mc in s["mode_changes"] if mc["why"].startswith("failsafe")]
     assert len(fs) == 1 and s["failsafe_events"] == 1
     delay = fs[0]["t_s"] - fs[0]["last_setpoint_t_s"]
-    assert abs(delay - 1.0) <= 0.004, f"failsafe {delay:.4f} s after the last setpoint (COM_OF_LOSS_T = 1 s)"
+    assert abs(delay - 1.4) <= 0.004, f"failsafe {delay:.4f} s after the last setpoint (COM_OF_LOSS_T = 1 s + 0.4 s)"
     assert s["released_at_s"] is not None
 
 
@@ -88,7 +88,7 @@ def test_command_acks_intervals_requests_and_params(fresh_sitl):
     c = client(fresh_sitl.offboard + 1)
     try:
         assert wait(c, "HEARTBEAT", 3.0)
-        assert command(c, 2, 22, 0, 0, 0, 0, 0, 0, 10) == UNSUPPORTED  # NAV_TAKEOFF
+        assert command(c, 2, 183, 1, 1500) == UNSUPPORTED  # DO_SET_SERVO
         assert command(c, 2, 176, 1, 3, 0) == DENIED  # POSCTL needs a pilot
         assert command(c, 2, 176, 0, 6, 0) == UNSUPPORTED  # not a custom mode
         assert command(c, 2, 400, 3) == DENIED  # bad arm parameter

@@ -22,6 +22,7 @@ def make_autopilot(cfg, index: int, configured_sysid: int, home_z_m: float) -> A
     else:
         sysid = configured_sysid if cfg.sysid == "configured" else 1  # ArduPilot: 1 unless MAV_SYSID is set
         ap = ArduCopterAutopilot(sysid, cfg.ardupilot, faults)
+    ap.in_air = not cfg.start_on_ground[index]  # the frozen mid-air start counts as flying
     ap.home_z_m = home_z_m
     ap.home_alt_m = cfg.home_alt_m - home_z_m  # AMSL of home, the vehicle's start point (NED z down)
     return ap
