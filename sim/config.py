@@ -57,9 +57,18 @@ PX4_STREAM_RATES = {
     "ESTIMATOR_STATUS": 1.0, "WIND_COV": 10.0, "VIBRATION": 0.5, "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 5.0,
     "ODOMETRY": 30.0, "UTM_GLOBAL_POSITION": 1.0,
 }  # fmt: skip
+# PX4's "normal" MAVLink mode on the ground-station link (PX4 mavlink_main.cpp MAVLINK_MODE_NORMAL), Hz
+PX4_GCS_STREAM_RATES = {name: 0.0 for name in STREAMS} | {
+    "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "SYSTEM_TIME": 1.0, "GPS_RAW_INT": 1.0, "ATTITUDE": 15.0,
+    "LOCAL_POSITION_NED": 1.0, "GLOBAL_POSITION_INT": 5.0, "SERVO_OUTPUT_RAW": 1.0, "NAV_CONTROLLER_OUTPUT": 1.0,
+    "VFR_HUD": 4.0, "POSITION_TARGET_LOCAL_NED": 1.5, "ATTITUDE_TARGET": 2.0, "BATTERY_STATUS": 0.5, "ALTITUDE": 1.0,
+    "ESTIMATOR_STATUS": 0.5, "WIND_COV": 0.5, "VIBRATION": 0.1, "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 1.0,
+    "UTM_GLOBAL_POSITION": 0.5,
+}  # fmt: skip
 # ArduCopter streams almost nothing unasked (autopilot-facts §3.13)
 ARDUPILOT_STREAM_RATES = {name: 0.0 for name in STREAMS} | {"HEARTBEAT": 1.0}
 DEFAULT_STREAM_RATES = {"px4": PX4_STREAM_RATES, "ardupilot": ARDUPILOT_STREAM_RATES}
+DEFAULT_GCS_STREAM_RATES = {"px4": PX4_GCS_STREAM_RATES, "ardupilot": ARDUPILOT_STREAM_RATES}
 PX4_DEFAULT_BIND_BASE = 14580  # the PX4 SITL layout (autopilot-facts §2.11)
 PX4_GCS_BIND_BASE = 18570
 ARDUPILOT_TCP_BASE = 5760  # ArduPilot SITL serial0, instance i at 5760 + 10 i (autopilot-facts §3.14)
@@ -79,7 +88,8 @@ class SitlConfig:
     lockstep_release_s: float
     lockstep_bundle: bool
     release_timeout_s: float
-    stream_rates_hz: dict[str, float]
+    stream_rates_hz: dict[str, float]  # offboard link
+    gcs_stream_rates_hz: dict[str, float]  # ground-station link (and other peers)
     home_lat_deg: float
     home_lon_deg: float
     home_alt_m: float
@@ -113,8 +123,8 @@ class SitlConfig:
     def offboard_loss_timeout_s(self) -> float:
         return self.px4.offboard_loss_timeout_s
 
-    def stream_interval_s(self, name: str) -> float:
-        r = self.stream_rates_hz[name]
+    def stream_interval_s(self, name: str, link: str = "offboard") -> float:
+        r = (self.stream_rates_hz if link == "offboard" else self.gcs_stream_rates_hz)[name]
         return 0.0 if r <= 0 else 1.0 / r
 
 
@@ -127,6 +137,8 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
     for name, default in DEFAULT_STREAM_RATES[autopilot].items():
         rates[name] = st.number(name, default, ge=0.0)
     st.done()
+    # [sitl.streams_hz] keys set both links; the rest are the personality's per-link defaults
+    gcs_rates = {name: (rates[name] if st.has(name) else r) for name, r in DEFAULT_GCS_STREAM_RATES[autopilot].items()}
     if rates["HEARTBEAT"] < 1.0:
         raise st.fail("HEARTBEAT", rates["HEARTBEAT"], "clients drop a vehicle after ~3 s of silence: keep >= 1 Hz")
     gr = t.table("ground")
@@ -167,6 +179,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         lockstep_bundle=t.boolean("lockstep_bundle", True),
         release_timeout_s=t.number("release_timeout_s", 0.0, ge=0.0),
         stream_rates_hz=rates,
+        gcs_stream_rates_hz=gcs_rates,
         home_lat_deg=t.number("home_lat_deg", 43.6629, ge=-90.0, lt=90.0001),
         home_lon_deg=t.number("home_lon_deg", -79.3957, ge=-180.0, lt=180.0001),
         home_alt_m=t.number("home_alt_m", 150.0),

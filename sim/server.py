@@ -189,7 +189,7 @@ class Sitl:
         off = (cfg.host, cfg.offboard_port_base + i)
         links: dict[str, list[Addr]] = {"offboard": [off], "other": [(cfg.gcs_host, cfg.gcs_port)] if cfg.gcs_port else []}
         tels = {k: Telemetry(mavlink.MAVLink(None, srcSystem=ap.sysid, srcComponent=1), cfg, v) for k in LINKS}
-        streams = {k: {name: [cfg.stream_interval_s(name), 0.0] for name in STREAMS} for k in LINKS}
+        streams = {k: {name: [cfg.stream_interval_s(name, k), 0.0] for name in STREAMS} for k in LINKS}
         return Slot(i, ap.sysid, v, ap, parser, tels, links, off, streams)
 
     # --- output --------------------------------------------------------------------------------
@@ -411,7 +411,7 @@ class Sitl:
         if interval_us == -1:
             st[0] = 0.0
         elif interval_us == 0:
-            st[0] = self.cfg.stream_interval_s(name)
+            st[0] = self.cfg.stream_interval_s(name, slot.cur)
         elif interval_us > 0:
             finest = self.tick_s if self.clock == "lockstep" else self.h
             st[0] = max(interval_us * 1e-6, finest)
