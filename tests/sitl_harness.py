@@ -112,6 +112,18 @@ def wait(conn, mtype: str, timeout: float = 5.0, cond=None):
     return None
 
 
+def drain(conn) -> None:
+    """Discard queued datagrams unparsed: PX4's default streams (~450 messages/s per link) outrun a
+    pymavlink client that parses every one on a loaded machine, so an ACK would sit behind them."""
+    while True:
+        try:
+            conn.port.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            return
+
+
 def command(conn, sysid: int, cmd: int, *params: float, timeout: float = 3.0):
     p = list(params) + [0.0] * (7 - len(params))
     conn.mav.command_long_send(sysid, 1, cmd, 0, *p)

@@ -11,7 +11,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from tests.sitl_harness import client, command, sitl, stream_setpoints, wait
+from tests.sitl_harness import client, command, drain, sitl, stream_setpoints, wait
 
 HOVER = 2.0 * 9.80665 / 40.0
 
@@ -103,7 +103,7 @@ def test_lockstep_over_udp_waits_for_the_client_and_counts_lost_ticks(tmp_path):
     """One real client answers lockstep ticks over UDP; when it stops answering, the world goes on."""
     with sitl(tmp_path, "disturbances.enabled=false", "vehicles=[{position_m=[0,0,0], quaternion_wxyz=[1,0,0,0]}, "
               "{position_m=[1,0,0], quaternion_wxyz=[1,0,0,0]}]", "graph.edges=[[1,2]]", "graph.weights=[1.0]",
-              "sitl.lockstep_timeout_s=0.05", clock="lockstep", n=2, extra=("--duration", "3")) as sp:  # fmt: skip
+              "sitl.lockstep_timeout_s=0.05", clock="lockstep", n=2, extra=("--duration", "3.6")) as sp:  # fmt: skip
         cs = [client(sp.offboard + i) for i in range(2)]
         try:
             for i, c in enumerate(cs):
@@ -115,6 +115,7 @@ def test_lockstep_over_udp_waits_for_the_client_and_counts_lost_ticks(tmp_path):
                     c.mav.set_attitude_target_send(0, i + 1, 1, 128, [0, 0, 0, 0], 0, 0, 0, HOVER)
                 time.sleep(0.02)
             for i, c in enumerate(cs):
+                drain(c)  # PX4's default streams piled up while only sending
                 c.mav.set_attitude_target_send(0, i + 1, 1, 128, [0, 0, 0, 0], 0, 0, 0, HOVER)
                 assert command(c, i + 1, 176, 1, 6, 0) == 0
             # answer 2 s of ticks from both, then only from vehicle 1
@@ -135,8 +136,8 @@ def test_lockstep_over_udp_waits_for_the_client_and_counts_lost_ticks(tmp_path):
             for c in cs:
                 c.close()
     s = sp.summary()
-    assert s["exit_reason"] == "duration reached" and s["scenario_time_s"] >= 3.0 - 1e-6
+    assert s["exit_reason"] == "duration reached" and s["scenario_time_s"] >= 3.6 - 1e-6
     v1, v2 = s["vehicles"]
     assert v1["counters"]["lockstep_lost_setpoints"] <= 5
     assert v2["counters"]["lockstep_lost_setpoints"] > 200  # ~250 ticks after it stopped answering
-    assert v2["failsafe_events"] == 1  # its autopilot's own failsafe took over
+    assert v2["failsafe_events"] == 1  # its autopilot's own failsafe took over (PX4: 1.4 s of silence)
