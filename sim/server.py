@@ -804,15 +804,22 @@ class Sitl:
     # --- reporting -----------------------------------------------------------------------------
     def _banner(self) -> str:
         c = self.cfg
-        lines = [f"[sitl] {self.sc.name}: {self.sc.n} vehicles, clock {self.clock}"
+        lines = [f"[sitl] {self.sc.name}: {self.sc.n} vehicles, autopilot {c.autopilot}, clock {self.clock}"
                  + (f" x{self.speed:g}" if self.clock == "realtime" else "")
                  + f", physics {c.physics_rate_hz:g} Hz, control tick {self.tick_ms} ms, seed {self.seed}"]  # fmt: skip
+        tr = self.transport
         for s in self.slots:
+            gcs_from = tr.bound_port("gcs", s.index) if hasattr(tr, "bound_port") else 0
+            tcp = tr.bound_port("tcp", s.index) if hasattr(tr, "bound_port") else 0
             lines.append(
                 f"[sitl]   vehicle {s.index + 1} '{s.vehicle.spec.name}' sysid {s.sysid}: binds {c.host}:{c.bind_port_base + s.index}, "
-                f"offboard -> {s.offboard_addr[0]}:{s.offboard_addr[1]}" + (f", gcs -> {c.gcs_host}:{c.gcs_port}" if c.gcs_port else "")
+                f"offboard -> {s.offboard_addr[0]}:{s.offboard_addr[1]}"
+                + (f", gcs -> {c.gcs_host}:{c.gcs_port} from :{gcs_from}" if c.gcs_port else "")
+                + (f", TCP :{tcp}" if tcp else "")
+                + (", on the ground" if s.vehicle.on_ground_start else "")
             )
-        lines.append("[sitl] vehicles stay frozen at their initial state until armed and in OFFBOARD"
+        lines.append("[sitl] vehicles stay frozen at their initial state until armed and in "
+                     + ("OFFBOARD" if c.autopilot == "px4" else "GUIDED")
                      + (" (all of them, lockstep)" if self.clock == "lockstep" else ""))  # fmt: skip
         return "\n".join(lines)
 
