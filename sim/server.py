@@ -381,7 +381,7 @@ class Sitl:
             result = self._set_interval(slot, p[0], p[1])
         elif cmd in (ap_mod.CMD_REQUEST_MESSAGE, ap_mod.CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             want = 148 if cmd == ap_mod.CMD_REQUEST_AUTOPILOT_CAPABILITIES else (int(p[0]) if math.isfinite(p[0]) else -1)
-            if want in (148, 242) or want in _STREAM_BY_ID:
+            if want in (148, 242, 49) or want in _STREAM_BY_ID:
                 result = ap_mod.ACCEPTED
                 after = want
             else:
@@ -397,6 +397,8 @@ class Sitl:
             self._send(slot, slot.tel.autopilot_version(slot.ap.param_bytewise), "AUTOPILOT_VERSION")
         elif after == 242:
             self._send(slot, slot.tel.home_position(int(self.t * 1e6)), "HOME_POSITION")
+        elif after == 49:
+            self._send(slot, slot.tel.gps_global_origin(int(self.t * 1e6)), "GPS_GLOBAL_ORIGIN")
         elif after is not None:
             self._emit_stream(slot, _STREAM_BY_ID[after])
         self._maybe_release()

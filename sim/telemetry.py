@@ -234,6 +234,15 @@ class Telemetry:
             -o[0], -o[1], -o[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us,
         ))  # fmt: skip
 
+    def gps_global_origin(self, t_us: int) -> bytes:
+        """The EKF origin: where this vehicle's LOCAL_POSITION_NED is zero (``local_origin_ned_m`` in
+        the shared frame whose datum is the configured home), flat earth like GLOBAL_POSITION_INT."""
+        c = self.cfg
+        o = self.origin
+        lat = c.home_lat_deg + math.degrees(o[0] / EARTH_RADIUS_M)
+        lon = c.home_lon_deg + math.degrees(o[1] / (EARTH_RADIUS_M * math.cos(math.radians(c.home_lat_deg))))
+        return self._pack(self.mav.gps_global_origin_encode(_i32(lat * 1e7), _i32(lon * 1e7), _i32((c.home_alt_m - o[2]) * 1000), t_us))
+
     def autopilot_version(self, bytewise: bool = True) -> bytes:
         caps = (
             (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if bytewise else mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)

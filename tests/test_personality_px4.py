@@ -169,6 +169,10 @@ def test_hover_parameter_is_advertised_not_physics(tmp_path):
                 c.mav.param_request_read_send(1, 1, b"MPC_THR_HOVER", -1)
                 pv = wait(c, "PARAM_VALUE", 2.0, lambda m: m.param_id == "MPC_THR_HOVER")
                 assert pv.param_type == 9 and pv.param_value == pytest.approx(want)  # MAV_PARAM_TYPE_REAL32
+                if proc is sp0:  # the EKF origin on request (REQUEST_MESSAGE 49): here the shared datum
+                    assert command(c, 1, 512, 49) == ACCEPTED
+                    org = wait(c, "GPS_GLOBAL_ORIGIN", 2.0)
+                    assert (org.latitude, org.longitude, org.altitude) == (436629000, -793957000, 150000)
             finally:
                 c.close()
 
