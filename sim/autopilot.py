@@ -178,6 +178,14 @@ class Autopilot:
             self.arming_events.append((t, False, why))
             self.say(SEV_INFO, f"Disarmed by {why}")
 
+    def shift_time(self, dt: float) -> None:
+        """The clock jumped forward by ``dt`` (lockstep's release, docs/sitl.md): move every timer
+        with it so that no timeout fires across the jump (fault windows stay on boot time)."""
+        self.last_setpoint_t += dt
+        self.armed_at += dt
+        if self.landed_at is not None:
+            self.landed_at += dt
+
     def setpoint_received(self, t: float) -> None:
         """A valid setpoint arrived: refreshes the offboard timer in every mode (as PX4)."""
         self.last_setpoint_t = t

@@ -621,7 +621,7 @@ class Sitl:
         self.k = target_k
         self.t = self.k * self.h
         for s in self.slots:
-            s.ap.last_setpoint_t += jump
+            s.ap.shift_time(jump)
 
     def _release_all(self) -> None:
         self.t_release = self.t

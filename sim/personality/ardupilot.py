@@ -113,6 +113,10 @@ class ArduCopterAutopilot(Autopilot):
         self.takeoff_z_m: float | None = None
         self.param_bytewise = False  # values travel as floats (§3.16)
 
+    def shift_time(self, dt: float) -> None:
+        super().shift_time(dt)
+        self.guided_since += dt
+
     @property
     def mode_label(self) -> str:
         return self.mode.label

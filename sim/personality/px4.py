@@ -106,6 +106,12 @@ class Px4Autopilot(Autopilot):
         self.takeoff_z_m: float | None = None  # NED z the take-off climbs to; then AUTO.LOITER holds it
         self.param_bytewise = True
 
+    def shift_time(self, dt: float) -> None:
+        super().shift_time(dt)
+        self.failsafe_since += dt
+        if self.signal_back_since is not None:
+            self.signal_back_since += dt
+
     # --- facts ---------------------------------------------------------------------------------
     @property
     def offboard_loss_timeout_s(self) -> float:
