@@ -231,6 +231,10 @@ class Autopilot:
         """Why a SET_ATTITUDE_TARGET with this type_mask is not flown (None: it is)."""
         return None
 
+    def actuator_target_problem(self) -> str | None:
+        """Why SET_ACTUATOR_CONTROL_TARGET (the paper's torque law) is not flown (None: it is)."""
+        return None
+
     def heartbeat(self) -> tuple[int, int, int, int]:
         """``(autopilot, base_mode, custom_mode, system_status)`` of the next HEARTBEAT."""
         raise NotImplementedError

@@ -460,8 +460,8 @@ class Sitl:
         if not all(math.isfinite(x) for x in ctl[:4]):
             c.setpoints_nonfinite += 1
             return
-        if m.group_mlx != 0:
-            c.setpoints_unsupported += 1
+        if m.group_mlx != 0 or slot.ap.actuator_target_problem() is not None:
+            c.setpoints_unsupported += 1  # another group, or an autopilot that does not take torques (ArduCopter)
             return
         mt = self.cfg.max_torque_Nm
         if max(abs(ctl[0]), abs(ctl[1]), abs(ctl[2])) > mt or not 0.0 <= ctl[3] <= 1.0:

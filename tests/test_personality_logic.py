@@ -108,3 +108,5 @@ def test_ardupilot_takeoff_rules_setpoint_masks_and_angle_boost():
     ap.set_param("ATC_ANGLE_BOOST", 0)
     assert ap.thrust_scale(0.8) == 1.0
     assert ap.set_mode(0.0, 3) != ACCEPTED  # AUTO is not flown here (UNSUPPORTED)
+    assert ap.actuator_target_problem() is not None  # no torque setpoints on ArduCopter
+    assert Px4Autopilot(1, Px4Options()).actuator_target_problem() is None  # the paper's torque law (bundled extension)

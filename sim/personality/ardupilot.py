@@ -179,6 +179,9 @@ class ArduCopterAutopilot(Autopilot):
             return "thrust as a climb rate (GUID_OPTIONS bit 3 clear) is not modelled: set GUID_OPTIONS = 8"  # §3.7
         return None
 
+    def actuator_target_problem(self) -> str | None:
+        return "ArduCopter does not fly SET_ACTUATOR_CONTROL_TARGET: use body rates (controller.output_mode = \"rate\")"
+
     def thrust_scale(self, cos_tilt: float) -> float:
         """ATC_ANGLE_BOOST: ArduPilot divides the thrust by cos(tilt) (limited), on top of the client."""
         if int(self.pval("ATC_ANGLE_BOOST")) == 0:
