@@ -209,3 +209,33 @@ def test_hover_learning_pure_logic():
     ap.set_param("MOT_HOVER_LEARN", 0)
     ap.hover_learn(1.0, 0.3, 0.0)
     assert ap.pval("MOT_THST_HOVER") == before
+
+
+def test_hover_learning_over_mavlink(tmp_path):
+    """§3.12: MOT_THST_HOVER read over MAVLink moves from 0.39 toward the thrust that holds
+    altitude (0.49 for the paper's vehicle) while it hovers in GUIDED."""
+    with sitl(tmp_path, *ARDU, "vehicles.1.velocity_mps=[0,0,0]", extra=("--speed", "2")) as sp:
+        c = client(sp.offboard + 0)
+        try:
+            assert wait(c, "HEARTBEAT", 3.0)
+            _param(c, 1, "GUID_OPTIONS", 8)
+            _param(c, 1, "ATC_ANGLE_BOOST", 0)
+            _until_sim(c, 3.2)
+            assert cmd(c, 1, 176, 1, GUIDED) == ACCEPTED and cmd(c, 1, 400, 1) == ACCEPTED
+            _stream(c, 1, 5.0)  # ~10 s simulated at hover thrust
+            learned = _param(c, 1, "MOT_THST_HOVER")
+        finally:
+            c.close()
+    # 10 s with a 10 s time constant: 0.49 - 0.10 e^-1 = 0.453 (the stream's start and end are not exact)
+    assert 0.44 < learned < 0.47
+
+
+def test_ardupilot_default_ports():
+    from rdv_mav.config import load_scenario
+    from sim.config import parse_sitl
+    from tests.sitl_harness import PAPER
+
+    cfg = parse_sitl(load_scenario(PAPER, ['sitl.autopilot="ardupilot"']))
+    assert cfg.tcp_port_base == 5760 and cfg.local_position_max_hz == 0.0  # the paper pins it anyway
+    assert cfg.stream_rates_hz["ATTITUDE"] == 0.0 and cfg.stream_rates_hz["HEARTBEAT"] == 1.0
+    assert parse_sitl(load_scenario(PAPER, [])).tcp_port_base == -1  # PX4: no TCP listener
