@@ -158,8 +158,8 @@ class Px4Autopilot(Autopilot):
             status = STATE_CRITICAL
         elif self.armed:
             status = STATE_ACTIVE
-        elif m == Mode.OFFBOARD and self.last_setpoint_t == -math.inf:
-            status = STATE_UNINIT  # OFFBOARD selected, never a setpoint (§2.5)
+        elif m == Mode.OFFBOARD and not self.offboard_signal_ok(self.now):
+            status = STATE_UNINIT  # OFFBOARD selected, no setpoints (§2.5)
         else:
             status = STATE_STANDBY
         return MAV_AUTOPILOT_PX4, base, int(m), status
@@ -241,6 +241,7 @@ class Px4Autopilot(Autopilot):
         if main_i == PX4_MAIN_AUTO and sub_i in (PX4_AUTO_LOITER, 0):
             self._leave_failsafe()
             self._set_mode(t, Mode.HOLD, "commanded")
+            self.takeoff_z_m = None  # a commanded hold holds where it is
             return ACCEPTED
         if main_i == PX4_MAIN_AUTO and sub_i == PX4_AUTO_LAND:
             self._leave_failsafe()
