@@ -189,7 +189,7 @@ class Sitl:
         off = (cfg.host, cfg.offboard_port_base + i)
         links: dict[str, list[Addr]] = {"offboard": [off], "other": [(cfg.gcs_host, cfg.gcs_port)] if cfg.gcs_port else []}
         tels = {k: Telemetry(mavlink.MAVLink(None, srcSystem=ap.sysid, srcComponent=1), cfg, v) for k in LINKS}
-        streams = {k: {name: [cfg.stream_interval_s(name), 0.0] for name in STREAMS} for k in LINKS}
+        streams = {k: {name: [cfg.stream_interval_s(name, k), 0.0] for name in STREAMS} for k in LINKS}
         return Slot(i, ap.sysid, v, ap, parser, tels, links, off, streams)
 
     # --- output --------------------------------------------------------------------------------
@@ -381,7 +381,7 @@ class Sitl:
             result = self._set_interval(slot, p[0], p[1])
         elif cmd in (ap_mod.CMD_REQUEST_MESSAGE, ap_mod.CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             want = 148 if cmd == ap_mod.CMD_REQUEST_AUTOPILOT_CAPABILITIES else (int(p[0]) if math.isfinite(p[0]) else -1)
-            if want in (148, 242) or want in _STREAM_BY_ID:
+            if want in (148, 242, 49) or want in _STREAM_BY_ID:
                 result = ap_mod.ACCEPTED
                 after = want
             else:
@@ -397,6 +397,8 @@ class Sitl:
             self._send(slot, slot.tel.autopilot_version(slot.ap.param_bytewise), "AUTOPILOT_VERSION")
         elif after == 242:
             self._send(slot, slot.tel.home_position(int(self.t * 1e6)), "HOME_POSITION")
+        elif after == 49:
+            self._send(slot, slot.tel.gps_global_origin(int(self.t * 1e6)), "GPS_GLOBAL_ORIGIN")
         elif after is not None:
             self._emit_stream(slot, _STREAM_BY_ID[after])
         self._maybe_release()
@@ -411,7 +413,7 @@ class Sitl:
         if interval_us == -1:
             st[0] = 0.0
         elif interval_us == 0:
-            st[0] = self.cfg.stream_interval_s(name)
+            st[0] = self.cfg.stream_interval_s(name, slot.cur)
         elif interval_us > 0:
             finest = self.tick_s if self.clock == "lockstep" else self.h
             st[0] = max(interval_us * 1e-6, finest)
@@ -458,8 +460,8 @@ class Sitl:
         if not all(math.isfinite(x) for x in ctl[:4]):
             c.setpoints_nonfinite += 1
             return
-        if m.group_mlx != 0:
-            c.setpoints_unsupported += 1
+        if m.group_mlx != 0 or slot.ap.actuator_target_problem() is not None:
+            c.setpoints_unsupported += 1  # another group, or an autopilot that does not take torques (ArduCopter)
             return
         mt = self.cfg.max_torque_Nm
         if max(abs(ctl[0]), abs(ctl[1]), abs(ctl[2])) > mt or not 0.0 <= ctl[3] <= 1.0:
@@ -619,7 +621,7 @@ class Sitl:
         self.k = target_k
         self.t = self.k * self.h
         for s in self.slots:
-            s.ap.last_setpoint_t += jump
+            s.ap.shift_time(jump)
 
     def _release_all(self) -> None:
         self.t_release = self.t
@@ -804,15 +806,22 @@ class Sitl:
     # --- reporting -----------------------------------------------------------------------------
     def _banner(self) -> str:
         c = self.cfg
-        lines = [f"[sitl] {self.sc.name}: {self.sc.n} vehicles, clock {self.clock}"
+        lines = [f"[sitl] {self.sc.name}: {self.sc.n} vehicles, autopilot {c.autopilot}, clock {self.clock}"
                  + (f" x{self.speed:g}" if self.clock == "realtime" else "")
                  + f", physics {c.physics_rate_hz:g} Hz, control tick {self.tick_ms} ms, seed {self.seed}"]  # fmt: skip
+        tr = self.transport
         for s in self.slots:
+            gcs_from = tr.bound_port("gcs", s.index) if hasattr(tr, "bound_port") else 0
+            tcp = tr.bound_port("tcp", s.index) if hasattr(tr, "bound_port") else 0
             lines.append(
                 f"[sitl]   vehicle {s.index + 1} '{s.vehicle.spec.name}' sysid {s.sysid}: binds {c.host}:{c.bind_port_base + s.index}, "
-                f"offboard -> {s.offboard_addr[0]}:{s.offboard_addr[1]}" + (f", gcs -> {c.gcs_host}:{c.gcs_port}" if c.gcs_port else "")
+                f"offboard -> {s.offboard_addr[0]}:{s.offboard_addr[1]}"
+                + (f", gcs -> {c.gcs_host}:{c.gcs_port} from :{gcs_from}" if c.gcs_port else "")
+                + (f", TCP :{tcp}" if tcp else "")
+                + (", on the ground" if s.vehicle.on_ground_start else "")
             )
-        lines.append("[sitl] vehicles stay frozen at their initial state until armed and in OFFBOARD"
+        lines.append("[sitl] vehicles stay frozen at their initial state until armed and in "
+                     + ("OFFBOARD" if c.autopilot == "px4" else "GUIDED")
                      + (" (all of them, lockstep)" if self.clock == "lockstep" else ""))  # fmt: skip
         return "\n".join(lines)
 

@@ -113,6 +113,10 @@ class ArduCopterAutopilot(Autopilot):
         self.takeoff_z_m: float | None = None
         self.param_bytewise = False  # values travel as floats (§3.16)
 
+    def shift_time(self, dt: float) -> None:
+        super().shift_time(dt)
+        self.guided_since += dt
+
     @property
     def mode_label(self) -> str:
         return self.mode.label
@@ -174,6 +178,9 @@ class ArduCopterAutopilot(Autopilot):
         if not int(self.pval("GUID_OPTIONS")) & GUID_OPTION_THRUST:
             return "thrust as a climb rate (GUID_OPTIONS bit 3 clear) is not modelled: set GUID_OPTIONS = 8"  # §3.7
         return None
+
+    def actuator_target_problem(self) -> str | None:
+        return "ArduCopter does not fly SET_ACTUATOR_CONTROL_TARGET: use body rates (controller.output_mode = \"rate\")"
 
     def thrust_scale(self, cos_tilt: float) -> float:
         """ATC_ANGLE_BOOST: ArduPilot divides the thrust by cos(tilt) (limited), on top of the client."""
