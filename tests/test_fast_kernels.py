@@ -12,8 +12,9 @@ import sim.vehicle as sim_vehicle
 from rdv_mav.config import load_scenario
 from rdv_mav.dynamics import DisturbanceModel, RigidBody, RigidBodyParams, make_state
 from rdv_mav.dynamics.rigid_body import fast_kernels
-from sim.autopilot import Autopilot, Mode
+from sim.autopilot import Mode
 from sim.config import parse_sitl
+from sim.personality import Px4Autopilot, Px4Options
 from sim.vehicle import Setpoint, SimVehicle
 from tests.conftest import PAPER
 
@@ -47,7 +48,8 @@ def test_held_setpoint_substeps_bit_identical(kind, lag, steps, monkeypatch):
     cfg = parse_sitl(sc)
     v = SimVehicle(1, sc.vehicles[1], sc, cfg, DisturbanceModel(sc.disturbances, sc.n, 2))
     v.frozen = False
-    ap = Autopilot(2, 1.0, 5.0, armed=True, mode=Mode.OFFBOARD)
+    ap = Px4Autopilot(2, Px4Options(), armed=True, took_off=True)
+    ap.mode = Mode.OFFBOARD
     v.setpoint = Setpoint(kind, rates=(0.3, -0.2, 0.1), torque=(0.4, -0.3, 0.2), thrust=0.6)
     w = copy.deepcopy(v)
     for k in range(1000 // steps):  # 1 s of ticks of `steps` substeps at 1 kHz, disturbances on

@@ -393,7 +393,8 @@ class Bridge:
             elif t == "TIMESYNC":
                 self._on_timesync(m.tc1, m.ts1)
             elif t == "GPS_GLOBAL_ORIGIN":
-                self._on_origin(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+                # division, not * 1e-7: correctly rounded, so a datum given to 7 decimals comes back exactly
+                self._on_origin(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
             elif t == "PARAM_VALUE":
                 self._on_param_value(m)
             elif t == "ATTITUDE_QUATERNION":
