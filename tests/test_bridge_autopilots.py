@@ -183,3 +183,18 @@ def test_three_vehicles_in_rate_mode_fly_both_personalities_with_one_config(tmp_
         assert b["output_mode"] == "rate" and b["counters"]["disarmed_stops"] == 0
     sitl_modes = [[m["mode"] for m in v["mode_changes"]] for v in json.loads((out / "sitl" / "summary.json").read_text())["vehicles"]]
     assert all(m == [mode] for m in sitl_modes), sitl_modes
+
+
+def test_the_shared_frame_offset_comes_from_the_autopilots_ekf_origin(tmp_path):
+    """The SITL's vehicle 1 has its local origin 5 m north, 3 m west and 1 m below the datum; the
+    bridge is NOT told (its config says 0): it takes the offset from GPS_GLOBAL_ORIGIN and the
+    datum, to the resolution of the message (1e-7 deg, about 1 cm)."""
+    with sitl(tmp_path, "disturbances.enabled=false", "vehicles.1.local_origin_ned_m=[5.0, -3.0, 1.0]") as sp:
+        with bridge(tmp_path, sp) as (b, until, lines, out):
+            assert until("OFFBOARD accepted"), "".join(lines)
+            b.send_signal(signal.SIGTERM)
+            assert b.wait(10) == 0
+    s = json.loads((out / "summary.json").read_text())
+    fo = s["frame_origin"]
+    assert fo["source"] == "autopilot", fo
+    assert all(abs(a - e) < 0.012 for a, e in zip(fo["offset_ned_m"], (5.0, -3.0, 1.0))), fo
