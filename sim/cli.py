@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from pathlib import Path
 
 from rdv_mav.cli_args import add_scenario_args
 
@@ -24,11 +23,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime", help="default: realtime")
     p.add_argument("--speed", type=float, metavar="F", help="realtime speed-up (default: sitl.speed, 1.0)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-sitl)")
+    p.add_argument("--force", action="store_true", help="write into --out even if it holds another command's files")
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config.outdir import check_out_dir, default_out_dir
     from sim.config import parse_sitl
     from sim.server import Sitl
     from sim.transport import TransportError
@@ -40,10 +41,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         sc = load_scenario(args.config, args.set)
         cfg = parse_sitl(sc)
-    except ConfigError as e:
+        out = check_out_dir(args.out or default_out_dir(sc.name, "sitl"), "sitl", force=args.force)
+    except (ConfigError, ValueError) as e:  # OutDirError is a ValueError
         print(f"rdv-mav sitl: {e}", file=sys.stderr)
         return EXIT_CONFIG
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-sitl"
     sitl = Sitl(
         sc, cfg, clock=args.clock, speed=args.speed, seed=args.seed, duration_s=args.duration, out_dir=out,
         disturbances=False if args.no_disturbances else None,

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import csv
 import heapq
-import json
 import math
 import signal
 import sys
@@ -30,6 +29,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.dynamics import DisturbanceModel
 from rdv_mav.link.impairment import IDEAL, ChannelCounters, ImpairedChannel, derive_seed
@@ -174,6 +174,7 @@ class Sitl:
         self.gt_next = 0.0
         self._gt_file = None
         self._gt = None
+        self._partial: PartialSummary | None = None
         self.neighbours = [scenario.neighbours(i) for i in range(scenario.n)]
         self.wall_start = 0.0
         self.wall_release: float | None = None
@@ -651,6 +652,8 @@ class Sitl:
         if self.out_dir is None:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        # a marked partial summary every 5 s of wall time, so that a killed SITL leaves one (docs/outputs.md)
+        self._partial = PartialSummary(self.out_dir / "summary.json", every_s=5.0)
         self._gt_file = open(self.out_dir / "ground_truth.csv", "w", newline="")
         self._gt = csv.writer(self._gt_file, lineterminator="\n")
         self._gt.writerow(
@@ -659,6 +662,8 @@ class Sitl:
         )  # fmt: skip
 
     def _ground_truth_due(self) -> None:
+        if self._partial is not None and self._partial.update(self.partial_summary):
+            self._gt_file.flush()  # the rows the partial summary counts are on disk too
         if self._gt is None or self.t_release is None:
             return
         t_scn = self._t_scn()
@@ -778,9 +783,16 @@ class Sitl:
             self.exit_reason = "stopped" if self.stop_requested else "duration reached"
         summary = self.summary()
         if self.out_dir is not None:
-            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            write_json_atomic(self.out_dir / "summary.json", summary)
         self.log(self._counter_table())
         return summary
+
+    def partial_summary(self) -> dict:
+        """What a running SITL keeps on disk (cheap: no percentiles)."""
+        return {"component": "sitl", "scenario": self.sc.name, "clock": self.clock, "seed": self.seed,
+                "sim_time_s": self.t, "release_time_s": self.t_release, "ground_truth_rows": self.gt_rows,
+                "vehicles": [{"vehicle": s.index + 1, "system_id": s.sysid, "armed": s.ap.armed, "mode": s.ap.mode_label}
+                             for s in self.slots]}  # fmt: skip
 
     def stop(self) -> None:
         self.stop_requested = True
