@@ -32,6 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from rdv_mav.config import ConfigError, load_scenario
     from rdv_mav.config.outdir import check_out_dir, default_out_dir
     from rdv_mav.control.errors import ClassConditionError
+    from rdv_mav.mavlink.signing import KeyFileError
 
     try:
         sc = load_scenario(args.config, args.set)
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
         out = check_out_dir(args.out or default_out_dir(sc.name, f"bridge{args.vehicle}"), "bridge", force=args.force)
         b = Bridge(sc, cfg, args.vehicle - 1, clock=args.clock, out_dir=out)
-    except (ConfigError, ClassConditionError, ValueError) as e:  # OutDirError is a ValueError  # ValueError: a peer host that does not resolve
+    except (ConfigError, ClassConditionError, ValueError, KeyFileError) as e:  # OutDirError is a ValueError  # ValueError: a peer host that does not resolve
         print(f"rdv-mav bridge: {e}", file=sys.stderr)
         return 2
     try:

@@ -36,6 +36,7 @@ from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, split_frames
+from rdv_mav.mavlink.signing import Signer, Verifier, neighbour_key_path, read_key, resolve_key_dir
 from rdv_mav.mavlink.tlog import TlogWriter
 from rdv_mav.simulation.swarm import build_controller, is_finite_output
 
@@ -55,6 +56,7 @@ _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
 _ENC_TICK = FastEncoder(mavlink.MAVLink_rdv_bridge_tick_message)
+NEIGHBOUR_MSGID = mavlink.MAVLink_rdv_neighbour_state_message.id
 _FAST = FastDecoder([mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLink_local_position_ned_message,
                      mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message])  # fmt: skip
 
@@ -103,7 +105,21 @@ class Bridge:
         # the neighbour link's checks before the table (docs/SECURITY.md): the sender's address (realtime),
         # the claimed vehicle id against its system id; the table then checks stamps, bounds and jumps
         peers = peer_addresses(cfg.peer_hosts, cfg.neighbour_port_base, self.nbr_ids) if clock == "realtime" else None
-        self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers)
+        # MAVLink 2 signing of the neighbour link (docs/SECURITY.md): we sign with our own key, and check each
+        # neighbour's frames with its key (picked by system id), so a stolen key speaks only as its vehicle
+        self.nb_signer: Signer | None = None
+        verifier = None
+        key_dir = resolve_key_dir(sc.source, cfg.signing_key_dir)
+        if key_dir is not None:
+            own = neighbour_key_path(key_dir, self.vid)
+            if clock == "lockstep":
+                self.nb_signer = Signer(read_key(own), 0, lambda: UNIX_EPOCH_US + 1000 * self.ap_time_ms)
+            else:
+                self.nb_signer = Signer.for_realtime(own, 0, lambda: int(time.time() * 1e6))
+            verifier = Verifier({sc.vehicles[j - 1].system_id: read_key(neighbour_key_path(key_dir, j)) for j in self.nbr_ids})
+        self.sc_vid_of_sysid = {v.system_id: k + 1 for k, v in enumerate(sc.vehicles)}
+        self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers, verifier=verifier,
+                                   verifier_epoch_us=UNIX_EPOCH_US if clock == "lockstep" else 0)  # fmt: skip
         self.hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
         self.limits = GuardLimits(cfg.max_rate_radps, cfg.thrust_min, cfg.thrust_max, cfg.max_torque_Nm, self.hover)
         self.gstats = GuardStats()
@@ -266,6 +282,8 @@ class Bridge:
         # wire order: time_usec, x, y, z, seq, vx, vy, vz, q[4], rates, u, u_dot, vehicle_id, flags
         data = self._fast(_ENC_NB, t_us, *o.position_m, self.seq, *o.velocity_mps, *o.q, *o.omega, self.u,
                           self.u_dot, self.vid, flags)  # fmt: skip
+        if self.nb_signer is not None:
+            data = self.nb_signer.sign(data)
         self.seq = (self.seq + 1) % 2**32
         self.counters["neighbour_sent"] += 1
         if self.clock == "lockstep":
@@ -313,6 +331,10 @@ class Bridge:
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
             self.tlog.write(self._rx_stamp(), frame)
+            if self.nlink.verifier is not None and (frame[7] | (frame[8] << 8) | (frame[9] << 16)) == NEIGHBOUR_MSGID:
+                if self._neighbour_allowed(origin):  # signed neighbour link: verified before anything else
+                    self._signed_neighbour(frame, 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us)
+                continue
             fast = _FAST.decode(frame)
             if fast is not None:
                 self._handle_fast(fast, addr, origin)
@@ -333,6 +355,9 @@ class Bridge:
             return
         for frame in frames:
             self.tlog.write(self._rx_stamp(), frame)
+            if self.nlink.verifier is not None:
+                self._signed_neighbour(frame, self._rx_us, peer)
+                continue
             fast = _FAST.decode(frame)
             if fast is None or fast[0] != "RDV_NEIGHBOUR_STATE":
                 self.counters["rx_not_neighbour_on_neighbour_link"] += 1
@@ -341,6 +366,17 @@ class Bridge:
             f, src = fast[1], fast[2]
             self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
                                   (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16], peer)  # fmt: skip
+
+    def _signed_neighbour(self, frame: bytes, rx_us: int, peer: int = 0) -> None:
+        """Signing on: the NeighbourLink verifies the signature (key by system id), then the type, CRC,
+        sender and the table's checks."""
+        if self.nlink.frame(frame, rx_us, peer):
+            self.counters["rx_packets"] += 1
+            if self.clock == "realtime":
+                s = self.meas.table.latest.get(self.sc_vid_of_sysid.get(frame[5], 0))
+                lag = self.nb_lag_us.setdefault(s.vehicle_id, []) if s is not None else None
+                if lag is not None and len(lag) < 100_000:
+                    lag.append(self._rx_us - s.t_us)
 
     def _neighbour_allowed(self, origin: str) -> bool:
         """On the autopilot link, neighbour messages are accepted only through the SITL's radio (lockstep)
@@ -986,6 +1022,8 @@ class Bridge:
             for sig, h in old.items():
                 signal.signal(sig, h)
             self.tlog.close()
+            if self.nb_signer is not None:
+                self.nb_signer.save()  # realtime: the next run starts above this timestamp
             self.ap_ep.close()
             if self.nb_ep:
                 self.nb_ep.close()

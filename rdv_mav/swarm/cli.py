@@ -24,7 +24,19 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--kill-bridge", action="append", default=[], metavar="I@T[:R]",
                    help="fault injection (repeatable): SIGKILL bridge I when the SITL's clock reaches T s and start it "
                    "again R wall seconds later (default 2; 'never' for no restart); the restart logs to bridgeI-restartK/")  # fmt: skip
+    p.add_argument("--bridge-set", action="append", default=[], metavar="I:KEY=VALUE",
+                   help="an override for bridge I only (repeatable), e.g. --bridge-set '3:bridge.signing_key_dir=\"other\"'")  # fmt: skip
     return p
+
+
+def _bridge_sets(items: list[str], n: int) -> dict[int, list[str]]:
+    out: dict[int, list[str]] = {}
+    for it in items:
+        head, sep, rest = it.partition(":")
+        if not sep or not head.isdigit() or not 1 <= int(head) <= n or "=" not in rest:
+            raise ValueError(f"--bridge-set {it!r}: expected I:KEY=VALUE with I in 1..{n}")
+        out.setdefault(int(head) - 1, []).append(rest)
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,7 +59,10 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         kills = [BridgeKill.parse(k, sc.n) for k in args.kill_bridge]
-    except ValueError as e:
+        bridge_sets = _bridge_sets(args.bridge_set, sc.n)
+        for extra in bridge_sets.values():  # each bridge's own config must load too, before anything starts
+            parse_bridge(load_scenario(args.config, [*args.set, *extra]))
+    except (ValueError, ConfigError) as e:
         print(f"rdv-mav swarm: {e}", file=sys.stderr)
         return 2
     if args.duration is not None and not args.duration > 0:
@@ -57,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     launch = run_swarm(sc, args.config, clock=args.clock, duration_s=duration, seed=args.seed,
                        no_disturbances=args.no_disturbances, sets=args.set, out=out, kills=kills,
                        log=lambda m: print(m, file=sys.stderr, flush=True),
-                       progress=Progress("swarm", enabled=not args.quiet))  # fmt: skip
+                       progress=Progress("swarm", enabled=not args.quiet), bridge_sets=bridge_sets)  # fmt: skip
     s = score(sc, out, launch)
     print(f"wrote {out}/summary.json" + (", figure.png" if s.get("figure") else "") + f" (logs: {out}/*.log)")
     if s.get("partial"):

@@ -117,10 +117,11 @@ class BridgeKill:
 
 def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed: int | None, no_disturbances: bool,
               sets: list[str], out: Path, log=print, kills: list[BridgeKill] | tuple = (),
-              progress: Progress | None = None) -> dict:  # fmt: skip
+              progress: Progress | None = None, bridge_sets: dict[int, list[str]] | None = None) -> dict:  # fmt: skip
     """Run the swarm into ``out``; returns what the launch did (children's exit codes, faults,
     ``stopped_by``: None, or why the run ended early). ``log`` gets one-line events; ``progress``
-    (if given) the simulated time every few seconds."""
+    (if given) the simulated time every few seconds; ``bridge_sets`` maps a 0-based vehicle index to
+    overrides for that vehicle's bridge only (e.g. a wrong key, for a test)."""
     out.mkdir(parents=True, exist_ok=True)
     py = [sys.executable, "-m", "rdv_mav"]
     common = [a for s in sets for a in ("--set", s)]
@@ -157,7 +158,8 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
             stop["why"] = f"the SITL {sitl.how_it_ended()} at start (see {sitl.log_path})"
             return result
         def bridge_child(i: int, name: str) -> Child:
-            cmd = [*py, "bridge", config, "--vehicle", str(i + 1), "--clock", clock, "--out", str(out / name), *common]
+            own = [a for s in (bridge_sets or {}).get(i, []) for a in ("--set", s)]
+            cmd = [*py, "bridge", config, "--vehicle", str(i + 1), "--clock", clock, "--out", str(out / name), *common, *own]
             return Child(name, cmd, out / f"{name}.log")
 
         for i in range(sc.n):

@@ -1,0 +1,66 @@
+"""A signed swarm (MAVLink 2 signing on the neighbour link, a key per vehicle) where one vehicle signs
+with the wrong key: its frames are rejected by reason and it is faded out everywhere, the others
+still meet. Real SITL (its radio relays the signed frames as they are) and real bridges, lockstep."""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+import subprocess
+import sys
+
+from tests.sitl_harness import ROOT
+
+THREE = ROOT / "configs" / "three_rate.toml"
+
+
+def _ring4(path):
+    text = THREE.read_text()
+    text = text.replace('[graph]\nedges = [[1, 2], [2, 3], [1, 3]]\nweights = [1.0, 1.0, 1.0]',
+                        '[graph]\nedges = [[1, 2], [2, 3], [3, 4], [4, 1]]\nweights = [1.0, 1.0, 1.0, 1.0]')  # fmt: skip
+    text = text.replace('[graph]', '[[vehicles]]\nname = "uav4"\nposition_m = [3.0, 0.0, -22.0]\nvelocity_mps = [0.0, 0.0, 0.0]\n'
+                        'quaternion_wxyz = [1.0, 0.0, 0.0, 0.0]\nomega_radps = [0.0, 0.0, 0.0]\n\n[graph]', 1)  # fmt: skip
+    text = text.replace('peer_hosts = ["127.0.0.1", "127.0.0.1", "127.0.0.1"]',
+                        'peer_hosts = ["127.0.0.1", "127.0.0.1", "127.0.0.1", "127.0.0.1"]\nsigning_key_dir = "keys"')  # fmt: skip
+    path.write_text(text.replace('name = "three_rate"', 'name = "ring4_signed"'))
+    return path
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "rdv_mav", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+def test_a_vehicle_with_the_wrong_key_is_isolated_and_the_others_meet(tmp_path):
+    cfg = _ring4(tmp_path / "ring4.toml")
+    p = _run("keygen", str(cfg))
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "keys" / "vehicle3.key").stat().st_mode & 0o777 == 0o600
+    shutil.copytree(tmp_path / "keys", tmp_path / "keys_bad")
+    (tmp_path / "keys_bad" / "vehicle3.key").unlink()
+    (tmp_path / "keys_bad" / "vehicle3.key").write_bytes(bytes(range(32)))  # not the key the others hold
+    (tmp_path / "keys_bad" / "vehicle3.key").chmod(0o600)
+    w = 10
+    base = random.Random().randrange(30000, 60000 - 4 * w)
+    sets = [f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + w}", f"sitl.gcs_port={base + 2 * w}",
+            f"bridge.neighbour_port_base={base + 3 * w}"]  # fmt: skip
+    out = tmp_path / "run"
+    p = _run("swarm", str(cfg), "--duration", "35", "--quiet", "--out", str(out), *[a for s in sets for a in ("--set", s)],
+             "--bridge-set", '3:bridge.signing_key_dir="keys_bad"')  # fmt: skip
+    assert p.returncode == 0, p.stderr[-3000:]
+    b = {i: json.loads((out / f"bridge{i}" / "summary.json").read_text()) for i in (1, 2, 3, 4)}
+    for i in (2, 4):  # vehicle 3's graph neighbours: every one of its frames rejected as wrongly signed
+        sig = b[i]["neighbour_link"]["signing"]
+        assert b[i]["neighbours"]["3"]["received"] == 0, b[i]["neighbours"]["3"]
+        assert sig["rejected"]["bad_signature"] > 8000, sig
+        assert b[i]["neighbours"]["3"]["faded_out_ticks"] >= 8750
+        assert b[i]["neighbours"]["1"]["received"] > 8700  # the genuine neighbour: all accepted
+    assert b[3]["neighbour_link"]["signing"]["rejected"].get("bad_signature", 0) == 0  # it holds the others' keys
+    # the others (a path 2-1-4 once 3 is cut out) meet: distances from the SITL's ground truth
+    import numpy as np
+
+    rows = np.genfromtxt(out / "sitl" / "ground_truth.csv", delimiter=",", names=True)
+    last = rows[rows["t_s"] == rows["t_s"].max()]
+    pos = {int(r["vehicle"]): np.array([r["x_m"], r["y_m"], r["z_m"]]) for r in last}
+    d = max(np.linalg.norm(pos[a] - pos[c]) for a in (1, 2, 4) for c in (1, 2, 4))
+    assert d < 0.1, (d, pos)
