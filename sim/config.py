@@ -118,6 +118,8 @@ class SitlConfig:
     # link impairments (rdv_mav.link, docs/link.md): spec per directed graph edge, 0-based (src, dst)
     radio_links: dict[tuple[int, int], ImpairmentSpec] = field(default_factory=dict)
     faults: dict[int, tuple[Fault, ...]] = field(default_factory=dict)  # 0-based vehicle -> arming faults
+    # MAVLink 2 signing like an autopilot with a key set (docs/SECURITY.md): "" = off; relative to the config
+    signing_key_dir: str = ""
 
     @property
     def offboard_loss_timeout_s(self) -> float:
@@ -126,6 +128,13 @@ class SitlConfig:
     def stream_interval_s(self, name: str, link: str = "offboard") -> float:
         r = (self.stream_rates_hz if link == "offboard" else self.gcs_stream_rates_hz)[name]
         return 0.0 if r <= 0 else 1.0 / r
+
+
+def _bridge_key_dir(scenario: Scenario) -> str:
+    """Default: the bridges' key folder, so one key (bridge.signing_key_dir) signs both sides."""
+    b = scenario.raw.get("bridge", {})
+    v = b.get("signing_key_dir", "") if isinstance(b, dict) else ""
+    return v if isinstance(v, str) else ""
 
 
 def parse_sitl(scenario: Scenario) -> SitlConfig:
@@ -208,6 +217,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         radio_relay_msgids=tuple(int(m) for m in _int_list(ra, "relay_msgids")),
         radio_links=_radio_links(ra, scenario),
         faults=_faults(t, scenario.n),
+        signing_key_dir=t.string("signing_key_dir", _bridge_key_dir(scenario)),
     )
     gr.done()
     ra.done()

@@ -34,12 +34,13 @@ from rdv_mav.config.scenario import Scenario
 from rdv_mav.dynamics import DisturbanceModel
 from rdv_mav.link.impairment import IDEAL, ChannelCounters, ImpairedChannel, derive_seed
 from rdv_mav.mavlink.fastcodec import split_frames
+from rdv_mav.mavlink.signing import Signer, Verifier, autopilot_key_path, read_key, resolve_key_dir
 from sim import autopilot as ap_mod
 from sim.autopilot import Autopilot
 from sim.config import STREAMS, TCP_STRIDE, SitlConfig
 from sim.fastpath import AttitudeTarget, decode_setpoint
 from sim.personality import make_autopilot
-from sim.telemetry import Telemetry
+from sim.telemetry import UNIX_EPOCH_US, Telemetry
 from sim.transport import Addr, LoopbackTransport, UdpTransport
 from sim.vehicle import Setpoint, SimVehicle
 
@@ -58,6 +59,7 @@ class Counters:
     rx_other_target: int = 0  # commands/setpoints addressed to another system or component
     rx_ignored: int = 0  # valid messages this SITL does not act on
     setpoints_accepted: int = 0
+    rx_signing_rejected: int = 0  # signing on: unsigned, wrongly signed, replayed, MAVLink 1 (by reason: "signing")
     setpoints_nonfinite: int = 0
     setpoints_out_of_range: int = 0
     setpoints_unsupported: int = 0
@@ -70,7 +72,7 @@ class Counters:
 
     def dropped(self) -> int:
         return (
-            self.rx_bad_data + self.rx_unknown_msgid + self.rx_truncated + self.rx_other_target
+            self.rx_bad_data + self.rx_unknown_msgid + self.rx_truncated + self.rx_other_target + self.rx_signing_rejected
             + self.setpoints_nonfinite + self.setpoints_out_of_range + self.setpoints_unsupported
         )  # fmt: skip
 
@@ -99,6 +101,8 @@ class Slot:
     misses: int = 0
     wall_last_att: float | None = None
     att_intervals: list[float] = field(default_factory=list)
+    verifier: Verifier | None = None  # signing on (docs/SECURITY.md): checks every frame but relayed radio traffic
+    signers: dict[str, Signer] | None = None  # per link: everything this vehicle sends is signed
 
     @property
     def tel(self) -> Telemetry:
@@ -191,10 +195,23 @@ class Sitl:
         links: dict[str, list[Addr]] = {"offboard": [off], "other": [(cfg.gcs_host, cfg.gcs_port)] if cfg.gcs_port else []}
         tels = {k: Telemetry(mavlink.MAVLink(None, srcSystem=ap.sysid, srcComponent=1), cfg, v) for k in LINKS}
         streams = {k: {name: [cfg.stream_interval_s(name, k), 0.0] for name in STREAMS} for k in LINKS}
-        return Slot(i, ap.sysid, v, ap, parser, tels, links, off, streams)
+        slot = Slot(i, ap.sysid, v, ap, parser, tels, links, off, streams)
+        key_dir = resolve_key_dir(self.sc.source, cfg.signing_key_dir)
+        if key_dir is not None:  # like an autopilot with a key set: the bridge holds the same autopilotI.key
+            key = read_key(autopilot_key_path(key_dir, i + 1))
+            slot.verifier = Verifier({spec.system_id: key, ap.sysid: key})
+            slot.signers = {link: Signer(key, k, self._sign_clock_us) for k, link in enumerate(LINKS)}
+        return slot
+
+    def _sign_clock_us(self) -> int:
+        """The signing timestamps' clock: Unix time in realtime; lockstep: the fixed epoch + simulated
+        time (as SYSTEM_TIME), so signed lockstep runs stay byte-identical."""
+        return UNIX_EPOCH_US + int(round(self.t * 1e6)) if self.clock == "lockstep" else int(time.time() * 1e6)
 
     # --- output --------------------------------------------------------------------------------
     def _send(self, slot: Slot, data: bytes, name: str, only: Addr | None = None) -> None:
+        if slot.signers is not None:
+            data = slot.signers[slot.cur].sign(data)
         targets = (only,) if only is not None else slot.peers
         bundle = self._bundle
         for addr in targets:
@@ -311,6 +328,9 @@ class Sitl:
         if relay and len(data) > 12 and data[0] == 0xFD and (data[7] | (data[8] << 8) | (data[9] << 16)) in relay:
             c.rx_packets += 1  # relayed as is: the SITL does not know the dialect, its receiver checks the CRC
             self._radio_submit(slot, bytes(data))
+            return
+        if slot.verifier is not None and not slot.verifier.check(data, self._sign_clock_us()):
+            c.rx_signing_rejected += 1  # the reason is in the verifier's counts (summary: "signing")
             return
         fast = decode_setpoint(data)
         if fast is not None:
@@ -805,6 +825,8 @@ class Sitl:
         for s in self.slots:
             for link, tel in s.tels.items():
                 data = tel.heartbeat(s.ap, power_off=True)
+                if s.signers is not None:
+                    data = s.signers[link].sign(data)
                 for addr in s.links[link]:
                     try:
                         self.transport.send(s.index, data, addr)
@@ -888,6 +910,7 @@ class Sitl:
                                     "q_wxyz": list(st[6:10]), "omega_frd_radps": list(st[10:13])},  # fmt: skip
                     "counters": {k: (dict(v) if isinstance(v, dict) else v) for k, v in c.__dict__.items()},
                     "radio": self._radio_summary(s),
+                    "signing": s.verifier.counts() if s.verifier is not None else None,
                     "dropped_total": c.dropped(),
                     "attitude_quaternion_wall_interval": jitter,
                     "tx_rate_hz": {k: v / self.t for k, v in c.tx_by_message.items()} if self.t > 0 else {},

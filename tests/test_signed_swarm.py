@@ -64,3 +64,86 @@ def test_a_vehicle_with_the_wrong_key_is_isolated_and_the_others_meet(tmp_path):
     pos = {int(r["vehicle"]): np.array([r["x_m"], r["y_m"], r["z_m"]]) for r in last}
     d = max(np.linalg.norm(pos[a] - pos[c]) for a in (1, 2, 4) for c in (1, 2, 4))
     assert d < 0.1, (d, pos)
+
+
+def _keys(tmp_path):
+    cfg = _ring4(tmp_path / "ring4.toml")
+    assert _run("keygen", str(cfg)).returncode == 0
+    return cfg
+
+
+def test_with_a_key_set_the_sitl_refuses_unsigned_commands_and_replayed_setpoints(tmp_path):
+    """Rows of the hostile-network table: COMMAND_LONG force-disarm / DO_SET_MODE LAND from system id
+    200 were ACCEPTED, recorded setpoints replayed to the SITL were accepted. With a key set (like an
+    autopilot with signing), neither does anything, and each is counted by reason."""
+    import os
+    import signal
+    import socket
+    import time
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from rdv_mav.mavlink.tlog import iter_tlog
+    from tests.sitl_harness import sitl
+
+    cfg = _keys(tmp_path)
+    with sitl(tmp_path, config=cfg, n=4) as sp:
+        out = tmp_path / "bridge1"
+        cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(cfg), "--vehicle", "1", "--out", str(out),
+               "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", f"bridge.neighbour_port_base={sp.gcs + 10}"]  # fmt: skip
+        b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 25
+            line = ""
+            while time.monotonic() < deadline and "running the rendezvous controller" not in line:
+                line = b.stderr.readline()
+                assert line or b.poll() is None, "bridge exited"
+            time.sleep(1.0)
+            evil = mavlink.MAVLink(None, srcSystem=200, srcComponent=190)
+            tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                to = ("127.0.0.1", sp.bind)
+                tx.sendto(evil.command_long_encode(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0).pack(evil), to)  # force disarm
+                tx.sendto(evil.command_long_encode(1, 1, 176, 0, 1, 4, 6, 0, 0, 0, 0).pack(evil), to)  # AUTO.LAND
+                # the bridge's own signed setpoints, recorded in its tlog, sent again
+                sent = [p for _, p in iter_tlog(out / "bridge.tlog") if p[5] == 1 and p[6] == 191 and p[2] & 1
+                        and (p[7] | (p[8] << 8) | (p[9] << 16)) == 82]  # fmt: skip
+                assert len(sent) > 100
+                for p in sent[:50]:
+                    tx.sendto(p, to)
+            finally:
+                tx.close()
+            time.sleep(1.0)
+            b.send_signal(signal.SIGTERM)
+            assert b.wait(10) == 0
+        finally:
+            if b.poll() is None:
+                os.kill(b.pid, signal.SIGKILL)
+            b.stderr.close()
+        sp.stop()
+        v = sp.summary()["vehicles"][0]
+    assert v["armed"] and v["mode"] == "OFFBOARD" and [m["mode"] for m in v["mode_changes"]] == ["OFFBOARD"], v["mode_changes"]
+    rej = v["signing"]["rejected"]
+    assert rej["unknown_key"] + rej["unsigned"] >= 2 and rej["replayed"] + rej.get("reordered", 0) >= 50, v["signing"]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["phase"] == "run" and s["autopilot_signing"]["accepted"] > 100, s["autopilot_signing"]
+
+
+def test_a_signed_bridge_does_not_believe_an_unsigned_autopilot(tmp_path):
+    import signal
+    import time
+
+    from tests.sitl_harness import sitl
+
+    cfg = _keys(tmp_path)
+    with sitl(tmp_path, 'sitl.signing_key_dir=""', config=cfg, n=4) as sp:  # this autopilot has no key
+        out = tmp_path / "bridge1"
+        cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(cfg), "--vehicle", "1", "--out", str(out),
+               "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", f"bridge.neighbour_port_base={sp.gcs + 10}"]  # fmt: skip
+        b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(3.0)
+        b.send_signal(signal.SIGTERM)
+        assert b.wait(10) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["phase"] == "wait_heartbeat" and s["counters"]["setpoints_sent"] == 0, s["phase"]
+    assert s["autopilot_signing"]["rejected"]["unsigned"] > 100 and s["autopilot_signing"]["accepted"] == 0

@@ -36,7 +36,14 @@ from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, split_frames
-from rdv_mav.mavlink.signing import Signer, Verifier, neighbour_key_path, read_key, resolve_key_dir
+from rdv_mav.mavlink.signing import (
+    Signer,
+    Verifier,
+    autopilot_key_path,
+    neighbour_key_path,
+    read_key,
+    resolve_key_dir,
+)
 from rdv_mav.mavlink.tlog import TlogWriter
 from rdv_mav.simulation.swarm import build_controller, is_finite_output
 
@@ -108,6 +115,8 @@ class Bridge:
         # MAVLink 2 signing of the neighbour link (docs/SECURITY.md): we sign with our own key, and check each
         # neighbour's frames with its key (picked by system id), so a stolen key speaks only as its vehicle
         self.nb_signer: Signer | None = None
+        self.ap_signer: Signer | None = None
+        self.ap_verifier: Verifier | None = None
         verifier = None
         key_dir = resolve_key_dir(sc.source, cfg.signing_key_dir)
         if key_dir is not None:
@@ -117,6 +126,13 @@ class Bridge:
             else:
                 self.nb_signer = Signer.for_realtime(own, 0, lambda: int(time.time() * 1e6))
             verifier = Verifier({sc.vehicles[j - 1].system_id: read_key(neighbour_key_path(key_dir, j)) for j in self.nbr_ids})
+            # the autopilot link has a key of its own (autopilotI.key, held by the autopilot too)
+            ap_key_path = autopilot_key_path(key_dir, self.vid)
+            if clock == "lockstep":
+                self.ap_signer = Signer(read_key(ap_key_path), 0, lambda: UNIX_EPOCH_US + 1000 * self.ap_time_ms)
+            else:
+                self.ap_signer = Signer.for_realtime(ap_key_path, 0, lambda: int(time.time() * 1e6))
+            self.ap_verifier = Verifier({self.sysid: read_key(ap_key_path)})
         self.sc_vid_of_sysid = {v.system_id: k + 1 for k, v in enumerate(sc.vehicles)}
         self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers, verifier=verifier,
                                    verifier_epoch_us=UNIX_EPOCH_US if clock == "lockstep" else 0)  # fmt: skip
@@ -149,7 +165,8 @@ class Bridge:
                          "offboard_reentries": 0, "autopilot_resumed": 0, "arm_refusals": 0, "mode_refusals": 0,
                          "acks_not_for_us": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
                          "rx_neighbour_on_autopilot_link": 0, "rx_not_neighbour_on_neighbour_link": 0,
-                         "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0}  # fmt: skip
+                         "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0,
+                         "rx_signing_rejected": 0}  # fmt: skip
         self.authority = AutopilotAuthority(cfg.relock_after_s)
         self.compute_s: list[float] = []
         self.tick_intervals_s: list[float] = []
@@ -227,6 +244,8 @@ class Bridge:
         return int(time.time() * 1e6)
 
     def _send_ap(self, data: bytes) -> None:
+        if self.ap_signer is not None and not data[2] & 1:  # a neighbour frame comes signed with its own key
+            data = self.ap_signer.sign(data)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.tlog.write(self._now_us(), data)
         if self._batch is not None:
@@ -319,6 +338,12 @@ class Bridge:
             self._neighbour_datagram(data, addr)
             return
         frames = split_frames(data)
+        check = self.ap_verifier is not None and origin in ("ap", "log")
+        if frames is None and check:  # not whole MAVLink 2 frames: never signed (MAVLink 1, garbage)
+            self.ap_verifier.check(data, self._sign_rx_us())
+            self.counters["rx_signing_rejected"] += 1
+            self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+            return
         if frames is None:
             msgs = self._parse(data)
             if any(not isinstance(m, mavlink.MAVLink_unknown) and m.get_type() != "BAD_DATA" for m in msgs) \
@@ -331,15 +356,23 @@ class Bridge:
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
             self.tlog.write(self._rx_stamp(), frame)
-            if self.nlink.verifier is not None and (frame[7] | (frame[8] << 8) | (frame[9] << 16)) == NEIGHBOUR_MSGID:
+            neighbour = (frame[7] | (frame[8] << 8) | (frame[9] << 16)) == NEIGHBOUR_MSGID
+            if self.nlink.verifier is not None and neighbour:
                 if self._neighbour_allowed(origin):  # signed neighbour link: verified before anything else
                     self._signed_neighbour(frame, 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us)
+                continue
+            if check and not neighbour and not self.ap_verifier.check(frame, self._sign_rx_us()):
+                self.counters["rx_signing_rejected"] += 1  # unsigned, wrongly signed, replayed: reason in the counts
                 continue
             fast = _FAST.decode(frame)
             if fast is not None:
                 self._handle_fast(fast, addr, origin)
             else:
                 self._handle_slow(self._parse(frame), addr, origin)
+
+    def _sign_rx_us(self) -> int:
+        """Now on the signing timestamps' clock (the link's clock: simulated in lockstep)."""
+        return UNIX_EPOCH_US + 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us
 
     def _neighbour_datagram(self, data: bytes, addr) -> None:
         """Realtime neighbour socket: only the configured peers' addresses (checked before parsing or
@@ -1022,8 +1055,9 @@ class Bridge:
             for sig, h in old.items():
                 signal.signal(sig, h)
             self.tlog.close()
-            if self.nb_signer is not None:
-                self.nb_signer.save()  # realtime: the next run starts above this timestamp
+            for signer in (self.nb_signer, self.ap_signer):
+                if signer is not None:
+                    signer.save()  # realtime: the next run starts above this timestamp
             self.ap_ep.close()
             if self.nb_ep:
                 self.nb_ep.close()
@@ -1072,6 +1106,7 @@ class Bridge:
             "neighbours": nb,
             "neighbour_unknown_sender": self.nlink.drops["wrong_sender"],
             "neighbour_link": self.nlink.counts(),
+            "autopilot_signing": self.ap_verifier.counts() if self.ap_verifier is not None else None,
             "time_in_offboard_s": self._offboard_s(),
             "autopilot_powered_off": self.autopilot_off,
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},

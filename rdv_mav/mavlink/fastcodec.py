@@ -22,11 +22,13 @@ class FastDecoder:
 
     def decode(self, data: bytes):
         """``(msgname, fields tuple (arrays flattened, wire order), src_system, src_component)`` or None."""
-        if len(data) < 12 or data[0] != 0xFD or data[2] != 0:
+        if len(data) < 12 or data[0] != 0xFD or data[2] & ~1:
             return None
         plen = data[1]
         n = 10 + plen
-        if len(data) != n + 2:
+        # a signed frame (incompat flag 1) carries 13 more bytes; its signature is the caller's to check
+        # (rdv_mav.mavlink.signing.Verifier) before it trusts what this returns
+        if len(data) != n + (15 if data[2] else 2):
             return None
         entry = self.table.get(data[7] | (data[8] << 8) | (data[9] << 16))
         if entry is None:
