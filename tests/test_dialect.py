@@ -37,3 +37,18 @@ def test_neighbour_state_round_trip_and_tlog_reader(tmp_path):
     assert out.returncode == 0, out.stderr
     lines = [ln for ln in out.stdout.splitlines() if "RDV_NEIGHBOUR_STATE" in ln]
     assert len(lines) == 5 and "seq : 41" in lines[0] and "vehicle_id : 3" in lines[0]
+
+
+def test_bridge_tick_compute_time_is_a_uint32_extension_and_old_logs_still_decode():
+    from rdv_mav.mavlink import dialect as mavlink
+    from rdv_mav.replay.reader import PayloadDecoder, message_table
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    args = (1, 2, 3, 4, [0] * 8, [0] * 8, [0.0] * 8, [0.0] * 3, [0.0] * 3, 0.5, 19.6, 0.0, 65535, 0)
+    new = mavlink.MAVLink_rdv_bridge_tick_message(*args, compute_us32=123456).pack(mav)
+    old = mavlink.MAVLink_rdv_bridge_tick_message(*args, compute_us32=0).pack(mav)  # the extension truncated away
+    assert len(old) < len(new)
+    dec = PayloadDecoder(message_table().message_class(44101))
+    i16, i32 = dec.index["compute_us"], dec.index["compute_us32"]
+    f_new, f_old = dec(new), dec(old)
+    assert (f_new[i16], f_new[i32]) == (65535, 123456) and (f_old[i16], f_old[i32]) == (65535, 0)

@@ -816,9 +816,10 @@ class Bridge:
         fades = [u[2] for u in used][:8] + [0.0] * (8 - min(8, len(used)))
         o = self.meas.own
         # wire order: time_usec, tick, att/pos stamps, seqs[8], fades[8], rates[3], torque[3], thrust, u, u_dot,
-        # compute_us, ids[8], flags
+        # compute_us, ids[8], flags, then the extension compute_us32
         rec = self._fast(_ENC_TICK, t_us, self.tick_count, o.att_time_boot_ms, o.pos_time_boot_ms, *seqs, *fades,
-                         *rates, *torque, thrust, self.u, self.u_dot, min(65535, int(compute * 1e6)), *ids, flags)  # fmt: skip
+                         *rates, *torque, thrust, self.u, self.u_dot, min(65535, int(compute * 1e6)), *ids, flags,
+                         min(2**32 - 1, int(compute * 1e6)))  # fmt: skip
         self.tlog.write(self._now_us(), rec)
 
     def control(self, t_us: int) -> tuple[tuple[float, float, float], float, tuple[float, float, float], int, list]:

@@ -42,6 +42,8 @@
       <field type="float" name="u_dot" units="N/s">Its derivative.</field>
       <field type="uint16_t" name="compute_us" units="us">Wall time spent computing the tick.</field>
       <field type="uint8_t" name="flags">Bit 0: setpoint sent; bit 1: guard replaced a non-finite setpoint by hover; bit 2: guard clipped; bit 3: in OFFBOARD.</field>
+      <extensions/>
+      <field type="uint32_t" name="compute_us32" units="us">Wall time spent computing the tick, not clipped (compute_us saturates at 65535); 0 in logs written before it existed.</field>
     </message>
   </messages>
 </mavlink>

@@ -332,6 +332,7 @@ def bridge_series(path: str | Path, *, keep_samples: int = 256) -> BridgeSeries:
     ti, ni = dt.index, dn.index
     i_att = da.index["time_boot_ms"]
     i_ids, i_seqs, i_fades = ti["neighbour_ids"], ti["neighbour_seqs"], ti["fades"]
+    i_c16, i_c32 = ti["compute_us"], ti["compute_us32"]
     i_nb = [ni[k] for k in ("time_usec", "x", "y", "z", "vx", "vy", "vz")]
     first = _first_tick(TlogReader(path, table))
     if first is None:
@@ -419,7 +420,8 @@ def bridge_series(path: str | Path, *, keep_samples: int = 256) -> BridgeSeries:
                 tel_age.append((t_us - rx) / 1000.0 if rx is not None else nan)
             rec_t.append(r.t_us)
             tick_us.append(t_us)
-            compute.append(f[ti["compute_us"]])
+            # the uint32 extension when present (0 in logs from before it existed: the uint16, clipped at 65535)
+            compute.append(f[i_c32] or f[i_c16])
             flags.append(f[ti["flags"]])
     k = len(tick_us)
     neighbours = {}
