@@ -306,6 +306,10 @@ def score(sc: Scenario, out: Path, launch: dict) -> dict:
         "lockstep_lost_setpoints": [vv.get("counters", {}).get("lockstep_lost_setpoints") for vv in sitl_summary.get("vehicles", [])],
         "bridges": {k: _bridge_digest(b) for k, b in bridges.items()},
     })  # fmt: skip
+    # lockstep repeats byte for byte only while every bridge answers every tick within
+    # sitl.lockstep_timeout_s (a missed tick holds the last setpoint): say whether this run did
+    lost = summ["lockstep_lost_setpoints"]
+    summ["deterministic"] = (bool(lost) and all(x == 0 for x in lost) and not summ["faults"]) if summ["clock"] == "lockstep" else None
     write_json_atomic(out / "summary.json", summ, default=str)
     return summ
 
