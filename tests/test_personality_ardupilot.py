@@ -10,7 +10,9 @@ import pytest
 from pymavlink import mavutil
 
 from sim.personality import ArduCopterAutopilot, ArduOptions
-from tests.sitl_harness import client, free_port_block, sitl, wait
+from tests.sitl_harness import ROOT, client, free_port_block, sitl, wait
+
+THREE = ROOT / "configs" / "three_rate.toml"
 
 STABILIZE, GUIDED, LAND = 0, 4, 9
 ACCEPTED, FAILED = 0, 4
@@ -108,7 +110,9 @@ def test_sysid_comes_up_as_1_when_asked(tmp_path):
 def test_guided_setpoints_guid_options_and_timeout(tmp_path):
     """§3.6-3.8, §3.11: rate setpoints need GUID_OPTIONS bit 3; after GUID_TIMEOUT the vehicle
     levels and holds altitude, still GUIDED, no CRITICAL."""
-    with sitl(tmp_path, *ARDU, "vehicles.1.velocity_mps=[0,0,0]") as sp:
+    # three_rate.toml: no pinned [sitl.streams_hz] (the paper config pins its own set), so the
+    # personality's defaults apply
+    with sitl(tmp_path, *ARDU, config=THREE, n=3) as sp:
         c = client(sp.offboard + 0)
         try:
             assert wait(c, "HEARTBEAT", 3.0)
@@ -235,7 +239,7 @@ def test_ardupilot_default_ports():
     from sim.config import parse_sitl
     from tests.sitl_harness import PAPER
 
-    cfg = parse_sitl(load_scenario(PAPER, ['sitl.autopilot="ardupilot"']))
-    assert cfg.tcp_port_base == 5760 and cfg.local_position_max_hz == 0.0  # the paper pins it anyway
+    cfg = parse_sitl(load_scenario(THREE, ['sitl.autopilot="ardupilot"']))  # no pinned stream table
+    assert cfg.tcp_port_base == 5760 and cfg.local_position_max_hz == 0.0
     assert cfg.stream_rates_hz["ATTITUDE"] == 0.0 and cfg.stream_rates_hz["HEARTBEAT"] == 1.0
     assert parse_sitl(load_scenario(PAPER, [])).tcp_port_base == -1  # PX4: no TCP listener
