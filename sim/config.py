@@ -76,6 +76,29 @@ TCP_STRIDE = 10
 
 
 @dataclass(frozen=True)
+class ThrustModel:
+    """``[sitl.thrust]``: how the normalised thrust setpoint ``x`` (0..1) becomes force, and the
+    vehicle's linear drag (docs/sitl.md, "Thrust model"; docs/decisions.md D32e). All defaults: the
+    exact-linear vehicle, ``T = x max_thrust_N``, no drag.
+
+    ``T(x) = T_max (c x^2 + (1 - c) x)``, with ``T_max`` chosen so that ``T(hover_true) = m g``:
+    ``hover_true`` is the fraction that really hovers, whatever the autopilot advertises
+    (``sitl.hover_thrust_param``, PX4 MPC_THR_HOVER / ArduPilot MOT_THST_HOVER)."""
+
+    hover_true: float | None = None  # fraction; None: m g / vehicle.max_thrust_N (T_max = max_thrust_N exactly)
+    curve: float = 0.0  # c, -1 < c < 1: the residual curvature left when THR_MDL_FAC / MOT_THST_EXPO is wrong
+    drag_N_per_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)  # linear drag k per NED axis: F = -k v, N/(m/s)
+
+    @property
+    def exact_linear(self) -> bool:
+        return self.hover_true is None and self.curve == 0.0
+
+    @property
+    def has_drag(self) -> bool:
+        return any(k != 0.0 for k in self.drag_N_per_mps)
+
+
+@dataclass(frozen=True)
 class SitlConfig:
     host: str
     bind_port_base: int
@@ -113,6 +136,7 @@ class SitlConfig:
     ground_z_m: float
     crash_speed_mps: float
     ground_truth_rate_hz: float
+    thrust: ThrustModel
     radio_latency_ticks: int
     radio_relay_msgids: tuple[int, ...]
     # link impairments (rdv_mav.link, docs/link.md): spec per directed graph edge, 0-based (src, dst)
@@ -204,6 +228,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         ground_z_m=gr.number("z_m", 0.0),
         crash_speed_mps=gr.number("crash_speed_mps", 3.0, gt=0.0),
         ground_truth_rate_hz=t.number("ground_truth_rate_hz", 50.0, gt=0.0),
+        thrust=_thrust_model(t.table("thrust")),
         radio_latency_ticks=ra.integer("latency_ticks", 1, ge=1),
         radio_relay_msgids=tuple(int(m) for m in _int_list(ra, "relay_msgids")),
         radio_links=_radio_links(ra, scenario),
@@ -241,6 +266,20 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
     if max(ports) > 65535:
         raise ConfigError(f"{scenario.source}: sitl ports exceed 65535 for {scenario.n} vehicles")
     return cfg
+
+
+def _thrust_model(th: Table) -> ThrustModel:
+    hover = th.number("hover_true", gt=0.0, lt=1.0) if th.has("hover_true") else None
+    curve = th.number("curve", 0.0, gt=-1.0, lt=1.0)  # |c| < 1: T(x) rises over the whole 0..1
+    v = th.raw("drag_N_per_mps", 0.0)
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0:
+        drag = (float(v),) * 3
+    elif isinstance(v, list) and len(v) == 3:
+        drag = th.vector("drag_N_per_mps", 3, nonneg=True)
+    else:
+        raise th.fail("drag_N_per_mps", v, "expected a number >= 0 (every axis) or [north, east, down] >= 0, N/(m/s)")
+    th.done()
+    return ThrustModel(hover, curve, drag)
 
 
 def _radio_links(ra: Table, scenario: Scenario) -> dict[tuple[int, int], ImpairmentSpec]:

@@ -51,7 +51,14 @@ class SimVehicle:
         self.m = scenario.vehicle.mass_kg
         self.g = scenario.gravity_mps2
         self.J = scenario.vehicle.inertia_kgm2
-        self.max_thrust = scenario.vehicle.max_thrust_N
+        th = cfg.thrust
+        self._curve = th.curve
+        if th.exact_linear:
+            self.max_thrust = scenario.vehicle.max_thrust_N  # bit-for-bit today's vehicle
+        else:
+            h = th.hover_true if th.hover_true is not None else self.m * self.g / scenario.vehicle.max_thrust_N
+            self.max_thrust = self.m * self.g / (self._curve * h * h + (1.0 - self._curve) * h)  # T(hover_true) = m g
+        self._drag = th.drag_N_per_mps if th.has_drag else None
         self.body = RigidBody(RigidBodyParams(self.m, self.J, self.g))
         self.dist = dist
         self.on_ground_start = cfg.start_on_ground[index]
@@ -113,6 +120,27 @@ class SimVehicle:
         rn = self.disturbance(t_scn).rate_noise_radps
         return (s[10] + rn[0], s[11] + rn[1], s[12] + rn[2])
 
+    # --- actuators -------------------------------------------------------------------------------
+    def thrust_N(self, x: float) -> float:
+        """Force (N) for the normalised thrust setpoint ``x``: ``T_max (c x^2 + (1 - c) x)``
+        ([sitl.thrust], D32e); exactly ``x T_max`` when the curve is off."""
+        c = self._curve
+        if c == 0.0:
+            return x * self.max_thrust
+        x = min(max(x, 0.0), 1.0)
+        return self.max_thrust * (c * x * x + (1.0 - c) * x)
+
+    def thrust_fraction(self, u: float) -> float:
+        """The setpoint that gives ``u`` N (the inverse of :meth:`thrust_N`), what an autopilot's
+        hover learning sees as its throttle."""
+        y = u / self.max_thrust
+        c = self._curve
+        if c == 0.0:
+            return y
+        y = min(max(y, 0.0), 1.0)
+        b = 1.0 - c
+        return 2.0 * y / (b + math.sqrt(b * b + 4.0 * c * y))  # the stable root of c x^2 + b x - y = 0
+
     # --- control inside the autopilot --------------------------------------------------------
     def _rate_loop(self, w_cmd: Vec3, gyro: Vec3) -> Vec3:
         """First-order rate tracking with time constant ``rate_time_constant_s`` (PX4's rate loop,
@@ -169,8 +197,8 @@ class SimVehicle:
         sp = self.setpoint
         if sp is not None and ap.offboard_active():
             if sp.kind == "torque":
-                return sp.thrust * self.max_thrust, sp.torque
-            return sp.thrust * self.max_thrust, self._rate_loop(sp.rates, self.gyro(t_scn))
+                return self.thrust_N(sp.thrust), sp.torque
+            return self.thrust_N(sp.thrust), self._rate_loop(sp.rates, self.gyro(t_scn))
         ap.z_m = self.state[2]
         return self._position_controller(ap.flight_task(), self.sensors(t_scn))
 
@@ -180,11 +208,12 @@ class SimVehicle:
         :meth:`step`. With an offboard setpoint held, the C kernel integrates each run of steps
         that share one disturbance sample in one call (bit-identical)."""
         if ap.armed and not (self.frozen or self.landed or self.crashed):
-            ap.hover_learn(h * n, self.u_act / self.max_thrust, self.state[5])  # ArduPilot's MOT_THST_HOVER
+            ap.hover_learn(h * n, self.thrust_fraction(self.u_act), self.state[5])  # ArduPilot's MOT_THST_HOVER
         sp = self.setpoint
         if not (
             fast_kernels is not None
             and not (self.frozen or self.crashed or self.landed or self.cfg.ground_enabled)
+            and self._drag is None  # drag needs the velocity of every step: the Python path
             and ap.armed
             and sp is not None
             and ap.offboard_active()
@@ -202,6 +231,7 @@ class SimVehicle:
         else:
             lag = -1.0
         torque = sp.kind == "torque"
+        u_sp = self.thrust_N(sp.thrust)
         index_at = self.dist.index_at
         j = 0
         while j < n:
@@ -212,12 +242,12 @@ class SimVehicle:
                 m += 1
             d = self.disturbance(t0)
             state, u_act, tau_act, ok = fast_kernels.rate_substeps(
-                self.state, m, h, sp.thrust * self.max_thrust, sp.rates, d.rate_noise_radps,
+                self.state, m, h, u_sp, sp.rates, d.rate_noise_radps,
                 1.0 / self.cfg.rate_time_constant_s, torque, sp.torque, lag, self.u_act, self.tau_act,
                 d.force_N, d.torque_Nm, self.max_thrust, self.cfg.max_torque_Nm, self.body.kernel_params,
             )  # fmt: skip
             self.state, self.u_act, self.tau_act = state, u_act, tau_act
-            self.u_cmd = min(max(sp.thrust * self.max_thrust, 0.0), self.max_thrust)
+            self.u_cmd = min(max(u_sp, 0.0), self.max_thrust)
             self.force_ext = d.force_N
             if not ok:
                 self.nan_rejected += 1
@@ -252,12 +282,16 @@ class SimVehicle:
             self.landed = False
             ap.on_liftoff()
         d = self.disturbance(t_scn)
-        new = self.body.step(self.state, self.u_act, self.tau_act, h, d.force_N, d.torque_Nm)
+        f_ext = d.force_N
+        if self._drag is not None:
+            s, k = self.state, self._drag  # linear drag -k v, NED, on this step's starting velocity
+            f_ext = (f_ext[0] - k[0] * s[3], f_ext[1] - k[1] * s[4], f_ext[2] - k[2] * s[5])
+        new = self.body.step(self.state, self.u_act, self.tau_act, h, f_ext, d.torque_Nm)
         if not math.isfinite(sum(new)):
             self.nan_rejected += 1  # never integrate a NaN: keep the last finite state
             return
         self.state = new
-        self.force_ext = d.force_N
+        self.force_ext = f_ext
         if self.cfg.ground_enabled and new[2] >= self.cfg.ground_z_m:
             self._touch_ground(ap, t_scn + h, quat_to_rot((new[6], new[7], new[8], new[9])))
 

@@ -63,6 +63,7 @@ class BridgeConfig:
     max_datagrams_per_poll: int = 64  # per socket and loop pass; the rest waits for the next pass (counted)
     max_bytes_per_poll: int = 256 << 10
     relock_after_s: float = 5.0  # the autopilot's address may change only after this long silent
+    hover_estimate: bool = False  # normalise thrust by the online hover estimate (rdv_mav/bridge/hover.py, D33e)
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:
@@ -140,6 +141,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         max_datagrams_per_poll=t.integer("max_datagrams_per_poll", 64, ge=1),
         max_bytes_per_poll=t.integer("max_bytes_per_poll", 256 << 10, ge=1 << 10),
         relock_after_s=t.number("relock_after_s", 5.0, gt=0.0),
+        hover_estimate=t.boolean("hover_estimate", False),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:

@@ -27,6 +27,7 @@ from rdv_mav.bridge.autopilot import MAV_RESULT, ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
+from rdv_mav.bridge.hover import HoverEstimator
 from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
@@ -107,6 +108,9 @@ class Bridge:
         self.hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
         self.limits = GuardLimits(cfg.max_rate_radps, cfg.thrust_min, cfg.thrust_max, cfg.max_torque_Nm, self.hover)
         self.gstats = GuardStats()
+        # bridge.hover_estimate: seeded at m g / max_thrust_N (set max_thrust_N from the advertised hover parameter)
+        self.hover_est = HoverEstimator(self.hover, sc.gravity_mps2) if cfg.hover_estimate else None
+        self._x_sent: float | None = None  # the normalised thrust of the last control setpoint (hover estimate)
         self.torque_mode = sc.controller.output_mode == "torque"
         self.period = 1.0 / sc.controller.control_rate_hz
         self.log = log or (lambda m: print(f"[bridge {self.vid}] {m}", file=sys.stderr, flush=True))
@@ -397,6 +401,10 @@ class Bridge:
                 self._on_origin(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
             elif t == "PARAM_VALUE":
                 self._on_param_value(m)
+            elif t == "HIGHRES_IMU":
+                if self.hover_est is not None and self._x_sent is not None:
+                    o = self.meas.own
+                    self.hover_est.update(m.time_usec * 1e-6, (m.xacc, m.yacc, m.zacc), o.q, o.velocity_mps, self._x_sent)
             elif t == "ATTITUDE_QUATERNION":
                 o = self.meas.own
                 self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
@@ -731,6 +739,9 @@ class Bridge:
             if self._commanding():
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None, True)
                 flags |= FLAG_SENT
+                self._x_sent = thrust
+            else:
+                self._x_sent = None
             if self._batch is not None:
                 self._flush_batch()
             self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
@@ -767,11 +778,16 @@ class Bridge:
             self.u, self.u_dot = out.u, out.u_dot
         else:
             self.counters["controller_nonfinite"] += 1
+        he = self.hover_est
         if self.torque_mode:
-            torque, thrust, g = guard_torque(out.tau, out.u / self.sc.vehicle.max_thrust_N, self.limits, self.gstats)
+            u_max = self.sc.vehicle.max_thrust_N if he is None else self.sc.vehicle.mass_kg * self.sc.gravity_mps2 / he.hover
+            torque, thrust, g = guard_torque(out.tau, out.u / u_max, self.limits, self.gstats)
         else:
             cmd = self.ctrl.rate_command(out)
-            rates, thrust, g = guard_rate(cmd.omega_cmd, cmd.thrust_normalised, self.limits, self.gstats)
+            x = cmd.thrust_normalised
+            if he is not None:  # u / (m g / h_est) in place of u / max_thrust_N
+                x = min(out.u * he.hover / (self.sc.vehicle.mass_kg * self.sc.gravity_mps2), 1.0)
+            rates, thrust, g = guard_rate(cmd.omega_cmd, x, self.limits, self.gstats)
         return rates, thrust, torque, g, used
 
     # --- the offboard entry sequence ---------------------------------------------------------
@@ -859,7 +875,10 @@ class Bridge:
                     # are unused here and would make every tick's burst longer (and TIMESYNC requests answered
                     # on the wall clock would make lockstep output differ between runs)
                     for msgid in LOCKSTEP_UNUSED_STREAMS:
-                        self._command(511, msgid, -1)
+                        if not (msgid == 105 and self.hover_est is not None):
+                            self._command(511, msgid, -1)
+                if self.hover_est is not None:
+                    self._command(511, 105, interval)  # HIGHRES_IMU for the hover estimate
                 for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED (last: theirs is the ACK awaited)
                     self._command(511, msgid, interval)
                 self.next_action = now + c.retry_s
@@ -1038,6 +1057,7 @@ class Bridge:
             "autopilot_powered_off": self.autopilot_off,
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
             "failure": self.failure,
+            **({"hover_estimate": self.hover_est.report()} if self.hover_est is not None else {}),
             "frame_origin": {"source": self.origin_source, "offset_ned_m": list(self.origin_ned),
                              "ekf_origin_lat_lon_alt": list(self.origin_geodetic) if self.origin_geodetic else None},
             "realtime": self.rt_report,
