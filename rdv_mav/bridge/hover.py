@@ -14,16 +14,21 @@ fraction; linear drag ``-k v`` adds ``-k v_bz`` along body z, so
 
 At hover, level and still, ``a_z,body = -g`` and ``h = x``. Drag has to be in the model: in a
 steady climb the accelerometer reads exactly -g again (thrust minus drag = m g), so a thrust-only
-fit would learn ``h = x`` there and the climb would never stop.
+fit learns ``h = x`` there and the climb never stops. And a steady climb alone cannot tell the
+two apart (one equation, two unknowns): what separates them is a change of speed, e.g. the start
+from rest. So θ is a Kalman filter state, θ1 a random walk (the hover drifts with the battery)
+and θ2 nearly constant (drag is a property of the airframe), so what a transient taught about
+the drag is kept when the motion is steady again; a forgetting fit would lose it.
 
-``θ = (θ1, θ2)`` is fitted by exponentially weighted recursive least squares, forgetting time
-constant ``tau_s`` (a sample's weight falls by e over ``tau_s`` of accepted samples), covariance
-capped at its seed value so that an unexcited direction (θ2 while hovering still) cannot wind
-up. Samples are skipped when tilted more than ``max_tilt_deg`` (the rate loop's transients and
-the body-z drag of horizontal flight are what is least like the model there), when ``x`` is
-below ``min_thrust`` or at 1 (saturated: the force is not ``x`` any more), or when anything is
-not finite or implausible. θ1 is held to the hover range ``[h_min, h_max]`` and θ2 to
-``[0, max_drag_per_s]``; the estimate is never NaN.
+Time constant: with the measurement noise as a density ``accel_noise_density`` ((m/s^2)^2 s) and
+θ1's random walk ``q1 = r / (tau_s^2 h0^2)``, the filter follows a hover change near ``h0`` with
+time constant ``tau_s``, whatever the IMU rate. The first samples move it much faster (the seed is
+uncertain, ``P0``). Samples are skipped when tilted more than ``max_tilt_deg`` (the rate loop's
+transients and the body-z drag of horizontal flight are least like the model there), when ``x``
+is below ``min_thrust`` or at 1 (saturated: the force is not ``x`` any more), when anything is
+not finite or implausible, or when the sample's own hover ``g x / y`` (drag removed) is more than
+``max_jump`` from the estimate (the motors spinning up, an impact). The estimate moves at most
+``max_rate_per_s`` and stays in ``[h_min, h_max]``, θ2 in ``±max_drag_per_s``; never NaN.
 
 I/O-free and per-sample cheap (plain floats), so the bridge calls :meth:`HoverEstimator.update`
 for every HIGHRES_IMU.
@@ -37,13 +42,18 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class HoverOptions:
-    tau_s: float = 2.0  # forgetting time constant of the fit, s
+    tau_s: float = 10.0  # time constant of following a slow change of the hover, s
+    accel_noise_density: float = 0.0005  # r, (m/s^2)^2 s: 0.16 m/s^2 rms at 50 Hz
+    drag_walk: float = 1e-4  # θ2's random walk, (1/s)^2 / s
     max_tilt_deg: float = 20.0  # samples tilted more are skipped
     min_thrust: float = 0.05  # normalised: below this the thrust map is least linear (and the vehicle falling)
     h_min: float = 0.1  # the estimate stays in [h_min, h_max]
     h_max: float = 0.9
     max_drag_per_s: float = 5.0  # k/m bound, 1/s
     max_specific_force_mps2: float = 60.0  # |a| beyond this is garbage, not flight
+    max_jump: float = 0.3  # a sample whose own hover is this far (relative) from the estimate is skipped
+    max_rate_per_s: float = 0.5  # the estimate moves at most this much (hover fraction) per second
+    nominal_dt_s: float = 0.02  # the first sample's interval (no previous one to measure it from)
 
 
 class HoverEstimator:
@@ -51,7 +61,7 @@ class HoverEstimator:
     advertised MPC_THR_HOVER / MOT_THST_HOVER, or m g / max_thrust_N)."""
 
     def __init__(self, h0: float, gravity_mps2: float, opts: HoverOptions = HoverOptions()) -> None:
-        if not (math.isfinite(h0) and opts.h_min <= h0 <= opts.h_max):
+        if not (isinstance(h0, (int, float)) and math.isfinite(h0) and opts.h_min <= h0 <= opts.h_max):
             raise ValueError(f"hover seed {h0!r} outside [{opts.h_min}, {opts.h_max}]")
         self.g = gravity_mps2
         self.o = opts
@@ -59,22 +69,28 @@ class HoverEstimator:
         self._th1_lo, self._th1_hi = gravity_mps2 / opts.h_max, gravity_mps2 / opts.h_min
         self.th1 = gravity_mps2 / h0  # m/s^2 per unit of normalised thrust
         self.th2 = 0.0  # k/m, 1/s
-        # seed covariance: θ1 to ~20 % (hover 0.5 -> 0.4..0.6), θ2 to ~1 /s; also the cap
-        self._p0 = ((0.2 * self.th1) ** 2, 1.0)
+        self._h_out = float(h0)
+        self._q1 = opts.accel_noise_density / (opts.tau_s * opts.tau_s * h0 * h0)
+        # seed covariance: θ1 to ~20 % (hover 0.5 -> 0.4..0.6), θ2 to 2 /s; also the cap
+        self._p0 = ((0.2 * self.th1) ** 2, 4.0)
         self.p11, self.p12, self.p22 = self._p0[0], 0.0, self._p0[1]
         self._t_last: float | None = None
         self.accepted = 0
         self.rejected_tilt = 0
         self.rejected_thrust = 0
         self.rejected_bad = 0
+        self.rejected_jump = 0
 
     @property
     def hover(self) -> float:
-        """The current estimate of the true hover fraction (always finite, in [h_min, h_max])."""
-        return self.g / self.th1
+        """The published estimate of the true hover fraction (always finite, in [h_min, h_max]),
+        at most ``max_rate_per_s`` behind the filter's."""
+        return self._h_out
 
     @property
     def drag_per_s(self) -> float:
+        """The filter's k/m (1/s), held to [-max_drag_per_s, max_drag_per_s]: not clipped at 0, so
+        that the filter stays consistent while it learns."""
         return self.th2
 
     def update(self, t_s: float, accel_body: tuple[float, float, float], q_wxyz: tuple[float, float, float, float],
@@ -107,18 +123,23 @@ class HoverEstimator:
         if not self.o.min_thrust <= x < 1.0:
             self.rejected_thrust += 1
             return False
-        dt = 0.0 if self._t_last is None else t_s - self._t_last
-        self._t_last = t_s
-        dt = min(max(dt, 0.0), self.o.tau_s)  # a gap does not forget everything at once
-        lam = math.exp(-dt / self.o.tau_s)
         y = -az
         vb = r13 * vn + r23 * ve + r33 * vd
-        # RLS with forgetting: P <- P / lam, K = P h / (1 + h' P h), θ += K (y - h'θ), P -= K h' P
-        il = 1.0 / lam
-        p11, p12, p22 = self.p11 * il, self.p12 * il, self.p22 * il
+        h = self.g / self.th1
+        if not (y > 0.0 and abs(self.g * (x - self.th2 * vb * h / self.g) / y - h) <= self.o.max_jump * h):
+            self.rejected_jump += 1  # the sample's own hover (drag removed) is far from the estimate
+            return False
+        dt = self.o.nominal_dt_s if self._t_last is None else t_s - self._t_last
+        self._t_last = t_s
+        dt = min(max(dt, 1e-4), 0.1)  # a gap neither inflates P nor frees the rate limit at once
+        # predict: random walk
+        p11 = self.p11 + self._q1 * dt
+        p12 = self.p12
+        p22 = self.p22 + self.o.drag_walk * dt
+        # update with H = (x, vb), R = r / dt
         ph1 = p11 * x + p12 * vb
         ph2 = p12 * x + p22 * vb
-        s = 1.0 + x * ph1 + vb * ph2  # unit measurement noise: P is relative to it
+        s = x * ph1 + vb * ph2 + self.o.accel_noise_density / dt
         k1, k2 = ph1 / s, ph2 / s
         e = y - self.th1 * x - self.th2 * vb
         th1 = self.th1 + k1 * e
@@ -126,21 +147,25 @@ class HoverEstimator:
         p11 -= k1 * ph1
         p12 -= k1 * ph2
         p22 -= k2 * ph2
-        # cap the covariance at the seed (no wind-up of an unexcited direction), keep it positive
+        # capped at the seed (a long gated stretch cannot wind P up), kept positive definite
         p11 = min(max(p11, 1e-12), self._p0[0])
         p22 = min(max(p22, 1e-12), self._p0[1])
-        lim = math.sqrt(p11 * p22)
+        lim = 0.999 * math.sqrt(p11 * p22)
         p12 = min(max(p12, -lim), lim)
         if not all(map(math.isfinite, (th1, th2, p11, p12, p22))):
             self.rejected_bad += 1
             return False
         self.th1 = min(max(th1, self._th1_lo), self._th1_hi)
-        self.th2 = min(max(th2, 0.0), self.o.max_drag_per_s)
+        self.th2 = min(max(th2, -self.o.max_drag_per_s), self.o.max_drag_per_s)
         self.p11, self.p12, self.p22 = p11, p12, p22
+        # the published estimate slews toward the filter's (the filter itself is not held back: a
+        # held-back state with a shrunk covariance would never catch up)
+        step = self.o.max_rate_per_s * dt
+        self._h_out = min(max(self.g / self.th1, self._h_out - step), self._h_out + step)
         self.accepted += 1
         return True
 
     def report(self) -> dict:
         return {"hover": self.hover, "drag_per_s": self.th2, "accepted": self.accepted,
                 "rejected_tilt": self.rejected_tilt, "rejected_thrust": self.rejected_thrust,
-                "rejected_bad": self.rejected_bad}  # fmt: skip
+                "rejected_bad": self.rejected_bad, "rejected_jump": self.rejected_jump}  # fmt: skip
