@@ -1,4 +1,4 @@
-"""The bridge's online hover-thrust estimate (rdv_mav/bridge/hover.py, D33e): synthetic data for
+"""The bridge's online hover-thrust estimate (rdv_mav/bridge/hover.py, D45e): synthetic data for
 the estimator itself, then the whole swarm in lockstep (SITL + 3 bridge processes over MAVLink
 UDP on 127.0.0.1) with a true hover apart from the advertised one, scored on ground truth."""
 
@@ -49,15 +49,16 @@ def _vertical(h0: float, h_true: float, drag_per_s: float, seconds: float, imu_h
 def test_converges_from_the_advertised_to_the_true_hover(h0, h_true):
     """PX4 (0.5 advertised, 0.485 true) and ArduCopter (0.39 assumed, 0.363 true), drag k/m = 1.8/s
     (the SITL evidence config), nothing but the common mode (no relative motion to excite the
-    fit): within 1 % of the truth in under 2 s, 0.3 % at the end, and the common climb is below
-    10 mm/s after 20 s (0.17 and 0.41 m/s without). What is left is the start-up transient that a
-    steady climb cannot undo (module docstring); the rendezvous' own motion removes it (end to end
-    below)."""
-    e, tr = _vertical(h0, h_true, 1.8, 30.0)
+    fit), IMU at 250 Hz (the bridge asks for the control rate): within 1 % of the truth in under
+    0.1 s, 0.5 % at the end, and the common climb is below 20 mm/s after 20 s (0.17 and 0.41 m/s
+    without). What is left is what the first tenth of a second could not tell apart, a thrust
+    error from drag; a steady climb cannot undo it (module docstring); the rendezvous' own motion
+    does (end to end below: 0.000 m/s)."""
+    e, tr = _vertical(h0, h_true, 1.8, 30.0, imu_hz=250.0)
     t_in = next(t for t, h, _ in tr if all(abs(h2 - h_true) < 0.01 * h_true for t2, h2, _ in tr if t2 >= t))
-    assert t_in < 2.0, t_in
-    assert abs(e.hover - h_true) < 3e-3 * h_true
-    assert max(abs(c) for t, _, c in tr if t >= 20.0) < 0.01
+    assert t_in < 0.1, t_in
+    assert abs(e.hover - h_true) < 5e-3 * h_true
+    assert max(abs(c) for t, _, c in tr if t >= 20.0) < 0.02
 
 
 def test_drag_term_is_what_stops_the_climb():
@@ -68,10 +69,10 @@ def test_drag_term_is_what_stops_the_climb():
 
 
 def test_noisy_accelerometer_still_converges():
-    e, tr = _vertical(0.5, 0.485, 1.8, 60.0, noise=0.3, seed=7)
-    """0.3 m/s^2 rms of accelerometer noise: still within 1 %."""
+    """0.3 m/s^2 rms of accelerometer noise (the jerk gate raised to match, as documented): within 1 %."""
+    e, tr = _vertical(0.5, 0.485, 1.8, 60.0, noise=0.3, seed=7, opts=HoverOptions(max_jerk_mps3=200.0))
     assert abs(e.hover - 0.485) < 0.01 * 0.485
-    assert e.accepted == len(tr)
+    assert e.accepted > 0.9 * len(tr)
 
 
 def test_tilted_and_low_thrust_samples_are_skipped():
@@ -80,21 +81,32 @@ def test_tilted_and_low_thrust_samples_are_skipped():
     for k in range(100):
         assert not e.update(k * 0.02, (0.0, 0.0, -2 * G), _tilted(30.0), (0.0, 0.0, 0.0), 0.5)
     assert e.hover == 0.5 and e.rejected_tilt == 100
-    # 15 deg passes the gate and is used
-    assert e.update(2.0, (0.0, 0.0, -G * 0.5 / 0.49), _tilted(15.0), (0.0, 0.0, 0.0), 0.5)
+    # 15 deg passes the gate and is used (once settled: 0.5 s after the first sample)
+    for k in range(26):
+        e.update(1.5 + k * 0.02, (0.0, 0.0, -G * 0.5 / 0.49), _tilted(15.0), (0.0, 0.0, 0.0), 0.5)
+    assert e.update(2.02, (0.0, 0.0, -G * 0.5 / 0.49), _tilted(15.0), (0.0, 0.0, 0.0), 0.5)
     # thrust below min_thrust or saturated at 1: skipped
-    assert not e.update(2.02, (0.0, 0.0, -G), LEVEL, (0.0, 0.0, 0.0), 0.01)
-    assert not e.update(2.04, (0.0, 0.0, -G), LEVEL, (0.0, 0.0, 0.0), 1.0)
+    assert not e.update(2.04, (0.0, 0.0, -G), LEVEL, (0.0, 0.0, 0.0), 0.01)
+    assert not e.update(2.06, (0.0, 0.0, -G), LEVEL, (0.0, 0.0, 0.0), 1.0)
     assert e.rejected_thrust == 2
 
 
 def test_motors_spinning_up_do_not_move_it():
-    """The first samples after the release: setpoint 0.5, thrust still near 0 (a_z = -1.9): their
-    own hover (2.6) is far from the estimate, so they are skipped, not fitted."""
+    """The first samples after the release: setpoint 0.5, thrust spinning up from 0 (time constant
+    20 ms, 250 Hz): skipped while the force changes faster than 20 m/s^3 or its own hover is > 15 %
+    from the estimate, not fitted; so, later, is a setpoint stepping faster than the motors follow."""
     e = HoverEstimator(0.5, G)
-    for k in range(5):
-        assert not e.update(k * 0.004, (0.0, 0.0, -1.88 - k * 0.5), LEVEL, (0.0, 0.0, 0.0), 0.5)
-    assert e.hover == 0.5 and e.rejected_jump == 5
+    used = [e.update(k * 0.004, (0.0, 0.0, -G * (1 - math.exp(-k * 0.004 / 0.02))), LEVEL, (0.0, 0.0, 0.0), 0.5)
+            for k in range(40)]  # fmt: skip
+    first = used.index(True)
+    assert first * 0.004 >= 0.06  # within 3.5 % of the final thrust by then
+    assert abs(e.hover - 0.5) < 0.05 * 0.5
+    e2 = HoverEstimator(0.5, G)
+    e2.update(0.1, (0.0, 0.0, -G), LEVEL, (0.0, 0.0, 0.0), 0.5)
+    assert not e2.update(0.104, (0.0, 0.0, -G), LEVEL, (0.0, 0.0, 0.0), 0.51)  # 2.5 /s
+    e2.update(0.108, (0.0, 0.0, -1.5 * G), LEVEL, (0.0, 0.0, 0.0), 0.51)
+    assert not e2.update(0.112, (0.0, 0.0, -1.5 * G), LEVEL, (0.0, 0.0, 0.0), 0.51)  # own hover 0.34
+    assert e2.hover == 0.5 and e2.rejected_jump >= 1
 
 
 def test_bounded_and_finite_under_garbage():
@@ -114,10 +126,14 @@ def test_bounded_and_finite_under_garbage():
     for s in bad:
         assert not e.update(*s)
     assert e.rejected_bad == len(bad) and e.hover == 0.5
-    # seeded random samples, plausible and not: the estimate never leaves [h_min, h_max], never NaN
+    # seeded random samples, plausible and not, between stretches of steady ones: the estimate
+    # never leaves [h_min, h_max], never NaN
     rng = random.Random(3)
     o = e.o
     for k in range(20000):
+        if k % 100 < 50:
+            e.update(k * 0.02, (0.0, 0.0, -G * 0.5 / 0.47), LEVEL, (0.0, 0.0, 0.0), 0.5)
+            continue
         q = [rng.uniform(-1, 1) for _ in range(4)]
         n = math.sqrt(sum(c * c for c in q)) or 1.0
         q = [c / n for c in q] if rng.random() < 0.5 else list(LEVEL)

@@ -1,4 +1,4 @@
-"""Online hover-thrust estimate: what normalised thrust really holds the vehicle up (D33e).
+"""Online hover-thrust estimate: what normalised thrust really holds the vehicle up (D45e).
 
 The paper's law is relative-only, so an error in the force -> normalised-thrust map is a constant
 vertical force on every vehicle (docs/autopilot-facts.md §1.5). PX4 publishes no hover estimate
@@ -26,9 +26,12 @@ time constant ``tau_s``, whatever the IMU rate. The first samples move it much f
 uncertain, ``P0``). Samples are skipped when tilted more than ``max_tilt_deg`` (the rate loop's
 transients and the body-z drag of horizontal flight are least like the model there), when ``x``
 is below ``min_thrust`` or at 1 (saturated: the force is not ``x`` any more), when anything is
-not finite or implausible, or when the sample's own hover ``g x / y`` (drag removed) is more than
+not finite or implausible, when the specific force changes faster than ``max_jerk_mps3``
+between two samples (the motors in a transient, e.g. spinning up after a release: the thrust is
+not yet what ``x`` says; a noisy IMU needs a higher value), when the setpoint changes faster than ``max_thrust_rate_per_s`` (the motors lag
+it: 20 ms of lag at 0.2 /s is 0.4 % of hover), or when the sample's own hover ``g x / y`` (drag removed) is more than
 ``max_jump`` from the estimate (the motors spinning up, an impact). The estimate moves at most
-``max_rate_per_s`` and stays in ``[h_min, h_max]``, θ2 in ``±max_drag_per_s``; never NaN.
+``max_rate_per_s`` and stays in ``[h_min, h_max]``, θ2 in ``[0, max_drag_per_s]``; never NaN.
 
 I/O-free and per-sample cheap (plain floats), so the bridge calls :meth:`HoverEstimator.update`
 for every HIGHRES_IMU.
@@ -43,7 +46,7 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class HoverOptions:
     tau_s: float = 10.0  # time constant of following a slow change of the hover, s
-    accel_noise_density: float = 0.0005  # r, (m/s^2)^2 s: 0.16 m/s^2 rms at 50 Hz
+    accel_noise_density: float = 0.005  # r, (m/s^2)^2 s: 0.5 m/s^2 rms at 50 Hz
     drag_walk: float = 1e-4  # θ2's random walk, (1/s)^2 / s
     max_tilt_deg: float = 20.0  # samples tilted more are skipped
     min_thrust: float = 0.05  # normalised: below this the thrust map is least linear (and the vehicle falling)
@@ -51,7 +54,9 @@ class HoverOptions:
     h_max: float = 0.9
     max_drag_per_s: float = 5.0  # k/m bound, 1/s
     max_specific_force_mps2: float = 60.0  # |a| beyond this is garbage, not flight
-    max_jump: float = 0.3  # a sample whose own hover is this far (relative) from the estimate is skipped
+    max_jump: float = 0.15  # a sample whose own hover is this far (relative) from the estimate is skipped
+    max_jerk_mps3: float = 20.0  # specific force changing faster: motors in a transient, skipped (raise for a noisy IMU)
+    max_thrust_rate_per_s: float = 0.2  # the setpoint changing faster than this: the motors lag it, skipped
     max_rate_per_s: float = 0.5  # the estimate moves at most this much (hover fraction) per second
     nominal_dt_s: float = 0.02  # the first sample's interval (no previous one to measure it from)
 
@@ -80,6 +85,8 @@ class HoverEstimator:
         self.rejected_thrust = 0
         self.rejected_bad = 0
         self.rejected_jump = 0
+        self.rejected_transient = 0
+        self._last: tuple[float, float, float] | None = None  # (t, y, x) of the last finite sample
 
     @property
     def hover(self) -> float:
@@ -89,8 +96,7 @@ class HoverEstimator:
 
     @property
     def drag_per_s(self) -> float:
-        """The filter's k/m (1/s), held to [-max_drag_per_s, max_drag_per_s]: not clipped at 0, so
-        that the filter stays consistent while it learns."""
+        """The filter's k/m (1/s), in [0, max_drag_per_s]."""
         return self.th2
 
     def update(self, t_s: float, accel_body: tuple[float, float, float], q_wxyz: tuple[float, float, float, float],
@@ -124,6 +130,12 @@ class HoverEstimator:
             self.rejected_thrust += 1
             return False
         y = -az
+        last, self._last = self._last, (t_s, y, x)
+        gap = 0.0 if last is None else t_s - last[0]
+        if not 0.0 < gap <= 0.1 or abs(y - last[1]) > self.o.max_jerk_mps3 * gap \
+                or abs(x - last[2]) > self.o.max_thrust_rate_per_s * gap:  # fmt: skip
+            self.rejected_transient += 1  # no steady pair yet, the motors spinning up, or the setpoint moving
+            return False
         vb = r13 * vn + r23 * ve + r33 * vd
         h = self.g / self.th1
         if not (y > 0.0 and abs(self.g * (x - self.th2 * vb * h / self.g) / y - h) <= self.o.max_jump * h):
@@ -156,7 +168,7 @@ class HoverEstimator:
             self.rejected_bad += 1
             return False
         self.th1 = min(max(th1, self._th1_lo), self._th1_hi)
-        self.th2 = min(max(th2, -self.o.max_drag_per_s), self.o.max_drag_per_s)
+        self.th2 = min(max(th2, 0.0), self.o.max_drag_per_s)
         self.p11, self.p12, self.p22 = p11, p12, p22
         # the published estimate slews toward the filter's (the filter itself is not held back: a
         # held-back state with a shrunk covariance would never catch up)
@@ -168,4 +180,5 @@ class HoverEstimator:
     def report(self) -> dict:
         return {"hover": self.hover, "drag_per_s": self.th2, "accepted": self.accepted,
                 "rejected_tilt": self.rejected_tilt, "rejected_thrust": self.rejected_thrust,
-                "rejected_bad": self.rejected_bad, "rejected_jump": self.rejected_jump}  # fmt: skip
+                "rejected_bad": self.rejected_bad, "rejected_jump": self.rejected_jump,
+                "rejected_transient": self.rejected_transient}  # fmt: skip
