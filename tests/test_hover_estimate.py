@@ -61,11 +61,29 @@ def test_converges_from_the_advertised_to_the_true_hover(h0, h_true):
     assert max(abs(c) for t, _, c in tr if t >= 20.0) < 0.02
 
 
-def test_drag_term_is_what_stops_the_climb():
-    """Without the drag term (k/m held at 0) a steady climb reads exactly -g, so the fit settles
-    on a wrong hover and the group keeps climbing: the drag regressor is needed."""
-    e, tr = _vertical(0.5, 0.485, 1.8, 30.0, opts=HoverOptions(max_drag_per_s=0.0))
-    assert abs(e.hover - 0.485) > 0.002 and tr[-1][2] > 0.02
+def _excited(h0: float, h_true: float, drag_per_s: float, seconds: float, opts: HoverOptions) -> HoverEstimator:
+    """As :func:`_vertical`, plus a 0.01 thrust oscillation at 0.3 Hz (what the law's relative
+    manoeuvres add on top of the common mode), IMU at 50 Hz."""
+    e = HoverEstimator(h0, G, opts)
+    dt, v = 0.02, 0.0
+    for k in range(int(seconds / dt)):
+        x = e.hover + 0.01 * math.sin(2 * math.pi * 0.3 * k * dt)
+        e.update(k * dt, (0.0, 0.0, -(G * x / h_true + drag_per_s * v)), LEVEL, (0.0, 0.0, v), x)
+        for _ in range(10):
+            v -= (G * x / h_true - G + drag_per_s * v) * dt / 10
+    return e
+
+
+@pytest.mark.parametrize("h0, h_true", [(0.5, 0.485), (0.39, 0.363)])
+def test_drag_term_is_what_makes_it_exact(h0, h_true):
+    """With some vertical motion to learn from, the two-term model finds both the hover (0.05 %)
+    and the drag (k/m 1.8 /s, 5 %); the same filter with the drag term held at 0 settles > 0.1 %
+    off, because part of every climb's drag is taken for thrust."""
+    e = _excited(h0, h_true, 1.8, 60.0, HoverOptions())
+    assert e.hover == pytest.approx(h_true, rel=5e-4)
+    assert e.drag_per_s == pytest.approx(1.8, rel=0.05)
+    e0 = _excited(h0, h_true, 1.8, 60.0, HoverOptions(max_drag_per_s=0.0))
+    assert abs(e0.hover - h_true) > 1e-3 * h_true
 
 
 def test_noisy_accelerometer_still_converges():
