@@ -78,7 +78,7 @@ TCP_STRIDE = 10
 @dataclass(frozen=True)
 class ThrustModel:
     """``[sitl.thrust]``: how the normalised thrust setpoint ``x`` (0..1) becomes force, and the
-    vehicle's linear drag (docs/sitl.md, "Thrust model"; docs/decisions.md D44e). All defaults: the
+    vehicle's linear drag (docs/sitl.md, "Thrust model"; docs/decisions.md D44). All defaults: the
     exact-linear vehicle, ``T = x max_thrust_N``, no drag.
 
     ``T(x) = T_max (c x^2 + (1 - c) x)``, with ``T_max`` chosen so that ``T(hover_true) = m g``:

@@ -123,7 +123,7 @@ class SimVehicle:
     # --- actuators -------------------------------------------------------------------------------
     def thrust_N(self, x: float) -> float:
         """Force (N) for the normalised thrust setpoint ``x``: ``T_max (c x^2 + (1 - c) x)``
-        ([sitl.thrust], D44e); exactly ``x T_max`` when the curve is off."""
+        ([sitl.thrust], D44); exactly ``x T_max`` when the curve is off."""
         c = self._curve
         if c == 0.0:
             return x * self.max_thrust

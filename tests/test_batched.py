@@ -9,16 +9,24 @@ import numpy as np
 import pytest
 from scipy.stats import ks_2samp
 
-from rdv_mav.batched import BatchedRigidBody, BatchedSimulator, BatchEngine, EdgeLayout, SwarmSpec
-from rdv_mav.batched import BatchParams, run_specs, run_trials
+from rdv_mav.batched import (
+    BatchedRigidBody,
+    BatchedSimulator,
+    BatchEngine,
+    BatchParams,
+    EdgeLayout,
+    SwarmSpec,
+    run_specs,
+    run_trials,
+)
 from rdv_mav.batched.disturbances import BatchedDisturbances
 from rdv_mav.batched.metrics import SpreadCalculator, diameter, summary_from_spread
 from rdv_mav.batched.rotations import quat_to_rot
 from rdv_mav.control.errors import ClassConditionError
 from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams, RigidBody, RigidBodyParams
 from rdv_mav.dynamics.rate_loop import rate_loop_torque
-from rdv_mav.geometry import quat_to_rot as quat_to_rot_1
 from rdv_mav.geometry import quat_to_euler
+from rdv_mav.geometry import quat_to_rot as quat_to_rot_1
 from rdv_mav.measurement import AbsoluteMeasurement
 from rdv_mav.simulation import FixedStepSimulator, SwarmController
 from rdv_mav.simulation.metrics import pairwise_max, rendezvous_metrics

@@ -75,10 +75,10 @@ def test_sitl_telemetry_encoders_match_pymavlink():
     from pymavlink.dialects.v20 import common
 
     from rdv_mav.config import load_scenario
+    from rdv_mav.dynamics import DisturbanceModel
     from sim.config import parse_sitl
     from sim.telemetry import Telemetry
     from sim.vehicle import Sensors, SimVehicle
-    from rdv_mav.dynamics import DisturbanceModel
     from tests.conftest import PAPER
 
     sc = load_scenario(PAPER)

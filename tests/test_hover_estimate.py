@@ -1,4 +1,4 @@
-"""The bridge's online hover-thrust estimate (rdv_mav/bridge/hover.py, D45e): synthetic data for
+"""The bridge's online hover-thrust estimate (rdv_mav/bridge/hover.py, D45): synthetic data for
 the estimator itself, then the whole swarm in lockstep (SITL + 3 bridge processes over MAVLink
 UDP on 127.0.0.1) with a true hover apart from the advertised one, scored on ground truth."""
 

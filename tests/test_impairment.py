@@ -26,7 +26,13 @@ from rdv_mav.link.impairment import (
     corrupt_packet,
     derive_seed,
 )
-from rdv_mav.link.spec import add_impairment_flags, fields_from_flags, merge_spec, parse_link_policy, read_spec_fields
+from rdv_mav.link.spec import (
+    add_impairment_flags,
+    fields_from_flags,
+    merge_spec,
+    parse_link_policy,
+    read_spec_fields,
+)
 from sim.config import parse_sitl
 from sim.responder import HoverResponder
 from sim.server import Sitl

@@ -11,13 +11,12 @@ import sys
 import numpy as np
 import pytest
 
-from tests.sitl_harness import PAPER, ROOT, free_port_block
-
 from rdv_mav.mavlink import dialect as rdv
 from rdv_mav.plotting import cli as plot_cli
 from rdv_mav.plotting.timing import local_position_tracks, resample_tracks, source_series
 from rdv_mav.replay.reader import pack_record
 from rdv_mav.replay.summary import bridge_series
+from tests.sitl_harness import PAPER, ROOT, free_port_block
 
 T0 = 1_767_225_600_000_000
 

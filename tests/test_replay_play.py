@@ -13,15 +13,13 @@ import threading
 import time
 
 import pytest
-
-from tests.sitl_harness import free_port_block  # noqa: F401  (sets MAVLINK20=1 before mavutil)
-
 from pymavlink import mavutil  # noqa: E402
 
 from rdv_mav.mavlink import dialect as rdv  # noqa: E402
 from rdv_mav.replay import cli as replay_cli  # noqa: E402
 from rdv_mav.replay.play import PlayError, Selection, parse_udp_target, play  # noqa: E402
 from rdv_mav.replay.reader import TlogReader, pack_record  # noqa: E402
+from tests.sitl_harness import free_port_block  # noqa: F401  (sets MAVLINK20=1 before mavutil)
 
 T0 = 1_767_225_600_000_000
 
@@ -188,7 +186,7 @@ def test_selection_and_gap_shortening(tmp_path, listener):
 
 def test_a_damaged_log_plays_what_can_be_read(tmp_path, listener):
     p = tmp_path / "flight.tlog"
-    recs = flight_log(p, seconds=0.3)
+    flight_log(p, seconds=0.3)
     data = bytearray(p.read_bytes())
     data[200:200] = b"\xfe\x10garbage-garbage-garbage"
     p.write_bytes(bytes(data[:-7]))

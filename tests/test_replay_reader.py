@@ -23,9 +23,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from tests.sitl_harness import PAPER, ROOT, free_port_block, sitl  # sets MAVLINK20=1 before mavutil
-
 from pymavlink.dialects.v10 import ardupilotmega as apm_v1  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as apm_v2  # noqa: E402
 
@@ -34,6 +31,7 @@ from rdv_mav.mavlink.tlog import iter_tlog  # noqa: E402
 from rdv_mav.replay import cli as replay_cli  # noqa: E402
 from rdv_mav.replay.reader import TlogReader, _crc_stdlib, message_table, pack_record  # noqa: E402
 from rdv_mav.replay.summary import bridge_series, format_summary, summarise  # noqa: E402
+from tests.sitl_harness import PAPER, ROOT, free_port_block, sitl  # sets MAVLINK20=1 before mavutil
 
 T0 = 1_767_225_600_000_000  # 2026-01-01 in Unix µs
 UNKNOWN_ID = 42424  # in no dialect pymavlink ships (checked below)

@@ -169,7 +169,7 @@ def write_docs(rows: list[dict], duration: float, seed: int, tol: float, command
         ok, bad = last_ok(rs, f)
         unit = (lambda x: f"{100 * x:.0f} %") if f == "loss" else (lambda x: f"{x} ms")
         lines.append(f"- {lab}: rendezvous up to {unit(ok) if ok is not None else '—'}"
-                     + (f"; none from {unit(bad)}" if bad is not None else f" (the largest level run)"))  # fmt: skip
+                     + (f"; none from {unit(bad)}" if bad is not None else " (the largest level run)"))  # fmt: skip
     lines += [
         "",
         "How to read it:",

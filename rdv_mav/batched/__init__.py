@@ -13,7 +13,14 @@ from rdv_mav.batched.controller import BatchedController
 from rdv_mav.batched.dynamics import BatchedRigidBody
 from rdv_mav.batched.layout import EdgeLayout
 from rdv_mav.batched.params import BatchParams
-from rdv_mav.batched.simulator import BatchedSimulator, BatchEngine, TrialOutcome, check_compatible, run_specs, run_trials
+from rdv_mav.batched.simulator import (
+    BatchedSimulator,
+    BatchEngine,
+    TrialOutcome,
+    check_compatible,
+    run_specs,
+    run_trials,
+)
 from rdv_mav.batched.spec import SwarmSpec
 
 __all__ = [

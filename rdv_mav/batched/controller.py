@@ -390,7 +390,7 @@ class _RowKernel:
         p, L, sl = self.p, self.layout, self.sl
         U, PR, DOT = self._U, self._PR, self._DOT
         mul, add, sub = np.multiply, np.add, np.subtract
-        S, H, K, AS = self._S, self._H, self._K, self._AS
+        H, K, AS = self._H, self._K, self._AS
         b3 = R[2::3, sl]
         fg = U[2:4].reshape(6, *U.shape[2:])
         L.gather(table, fg)

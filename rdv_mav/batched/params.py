@@ -6,8 +6,8 @@ Matrices (inertia ``J``, damping ``K_ω``) are :class:`Mat3Field`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np

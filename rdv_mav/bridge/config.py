@@ -63,7 +63,7 @@ class BridgeConfig:
     max_datagrams_per_poll: int = 64  # per socket and loop pass; the rest waits for the next pass (counted)
     max_bytes_per_poll: int = 256 << 10
     relock_after_s: float = 5.0  # the autopilot's address may change only after this long silent
-    hover_estimate: bool = False  # normalise thrust by the online hover estimate (rdv_mav/bridge/hover.py, D45e)
+    hover_estimate: bool = False  # normalise thrust by the online hover estimate (rdv_mav/bridge/hover.py, D45)
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:

@@ -1,4 +1,4 @@
-"""Online hover-thrust estimate: what normalised thrust really holds the vehicle up (D45e).
+"""Online hover-thrust estimate: what normalised thrust really holds the vehicle up (D45).
 
 The paper's law is relative-only, so an error in the force -> normalised-thrust map is a constant
 vertical force on every vehicle (docs/autopilot-facts.md §1.5). PX4 publishes no hover estimate

@@ -103,7 +103,7 @@ class LinkProxy:
         except OSError as e:
             s.close()
             raise ProxyError(f"--listen {self.listen[0]}:{self.listen[1]}: cannot bind ({e.strerror}): "
-                             "choose a free port or a local address")  # fmt: skip
+                             "choose a free port or a local address") from None  # fmt: skip
         _tune(s)
         self._sock = s
         self.bound = s.getsockname()[:2]
