@@ -34,6 +34,7 @@ BENCH_SUITES = {
     "swarm": ("rdv_mav.bench.swarm", "run_swarm_suite"),
     "link": ("rdv_mav.link.bench", "run_link_bench"),
     "scale": ("rdv_mav.bench.scale", "run_scale_bench"),
+    "timing": ("rdv_mav.bench.timing", "run_timing_suite"),
 }
 
 

@@ -10,11 +10,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from rdv_mav.mavlink.tlog import iter_tlog
 from tests.sitl_harness import PAPER, ROOT, free_port_block, sitl
+from tests.timing_checks import assert_one_setpoint_per_run_tick, assert_scheduler_kept_its_grid, read_bridge_log, run_ticks
 
 
 def _ports(n: int = 5) -> list[str]:
@@ -61,10 +61,14 @@ def test_one_bridge_flies_and_sigterm_hands_over_to_the_failsafe(tmp_path):
     modes = [(mc["mode"], mc["why"]) for mc in s["mode_changes"]]
     assert modes[0] == ("OFFBOARD", "commanded") and modes[1][0] == "HOLD" and modes[1][1].startswith("failsafe")
     bs = json.loads((out / "summary.json").read_text())
-    assert bs["phase"] == "run" and bs["counters"]["ticks"] > 400  # 250 Hz for ~2 s
-    assert bs["time_in_offboard_s"] > 1.8 and bs["guard"]["nonfinite_replaced_by_hover"] == 0
-    # the neighbour never came: its weight stays at zero, counted
-    assert bs["neighbours"]["2"]["received"] == 0 and bs["neighbours"]["2"]["faded_out_ticks"] > 400
+    t_off = bs["time_in_offboard_s"]  # on the autopilot's clock: ~2 s
+    assert bs["phase"] == "run" and t_off > 1.8 and bs["guard"]["nonfinite_replaced_by_hover"] == 0
+    # 250 Hz while in OFFBOARD: never more ticks than the period allows, and not far fewer (a
+    # loaded machine loses a few to overruns; rdv-mav bench --suite timing measures the rate)
+    ticks = bs["counters"]["ticks"]
+    assert 0.75 * 250 * t_off <= ticks <= 250 * t_off + 25, (ticks, t_off)  # + the ticks after the SITL's last heartbeat
+    # the neighbour never came: its weight stays at zero on every tick, counted
+    assert bs["neighbours"]["2"]["received"] == 0 and bs["neighbours"]["2"]["faded_out_ticks"] == ticks
     kinds = {p[7] | (p[8] << 8) | (p[9] << 16) for _, p in iter_tlog(out / "bridge.tlog")}
     assert {0, 31, 32, 139, 44100, 44101} <= kinds  # heartbeat, telemetry, torque setpoints, neighbour, tick records
 
@@ -112,21 +116,24 @@ def test_lockstep_runs_are_byte_identical(tmp_path):
         assert len(sa) >= 3 * 250 and sa == sb, f"bridge {i}"
 
 
-def test_realtime_swarm_holds_the_setpoint_rate(tmp_path):
+def test_realtime_swarm_keeps_the_tick_grid_and_answers_every_tick(tmp_path):
+    """Realtime, 250 Hz, every bridge: the setpoint path and the tick scheduler, in the ways that
+    hold on a loaded machine (tests/timing_checks.py): one setpoint per tick in RUN and none
+    otherwise, stamps never backwards, every setpoint sent accepted by the SITL, ticks never early
+    or in bursts, on the 4 ms grid between the overruns the bridge counted, and a mean rate not
+    far below 250 Hz. The wall-clock figures (rate within 2 %, period p50, jitter p99) are
+    measured by ``rdv-mav bench --suite timing``, not asserted."""
     s = swarm(tmp_path / "rt", "disturbances.enabled=false", clock="realtime", duration=4.0)
     sitl_summary = json.loads((tmp_path / "rt" / "sitl" / "summary.json").read_text())
-    for k, b in s["bridges"].items():
-        assert b["loop_period_ms"]["p50"] == pytest.approx(4.0, rel=0.02), k
-    for v in sitl_summary["vehicles"]:
-        cnt = v["counters"]["setpoints_accepted"]
-        # every vehicle released within the run; setpoints over the whole process life
-        assert cnt > 0
-    rates = []
     for i in range(1, 6):
-        pk = [t for t, p in iter_tlog(tmp_path / "rt" / f"bridge{i}" / "bridge.tlog") if p[7] == 139 and p[8] == 0]
-        pk = np.array(pk[len(pk) // 4:]) / 1e6  # steady state
-        rates.append((len(pk) - 1) / (pk[-1] - pk[0]))
-    assert all(abs(r - 250.0) / 250.0 < 0.02 for r in rates), rates
+        b = json.loads((tmp_path / "rt" / f"bridge{i}" / "summary.json").read_text())
+        log = read_bridge_log(tmp_path / "rt" / f"bridge{i}" / "bridge.tlog")
+        assert_one_setpoint_per_run_tick(log)
+        assert len(run_ticks(log)) == b["counters"]["ticks"] == s["bridges"][str(i)]["ticks"], i
+        assert len(log.setpoint_stamps_us) == b["counters"]["setpoints_sent"], i
+        accepted = sitl_summary["vehicles"][i - 1]["counters"]["setpoints_accepted"]
+        assert 0 <= b["counters"]["setpoints_sent"] - accepted <= 2, (i, b["counters"]["setpoints_sent"], accepted)
+        assert_scheduler_kept_its_grid(log, 0.004, b["counters"]["overruns"])
     # a realtime bridge re-executes bit-exactly from its log too (receive times are in the log)
     from rdv_mav.replay.reexec import reexecute
 

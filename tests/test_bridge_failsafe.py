@@ -24,6 +24,7 @@ from pymavlink import mavutil
 from tests.sitl_harness import PAPER, ROOT, command, sitl, wait
 
 PX4_OFFBOARD = 6 << 16
+CUT_S = 12.0  # the link-proxy test's partition starts here (proxy clock): a loaded machine's start-up fits before it
 
 
 @contextmanager
@@ -149,14 +150,14 @@ def test_autopilot_link_partition_through_the_link_proxy(tmp_path):
         bridge_port = sp.gcs + 20  # the bridge listens here; the proxy sits where the SITL sends
         proxy = subprocess.Popen(
             [sys.executable, "-m", "rdv_mav", "link", "--listen", f"127.0.0.1:{sp.offboard}", "--to",
-             f"127.0.0.1:{bridge_port}", "--partition", "8:10.5", "--stats", str(tmp_path / "link.json"), "--quiet"],
+             f"127.0.0.1:{bridge_port}", "--partition", f"{CUT_S}:{CUT_S + 2.5}", "--stats", str(tmp_path / "link.json"), "--quiet"],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
         t_proxy = time.monotonic()
         try:
             with bridge(tmp_path, sp, f"bridge.autopilot_port_base={bridge_port}") as (b, until, lines, out):
                 assert until("OFFBOARD accepted"), "".join(lines)
-                assert time.monotonic() - t_proxy < 7.5, "OFFBOARD only after the partition began: start-up too slow"
-                assert until("autopilot link lost", 8), "".join(lines)
+                assert time.monotonic() - t_proxy < CUT_S - 0.5, "OFFBOARD only after the partition began: start-up too slow"
+                assert until("autopilot link lost", CUT_S + 2.0), "".join(lines)
                 assert until("left OFFBOARD by the autopilot's failsafe", 8), "".join(lines)
                 assert until("re-entered OFFBOARD after the failsafe", 15), "".join(lines)
                 time.sleep(1.0)
@@ -176,4 +177,8 @@ def test_autopilot_link_partition_through_the_link_proxy(tmp_path):
     ev = [e["event"] for e in s["mode_events"]]
     assert any("autopilot link back" in e for e in ev), ev
     stats = json.loads((tmp_path / "link.json").read_text())
-    assert stats, stats  # the proxy counted what it dropped during the partition
+    # the proxy dropped both directions for the 2.5 s cut: the SITL's telemetry to the bridge (its
+    # ATTITUDE_QUATERNION alone is 250 Hz once the bridge asked for it) and the bridge's output
+    up, down = stats["up"]["impairment"], stats["down"]["impairment"]
+    assert up["lost_partition"] > 2.5 * 250 and down["lost_partition"] > 0, (up, down)
+    assert up["lost_random"] == up["lost_burst"] == down["lost_random"] == down["lost_burst"] == 0, (up, down)

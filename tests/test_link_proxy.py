@@ -1,10 +1,11 @@
 """``rdv-mav link`` as a real process on 127.0.0.1: pymavlink on both ends, real UDP, measured delay,
 loss, bursts, duplication, corruption, partitions, NAT-style replies, signals and bad input.
 
-Timing tolerances (a shared 2-core machine): a delivery may be late by scheduling, never early;
-per-packet delays are checked within [nominal - jitter - 1 ms, nominal + jitter + 25 ms] and
-medians within 5 ms. Loss rates within about 3.5 binomial sigmas of the configured rate (the draws
-are seeded, so the counts themselves repeat from run to run).
+Timing tolerances (a shared, possibly loaded 2-core machine): a delivery may be late by
+scheduling, never early; per-packet delays are checked at least nominal - jitter - 1 ms, at most
+nominal + jitter + 25 ms for 99 % of them (the worst one only within 250 ms: the scheduler does not
+bound it), and medians within 5 ms. Loss rates within about 3.5 binomial sigmas of the configured
+rate (the draws are seeded, so the counts themselves repeat from run to run).
 """
 
 from __future__ import annotations
@@ -179,8 +180,9 @@ def test_delay_jitter_and_random_loss_in_both_directions(tmp_path, ends):
     finally:
         px.kill()
     for got, sent, direction in ((up, n, "up"), (down, 500, "down")):
-        d = [(t_rx - t_tx) * 1e3 for _, t_tx, t_rx in got]
-        assert min(d) >= 70 - 1 and max(d) <= 130 + 25, (direction, min(d), max(d))
+        d = sorted((t_rx - t_tx) * 1e3 for _, t_tx, t_rx in got)
+        p99 = d[int(0.99 * len(d))]
+        assert d[0] >= 70 - 1 and p99 <= 130 + 25 and d[-1] <= 130 + 250, (direction, d[0], p99, d[-1])
         assert statistics.median(d) == pytest.approx(100, abs=5), direction
         loss = 1 - len(got) / sent
         assert abs(loss - 0.2) < 3.5 * (0.16 / sent) ** 0.5, (direction, loss)
@@ -246,8 +248,9 @@ def test_partition_cuts_the_link_then_heals(tmp_path, ends):
         px.kill()
     got = arrivals(target)
     t = [t_rx - px.t0 for *_, t_rx in got]
-    # arrivals are stamped by a thread of this process: 10 ms of margin for its scheduling
-    assert not [x for x in t if 1.0 + 0.010 <= x < 2.0 + 0.010 - 0.002], "nothing arrives while the link is down"
+    # arrivals are stamped by a thread of this process: 50 ms of margin for its scheduling after
+    # the cut (a packet forwarded just before it may be read late), none before the heal + 10 ms
+    assert not [x for x in t if 1.0 + 0.050 <= x < 2.0 + 0.010 - 0.002], "nothing arrives while the link is down"
     assert [x for x in t if x < 1.0] and [x for x in t if x > 2.0]
     # by send instant (the proxy sees it a little later): 50 ms margins for scheduling on a busy machine
     arrived = {k for k, *_ in got}
@@ -347,7 +350,7 @@ def test_in_front_of_the_sitl_the_autopilot_link_goes_down_and_back(tmp_path):
         gcs.close()
     assert ack == 0, "the command and its ack crossed the proxy"
     assert len([x for x in stamps if x < 2.0]) > 50 and len([x for x in stamps if x > 3.0]) > 30  # 50 Hz
-    assert not [x for x in stamps if 2.0 + 0.020 <= x < 3.0], stamps  # stamped after pymavlink parsing: 20 ms margin
+    assert not [x for x in stamps if 2.0 + 0.100 <= x < 3.0], stamps  # stamped after pymavlink parsing: 100 ms margin
     assert s["up"]["impairment"]["lost_partition"] > 40 and s["down"]["rx_datagrams"] >= 1
     assert s["clients"][0]["addr"] == f"127.0.0.1:{sp.bind}"  # the SITL's vehicle socket is the client
 

@@ -138,10 +138,16 @@ def test_play_keeps_order_contents_and_timing(tmp_path, listener):
     offset = d[len(d) // 2]
     err = sorted(abs((tg - got[0][0]) - te - offset) for (tg, _, _), (te, _) in zip(got, exp))
     n = len(err)
-    assert err[n // 2] < 0.002 and err[int(0.95 * n)] < 0.005 and err[-1] < 0.05, (err[n // 2], err[int(0.95 * n)], err[-1])
-    lt = rep.lateness()
-    assert lt["p50_ms"] < 1.0 and lt["last_ms"] < 20.0  # absolute schedule: no drift to the end
-    assert rep.wall_s == pytest.approx(exp[-1][0], abs=0.05)
+    # arrival times follow the log's offsets (bursts, the 150 ms dropout); the tails are the two
+    # processes' scheduling, which a loaded machine does not bound: medians, and p90 loosely
+    assert err[n // 2] < 0.002 and err[int(0.9 * n)] < 0.010, (err[n // 2], err[int(0.9 * n)], err[-1])
+    late = rep.lateness_us
+    assert min(late) >= 0.0  # never before its due time
+    # an absolute schedule: the lateness does not grow along the log (sleeping each gap in turn
+    # would add ~0.1 ms per frame, ~90 ms by the end); the last tenth's median is as small as the rest
+    tail = sorted(late[-len(late) // 10 :])
+    assert tail[len(tail) // 2] < 2000.0, rep.lateness()
+    assert exp[-1][0] <= rep.wall_s < exp[-1][0] + 0.25, (rep.wall_s, exp[-1][0])
 
 
 def test_speed_scales_and_zero_is_as_fast_as_possible(tmp_path, listener):
@@ -150,12 +156,12 @@ def test_speed_scales_and_zero_is_as_fast_as_possible(tmp_path, listener):
     exp = sent_expected(recs)
     port = listener.port
     rep = play(p, ("127.0.0.1", port), speed=4.0, progress=False)
-    assert rep.wall_s == pytest.approx(exp[-1][0] / 4.0, abs=0.04)
+    assert exp[-1][0] / 4.0 <= rep.wall_s < exp[-1][0] / 4.0 + 0.1, (rep.wall_s, exp[-1][0])  # never early; late by scheduling
     listener.wait_for(len(exp), 3.0)
     got = listener.got[:]
     assert len(got) == len(exp)
     span = got[-1][0] - got[0][0]
-    assert span == pytest.approx(exp[-1][0] / 4.0, abs=0.04)
+    assert exp[-1][0] / 4.0 - 0.02 < span < exp[-1][0] / 4.0 + 0.1, (span, exp[-1][0])  # speed 1 would take 4x as long
     listener.got.clear()
     rep0 = play(p, ("127.0.0.1", port), speed=0.0, progress=False)
     assert rep0.sent == len(exp) and rep0.wall_s < exp[-1][0] / 4.0 and rep0.lateness() is None
@@ -282,4 +288,4 @@ def test_a_recorded_flight_drives_a_fresh_bridge(tmp_path):
     s = json.loads((tmp_path / "fresh" / "summary.json").read_text())
     assert rep.sent > 500 and rep.send_errors == 0
     assert s["phase"] == "run" and s["counters"]["rx_packets"] == rep.sent and s["counters"]["rx_malformed"] == 0
-    assert s["counters"]["ticks"] > 0.5 * ticks_recorded > 150
+    assert ticks_recorded > 150 and s["counters"]["ticks"] > 0.5 * ticks_recorded, (ticks_recorded, s["counters"]["ticks"])

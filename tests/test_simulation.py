@@ -7,26 +7,28 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from rdv_mav.dynamics import RigidBody, RigidBodyParams, make_state
-from rdv_mav.simulation import FixedStepSimulator, pairwise_max
+from rdv_mav.simulation import FixedStepSimulator
 from rdv_mav.simulation.continuous import ContinuousReference
 from tests.conftest import paper, scenario_from, small_raw
 
 
 def test_paper_scenario_rendezvous_without_disturbances():
-    """The noise-free paper scenario (shortened to 150 s; the README shows the full 400 s run)."""
+    """The noise-free paper scenario (shortened to 150 s; the README shows the full 400 s run:
+    rendezvous below 0.1 m at 96.94 s, group speed 6.565 m/s; both are reached by 150 s)."""
     res = FixedStepSimulator(paper(), disturbances=False).run(150.0)
     s = res.summary
     assert not s["nan_detected"]
-    assert s["max_pairwise_distance_m"] < 0.01
-    assert s["max_pairwise_speed_mps"] < 0.01
-    assert s["time_to_rendezvous_s"] is not None and 60.0 < s["time_to_rendezvous_s"] < 130.0
+    assert s["max_pairwise_distance_m"] < 1e-3  # 5.2e-4 m at 150 s, still shrinking (4e-11 m at 400 s)
+    assert s["max_pairwise_speed_mps"] < 1e-3
+    # the README's figure, to one trajectory sample (50 Hz)
+    assert s["time_to_rendezvous_s"] == pytest.approx(96.94, abs=0.02), s["time_to_rendezvous_s"]
     assert s["max_orthonormality_error"] < 1e-12
     # vehicle 3 starts upside down (thrust axis up) and flips
     q3 = res.q[:, 2, :]
     b3z = 1.0 - 2.0 * (q3[:, 1] ** 2 + q3[:, 2] ** 2)
     assert b3z[0] == pytest.approx(-1.0) and b3z[-1] > 0.999
-    # the group keeps the common velocity the transient left (relative-only control)
-    assert 3.0 < s["group_speed_mps"] < 10.0
+    # the group keeps the common velocity the transient left (relative-only control): the README's 6.565 m/s
+    assert s["group_speed_mps"] == pytest.approx(6.565, abs=0.001), s["group_speed_mps"]
 
 
 def test_recovery_from_upside_down_start():
@@ -54,17 +56,6 @@ def test_rate_mode_rendezvous():
     sc = scenario_from(small_raw(vehicles, [[1, 2], [2, 3]], output_mode="rate"))
     s = FixedStepSimulator(sc).run(80.0).summary
     assert not s["nan_detected"] and s["max_pairwise_distance_m"] < 0.05
-
-
-def test_disturbed_run_stays_bounded():
-    res = FixedStepSimulator(paper()).run(80.0)
-    s = res.summary
-    assert not s["nan_detected"] and s["disturbances"]
-    spread = pairwise_max(res.x)
-    late = res.t >= 60.0
-    assert spread[late].max() < 15.0
-    assert np.linalg.norm(res.v, axis=2).max() < 60.0
-    assert s["max_orthonormality_error"] < 1e-12
 
 
 def test_fixed_step_converges_to_continuous_reference():

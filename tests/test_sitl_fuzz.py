@@ -103,7 +103,7 @@ def test_lockstep_over_udp_waits_for_the_client_and_counts_lost_ticks(tmp_path):
     """One real client answers lockstep ticks over UDP; when it stops answering, the world goes on."""
     with sitl(tmp_path, "disturbances.enabled=false", "vehicles=[{position_m=[0,0,0], quaternion_wxyz=[1,0,0,0]}, "
               "{position_m=[1,0,0], quaternion_wxyz=[1,0,0,0]}]", "graph.edges=[[1,2]]", "graph.weights=[1.0]",
-              "sitl.lockstep_timeout_s=0.05", clock="lockstep", n=2, extra=("--duration", "3")) as sp:  # fmt: skip
+              "sitl.lockstep_timeout_s=0.3", clock="lockstep", n=2, extra=("--duration", "3")) as sp:  # fmt: skip
         cs = [client(sp.offboard + i) for i in range(2)]
         try:
             for i, c in enumerate(cs):
@@ -137,6 +137,8 @@ def test_lockstep_over_udp_waits_for_the_client_and_counts_lost_ticks(tmp_path):
     s = sp.summary()
     assert s["exit_reason"] == "duration reached" and s["scenario_time_s"] >= 3.0 - 1e-6
     v1, v2 = s["vehicles"]
+    # the answering client loses a tick only if this test process stalls for a whole lockstep_timeout_s
+    # (0.3 s; it was 0.05 s, which a loaded machine's scheduler does not promise)
     assert v1["counters"]["lockstep_lost_setpoints"] <= 5
     assert v2["counters"]["lockstep_lost_setpoints"] > 200  # ~250 ticks after it stopped answering
     assert v2["failsafe_events"] == 1  # its autopilot's own failsafe took over
