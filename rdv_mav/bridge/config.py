@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
 
@@ -38,8 +39,16 @@ class BridgeConfig:
     reenter_after_failsafe: bool = True  # re-enter OFFBOARD after the autopilot's own failsafe (never after a pilot)
     max_reentries: int = 5
     link_loss_s: float = 0.5  # nothing from the autopilot for this long: the link is reported lost
+    max_arm_attempts: int = 10  # refused ARM commands before the bridge gives up (phase "failed")
+    resume_wait_s: float = 2.0  # PX4 failsafe: ask for OFFBOARD if not back by itself this long after the link is good
     # parameters the bridge sets (and confirms) on its autopilot before streaming (PROTOCOL.md)
     autopilot_params: tuple[tuple[str, float], ...] = ()
+    frame_origin: str = "auto"  # auto | autopilot | config: where the vehicle's offset in the shared frame comes from
+    realtime: RealtimeOptions = RealtimeOptions()  # [bridge.realtime]: SCHED_FIFO, mlockall, GC (docs/realtime.md)
+    socket_rcvbuf_bytes: int = 4 << 20  # receive buffers sized for bursts: a 2.5 s stall at 250 Hz fits
+    max_datagrams_per_poll: int = 64  # per socket and loop pass; the rest waits for the next pass (counted)
+    max_bytes_per_poll: int = 256 << 10
+    relock_after_s: float = 5.0  # the autopilot's address may change only after this long silent
 
 
 def _params(t: Table) -> tuple[tuple[str, float], ...]:
@@ -91,7 +100,15 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         reenter_after_failsafe=t.boolean("reenter_after_failsafe", True),
         max_reentries=t.integer("max_reentries", 5, ge=0),
         link_loss_s=t.number("link_loss_s", 0.5, gt=0.0),
+        max_arm_attempts=t.integer("max_arm_attempts", 10, ge=1),
+        resume_wait_s=t.number("resume_wait_s", 2.0, gt=0.0),
         autopilot_params=_params(t),
+        frame_origin=t.string("frame_origin", "auto", choices=("auto", "autopilot", "config")),
+        realtime=parse_realtime(t.table("realtime")),
+        socket_rcvbuf_bytes=t.integer("socket_rcvbuf_bytes", 4 << 20, ge=0, lt=1 << 31),
+        max_datagrams_per_poll=t.integer("max_datagrams_per_poll", 64, ge=1),
+        max_bytes_per_poll=t.integer("max_bytes_per_poll", 256 << 10, ge=1 << 10),
+        relock_after_s=t.number("relock_after_s", 5.0, gt=0.0),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:

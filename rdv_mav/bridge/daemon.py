@@ -14,19 +14,25 @@ Docs: docs/bridge.md.
 from __future__ import annotations
 
 import json
+import math
 import selectors
 import signal
-import socket
-import struct
 import sys
 import time
+from collections import deque
 from enum import Enum
 from pathlib import Path
 
+from rdv_mav.bridge import realtime
+from rdv_mav.bridge.autopilot import MAV_RESULT, ParamSync, make_adapter
+from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
+from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
+from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.scenario import Scenario
+from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, split_frames
 from rdv_mav.mavlink.tlog import TlogWriter
@@ -34,13 +40,11 @@ from rdv_mav.simulation.swarm import build_controller, is_finite_output
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
 UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated time (as the SITL)
-PX4_OFFBOARD = 6 << 16
-ARDUPILOT_GUIDED = 4
 COMP_ONBOARD_COMPUTER = 191
-ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after the OFFBOARD ACK may predate the mode change
-MAV_STATE_CRITICAL = 5  # PX4 and ArduPilot report an active failsafe with this heartbeat system_status
-MAV_STATE_POWEROFF = 7
-INT_PARAM_TYPES = (1, 2, 3, 4, 5, 6)  # MAV_PARAM_TYPE_UINT8 .. INT32
+ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
+MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
+SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+STATUSTEXT_FRESH_S = 3.0  # an autopilot message this recent is taken as the reason for a refusal
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
@@ -58,6 +62,7 @@ class Phase(Enum):
     RUN = "run"
     PAUSED = "paused"  # someone else changed the mode: we stay out
     RECOVER = "recover"  # left OFFBOARD through the autopilot's failsafe: wait for the link, then re-enter
+    FAILED = "failed"  # the autopilot refused to arm bridge.max_arm_attempts times: nothing more is tried
 
 
 RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # while failsafe_mode is set
@@ -80,6 +85,7 @@ class Bridge:
         self.spec = sc.vehicles[index]
         self.vid = index + 1
         self.sysid = self.spec.system_id
+        self.ap = make_adapter(cfg.autopilot)  # everything PX4/ArduPilot-specific (rdv_mav/bridge/autopilot)
         self.ctrl = build_controller(sc, index)
         self.nbr_ids = [j + 1 for j in sc.neighbours(index)]
         self.meas = BridgeMeasurement(
@@ -113,7 +119,11 @@ class Bridge:
         self.counters = {"rx_packets": 0, "rx_malformed": 0, "rx_unknown": 0, "setpoints_sent": 0,
                          "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
                          "controller_nonfinite": 0, "autopilot_link_losses": 0, "failsafe_exits": 0,
-                         "offboard_reentries": 0}  # fmt: skip
+                         "offboard_reentries": 0, "autopilot_resumed": 0, "arm_refusals": 0, "mode_refusals": 0,
+                         "acks_not_for_us": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
+                         "rx_neighbour_on_autopilot_link": 0, "rx_not_neighbour_on_neighbour_link": 0,
+                         "heartbeats_sent": 0}  # fmt: skip
+        self.authority = AutopilotAuthority(cfg.relock_after_s)
         self.compute_s: list[float] = []
         self.tick_intervals_s: list[float] = []
         self.att_age_s: list[float] = []
@@ -130,27 +140,41 @@ class Bridge:
         self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
         self.reentries = 0
         self._offboard_ack_at = -1e9
-        # autopilot parameters to set before streaming: name -> target; confirmed values; tries
-        self.params_pending = dict(cfg.autopilot_params)
-        self.params_confirmed: dict[str, float] = {}
-        self.param_types: dict[str, int] = {}
-        self.param_tries = 0
+        self.params = ParamSync(self.ap, dict(cfg.autopilot_params))  # set and confirmed before streaming
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
+        self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
+        self._arm_ack_at = -1e9
+        self._link_back_at = -1e9
+        self.statustext: deque[dict] = deque(maxlen=50)  # the autopilot's last messages (STATUSTEXT)
+        self._statustext_at = -1e9  # monotonic time of the last one
+        self.failure: str | None = None
+        self.foreign_sysids: dict[int, int] = {}  # heartbeats from other autopilots on our port: sysid -> count
+        self.timesync = TimeSync()
+        self._next_timesync = 0.0
+        self.att_age_ap_s: list[float] = []  # telemetry age at use from the autopilot's own stamp (TIMESYNC offset)
+        self.nb_lag_us: dict[int, list[int]] = {}  # per neighbour: receive time - its stamp (realtime)
+        self.rt_report: dict | None = None
+        # this vehicle's LOCAL_POSITION_NED origin in the shared frame: from the autopilot's GPS_GLOBAL_ORIGIN
+        # and the datum (bridge.frame_origin), else vehicles.N.local_origin_ned_m
+        self.origin_ned = tuple(self.spec.local_origin_ned_m)
+        self.origin_source = "config"
+        self.origin_geodetic: tuple[float, float, float] | None = None
+        self.origin_tries = 0
+        self.origin_wanted = cfg.frame_origin != "config"
+        self._next_heartbeat = 0.0
+        self._hb_second = -1
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
         c = self.cfg
         self.sel = selectors.DefaultSelector()
-        self.ap_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.ap_sock.bind((c.autopilot_host, c.autopilot_port_base + self.i))
-        self.ap_sock.setblocking(False)
-        self.sel.register(self.ap_sock, selectors.EVENT_READ, "ap")
-        self.nb_sock = None
+        caps = {"rcvbuf": c.socket_rcvbuf_bytes, "max_datagrams": c.max_datagrams_per_poll, "max_bytes": c.max_bytes_per_poll}
+        self.ap_ep = UdpEndpoint(c.autopilot_host, c.autopilot_port_base + self.i, **caps)
+        self.sel.register(self.ap_ep.sock, selectors.EVENT_READ, ("ap", self.ap_ep))
+        self.nb_ep = None
         if self.clock == "realtime":
-            self.nb_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.nb_sock.bind((c.neighbour_host, c.neighbour_port_base + self.i))
-            self.nb_sock.setblocking(False)
-            self.sel.register(self.nb_sock, selectors.EVENT_READ, "nb")
+            self.nb_ep = UdpEndpoint(c.neighbour_host, c.neighbour_port_base + self.i, **caps)
+            self.sel.register(self.nb_ep.sock, selectors.EVENT_READ, ("nb", self.nb_ep))
         self.tlog = TlogWriter(self.out / "bridge.tlog")
         self._write_run_config()
 
@@ -176,19 +200,13 @@ class Bridge:
             self._batch.append(data)
             return
         if self.ap_addr is not None:
-            try:
-                self.ap_sock.sendto(data, self.ap_addr)
-            except OSError:
-                pass
+            self.ap_ep.sendto(data, self.ap_addr)
 
     def _flush_batch(self) -> None:
         """Lockstep: the tick's neighbour message and setpoint leave as one datagram (in that order)."""
         batch, self._batch = self._batch, None
         if batch and self.ap_addr is not None:
-            try:
-                self.ap_sock.sendto(b"".join(batch), self.ap_addr)
-            except OSError:
-                pass
+            self.ap_ep.sendto(b"".join(batch), self.ap_addr)
 
     def _pack(self, msg) -> bytes:
         return msg.pack(self.mav)
@@ -233,10 +251,7 @@ class Bridge:
         self.mav.seq = (self.mav.seq + 1) % 256
         self.tlog.write(self._now_us(), data)
         for j in self.nbr_ids:
-            try:
-                self.nb_sock.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
-            except OSError:
-                pass
+            self.nb_ep.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
 
     # --- messages in -------------------------------------------------------------------------
     def _parse(self, data: bytes) -> list:
@@ -257,10 +272,18 @@ class Bridge:
         are the same number and a replay can re-execute it exactly)."""
         if self.clock == "realtime":
             self._rx_us = int(time.time() * 1e6) if rx_us is None else rx_us
+        if origin == "ap" and not self.authority.admit(addr, time.monotonic()):
+            return  # not our autopilot's address: dropped before parsing or logging (counted)
         frames = split_frames(data)
         if frames is None:
-            self.tlog.write(self._rx_stamp(), data)
-            self._handle_slow(data, addr, origin)
+            msgs = self._parse(data)
+            if any(not isinstance(m, mavlink.MAVLink_unknown) and m.get_type() != "BAD_DATA" for m in msgs) \
+                    or len(data) <= LOG_PREFIX:  # fmt: skip
+                self.tlog.write(self._rx_stamp(), data)
+            else:  # garbage is logged truncated, never whole (a flood must not fill the disk)
+                self.counters["rx_logged_truncated"] += 1
+                self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+            self._handle_slow(msgs, addr, origin)
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
             self.tlog.write(self._rx_stamp(), frame)
@@ -268,10 +291,30 @@ class Bridge:
             if fast is not None:
                 self._handle_fast(fast, addr, origin)
             else:
-                self._handle_slow(frame, addr, origin)
+                self._handle_slow(self._parse(frame), addr, origin)
 
-    def _handle_slow(self, data: bytes, addr, origin: str) -> None:
-        for m in self._parse(data):
+    def _neighbour_allowed(self, origin: str) -> bool:
+        """Neighbour messages arrive on the neighbour socket (realtime) or through the SITL's radio on
+        the autopilot link (lockstep); replay ("log") feeds both as recorded."""
+        if origin == "nb" or origin == "log" or self.clock == "lockstep":
+            return True
+        self.counters["rx_neighbour_on_autopilot_link"] += 1
+        return False
+
+    def _from_autopilot(self, addr, is_heartbeat: bool) -> bool:
+        """A frame from our system id, component 1: believed only from the locked address (links.py)."""
+        use, moved = self.authority.believe(addr, is_heartbeat, time.monotonic())
+        if not use:
+            return False
+        if moved:
+            self._event(f"the autopilot now speaks from {addr} (the old address was silent "
+                        f"{self.authority.relock_after_s:g} s)")  # fmt: skip
+        self.ap_addr = self.authority.address
+        self._ap_alive()
+        return True
+
+    def _handle_slow(self, msgs: list, addr, origin: str) -> None:
+        for m in msgs:
             if isinstance(m, mavlink.MAVLink_unknown):
                 self.counters["rx_unknown"] += 1
                 continue
@@ -282,16 +325,29 @@ class Bridge:
             self.counters["rx_packets"] += 1
             src = m.get_srcSystem()
             if t == "RDV_NEIGHBOUR_STATE":
-                self._on_neighbour(m)
+                if self._neighbour_allowed(origin):
+                    self._on_neighbour(m)
+                continue
+            if origin == "nb":
+                self.counters["rx_not_neighbour_on_neighbour_link"] += 1
                 continue
             if src != self.sysid or m.get_srcComponent() != 1:
+                if t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != MAV_TYPE_GCS \
+                        and m.autopilot != MAV_AUTOPILOT_INVALID:  # fmt: skip
+                    self._foreign_heartbeat(src)
                 continue  # not our autopilot
-            if origin == "ap":
-                self.ap_addr = addr
+            if not self._from_autopilot(addr, t == "HEARTBEAT"):
+                continue
             if t == "HEARTBEAT":
                 self._on_heartbeat(m)
             elif t == "COMMAND_ACK":
-                self.acks[m.command] = m.result
+                self._on_ack(m)
+            elif t == "STATUSTEXT":
+                self._on_statustext(m)
+            elif t == "TIMESYNC":
+                self._on_timesync(m.tc1, m.ts1)
+            elif t == "GPS_GLOBAL_ORIGIN":
+                self._on_origin(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
             elif t == "PARAM_VALUE":
                 self._on_param_value(m)
             elif t == "ATTITUDE_QUATERNION":
@@ -303,7 +359,7 @@ class Bridge:
                 o.t_att_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else self._rx_us
             elif t == "LOCAL_POSITION_NED":
                 o = self.meas.own
-                org = self.spec.local_origin_ned_m
+                org = self.origin_ned
                 o.position_m = (m.x + org[0], m.y + org[1], m.z + org[2])
                 o.velocity_mps = (m.vx, m.vy, m.vz)
                 o.pos_time_boot_ms = m.time_boot_ms
@@ -319,14 +375,15 @@ class Bridge:
         self.counters["rx_packets"] += 1
         if name == "RDV_NEIGHBOUR_STATE":
             # time_usec, x, y, z, seq, vx, vy, vz, q[4], p, q, r, u, u_dot, vehicle_id, flags
-            self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
-                                  (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
+            if self._neighbour_allowed(origin):
+                self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
+                                      (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
             return
-        if src != self.sysid or comp != 1:
+        if origin == "nb":
+            self.counters["rx_not_neighbour_on_neighbour_link"] += 1
             return
-        if origin == "ap":
-            self.ap_addr = addr
-        self._ap_alive()
+        if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
+            return
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
             o = self.meas.own
             if f[0] > self.ap_time_ms:
@@ -337,7 +394,7 @@ class Bridge:
             o.t_att_us = f[0] * 1000 if self.clock == "lockstep" else self._rx_us
         elif name == "LOCAL_POSITION_NED":  # time_boot_ms, x, y, z, vx, vy, vz
             o = self.meas.own
-            org = self.spec.local_origin_ned_m
+            org = self.origin_ned
             o.position_m = (f[1] + org[0], f[2] + org[1], f[3] + org[2])
             o.velocity_mps = (f[4], f[5], f[6])
             o.pos_time_boot_ms = f[0]
@@ -353,82 +410,185 @@ class Bridge:
             self.meas.table.unknown_sender += 1  # claims to be a vehicle it is not
             return
         self.meas.table.offer(NeighbourSample(vid, t_us, seq, pos, vel, q, w, u, u_dot))
+        if self.clock == "realtime":
+            lag = self.nb_lag_us.setdefault(vid, [])
+            if len(lag) < 100_000:
+                lag.append(self._rx_us - t_us)  # one-way delay + the two companion computers' clock offset
 
     def _on_neighbour(self, m) -> None:
         self._offer_neighbour(m.get_srcSystem(), m.vehicle_id, m.time_usec, m.seq, (m.x, m.y, m.z),
                               (m.vx, m.vy, m.vz), tuple(m.q), (m.rollspeed, m.pitchspeed, m.yawspeed), m.u, m.u_dot)  # fmt: skip
 
     # --- autopilot parameters --------------------------------------------------------------
-    def _param_wire(self, ptype: int, value: float) -> float:
-        """The float a PARAM_SET/PARAM_VALUE carries: PX4 sends integer types bytewise, ArduPilot
-        casts them to float."""
-        if self.cfg.autopilot == "px4" and ptype in INT_PARAM_TYPES:
-            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        return float(value)
-
-    def _param_value(self, ptype: int, wire: float) -> float:
-        if self.cfg.autopilot == "px4" and ptype in INT_PARAM_TYPES:
-            return float(struct.unpack("<i", struct.pack("<f", wire))[0])
-        return float(wire)
+    def _param_set(self, ps: ParamSet) -> None:
+        self._send_ap(self._pack(self.mav.param_set_encode(self.sysid, 1, ps.name.encode(), ps.wire, ps.ptype)))
 
     def _on_param_value(self, m) -> None:
         name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode(errors="replace").rstrip("\x00")
-        if name not in self.params_pending:
-            return
-        self.param_types[name] = m.param_type
-        value = self._param_value(m.param_type, m.param_value)
-        target = self.params_pending[name]
-        if abs(value - target) <= 1e-6 * max(1.0, abs(target)):
-            del self.params_pending[name]
-            self.params_confirmed[name] = value
-            self.log(f"autopilot parameter {name} = {value:g} confirmed")
-        else:
-            self._send_ap(self._pack(self.mav.param_set_encode(self.sysid, 1, name.encode(), self._param_wire(
-                m.param_type, target), m.param_type)))  # fmt: skip
+        r = self.params.on_value(name, m.param_type, m.param_value)
+        if isinstance(r, ParamSet):
+            self._param_set(r)
+        elif r is not None:
+            self.log(f"autopilot parameter {name} = {r:g} confirmed")
 
     def _request_params(self) -> None:
-        """(Re)ask for every parameter not confirmed yet: read it first (its type decides the
-        encoding), then set it; the PARAM_VALUE echo confirms."""
-        self.param_tries += 1
-        for name, target in self.params_pending.items():
-            ptype = self.param_types.get(name)
-            if ptype is None:
-                self._send_ap(self._pack(self.mav.param_request_read_encode(self.sysid, 1, name.encode(), -1)))
+        for req in self.params.requests():
+            if isinstance(req, ParamSet):
+                self._param_set(req)
             else:
-                self._send_ap(self._pack(self.mav.param_set_encode(self.sysid, 1, name.encode(),
-                                                                   self._param_wire(ptype, target), ptype)))  # fmt: skip
-        if self.param_tries in (5, 20) or self.param_tries % 60 == 0:
-            self.log(f"autopilot has not confirmed {', '.join(f'{k} = {v:g}' for k, v in self.params_pending.items())} "
-                     f"after {self.param_tries} tries: not streaming until it does (does it have these parameters? "
-                     "see bridge.autopilot_params)")  # fmt: skip
+                self._send_ap(self._pack(self.mav.param_request_read_encode(self.sysid, 1, req.name.encode(), -1)))
+        msg = self.params.stalled()
+        if msg:
+            self.log(msg)
+
+    # --- what the autopilot says ------------------------------------------------------------
+    def _foreign_heartbeat(self, src: int) -> None:
+        """An autopilot with another system id talks to our port: say exactly what to change."""
+        n = self.foreign_sysids.get(src, 0)
+        self.foreign_sysids[src] = n + 1
+        if n == 0 and self.phase == Phase.WAIT_HEARTBEAT:
+            self.log(f"an autopilot with system id {src} is on this port, but vehicle {self.vid} is configured as system "
+                     f"id {self.sysid}: {self.ap.sysid_advice(self.sysid, src)}")  # fmt: skip
+
+    def _on_ack(self, m) -> None:
+        """COMMAND_ACK from our autopilot: ours only if addressed to us (a ground station's is not)."""
+        if m.target_system not in (0, self.sysid) or m.target_component not in (0, COMP_ONBOARD_COMPUTER):
+            self.counters["acks_not_for_us"] += 1
+            return
+        self.acks[m.command] = m.result
+        if m.result in (0, 5):  # ACCEPTED, IN_PROGRESS
+            if m.command == 400 and self.phase == Phase.ARM:
+                self.hb_armed = True  # the ACK counts as armed; the next heartbeat may predate it
+                self._arm_ack_at = time.monotonic()
+            return
+        result = MAV_RESULT.get(m.result, str(m.result))
+        if m.command == 400 and self.phase == Phase.ARM:
+            self.counters["arm_refusals"] += 1
+            k, n = self.counters["arm_refusals"], self.cfg.max_arm_attempts
+            self._event(f"arming refused ({result}): {self._reason()} (attempt {k} of {n})")
+            if k >= n:
+                self.failure = (f"the autopilot refused to arm {k} times (last: {result}, {self._reason()}); fix the "
+                                "cause it names, or raise bridge.max_arm_attempts")  # fmt: skip
+                self._event(f"giving up: {self.failure}")
+                self._enter(Phase.FAILED)
+        elif m.command == 176 and self.phase == Phase.OFFBOARD:
+            self.counters["mode_refusals"] += 1
+            if self.counters["mode_refusals"] in (1, 2, 5) or self.counters["mode_refusals"] % 20 == 0:
+                self._event(f"{self.ap.control_mode_name} refused ({result}, {self.counters['mode_refusals']} so far): "
+                            f"{self._reason()}; retrying every {self.cfg.retry_s:g} s")  # fmt: skip
+
+    def _reason(self) -> str:
+        if self.statustext and time.monotonic() - self._statustext_at < STATUSTEXT_FRESH_S:
+            return f"the autopilot says '{self.statustext[-1]['text']}'"
+        return "the autopilot gave no reason (no STATUSTEXT)"
+
+    def _on_statustext(self, m) -> None:
+        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+        text = text.rstrip("\x00").strip()
+        sev = SEVERITY[m.severity] if 0 <= m.severity < len(SEVERITY) else str(m.severity)
+        repeat = bool(self.statustext) and self.statustext[-1]["text"] == text
+        self.statustext.append({"t_ms": self.ap_time_ms, "severity": sev, "text": text})
+        self._statustext_at = time.monotonic()
+        if not repeat:
+            self.log(f"autopilot [{sev}]: {text}")
+
+    def _on_timesync(self, tc1: int, ts1: int) -> None:
+        now_ns = self._now_us() * 1000 if self.clock == "lockstep" else time.time_ns()
+        if tc1 == 0:  # the autopilot asks (PX4 does, at 10 Hz): answer with our time
+            self._send_ap(self._pack(self.mav.timesync_encode(now_ns, ts1)))
+        else:
+            self.timesync.reply(tc1, ts1, now_ns)
+
+    def _on_origin(self, lat: float, lon: float, alt: float) -> None:
+        """GPS_GLOBAL_ORIGIN: where this autopilot's LOCAL_POSITION_NED is zero. Its offset from the
+        datum places the vehicle in the shared frame; recomputed whenever the origin changes."""
+        if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)) or abs(lat) > 90 or abs(lon) > 180:
+            self.counters["rx_malformed"] += 1
+            return
+        if self.origin_geodetic == (lat, lon, alt) or self.cfg.frame_origin == "config":
+            return
+        c = self.cfg
+        new = ned_from_geodetic(lat, lon, alt, c.datum_lat_deg, c.datum_lon_deg, c.datum_alt_m)
+        if self.origin_geodetic is not None:
+            moved = math.dist(new, self.origin_ned)
+            self._event(f"the autopilot's EKF origin moved by {moved:.2f} m: shared-frame offset now "
+                        f"({new[0]:.2f}, {new[1]:.2f}, {new[2]:.2f}) m")  # fmt: skip
+        else:
+            cfg_org = self.spec.local_origin_ned_m
+            if math.dist(new, cfg_org) > 0.05 and any(cfg_org):
+                self.log(f"warning: vehicles.{self.vid}.local_origin_ned_m = {list(cfg_org)} but the autopilot's origin "
+                         f"is at ({new[0]:.2f}, {new[1]:.2f}, {new[2]:.2f}) m from the datum: using the autopilot's")  # fmt: skip
+            self.log(f"shared frame: EKF origin {lat:.7f}, {lon:.7f}, {alt:.2f} m is ({new[0]:.2f}, {new[1]:.2f}, "
+                     f"{new[2]:.2f}) m NED from the datum")  # fmt: skip
+        self.origin_geodetic = (lat, lon, alt)
+        self.origin_ned = new
+        self.origin_source = "autopilot"
+        self.origin_wanted = False
+
+    def _ask_origin(self) -> None:
+        """REQUEST_MESSAGE GPS_GLOBAL_ORIGIN (49). ``auto`` falls back to the config after 5 tries or
+        a refusal; ``autopilot`` waits for it (the shared frame is wrong without it)."""
+        refused = self.acks.get(512) not in (None, 0)
+        if self.cfg.frame_origin == "auto" and (refused or self.origin_tries >= 5):
+            why = "refused it" if refused else f"did not send it after {self.origin_tries} requests"
+            self.log(f"the autopilot {why} (GPS_GLOBAL_ORIGIN): using vehicles.{self.vid}.local_origin_ned_m = "
+                     f"{list(self.spec.local_origin_ned_m)} as this vehicle's offset in the shared frame")  # fmt: skip
+            self.origin_wanted = False
+            return
+        if self.origin_tries and self.origin_tries % 5 == 0:
+            self.log(f"waiting for GPS_GLOBAL_ORIGIN ({self.origin_tries} requests; bridge.frame_origin = \"autopilot\"): "
+                     "has the autopilot's EKF an origin (GNSS fix)?")  # fmt: skip
+        self.origin_tries += 1
+        self._command(512, 49)
 
     def _on_heartbeat(self, m) -> None:
-        if m.system_status == MAV_STATE_POWEROFF:
+        hb = self.ap.heartbeat(m.custom_mode, m.base_mode, m.system_status)
+        if hb.powered_off:
             if not self.autopilot_off:
                 self.autopilot_off = True
                 self._event("the autopilot announced its power-off: control loop stopped")
             return
         self.autopilot_off = False
-        mode = m.custom_mode
-        armed = bool(m.base_mode & 128)
+        mode, armed, in_offboard = hb.custom_mode, hb.armed, hb.in_control_mode
         if self.phase == Phase.WAIT_HEARTBEAT:
             self.log(f"autopilot sysid {self.sysid} found ({'PX4' if m.autopilot == 12 else 'ArduPilot' if m.autopilot == 3 else m.autopilot})")
             self._enter(Phase.CONFIGURE)
-        in_offboard = self._is_offboard(mode)
         if not in_offboard and self.phase == Phase.RUN and time.monotonic() - self._offboard_ack_at < ACK_HEARTBEAT_GRACE_S:
             return  # sent before the OFFBOARD the ACK confirmed took effect: the next heartbeat tells
+        if not armed and self.hb_armed and time.monotonic() - self._arm_ack_at < ACK_HEARTBEAT_GRACE_S:
+            return  # sent before the arming the ACK confirmed
         if in_offboard and self.offboard_since_ms is None:
             self.offboard_since_ms = self.ap_time_ms
         if not in_offboard and self.offboard_since_ms is not None:
             self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
             self.offboard_since_ms = None
-        if self.phase == Phase.RUN and self.hb_mode is not None and self._is_offboard(self.hb_mode) and not in_offboard:
-            self._left_offboard(mode, armed, m.system_status == MAV_STATE_CRITICAL)
-        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not in_offboard and m.system_status != MAV_STATE_CRITICAL \
-                and mode != self.failsafe_mode:  # fmt: skip
-            self._event(f"mode changed to {mode} during the re-entry, failsafe over: someone else has the vehicle; "
-                        "staying out", mode)  # fmt: skip
+        if self.phase == Phase.RUN and self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode) and not in_offboard:
+            self._left_offboard(mode, armed, hb.failsafe)
+        elif self.phase == Phase.RUN and not armed:
+            # e.g. ArduPilot auto-disarmed on the ground and still reports GUIDED: never stream to a disarmed vehicle
+            self.counters["disarmed_stops"] += 1
+            self._event(f"the vehicle is disarmed in {self.ap.mode_name(mode)}: stopped sending setpoints, "
+                        "not re-arming", mode)  # fmt: skip
+            self._enter(Phase.PAUSED)
+        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and in_offboard and armed \
+                and self.ap.resumes_control_by_itself:  # fmt: skip
+            self.counters["autopilot_resumed"] += 1
+            self._event(f"{self.ap.label} returned to {self.ap.control_mode_name} by itself after its failsafe; "
+                        "commanding as before", mode)  # fmt: skip
             self.failsafe_mode = None
+            self._resuming = False
+            self._start_running(via_ack=False)
+        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not armed:
+            self._event(f"the vehicle was disarmed during the failsafe ({self.ap.mode_name(mode)}): staying out", mode)
+            self.failsafe_mode = None
+            self._resuming = False
+            self._enter(Phase.PAUSED)
+        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not in_offboard and not hb.failsafe \
+                and mode != self.failsafe_mode:  # fmt: skip
+            self._event(f"mode changed to {self.ap.mode_name(mode)} during the re-entry, failsafe over: someone else "
+                        "has the vehicle; staying out", mode)  # fmt: skip
+            self.failsafe_mode = None
+            self._resuming = False
             self._enter(Phase.PAUSED)
         self.hb_mode, self.hb_armed = mode, armed
 
@@ -440,8 +600,9 @@ class Bridge:
         """We were flying in OFFBOARD and the heartbeat says we are not. Only the autopilot's own
         failsafe (heartbeat system_status CRITICAL) lets us come back, and only while armed;
         anything else is a pilot's or ground station's decision (docs/decisions.md D22)."""
+        name = f"{self.ap.mode_name(mode)}, custom_mode {mode}"
         if not failsafe:
-            self._event(f"left OFFBOARD (custom_mode {mode}), not by a failsafe: stopped sending setpoints, "
+            self._event(f"left {self.ap.control_mode_name} ({name}), not by a failsafe: stopped sending setpoints, "
                         "not re-entering", mode)  # fmt: skip
             self._enter(Phase.PAUSED)
             return
@@ -454,12 +615,20 @@ class Bridge:
         elif self.reentries >= self.cfg.max_reentries:
             why = f"bridge.max_reentries = {self.cfg.max_reentries} reached"
         if why:
-            self._event(f"left OFFBOARD by the autopilot's failsafe (custom_mode {mode}); staying out: {why}", mode)
+            self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); staying out: {why}", mode)
             self._enter(Phase.PAUSED)
             return
         self.failsafe_mode = mode
-        self._event(f"left OFFBOARD by the autopilot's failsafe (custom_mode {mode}); will re-enter by the safe "
-                    "sequence (stream, arm, OFFBOARD) once the link is back", mode)  # fmt: skip
+        if self.ap.resumes_control_by_itself:
+            # PX4 goes back to OFFBOARD by itself once setpoints arrive again (docs/autopilot-facts.md): keep
+            # commanding; ask explicitly only if it has not come back bridge.resume_wait_s after the link is good
+            self.reentries += 1
+            self._resuming = True
+            self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); still commanding: "
+                        f"{self.ap.label} returns by itself when setpoints resume", mode)  # fmt: skip
+        else:
+            self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); will re-enter by the "
+                        f"safe sequence (stream, {self.ap.control_mode_name} and arm) once the link is back", mode)  # fmt: skip
         self._enter(Phase.RECOVER)
 
     def _ap_alive(self) -> None:
@@ -467,10 +636,8 @@ class Bridge:
         if self.link_lost_since is not None:
             self._event(f"autopilot link back after {now - self.link_lost_since:.2f} s")
             self.link_lost_since = None
+            self._link_back_at = now
         self._last_ap_rx = now
-
-    def _is_offboard(self, mode: int) -> bool:
-        return mode == PX4_OFFBOARD if self.cfg.autopilot == "px4" else mode == ARDUPILOT_GUIDED
 
     # --- the control tick ----------------------------------------------------------------------
     def _tick(self, t_us: int, t_ms: int) -> None:
@@ -493,21 +660,28 @@ class Bridge:
         rates, thrust, torque, flags, used = self.control(t_us)
         if not ready:
             self.counters["ticks_without_telemetry"] += 1
-            if self.phase == Phase.RUN:  # no telemetry yet: answer the tick with the safe hover setpoint
+            if self._commanding():  # no telemetry yet: answer the tick with the safe hover setpoint
                 self._setpoint(t_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
         else:
             # the neighbour state first: in lockstep the SITL must hold it before it sees the
             # setpoint that completes the tick (same datagram, in order), or its radio slot slips
             if self.clock == "lockstep":
                 self._batch = []
+                if t_ms // 1000 != self._hb_second:  # 1 Hz on simulated time: lockstep output still repeats
+                    self._hb_second = t_ms // 1000
+                    self._heartbeat_out()
             self._neighbour_state(t_us)
-            if self.phase == Phase.RUN:
+            if self._commanding():
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None)
                 flags |= FLAG_SENT
             if self._batch is not None:
                 self._flush_batch()
             self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
-        if self.hb_mode is not None and self._is_offboard(self.hb_mode):
+            off = self.timesync.offset_ns
+            if off is not None and self.clock == "realtime" and len(self.att_age_ap_s) < 1_000_000:
+                # the attitude's own stamp (autopilot boot time) on our clock through the TIMESYNC offset
+                self.att_age_ap_s.append(t_us * 1e-6 - (self.meas.own.att_time_boot_ms * 1e6 - off) * 1e-9)
+        if self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode):
             flags |= FLAG_OFFBOARD
         compute = time.perf_counter() - w0
         self.compute_s.append(compute)
@@ -544,6 +718,16 @@ class Bridge:
         return rates, thrust, torque, g, used
 
     # --- the offboard entry sequence ---------------------------------------------------------
+    def _heartbeat_out(self) -> None:
+        """Our own 1 Hz HEARTBEAT: an onboard controller, not a second vehicle (type ONBOARD_CONTROLLER,
+        autopilot INVALID), so ground stations and SDKs list it as a component of this system."""
+        self.counters["heartbeats_sent"] += 1
+        self._send_ap(self._pack(self.mav.heartbeat_encode(18, MAV_AUTOPILOT_INVALID, 0, 0, 4)))
+
+    def _commanding(self) -> bool:
+        """Control setpoints go out in RUN, and while PX4's failsafe waits for them to come back."""
+        return self.phase == Phase.RUN or (self._resuming and self.phase == Phase.RECOVER)
+
     def _ticking(self) -> bool:
         """The control tick runs (and the neighbour state goes out) once flying, also while paused or
         recovering from a failsafe; setpoints go out only in RUN."""
@@ -567,24 +751,47 @@ class Bridge:
             self.link_lost_since = self._last_ap_rx
             self.counters["autopilot_link_losses"] += 1
             self._event(f"autopilot link lost: nothing for {now - self._last_ap_rx:.2f} s (phase {ph.value})")
+        if self.clock == "realtime" and ph != Phase.WAIT_HEARTBEAT and now >= self._next_timesync:
+            # TIMESYNC: 5 quick samples, then 1 Hz (lockstep runs on the SITL's clock: offset 0 by construction)
+            self._next_timesync = now + (0.2 if self.timesync.requests < 5 else 1.0)
+            self._send_ap(self._pack(self.mav.timesync_encode(0, self.timesync.request(time.time_ns()))))
+        if now >= self._next_heartbeat and (self.clock == "realtime" or self.last_tick_ms is None):
+            self._next_heartbeat = now + 1.0  # lockstep after the release: on simulated time, in the tick
+            self._heartbeat_out()
+        if ph == Phase.FAILED:
+            return
         if ph == Phase.RECOVER:
-            if self.link_lost_since is None and self._last_ap_rx is not None and now - self._last_ap_rx < 0.1:
+            link_ok = self.link_lost_since is None and self._last_ap_rx is not None and now - self._last_ap_rx < 0.1
+            if self._resuming:
+                if link_ok and now - max(self.phase_since, self._link_back_at) > c.resume_wait_s:
+                    self._resuming = False
+                    self._event(f"{self.ap.label} has not returned to {self.ap.control_mode_name} by itself "
+                                f"{c.resume_wait_s:g} s into the failsafe: asking for it")  # fmt: skip
+                    self._enter(Phase.OFFBOARD)
+            elif link_ok:
                 self.reentries += 1
-                self._event(f"re-entry {self.reentries}: streaming setpoints before asking for OFFBOARD again")
+                self._event(f"re-entry {self.reentries}: streaming setpoints before asking for "
+                            f"{self.ap.control_mode_name} again")  # fmt: skip
                 self._enter(Phase.STREAM)
             return
         if ph == Phase.WAIT_HEARTBEAT:
             if now - self.phase_since > c.heartbeat_timeout_s and now >= self.next_action:
-                self.log(f"no heartbeat from sysid {self.sysid} on {c.autopilot_host}:{c.autopilot_port_base + self.i} yet")
+                other = ""
+                if self.foreign_sysids:
+                    seen = max(self.foreign_sysids, key=self.foreign_sysids.get)
+                    other = f"; heartbeats from system id {seen} arrive instead: {self.ap.sysid_advice(self.sysid, seen)}"
+                self.log(f"no heartbeat from sysid {self.sysid} on {c.autopilot_host}:{c.autopilot_port_base + self.i} yet{other}")
                 self.next_action = now + c.heartbeat_timeout_s
             return
         if ph == Phase.CONFIGURE:
-            if self.acks.get(511) == 0 and not self.params_pending and now - self.phase_since > 0.05:
+            if self.acks.get(511) == 0 and self.params.done and not self.origin_wanted and now - self.phase_since > 0.05:
                 self._enter(Phase.STREAM)
                 return
             if now >= self.next_action:
-                if self.params_pending:
+                if not self.params.done:
                     self._request_params()
+                if self.origin_wanted:
+                    self._ask_origin()
                 interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.clock == "lockstep" else c.telemetry_rate_hz)))
                 for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED
                     self._command(511, msgid, interval)
@@ -598,34 +805,47 @@ class Bridge:
             if now >= self._next_stream:
                 self._next_stream = now + 0.02  # 50 Hz before the controller runs
                 self._hover_setpoint()
+        # PX4: stream, arm, OFFBOARD. ArduPilot: stream, GUIDED, arm (arming needs GUIDED's position check,
+        # and an armed vehicle left on the ground auto-disarms: docs/autopilot-facts.md)
+        mode_first = self.ap.mode_before_arm
         if ph == Phase.STREAM and now - self.phase_since >= c.offboard_stream_s:
-            self._enter(Phase.ARM)
+            self._enter(Phase.OFFBOARD if mode_first else Phase.ARM)
         elif ph == Phase.ARM:
             if self.acks.get(400) == 0 or self.hb_armed:
-                self._enter(Phase.OFFBOARD)
+                if mode_first:
+                    self._start_running(via_ack=False)
+                else:
+                    self._enter(Phase.OFFBOARD)
             elif now >= self.next_action:
-                self._command(400, 1, 0)
+                cmd = self.ap.arm()
+                self._command(cmd.command, *cmd.params)
                 self.next_action = now + c.retry_s
         elif ph == Phase.OFFBOARD:
             if self.acks.get(176) == 0:
-                self.log("OFFBOARD accepted; running the rendezvous controller")
-                if self.failsafe_mode is not None:
-                    self.counters["offboard_reentries"] += 1
-                    self._event("re-entered OFFBOARD after the failsafe")
-                    self.failsafe_mode = None
-                if self.offboard_since_ms is None:
-                    self.offboard_since_ms = self.ap_time_ms  # the ACK is ~1 s ahead of the next heartbeat
-                # from the ACK on we are in OFFBOARD: a mode change before the next heartbeat must count
-                self.hb_mode = PX4_OFFBOARD if c.autopilot == "px4" else ARDUPILOT_GUIDED
+                # from the ACK on we are in the control mode: a mode change before the next heartbeat must count
+                self.hb_mode = self.ap.control_mode
                 self._offboard_ack_at = time.monotonic()
-                self._enter(Phase.RUN)
-                self._next_tick = time.monotonic()
-            elif now >= self.next_action:
-                if c.autopilot == "px4":
-                    self._command(176, 1, 6, 0)
+                if mode_first and not self.hb_armed:
+                    self._enter(Phase.ARM)
                 else:
-                    self._command(176, 1, ARDUPILOT_GUIDED, 0)
+                    self._start_running(via_ack=True)
+            elif now >= self.next_action:
+                cmd = self.ap.set_control_mode()
+                self._command(cmd.command, *cmd.params)
                 self.next_action = now + c.retry_s
+
+    def _start_running(self, via_ack: bool) -> None:
+        """In the control mode and armed: the controller's setpoints go out from the next tick."""
+        self.log(f"{self.ap.control_mode_name} {'accepted' if via_ack else 'and armed'}; running the rendezvous controller")
+        if self.failsafe_mode is not None:
+            self.counters["offboard_reentries"] += 1
+            self._event(f"re-entered {self.ap.control_mode_name} after the failsafe")
+            self.failsafe_mode = None
+        if self.offboard_since_ms is None:
+            self.offboard_since_ms = self.ap_time_ms  # the ACK is ~1 s ahead of the next heartbeat
+        self.hb_mode = self.ap.control_mode
+        self._enter(Phase.RUN)
+        self._next_tick = time.monotonic()
 
     # --- main loop -----------------------------------------------------------------------------
     def run(self) -> dict:
@@ -638,6 +858,9 @@ class Bridge:
                 pass
         self.log(f"vehicle {self.vid} (sysid {self.sysid}): autopilot on {self.cfg.autopilot_host}:{self.cfg.autopilot_port_base + self.i}, "
                  f"clock {self.clock}, {self.sc.controller.output_mode} mode, neighbours {self.nbr_ids}")  # fmt: skip
+        self.rt_report = realtime.apply(self.cfg.realtime, self.log)
+        loop_gc = realtime.LoopGc(self.cfg.realtime)
+        loop_gc.start()
         self._next_tick = time.monotonic()
         try:
             while not self.stop_requested:
@@ -646,15 +869,9 @@ class Bridge:
                 if self.clock == "realtime" and self._ticking():
                     timeout = max(0.0, self._next_tick - now)
                 for key, _ in self.sel.select(timeout):
-                    sock = key.fileobj
-                    while True:
-                        try:
-                            data, addr = sock.recvfrom(65536)
-                        except (BlockingIOError, InterruptedError):
-                            break
-                        except OSError:
-                            break
-                        self._handle(data, addr, key.data)
+                    origin, ep = key.data
+                    for data, addr in ep.read():  # bounded: a flood is deferred, never the tick (links.py)
+                        self._handle(data, addr, origin)
                         if self.phase not in (Phase.RUN, Phase.PAUSED):
                             # the start-up sequence reacts to each packet: a command goes out as
                             # soon as the heartbeat that allows it is in, before later packets
@@ -668,13 +885,16 @@ class Bridge:
                         self._next_tick = now  # do not burst to catch up
                     self._next_tick += self.period
                     self._tick(int(time.time() * 1e6), self.ap_time_ms)
+                    loop_gc.after_tick(self._next_tick - time.monotonic())
         finally:
+            loop_gc.stop()
+            self.rt_report["gc_collections_in_loop"] = loop_gc.collections
             for sig, h in old.items():
                 signal.signal(sig, h)
             self.tlog.close()
-            self.ap_sock.close()
-            if self.nb_sock:
-                self.nb_sock.close()
+            self.ap_ep.close()
+            if self.nb_ep:
+                self.nb_ep.close()
             self.sel.close()
         summary = self.summary()
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -709,7 +929,20 @@ class Bridge:
             "neighbour_unknown_sender": self.meas.table.unknown_sender,
             "time_in_offboard_s": self.offboard_ms / 1000.0,
             "autopilot_powered_off": self.autopilot_off,
-            "autopilot_params": {"confirmed": self.params_confirmed, "not_confirmed": self.params_pending},
+            "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
+            "failure": self.failure,
+            "frame_origin": {"source": self.origin_source, "offset_ned_m": list(self.origin_ned),
+                             "ekf_origin_lat_lon_alt": list(self.origin_geodetic) if self.origin_geodetic else None},
+            "realtime": self.rt_report,
+            "links": {"autopilot": self.ap_ep.counts() if hasattr(self, "ap_ep") else None,
+                      "neighbour": self.nb_ep.counts() if getattr(self, "nb_ep", None) else None,
+                      "autopilot_address": list(self.authority.address) if self.authority.address else None,
+                      "autopilot_wrong_source": self.authority.wrong_source, "autopilot_relocks": self.authority.relocks},
+            "autopilot_statustext": list(self.statustext),
+            "foreign_autopilot_sysids": {str(k): v for k, v in self.foreign_sysids.items()},
+            "timesync": self.timesync.summary() if self.clock == "realtime" else None,
+            "telemetry_age_autopilot_clock_ms": _pct(self.att_age_ap_s, 1e3),
+            "neighbour_stamp_lag_ms": {str(j): _pct([x * 1e-3 for x in v]) for j, v in self.nb_lag_us.items()},
             "mode_events": self.mode_events,
             "tlog_records": self.tlog.records,
         }
