@@ -4,8 +4,8 @@ A realtime run's wall-clock rates, periods and jitter depend on how much CPU the
 the six processes of a swarm; those figures are measured by ``rdv-mav bench --suite timing``, not
 asserted here. What the code alone decides, and these helpers check from a bridge's own log:
 
-- **counts and orders**: exactly one setpoint between consecutive tick records while in RUN, no
-  setpoint that is not a tick's answer, stamps that never go backwards;
+- **counts and orders**: every tick in OFFBOARD answered, exactly one setpoint between consecutive
+  tick records while in RUN, no setpoint that is not a tick's answer, stamps that never go backwards;
 - **the tick scheduler** (``BridgeDaemon.run``: ``next += period``; if a tick is more than one
   period late it counts an overrun and restarts the grid at ``now`` instead of bursting to catch
   up). Hence, whatever the load:
@@ -132,6 +132,10 @@ def assert_one_setpoint_per_run_tick(log: BridgeLog) -> None:
     """In RUN each tick sends exactly one setpoint (and nothing else sends one); stamps never go back."""
     run = run_ticks(log)
     assert len(run) > 0, "no tick in RUN"
+    # from the OFFBOARD ACK on, every tick in OFFBOARD (flag bit 3) answers with a setpoint (bit 0)
+    first = run[0]
+    silent = np.nonzero((log.tick_flags[first:] & FLAG_OFFBOARD != 0) & (log.tick_flags[first:] & FLAG_SENT == 0))[0]
+    assert not len(silent), f"{len(silent)} ticks in OFFBOARD without a setpoint (first at tick index {first + silent[0]})"
     per = log.setpoints_between_ticks
     bad = [(int(k), int(per[k])) for k in run if per[k] != 1]
     assert not bad, f"ticks in RUN whose setpoint count is not 1 (tick index, count): {bad[:10]} of {len(bad)}"
