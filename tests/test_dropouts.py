@@ -40,7 +40,7 @@ def test_a_bridge_killed_and_restarted_mid_run_rejoins(tmp_path):
     assert s["bridges"]["3-restart1"]["phase"] == "run" and s["bridges"]["3-restart1"]["time_in_offboard_s"] > 50
     v3 = json.loads((out / "sitl" / "summary.json").read_text())["vehicles"][2]
     modes = [m["mode"] for m in v3["mode_changes"]]
-    assert modes[0] == "OFFBOARD" and "HOLD" in modes and modes[-1] == "OFFBOARD", modes  # failsafe, then back
+    assert modes[0] == "OFFBOARD" and "POSCTL" in modes and modes[-1] == "OFFBOARD", modes  # PX4 failsafe, then back
     for j in ("2", "4"):  # its neighbours saw it go, and come back with a fresh sequence
         nb = json.loads((out / f"bridge{j}" / "summary.json").read_text())["neighbours"]["3"]
         assert nb["sender_restarts"] == 1 and nb["faded_out_ticks"] > 100 and nb["out_of_order"] == 0, nb

@@ -29,7 +29,8 @@ from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
-from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample
+from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
+from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry.geodetic import ned_from_geodetic
@@ -44,6 +45,10 @@ COMP_ONBOARD_COMPUTER = 191
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
 MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
 SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+# SYSTEM_TIME, GPS_RAW_INT, GPS_STATUS, ATTITUDE, GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW, NAV_CONTROLLER_OUTPUT,
+# VFR_HUD, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, HIGHRES_IMU, TIMESYNC, ALTITUDE, BATTERY_STATUS,
+# ESTIMATOR_STATUS, WIND_COV, VIBRATION, HOME_POSITION, ODOMETRY, UTM_GLOBAL_POSITION
+LOCKSTEP_UNUSED_STREAMS = (2, 24, 25, 30, 33, 36, 62, 74, 83, 85, 105, 111, 141, 147, 230, 231, 241, 242, 331, 340)
 STATUSTEXT_FRESH_S = 3.0  # an autopilot message this recent is taken as the reason for a refusal
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
@@ -92,7 +97,12 @@ class Bridge:
             self.vid, self.nbr_ids, mass_kg=sc.vehicle.mass_kg, gravity_mps2=sc.gravity_mps2,
             fade_start_s=cfg.fade_start_s, fade_end_s=cfg.fade_end_s, max_extrapolation_s=cfg.max_extrapolation_s,
             with_own_velocity=sc.controller.drift_removal,
+            limits=NeighbourLimits.from_config(cfg, sc.controller.control_rate_hz),
         )  # fmt: skip
+        # the neighbour link's checks before the table (docs/SECURITY.md): the sender's address (realtime),
+        # the claimed vehicle id against its system id; the table then checks stamps, bounds and jumps
+        peers = peer_addresses(cfg.peer_hosts, cfg.neighbour_port_base, self.nbr_ids) if clock == "realtime" else None
+        self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers)
         self.hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
         self.limits = GuardLimits(cfg.max_rate_radps, cfg.thrust_min, cfg.thrust_max, cfg.max_torque_Nm, self.hover)
         self.gstats = GuardStats()
@@ -122,7 +132,7 @@ class Bridge:
                          "offboard_reentries": 0, "autopilot_resumed": 0, "arm_refusals": 0, "mode_refusals": 0,
                          "acks_not_for_us": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
                          "rx_neighbour_on_autopilot_link": 0, "rx_not_neighbour_on_neighbour_link": 0,
-                         "heartbeats_sent": 0}  # fmt: skip
+                         "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0}  # fmt: skip
         self.authority = AutopilotAuthority(cfg.relock_after_s)
         self.compute_s: list[float] = []
         self.tick_intervals_s: list[float] = []
@@ -143,6 +153,9 @@ class Bridge:
         self.params = ParamSync(self.ap, dict(cfg.autopilot_params))  # set and confirmed before streaming
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
         self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
+        self._await_heartbeat = False  # after a stall with re-entry off: no setpoint before a fresh heartbeat
+        self._stall_pending = False  # a pass stalled after its check: catch up before the next tick
+        self._tick_w0 = 0.0
         self._arm_ack_at = -1e9
         self._link_back_at = -1e9
         self.statustext: deque[dict] = deque(maxlen=50)  # the autopilot's last messages (STATUSTEXT)
@@ -224,7 +237,13 @@ class Bridge:
         self.mav.seq = seq
         return data
 
-    def _setpoint(self, t_ms: int, rates, thrust: float, torque=None) -> None:
+    def _setpoint(self, t_ms: int, rates, thrust: float, torque=None, in_tick: bool = False) -> None:
+        if in_tick and self.clock == "realtime" and time.perf_counter() - self._tick_w0 > self.cfg.link_loss_s:
+            # the process stalled inside this tick: its setpoint is stale, and the autopilot may have failed
+            # over meanwhile (PX4 returns to OFFBOARD on the first setpoint): hear it first
+            self.counters["setpoints_withheld_after_stall"] += 1
+            self._stall_pending = True
+            return
         if torque is not None:  # wire order: time_usec, controls[8], group_mlx, target_system, target_component
             data = self._fast(_ENC_ACT, t_ms * 1000, *torque, thrust, 0.0, 0.0, 0.0, 0.0, 0, self.sysid, 1)
         else:  # time_boot_ms, q[4], roll, pitch, yaw, thrust, target_system, target_component, type_mask
@@ -274,6 +293,9 @@ class Bridge:
             self._rx_us = int(time.time() * 1e6) if rx_us is None else rx_us
         if origin == "ap" and not self.authority.admit(addr, time.monotonic()):
             return  # not our autopilot's address: dropped before parsing or logging (counted)
+        if origin == "nb":
+            self._neighbour_datagram(data, addr)
+            return
         frames = split_frames(data)
         if frames is None:
             msgs = self._parse(data)
@@ -293,10 +315,33 @@ class Bridge:
             else:
                 self._handle_slow(self._parse(frame), addr, origin)
 
+    def _neighbour_datagram(self, data: bytes, addr) -> None:
+        """Realtime neighbour socket: only the configured peers' addresses (checked before parsing or
+        logging), only RDV_NEIGHBOUR_STATE, each claiming the vehicle its address belongs to."""
+        peer = self.nlink.source(addr)
+        if peer is None:
+            return
+        frames = split_frames(data)
+        if frames is None:
+            self.nlink.drops["not_mavlink2"] += 1
+            self.counters["rx_logged_truncated"] += len(data) > LOG_PREFIX
+            self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+            return
+        for frame in frames:
+            self.tlog.write(self._rx_stamp(), frame)
+            fast = _FAST.decode(frame)
+            if fast is None or fast[0] != "RDV_NEIGHBOUR_STATE":
+                self.counters["rx_not_neighbour_on_neighbour_link"] += 1
+                continue
+            self.counters["rx_packets"] += 1
+            f, src = fast[1], fast[2]
+            self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
+                                  (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16], peer)  # fmt: skip
+
     def _neighbour_allowed(self, origin: str) -> bool:
-        """Neighbour messages arrive on the neighbour socket (realtime) or through the SITL's radio on
-        the autopilot link (lockstep); replay ("log") feeds both as recorded."""
-        if origin == "nb" or origin == "log" or self.clock == "lockstep":
+        """On the autopilot link, neighbour messages are accepted only through the SITL's radio (lockstep)
+        or from a replay ("log", which feeds both links as recorded); realtime: neighbour socket only."""
+        if origin == "log" or self.clock == "lockstep":
             return True
         self.counters["rx_neighbour_on_autopilot_link"] += 1
         return False
@@ -327,9 +372,6 @@ class Bridge:
             if t == "RDV_NEIGHBOUR_STATE":
                 if self._neighbour_allowed(origin):
                     self._on_neighbour(m)
-                continue
-            if origin == "nb":
-                self.counters["rx_not_neighbour_on_neighbour_link"] += 1
                 continue
             if src != self.sysid or m.get_srcComponent() != 1:
                 if t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != MAV_TYPE_GCS \
@@ -379,9 +421,6 @@ class Bridge:
                 self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
                                       (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
             return
-        if origin == "nb":
-            self.counters["rx_not_neighbour_on_neighbour_link"] += 1
-            return
         if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
             return
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
@@ -405,11 +444,12 @@ class Bridge:
             if self.clock == "lockstep" and self._ticking() and not self.replaying:
                 self._tick(f[1] * 1000, f[1])
 
-    def _offer_neighbour(self, src: int, vid: int, t_us: int, seq: int, pos, vel, q, w, u: float, u_dot: float) -> None:
-        if not (1 <= vid <= self.sc.n) or self.sc.vehicles[vid - 1].system_id != src:
-            self.meas.table.unknown_sender += 1  # claims to be a vehicle it is not
+    def _offer_neighbour(self, src: int, vid: int, t_us: int, seq: int, pos, vel, q, w, u: float, u_dot: float,
+                         peer: int = 0) -> None:  # fmt: skip
+        # the receive time on the neighbour stamps' clock: simulated µs in lockstep, Unix µs in realtime
+        rx = 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us
+        if not self.nlink.offer(src, vid, t_us, seq, pos, vel, q, w, u, u_dot, rx, peer):
             return
-        self.meas.table.offer(NeighbourSample(vid, t_us, seq, pos, vel, q, w, u, u_dot))
         if self.clock == "realtime":
             lag = self.nb_lag_us.setdefault(vid, [])
             if len(lag) < 100_000:
@@ -550,6 +590,7 @@ class Bridge:
             return
         self.autopilot_off = False
         mode, armed, in_offboard = hb.custom_mode, hb.armed, hb.in_control_mode
+        self._await_heartbeat = False
         if self.phase == Phase.WAIT_HEARTBEAT:
             self.log(f"autopilot sysid {self.sysid} found ({'PX4' if m.autopilot == 12 else 'ArduPilot' if m.autopilot == 3 else m.autopilot})")
             self._enter(Phase.CONFIGURE)
@@ -577,7 +618,7 @@ class Bridge:
                         "commanding as before", mode)  # fmt: skip
             self.failsafe_mode = None
             self._resuming = False
-            self._start_running(via_ack=False)
+            self._start_running("resumed by the autopilot")
         elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not armed:
             self._event(f"the vehicle was disarmed during the failsafe ({self.ap.mode_name(mode)}): staying out", mode)
             self.failsafe_mode = None
@@ -644,7 +685,7 @@ class Bridge:
         """One control tick at ``t_us`` (shared clock, µs); ``t_ms`` stamps the setpoint."""
         if self.clock == "lockstep" and self.last_tick_ms == t_ms:
             return  # one answer per lockstep tick
-        w0 = time.perf_counter()
+        w0 = self._tick_w0 = time.perf_counter()
         if self.clock == "lockstep" and self.last_tick_ms is None:
             self.mav.seq = 0  # the first packet after the release carries seq 0: lockstep output repeats byte for byte
         if self._last_tick_wall is not None:
@@ -661,7 +702,7 @@ class Bridge:
         if not ready:
             self.counters["ticks_without_telemetry"] += 1
             if self._commanding():  # no telemetry yet: answer the tick with the safe hover setpoint
-                self._setpoint(t_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
+                self._setpoint(t_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None, True)
         else:
             # the neighbour state first: in lockstep the SITL must hold it before it sees the
             # setpoint that completes the tick (same datagram, in order), or its radio slot slips
@@ -672,7 +713,7 @@ class Bridge:
                     self._heartbeat_out()
             self._neighbour_state(t_us)
             if self._commanding():
-                self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None)
+                self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None, True)
                 flags |= FLAG_SENT
             if self._batch is not None:
                 self._flush_batch()
@@ -726,6 +767,8 @@ class Bridge:
 
     def _commanding(self) -> bool:
         """Control setpoints go out in RUN, and while PX4's failsafe waits for them to come back."""
+        if self._await_heartbeat:
+            return False
         return self.phase == Phase.RUN or (self._resuming and self.phase == Phase.RECOVER)
 
     def _ticking(self) -> bool:
@@ -793,12 +836,14 @@ class Bridge:
                 if self.origin_wanted:
                     self._ask_origin()
                 interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.clock == "lockstep" else c.telemetry_rate_hz)))
-                for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED
-                    self._command(511, msgid, interval)
                 if self.clock == "lockstep":
-                    self._command(511, 2, -1)  # the SITL's tick markers are the only SYSTEM_TIME we want
-                    for msgid in (30, 33, 105):  # ATTITUDE, GLOBAL_POSITION_INT, HIGHRES_IMU: unused here
+                    # the SITL's tick markers are the only SYSTEM_TIME we want; PX4's other default streams
+                    # are unused here and would make every tick's burst longer (and TIMESYNC requests answered
+                    # on the wall clock would make lockstep output differ between runs)
+                    for msgid in LOCKSTEP_UNUSED_STREAMS:
                         self._command(511, msgid, -1)
+                for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED (last: theirs is the ACK awaited)
+                    self._command(511, msgid, interval)
                 self.next_action = now + c.retry_s
             return
         if ph in (Phase.STREAM, Phase.ARM, Phase.OFFBOARD) or (ph == Phase.RUN and self.clock == "lockstep" and self.last_tick_ms is None):
@@ -813,7 +858,7 @@ class Bridge:
         elif ph == Phase.ARM:
             if self.acks.get(400) == 0 or self.hb_armed:
                 if mode_first:
-                    self._start_running(via_ack=False)
+                    self._start_running("and armed")
                 else:
                     self._enter(Phase.OFFBOARD)
             elif now >= self.next_action:
@@ -828,15 +873,36 @@ class Bridge:
                 if mode_first and not self.hb_armed:
                     self._enter(Phase.ARM)
                 else:
-                    self._start_running(via_ack=True)
+                    self._start_running("accepted")
             elif now >= self.next_action:
                 cmd = self.ap.set_control_mode()
                 self._command(cmd.command, *cmd.params)
                 self.next_action = now + c.retry_s
 
-    def _start_running(self, via_ack: bool) -> None:
+    def _catch_up(self, late: float) -> None:
+        """The loop stalled (the process was stopped or starved) for longer than bridge.link_loss_s: hear
+        everything the autopilot said meanwhile (e.g. its failsafe, a pilot's mode change) before the
+        next tick commands anything. Bounded: at most 8192 datagrams per socket."""
+        self.counters["stalls"] += 1
+        self._stall_pending = False
+        self._event(f"control loop stalled for {late:.2f} s: reading what arrived meanwhile before commanding")
+        for key in list(self.sel.get_map().values()):
+            origin, ep = key.data
+            for _ in range(8192 // ep.max_datagrams):
+                got = ep.read()
+                for data, addr in got:
+                    self._handle(data, addr, origin)
+                if len(got) < ep.max_datagrams:
+                    break
+        self._sequence(time.monotonic())
+        if self.phase == Phase.RUN and not self.cfg.reenter_after_failsafe:
+            # the autopilot may have failed over during the stall without a heartbeat saying so yet, and PX4
+            # returns to OFFBOARD on the first setpoint: with re-entry off, wait for a fresh heartbeat
+            self._await_heartbeat = True
+
+    def _start_running(self, how: str) -> None:
         """In the control mode and armed: the controller's setpoints go out from the next tick."""
-        self.log(f"{self.ap.control_mode_name} {'accepted' if via_ack else 'and armed'}; running the rendezvous controller")
+        self.log(f"{self.ap.control_mode_name} {how}; running the rendezvous controller")
         if self.failsafe_mode is not None:
             self.counters["offboard_reentries"] += 1
             self._event(f"re-entered {self.ap.control_mode_name} after the failsafe")
@@ -863,8 +929,10 @@ class Bridge:
         loop_gc.start()
         self._next_tick = time.monotonic()
         try:
+            last_pass = time.monotonic()
             while not self.stop_requested:
                 now = time.monotonic()
+                last_pass = now
                 timeout = 0.01
                 if self.clock == "realtime" and self._ticking():
                     timeout = max(0.0, self._next_tick - now)
@@ -877,6 +945,9 @@ class Bridge:
                             # soon as the heartbeat that allows it is in, before later packets
                             self._sequence(time.monotonic())
                 now = time.monotonic()
+                if self.clock == "realtime" and (now - last_pass > self.cfg.link_loss_s or self._stall_pending):
+                    self._catch_up(now - last_pass)  # the process was stopped or starved: hear first, then act
+                    now = time.monotonic()
                 self._sequence(now)
                 if self.clock == "realtime" and self._ticking() and now >= self._next_tick:
                     late = now - self._next_tick
@@ -886,6 +957,8 @@ class Bridge:
                     self._next_tick += self.period
                     self._tick(int(time.time() * 1e6), self.ap_time_ms)
                     loop_gc.after_tick(self._next_tick - time.monotonic())
+                if self.clock == "realtime" and time.monotonic() - last_pass > self.cfg.link_loss_s:
+                    self._stall_pending = True  # stalled after the check above: catch up before the next tick
         finally:
             loop_gc.stop()
             self.rt_report["gc_collections_in_loop"] = loop_gc.collections
@@ -910,7 +983,10 @@ class Bridge:
         for j, st in self.meas.table.stats.items():
             nb[str(j)] = {"received": st.received, "duplicates": st.duplicates, "out_of_order": st.out_of_order,
                           "malformed": st.malformed, "lost": st.lost, "sender_restarts": st.sender_restarts, "stale_ticks": st.stale_ticks,
-                          "faded_out_ticks": st.faded_out_ticks, "age_ms": _pct(st.ages_s, 1e3)}  # fmt: skip
+                          "faded_out_ticks": st.faded_out_ticks, "age_ms": _pct(st.ages_s, 1e3), "future": st.future,
+                          "sequence_resets": st.sequence_resets, "rejected": st.rejected, "quarantines": st.quarantines,
+                          "rejoins": st.rejoins, "quarantined_ticks": st.quarantined_ticks,
+                          "last_reject": st.last_reject}  # fmt: skip
         return {
             "component": "bridge",
             "vehicle": self.vid,
@@ -926,7 +1002,8 @@ class Bridge:
             "compute_us": _pct(self.compute_s, 1e6),
             "telemetry_age_ms": _pct(self.att_age_s, 1e3),
             "neighbours": nb,
-            "neighbour_unknown_sender": self.meas.table.unknown_sender,
+            "neighbour_unknown_sender": self.nlink.drops["wrong_sender"],
+            "neighbour_link": self.nlink.counts(),
             "time_in_offboard_s": self.offboard_ms / 1000.0,
             "autopilot_powered_off": self.autopilot_off,
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
