@@ -128,7 +128,7 @@ def test_realtime_swarm_keeps_the_tick_grid_and_answers_every_tick(tmp_path):
     for i in range(1, 6):
         b = json.loads((tmp_path / "rt" / f"bridge{i}" / "summary.json").read_text())
         log = read_bridge_log(tmp_path / "rt" / f"bridge{i}" / "bridge.tlog")
-        assert_one_setpoint_per_run_tick(log)
+        assert_one_setpoint_per_run_tick(log, b["counters"].get("setpoints_withheld_after_stall", 0))
         assert len(run_ticks(log)) == b["counters"]["ticks"] == s["bridges"][str(i)]["ticks"], i
         assert len(log.setpoint_stamps_us) == b["counters"]["setpoints_sent"], i
         accepted = sitl_summary["vehicles"][i - 1]["counters"]["setpoints_accepted"]

@@ -92,7 +92,8 @@ def test_message_timing_realtime(tmp_path):
         for j, seqs in log.neighbour_seqs.items():
             nb = b["neighbours"][str(j)]
             n, got, gaps = loss_runs(seqs)
-            assert got == len(seqs) == nb["received"] and not gaps and nb["lost"] == nb["out_of_order"] == 0, (i, j, nb)
+            assert got == len(seqs) == nb["received"] and not gaps and nb["lost"] == nb["out_of_order"] == 0, \
+                f"bridge {i}, neighbour {j}: {len(seqs)} in its log, {got} distinct; {json.dumps(nb)}"
             assert 0 <= sent_nb[j] - got <= 2, (i, j, sent_nb[j], got)  # at most the last ones in flight at the end
             assert nb["age_ms"]["p99"] < 100.0, (i, j, nb["age_ms"])  # bridge.fade_start_s = 0.1 s
         assert s["bridges"][str(i)]["guard"]["nonfinite_replaced_by_hover"] == 0

@@ -92,6 +92,18 @@ def test_the_readme_quotes_the_results_file(results):
     assert ex[3] == f"{s1['final_group_speed_mps']:.3f}"
 
 
+@pytest.mark.slow
+def test_every_seed_of_the_results_file_is_reproduced(results):
+    """The whole distribution, seed by seed (about 25 x 15-40 s: a study, run on request with
+    ``pytest -m slow``); the default run reproduces the pinned seed only."""
+    tool = _tool()
+    for stored in results["seeds"]:
+        rec = tool.run_seed(stored["seed"], results["duration_s"])
+        for k, v in stored.items():
+            if k != "wall_time_s":
+                assert rec[k] == pytest.approx(v, rel=1e-9, abs=1e-12), (stored["seed"], k, rec[k], v)
+
+
 def test_the_distribution_is_not_one_seed(results):
     """What the file shows and the README says: the seed matters (a spread of several metres
     between seeds), so a single run could not stand for the distribution."""

@@ -128,8 +128,10 @@ def loss_runs(seqs: list[int]) -> tuple[int, int, list[int]]:
     return got[-1] - got[0] + 1, len(got), [int(g) for g in gaps if g > 0]
 
 
-def assert_one_setpoint_per_run_tick(log: BridgeLog) -> None:
-    """In RUN each tick sends exactly one setpoint (and nothing else sends one); stamps never go back."""
+def assert_one_setpoint_per_run_tick(log: BridgeLog, withheld: int = 0) -> None:
+    """In RUN each tick sends exactly one setpoint (and nothing else sends one); stamps never go back.
+    ``withheld``: the bridge's ``setpoints_withheld_after_stall`` (a tick that stalled longer than
+    bridge.link_loss_s keeps its stale setpoint back; it is counted)."""
     run = run_ticks(log)
     assert len(run) > 0, "no tick in RUN"
     # from the OFFBOARD ACK on, every tick in OFFBOARD (flag bit 3) answers with a setpoint (bit 0)
@@ -138,12 +140,14 @@ def assert_one_setpoint_per_run_tick(log: BridgeLog) -> None:
     assert not len(silent), f"{len(silent)} ticks in OFFBOARD without a setpoint (first at tick index {first + silent[0]})"
     per = log.setpoints_between_ticks
     bad = [(int(k), int(per[k])) for k in run if per[k] != 1]
-    assert not bad, f"ticks in RUN whose setpoint count is not 1 (tick index, count): {bad[:10]} of {len(bad)}"
+    held = [b for b in bad if b[1] == 0]
+    assert len(bad) == len(held) <= withheld, (
+        f"ticks in RUN whose setpoint count is not 1 (tick index, count): {bad[:10]} of {len(bad)} ({withheld} withheld)")
     others = np.ones(len(per), dtype=bool)
     others[run] = False
     extra = int(per[others].sum())
     assert extra == 0, f"{extra} setpoints sent between ticks that were not in RUN"
-    assert len(log.setpoint_stamps_us) == log.setpoints_before_first_tick + len(run)
+    assert len(log.setpoint_stamps_us) == log.setpoints_before_first_tick + len(run) - len(held)
     assert (np.diff(log.setpoint_stamps_us) >= 0).all(), "a setpoint stamp went backwards"
 
 
