@@ -72,7 +72,7 @@ def test_message_timing_realtime(tmp_path):
     scheduler: tests/test_bridge_e2e.py). What holds under any load: the SITL stamps its telemetry
     on its own clock, so after the bridge's SET_MESSAGE_INTERVAL every ATTITUDE_QUATERNION and
     LOCAL_POSITION_NED stamp is exactly 4 ms after the one before (none lost, none repeated);
-    every neighbour message sent arrives (the ideal radio), in order; the controller uses the
+    every neighbour message sent arrives (loopback, no impairment), in order; the controller uses the
     newest attitude (its age at use is under one period at the median) and no neighbour's data
     ages past bridge.fade_start_s (p99). Wall-clock rates and ages: rdv-mav bench --suite timing."""
     out = tmp_path / "rt"
