@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import csv
 import heapq
-import json
 import math
 import signal
 import sys
@@ -30,16 +29,18 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.dynamics import DisturbanceModel
 from rdv_mav.link.impairment import IDEAL, ChannelCounters, ImpairedChannel, derive_seed
 from rdv_mav.mavlink.fastcodec import split_frames
+from rdv_mav.mavlink.signing import Signer, Verifier, autopilot_key_path, read_key, resolve_key_dir
 from sim import autopilot as ap_mod
 from sim.autopilot import Autopilot
 from sim.config import STREAMS, TCP_STRIDE, SitlConfig
 from sim.fastpath import AttitudeTarget, decode_setpoint
 from sim.personality import make_autopilot
-from sim.telemetry import Telemetry
+from sim.telemetry import UNIX_EPOCH_US, Telemetry
 from sim.transport import Addr, LoopbackTransport, UdpTransport
 from sim.vehicle import Setpoint, SimVehicle
 
@@ -58,6 +59,7 @@ class Counters:
     rx_other_target: int = 0  # commands/setpoints addressed to another system or component
     rx_ignored: int = 0  # valid messages this SITL does not act on
     setpoints_accepted: int = 0
+    rx_signing_rejected: int = 0  # signing on: unsigned, wrongly signed, replayed, MAVLink 1 (by reason: "signing")
     setpoints_nonfinite: int = 0
     setpoints_out_of_range: int = 0
     setpoints_unsupported: int = 0
@@ -70,7 +72,7 @@ class Counters:
 
     def dropped(self) -> int:
         return (
-            self.rx_bad_data + self.rx_unknown_msgid + self.rx_truncated + self.rx_other_target
+            self.rx_bad_data + self.rx_unknown_msgid + self.rx_truncated + self.rx_other_target + self.rx_signing_rejected
             + self.setpoints_nonfinite + self.setpoints_out_of_range + self.setpoints_unsupported
         )  # fmt: skip
 
@@ -99,6 +101,8 @@ class Slot:
     misses: int = 0
     wall_last_att: float | None = None
     att_intervals: list[float] = field(default_factory=list)
+    verifier: Verifier | None = None  # signing on (docs/SECURITY.md): checks every frame but relayed radio traffic
+    signers: dict[str, Signer] | None = None  # per link: everything this vehicle sends is signed
 
     @property
     def tel(self) -> Telemetry:
@@ -174,6 +178,7 @@ class Sitl:
         self.gt_next = 0.0
         self._gt_file = None
         self._gt = None
+        self._partial: PartialSummary | None = None
         self.neighbours = [scenario.neighbours(i) for i in range(scenario.n)]
         self.wall_start = 0.0
         self.wall_release: float | None = None
@@ -189,11 +194,24 @@ class Sitl:
         off = (cfg.host, cfg.offboard_port_base + i)
         links: dict[str, list[Addr]] = {"offboard": [off], "other": [(cfg.gcs_host, cfg.gcs_port)] if cfg.gcs_port else []}
         tels = {k: Telemetry(mavlink.MAVLink(None, srcSystem=ap.sysid, srcComponent=1), cfg, v) for k in LINKS}
-        streams = {k: {name: [cfg.stream_interval_s(name), 0.0] for name in STREAMS} for k in LINKS}
-        return Slot(i, ap.sysid, v, ap, parser, tels, links, off, streams)
+        streams = {k: {name: [cfg.stream_interval_s(name, k), 0.0] for name in STREAMS} for k in LINKS}
+        slot = Slot(i, ap.sysid, v, ap, parser, tels, links, off, streams)
+        key_dir = resolve_key_dir(self.sc.source, cfg.signing_key_dir)
+        if key_dir is not None:  # like an autopilot with a key set: the bridge holds the same autopilotI.key
+            key = read_key(autopilot_key_path(key_dir, i + 1))
+            slot.verifier = Verifier({spec.system_id: key, ap.sysid: key})
+            slot.signers = {link: Signer(key, k, self._sign_clock_us) for k, link in enumerate(LINKS)}
+        return slot
+
+    def _sign_clock_us(self) -> int:
+        """The signing timestamps' clock: Unix time in realtime; lockstep: the fixed epoch + simulated
+        time (as SYSTEM_TIME), so signed lockstep runs stay byte-identical."""
+        return UNIX_EPOCH_US + int(round(self.t * 1e6)) if self.clock == "lockstep" else int(time.time() * 1e6)
 
     # --- output --------------------------------------------------------------------------------
     def _send(self, slot: Slot, data: bytes, name: str, only: Addr | None = None) -> None:
+        if slot.signers is not None:
+            data = slot.signers[slot.cur].sign(data)
         targets = (only,) if only is not None else slot.peers
         bundle = self._bundle
         for addr in targets:
@@ -311,6 +329,9 @@ class Sitl:
             c.rx_packets += 1  # relayed as is: the SITL does not know the dialect, its receiver checks the CRC
             self._radio_submit(slot, bytes(data))
             return
+        if slot.verifier is not None and not slot.verifier.check(data, self._sign_clock_us()):
+            c.rx_signing_rejected += 1  # the reason is in the verifier's counts (summary: "signing")
+            return
         fast = decode_setpoint(data)
         if fast is not None:
             c.rx_packets += 1
@@ -381,7 +402,7 @@ class Sitl:
             result = self._set_interval(slot, p[0], p[1])
         elif cmd in (ap_mod.CMD_REQUEST_MESSAGE, ap_mod.CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             want = 148 if cmd == ap_mod.CMD_REQUEST_AUTOPILOT_CAPABILITIES else (int(p[0]) if math.isfinite(p[0]) else -1)
-            if want in (148, 242) or want in _STREAM_BY_ID:
+            if want in (148, 242, 49) or want in _STREAM_BY_ID:
                 result = ap_mod.ACCEPTED
                 after = want
             else:
@@ -397,6 +418,8 @@ class Sitl:
             self._send(slot, slot.tel.autopilot_version(slot.ap.param_bytewise), "AUTOPILOT_VERSION")
         elif after == 242:
             self._send(slot, slot.tel.home_position(int(self.t * 1e6)), "HOME_POSITION")
+        elif after == 49:
+            self._send(slot, slot.tel.gps_global_origin(int(self.t * 1e6)), "GPS_GLOBAL_ORIGIN")
         elif after is not None:
             self._emit_stream(slot, _STREAM_BY_ID[after])
         self._maybe_release()
@@ -411,7 +434,7 @@ class Sitl:
         if interval_us == -1:
             st[0] = 0.0
         elif interval_us == 0:
-            st[0] = self.cfg.stream_interval_s(name)
+            st[0] = self.cfg.stream_interval_s(name, slot.cur)
         elif interval_us > 0:
             finest = self.tick_s if self.clock == "lockstep" else self.h
             st[0] = max(interval_us * 1e-6, finest)
@@ -458,8 +481,8 @@ class Sitl:
         if not all(math.isfinite(x) for x in ctl[:4]):
             c.setpoints_nonfinite += 1
             return
-        if m.group_mlx != 0:
-            c.setpoints_unsupported += 1
+        if m.group_mlx != 0 or slot.ap.actuator_target_problem() is not None:
+            c.setpoints_unsupported += 1  # another group, or an autopilot that does not take torques (ArduCopter)
             return
         mt = self.cfg.max_torque_Nm
         if max(abs(ctl[0]), abs(ctl[1]), abs(ctl[2])) > mt or not 0.0 <= ctl[3] <= 1.0:
@@ -619,7 +642,7 @@ class Sitl:
         self.k = target_k
         self.t = self.k * self.h
         for s in self.slots:
-            s.ap.last_setpoint_t += jump
+            s.ap.shift_time(jump)
 
     def _release_all(self) -> None:
         self.t_release = self.t
@@ -649,6 +672,8 @@ class Sitl:
         if self.out_dir is None:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        # a marked partial summary every 5 s of wall time, so that a killed SITL leaves one (docs/outputs.md)
+        self._partial = PartialSummary(self.out_dir / "summary.json", every_s=5.0)
         self._gt_file = open(self.out_dir / "ground_truth.csv", "w", newline="")
         self._gt = csv.writer(self._gt_file, lineterminator="\n")
         self._gt.writerow(
@@ -657,6 +682,8 @@ class Sitl:
         )  # fmt: skip
 
     def _ground_truth_due(self) -> None:
+        if self._partial is not None and self._partial.update(self.partial_summary):
+            self._gt_file.flush()  # the rows the partial summary counts are on disk too
         if self._gt is None or self.t_release is None:
             return
         t_scn = self._t_scn()
@@ -776,9 +803,16 @@ class Sitl:
             self.exit_reason = "stopped" if self.stop_requested else "duration reached"
         summary = self.summary()
         if self.out_dir is not None:
-            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            write_json_atomic(self.out_dir / "summary.json", summary)
         self.log(self._counter_table())
         return summary
+
+    def partial_summary(self) -> dict:
+        """What a running SITL keeps on disk (cheap: no percentiles)."""
+        return {"component": "sitl", "scenario": self.sc.name, "clock": self.clock, "seed": self.seed,
+                "sim_time_s": self.t, "release_time_s": self.t_release, "ground_truth_rows": self.gt_rows,
+                "vehicles": [{"vehicle": s.index + 1, "system_id": s.sysid, "armed": s.ap.armed, "mode": s.ap.mode_label}
+                             for s in self.slots]}  # fmt: skip
 
     def stop(self) -> None:
         self.stop_requested = True
@@ -791,6 +825,8 @@ class Sitl:
         for s in self.slots:
             for link, tel in s.tels.items():
                 data = tel.heartbeat(s.ap, power_off=True)
+                if s.signers is not None:
+                    data = s.signers[link].sign(data)
                 for addr in s.links[link]:
                     try:
                         self.transport.send(s.index, data, addr)
@@ -804,15 +840,22 @@ class Sitl:
     # --- reporting -----------------------------------------------------------------------------
     def _banner(self) -> str:
         c = self.cfg
-        lines = [f"[sitl] {self.sc.name}: {self.sc.n} vehicles, clock {self.clock}"
+        lines = [f"[sitl] {self.sc.name}: {self.sc.n} vehicles, autopilot {c.autopilot}, clock {self.clock}"
                  + (f" x{self.speed:g}" if self.clock == "realtime" else "")
                  + f", physics {c.physics_rate_hz:g} Hz, control tick {self.tick_ms} ms, seed {self.seed}"]  # fmt: skip
+        tr = self.transport
         for s in self.slots:
+            gcs_from = tr.bound_port("gcs", s.index) if hasattr(tr, "bound_port") else 0
+            tcp = tr.bound_port("tcp", s.index) if hasattr(tr, "bound_port") else 0
             lines.append(
                 f"[sitl]   vehicle {s.index + 1} '{s.vehicle.spec.name}' sysid {s.sysid}: binds {c.host}:{c.bind_port_base + s.index}, "
-                f"offboard -> {s.offboard_addr[0]}:{s.offboard_addr[1]}" + (f", gcs -> {c.gcs_host}:{c.gcs_port}" if c.gcs_port else "")
+                f"offboard -> {s.offboard_addr[0]}:{s.offboard_addr[1]}"
+                + (f", gcs -> {c.gcs_host}:{c.gcs_port} from :{gcs_from}" if c.gcs_port else "")
+                + (f", TCP :{tcp}" if tcp else "")
+                + (", on the ground" if s.vehicle.on_ground_start else "")
             )
-        lines.append("[sitl] vehicles stay frozen at their initial state until armed and in OFFBOARD"
+        lines.append("[sitl] vehicles stay frozen at their initial state until armed and in "
+                     + ("OFFBOARD" if c.autopilot == "px4" else "GUIDED")
                      + (" (all of them, lockstep)" if self.clock == "lockstep" else ""))  # fmt: skip
         return "\n".join(lines)
 
@@ -867,6 +910,7 @@ class Sitl:
                                     "q_wxyz": list(st[6:10]), "omega_frd_radps": list(st[10:13])},  # fmt: skip
                     "counters": {k: (dict(v) if isinstance(v, dict) else v) for k, v in c.__dict__.items()},
                     "radio": self._radio_summary(s),
+                    "signing": s.verifier.counts() if s.verifier is not None else None,
                     "dropped_total": c.dropped(),
                     "attitude_quaternion_wall_interval": jitter,
                     "tx_rate_hz": {k: v / self.t for k, v in c.tx_by_message.items()} if self.t > 0 else {},

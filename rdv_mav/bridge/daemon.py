@@ -13,7 +13,6 @@ Docs: docs/bridge.md.
 
 from __future__ import annotations
 
-import json
 import math
 import selectors
 import signal
@@ -32,10 +31,19 @@ from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.timesync import TimeSync
+from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, split_frames
+from rdv_mav.mavlink.signing import (
+    Signer,
+    Verifier,
+    autopilot_key_path,
+    neighbour_key_path,
+    read_key,
+    resolve_key_dir,
+)
 from rdv_mav.mavlink.tlog import TlogWriter
 from rdv_mav.simulation.swarm import build_controller, is_finite_output
 
@@ -49,11 +57,13 @@ SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INF
 # VFR_HUD, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, HIGHRES_IMU, TIMESYNC, ALTITUDE, BATTERY_STATUS,
 # ESTIMATOR_STATUS, WIND_COV, VIBRATION, HOME_POSITION, ODOMETRY, UTM_GLOBAL_POSITION
 LOCKSTEP_UNUSED_STREAMS = (2, 24, 25, 30, 33, 36, 62, 74, 83, 85, 105, 111, 141, 147, 230, 231, 241, 242, 331, 340)
-STATUSTEXT_FRESH_S = 3.0  # an autopilot message this recent is taken as the reason for a refusal
+STATUSTEXT_FRESH_S = 3.0
+REASON_WAIT_S = 0.3  # a refusal's STATUSTEXT is taken from this long before or after its ACK  # an autopilot message this recent is taken as the reason for a refusal
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
 _ENC_TICK = FastEncoder(mavlink.MAVLink_rdv_bridge_tick_message)
+NEIGHBOUR_MSGID = mavlink.MAVLink_rdv_neighbour_state_message.id
 _FAST = FastDecoder([mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLink_local_position_ned_message,
                      mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message])  # fmt: skip
 
@@ -102,7 +112,30 @@ class Bridge:
         # the neighbour link's checks before the table (docs/SECURITY.md): the sender's address (realtime),
         # the claimed vehicle id against its system id; the table then checks stamps, bounds and jumps
         peers = peer_addresses(cfg.peer_hosts, cfg.neighbour_port_base, self.nbr_ids) if clock == "realtime" else None
-        self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers)
+        # MAVLink 2 signing of the neighbour link (docs/SECURITY.md): we sign with our own key, and check each
+        # neighbour's frames with its key (picked by system id), so a stolen key speaks only as its vehicle
+        self.nb_signer: Signer | None = None
+        self.ap_signer: Signer | None = None
+        self.ap_verifier: Verifier | None = None
+        verifier = None
+        key_dir = resolve_key_dir(sc.source, cfg.signing_key_dir)
+        if key_dir is not None:
+            own = neighbour_key_path(key_dir, self.vid)
+            if clock == "lockstep":
+                self.nb_signer = Signer(read_key(own), 0, lambda: UNIX_EPOCH_US + 1000 * self.ap_time_ms)
+            else:
+                self.nb_signer = Signer.for_realtime(own, 0, lambda: int(time.time() * 1e6))
+            verifier = Verifier({sc.vehicles[j - 1].system_id: read_key(neighbour_key_path(key_dir, j)) for j in self.nbr_ids})
+            # the autopilot link has a key of its own (autopilotI.key, held by the autopilot too)
+            ap_key_path = autopilot_key_path(key_dir, self.vid)
+            if clock == "lockstep":
+                self.ap_signer = Signer(read_key(ap_key_path), 0, lambda: UNIX_EPOCH_US + 1000 * self.ap_time_ms)
+            else:
+                self.ap_signer = Signer.for_realtime(ap_key_path, 0, lambda: int(time.time() * 1e6))
+            self.ap_verifier = Verifier({self.sysid: read_key(ap_key_path)})
+        self.sc_vid_of_sysid = {v.system_id: k + 1 for k, v in enumerate(sc.vehicles)}
+        self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers, verifier=verifier,
+                                   verifier_epoch_us=UNIX_EPOCH_US if clock == "lockstep" else 0)  # fmt: skip
         self.hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
         self.limits = GuardLimits(cfg.max_rate_radps, cfg.thrust_min, cfg.thrust_max, cfg.max_torque_Nm, self.hover)
         self.gstats = GuardStats()
@@ -132,7 +165,8 @@ class Bridge:
                          "offboard_reentries": 0, "autopilot_resumed": 0, "arm_refusals": 0, "mode_refusals": 0,
                          "acks_not_for_us": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
                          "rx_neighbour_on_autopilot_link": 0, "rx_not_neighbour_on_neighbour_link": 0,
-                         "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0}  # fmt: skip
+                         "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0,
+                         "rx_signing_rejected": 0}  # fmt: skip
         self.authority = AutopilotAuthority(cfg.relock_after_s)
         self.compute_s: list[float] = []
         self.tick_intervals_s: list[float] = []
@@ -154,7 +188,8 @@ class Bridge:
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
         self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
         self._await_heartbeat = False  # after a stall with re-entry off: no setpoint before a fresh heartbeat
-        self._stall_pending = False  # a pass stalled after its check: catch up before the next tick
+        self._stall_pending = 0.0  # a pass stalled (s) after its check: catch up before the next tick
+        self._refusal: tuple[int, int, float] | None = None  # (command, MAV_RESULT, monotonic) awaiting its reason
         self._tick_w0 = 0.0
         self._arm_ack_at = -1e9
         self._link_back_at = -1e9
@@ -190,13 +225,15 @@ class Bridge:
             self.sel.register(self.nb_ep.sock, selectors.EVENT_READ, ("nb", self.nb_ep))
         self.tlog = TlogWriter(self.out / "bridge.tlog")
         self._write_run_config()
+        # a marked partial summary every 5 s, so that a SIGKILL leaves one (docs/outputs.md)
+        self._partial = PartialSummary(self.out / "summary.json", every_s=5.0)
 
     def _write_run_config(self) -> None:
         """What ``rdv-mav replay`` needs to rebuild this bridge exactly: the scenario as parsed
         (overrides applied), the vehicle index and the clock (docs/replay.md)."""
         doc = {"format": RUN_CONFIG_FORMAT, "source": self.sc.source, "overridden": sorted(self.sc.overridden),
                "vehicle_index": self.i, "clock": self.clock, "scenario": self.sc.raw}  # fmt: skip
-        (self.out / "run_config.json").write_text(json.dumps(doc, indent=1) + "\n")
+        write_json_atomic(self.out / "run_config.json", doc, indent=1)
 
     def _rx_stamp(self) -> int:
         return self._rx_us if self.clock == "realtime" else UNIX_EPOCH_US + 1000 * self.ap_time_ms
@@ -207,6 +244,8 @@ class Bridge:
         return int(time.time() * 1e6)
 
     def _send_ap(self, data: bytes) -> None:
+        if self.ap_signer is not None and not data[2] & 1:  # a neighbour frame comes signed with its own key
+            data = self.ap_signer.sign(data)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.tlog.write(self._now_us(), data)
         if self._batch is not None:
@@ -242,7 +281,7 @@ class Bridge:
             # the process stalled inside this tick: its setpoint is stale, and the autopilot may have failed
             # over meanwhile (PX4 returns to OFFBOARD on the first setpoint): hear it first
             self.counters["setpoints_withheld_after_stall"] += 1
-            self._stall_pending = True
+            self._stall_pending = max(self._stall_pending, time.perf_counter() - self._tick_w0)
             return
         if torque is not None:  # wire order: time_usec, controls[8], group_mlx, target_system, target_component
             data = self._fast(_ENC_ACT, t_ms * 1000, *torque, thrust, 0.0, 0.0, 0.0, 0.0, 0, self.sysid, 1)
@@ -262,6 +301,8 @@ class Bridge:
         # wire order: time_usec, x, y, z, seq, vx, vy, vz, q[4], rates, u, u_dot, vehicle_id, flags
         data = self._fast(_ENC_NB, t_us, *o.position_m, self.seq, *o.velocity_mps, *o.q, *o.omega, self.u,
                           self.u_dot, self.vid, flags)  # fmt: skip
+        if self.nb_signer is not None:
+            data = self.nb_signer.sign(data)
         self.seq = (self.seq + 1) % 2**32
         self.counters["neighbour_sent"] += 1
         if self.clock == "lockstep":
@@ -297,6 +338,12 @@ class Bridge:
             self._neighbour_datagram(data, addr)
             return
         frames = split_frames(data)
+        check = self.ap_verifier is not None and origin in ("ap", "log")
+        if frames is None and check:  # not whole MAVLink 2 frames: never signed (MAVLink 1, garbage)
+            self.ap_verifier.check(data, self._sign_rx_us())
+            self.counters["rx_signing_rejected"] += 1
+            self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+            return
         if frames is None:
             msgs = self._parse(data)
             if any(not isinstance(m, mavlink.MAVLink_unknown) and m.get_type() != "BAD_DATA" for m in msgs) \
@@ -309,11 +356,23 @@ class Bridge:
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
             self.tlog.write(self._rx_stamp(), frame)
+            neighbour = (frame[7] | (frame[8] << 8) | (frame[9] << 16)) == NEIGHBOUR_MSGID
+            if self.nlink.verifier is not None and neighbour:
+                if self._neighbour_allowed(origin):  # signed neighbour link: verified before anything else
+                    self._signed_neighbour(frame, 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us)
+                continue
+            if check and not neighbour and not self.ap_verifier.check(frame, self._sign_rx_us()):
+                self.counters["rx_signing_rejected"] += 1  # unsigned, wrongly signed, replayed: reason in the counts
+                continue
             fast = _FAST.decode(frame)
             if fast is not None:
                 self._handle_fast(fast, addr, origin)
             else:
                 self._handle_slow(self._parse(frame), addr, origin)
+
+    def _sign_rx_us(self) -> int:
+        """Now on the signing timestamps' clock (the link's clock: simulated in lockstep)."""
+        return UNIX_EPOCH_US + 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us
 
     def _neighbour_datagram(self, data: bytes, addr) -> None:
         """Realtime neighbour socket: only the configured peers' addresses (checked before parsing or
@@ -329,6 +388,9 @@ class Bridge:
             return
         for frame in frames:
             self.tlog.write(self._rx_stamp(), frame)
+            if self.nlink.verifier is not None:
+                self._signed_neighbour(frame, self._rx_us, peer)
+                continue
             fast = _FAST.decode(frame)
             if fast is None or fast[0] != "RDV_NEIGHBOUR_STATE":
                 self.counters["rx_not_neighbour_on_neighbour_link"] += 1
@@ -337,6 +399,17 @@ class Bridge:
             f, src = fast[1], fast[2]
             self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
                                   (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16], peer)  # fmt: skip
+
+    def _signed_neighbour(self, frame: bytes, rx_us: int, peer: int = 0) -> None:
+        """Signing on: the NeighbourLink verifies the signature (key by system id), then the type, CRC,
+        sender and the table's checks."""
+        if self.nlink.frame(frame, rx_us, peer):
+            self.counters["rx_packets"] += 1
+            if self.clock == "realtime":
+                s = self.meas.table.latest.get(self.sc_vid_of_sysid.get(frame[5], 0))
+                lag = self.nb_lag_us.setdefault(s.vehicle_id, []) if s is not None else None
+                if lag is not None and len(lag) < 100_000:
+                    lag.append(self._rx_us - s.t_us)
 
     def _neighbour_allowed(self, origin: str) -> bool:
         """On the autopilot link, neighbour messages are accepted only through the SITL's radio (lockstep)
@@ -389,7 +462,8 @@ class Bridge:
             elif t == "TIMESYNC":
                 self._on_timesync(m.tc1, m.ts1)
             elif t == "GPS_GLOBAL_ORIGIN":
-                self._on_origin(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+                # division, not * 1e-7: correctly rounded, so a datum given to 7 decimals comes back exactly
+                self._on_origin(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
             elif t == "PARAM_VALUE":
                 self._on_param_value(m)
             elif t == "ATTITUDE_QUATERNION":
@@ -501,8 +575,17 @@ class Bridge:
                 self.hb_armed = True  # the ACK counts as armed; the next heartbeat may predate it
                 self._arm_ack_at = time.monotonic()
             return
-        result = MAV_RESULT.get(m.result, str(m.result))
-        if m.command == 400 and self.phase == Phase.ARM:
+        if (m.command == 400 and self.phase == Phase.ARM) or (m.command == 176 and self.phase == Phase.OFFBOARD):
+            # the reason (STATUSTEXT) may come just before or just after the ACK: report when it is in
+            self._refusal = (m.command, m.result, time.monotonic())
+            if time.monotonic() - self._statustext_at < REASON_WAIT_S:
+                self._report_refusal()
+
+    def _report_refusal(self) -> None:
+        command, code, _ = self._refusal
+        self._refusal = None
+        result = MAV_RESULT.get(code, str(code))
+        if command == 400:
             self.counters["arm_refusals"] += 1
             k, n = self.counters["arm_refusals"], self.cfg.max_arm_attempts
             self._event(f"arming refused ({result}): {self._reason()} (attempt {k} of {n})")
@@ -511,7 +594,7 @@ class Bridge:
                                 "cause it names, or raise bridge.max_arm_attempts")  # fmt: skip
                 self._event(f"giving up: {self.failure}")
                 self._enter(Phase.FAILED)
-        elif m.command == 176 and self.phase == Phase.OFFBOARD:
+        else:
             self.counters["mode_refusals"] += 1
             if self.counters["mode_refusals"] in (1, 2, 5) or self.counters["mode_refusals"] % 20 == 0:
                 self._event(f"{self.ap.control_mode_name} refused ({result}, {self.counters['mode_refusals']} so far): "
@@ -531,6 +614,8 @@ class Bridge:
         self._statustext_at = time.monotonic()
         if not repeat:
             self.log(f"autopilot [{sev}]: {text}")
+        if self._refusal is not None:
+            self._report_refusal()
 
     def _on_timesync(self, tc1: int, ts1: int) -> None:
         now_ns = self._now_us() * 1000 if self.clock == "lockstep" else time.time_ns()
@@ -598,8 +683,8 @@ class Bridge:
             return  # sent before the OFFBOARD the ACK confirmed took effect: the next heartbeat tells
         if not armed and self.hb_armed and time.monotonic() - self._arm_ack_at < ACK_HEARTBEAT_GRACE_S:
             return  # sent before the arming the ACK confirmed
-        if in_offboard and self.offboard_since_ms is None:
-            self.offboard_since_ms = self.ap_time_ms
+        if in_offboard and self.offboard_since_ms is None and self._commanding():
+            self.offboard_since_ms = self.ap_time_ms  # our own control time: not while someone else flies GUIDED
         if not in_offboard and self.offboard_since_ms is not None:
             self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
             self.offboard_since_ms = None
@@ -801,6 +886,8 @@ class Bridge:
         if now >= self._next_heartbeat and (self.clock == "realtime" or self.last_tick_ms is None):
             self._next_heartbeat = now + 1.0  # lockstep after the release: on simulated time, in the tick
             self._heartbeat_out()
+        if self._refusal is not None and now - self._refusal[2] > REASON_WAIT_S:
+            self._report_refusal()  # no STATUSTEXT came with it
         if ph == Phase.FAILED:
             return
         if ph == Phase.RECOVER:
@@ -884,7 +971,8 @@ class Bridge:
         everything the autopilot said meanwhile (e.g. its failsafe, a pilot's mode change) before the
         next tick commands anything. Bounded: at most 8192 datagrams per socket."""
         self.counters["stalls"] += 1
-        self._stall_pending = False
+        late = max(late, self._stall_pending)
+        self._stall_pending = 0.0
         self._event(f"control loop stalled for {late:.2f} s: reading what arrived meanwhile before commanding")
         for key in list(self.sel.get_map().values()):
             origin, ep = key.data
@@ -957,28 +1045,42 @@ class Bridge:
                     self._next_tick += self.period
                     self._tick(int(time.time() * 1e6), self.ap_time_ms)
                     loop_gc.after_tick(self._next_tick - time.monotonic())
+                    if self._next_tick - time.monotonic() > 0.5 * self.period:  # only in the tick's slack
+                        self._partial.update(self.partial_summary)
                 if self.clock == "realtime" and time.monotonic() - last_pass > self.cfg.link_loss_s:
-                    self._stall_pending = True  # stalled after the check above: catch up before the next tick
+                    self._stall_pending = time.monotonic() - last_pass  # stalled after the check: catch up next pass
         finally:
             loop_gc.stop()
             self.rt_report["gc_collections_in_loop"] = loop_gc.collections
             for sig, h in old.items():
                 signal.signal(sig, h)
             self.tlog.close()
+            for signer in (self.nb_signer, self.ap_signer):
+                if signer is not None:
+                    signer.save()  # realtime: the next run starts above this timestamp
             self.ap_ep.close()
             if self.nb_ep:
                 self.nb_ep.close()
             self.sel.close()
         summary = self.summary()
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        self._partial.final(summary)
         self.log(f"stopped: {summary['counters']['ticks']} ticks, {summary['counters']['setpoints_sent']} setpoints sent, "
                  f"phase {self.phase.value}; wrote {self.out}/summary.json and bridge.tlog")  # fmt: skip
         return summary
 
+    def _offboard_s(self) -> float:
+        """Time this bridge has been commanding in the control mode (its own control time only)."""
+        ms = self.offboard_ms + (self.ap_time_ms - self.offboard_since_ms if self.offboard_since_ms is not None else 0)
+        return ms / 1000.0
+
+    def partial_summary(self) -> dict:
+        """What a running bridge keeps on disk (cheap: no percentiles over the run's samples)."""
+        return {"component": "bridge", "vehicle": self.vid, "system_id": self.sysid, "clock": self.clock,
+                "autopilot": self.cfg.autopilot, "phase": self.phase.value, "counters": dict(self.counters),
+                "time_in_offboard_s": self._offboard_s(), "failure": self.failure,
+                "mode_events": list(self.mode_events)}  # fmt: skip
+
     def summary(self) -> dict:
-        if self.offboard_since_ms is not None:
-            self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
-            self.offboard_since_ms = None
         nb = {}
         for j, st in self.meas.table.stats.items():
             nb[str(j)] = {"received": st.received, "duplicates": st.duplicates, "out_of_order": st.out_of_order,
@@ -1004,7 +1106,8 @@ class Bridge:
             "neighbours": nb,
             "neighbour_unknown_sender": self.nlink.drops["wrong_sender"],
             "neighbour_link": self.nlink.counts(),
-            "time_in_offboard_s": self.offboard_ms / 1000.0,
+            "autopilot_signing": self.ap_verifier.counts() if self.ap_verifier is not None else None,
+            "time_in_offboard_s": self._offboard_s(),
             "autopilot_powered_off": self.autopilot_off,
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
             "failure": self.failure,
