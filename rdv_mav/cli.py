@@ -34,6 +34,7 @@ BENCH_SUITES = {
     "loaded": ("rdv_mav.bench.loaded", "run_loaded_suite"),
     "link": ("rdv_mav.link.bench", "run_link_bench"),
     "scale": ("rdv_mav.bench.scale", "run_scale_bench"),
+    "timing": ("rdv_mav.bench.timing", "run_timing_suite"),
 }
 
 
