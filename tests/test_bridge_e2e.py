@@ -132,7 +132,10 @@ def test_realtime_swarm_keeps_the_tick_grid_and_answers_every_tick(tmp_path):
         assert len(run_ticks(log)) == b["counters"]["ticks"] == s["bridges"][str(i)]["ticks"], i
         assert len(log.setpoint_stamps_us) == b["counters"]["setpoints_sent"], i
         accepted = sitl_summary["vehicles"][i - 1]["counters"]["setpoints_accepted"]
-        assert 0 <= b["counters"]["setpoints_sent"] - accepted <= 2, (i, b["counters"]["setpoints_sent"], accepted)
+        # every setpoint the bridge sent was accepted, less the last ones in flight when the SITL stopped
+        # (its MAV_STATE_POWEROFF heartbeat stops the bridge's loop: autopilot_powered_off)
+        assert 0 <= b["counters"]["setpoints_sent"] - accepted <= 2, \
+            (i, b["counters"]["setpoints_sent"], accepted, "powered off seen:", b.get("autopilot_powered_off"))
         assert_scheduler_kept_its_grid(log, 0.004, b["counters"]["overruns"])
     # a realtime bridge re-executes bit-exactly from its log too (receive times are in the log)
     from rdv_mav.replay.reexec import reexecute
