@@ -14,7 +14,12 @@ import pytest
 
 from rdv_mav.mavlink.tlog import iter_tlog
 from tests.sitl_harness import PAPER, ROOT, free_port_block, sitl
-from tests.timing_checks import assert_one_setpoint_per_run_tick, assert_scheduler_kept_its_grid, read_bridge_log, run_ticks
+from tests.timing_checks import (
+    assert_one_setpoint_per_run_tick,
+    assert_scheduler_kept_its_grid,
+    read_bridge_log,
+    run_ticks,
+)
 
 
 def _ports(n: int = 5) -> list[str]:

@@ -147,7 +147,7 @@ def _links(out) -> dict:
         r = radio[i - 1]
         assert r["impaired"] and set(r["links_in"]) == {str(j) for j in log.neighbour_seqs}, (i, r)
         got_i = 0
-        for j, seqs in log.neighbour_seqs.items():
+        for seqs in log.neighbour_seqs.values():
             n_j, g_j, runs_j = loss_runs(seqs)
             span, got, got_i = span + n_j, got + g_j, got_i + g_j
             runs += runs_j
@@ -165,7 +165,7 @@ def test_delay_jitter_and_random_loss_on_every_neighbour_link(tmp_path):
     assert_rendezvous(s, 120.0)
     nb = _nb(out, 3)["neighbours"]
     for j in ("2", "4"):
-        rec, gaps, late = nb[j]["received"], nb[j]["lost"], nb[j]["out_of_order"]
+        rec, late = nb[j]["received"], nb[j]["out_of_order"]
         assert late > 0.2 * rec, nb[j]  # 100 +- 30 ms jitter at 100 Hz reorders a lot
         assert 90.0 < nb[j]["age_ms"]["p50"] < 140.0, nb[j]["age_ms"]  # 100 ms delay (+ tick grid, + losses)
     L = _links(out)
