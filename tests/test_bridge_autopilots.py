@@ -174,7 +174,10 @@ def test_three_vehicles_in_rate_mode_fly_both_personalities_with_one_config(tmp_
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
     s = json.loads((out / "summary.json").read_text())
-    assert s["time_to_rendezvous_s"] == pytest.approx(ref, rel=0.05), (s["time_to_rendezvous_s"], ref)
+    if clock == "lockstep":  # the same ticks as in-process: the same meeting time
+        assert s["time_to_rendezvous_s"] == pytest.approx(ref, rel=0.05), (s["time_to_rendezvous_s"], ref)
+    else:  # realtime: the vehicles are released as each enters OFFBOARD, so only the outcome is checked
+        assert s["time_to_rendezvous_s"] is not None and s["time_to_rendezvous_s"] < 16.0, s["time_to_rendezvous_s"]
     assert s["max_pairwise_distance_m"] < 0.01
     mode = "OFFBOARD" if autopilot == "px4" else "GUIDED"
     for i in (1, 2, 3):
