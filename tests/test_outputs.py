@@ -317,3 +317,17 @@ def test_swarm_score_marks_partial_and_reads_only_this_launchs_children(tmp_path
     assert sorted(s["bridges"]) == ["1", "2", "3-restart1", "4", "5"]  # not the stale bridge9-restart1
     assert s["bridges"]["2"]["partial"] is True
     assert json.loads((out / "summary.json").read_text())["partial"] is True
+
+
+def test_atomic_summaries_get_a_normal_files_mode(tmp_path):
+    """mkstemp's temporary files are 0600; a summary must be readable like any file the user writes."""
+    import os
+
+    from rdv_mav.config.outdir import write_json_atomic
+
+    old = os.umask(0o022)
+    try:
+        p = write_json_atomic(tmp_path / "summary.json", {"a": 1})
+    finally:
+        os.umask(old)
+    assert os.stat(p).st_mode & 0o777 == 0o644

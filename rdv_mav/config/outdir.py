@@ -38,6 +38,10 @@ def _clean(o: Any) -> Any:
     return o
 
 
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)  # read once at import (os.umask can only be read by setting it)
+
+
 def write_json_atomic(path: str | Path, obj: Any, **dumps_kw: Any) -> Path:
     """Write ``obj`` as JSON to ``path`` atomically: into a temporary file in the same folder, then
     ``os.replace`` over ``path``. A reader sees the old file or the new one, never a torn one, and
@@ -47,6 +51,7 @@ def write_json_atomic(path: str | Path, obj: Any, **dumps_kw: Any) -> Path:
     text = json.dumps(obj, **{"indent": 2, **dumps_kw}) + "\n"
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600: give the file a normal file's mode
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
         os.replace(tmp, path)
