@@ -170,13 +170,8 @@ class NeighbourTable:
             return False
         tr = self.tracks[s.vehicle_id]
         ref = tr.candidate if tr.quarantined else self.latest.get(s.vehicle_id)
-        if ref is not None:
-            if s.seq == ref.seq and s.t_us == ref.t_us:
-                st.duplicates += 1
-                return False
-            if s.t_us <= ref.t_us:
-                st.out_of_order += 1
-                return False
+        if _not_newer(s, ref, st):
+            return False
         self._count_sequence(s, st, tr, lim)
         why = _out_of_bounds(s, lim)
         if why is not None:
@@ -229,19 +224,15 @@ class NeighbourTable:
             tr.seen_t, tr.seen_seq = s.t_us, s.seq
 
     def _offer_plain(self, s: NeighbourSample, st: NeighbourStats) -> bool:
+        """Without limits: finite, newer by its stamp; losses by its sequence number."""
         vals = (*s.position_m, *s.velocity_mps, *s.q, *s.omega_body, s.u, s.u_dot)
         if not all(math.isfinite(x) for x in vals) or not sum(c * c for c in s.q) > 0.5:
             st.malformed += 1
             return False
         old = self.latest.get(s.vehicle_id)
+        if _not_newer(s, old, st):
+            return False
         if old is not None:
-            # order by the sender's stamp (the shared clock), losses by its sequence number
-            if s.seq == old.seq and s.t_us == old.t_us:
-                st.duplicates += 1
-                return False
-            if s.t_us <= old.t_us:
-                st.out_of_order += 1
-                return False
             gap = (s.seq - old.seq) % 2**32
             if gap == 0 or gap > 2**31:  # newer stamp, older sequence: the sender restarted
                 st.sender_restarts += 1
@@ -357,3 +348,17 @@ class BridgeMeasurement:
         inp = build_local_input(0, meas, list(range(1, len(meas))), with_own_velocity=self.with_own_velocity,
                                 fades=fades, ids=ids)  # fmt: skip
         return inp, used
+
+
+def _not_newer(s: NeighbourSample, ref: NeighbourSample | None, st: NeighbourStats) -> bool:
+    """Samples are ordered by the sender's stamp (the shared clock, D23): the same sequence and
+    stamp is a duplicate, an older or equal stamp is out of order (both counted)."""
+    if ref is None:
+        return False
+    if s.seq == ref.seq and s.t_us == ref.t_us:
+        st.duplicates += 1
+        return True
+    if s.t_us <= ref.t_us:
+        st.out_of_order += 1
+        return True
+    return False
