@@ -58,8 +58,8 @@ SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INF
 # VFR_HUD, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, HIGHRES_IMU, TIMESYNC, ALTITUDE, BATTERY_STATUS,
 # ESTIMATOR_STATUS, WIND_COV, VIBRATION, HOME_POSITION, ODOMETRY, UTM_GLOBAL_POSITION
 LOCKSTEP_UNUSED_STREAMS = (2, 24, 25, 30, 33, 36, 62, 74, 83, 85, 105, 111, 141, 147, 230, 231, 241, 242, 331, 340)
-STATUSTEXT_FRESH_S = 3.0
-REASON_WAIT_S = 0.3  # a refusal's STATUSTEXT is taken from this long before or after its ACK  # an autopilot message this recent is taken as the reason for a refusal
+STATUSTEXT_FRESH_S = 3.0  # an autopilot message this recent is taken as the reason for a refusal
+REASON_WAIT_S = 0.3  # a refusal's STATUSTEXT is taken from this long before or after its ACK
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
