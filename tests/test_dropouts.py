@@ -34,7 +34,11 @@ def assert_rendezvous(s: dict, duration: float) -> None:
 
 def test_a_bridge_killed_and_restarted_mid_run_rejoins(tmp_path):
     out = tmp_path / "kill"
-    s = swarm(out, *FAST, duration=110.0, timeout=500, extra=("--kill-bridge", "3@20:2"))  # rendezvous at 93 s
+    # The restart comes 2 s of WALL time after the kill, and in lockstep the SITL stops waiting for a
+    # dead bridge after three timeouts (D14), so how much simulated time vehicle 3 spends in PX4's
+    # failsafe grows with the machine's speed: rendezvous came at 93 s on a loaded machine and at
+    # 108 s on a quiet one. 180 s leaves room for a machine twice as fast again.
+    s = swarm(out, *FAST, duration=180.0, timeout=600, extra=("--kill-bridge", "3@20:2"))
     assert s["exit_codes"]["bridge3"] == -9 and s["exit_codes"]["bridge3-restart1"] == 0, s["exit_codes"]
     assert [f.get("killed") or f.get("restarted") for f in s["faults"]] == ["bridge3", "bridge3-restart1"]
     assert s["bridges"]["3-restart1"]["phase"] == "run" and s["bridges"]["3-restart1"]["time_in_offboard_s"] > 50
@@ -44,7 +48,7 @@ def test_a_bridge_killed_and_restarted_mid_run_rejoins(tmp_path):
     for j in ("2", "4"):  # its neighbours saw it go, and come back with a fresh sequence
         nb = json.loads((out / f"bridge{j}" / "summary.json").read_text())["neighbours"]["3"]
         assert nb["sender_restarts"] == 1 and nb["faded_out_ticks"] > 100 and nb["out_of_order"] == 0, nb
-    assert_rendezvous(s, 110.0)
+    assert_rendezvous(s, 180.0)
 
 
 def _rates(tlog, kinds: dict[str, tuple[int, int | None]], t_from_s: float) -> dict[str, float]:
