@@ -178,7 +178,10 @@ def test_three_vehicles_in_rate_mode_fly_both_personalities_with_one_config(tmp_
         assert s["time_to_rendezvous_s"] == pytest.approx(ref, rel=0.05), (s["time_to_rendezvous_s"], ref)
     else:  # realtime: the vehicles are released as each enters OFFBOARD, so only the outcome is checked
         assert s["time_to_rendezvous_s"] is not None and s["time_to_rendezvous_s"] < 16.0, s["time_to_rendezvous_s"]
-    assert s["max_pairwise_distance_m"] < 0.01
+    # lockstep ends where in-process ends (< 1 cm at 16 s); realtime releases each vehicle when the
+    # scheduler lets it enter OFFBOARD, so its final spread depends on load (1.6 cm seen at load 4):
+    # it is held to the config's rendezvous tolerance, the metric's own definition of "met"
+    assert s["max_pairwise_distance_m"] < (0.01 if clock == "lockstep" else 0.1), s["max_pairwise_distance_m"]
     mode = "OFFBOARD" if autopilot == "px4" else "GUIDED"
     for i in (1, 2, 3):
         b = json.loads((out / f"bridge{i}" / "summary.json").read_text())
