@@ -14,8 +14,28 @@ from tests.test_bridge_e2e import swarm
 @pytest.fixture(scope="module")
 def lockstep_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("replay") / "ls"
-    swarm(out, "disturbances.enabled=true", duration=2.0)
+    # bridge 1 records in 64 kB segments (about 12 for this run): its replay runs across them
+    swarm(out, "disturbances.enabled=true", duration=2.0, extra=("--bridge-set", "1:bridge.tlog_max_bytes=65536"))
     return out
+
+
+def test_a_size_rotated_recording_is_a_chain_of_whole_tlogs(lockstep_run):
+    from rdv_mav.mavlink.tlog import tlog_segments
+    from rdv_mav.replay.reader import TlogReader
+
+    segs = tlog_segments(lockstep_run / "bridge1" / "bridge.tlog")
+    assert len(segs) >= 3 and [p.name for p in segs[:3]] == ["bridge.tlog", "bridge.0001.tlog", "bridge.0002.tlog"]
+    assert all(p.stat().st_size <= 65536 for p in segs) and all(p.stat().st_size > 60000 for p in segs[:-1])
+    s = json.loads((lockstep_run / "bridge1" / "summary.json").read_text())
+    assert s["tlog_segments"] == len(segs)
+    total = 0
+    for p in segs:  # each segment alone is a sound tlog (a record is never split)
+        r = TlogReader(p, follow_segments=False)
+        total += sum(1 for _ in r)
+        assert r.stats.truncated_tail_bytes == 0 and r.stats.garbage_bytes == 0 and r.stats.segments == 1
+    whole = TlogReader(segs[0])
+    assert sum(1 for _ in whole) == total == s["tlog_records"] and whole.stats.segments == len(segs)
+    assert len(tlog_segments(lockstep_run / "bridge2" / "bridge.tlog")) == 1  # the others keep one file
 
 
 def test_every_bridge_of_a_lockstep_run_replays_bit_exactly(lockstep_run, capsys):

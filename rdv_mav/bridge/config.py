@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
+from rdv_mav.mavlink.tlog import MIN_SEGMENT_BYTES
 
 AUTOPILOTS = ("px4", "ardupilot")
 # ArduPilot Copter GUIDED: thrust is normalised collective thrust only with GUID_OPTIONS bit 3, and
@@ -64,6 +65,7 @@ class BridgeConfig:
     max_bytes_per_poll: int = 256 << 10
     relock_after_s: float = 5.0  # the autopilot's address may change only after this long silent
     hover_estimate: bool = False  # normalise thrust by the online hover estimate (rdv_mav/bridge/hover.py, D45)
+    tlog_max_bytes: int = 0  # > 0: bridge.tlog is cut into segments of at most this size (rdv_mav/mavlink/tlog.py)
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:
@@ -85,6 +87,14 @@ def _hosts(t: Table, n: int) -> tuple[str, ...]:
     if not (isinstance(v, list) and len(v) == n and all(isinstance(h, str) and h for h in v)):
         raise t.fail("peer_hosts", v, f"expected {n} host names or addresses, one per vehicle (where its bridge listens)")
     return tuple(v)
+
+
+def _segment_bytes(t: Table) -> int:
+    v = t.integer("tlog_max_bytes", 0, ge=0)
+    if 0 < v < MIN_SEGMENT_BYTES:
+        raise t.fail("tlog_max_bytes", v, f"expected 0 (one file) or at least {MIN_SEGMENT_BYTES} bytes, e.g. 64000000 "
+                     "for 64 MB segments")  # fmt: skip
+    return v
 
 
 def _sitl_autopilot(sitl: dict) -> str:
@@ -142,6 +152,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         max_bytes_per_poll=t.integer("max_bytes_per_poll", 256 << 10, ge=1 << 10),
         relock_after_s=t.number("relock_after_s", 5.0, gt=0.0),
         hover_estimate=t.boolean("hover_estimate", False),
+        tlog_max_bytes=_segment_bytes(t),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:

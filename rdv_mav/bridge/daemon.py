@@ -227,7 +227,7 @@ class Bridge:
         if self.clock == "realtime":
             self.nb_ep = UdpEndpoint(c.neighbour_host, c.neighbour_port_base + self.i, **caps)
             self.sel.register(self.nb_ep.sock, selectors.EVENT_READ, ("nb", self.nb_ep))
-        self.tlog = TlogWriter(self.out / "bridge.tlog")
+        self.tlog = TlogWriter(self.out / "bridge.tlog", max_bytes=c.tlog_max_bytes)
         self._write_run_config()
         # a marked partial summary every 5 s, so that a SIGKILL leaves one (docs/outputs.md)
         self._partial = PartialSummary(self.out / "summary.json", every_s=5.0)
@@ -1146,4 +1146,5 @@ class Bridge:
             "neighbour_stamp_lag_ms": {str(j): _pct([x * 1e-3 for x in v]) for j, v in self.nb_lag_us.items()},
             "mode_events": self.mode_events,
             "tlog_records": self.tlog.records,
+            "tlog_segments": self.tlog.segments,
         }

@@ -102,7 +102,7 @@ RUN_OUTPUTS: dict[str, tuple[str, ...]] = {
     "simulate": ("summary.json", "trajectory.npz", "scenario.json", "figure.png", "figure_centroid.png"),
     "swarm": ("summary.json", "figure.png", "figure_centroid.png", "sitl", "sitl.log", "bridge[0-9]*"),
     "sitl": ("summary.json", "ground_truth.csv"),
-    "bridge": ("summary.json", "bridge.tlog", "run_config.json"),
+    "bridge": ("summary.json", "bridge.tlog", "bridge.[0-9][0-9][0-9][0-9].tlog", "run_config.json"),
     "montecarlo": ("summary.json", "manifest.json", "results.jsonl", "results.csv", "convergence.png",
                    "time_to_rendezvous.png", "worst_attitudes.png", "nonconverged"),  # fmt: skip
     "replay": ("log_summary.json", "setpoints.csv", "replay_summary.json"),

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, NamedTuple
 
+from rdv_mav.mavlink.tlog import tlog_segments
+
 STX_V2, STX_V1 = 0xFD, 0xFE
 _TS = struct.Struct(">Q")
 _SIGNED = 0x01
@@ -142,7 +144,8 @@ class TlogRecord(NamedTuple):
 class ReadStats:
     """What the reader saw and skipped, by reason. Complete once iteration has finished."""
 
-    file_bytes: int = 0
+    file_bytes: int = 0  # all segments together
+    segments: int = 0  # files read: 1, or the length of a size-rotated chain
     records: int = 0  # frames yielded (known and unknown ids)
     v1_frames: int = 0
     v2_frames: int = 0
@@ -177,8 +180,9 @@ class TlogReader:
     over with fresh stats.
     """
 
-    def __init__(self, source: str | Path | bytes, table: MessageTable | None = None) -> None:
+    def __init__(self, source: str | Path | bytes, table: MessageTable | None = None, *, follow_segments: bool = True) -> None:
         self.path = None if isinstance(source, (bytes, bytearray)) else Path(source)
+        self.follow_segments = follow_segments  # False: this one file, even if segments follow it
         self._bytes = bytes(source) if isinstance(source, (bytes, bytearray)) else None
         self.table = table or message_table()
         self.stats = ReadStats()
@@ -192,14 +196,19 @@ class TlogReader:
     def __iter__(self) -> Iterator[TlogRecord]:
         self.stats = ReadStats()
         if self._bytes is not None:
+            self.stats.segments = 1
             yield from self._records(self._bytes)
             return
-        with open(self.path, "rb") as f:
-            size = f.seek(0, 2)
-            if size == 0:
-                return
-            with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
-                yield from self._records(data)
+        # a size-rotated recording (bridge.tlog, bridge.0001.tlog, ...) reads as one log; offsets
+        # are per segment, ``stats.segments`` says how many were read
+        for seg in tlog_segments(self.path) if self.follow_segments else [self.path]:
+            self.stats.segments += 1
+            with open(seg, "rb") as f:
+                size = f.seek(0, 2)
+                if size == 0:
+                    continue
+                with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+                    yield from self._records(data)
 
     # --- framing -------------------------------------------------------------------------------
     def _check(self, data, j: int, n: int) -> tuple[int, int, int]:
@@ -324,7 +333,7 @@ class TlogReader:
         st = self.stats
         self._vouched = set()
         n = len(data)
-        st.file_bytes = n
+        st.file_bytes += n
         check = self._check
         unpack_ts = _TS.unpack_from
         prev_t: int | None = None

@@ -49,6 +49,7 @@ class ReplayError(Exception):
 
 class _NullTlog:
     records = 0
+    segments = 1
 
     def write(self, t_unix_us: int, packet: bytes) -> None:
         pass

@@ -101,6 +101,7 @@ class LogSummary:
             "bridge_log": self.is_bridge_log,
             "records": self.stats.records,
             "file_bytes": self.stats.file_bytes,
+            "segments": self.stats.segments,
             "earliest_stamp_us": self.first_us,
             "latest_stamp_us": self.last_us,
             "earliest_stamp_utc": _utc(self.first_us),
@@ -452,7 +453,8 @@ def format_summary(s: LogSummary, *, max_types: int = 40) -> str:
     d = s.as_dict()
     out = []
     span = d["span_s"]
-    out.append(f"{d['path']}: {d['records']} records, {d['file_bytes']} bytes"
+    segs = f" in {d['segments']} segments" if d.get("segments", 1) > 1 else ""
+    out.append(f"{d['path']}: {d['records']} records, {d['file_bytes']} bytes{segs}"
                + (f", {d['earliest_stamp_utc'] or 'stamp ' + str(d['earliest_stamp_us'])} + {span:.3f} s" if span is not None else ""))  # fmt: skip
     out.append(f"recorded by: {d['recorder']}")
     fr = d["frames"]
