@@ -35,6 +35,7 @@ BENCH_SUITES = {
     "link": ("rdv_mav.link.bench", "run_link_bench"),
     "scale": ("rdv_mav.bench.scale", "run_scale_bench"),
     "timing": ("rdv_mav.bench.timing", "run_timing_suite"),
+    "flood": ("rdv_mav.bench.flood", "run_flood_suite"),
 }
 
 
