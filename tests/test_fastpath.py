@@ -57,9 +57,9 @@ def test_bridge_encoders_match_pymavlink():
          (4000, 3, 1, 128, [1, 0, 0, 0], 0.1, -0.2, 0.0, 0.49), (4000, 1, 0, 0, 0, 0.1, -0.2, 0.0, 0.49, 3, 1, 128)),
         (d.MAVLink_rdv_bridge_tick_message, a.rdv_bridge_tick_encode,
          (5, 6, 7, 8, [1, 2, 0, 0, 0, 0, 0, 0], [9, 10, 0, 0, 0, 0, 0, 0], [1.0, 0.5, 0, 0, 0, 0, 0, 0], [0.1, 0.2, 0.3],
-          [0.0, 0.0, 0.0], 0.49, 19.6, 0.1, 120, 9, 70_000),
+          [0.0, 0.0, 0.0], 0.49, 19.6, 0.1, 120, 9, 70_000, 4_123),
          (5, 6, 7, 8, 9, 10, 0, 0, 0, 0, 0, 0, 1.0, 0.5, 0, 0, 0, 0, 0, 0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.49, 19.6, 0.1,
-          120, 1, 2, 0, 0, 0, 0, 0, 0, 9, 70_000)),  # the last: the compute_us32 extension
+          120, 1, 2, 0, 0, 0, 0, 0, 0, 9, 70_000, 4_123)),  # the last two: the compute_us32, wall_interval_us extensions
     ]  # fmt: skip
     for cls, enc, args, wire in cases:
         want = enc(*args).pack(a)

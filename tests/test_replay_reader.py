@@ -380,6 +380,9 @@ def test_bridge_series_is_what_the_loop_did(swarm_run):
     b = bridge_series(swarm_run / "bridge2" / "bridge.tlog")
     assert b.vehicle_id == 2 and b.clock == "lockstep"
     assert len(b.tick_us) >= 2 * 250 and set(b.loop_period_ms.tolist()) == {4.0}
+    # the wall-clock cost of each lockstep tick (RDV_BRIDGE_TICK.wall_interval_us): 0 only at the first
+    assert b.wall_interval_us[0] == 0 and (b.wall_interval_us[1:] > 0).all()
+    assert b.summary()["wall_interval_ms"]["n"] == len(b.tick_us) - 1
     assert (b.telemetry_age_ms == 0.0).all()  # lockstep: the tick's own telemetry
     assert sorted(b.neighbours) == [1, 3]
     for nb in b.neighbours.values():

@@ -781,9 +781,11 @@ class Bridge:
         w0 = self._tick_w0 = time.perf_counter()
         if self.clock == "lockstep" and self.last_tick_ms is None:
             self.mav.seq = 0  # the first packet after the release carries seq 0: lockstep output repeats byte for byte
+        wall_dt = 0.0
         if self._last_tick_wall is not None:
+            wall_dt = w0 - self._last_tick_wall
             if self.clock == "realtime":
-                self.tick_intervals_s.append(w0 - self._last_tick_wall)
+                self.tick_intervals_s.append(wall_dt)
             else:
                 self.tick_intervals_s.append((t_ms - self.last_tick_ms) / 1000.0)
         self._last_tick_wall = w0
@@ -827,10 +829,10 @@ class Bridge:
         fades = [u[2] for u in used][:8] + [0.0] * (8 - min(8, len(used)))
         o = self.meas.own
         # wire order: time_usec, tick, att/pos stamps, seqs[8], fades[8], rates[3], torque[3], thrust, u, u_dot,
-        # compute_us, ids[8], flags, then the extension compute_us32
+        # compute_us, ids[8], flags, then the extensions compute_us32, wall_interval_us
         rec = self._fast(_ENC_TICK, t_us, self.tick_count, o.att_time_boot_ms, o.pos_time_boot_ms, *seqs, *fades,
                          *rates, *torque, thrust, self.u, self.u_dot, min(65535, int(compute * 1e6)), *ids, flags,
-                         min(2**32 - 1, int(compute * 1e6)))  # fmt: skip
+                         min(2**32 - 1, int(compute * 1e6)), min(2**32 - 1, int(wall_dt * 1e6)))  # fmt: skip
         self.tlog.write(self._now_us(), rec)
 
     def control(self, t_us: int) -> tuple[tuple[float, float, float], float, tuple[float, float, float], int, list]:

@@ -44,6 +44,7 @@
       <field type="uint8_t" name="flags">Bit 0: setpoint sent; bit 1: guard replaced a non-finite setpoint by hover; bit 2: guard clipped; bit 3: in OFFBOARD.</field>
       <extensions/>
       <field type="uint32_t" name="compute_us32" units="us">Wall time spent computing the tick, not clipped (compute_us saturates at 65535); 0 in logs written before it existed.</field>
+      <field type="uint32_t" name="wall_interval_us" units="us">Wall-clock time since this bridge's previous tick: the loop period in realtime; in lockstep, what one lockstep round (SITL step and every bridge's answer) cost in wall time. 0 for the first tick and in logs written before it existed.</field>
     </message>
   </messages>
 </mavlink>

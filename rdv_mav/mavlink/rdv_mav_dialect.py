@@ -6596,22 +6596,22 @@ class MAVLink_rdv_bridge_tick_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_RDV_BRIDGE_TICK
     msgname = "RDV_BRIDGE_TICK"
-    fieldnames = ["time_usec", "tick", "att_time_boot_ms", "pos_time_boot_ms", "neighbour_ids", "neighbour_seqs", "fades", "rates", "torque", "thrust", "u", "u_dot", "compute_us", "flags", "compute_us32"]
-    ordered_fieldnames = ["time_usec", "tick", "att_time_boot_ms", "pos_time_boot_ms", "neighbour_seqs", "fades", "rates", "torque", "thrust", "u", "u_dot", "compute_us", "neighbour_ids", "flags", "compute_us32"]
-    fieldtypes = ["uint64_t", "uint32_t", "uint32_t", "uint32_t", "uint8_t", "uint32_t", "float", "float", "float", "float", "float", "float", "uint16_t", "uint8_t", "uint32_t"]
+    fieldnames = ["time_usec", "tick", "att_time_boot_ms", "pos_time_boot_ms", "neighbour_ids", "neighbour_seqs", "fades", "rates", "torque", "thrust", "u", "u_dot", "compute_us", "flags", "compute_us32", "wall_interval_us"]
+    ordered_fieldnames = ["time_usec", "tick", "att_time_boot_ms", "pos_time_boot_ms", "neighbour_seqs", "fades", "rates", "torque", "thrust", "u", "u_dot", "compute_us", "neighbour_ids", "flags", "compute_us32", "wall_interval_us"]
+    fieldtypes = ["uint64_t", "uint32_t", "uint32_t", "uint32_t", "uint8_t", "uint32_t", "float", "float", "float", "float", "float", "float", "uint16_t", "uint8_t", "uint32_t", "uint32_t"]
     fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {}
-    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "att_time_boot_ms": "ms", "pos_time_boot_ms": "ms", "rates": "rad/s", "torque": "N.m", "u": "N", "u_dot": "N/s", "compute_us": "us", "compute_us32": "us"}
-    native_format = bytearray(b"<QIIIIffffffHBBI")
-    orders = [0, 1, 2, 3, 12, 4, 5, 6, 7, 8, 9, 10, 11, 13, 14]
-    lengths = [1, 1, 1, 1, 8, 8, 3, 3, 1, 1, 1, 1, 8, 1, 1]
-    array_lengths = [0, 0, 0, 0, 8, 8, 3, 3, 0, 0, 0, 0, 8, 0, 0]
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "att_time_boot_ms": "ms", "pos_time_boot_ms": "ms", "rates": "rad/s", "torque": "N.m", "u": "N", "u_dot": "N/s", "compute_us": "us", "compute_us32": "us", "wall_interval_us": "us"}
+    native_format = bytearray(b"<QIIIIffffffHBBII")
+    orders = [0, 1, 2, 3, 12, 4, 5, 6, 7, 8, 9, 10, 11, 13, 14, 15]
+    lengths = [1, 1, 1, 1, 8, 8, 3, 3, 1, 1, 1, 1, 8, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 8, 8, 3, 3, 0, 0, 0, 0, 8, 0, 0, 0]
     crc_extra = 198
-    unpacker = struct.Struct("<QIII8I8f3f3ffffH8BBI")
+    unpacker = struct.Struct("<QIII8I8f3f3ffffH8BBII")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, tick: int, att_time_boot_ms: int, pos_time_boot_ms: int, neighbour_ids: Sequence[int], neighbour_seqs: Sequence[int], fades: Sequence[float], rates: Sequence[float], torque: Sequence[float], thrust: float, u: float, u_dot: float, compute_us: int, flags: int, compute_us32: int = 0):
+    def __init__(self, time_usec: int, tick: int, att_time_boot_ms: int, pos_time_boot_ms: int, neighbour_ids: Sequence[int], neighbour_seqs: Sequence[int], fades: Sequence[float], rates: Sequence[float], torque: Sequence[float], thrust: float, u: float, u_dot: float, compute_us: int, flags: int, compute_us32: int = 0, wall_interval_us: int = 0):
         MAVLink_message.__init__(self, MAVLink_rdv_bridge_tick_message.id, MAVLink_rdv_bridge_tick_message.msgname)
         self._fieldnames = MAVLink_rdv_bridge_tick_message.fieldnames
         self._instance_field = MAVLink_rdv_bridge_tick_message.instance_field
@@ -6631,9 +6631,10 @@ class MAVLink_rdv_bridge_tick_message(MAVLink_message):
         self.compute_us = compute_us
         self.flags = flags
         self.compute_us32 = compute_us32
+        self.wall_interval_us = wall_interval_us
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.tick, self.att_time_boot_ms, self.pos_time_boot_ms, self.neighbour_seqs[0], self.neighbour_seqs[1], self.neighbour_seqs[2], self.neighbour_seqs[3], self.neighbour_seqs[4], self.neighbour_seqs[5], self.neighbour_seqs[6], self.neighbour_seqs[7], self.fades[0], self.fades[1], self.fades[2], self.fades[3], self.fades[4], self.fades[5], self.fades[6], self.fades[7], self.rates[0], self.rates[1], self.rates[2], self.torque[0], self.torque[1], self.torque[2], self.thrust, self.u, self.u_dot, self.compute_us, self.neighbour_ids[0], self.neighbour_ids[1], self.neighbour_ids[2], self.neighbour_ids[3], self.neighbour_ids[4], self.neighbour_ids[5], self.neighbour_ids[6], self.neighbour_ids[7], self.flags, self.compute_us32), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.tick, self.att_time_boot_ms, self.pos_time_boot_ms, self.neighbour_seqs[0], self.neighbour_seqs[1], self.neighbour_seqs[2], self.neighbour_seqs[3], self.neighbour_seqs[4], self.neighbour_seqs[5], self.neighbour_seqs[6], self.neighbour_seqs[7], self.fades[0], self.fades[1], self.fades[2], self.fades[3], self.fades[4], self.fades[5], self.fades[6], self.fades[7], self.rates[0], self.rates[1], self.rates[2], self.torque[0], self.torque[1], self.torque[2], self.thrust, self.u, self.u_dot, self.compute_us, self.neighbour_ids[0], self.neighbour_ids[1], self.neighbour_ids[2], self.neighbour_ids[3], self.neighbour_ids[4], self.neighbour_ids[5], self.neighbour_ids[6], self.neighbour_ids[7], self.flags, self.compute_us32, self.wall_interval_us), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17378,7 +17379,7 @@ class MAVLink(object):
         """
         self.send(self.rdv_neighbour_state_encode(time_usec, seq, x, y, z, vx, vy, vz, q, rollspeed, pitchspeed, yawspeed, u, u_dot, vehicle_id, flags), force_mavlink1=force_mavlink1)
 
-    def rdv_bridge_tick_encode(self, time_usec: int, tick: int, att_time_boot_ms: int, pos_time_boot_ms: int, neighbour_ids: Sequence[int], neighbour_seqs: Sequence[int], fades: Sequence[float], rates: Sequence[float], torque: Sequence[float], thrust: float, u: float, u_dot: float, compute_us: int, flags: int, compute_us32: int = 0) -> MAVLink_rdv_bridge_tick_message:
+    def rdv_bridge_tick_encode(self, time_usec: int, tick: int, att_time_boot_ms: int, pos_time_boot_ms: int, neighbour_ids: Sequence[int], neighbour_seqs: Sequence[int], fades: Sequence[float], rates: Sequence[float], torque: Sequence[float], thrust: float, u: float, u_dot: float, compute_us: int, flags: int, compute_us32: int = 0, wall_interval_us: int = 0) -> MAVLink_rdv_bridge_tick_message:
         """
         The bridge's own record of one control tick, written to its .tlog only
         (never sent): what offline replay needs to re-execute the tick
@@ -17399,11 +17400,12 @@ class MAVLink(object):
         compute_us                : Wall time spent computing the tick. [us] (type:uint16_t)
         flags                     : Bit 0: setpoint sent; bit 1: guard replaced a non-finite setpoint by hover; bit 2: guard clipped; bit 3: in OFFBOARD. (type:uint8_t)
         compute_us32              : Wall time spent computing the tick, not clipped (compute_us saturates at 65535); 0 in logs written before it existed. [us] (type:uint32_t)
+        wall_interval_us          : Wall-clock time since this bridge's previous tick: the loop period in realtime; in lockstep, what one lockstep round (SITL step and every bridge's answer) cost in wall time. 0 for the first tick and in logs written before it existed. [us] (type:uint32_t)
 
         """
-        return MAVLink_rdv_bridge_tick_message(time_usec, tick, att_time_boot_ms, pos_time_boot_ms, neighbour_ids, neighbour_seqs, fades, rates, torque, thrust, u, u_dot, compute_us, flags, compute_us32)
+        return MAVLink_rdv_bridge_tick_message(time_usec, tick, att_time_boot_ms, pos_time_boot_ms, neighbour_ids, neighbour_seqs, fades, rates, torque, thrust, u, u_dot, compute_us, flags, compute_us32, wall_interval_us)
 
-    def rdv_bridge_tick_send(self, time_usec: int, tick: int, att_time_boot_ms: int, pos_time_boot_ms: int, neighbour_ids: Sequence[int], neighbour_seqs: Sequence[int], fades: Sequence[float], rates: Sequence[float], torque: Sequence[float], thrust: float, u: float, u_dot: float, compute_us: int, flags: int, compute_us32: int = 0, force_mavlink1: bool = False) -> None:
+    def rdv_bridge_tick_send(self, time_usec: int, tick: int, att_time_boot_ms: int, pos_time_boot_ms: int, neighbour_ids: Sequence[int], neighbour_seqs: Sequence[int], fades: Sequence[float], rates: Sequence[float], torque: Sequence[float], thrust: float, u: float, u_dot: float, compute_us: int, flags: int, compute_us32: int = 0, wall_interval_us: int = 0, force_mavlink1: bool = False) -> None:
         """
         The bridge's own record of one control tick, written to its .tlog only
         (never sent): what offline replay needs to re-execute the tick
@@ -17424,9 +17426,10 @@ class MAVLink(object):
         compute_us                : Wall time spent computing the tick. [us] (type:uint16_t)
         flags                     : Bit 0: setpoint sent; bit 1: guard replaced a non-finite setpoint by hover; bit 2: guard clipped; bit 3: in OFFBOARD. (type:uint8_t)
         compute_us32              : Wall time spent computing the tick, not clipped (compute_us saturates at 65535); 0 in logs written before it existed. [us] (type:uint32_t)
+        wall_interval_us          : Wall-clock time since this bridge's previous tick: the loop period in realtime; in lockstep, what one lockstep round (SITL step and every bridge's answer) cost in wall time. 0 for the first tick and in logs written before it existed. [us] (type:uint32_t)
 
         """
-        self.send(self.rdv_bridge_tick_encode(time_usec, tick, att_time_boot_ms, pos_time_boot_ms, neighbour_ids, neighbour_seqs, fades, rates, torque, thrust, u, u_dot, compute_us, flags, compute_us32), force_mavlink1=force_mavlink1)
+        self.send(self.rdv_bridge_tick_encode(time_usec, tick, att_time_boot_ms, pos_time_boot_ms, neighbour_ids, neighbour_seqs, fades, rates, torque, thrust, u, u_dot, compute_us, flags, compute_us32, wall_interval_us), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

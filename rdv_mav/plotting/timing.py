@@ -1,6 +1,7 @@
 """The timing plot: the control loop and its data against time.
 
-From bridge logs (:func:`plot_bridge_timing`, one colour per vehicle): loop period, compute time,
+From bridge logs (:func:`plot_bridge_timing`, one colour per vehicle): loop period (in lockstep,
+where the simulated period is constant, the wall-clock time each lockstep tick took), compute time,
 the age of the telemetry and of the neighbour data at each tick, and cumulative losses
 (neighbour messages lost, neighbour-ticks with a stale or missing sample, autopilot-link
 sequence gaps, OFFBOARD ticks without a setpoint). From any other log
@@ -122,13 +123,21 @@ def plot_bridge_timing(path: str | Path, series: list, names: list[str] | None =
     fig, axes = plt.subplots(4, 1, figsize=(9, 11), sharex=True)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     single = len(series) == 1
+    lockstep_wall = None  # the simulated period, when panel 0 shows wall-clock time per lockstep tick
     for i, b in enumerate(series):
         col = colours[i % len(colours)]
         nm = (names[i] if names else None) or f"vehicle {b.vehicle_id or b.system_id}"
         t = b.t_s
         t_end = float(t[-1]) if len(t) else 0.0
         if len(t) >= 2:
-            axes[0].plot(t[1:], b.loop_period_ms, lw=0.8, color=col, label=nm)
+            wall = b.wall_interval_ms if b.clock == "lockstep" else None
+            if wall is not None and np.isfinite(wall).any():
+                # lockstep: the simulated period is constant by construction; what varies is the wall
+                # time each lockstep round took (SITL step + every bridge's answer)
+                axes[0].plot(t[1:], wall, lw=0.6, color=col, label=nm)
+                lockstep_wall = float(np.nanmedian(b.loop_period_ms))
+            else:
+                axes[0].plot(t[1:], b.loop_period_ms, lw=0.8, color=col, label=nm)
         axes[1].plot(t, b.compute_us / 1000.0, lw=0.6, color=col, label=nm)
         axes[2].plot(t, b.telemetry_age_ms, lw=0.9, color=col, label=f"{nm}: telemetry")
         if b.neighbours:
@@ -152,7 +161,12 @@ def plot_bridge_timing(path: str | Path, series: list, names: list[str] | None =
         axes[3].step(*_cum(b.telemetry_lost_t_s, b.telemetry_lost_n, t_end), where="post", color=col, ls=":", lw=1.2,
                      label=f"{nm}: autopilot link lost")  # fmt: skip
         axes[3].plot(t, np.cumsum(b.setpoint_missing), color=col, ls="-.", lw=1.0, label=f"{nm}: OFFBOARD ticks without setpoint")
-    axes[0].set_ylabel("loop period [ms]")
+    if lockstep_wall is not None:
+        axes[0].axhline(lockstep_wall, color="k", ls="--", lw=0.8, label=f"simulated period {lockstep_wall:g} ms (below: faster than real time)")
+        axes[0].set_ylabel("wall-clock per\nlockstep tick [ms]")
+        axes[0].set_yscale("log")
+    else:
+        axes[0].set_ylabel("loop period [ms]")
     axes[1].set_ylabel("compute per tick [ms]")
     axes[2].set_ylabel("data age at use [ms]")
     axes[3].set_ylabel("cumulative count")

@@ -270,6 +270,16 @@ class BridgeSeries:
     telemetry_lost_t_s: np.ndarray  # sequence gaps on the autopilot link (own system, component 1)
     telemetry_lost_n: np.ndarray
     states: dict[int, np.ndarray]  # vehicle id → (M, 7): t_s, x, y, z, vx, vy, vz (shared NED datum)
+    # wall-clock time since the previous tick (µs; 0: the first tick, or a log from before the field):
+    # in lockstep what each lockstep round cost, which loop_period_ms (simulated, constant) cannot show
+    wall_interval_us: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @property
+    def wall_interval_ms(self) -> np.ndarray:
+        """Per tick after the first; NaN where the log does not have it."""
+        w = self.wall_interval_us[1:].astype(float) / 1000.0
+        w[w <= 0.0] = np.nan
+        return w
 
     @property
     def loop_period_ms(self) -> np.ndarray:
@@ -296,6 +306,7 @@ class BridgeSeries:
             "ticks": int(len(self.tick_us)),
             "control_span_s": float(self.t_s[-1]) if len(self.t_s) else 0.0,
             "loop_period_ms": pct(self.loop_period_ms),
+            "wall_interval_ms": pct(self.wall_interval_ms) if len(self.wall_interval_us) else None,
             "compute_us": pct(self.compute_us.astype(float)),
             "telemetry_age_ms": pct(self.telemetry_age_ms),
             "setpoints_sent": int(((self.flags & 1) != 0).sum()),
@@ -333,7 +344,7 @@ def bridge_series(path: str | Path, *, keep_samples: int = 256) -> BridgeSeries:
     ti, ni = dt.index, dn.index
     i_att = da.index["time_boot_ms"]
     i_ids, i_seqs, i_fades = ti["neighbour_ids"], ti["neighbour_seqs"], ti["fades"]
-    i_c16, i_c32 = ti["compute_us"], ti["compute_us32"]
+    i_c16, i_c32, i_wall = ti["compute_us"], ti["compute_us32"], ti["wall_interval_us"]
     i_nb = [ni[k] for k in ("time_usec", "x", "y", "z", "vx", "vy", "vz")]
     first = _first_tick(TlogReader(path, table))
     if first is None:
@@ -342,6 +353,7 @@ def bridge_series(path: str | Path, *, keep_samples: int = 256) -> BridgeSeries:
     tick0_us = dt(first.frame)[ti["time_usec"]]
     lockstep = tick0_us < _LOCKSTEP_LIMIT_US
     rec_t, tick_us, compute, flags, tel_age = array("q"), array("q"), array("q"), array("q"), array("d")
+    wall = array("q")
     att_rx: dict[int, int] = {}  # recent ATTITUDE_QUATERNION time_boot_ms → receipt stamp (realtime ages)
     nb_seen: dict[int, dict[int, int]] = {}  # neighbour → recent seq → its time_usec
     nb_last: dict[int, int] = {}
@@ -423,6 +435,7 @@ def bridge_series(path: str | Path, *, keep_samples: int = 256) -> BridgeSeries:
             tick_us.append(t_us)
             # the uint32 extension when present (0 in logs from before it existed: the uint16, clipped at 65535)
             compute.append(f[i_c32] or f[i_c16])
+            wall.append(f[i_wall])
             flags.append(f[ti["flags"]])
     k = len(tick_us)
     neighbours = {}
@@ -440,7 +453,7 @@ def bridge_series(path: str | Path, *, keep_samples: int = 256) -> BridgeSeries:
     ints = lambda a: np.array(a, dtype=np.int64)  # noqa: E731
     return BridgeSeries(str(path), own_vid, own_sys, "lockstep" if lockstep else "realtime", (ints(rec_t) - t_ref) * 1e-6,
                         ints(tick_us), ints(compute), ints(flags), np.array(tel_age, dtype=float), neighbours,
-                        np.array(tel_lost_t, dtype=float), ints(tel_lost_n), st_arr)  # fmt: skip
+                        np.array(tel_lost_t, dtype=float), ints(tel_lost_n), st_arr, ints(wall))  # fmt: skip
 
 
 # --- the human-readable table ----------------------------------------------------------------------
