@@ -64,6 +64,10 @@ class BridgeConfig:
     max_bytes_per_poll: int = 256 << 10
     relock_after_s: float = 5.0  # the autopilot's address may change only after this long silent
     hover_estimate: bool = False  # normalise thrust by the online hover estimate (rdv_mav/bridge/hover.py, D45)
+    # the autopilot link as connection URLs, one per vehicle, placeholders filled (rdv_mav/bridge/connection.py,
+    # D65-D69); () = udpin://{autopilot_host}:{autopilot_port_base + i}, today's link exactly
+    autopilot_url: tuple[str, ...] = ()
+    stream_max_bytes_per_poll: int = 8192  # byte streams (TCP, serial): bytes read per loop pass; the rest waits
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:
@@ -85,6 +89,37 @@ def _hosts(t: Table, n: int) -> tuple[str, ...]:
     if not (isinstance(v, list) and len(v) == n and all(isinstance(h, str) and h for h in v)):
         raise t.fail("peer_hosts", v, f"expected {n} host names or addresses, one per vehicle (where its bridge listens)")
     return tuple(v)
+
+
+def _urls(t: Table, sc: Scenario, sitl: dict) -> tuple[str, ...]:
+    """``bridge.autopilot_url``: one URL for every vehicle (with placeholders) or a list of one per vehicle.
+    Placeholders: {i} (0-based index), {id} (1-based), {port} (autopilot_port_base + i), {tcp_port}
+    (sitl.tcp_port_base, else 5760, + 10 i: ArduPilot SITL's serial0 layout)."""
+    from rdv_mav.bridge.connection import UrlError, parse_url  # the link layer; config stays importable alone
+
+    v = t.raw("autopilot_url", None)
+    if v is None:
+        return ()
+    if isinstance(v, str):
+        templates = [v] * sc.n
+    elif isinstance(v, list) and len(v) == sc.n and all(isinstance(x, str) for x in v):
+        templates = list(v)
+    else:
+        raise t.fail("autopilot_url", v, f"expected a connection URL or a list of {sc.n} (one per vehicle), "
+                     'e.g. "udpin://0.0.0.0:{port}" or "tcpout://127.0.0.1:{tcp_port}"')  # fmt: skip
+    base = t.data.get("autopilot_port_base", int(sitl.get("offboard_port_base", 14540)))
+    tcp = sitl.get("tcp_port_base", 5760)
+    tcp = tcp if isinstance(tcp, int) and tcp > 0 else 5760
+    out = []
+    for i, tpl in enumerate(templates):
+        try:
+            url = tpl.format(i=i, id=i + 1, port=base + i if isinstance(base, int) else 0, tcp_port=tcp + 10 * i)
+            parse_url(url)
+        except (KeyError, IndexError, ValueError) as e:
+            what = f"unknown placeholder {e}: use {{i}}, {{id}}, {{port}} or {{tcp_port}}" if isinstance(e, (KeyError, IndexError)) else str(e)
+            raise t.fail("autopilot_url", v, f"vehicle {i + 1}: {what}") from None
+        out.append(url)
+    return tuple(out)
 
 
 def _sitl_autopilot(sitl: dict) -> str:
@@ -142,6 +177,8 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         max_bytes_per_poll=t.integer("max_bytes_per_poll", 256 << 10, ge=1 << 10),
         relock_after_s=t.number("relock_after_s", 5.0, gt=0.0),
         hover_estimate=t.boolean("hover_estimate", False),
+        autopilot_url=_urls(t, sc, sitl),
+        stream_max_bytes_per_poll=t.integer("stream_max_bytes_per_poll", 8192, ge=512, lt=1 << 24),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:

@@ -26,6 +26,7 @@ from rdv_mav.bridge import realtime
 from rdv_mav.bridge.autopilot import MAV_RESULT, ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
+from rdv_mav.bridge.connection import open_autopilot_link, parse_url
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.hover import HoverEstimator
 from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
@@ -221,8 +222,23 @@ class Bridge:
         c = self.cfg
         self.sel = selectors.DefaultSelector()
         caps = {"rcvbuf": c.socket_rcvbuf_bytes, "max_datagrams": c.max_datagrams_per_poll, "max_bytes": c.max_bytes_per_poll}
-        self.ap_ep = UdpEndpoint(c.autopilot_host, c.autopilot_port_base + self.i, **caps)
-        self.sel.register(self.ap_ep.sock, selectors.EVENT_READ, ("ap", self.ap_ep))
+        self.ap_stream = None  # a byte-stream autopilot link (tcp, serial): rdv_mav/bridge/connection.py
+        if c.autopilot_url:  # bridge.autopilot_url (D65-D69); without it, today's udpin link exactly
+            url = parse_url(c.autopilot_url[self.i])
+            if url.note():
+                self.log(f"bridge.autopilot_url: {url.note()}")
+            self.ap_ep = open_autopilot_link(url, stream_max_bytes=c.stream_max_bytes_per_poll, log=self.log, **caps)
+            if self.ap_ep.fixed_peer is not None:  # the URL names the autopilot: locked to it from the start
+                self.authority = AutopilotAuthority(c.relock_after_s, fixed=self.ap_ep.fixed_peer)
+                self.ap_addr = self.ap_ep.fixed_peer
+            if url.stream:
+                self.ap_stream = self.ap_ep
+                self.ap_ep.register(self.sel, ("ap", self.ap_ep))
+            else:
+                self.sel.register(self.ap_ep.sock, selectors.EVENT_READ, ("ap", self.ap_ep))
+        else:
+            self.ap_ep = UdpEndpoint(c.autopilot_host, c.autopilot_port_base + self.i, **caps)
+            self.sel.register(self.ap_ep.sock, selectors.EVENT_READ, ("ap", self.ap_ep))
         self.nb_ep = None
         if self.clock == "realtime":
             self.nb_ep = UdpEndpoint(c.neighbour_host, c.neighbour_port_base + self.i, **caps)
@@ -997,6 +1013,8 @@ class Bridge:
         for key in list(self.sel.get_map().values()):
             origin, ep = key.data
             for _ in range(8192 // ep.max_datagrams):
+                if ep is self.ap_stream:
+                    ep.service()  # a fresh byte budget for each read
                 got = ep.read()
                 for data, addr in got:
                     self._handle(data, addr, origin)
@@ -1030,7 +1048,8 @@ class Bridge:
                 old[sig] = signal.signal(sig, lambda s, f: setattr(self, "stop_requested", True))
             except ValueError:
                 pass
-        self.log(f"vehicle {self.vid} (sysid {self.sysid}): autopilot on {self.cfg.autopilot_host}:{self.cfg.autopilot_port_base + self.i}, "
+        where = self.cfg.autopilot_url[self.i] if self.cfg.autopilot_url else f"{self.cfg.autopilot_host}:{self.cfg.autopilot_port_base + self.i}"
+        self.log(f"vehicle {self.vid} (sysid {self.sysid}): autopilot on {where}, "
                  f"clock {self.clock}, {self.sc.controller.output_mode} mode, neighbours {self.nbr_ids}")  # fmt: skip
         self.rt_report = realtime.apply(self.cfg.realtime, self.log)
         loop_gc = realtime.LoopGc(self.cfg.realtime)
@@ -1044,6 +1063,11 @@ class Bridge:
                 timeout = 0.01
                 if self.clock == "realtime" and self._ticking():
                     timeout = max(0.0, self._next_tick - now)
+                stream = self.ap_stream
+                if stream is not None:
+                    stream.service()  # this pass's byte budget; reconnect when due; queued writes
+                    if stream.pending:
+                        timeout = 0.0  # frames parsed but deferred by the last pass's budget
                 for key, _ in self.sel.select(timeout):
                     origin, ep = key.data
                     for data, addr in ep.read():  # bounded: a flood is deferred, never the tick (links.py)
@@ -1051,6 +1075,11 @@ class Bridge:
                         if self.phase not in (Phase.RUN, Phase.PAUSED):
                             # the start-up sequence reacts to each packet: a command goes out as
                             # soon as the heartbeat that allows it is in, before later packets
+                            self._sequence(time.monotonic())
+                if stream is not None and stream.pending:  # the rest of the frame budget, if any is left
+                    for data, addr in stream.read():
+                        self._handle(data, addr, "ap")
+                        if self.phase not in (Phase.RUN, Phase.PAUSED):
                             self._sequence(time.monotonic())
                 now = time.monotonic()
                 if self.clock == "realtime" and (now - last_pass > self.cfg.link_loss_s or self._stall_pending):

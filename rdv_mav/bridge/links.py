@@ -79,8 +79,10 @@ class UdpEndpoint:
 
 
 class AutopilotAuthority:
-    def __init__(self, relock_after_s: float = 5.0) -> None:
-        self.lock: object = _UNLOCKED
+    def __init__(self, relock_after_s: float = 5.0, fixed: Addr | None = None) -> None:
+        # fixed: the address the connection URL names (udpout, tcpout, serial): locked from the start, never moved
+        self.fixed = fixed is not None
+        self.lock: object = _UNLOCKED if fixed is None else fixed
         self.relock_after_s = relock_after_s
         self.last_heard = -1e18
         self.wrong_source = 0
@@ -98,7 +100,7 @@ class AutopilotAuthority:
         """Before parsing: may a datagram from ``addr`` be looked at?"""
         if self.lock is _UNLOCKED or addr == self.lock:
             return True
-        if now - self.last_heard > self.relock_after_s:
+        if not self.fixed and now - self.last_heard > self.relock_after_s:
             return True  # the lock is silent: let heartbeats from elsewhere be considered
         self.wrong_source += 1
         return False
@@ -109,7 +111,7 @@ class AutopilotAuthority:
         if addr == self.lock:
             self.last_heard = now
             return True, False
-        if is_heartbeat and (self.lock is _UNLOCKED or now - self.last_heard > self.relock_after_s):
+        if is_heartbeat and not self.fixed and (self.lock is _UNLOCKED or now - self.last_heard > self.relock_after_s):
             moved = self.lock is not _UNLOCKED
             self.relocks += moved
             self.lock = addr
