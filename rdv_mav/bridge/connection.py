@@ -526,12 +526,13 @@ class StreamEndpoint:
 
 
 def _raw_serial(fd: int, baud: int) -> None:
-    """8N1 raw mode at ``baud``, no flow control, reads never wait (the loop selects on the fd)."""
+    """8N1 raw mode at ``baud``, no flow control. VMIN 1 with O_NONBLOCK: an empty read is EAGAIN and a
+    zero-byte read means hang-up, as on a socket (VMIN 0 would return 0 bytes whenever none wait)."""
     tty.setraw(fd, termios.TCSANOW)
     a = termios.tcgetattr(fd)
     a[2] = (a[2] | termios.CLOCAL | termios.CREAD) & ~(termios.CRTSCTS | termios.CSTOPB | termios.PARENB)
     a[4] = a[5] = BAUDS[baud]
-    a[6][termios.VMIN], a[6][termios.VTIME] = 0, 0
+    a[6][termios.VMIN], a[6][termios.VTIME] = 1, 0
     termios.tcsetattr(fd, termios.TCSANOW, a)
 
 
