@@ -365,9 +365,9 @@ def _free_tcp() -> int:
 
 
 @contextmanager
-def _bridge(tmp_path, sp, *sets: str):
+def _bridge(tmp_path, sp, *sets: str, config=THREE):
     out = tmp_path / "bridge1"
-    cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(THREE), "--vehicle", "1", "--out", str(out),
+    cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(config), "--vehicle", "1", "--out", str(out),
            "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", f"bridge.neighbour_port_base={sp.gcs + 10}",
            *[a for s in sets for a in ("--set", s)]]  # fmt: skip
     b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -399,11 +399,15 @@ def _bridge(tmp_path, sp, *sets: str):
                 b.wait(5)
 
 
-def _fly(tmp_path, sp, url: str, *sets: str) -> tuple[dict, dict, list[str]]:
-    """The bridge on ``url`` until it runs the controller, then 2 s of control; its and the SITL's summaries."""
-    with _bridge(tmp_path, sp, f"bridge.autopilot_url={json.dumps(url)}", *sets) as (b, until, lines, out):
+def _fly(tmp_path, sp, url: str, *sets: str, config=THREE, during=None) -> tuple[dict, dict, list[str]]:
+    """The bridge on ``url`` until it runs the controller, then 2 s of control (``during(lines)`` first,
+    e.g. an attack); its and the SITL's summaries."""
+    with _bridge(tmp_path, sp, f"bridge.autopilot_url={json.dumps(url)}", *sets, config=config) as (b, until, lines, out):
         assert until("running the rendezvous controller"), "".join(lines)
-        time.sleep(2.0)
+        time.sleep(1.0)  # past the 0.25 s after the mode ACK in which a stale heartbeat is ignored
+        if during is not None:
+            during(lines)
+        time.sleep(1.0)
         b.send_signal(signal.SIGTERM)
         assert b.wait(15) == 0
         until("stopped:", 5)
@@ -434,12 +438,33 @@ def test_the_bridge_flies_over_tcpout_to_ardupilot_sitls_tcp_port(tmp_path):
     assert bs["links"]["autopilot_address"] == ["tcp:127.0.0.1", tcp]
 
 
-def test_the_bridge_flies_over_udpout_and_the_deprecated_udp_alias_is_noted(tmp_path):
+PX4_HOLD = 50593792
+
+
+def _evil_frames() -> tuple[bytes, bytes]:
+    """An unsigned HOLD heartbeat and a wild attitude claiming to be vehicle 1's autopilot."""
+    evil = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    return (evil.heartbeat_encode(2, 12, 157, PX4_HOLD, 4).pack(evil),
+            evil.attitude_quaternion_encode(0, 0.0, 1.0, 0.0, 0.0, 5.0, 5.0, 5.0).pack(evil))  # fmt: skip
+
+
+def test_the_bridge_flies_over_udpout_locked_to_the_url_and_the_udp_alias_is_noted(tmp_path):
+    def spoof(lines):  # the bridge's own port, from another address: dropped before parsing
+        port = int(next(x for x in lines if "sending from port" in x).rsplit(" ", 1)[1])
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            for frame in _evil_frames() * 20:
+                tx.sendto(frame, ("127.0.0.1", port))
+        finally:
+            tx.close()
+
     with sitl(tmp_path, config=THREE, n=3) as sp:  # PX4 personality; the bridge sends to the SITL's own port
-        bs, veh, lines = _fly(tmp_path, sp, f"udp://127.0.0.1:{sp.bind}")
+        bs, veh, lines = _fly(tmp_path, sp, f"udp://127.0.0.1:{sp.bind}", during=spoof)
     _flew(bs, veh, "OFFBOARD")
+    assert [m["mode"] for m in veh["mode_changes"]] == ["OFFBOARD"]
     assert any("udp:// is deprecated" in x and f"udpout://127.0.0.1:{sp.bind}" in x for x in lines), "".join(lines)
-    assert bs["links"]["autopilot_address"] == ["127.0.0.1", sp.bind] and bs["links"]["autopilot_wrong_source"] == 0
+    assert bs["links"]["autopilot_address"] == ["127.0.0.1", sp.bind]
+    assert bs["links"]["autopilot_wrong_source"] == 40 and not any("left" in e["event"] for e in bs["mode_events"])
 
 
 def test_the_bridge_flies_over_udpin_given_as_a_url(tmp_path):
@@ -451,9 +476,11 @@ def test_the_bridge_flies_over_udpin_given_as_a_url(tmp_path):
 
 class PtyRelay:
     """A serial line in the test: a pseudo-terminal pair whose master end is copied to and from the
-    SITL's TCP port in small seeded chunks (so frames arrive split at arbitrary bytes)."""
+    SITL's TCP port in small seeded chunks (so frames arrive split at arbitrary bytes). ``inject``
+    puts bytes into the line towards the bridge (noise, a forged frame) between two chunks."""
 
     def __init__(self, tcp_port: int, seed: int = 5) -> None:
+        self.inject_q: queue.Queue[bytes] = queue.Queue()
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)  # no echo or line discipline before the bridge opens it
         self.path = os.ttyname(self.slave)
@@ -481,12 +508,16 @@ class PtyRelay:
                     return
                 k = 0
                 while k < len(data):
+                    while not self.inject_q.empty():
+                        try:
+                            os.write(self.master, self.inject_q.get())
+                        except OSError:
+                            pass
                     n = self.rng.randrange(1, 64)
                     try:
                         os.write(self.master, data[k : k + n])
-                    except BlockingIOError:
-                        select.select([], [self.master], [], 1.0)
-                        continue
+                    except OSError:  # the line's buffer is full (nobody reading): an overrun loses the rest
+                        break
                     self.to_bridge += len(data[k : k + n])
                     k += n
 
@@ -511,3 +542,37 @@ def test_the_bridge_flies_over_a_serial_line(tmp_path):
     assert link["url"] == f"serial://{relay.path}:921600" and link["frames"] > 500, link
     assert link["parser"]["garbage_bytes"] == 0 and link["parser"]["bad_crc"] == 0, link
     assert bs["links"]["autopilot_address"] == [f"serial:{relay.path}", 921600]
+
+
+def test_signing_and_the_lock_hold_on_a_serial_line_with_noise_and_forged_frames(tmp_path):
+    """Signing on (a key folder for the bridge and the SITL): the bridge flies over the serial line;
+    line noise and unsigned frames forged into the line (a HOLD heartbeat, a wild attitude) are
+    skipped or rejected as unsigned, and the bridge neither pauses nor steers by them."""
+    cfg = tmp_path / "signed.toml"
+    cfg.write_text(THREE.read_text().replace('[bridge]\n', '[bridge]\nsigning_key_dir = "keys"\n'))
+    p = subprocess.run([sys.executable, "-m", "rdv_mav", "keygen", str(cfg)], cwd=ROOT, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    tcp = _free_tcp()
+    hb, att = _evil_frames()
+
+    def attack(lines):
+        for _ in range(5):
+            relay.inject_q.put(bytes(300))  # noise: no start byte
+            relay.inject_q.put(hb)
+            relay.inject_q.put(att)
+            time.sleep(0.05)
+
+    with sitl(tmp_path, f"sitl.tcp_port_base={tcp}", config=cfg, n=3) as sp:
+        relay = PtyRelay(tcp)
+        try:
+            bs, veh, lines = _fly(tmp_path, sp, f"serial://{relay.path}:921600", config=cfg, during=attack)
+        finally:
+            relay.close()
+    _flew(bs, veh, "OFFBOARD")
+    assert [m["mode"] for m in veh["mode_changes"]] == ["OFFBOARD"]
+    sig = bs["autopilot_signing"]
+    assert sig["accepted"] > 500 and sig["rejected"]["unsigned"] >= 10, sig  # the SITL's frames are signed
+    assert bs["counters"]["rx_signing_rejected"] >= 10
+    assert bs["links"]["autopilot"]["parser"]["garbage_bytes"] >= 1500
+    assert not any("left" in e["event"] or "pause" in e["event"] for e in bs["mode_events"]), bs["mode_events"]
+    assert veh["signing"]["rejected"].get("unsigned", 0) == 0, veh["signing"]  # the bridge signs what it sends

@@ -228,6 +228,8 @@ class Bridge:
             if url.note():
                 self.log(f"bridge.autopilot_url: {url.note()}")
             self.ap_ep = open_autopilot_link(url, stream_max_bytes=c.stream_max_bytes_per_poll, log=self.log, **caps)
+            if url.scheme == "udpout":
+                self.log(f"autopilot link {url}: sending from port {self.ap_ep.sock.getsockname()[1]}")
             if self.ap_ep.fixed_peer is not None:  # the URL names the autopilot: locked to it from the start
                 self.authority = AutopilotAuthority(c.relock_after_s, fixed=self.ap_ep.fixed_peer)
                 self.ap_addr = self.ap_ep.fixed_peer
