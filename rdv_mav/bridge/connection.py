@@ -115,6 +115,18 @@ def parse_url(text: str) -> LinkUrl:
 _START = re.compile(rb"[\xfd\xfe]")
 
 
+_MCRF4XX = getattr(mavlink, "mcrf4xx", None)  # fastcrc's C CRC when installed (pymavlink uses it too)
+
+
+def _crc(data, extra: int) -> int:
+    """CRC-16/MCRF4XX of ``data`` then the CRC extra byte (MAVLink's checksum)."""
+    if _MCRF4XX is not None:
+        return _MCRF4XX(bytes((extra,)), _MCRF4XX(data, 0xFFFF))
+    c = mavlink.x25crc(bytes(data))
+    c.accumulate(bytes((extra,)))
+    return c.crc
+
+
 def dialect_crc_extras() -> dict[int, int]:
     """msgid -> CRC extra of every message the bridge's dialect defines."""
     return {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
@@ -201,9 +213,7 @@ class StreamParser:
                 continue
             if k + size > n:
                 break  # partial frame: kept for the next feed
-            crc = mavlink.x25crc(bytes(buf[k + 1 : k + body]))
-            crc.accumulate(bytes((extra,)))
-            if crc.crc != (buf[k + body] | (buf[k + body + 1] << 8)):
+            if _crc(buf[k + 1 : k + body], extra) != (buf[k + body] | (buf[k + body + 1] << 8)):
                 self.bad_crc += 1
                 self._skip(1)
                 i = k + 1
