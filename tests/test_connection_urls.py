@@ -112,6 +112,18 @@ def test_the_config_key_fills_placeholders_per_vehicle_and_defaults_to_todays_li
         assert "bridge.autopilot_url" in str(e.value) and why in str(e.value), str(e.value)
 
 
+def test_a_url_that_names_the_autopilot_fixes_the_lock_for_good():
+    from rdv_mav.bridge.links import AutopilotAuthority
+
+    named, other = ("tcp:127.0.0.1", 5760), ("127.0.0.1", 40000)
+    a = AutopilotAuthority(relock_after_s=5.0, fixed=named)
+    assert a.locked and a.address == named
+    assert a.admit(named, 0.0) and a.believe(named, False, 0.0) == (True, False)
+    # silent far longer than relock_after_s: still nobody else, heartbeat or not
+    assert not a.admit(other, 100.0) and a.believe(other, True, 100.0) == (False, False)
+    assert a.address == named and a.relocks == 0 and a.wrong_source == 2
+
+
 # --- the byte-stream parser -------------------------------------------------------------------------
 def _frames(seed: int = 1) -> list[bytes]:
     """Frames of the kinds an autopilot sends: MAVLink 2 (truncated payloads), one signed, one MAVLink 1."""
