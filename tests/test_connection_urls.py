@@ -448,6 +448,10 @@ def test_the_bridge_flies_over_tcpout_to_ardupilot_sitls_tcp_port(tmp_path):
     assert link["url"] == f"tcpout://127.0.0.1:{tcp}" and link["connects"] == 1 and link["frames"] > 500, link
     assert link["parser"]["garbage_bytes"] == 0 and link["parser"]["bad_crc"] == 0, link
     assert bs["links"]["autopilot_address"] == ["tcp:127.0.0.1", tcp]
+    # the tlog holds the stream's frames one per record: the run re-executes offline bit-exactly
+    p = subprocess.run([sys.executable, "-m", "rdv_mav", "replay", "--check", "--quiet", str(tmp_path / "bridge1" / "bridge.tlog")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0 and "0 mismatches" in p.stdout and "bit-exact" in p.stdout, p.stdout[-2000:] + p.stderr[-2000:]
 
 
 PX4_HOLD = 50593792
