@@ -124,6 +124,35 @@ def test_a_url_that_names_the_autopilot_fixes_the_lock_for_good():
     assert a.address == named and a.relocks == 0 and a.wrong_source == 2
 
 
+def test_lockstep_is_refused_on_a_link_that_cannot_carry_its_tick(tmp_path):
+    from rdv_mav.bridge.connection import lockstep_problem
+
+    assert lockstep_problem("udpin://127.0.0.1:14540") is None
+    for url in ("udpout://127.0.0.1:14580", "tcpout://127.0.0.1:5760", "serial:///dev/ttyACM0:921600"):
+        assert "offboard UDP link only" in lockstep_problem(url)
+    p = subprocess.run([sys.executable, "-m", "rdv_mav", "bridge", str(THREE), "--vehicle", "2", "--clock", "lockstep",
+                        "--out", str(tmp_path / "b"), "--set", 'bridge.autopilot_url="tcpout://127.0.0.1:{tcp_port}"'],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert p.returncode == 2 and "tcpout://127.0.0.1:5770: --clock lockstep runs on" in p.stderr, p.stderr
+
+
+def test_a_udpin_url_gives_the_default_links_lockstep_run_byte_for_byte(tmp_path):
+    from tests.sitl_harness import free_port_block
+
+    bind, off, gcs = free_port_block(3)
+    sets = [f"sitl.bind_port_base={bind}", f"sitl.offboard_port_base={off}", f"sitl.gcs_port={gcs}",
+            f"bridge.neighbour_port_base={gcs + 10}"]  # fmt: skip
+    runs = {}
+    for name, extra in (("default", []), ("url", ['bridge.autopilot_url="udpin://127.0.0.1:{port}"'])):
+        out = tmp_path / name
+        p = subprocess.run([sys.executable, "-m", "rdv_mav", "swarm", str(THREE), "--clock", "lockstep", "--duration", "3",
+                            "--quiet", "--out", str(out), *[a for s in sets + extra for a in ("--set", s)]],
+                           cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert p.returncode == 0, p.stderr[-3000:]
+        runs[name] = (out / "sitl" / "ground_truth.csv").read_bytes()
+    assert len(runs["default"]) > 10_000 and runs["url"] == runs["default"]
+
+
 # --- the byte-stream parser -------------------------------------------------------------------------
 def _frames(seed: int = 1) -> list[bytes]:
     """Frames of the kinds an autopilot sends: MAVLink 2 (truncated payloads), one signed, one MAVLink 1."""
@@ -452,6 +481,34 @@ def test_the_bridge_flies_over_tcpout_to_ardupilot_sitls_tcp_port(tmp_path):
     p = subprocess.run([sys.executable, "-m", "rdv_mav", "replay", "--check", "--quiet", str(tmp_path / "bridge1" / "bridge.tlog")],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
     assert p.returncode == 0 and "0 mismatches" in p.stdout and "bit-exact" in p.stdout, p.stdout[-2000:] + p.stderr[-2000:]
+
+
+def test_tcpout_waits_for_an_autopilot_that_starts_later(tmp_path):
+    """The bridge starts first: connection refused, retried with the backoff (reported), then the
+    SITL comes up on that TCP port and the bridge connects and flies."""
+    from types import SimpleNamespace
+
+    from tests.sitl_harness import free_port_block
+
+    tcp = _free_tcp()
+    _, off, gcs = free_port_block(3)
+    early = SimpleNamespace(offboard=off, gcs=gcs)
+    with _bridge(tmp_path, early, f'bridge.autopilot_url="tcpout://127.0.0.1:{tcp}"', *ARDU) as (b, until, lines, out):
+        assert until("Connection refused; retrying in 0.1 s", 30), "".join(lines)
+        assert until("retrying in 0.5 s", 30), "".join(lines)
+        with sitl(tmp_path, *ARDU, f"sitl.tcp_port_base={tcp}", config=THREE, n=3) as sp:
+            assert until("connected after", 30), "".join(lines)
+            assert until("running the rendezvous controller"), "".join(lines)
+            time.sleep(1.0)
+            b.send_signal(signal.SIGTERM)
+            assert b.wait(15) == 0
+            sp.stop()
+            veh = sp.summary()["vehicles"][0]
+    bs = json.loads((out / "summary.json").read_text())
+    link = bs["links"]["autopilot"]
+    assert link["connects"] == 1 and link["connect_failures"] >= 3 and link["disconnects"] == 0, link
+    assert link["tx_link_down"] >= 1, link  # its heartbeats while nobody listened: counted, not queued
+    assert veh["counters"]["setpoints_accepted"] > 50 and veh["mode_changes"][0]["mode"] == "GUIDED"
 
 
 PX4_HOLD = 50593792

@@ -40,6 +40,12 @@ def run(args: argparse.Namespace) -> int:
         if not 1 <= args.vehicle <= sc.n:
             print(f"rdv-mav bridge: --vehicle {args.vehicle}: the scenario has vehicles 1..{sc.n}", file=sys.stderr)
             return 2
+        if args.clock == "lockstep" and cfg.autopilot_url:
+            from rdv_mav.bridge.connection import lockstep_problem
+
+            if why := lockstep_problem(cfg.autopilot_url[args.vehicle - 1]):
+                print(f"rdv-mav bridge: bridge.autopilot_url = {why}", file=sys.stderr)
+                return 2
         out = check_out_dir(args.out or default_out_dir(sc.name, f"bridge{args.vehicle}"), "bridge", force=args.force)
         b = Bridge(sc, cfg, args.vehicle - 1, clock=args.clock, out_dir=out)
     except (ConfigError, ClassConditionError, ValueError, KeyFileError) as e:  # OutDirError is a ValueError  # ValueError: a peer host that does not resolve

@@ -111,6 +111,18 @@ def parse_url(text: str) -> LinkUrl:
     return LinkUrl(scheme, host=host, port=int(port), alias=alias)
 
 
+def lockstep_problem(text: str) -> str | None:
+    """Why ``text`` cannot carry a lockstep run, or None. The bundled SITL's lockstep tick (telemetry
+    burst, SYSTEM_TIME marker, the wait for each setpoint) runs on its offboard link only: the
+    datagrams it sends to offboard_port_base + i, which a udpin URL on that port receives."""
+    url = parse_url(text)
+    if url.scheme == "udpin":
+        return None
+    return (f"{text}: --clock lockstep runs on the bundled SITL's offboard UDP link only (it sends its tick to "
+            f"sitl.offboard_port_base + i): use udpin://HOST:{{port}} or leave bridge.autopilot_url unset, "
+            f"or run with --clock realtime")  # fmt: skip
+
+
 # --- the byte-stream parser (pure) ------------------------------------------------------------
 _START = re.compile(rb"[\xfd\xfe]")
 
@@ -291,6 +303,7 @@ class StreamEndpoint:
         self.refused_connections = 0  # tcpin: a second client while one is connected
         self.tx_dropped = 0
         self.tx_errors = 0
+        self.tx_link_down = 0
         if url.scheme == "tcpout":
             try:
                 ip = socket.getaddrinfo(url.host, url.port, socket.AF_INET, socket.SOCK_STREAM)[0][4][0]
@@ -489,6 +502,7 @@ class StreamEndpoint:
 
     def sendto(self, data: bytes, addr) -> None:
         if self.fd is None or addr != self.peer:
+            self.tx_link_down += self.fd is None  # sent while (re)connecting: lost, as on a cut wire
             return
         if len(self.tx) + len(data) > STREAM_TX_BUFFER:
             self.tx_dropped += 1
@@ -532,7 +546,7 @@ class StreamEndpoint:
                 "deferred_frames_max": self.deferred_frames_max, "connects": self.connects,
                 "disconnects": self.disconnects, "connect_failures": self.connect_failures,
                 "refused_connections": self.refused_connections, "tx_dropped": self.tx_dropped,
-                "tx_errors": self.tx_errors, "parser": self.parser.counts()}  # fmt: skip
+                "tx_errors": self.tx_errors, "tx_link_down": self.tx_link_down, "parser": self.parser.counts()}  # fmt: skip
 
 
 def _raw_serial(fd: int, baud: int) -> None:
