@@ -66,6 +66,10 @@ class BridgeConfig:
     relock_after_s: float = 5.0  # the autopilot's address may change only after this long silent
     hover_estimate: bool = False  # normalise thrust by the online hover estimate (rdv_mav/bridge/hover.py, D45)
     tlog_max_bytes: int = 0  # > 0: bridge.tlog is cut into segments of at most this size (rdv_mav/mavlink/tlog.py)
+    # the autopilot link as connection URLs, one per vehicle, placeholders filled (rdv_mav/bridge/connection.py,
+    # D65-D69); () = udpin://{autopilot_host}:{autopilot_port_base + i}, today's link exactly
+    autopilot_url: tuple[str, ...] = ()
+    stream_max_bytes_per_poll: int = 8192  # byte streams (TCP, serial): bytes read per loop pass; the rest waits
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:
@@ -95,6 +99,37 @@ def _segment_bytes(t: Table) -> int:
         raise t.fail("tlog_max_bytes", v, f"expected 0 (one file) or at least {MIN_SEGMENT_BYTES} bytes, e.g. 64000000 "
                      "for 64 MB segments")  # fmt: skip
     return v
+
+
+def _urls(t: Table, sc: Scenario, sitl: dict) -> tuple[str, ...]:
+    """``bridge.autopilot_url``: one URL for every vehicle (with placeholders) or a list of one per vehicle.
+    Placeholders: {i} (0-based index), {id} (1-based), {port} (autopilot_port_base + i), {tcp_port}
+    (sitl.tcp_port_base, else 5760, + 10 i: ArduPilot SITL's serial0 layout)."""
+    from rdv_mav.bridge.connection import parse_url  # the link layer; config stays importable alone
+
+    v = t.raw("autopilot_url", None)
+    if v is None:
+        return ()
+    if isinstance(v, str):
+        templates = [v] * sc.n
+    elif isinstance(v, list) and len(v) == sc.n and all(isinstance(x, str) for x in v):
+        templates = list(v)
+    else:
+        raise t.fail("autopilot_url", v, f"expected a connection URL or a list of {sc.n} (one per vehicle), "
+                     'e.g. "udpin://0.0.0.0:{port}" or "tcpout://127.0.0.1:{tcp_port}"')  # fmt: skip
+    base = t.data.get("autopilot_port_base", int(sitl.get("offboard_port_base", 14540)))
+    tcp = sitl.get("tcp_port_base", 5760)
+    tcp = tcp if isinstance(tcp, int) and tcp > 0 else 5760
+    out = []
+    for i, tpl in enumerate(templates):
+        try:
+            url = tpl.format(i=i, id=i + 1, port=base + i if isinstance(base, int) else 0, tcp_port=tcp + 10 * i)
+            parse_url(url)
+        except (KeyError, IndexError, ValueError) as e:
+            what = f"unknown placeholder {e}: use {{i}}, {{id}}, {{port}} or {{tcp_port}}" if isinstance(e, (KeyError, IndexError)) else str(e)
+            raise t.fail("autopilot_url", v, f"vehicle {i + 1}: {what}") from None
+        out.append(url)
+    return tuple(out)
 
 
 def _sitl_autopilot(sitl: dict) -> str:
@@ -153,6 +188,8 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         relock_after_s=t.number("relock_after_s", 5.0, gt=0.0),
         hover_estimate=t.boolean("hover_estimate", False),
         tlog_max_bytes=_segment_bytes(t),
+        autopilot_url=_urls(t, sc, sitl),
+        stream_max_bytes_per_poll=t.integer("stream_max_bytes_per_poll", 8192, ge=512, lt=1 << 24),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:
