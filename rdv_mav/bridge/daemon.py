@@ -139,7 +139,7 @@ class Bridge:
                                    verifier_epoch_us=UNIX_EPOCH_US if clock == "lockstep" else 0)  # fmt: skip
         self.hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
         self.limits = GuardLimits(cfg.max_rate_radps, cfg.thrust_min, cfg.thrust_max, cfg.max_torque_Nm, self.hover)
-        self.gstats = GuardStats()
+        self.gstats = GuardStats.for_scenario(sc, self.vid)
         # bridge.hover_estimate: seeded at m g / max_thrust_N (set max_thrust_N from the advertised hover parameter)
         self.hover_est = HoverEstimator(self.hover, sc.gravity_mps2) if cfg.hover_estimate else None
         self._x_sent: float | None = None  # the normalised thrust of the last control setpoint (hover estimate)
@@ -851,12 +851,18 @@ class Bridge:
         he = self.hover_est
         if self.torque_mode:
             u_max = self.sc.vehicle.max_thrust_N if he is None else self.sc.vehicle.mass_kg * self.sc.gravity_mps2 / he.hover
+            if self.gstats.demand is not None:  # demand peaks (D75)
+                self.gstats.demand.update(None, out.u / u_max, out.T_d, inp.up_body)
             torque, thrust, g = guard_torque(out.tau, out.u / u_max, self.limits, self.gstats)
         else:
             cmd = self.ctrl.rate_command(out)
             x = cmd.thrust_normalised
             if he is not None:  # u / (m g / h_est) in place of u / max_thrust_N
                 x = min(out.u * he.hover / (self.sc.vehicle.mass_kg * self.sc.gravity_mps2), 1.0)
+            if self.gstats.demand is not None:  # demand peaks before any clipping (D75)
+                mg = self.sc.vehicle.mass_kg * self.sc.gravity_mps2
+                self.gstats.demand.update(cmd.omega_cmd, out.u / self.sc.vehicle.max_thrust_N if he is None
+                                          else out.u * he.hover / mg, out.T_d, inp.up_body)  # fmt: skip
             rates, thrust, g = guard_rate(cmd.omega_cmd, x, self.limits, self.gstats)
         return rates, thrust, torque, g, used
 
@@ -1119,6 +1125,7 @@ class Bridge:
             "phase": self.phase.value,
             "counters": self.counters,
             "guard": {"nonfinite_replaced_by_hover": self.gstats.nonfinite, "clipped": self.gstats.clipped},
+            **({"demand": self.gstats.demand_report()} if self.gstats.demand is not None else {}),
             "loop_period_ms": _pct(self.tick_intervals_s, 1e3),
             "loop_jitter_ms": _pct([abs(x - self.period) for x in self.tick_intervals_s], 1e3),  # |period - nominal|
             "compute_us": _pct(self.compute_s, 1e6),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from rdv_mav.control.demand import DemandBounds, DemandLimits, DemandPeaks
 from rdv_mav.geometry import Vec3
 
 FLAG_SENT, FLAG_NONFINITE, FLAG_CLIPPED, FLAG_OFFBOARD = 1, 2, 4, 8
@@ -23,6 +24,23 @@ class GuardLimits:
 class GuardStats:
     nonfinite: int = 0
     clipped: int = 0
+    # what the law asked for before the guard clipped it, against the vehicle's [limits] (opt-in, D75)
+    demand: DemandPeaks | None = None
+    demand_limits: DemandLimits | None = None
+    demand_bounds: DemandBounds | None = None
+
+    @classmethod
+    def for_scenario(cls, sc, vehicle: int) -> GuardStats:
+        """Stats for 1-based ``vehicle``; demand peaks recorded only when the scenario has ``[limits]``."""
+        from rdv_mav.config.limits import scenario_limits
+
+        lim, bounds = scenario_limits(sc)
+        if lim is None:
+            return cls()
+        return cls(demand=DemandPeaks(), demand_limits=lim, demand_bounds=bounds[vehicle - 1])
+
+    def demand_report(self) -> dict | None:
+        return self.demand.report(self.demand_limits, self.demand_bounds) if self.demand is not None else None
 
 
 def _clip(x: float, lo: float, hi: float) -> float:

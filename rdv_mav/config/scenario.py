@@ -322,6 +322,12 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
             "or the vehicle cannot hover"
         )
 
+    # [limits] (issue 11 item 4, D75): the gains' a-priori thrust/tilt bounds inside the vehicle's limits
+    from rdv_mav.config.limits import check_limits, parse_limits, vehicle_bounds
+
+    check_limits(parse_limits(top.table("limits")),
+                 vehicle_bounds(weights, alpha, b, max_thrust, drift_gain if drift_on else 0.0), origin)  # fmt: skip
+
     dt = top.table("disturbances")
     dist = DisturbanceParams(
         enabled=dt.boolean("enabled", False),

@@ -20,7 +20,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rdv_mav.config.errors import ConfigError
+from rdv_mav.config.limits import scenario_limits
 from rdv_mav.config.scenario import Scenario
+from rdv_mav.control.demand import DemandPeaks, merge_reports
 from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams, make_state
 from rdv_mav.dynamics.rate_loop import rate_loop_torque
 from rdv_mav.geometry import orthonormality_error, quat_mul, quat_to_rot
@@ -63,6 +66,18 @@ def run_fields(max_orth: float, nan_at: float | None, wall_s: float, t_end_s: fl
         "engine": engine,
         "clock": "in-process fixed-step",
     }
+
+
+def vehicle_drag(scenario: Scenario) -> tuple[float, float, float] | None:
+    """The vehicle's linear drag ``k`` (N/(m/s), NED axes) from ``sitl.thrust.drag_N_per_mps`` (D44), or
+    ``None`` when there is none: one number for both the bundled SITL and the in-process simulator (D76)."""
+    sitl = scenario.raw.get("sitl")
+    k = sitl.get("thrust", {}).get("drag_N_per_mps", 0.0) if isinstance(sitl, dict) and isinstance(sitl.get("thrust"), dict) else 0.0
+    ks = [k] * 3 if isinstance(k, (int, float)) and not isinstance(k, bool) else k
+    if not (isinstance(ks, list) and len(ks) == 3 and all(isinstance(c, (int, float)) and not isinstance(c, bool)
+                                                           and math.isfinite(c) and c >= 0.0 for c in ks)):  # fmt: skip
+        raise ConfigError(f"{scenario.source}: sitl.thrust.drag_N_per_mps = {k!r}: a number or [north, east, down], each >= 0")
+    return None if not any(ks) else (float(ks[0]), float(ks[1]), float(ks[2]))
 
 
 def initial_states(scenario: Scenario) -> list[tuple[float, ...]]:
@@ -121,6 +136,9 @@ class FixedStepSimulator:
         next_report = wall0 + 0.5
         u_cmd = [0.0] * n
         tau_cmd = [zero3] * n
+        limits, bounds = scenario_limits(sc)
+        peaks = [DemandPeaks() for _ in range(n)] if limits is not None else None  # opt-in with [limits] (D75)
+        drag = vehicle_drag(sc)  # the SITL's linear drag, so that simulate predicts the swarm (D76); None: none
 
         for k in range(n_ticks + 1):
             t = k * dt
@@ -151,6 +169,9 @@ class FixedStepSimulator:
                 else:
                     u_cmd[i] = o.u
                     tau_cmd[i] = o.tau
+                if peaks is not None:
+                    Rm = meas[i].R
+                    peaks[i].update(cmd.omega_cmd if rate_mode else None, o.u / max_thrust, o.T_d, (-Rm[6], -Rm[7], -Rm[8]))
             if k % rec_every == 0 or k == n_ticks or nan_at is not None:
                 # R(q) is orthonormal by construction; measure it anyway at every recorded sample.
                 for s in states:
@@ -171,7 +192,14 @@ class FixedStepSimulator:
                 for i in range(n):
                     if noisy:
                         d = samples[i] if j == 0 else dist.at_time(i, ts)
-                        states[i] = step(states[i], u_cmd[i], tau_cmd[i], h, d.force_N, d.torque_Nm)
+                        f = d.force_N
+                        if drag is not None:
+                            s = states[i]
+                            f = (f[0] - drag[0] * s[3], f[1] - drag[1] * s[4], f[2] - drag[2] * s[5])
+                        states[i] = step(states[i], u_cmd[i], tau_cmd[i], h, f, d.torque_Nm)
+                    elif drag is not None:  # -k v on the step's starting velocity, as sim/vehicle.py
+                        s = states[i]
+                        states[i] = step(s, u_cmd[i], tau_cmd[i], h, (-drag[0] * s[3], -drag[1] * s[4], -drag[2] * s[5]))
                     else:
                         states[i] = step(states[i], u_cmd[i], tau_cmd[i], h)
             if progress is not None:
@@ -198,5 +226,8 @@ class FixedStepSimulator:
                                rate, sub, sc.controller.output_mode, "per-vehicle"))  # fmt: skip
         if nan_at is not None:
             summ.update({"t_final_s": float(res.t[-1]), "time_to_rendezvous_s": None})
+        if peaks is not None:
+            per = [p.report(limits, bd) for p, bd in zip(peaks, bounds)]
+            summ["demand"] = {**(merge_reports(per, limits) or {}), "per_vehicle": per}
         res.summary = summ
         return res

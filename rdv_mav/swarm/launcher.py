@@ -22,6 +22,7 @@ import numpy as np
 
 from rdv_mav.config.outdir import write_json_atomic
 from rdv_mav.config.scenario import Scenario
+from rdv_mav.control.demand import merge_reports
 from rdv_mav.progress import Progress
 from rdv_mav.simulation.metrics import rendezvous_metrics
 
@@ -306,6 +307,8 @@ def score(sc: Scenario, out: Path, launch: dict) -> dict:
         "lockstep_lost_setpoints": [vv.get("counters", {}).get("lockstep_lost_setpoints") for vv in sitl_summary.get("vehicles", [])],
         "bridges": {k: _bridge_digest(b) for k, b in bridges.items()},
     })  # fmt: skip
+    if any("demand" in b for b in bridges.values()):  # the group's peak demand vs [limits] (D75)
+        summ["demand"] = merge_reports(b.get("demand") for b in bridges.values())
     # lockstep repeats byte for byte only while every bridge answers every tick within
     # sitl.lockstep_timeout_s (a missed tick holds the last setpoint): say whether this run did
     lost = summ["lockstep_lost_setpoints"]
@@ -320,4 +323,5 @@ def _bridge_digest(b: dict) -> dict:
     return {"phase": b.get("phase"), "ticks": c.get("ticks"), "setpoints_sent": c.get("setpoints_sent"),
             "compute_us": b.get("compute_us"), "loop_period_ms": b.get("loop_period_ms"),
             "loop_jitter_ms": b.get("loop_jitter_ms"), "telemetry_age_ms": b.get("telemetry_age_ms"),
-            "time_in_offboard_s": b.get("time_in_offboard_s"), "guard": b.get("guard"), "partial": bool(b.get("partial"))}  # fmt: skip
+            "time_in_offboard_s": b.get("time_in_offboard_s"), "guard": b.get("guard"), "partial": bool(b.get("partial")),
+            **({"demand": b["demand"]} if "demand" in b else {})}  # fmt: skip
