@@ -133,6 +133,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         sc = load_scenario(args.config, args.set, mavlink=False)
         duration = sc.simulation.duration_s if args.duration is None else args.duration
         check_run_size(sc, duration, args.engine)
+        if args.engine == "batched":  # the batched engine has no drag term (D76): refuse rather than predict wrong
+            from rdv_mav.simulation.fixed_step import vehicle_drag
+
+            if vehicle_drag(sc) is not None:
+                raise ConfigError(f"{sc.source}: sitl.thrust.drag_N_per_mps: the batched engine models no drag; "
+                                  "use --engine per-vehicle")  # fmt: skip
         out = check_out_dir(args.out if args.out else default_out_dir(sc.name, "simulate"), "simulate", force=args.force)
         sim = Simulator(sc, seed=args.seed, disturbances=False if args.no_disturbances else None)
     except (ConfigError, ClassConditionError, OutDirError) as e:
