@@ -201,3 +201,15 @@ def test_config_flies_within_limits_and_meets_when_simulate_says(cfg, tmp_path):
     sd = sim["demand"]
     assert dm["tilt_deg"]["peak"] == pytest.approx(sd["tilt_deg"]["peak"], rel=0.1)
     assert max(dm["body_rate_radps"]["peak"]) == pytest.approx(max(sd["body_rate_radps"]["peak"]), rel=0.1)
+
+
+def test_the_batched_engine_refuses_a_vehicle_with_drag(tmp_path):
+    """It has no drag term: a prediction without it would be wrong by a factor 2 (D76)."""
+    p = subprocess.run([sys.executable, "-m", "rdv_mav", "simulate", str(SMALL), "--engine", "batched", "--quiet",
+                        "--out", str(tmp_path / "b")], cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 2 and "the batched engine models no drag; use --engine per-vehicle" in p.stderr
+    study = tmp_path / "mc.toml"
+    study.write_text(f'[montecarlo]\nscenario = "{SMALL}"\n')
+    p = subprocess.run([sys.executable, "-m", "rdv_mav", "montecarlo", str(study), "--trials", "1", "--quiet",
+                        "--out", str(tmp_path / "mc")], cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 2 and "the batched engine models no drag" in p.stderr

@@ -74,6 +74,11 @@ def run(args: argparse.Namespace) -> int:
                            base_seed=args.base_seed)  # fmt: skip
         engine = args.engine or study.default_engine
         get_engine(engine)
+        sitl = study.scenario_raw.get("sitl")  # the batched engine has no drag term (D76): refuse, do not mispredict
+        th = sitl.get("thrust") if isinstance(sitl, dict) else None
+        if engine == "batched" and isinstance(th, dict) and th.get("drag_N_per_mps", 0.0) not in (0, 0.0, [0, 0, 0]):
+            raise ConfigError(f"{study.origin}: sitl.thrust.drag_N_per_mps: the batched engine models no drag; "
+                              "use --engine per-vehicle")  # fmt: skip
         out = check_out_dir(args.out if args.out else default_out_dir(study.name, "montecarlo"), "montecarlo",
                             force=args.force)  # fmt: skip
     except (ConfigError, EngineUnavailable, OutDirError) as e:
