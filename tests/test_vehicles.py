@@ -149,7 +149,7 @@ def test_simulate_summary_demand_matches_the_trajectory():
     assert dm["vehicles"] == 4 and len(dm["per_vehicle"]) == 4 and dm["samples"] == 4 * 301
     # recompute tilt and thrust from the recorded states (every other tick, the same pre-step states)
     sw = SwarmController(sc)
-    tilt = thr_hi = thr_lo = 0.0
+    tilt = thr_hi = 0.0
     thr_lo = math.inf
     for k in range(len(res.t)):
         meas = [AbsoluteMeasurement(tuple(res.x[k, i]), tuple(res.v[k, i]), quat_to_rot(tuple(res.q[k, i])),
