@@ -184,6 +184,11 @@ def check_swarm(spec: SwarmSpec) -> None:
             "cannot be reached from vehicle 1 (class CC needs a connected undirected graph)"
         )
     c = spec.controller
+    if getattr(c, "anchor", False):
+        raise ClassConditionError(
+            f"{where}: controller.anchor.enabled = true: the batched engine does not implement the ABSOLUTE group "
+            "anchor (docs/envelope.md); run it with --engine per-vehicle, or set controller.anchor.enabled = false"
+        )
     wsum = np.bincount(e[:, 0], w, n) + np.bincount(e[:, 1], w, n)
     a0 = c.drift_gain_N if c.drift_removal else 0.0
     lhs = 2.0 * wsum + a0

@@ -67,6 +67,10 @@ class ControllerSpec:
     control_rate_hz: float
     drift_removal: bool
     drift_gain_N: float
+    # [controller.anchor]: the ABSOLUTE group anchor (virtual leader at rest at target_ned_m; docs/envelope.md)
+    anchor: bool = False
+    anchor_gain_N: float = 1.0
+    anchor_target_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -303,18 +307,40 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
     drift_on = dr.boolean("enabled", False)
     drift_gain = dr.number("gain_N", 1.0, gt=0.0)
     dr.done()
+    an = ct.table("anchor")  # the ABSOLUTE group anchor (rdv_mav/control/envelope.py, docs/envelope.md)
+    anchor_on = an.boolean("enabled", False)
+    anchor_gain = an.number("gain_N", 1.0, gt=0.0)
+    anchor_target = an.vector("target_ned_m", 3, (0.0, 0.0, 0.0))
+    an.done()
     ct.done()
     controller = ControllerSpec(
-        saturation, b, alpha, tdl, k_q, K_omega, omega_sat, output_mode, rate_gain, rate_hz, drift_on, drift_gain
+        saturation, b, alpha, tdl, k_q, K_omega, omega_sat, output_mode, rate_gain, rate_hz, drift_on, drift_gain,
+        anchor_on, anchor_gain, anchor_target,  # type: ignore[arg-type]
     )
     for i in range(n):
-        s = sum(weights[i])
+        s = sum(weights[i]) + (anchor_gain if anchor_on else 0.0)
         lhs = 2.0 * s + (drift_gain if drift_on else 0.0)
+        if not lhs < alpha and anchor_on:
+            raise ConfigError(
+                f"{origin}: controller.alpha_w_N = {alpha:g}: vehicle {i + 1} violates the gain condition "
+                f"2·(Σ_j a_{i + 1}j + anchor.gain_N){' + drift_removal.gain_N' if drift_on else ''} = {lhs:g} < ‖α w‖ "
+                "(raise alpha_w_N, or lower the graph weights or controller.anchor.gain_N)"
+            )
         if not lhs < alpha:
             raise ConfigError(
                 f"{origin}: controller.alpha_w_N = {alpha:g}: vehicle {i + 1} violates the gain condition "
                 f"2·Σ_j a_{i + 1}j{' + drift_removal.gain_N' if drift_on else ''} = {lhs:g} < ‖α w‖ "
                 "(raise alpha_w_N or lower graph weights)"
+            )
+    if anchor_on:
+        # the anchor is opt-in: with it, the law's own thrust bound must fit the vehicle (docs/envelope.md)
+        worst = max(sum(r) for r in weights) + anchor_gain
+        u_bound = alpha + worst * (1.0 + 1.0 / b) + (drift_gain / b if drift_on else 0.0)
+        if not u_bound <= max_thrust:
+            raise ConfigError(
+                f"{origin}: controller.anchor.gain_N = {anchor_gain:g}: the law's thrust bound ‖α w‖ + (Σ_j a_ij + "
+                f"a_L)(1 + 1/b){' + a_0/b' if drift_on else ''} = {u_bound:g} N exceeds vehicle.max_thrust_N = "
+                f"{max_thrust:g}: lower the gains or the anchor gain"
             )
     if max_thrust <= alpha:
         raise ConfigError(

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,8 +78,14 @@ class FixedStepSimulator:
         disturbances: override ``scenario.disturbances.enabled``.
     """
 
-    def __init__(self, scenario: Scenario, *, seed: int | None = None, disturbances: bool | None = None) -> None:
+    def __init__(self, scenario: Scenario, *, seed: int | None = None, disturbances: bool | None = None,
+                 thrust_scale: Sequence[float] | None = None) -> None:  # fmt: skip
         self.scenario = scenario
+        # per vehicle: applied thrust / commanded (the hover normalisation error of a real autopilot,
+        # h_advertised / h_true; tools/envelope_study.py). None: exact, the paper's plant.
+        if thrust_scale is not None and (len(thrust_scale) != scenario.n or not all(s > 0 for s in thrust_scale)):
+            raise ValueError(f"thrust_scale: expected {scenario.n} factors > 0, got {list(thrust_scale)}")
+        self.thrust_scale = None if thrust_scale is None else [float(s) for s in thrust_scale]
         self.seed = scenario.seed if seed is None else int(seed)
         dp = scenario.disturbances
         if disturbances is not None and disturbances != dp.enabled:
@@ -107,6 +113,7 @@ class FixedStepSimulator:
         max_thrust = sc.vehicle.max_thrust_N
         step = self.body.step
         swarm = self.swarm
+        scale = self.thrust_scale
         zero3 = (0.0, 0.0, 0.0)
 
         states = initial_states(sc)
@@ -151,6 +158,8 @@ class FixedStepSimulator:
                 else:
                     u_cmd[i] = o.u
                     tau_cmd[i] = o.tau
+                if scale is not None:
+                    u_cmd[i] *= scale[i]
             if k % rec_every == 0 or k == n_ticks or nan_at is not None:
                 # R(q) is orthonormal by construction; measure it anyway at every recorded sample.
                 for s in states:

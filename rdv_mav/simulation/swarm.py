@@ -18,6 +18,7 @@ from rdv_mav.control import (
     SaturatedDampingTDC,
     TanhSaturation,
 )
+from rdv_mav.control.envelope import AbsoluteAnchor, anchor_weights
 from rdv_mav.dynamics import RigidBody, RigidBodyParams
 from rdv_mav.geometry import quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement, build_local_input
@@ -28,6 +29,8 @@ def build_controller(scenario: Scenario, i: int) -> RendezvousController:
     c = scenario.controller
     sat = TanhSaturation() if c.saturation == "tanh" else AlgebraicSaturation()
     weights = {j + 1: a for j, a in enumerate(scenario.weights[i]) if a > 0.0}
+    if c.anchor:  # the ABSOLUTE anchor's virtual leader is one more neighbour (rdv_mav/control/envelope.py)
+        weights = anchor_weights(weights, c.anchor_gain_N)
     cc = NestedSaturationConsensus(
         i + 1,
         weights,
@@ -53,6 +56,15 @@ def build_controller(scenario: Scenario, i: int) -> RendezvousController:
     )
 
 
+def build_anchor(scenario: Scenario, i: int) -> AbsoluteAnchor | None:
+    """The ABSOLUTE group anchor of 0-based vehicle ``i`` (``controller.anchor``), or None when off."""
+    c = scenario.controller
+    if not c.anchor:
+        return None
+    return AbsoluteAnchor(i + 1, c.anchor_gain_N, c.anchor_target_ned_m, mass_kg=scenario.vehicle.mass_kg,
+                          gravity_mps2=scenario.gravity_mps2)  # fmt: skip
+
+
 def build_rigid_body(scenario: Scenario) -> RigidBody:
     return RigidBody(RigidBodyParams(scenario.vehicle.mass_kg, scenario.vehicle.inertia_kgm2, scenario.gravity_mps2))
 
@@ -65,11 +77,19 @@ class SwarmController:
         self.controllers = [build_controller(scenario, i) for i in range(scenario.n)]
         self.neighbours = [scenario.neighbours(i) for i in range(scenario.n)]
         self.with_own_velocity = scenario.controller.drift_removal
+        self.anchors = [build_anchor(scenario, i) for i in range(scenario.n)] if scenario.controller.anchor else None
 
     def evaluate(self, meas: Sequence[AbsoluteMeasurement]) -> list[RCOutput]:
         """Each vehicle's RC output, using the ``(u, u̇)`` carried in ``meas`` for its neighbours."""
         wv = self.with_own_velocity
         nb = self.neighbours
+        if self.anchors is not None:  # the ABSOLUTE anchor: from each vehicle's own position and velocity
+            out = []
+            for i, c in enumerate(self.controllers):
+                m = meas[i]
+                inp = build_local_input(i, meas, nb[i], with_own_velocity=wv)
+                out.append(c.compute(self.anchors[i].attach(inp, m.position_m, m.velocity_mps, m.R)))
+            return out
         return [
             c.compute(build_local_input(i, meas, nb[i], with_own_velocity=wv)) for i, c in enumerate(self.controllers)
         ]
