@@ -19,7 +19,7 @@ from enum import IntEnum
 # PX4 main modes / auto sub modes (px4_custom_mode.h; autopilot-facts §2.1)
 PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_AUTO, PX4_MAIN_ACRO, PX4_MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
 PX4_MAIN_STABILIZED = 7
-PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_LAND = 2, 3, 6
+PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_RTL, PX4_AUTO_LAND = 2, 3, 5, 6
 
 
 class Mode(IntEnum):
@@ -28,6 +28,7 @@ class Mode(IntEnum):
     HOLD = (PX4_MAIN_AUTO << 16) | (PX4_AUTO_LOITER << 24)  # AUTO.LOITER, 50593792
     TAKEOFF = (PX4_MAIN_AUTO << 16) | (PX4_AUTO_TAKEOFF << 24)  # AUTO.TAKEOFF, 33816576
     LAND = (PX4_MAIN_AUTO << 16) | (PX4_AUTO_LAND << 24)  # AUTO.LAND, 100925440
+    RTL = (PX4_MAIN_AUTO << 16) | (PX4_AUTO_RTL << 24)  # AUTO.RTL, 84148224 (flown as a landing here: sim/fence.py)
     POSCTL = PX4_MAIN_POSCTL << 16  # 196608 (the offboard-loss failsafe's mode)
     OFFBOARD = PX4_MAIN_OFFBOARD << 16  # 393216
 
@@ -126,6 +127,8 @@ class Autopilot:
     z_m: float = 0.0  # the vehicle's NED z as last reported by the vehicle (take-off targets)
     now: float = 0.0  # simulated time of the last update()
     param_bytewise: bool = True  # INT32 parameters travel bytewise (PX4) or as float values (ArduPilot)
+    fence_breached: bool = False  # the autopilot's own geofence (sim/fence.py): latched until back inside
+    fence_events: list[tuple[float, str, str]] = field(default_factory=list)  # (t, reason, mode after)
 
     thrust_scale = None  # or a method cos(tilt) -> factor on the setpoint thrust (ArduPilot's angle boost)
 
@@ -245,6 +248,10 @@ class Autopilot:
     def update(self, t: float) -> None:
         """Timers: offboard loss, auto-disarm, take-off completion (personalities call this first)."""
         self.now = t
+
+    def fence_check(self, t: float, rel_ned_m: tuple[float, float, float]) -> None:
+        """The autopilot's own geofence (sim/fence.py) at the vehicle's position relative to home (NED, m);
+        called after every physics update. The base autopilot has none."""
 
     def hover_learn(self, h: float, thrust_norm: float, vz: float) -> None:
         """Called every physics step while armed and in the air (ArduPilot learns its hover)."""

@@ -85,7 +85,12 @@ class ThrustModel:
     ``hover_true`` is the fraction that really hovers, whatever the autopilot advertises
     (``sitl.hover_thrust_param``, PX4 MPC_THR_HOVER / ArduPilot MOT_THST_HOVER)."""
 
-    hover_true: float | None = None  # fraction; None: m g / vehicle.max_thrust_N (T_max = max_thrust_N exactly)
+    hover_true: float | tuple[float, ...] | None = None  # fraction (or one per vehicle); None: m g / vehicle.max_thrust_N
+
+    def hover_of(self, index: int) -> float | None:
+        """Vehicle ``index``'s (0-based) true hover fraction, or None."""
+        h = self.hover_true
+        return h[index] if isinstance(h, tuple) else h
     curve: float = 0.0  # c, -1 < c < 1: the residual curvature left when THR_MDL_FAC / MOT_THST_EXPO is wrong
     drag_N_per_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)  # linear drag k per NED axis: F = -k v, N/(m/s)
 
@@ -237,7 +242,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         ground_z_m=gr.number("z_m", 0.0),
         crash_speed_mps=gr.number("crash_speed_mps", 3.0, gt=0.0),
         ground_truth_rate_hz=t.number("ground_truth_rate_hz", 50.0, gt=0.0),
-        thrust=_thrust_model(t.table("thrust")),
+        thrust=_thrust_model(t.table("thrust"), scenario.n),
         radio_latency_ticks=ra.integer("latency_ticks", 1, ge=1),
         radio_relay_msgids=tuple(int(m) for m in _int_list(ra, "relay_msgids")),
         radio_links=_radio_links(ra, scenario),
@@ -278,8 +283,15 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
     return cfg
 
 
-def _thrust_model(th: Table) -> ThrustModel:
-    hover = th.number("hover_true", gt=0.0, lt=1.0) if th.has("hover_true") else None
+def _thrust_model(th: Table, n: int) -> ThrustModel:
+    hover = None
+    if isinstance(th.data.get("hover_true"), list):  # one per vehicle (the envelope study's ±7 %, D56)
+        v = th.raw("hover_true")
+        if not (len(v) == n and all(isinstance(c, (int, float)) and not isinstance(c, bool) and 0 < c < 1 for c in v)):
+            raise th.fail("hover_true", v, f"expected a fraction 0 < h < 1, or {n} of them (one per vehicle)")
+        hover = tuple(float(c) for c in v)
+    elif th.has("hover_true"):
+        hover = th.number("hover_true", gt=0.0, lt=1.0)
     curve = th.number("curve", 0.0, gt=-1.0, lt=1.0)  # |c| < 1: T(x) rises over the whole 0..1
     v = th.raw("drag_N_per_mps", 0.0)
     if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0:

@@ -665,6 +665,10 @@ class Sitl:
         self.t = self.k * self.h
         for s in self.slots:
             s.ap.update(self.t)
+            v = s.vehicle
+            if not v.frozen:  # the autopilot's own geofence, from home (its start, sim/fence.py)
+                st, home = v.state, v.spec.position_m
+                s.ap.fence_check(self.t, (st[0] - home[0], st[1] - home[1], st[2] - v.home_z_m))
             if s.ap.statustext:
                 self._send_statustext(s)
 
@@ -903,6 +907,7 @@ class Sitl:
                         for t, md, why, ls in s.ap.mode_changes
                     ],
                     "failsafe_events": s.ap.failsafe_events,
+                    "fence_events": [{"t_s": t, "reason": why, "mode": md} for t, why, md in s.ap.fence_events],
                     "touchdowns": s.vehicle.touchdowns,
                     "crashed": s.vehicle.crashed,
                     "nan_steps_rejected": s.vehicle.nan_rejected,

@@ -56,7 +56,7 @@ class SimVehicle:
         if th.exact_linear:
             self.max_thrust = scenario.vehicle.max_thrust_N  # bit-for-bit today's vehicle
         else:
-            h = th.hover_true if th.hover_true is not None else self.m * self.g / scenario.vehicle.max_thrust_N
+            h = th.hover_of(index) if th.hover_true is not None else self.m * self.g / scenario.vehicle.max_thrust_N
             self.max_thrust = self.m * self.g / (self._curve * h * h + (1.0 - self._curve) * h)  # T(hover_true) = m g
         self._drag = th.drag_N_per_mps if th.has_drag else None
         self.body = RigidBody(RigidBodyParams(self.m, self.J, self.g))

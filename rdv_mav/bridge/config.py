@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rdv_mav.bridge.geofence import parse_geofence
 from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
@@ -64,6 +65,8 @@ class BridgeConfig:
     max_bytes_per_poll: int = 256 << 10
     relock_after_s: float = 5.0  # the autopilot's address may change only after this long silent
     hover_estimate: bool = False  # normalise thrust by the online hover estimate (rdv_mav/bridge/hover.py, D45)
+    hover_from_autopilot: bool = False  # read MPC_THR_HOVER / MOT_THST_HOVER: seeds the normalisation and the estimate (D55)
+    geofence: object = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:
@@ -142,6 +145,8 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         max_bytes_per_poll=t.integer("max_bytes_per_poll", 256 << 10, ge=1 << 10),
         relock_after_s=t.number("relock_after_s", 5.0, gt=0.0),
         hover_estimate=t.boolean("hover_estimate", False),
+        hover_from_autopilot=t.boolean("hover_from_autopilot", False),
+        geofence=parse_geofence(t, sc, t.data.get("autopilot", _sitl_autopilot(sitl))),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:

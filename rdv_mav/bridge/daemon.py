@@ -26,6 +26,7 @@ from rdv_mav.bridge import realtime
 from rdv_mav.bridge.autopilot import MAV_RESULT, ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
+from rdv_mav.bridge.geofence import GeofenceMonitor, autopilot_fence_params
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.hover import HoverEstimator
 from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
@@ -46,7 +47,8 @@ from rdv_mav.mavlink.signing import (
     resolve_key_dir,
 )
 from rdv_mav.mavlink.tlog import TlogWriter
-from rdv_mav.simulation.swarm import build_controller, is_finite_output
+from rdv_mav.geometry import quat_to_rot
+from rdv_mav.simulation.swarm import build_anchor, build_controller, is_finite_output
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
 UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated time (as the SITL)
@@ -103,6 +105,7 @@ class Bridge:
         self.sysid = self.spec.system_id
         self.ap = make_adapter(cfg.autopilot)  # everything PX4/ArduPilot-specific (rdv_mav/bridge/autopilot)
         self.ctrl = build_controller(sc, index)
+        self.anchor = build_anchor(sc, index)  # the ABSOLUTE group anchor (controller.anchor), or None
         self.nbr_ids = [j + 1 for j in sc.neighbours(index)]
         self.meas = BridgeMeasurement(
             self.vid, self.nbr_ids, mass_kg=sc.vehicle.mass_kg, gravity_mps2=sc.gravity_mps2,
@@ -188,7 +191,17 @@ class Bridge:
         self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
         self.reentries = 0
         self._offboard_ack_at = -1e9
-        self.params = ParamSync(self.ap, dict(cfg.autopilot_params))  # set and confirmed before streaming
+        # envelope (docs/envelope.md): the geofence's and offboard-loss parameters join the ones set and
+        # confirmed before streaming; the advertised hover thrust is read (bridge.hover_from_autopilot)
+        gf = cfg.geofence
+        self.fence = GeofenceMonitor(gf, cfg.autopilot) if gf is not None and gf.enabled else None
+        targets = dict(cfg.autopilot_params)
+        if gf is not None:
+            targets.update(autopilot_fence_params(gf, cfg.autopilot, self.spec.position_m))
+        reads = (self.ap.hover_param,) if cfg.hover_from_autopilot else ()
+        self.params = ParamSync(self.ap, targets, reads)  # set and confirmed before streaming
+        self.hover_param: dict | None = None  # what the autopilot advertised, and whether it was used
+        self._hover_norm: float | None = None  # normalise u by m g / this (the advertised hover), not max_thrust_N
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
         self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
         self._await_heartbeat = False  # after a stall with re-entry off: no setpoint before a fresh heartbeat
@@ -548,10 +561,29 @@ class Bridge:
     def _on_param_value(self, m) -> None:
         name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode(errors="replace").rstrip("\x00")
         r = self.params.on_value(name, m.param_type, m.param_value)
+        if name in self.params.values and self.hover_param is None:
+            self._on_hover_param(name, self.params.values[name])
         if isinstance(r, ParamSet):
             self._param_set(r)
         elif r is not None:
             self.log(f"autopilot parameter {name} = {r:g} confirmed")
+
+    def _on_hover_param(self, name: str, value: float) -> None:
+        """The autopilot's advertised hover thrust (D55): seeds the thrust normalisation and the online
+        estimate, if it arrives before the first control setpoint and is plausible."""
+        used = math.isfinite(value) and 0.1 <= value <= 0.9 and self._x_sent is None
+        self.hover_param = {"name": name, "value": value, "used": used,
+                            "config_hover": self.sc.vehicle.mass_kg * self.sc.gravity_mps2 / self.sc.vehicle.max_thrust_N}
+        if not used:
+            self.log(f"autopilot {name} = {value:g}: not used (outside 0.1..0.9, or control already running); "
+                     f"normalising by m g / max_thrust_N = {self.hover:.3f}")  # fmt: skip
+            return
+        self.log(f"autopilot {name} = {value:g}: thrust normalised by m g / {value:g} (was m g / max_thrust_N: "
+                 f"{self.hover:.3f}){'; hover estimate seeded with it' if self.hover_est is not None else ''}")
+        self.hover = self._hover_norm = value
+        self.limits = GuardLimits(self.cfg.max_rate_radps, self.cfg.thrust_min, self.cfg.thrust_max, self.cfg.max_torque_Nm, value)
+        if self.hover_est is not None:
+            self.hover_est = HoverEstimator(value, self.sc.gravity_mps2)
 
     def _request_params(self) -> None:
         for req in self.params.requests():
@@ -624,6 +656,9 @@ class Bridge:
             self.log(f"autopilot [{sev}]: {text}")
         if self._refusal is not None:
             self._report_refusal()
+        if self.fence is not None and self.fence.on_statustext(self.ap_time_ms, text):
+            self._event(f"the autopilot reports its geofence breached ('{text}'): the bridge will not re-enter "
+                        f"{self.ap.control_mode_name}")  # fmt: skip
 
     def _on_timesync(self, tc1: int, ts1: int) -> None:
         now_ns = self._now_us() * 1000 if self.clock == "lockstep" else time.time_ns()
@@ -748,6 +783,8 @@ class Bridge:
             why = "the failsafe disarmed the vehicle"
         elif self.reentries >= self.cfg.max_reentries:
             why = f"bridge.max_reentries = {self.cfg.max_reentries} reached"
+        elif self.fence is not None and self.fence.breached:
+            why = "the geofence was breached (bridge/geofence.py): never back in after a breach"
         if why:
             self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); staying out: {why}", mode)
             self._enter(Phase.PAUSED)
@@ -792,6 +829,8 @@ class Bridge:
         self.counters["ticks"] += 1
         ready = self.meas.own.ready
         rates, thrust, torque, flags, used = self.control(t_us)
+        if self.fence is not None and ready:
+            self._geofence_tick(t_ms)
         if not ready:
             self.counters["ticks_without_telemetry"] += 1
             if self._commanding():  # no telemetry yet: answer the tick with the safe hover setpoint
@@ -833,6 +872,25 @@ class Bridge:
                          min(2**32 - 1, int(compute * 1e6)))  # fmt: skip
         self.tlog.write(self._now_us(), rec)
 
+    def _geofence_tick(self, t_ms: int) -> None:
+        """The bridge's geofence (bridge/geofence.py): checked while commanding; a breach stops the setpoints
+        (PAUSED) and commands the configured action until the heartbeat shows it."""
+        o = self.meas.own
+        if self._commanding():
+            why = self.fence.check(t_ms, o.position_m, o.velocity_mps)
+            if why is not None:
+                self.counters["geofence_breaches"] = self.counters.get("geofence_breaches", 0) + 1
+                self._event(f"geofence breached: {why}: stopped sending setpoints, commanding "
+                            f"{self.fence.cfg.action}", self.hb_mode)  # fmt: skip
+                self.failsafe_mode = None
+                self._resuming = False
+                self._enter(Phase.PAUSED)
+        cmd = self.fence.action_due(t_ms, self.hb_mode)
+        if cmd is not None:
+            self._command(cmd.command, *cmd.params)
+        elif self.fence.action_confirmed_ms == t_ms:
+            self._event(f"geofence action confirmed: the autopilot is in {self.ap.mode_name(self.hb_mode)}", self.hb_mode)
+
     def control(self, t_us: int) -> tuple[tuple[float, float, float], float, tuple[float, float, float], int, list]:
         """The tick's computation, no I/O: measurement -> controller -> guard at ``t_us``.
 
@@ -843,6 +901,9 @@ class Bridge:
         if not self.meas.own.ready:
             return rates, thrust, torque, 0, []
         inp, used = self.meas.build(t_us)
+        if self.anchor is not None:  # the ABSOLUTE group anchor: own position and velocity, shared frame
+            o = self.meas.own
+            inp = self.anchor.attach(inp, o.position_m, o.velocity_mps, quat_to_rot(o.q))
         out = self.ctrl.compute(inp)
         if is_finite_output(out):
             self.u, self.u_dot = out.u, out.u_dot
@@ -850,13 +911,16 @@ class Bridge:
             self.counters["controller_nonfinite"] += 1
         he = self.hover_est
         if self.torque_mode:
-            u_max = self.sc.vehicle.max_thrust_N if he is None else self.sc.vehicle.mass_kg * self.sc.gravity_mps2 / he.hover
+            h = he.hover if he is not None else self._hover_norm
+            u_max = self.sc.vehicle.max_thrust_N if h is None else self.sc.vehicle.mass_kg * self.sc.gravity_mps2 / h
             torque, thrust, g = guard_torque(out.tau, out.u / u_max, self.limits, self.gstats)
         else:
             cmd = self.ctrl.rate_command(out)
             x = cmd.thrust_normalised
             if he is not None:  # u / (m g / h_est) in place of u / max_thrust_N
                 x = min(out.u * he.hover / (self.sc.vehicle.mass_kg * self.sc.gravity_mps2), 1.0)
+            elif self._hover_norm is not None:  # the autopilot's advertised hover (bridge.hover_from_autopilot)
+                x = min(out.u * self._hover_norm / (self.sc.vehicle.mass_kg * self.sc.gravity_mps2), 1.0)
             rates, thrust, g = guard_rate(cmd.omega_cmd, x, self.limits, self.gstats)
         return rates, thrust, torque, g, used
 
@@ -1132,6 +1196,10 @@ class Bridge:
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
             "failure": self.failure,
             **({"hover_estimate": self.hover_est.report()} if self.hover_est is not None else {}),
+            **({"hover_param": self.hover_param} if self.cfg.hover_from_autopilot else {}),
+            **({"geofence": self.fence.report()} if self.fence is not None else {}),
+            **({"anchor": {"gain_N": self.anchor.gain_N, "target_ned_m": list(self.anchor.target_ned_m)}}
+               if self.anchor is not None else {}),
             "frame_origin": {"source": self.origin_source, "offset_ned_m": list(self.origin_ned),
                              "ekf_origin_lat_lon_alt": list(self.origin_geodetic) if self.origin_geodetic else None},
             "realtime": self.rt_report,

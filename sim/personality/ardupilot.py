@@ -38,6 +38,14 @@ from sim.autopilot import (
     FlightTask,
     Param,
 )  # fmt: skip
+from sim.fence import (
+    ARDU_ACTION_BRAKE,
+    ARDU_ACTION_LAND,
+    ARDU_ACTION_REPORT,
+    ARDU_ACTION_RTL,
+    ardu_breach,
+    ardu_fence_params,
+)
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 GUID_OPTION_THRUST = 8  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a climb rate (§3.7)
@@ -71,7 +79,8 @@ class CopterMode(IntEnum):
 NEEDS_POSITION = (CopterMode.AUTO, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL, CopterMode.CIRCLE,
                   CopterMode.POSHOLD, CopterMode.BRAKE, CopterMode.SMART_RTL)  # fmt: skip
 FLOWN_HERE = (CopterMode.STABILIZE, CopterMode.ALT_HOLD, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.LAND,
-              CopterMode.POSHOLD, CopterMode.BRAKE)  # fmt: skip
+              CopterMode.POSHOLD, CopterMode.BRAKE, CopterMode.RTL)  # fmt: skip
+LANDING_MODES = (CopterMode.LAND, CopterMode.RTL)  # RTL is flown as a landing where the vehicle is (sim/fence.py)
 
 
 @dataclass(frozen=True)
@@ -99,6 +108,7 @@ def ardu_params(sysid: int, o: ArduOptions) -> list[Param]:
         Param("DISARM_DELAY", o.disarm_delay_s, True, "auto-disarm on the ground after this, s (0 off)"),
         Param("LAND_SPEED", o.land_speed_cms, True, "final landing descent speed, cm/s", positive=True),
         Param("WPNAV_SPEED_UP", o.takeoff_speed_cms, False, "climb speed (GUIDED take-off), cm/s", positive=True),
+        *ardu_fence_params(),
     ]
 
 
@@ -141,7 +151,7 @@ class ArduCopterAutopilot(Autopilot):
             if self.last_setpoint_t >= self.guided_since:
                 return FlightTask("level")  # GUID_TIMEOUT: level, hold altitude, still GUIDED (§3.11)
             return HOLD_TASK
-        if m == CopterMode.LAND:
+        if m in LANDING_MODES:
             return FlightTask("descend", self.pval("LAND_SPEED") / 100.0)
         return HOLD_TASK  # STABILIZE/ALT_HOLD without a pilot: the sticks centred, i.e. hold
 
@@ -168,7 +178,7 @@ class ArduCopterAutopilot(Autopilot):
             return LANDED_TAKEOFF
         if on_ground:
             return LANDED_ON_GROUND
-        if self.armed and self.mode == CopterMode.LAND:
+        if self.armed and self.mode in LANDING_MODES:
             return LANDED_LANDING
         return LANDED_IN_AIR
 
@@ -260,7 +270,7 @@ class ArduCopterAutopilot(Autopilot):
     # --- time ----------------------------------------------------------------------------------
     def update(self, t: float) -> None:
         self.now = t
-        if self.armed and self.landed_at is not None and self.mode != CopterMode.LAND:
+        if self.armed and self.landed_at is not None and self.mode not in LANDING_MODES:
             delay = self.pval("DISARM_DELAY")
             if delay > 0 and t - self.landed_at >= delay and not (self.takeoff_z_m is not None and not self.in_air
                                                                    and self.last_setpoint_t < self.guided_since):
@@ -268,8 +278,27 @@ class ArduCopterAutopilot(Autopilot):
 
     def on_touchdown(self, crash: bool) -> None:
         super().on_touchdown(crash)
-        if not crash and self.armed and self.mode == CopterMode.LAND:
+        if not crash and self.armed and self.mode in LANDING_MODES:
             self._do_disarm(self.now, "landing")  # LAND disarms once landed  # LAND disarms once landed
+
+    def fence_check(self, t: float, rel_ned_m: tuple[float, float, float]) -> None:
+        """FENCE_ENABLE / FENCE_TYPE / FENCE_ALT_MAX / FENCE_ALT_MIN / FENCE_RADIUS, FENCE_ACTION (sim/fence.py)."""
+        if not self.armed or not self.in_air or self.crashed:
+            return
+        why = ardu_breach(self, rel_ned_m)
+        if why is None:
+            self.fence_breached = False
+            return
+        if self.fence_breached:
+            return
+        self.fence_breached = True
+        self.say(SEV_CRITICAL, why)
+        act = int(self.pval("FENCE_ACTION"))
+        if act != ARDU_ACTION_REPORT:
+            mode = {ARDU_ACTION_LAND: CopterMode.LAND, ARDU_ACTION_BRAKE: CopterMode.BRAKE,
+                    ARDU_ACTION_RTL: CopterMode.RTL}.get(act, CopterMode.RTL)  # SmartRTL: RTL here  # fmt: skip
+            self._set_mode(t, mode, f"fence: {why}")
+        self.fence_events.append((t, why, self.mode.label))
 
     def hover_learn(self, h: float, thrust_norm: float, vz: float) -> None:
         """MOT_THST_HOVER follows the thrust that holds altitude (§3.12)."""

@@ -30,6 +30,7 @@ from sim.autopilot import (
     LANDED_TAKEOFF,
     PX4_AUTO_LAND,
     PX4_AUTO_LOITER,
+    PX4_AUTO_RTL,
     PX4_AUTO_TAKEOFF,
     PX4_MAIN_ACRO,
     PX4_MAIN_ALTCTL,
@@ -52,6 +53,7 @@ from sim.autopilot import (
     Mode,
     Param,
 )  # fmt: skip
+from sim.fence import PX4_GF_HOLD, PX4_GF_LAND, PX4_GF_NONE, PX4_GF_RTL, PX4_GF_TERMINATE, px4_breach, px4_fence_params
 
 MAV_AUTOPILOT_PX4 = 12
 # COM_OBL_RC_ACT (autopilot-facts §2.17)
@@ -90,6 +92,7 @@ def px4_params(sysid: int, o: Px4Options) -> list[Param]:
         Param("MIS_TAKEOFF_ALT", o.takeoff_alt_m, False, "default take-off altitude above home, m", positive=True),
         Param("COM_DISARM_LAND", o.disarm_land_s, False, "auto-disarm this long after landing, s (<= 0 off)"),
         Param("COM_DISARM_PRFLT", o.disarm_preflight_s, False, "auto-disarm if no take-off this long after arming, s (<= 0 off)"),
+        *px4_fence_params(),
     ]
 
 
@@ -134,7 +137,7 @@ class Px4Autopilot(Autopilot):
         m = self.mode
         if m == Mode.TAKEOFF and self.takeoff_z_m is not None:
             return FlightTask("climb", self.pval("MPC_TKO_SPEED"), self.takeoff_z_m)
-        if m == Mode.LAND:
+        if m in (Mode.LAND, Mode.RTL):  # RTL: landed where it is (sim/fence.py)
             return FlightTask("descend", self.pval("MPC_LAND_SPEED"))
         if m == Mode.POSCTL:
             return FlightTask("descend", self.o.failsafe_descend_mps)  # no RC: the flight task cannot run (§2.15)
@@ -169,7 +172,7 @@ class Px4Autopilot(Autopilot):
             return LANDED_TAKEOFF
         if on_ground:
             return LANDED_ON_GROUND
-        if self.armed and self.mode == Mode.LAND:
+        if self.armed and self.mode in (Mode.LAND, Mode.RTL):
             return LANDED_LANDING
         return LANDED_IN_AIR
 
@@ -247,6 +250,10 @@ class Px4Autopilot(Autopilot):
             self._leave_failsafe()
             self._set_mode(t, Mode.LAND, "commanded")
             return ACCEPTED
+        if main_i == PX4_MAIN_AUTO and sub_i == PX4_AUTO_RTL:
+            self._leave_failsafe()
+            self._set_mode(t, Mode.RTL, "commanded")
+            return ACCEPTED
         if main_i == PX4_MAIN_AUTO and sub_i == PX4_AUTO_TAKEOFF:
             return self.takeoff(t, math.nan)
         if main_i in (PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_ACRO, PX4_MAIN_STABILIZED):
@@ -283,6 +290,30 @@ class Px4Autopilot(Autopilot):
                 why = "auto preflight disarming"
             if limit > 0 and t - self.landed_at >= limit:
                 self._do_disarm(t, why)  # §2.22
+
+    def fence_check(self, t: float, rel_ned_m: tuple[float, float, float]) -> None:
+        """GF_MAX_HOR_DIST / GF_MAX_VER_DIST from home, GF_ACTION on a breach (sim/fence.py)."""
+        if not self.armed or not self.in_air or self.crashed:
+            return
+        why = px4_breach(self, rel_ned_m)
+        if why is None:
+            self.fence_breached = False
+            return
+        if self.fence_breached:
+            return
+        self.fence_breached = True
+        act = int(self.pval("GF_ACTION"))
+        if act == PX4_GF_NONE:
+            return
+        self.say(SEV_CRITICAL, why)
+        reason = f"geofence: {why}"
+        if act in (PX4_GF_HOLD, PX4_GF_RTL, PX4_GF_LAND):
+            self._leave_failsafe()
+            self._set_mode(t, {PX4_GF_HOLD: Mode.HOLD, PX4_GF_RTL: Mode.RTL, PX4_GF_LAND: Mode.LAND}[act], reason)
+            self.takeoff_z_m = None
+        elif act == PX4_GF_TERMINATE:
+            self._do_disarm(t, "geofence termination")
+        self.fence_events.append((t, why, self.mode.label))
 
     def _offboard_lost(self, t: float) -> None:
         act = int(self.pval("COM_OBL_RC_ACT"))

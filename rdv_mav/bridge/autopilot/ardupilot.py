@@ -28,6 +28,7 @@ class ArduPilotAdapter(AutopilotAdapter):
     resumes_control_by_itself = False
     mode_before_arm = True
     int_params_bytewise = False
+    hover_param = "MOT_THST_HOVER"  # the advertised hover thrust (read, never set: D55)
     sysid_param = "MAV_SYSID"
 
     def mode_name(self, custom_mode: int) -> str:

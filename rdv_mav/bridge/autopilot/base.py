@@ -65,6 +65,7 @@ class AutopilotAdapter:
     # estimate, and an armed vehicle that is not flown auto-disarms; PX4: arm, then OFFBOARD)
     mode_before_arm = False
     int_params_bytewise = False  # PX4 sends integer parameters bytewise in PARAM_VALUE.param_value
+    hover_param = ""  # the autopilot's advertised hover thrust (0..1), read to seed the normalisation (D55)
     sysid_param = ""  # the parameter that sets the autopilot's MAVLink system id
 
     # --- what the autopilot says -----------------------------------------------------------

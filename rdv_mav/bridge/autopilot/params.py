@@ -21,17 +21,30 @@ class ParamSet(NamedTuple):
     ptype: int
 
 
+READ_TRIES = 5  # a parameter only read (never set) is given up after this many rounds without an answer
+
+
 class ParamSync:
-    def __init__(self, adapter: AutopilotAdapter, targets: dict[str, float]) -> None:
+    """``targets``: parameters to set and confirm (streaming waits for all of them). ``reads``:
+    parameters only read (e.g. the advertised hover thrust, D55), in :attr:`values` once they
+    arrive; an autopilot without one holds nothing up for longer than :data:`READ_TRIES` rounds."""
+
+    def __init__(self, adapter: AutopilotAdapter, targets: dict[str, float], reads: tuple[str, ...] = ()) -> None:
         self.adapter = adapter
         self.pending = dict(targets)  # name -> target value, not confirmed yet
         self.confirmed: dict[str, float] = {}
         self.types: dict[str, int] = {}
         self.tries = 0
+        self.reads = tuple(n for n in reads if n not in targets)
+        self.values: dict[str, float] = {}  # the read-only parameters as the autopilot reported them
+
+    @property
+    def reads_open(self) -> list[str]:
+        return [n for n in self.reads if n not in self.values] if self.tries < READ_TRIES else []
 
     @property
     def done(self) -> bool:
-        return not self.pending
+        return not self.pending and not self.reads_open
 
     def requests(self) -> list[ParamRead | ParamSet]:
         """One round of asking for every parameter not confirmed yet."""
@@ -43,10 +56,15 @@ class ParamSync:
                 out.append(ParamRead(name))
             else:
                 out.append(ParamSet(name, self.adapter.param_to_wire(ptype, target), ptype))
+        out.extend(ParamRead(n) for n in self.reads_open)
         return out
 
     def on_value(self, name: str, ptype: int, wire: float) -> float | ParamSet | None:
-        """A PARAM_VALUE arrived: the confirmed value (float), a PARAM_SET to send, or None (not ours)."""
+        """A PARAM_VALUE arrived: the confirmed value (float), a PARAM_SET to send, or None (not ours,
+        or one only read: then in :attr:`values`)."""
+        if name in self.reads:
+            self.values[name] = self.adapter.param_from_wire(ptype, wire)
+            return None
         if name not in self.pending:
             return None
         self.types[name] = ptype

@@ -21,6 +21,7 @@ class Px4Adapter(AutopilotAdapter):
     resumes_control_by_itself = True  # measured: back in OFFBOARD <= 1.1 s after setpoints resume
     mode_before_arm = False
     int_params_bytewise = True
+    hover_param = "MPC_THR_HOVER"  # the advertised hover thrust (read, never set: D55)
     sysid_param = "MAV_SYS_ID"
 
     def mode_name(self, custom_mode: int) -> str:
