@@ -139,7 +139,7 @@ def run_swarm(raw: dict, out: Path, duration_s: float, ports: tuple[int, int, in
     if ports is None:
         from tests.sitl_harness import free_port_block  # the suite's free-port finder
 
-        ports = free_port_block(n)
+        ports = free_port_block(2 * n)  # the neighbour ports sit above the offboard ones
     b, o, g = ports
     sets = [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
             f"bridge.neighbour_port_base={o + n}"]  # fmt: skip
