@@ -667,8 +667,10 @@ class Sitl:
             s.ap.update(self.t)
             v = s.vehicle
             if not v.frozen:  # the autopilot's own geofence, from home (its start, sim/fence.py)
-                st, home = v.state, v.spec.position_m
+                st, home, mode = v.state, v.spec.position_m, s.ap.mode_label
                 s.ap.fence_check(self.t, (st[0] - home[0], st[1] - home[1], st[2] - v.home_z_m))
+                if s.ap.mode_label != mode:
+                    v.hold_target = None  # the fence's hold/land starts where the vehicle is
             if s.ap.statustext:
                 self._send_statustext(s)
 

@@ -130,7 +130,8 @@ def ground_truth(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t - t[0], z, v
 
 
-def run_swarm(raw: dict, out: Path, duration_s: float, ports: tuple[int, int, int] | None = None) -> dict:
+def run_swarm(raw: dict, out: Path, duration_s: float, ports: tuple[int, int, int] | None = None,
+              extra: tuple[str, ...] = ()) -> dict:
     """The scenario over MAVLink in lockstep (``rdv-mav swarm``); returns its summary."""
     out.mkdir(parents=True, exist_ok=True)
     cfg = out / "scenario.toml"
@@ -144,7 +145,7 @@ def run_swarm(raw: dict, out: Path, duration_s: float, ports: tuple[int, int, in
     sets = [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
             f"bridge.neighbour_port_base={o + n}"]  # fmt: skip
     args = [sys.executable, "-m", "rdv_mav", "swarm", str(cfg), "--clock", "lockstep", "--duration", str(duration_s),
-            "--out", str(out / "run"), "--force", "--quiet", *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+            "--out", str(out / "run"), "--force", "--quiet", *[a for s in sets for a in ("--set", s)], *extra]  # fmt: skip
     p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=3600)
     if p.returncode != 0:
         raise RuntimeError(f"swarm rc {p.returncode}: {p.stderr[-3000:]}")
