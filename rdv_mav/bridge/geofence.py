@@ -90,8 +90,7 @@ def parse_geofence(bridge, sc, autopilot: str) -> GeofenceConfig | None:
     if enabled and not lo < hi:
         raise g.fail("altitude_min_m", lo, f"must be below bridge.geofence.altitude_max_m = {hi:g}")
     ol = bridge.table("offboard_loss")
-    choices = tuple(PX4_OBL_ACTION) if autopilot == "px4" else ("hold",)
-    ol_action = ol.string("action", "", choices=("",) + choices)
+    ol_action = ol.string("action", "", choices=("",) + tuple(PX4_OBL_ACTION))
     ol_timeout = ol.number("timeout_s", 0.0, ge=0.0)
     ol.done()
     if autopilot == "ardupilot" and ol_action not in ("", "hold"):
