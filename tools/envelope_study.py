@@ -25,7 +25,6 @@ import copy
 import csv
 import datetime as _dt
 import json
-import math
 import os
 import subprocess
 import sys
@@ -210,7 +209,7 @@ def markdown(doc: dict) -> str:
            for b, h in zip(r["bridges"], r["hover_true"]) if b["hover_estimate"] is not None]  # fmt: skip
     if est:
         lines += ["", f"Over MAVLink every bridge read MPC_THR_HOVER = 0.5 as its seed; its final hover estimate was "
-                  f"within {100 * max(est):.2f} % of the vehicle's true hover (worst of {len(est)} bridges)."]  # fmt: skip
+                  f"within {100 * max(est):.1e} % of the vehicle's true hover (worst of {len(est)} bridges)."]  # fmt: skip
     for r in doc.get("pure_law", []):
         lines += ["", f"Pure law (envelope off), {r['n']} vehicles, true hover "
                   f"{', '.join(f'{h:.3f}' for h in r['hover_true'])}: centroid at "

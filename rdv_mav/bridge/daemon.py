@@ -35,6 +35,7 @@ from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
+from rdv_mav.geometry import quat_to_rot
 from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, split_frames
@@ -47,7 +48,6 @@ from rdv_mav.mavlink.signing import (
     resolve_key_dir,
 )
 from rdv_mav.mavlink.tlog import TlogWriter
-from rdv_mav.geometry import quat_to_rot
 from rdv_mav.simulation.swarm import build_anchor, build_controller, is_finite_output
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
