@@ -18,7 +18,9 @@ import pytest
 
 from rdv_mav.bridge.config import parse_bridge
 from rdv_mav.bridge.geofence import GeofenceConfig, GeofenceMonitor, autopilot_fence_params, breach_reason
+from rdv_mav.bridge.daemon import UNIX_EPOCH_US
 from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.mavlink.tlog import iter_tlog
 from sim.autopilot import ACCEPTED, SEV_CRITICAL, Mode
 from sim.personality import ArduCopterAutopilot, ArduOptions, Px4Autopilot, Px4Options
 from sim.personality.ardupilot import CopterMode
@@ -144,7 +146,8 @@ def _gt(path, vehicle):
 def test_bridge_breach_stops_setpoints_and_commands_hold(tmp_path):
     """Pure law with every true hover 7 % low: the group climbs; the bridges' ceiling is 22 m above
     the datum. Each bridge breaches, stops, commands AUTO.LOITER, sees it confirmed and stays out;
-    the vehicles then hold below 23.5 m. The autopilots hold the fence parameters the bridges set."""
+    the vehicles then hold below 23.5 m. No setpoint leaves a bridge after its breach. The autopilots
+    hold the fence parameters the bridges set."""
     raw = study.scenario_raw(3, study.CASES[3]["all_low"], 20.0, envelope=False)
     raw["bridge"]["geofence"].update(enabled=True, altitude_max_m=22.0)
     study.run_swarm(raw, tmp_path, 20.0)
@@ -158,6 +161,11 @@ def test_bridge_breach_stops_setpoints_and_commands_hold(tmp_path):
         home_alt = -raw["vehicles"][k - 1]["position_m"][2]
         assert b["autopilot_params"]["confirmed"]["GF_MAX_VER_DIST"] == pytest.approx(22.0 - home_alt + 5.0)
         assert b["autopilot_params"]["confirmed"]["GF_ACTION"] == 2
+        # no control setpoint leaves the bridge after the breach (SET_ATTITUDE_TARGET, 82, from component 191)
+        t_breach = UNIX_EPOCH_US + 1000 * g["breach"]["t_ms"]
+        sent = [t for t, p in iter_tlog(run / f"bridge{k}" / "bridge.tlog")
+                if p[0] == 0xFD and p[6] == 191 and (p[7] | p[8] << 8 | p[9] << 16) == 82]  # fmt: skip
+        assert sent and sent[0] < t_breach and max(sent) < t_breach, (len(sent), max(sent) - t_breach)
     sitl = json.loads((run / "sitl" / "summary.json").read_text())
     for v in sitl["vehicles"]:
         assert v["mode"] == "HOLD" and v["mode_changes"][-1]["why"] == "commanded", v["mode_changes"]
