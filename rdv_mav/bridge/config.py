@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rdv_mav.bridge.geofence import parse_geofence
 from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
@@ -70,6 +71,8 @@ class BridgeConfig:
     # D65-D69); () = udpin://{autopilot_host}:{autopilot_port_base + i}, today's link exactly
     autopilot_url: tuple[str, ...] = ()
     stream_max_bytes_per_poll: int = 8192  # byte streams (TCP, serial): bytes read per loop pass; the rest waits
+    hover_from_autopilot: bool = False  # read MPC_THR_HOVER / MOT_THST_HOVER: seeds the normalisation and the estimate (D55)
+    geofence: object = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:
@@ -190,6 +193,8 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         tlog_max_bytes=_segment_bytes(t),
         autopilot_url=_urls(t, sc, sitl),
         stream_max_bytes_per_poll=t.integer("stream_max_bytes_per_poll", 8192, ge=512, lt=1 << 24),
+        hover_from_autopilot=t.boolean("hover_from_autopilot", False),
+        geofence=parse_geofence(t, sc, t.data.get("autopilot", _sitl_autopilot(sitl))),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:
