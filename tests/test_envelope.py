@@ -78,20 +78,23 @@ def test_batched_engine_refuses_the_anchor():
         BatchedSimulator(load_scenario(ENV, mavlink=False))
 
 
-def _inprocess(hover_true, *, envelope: bool, duration: float = 45.0):
+def _inprocess(hover_true, *, envelope: bool, duration: float = 110.0, settle_s: float = 80.0):
     raw = study.scenario_raw(3, hover_true, duration, envelope)
     sc = parse_scenario(raw, str(ENV), mavlink=False)
     res = FixedStepSimulator(sc, thrust_scale=[study.ADVERTISED / h for h in hover_true]).run()
-    return study.score(res.t, res.x[:, :, 2], res.v, study.target_altitude(raw))
+    return study.score(res.t, res.x[:, :, 2], res.v, study.target_altitude(raw), settle_s)
 
 
 def test_inprocess_anchor_holds_a_seven_percent_thrust_error():
     """Every vehicle 7 % short of thrust (the centroid's worst case), no hover estimate: the anchor
-    alone holds the centroid within 1 m and stops the group; the pure law sinks away."""
+    alone holds the centroid within 1 m and stops the group; the pure law sinks away. In-process
+    runs apply the SITL's drag (D76), 3.6 N/(m/s) here: against the anchor's bounded pull the
+    group creeps back slowly (1.5 m off at 60 s), hence 80 s to settle; the hover estimate, on over
+    MAVLink below, removes the error itself and settles in ~20 s."""
     hov = study.CASES[3]["all_high"]
     on = _inprocess(hov, envelope=True)
     assert on["pass"], on
-    off = _inprocess(hov, envelope=False)
+    off = _inprocess(hov, envelope=False, duration=45.0, settle_s=30.0)
     assert off["centroid_alt_err_max_after_settle_m"] > 5.0, off
     assert off["common_speed_mean_last10s_mps"] > 0.2, off
 
