@@ -14,6 +14,17 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper_table1.toml"
 
 
+def pytest_sessionstart(session) -> None:
+    """Byte-compile the project once before the tests start their hundreds of SITL and bridge
+    processes. Python writes ``__pycache__`` by itself on first import, except where
+    PYTHONDONTWRITEBYTECODE is set (as on this project's CI machine): there every process would
+    recompile the 1.8 MB generated dialect, ~0.35 s quiet and over 1 s under load, each time."""
+    import compileall
+
+    for pkg in ("rdv_mav", "sim"):
+        compileall.compile_dir(str(ROOT / pkg), quiet=1, workers=1)
+
+
 def paper_raw() -> dict:
     return tomllib.loads(PAPER.read_text())
 
