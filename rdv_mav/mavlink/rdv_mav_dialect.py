@@ -6318,6 +6318,7 @@ MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_RDV_NEIGHBOUR_STATE = 44100
 MAVLINK_MSG_ID_RDV_BRIDGE_TICK = 44101
+MAVLINK_MSG_ID_RDV_PHASE = 44102
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6639,6 +6640,57 @@ class MAVLink_rdv_bridge_tick_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_rdv_bridge_tick_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_rdv_phase_message(MAVLink_message):
+    """
+    Flight-phase agreement between the bridges (docs/phases.md): each
+    bridge's phase, which vehicles it knows to be ready at the start
+    point and which to have confirmed the start time, and the agreed
+    start time (the max of all proposals). Flooded over the neighbour
+    link (graph neighbours, or the SITL's radio in lockstep) at a few
+    Hz; also the land-all request of `rdv-mav land` (vehicle_id 0).
+    Signed when the scenario's signing keys are configured.
+    """
+
+    id = MAVLINK_MSG_ID_RDV_PHASE
+    msgname = "RDV_PHASE"
+    fieldnames = ["time_usec", "start_usec", "ready_mask", "confirmed_mask", "land_seq", "vehicle_id", "phase", "flags"]
+    ordered_fieldnames = ["time_usec", "start_usec", "ready_mask", "confirmed_mask", "land_seq", "vehicle_id", "phase", "flags"]
+    fieldtypes = ["uint64_t", "uint64_t", "uint32_t", "uint32_t", "uint16_t", "uint8_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "start_usec": "us"}
+    native_format = bytearray(b"<QQIIHBBB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0]
+    crc_extra = 68
+    unpacker = struct.Struct("<QQIIHBBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, start_usec: int, ready_mask: int, confirmed_mask: int, land_seq: int, vehicle_id: int, phase: int, flags: int):
+        MAVLink_message.__init__(self, MAVLink_rdv_phase_message.id, MAVLink_rdv_phase_message.msgname)
+        self._fieldnames = MAVLink_rdv_phase_message.fieldnames
+        self._instance_field = MAVLink_rdv_phase_message.instance_field
+        self._instance_offset = MAVLink_rdv_phase_message.instance_offset
+        self.time_usec = time_usec
+        self.start_usec = start_usec
+        self.ready_mask = ready_mask
+        self.confirmed_mask = confirmed_mask
+        self.land_seq = land_seq
+        self.vehicle_id = vehicle_id
+        self.phase = phase
+        self.flags = flags
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.start_usec, self.ready_mask, self.confirmed_mask, self.land_seq, self.vehicle_id, self.phase, self.flags), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_rdv_phase_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16716,6 +16768,7 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_RDV_NEIGHBOUR_STATE: MAVLink_rdv_neighbour_state_message,
     MAVLINK_MSG_ID_RDV_BRIDGE_TICK: MAVLink_rdv_bridge_tick_message,
+    MAVLINK_MSG_ID_RDV_PHASE: MAVLink_rdv_phase_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17427,6 +17480,52 @@ class MAVLink(object):
 
         """
         self.send(self.rdv_bridge_tick_encode(time_usec, tick, att_time_boot_ms, pos_time_boot_ms, neighbour_ids, neighbour_seqs, fades, rates, torque, thrust, u, u_dot, compute_us, flags, compute_us32), force_mavlink1=force_mavlink1)
+
+    def rdv_phase_encode(self, time_usec: int, start_usec: int, ready_mask: int, confirmed_mask: int, land_seq: int, vehicle_id: int, phase: int, flags: int) -> MAVLink_rdv_phase_message:
+        """
+        Flight-phase agreement between the bridges (docs/phases.md): each
+        bridge's phase, which vehicles it knows to be ready at the
+        start point and which to have confirmed the start time, and
+        the agreed start time (the max of all proposals). Flooded over
+        the neighbour link (graph neighbours, or the SITL's radio in
+        lockstep) at a few Hz; also the land-all request of `rdv-mav
+        land` (vehicle_id 0). Signed when the scenario's signing keys
+        are configured.
+
+        time_usec                 : Send time on the shared clock (realtime: Unix time; lockstep: the SITL's time since boot). [us] (type:uint64_t)
+        start_usec                : Proposed start time on the same clock: the max of the proposals known to the sender (0 = none yet). [us] (type:uint64_t)
+        ready_mask                : Bit j-1: vehicle j is known to be hovering at its start point, ready to hand over. (type:uint32_t)
+        confirmed_mask            : Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec. (type:uint32_t)
+        land_seq                  : Land-all requests seen (the newest request's sequence number; 0 = none): a higher value than the receiver knows means land now. (type:uint16_t)
+        vehicle_id                : Sender's 1-based vehicle id in the scenario; 0: the operator's `rdv-mav land`. (type:uint8_t)
+        phase                     : Sender's flight phase (rdv_mav/bridge/phases.py FlightPhase, by its index). (type:uint8_t)
+        flags                     : Bit 0: the sender is ready; bit 1: it has confirmed; bit 2: it failed (will not hand over). (type:uint8_t)
+
+        """
+        return MAVLink_rdv_phase_message(time_usec, start_usec, ready_mask, confirmed_mask, land_seq, vehicle_id, phase, flags)
+
+    def rdv_phase_send(self, time_usec: int, start_usec: int, ready_mask: int, confirmed_mask: int, land_seq: int, vehicle_id: int, phase: int, flags: int, force_mavlink1: bool = False) -> None:
+        """
+        Flight-phase agreement between the bridges (docs/phases.md): each
+        bridge's phase, which vehicles it knows to be ready at the
+        start point and which to have confirmed the start time, and
+        the agreed start time (the max of all proposals). Flooded over
+        the neighbour link (graph neighbours, or the SITL's radio in
+        lockstep) at a few Hz; also the land-all request of `rdv-mav
+        land` (vehicle_id 0). Signed when the scenario's signing keys
+        are configured.
+
+        time_usec                 : Send time on the shared clock (realtime: Unix time; lockstep: the SITL's time since boot). [us] (type:uint64_t)
+        start_usec                : Proposed start time on the same clock: the max of the proposals known to the sender (0 = none yet). [us] (type:uint64_t)
+        ready_mask                : Bit j-1: vehicle j is known to be hovering at its start point, ready to hand over. (type:uint32_t)
+        confirmed_mask            : Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec. (type:uint32_t)
+        land_seq                  : Land-all requests seen (the newest request's sequence number; 0 = none): a higher value than the receiver knows means land now. (type:uint16_t)
+        vehicle_id                : Sender's 1-based vehicle id in the scenario; 0: the operator's `rdv-mav land`. (type:uint8_t)
+        phase                     : Sender's flight phase (rdv_mav/bridge/phases.py FlightPhase, by its index). (type:uint8_t)
+        flags                     : Bit 0: the sender is ready; bit 1: it has confirmed; bit 2: it failed (will not hand over). (type:uint8_t)
+
+        """
+        self.send(self.rdv_phase_encode(time_usec, start_usec, ready_mask, confirmed_mask, land_seq, vehicle_id, phase, flags), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """
