@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rdv_mav.bridge.phases import MAX_VEHICLES, PhaseConfig, parse_phases
 from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
@@ -64,6 +65,7 @@ class BridgeConfig:
     max_bytes_per_poll: int = 256 << 10
     relock_after_s: float = 5.0  # the autopilot's address may change only after this long silent
     hover_estimate: bool = False  # normalise thrust by the online hover estimate (rdv_mav/bridge/hover.py, D45)
+    phases: PhaseConfig = PhaseConfig()  # [bridge.phases]: ground to landing (rdv_mav/bridge/phases.py, docs/phases.md)
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:
@@ -142,6 +144,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         max_bytes_per_poll=t.integer("max_bytes_per_poll", 256 << 10, ge=1 << 10),
         relock_after_s=t.number("relock_after_s", 5.0, gt=0.0),
         hover_estimate=t.boolean("hover_estimate", False),
+        phases=parse_phases(t.table("phases")),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:
@@ -161,4 +164,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
                           f"{sc.controller.control_rate_hz:g} Hz plus bridge.neighbour_future_tolerance_s = "
                           f"{cfg.neighbour_future_tolerance_s:g} one hostile packet could keep a neighbour out for "
                           f"{lockout:.2f} s; the sum must stay < 1 s")  # fmt: skip
+    if cfg.phases.enabled and sc.n > MAX_VEHICLES:
+        raise ConfigError(f"{sc.source}: bridge.phases.enabled: at most {MAX_VEHICLES} vehicles (RDV_PHASE's masks), "
+                          f"the scenario has {sc.n}")  # fmt: skip
     return cfg

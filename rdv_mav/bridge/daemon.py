@@ -31,6 +31,7 @@ from rdv_mav.bridge.hover import HoverEstimator
 from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
+from rdv_mav.bridge.phases import Facts, FlightPhase, FlightPlan, PhaseLink, StartAgreement
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
@@ -42,6 +43,7 @@ from rdv_mav.mavlink.signing import (
     Verifier,
     autopilot_key_path,
     neighbour_key_path,
+    operator_key_path,
     read_key,
     resolve_key_dir,
 )
@@ -65,6 +67,8 @@ _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
 _ENC_TICK = FastEncoder(mavlink.MAVLink_rdv_bridge_tick_message)
 NEIGHBOUR_MSGID = mavlink.MAVLink_rdv_neighbour_state_message.id
+PHASE_MSGID = mavlink.MAVLink_rdv_phase_message.id
+FACT_TYPES = ("SYS_STATUS", "HOME_POSITION", "EXTENDED_SYS_STATE", "EKF_STATUS_REPORT")
 _FAST = FastDecoder([mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLink_local_position_ned_message,
                      mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message])  # fmt: skip
 
@@ -79,6 +83,7 @@ class Phase(Enum):
     PAUSED = "paused"  # someone else changed the mode: we stay out
     RECOVER = "recover"  # left OFFBOARD through the autopilot's failsafe: wait for the link, then re-enter
     FAILED = "failed"  # the autopilot refused to arm bridge.max_arm_attempts times: nothing more is tried
+    FLIGHT = "flight"  # bridge.phases: the phase policy (rdv_mav/bridge/phases.py) decides, the autopilot flies
 
 
 RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # while failsafe_mode is set
@@ -215,6 +220,9 @@ class Bridge:
         self.origin_wanted = cfg.frame_origin != "config"
         self._next_heartbeat = 0.0
         self._hb_second = -1
+        self.flight: FlightPlan | None = None  # bridge.phases (docs/phases.md); None: the paper's frozen start
+        if cfg.phases.enabled:
+            self._flight_init(sc, key_dir)
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -360,7 +368,12 @@ class Bridge:
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
             self.tlog.write(self._rx_stamp(), frame)
-            neighbour = (frame[7] | (frame[8] << 8) | (frame[9] << 16)) == NEIGHBOUR_MSGID
+            msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+            if msgid == PHASE_MSGID and self.flight is not None:
+                if self._neighbour_allowed(origin):  # lockstep: through the SITL's radio; replay: as logged
+                    self._phase_frame(frame)
+                continue
+            neighbour = msgid == NEIGHBOUR_MSGID
             if self.nlink.verifier is not None and neighbour:
                 if self._neighbour_allowed(origin):  # signed neighbour link: verified before anything else
                     self._signed_neighbour(frame, 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us)
@@ -381,6 +394,8 @@ class Bridge:
     def _neighbour_datagram(self, data: bytes, addr) -> None:
         """Realtime neighbour socket: only the configured peers' addresses (checked before parsing or
         logging), only RDV_NEIGHBOUR_STATE, each claiming the vehicle its address belongs to."""
+        if self.flight is not None and self._phase_datagram(data, addr):
+            return  # RDV_PHASE from a graph neighbour or the operator (bridge.phases)
         peer = self.nlink.source(addr)
         if peer is None:
             return
@@ -470,6 +485,8 @@ class Bridge:
                 self._on_origin(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
             elif t == "PARAM_VALUE":
                 self._on_param_value(m)
+            elif t in FACT_TYPES and self.flight is not None:
+                self._flight_fact(t, m)
             elif t == "HIGHRES_IMU":
                 if self.hover_est is not None and self._x_sent is not None:
                     o = self.meas.own
@@ -578,12 +595,16 @@ class Bridge:
             self.counters["acks_not_for_us"] += 1
             return
         self.acks[m.command] = m.result
+        if self.flight is not None:
+            self.flight.on_ack(m.command, m.result)
+        arming = self.phase == Phase.ARM or (self.phase == Phase.FLIGHT and self.flight.phase == FlightPhase.ARM)
         if m.result in (0, 5):  # ACCEPTED, IN_PROGRESS
-            if m.command == 400 and self.phase == Phase.ARM:
+            if m.command == 400 and arming:
                 self.hb_armed = True  # the ACK counts as armed; the next heartbeat may predate it
                 self._arm_ack_at = time.monotonic()
             return
-        if (m.command == 400 and self.phase == Phase.ARM) or (m.command == 176 and self.phase == Phase.OFFBOARD):
+        moding = self.phase == Phase.OFFBOARD or (self.phase == Phase.FLIGHT and self.flight.phase == FlightPhase.MODE)
+        if (m.command == 400 and arming) or (m.command == 176 and moding):
             # the reason (STATUSTEXT) may come just before or just after the ACK: report when it is in
             self._refusal = (m.command, m.result, time.monotonic())
             if time.monotonic() - self._statustext_at < REASON_WAIT_S:
@@ -684,6 +705,12 @@ class Bridge:
         self.autopilot_off = False
         mode, armed, in_offboard = hb.custom_mode, hb.armed, hb.in_control_mode
         self._await_heartbeat = False
+        if self.flight is not None:
+            f = self.facts
+            f.custom_mode, f.in_control_mode, f.system_status = mode, in_offboard, hb.system_status
+            f.mode_name = self.ap.mode_name(mode)
+            if not (armed is False and self.hb_armed and time.monotonic() - self._arm_ack_at < ACK_HEARTBEAT_GRACE_S):
+                f.armed = armed
         if self.phase == Phase.WAIT_HEARTBEAT:
             self.log(f"autopilot sysid {self.sysid} found ({'PX4' if m.autopilot == 12 else 'ArduPilot' if m.autopilot == 3 else m.autopilot})")
             self._enter(Phase.CONFIGURE)
@@ -805,10 +832,13 @@ class Bridge:
                     self._hb_second = t_ms // 1000
                     self._heartbeat_out()
             self._neighbour_state(t_us)
+            if self.flight is not None and self.clock == "lockstep":
+                self._flight_announce(t_ms / 1000.0)  # in the tick's datagram: lockstep delivery stays on the tick grid
             if self._commanding():
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None, True)
                 flags |= FLAG_SENT
                 self._x_sent = thrust
+                self._control_tick(t_ms)
             else:
                 self._x_sent = None
             if self._batch is not None:
@@ -905,7 +935,10 @@ class Bridge:
             self._heartbeat_out()
         if self._refusal is not None and now - self._refusal[2] > REASON_WAIT_S:
             self._report_refusal()  # no STATUSTEXT came with it
-        if ph == Phase.FAILED:
+        if self.flight is not None:
+            self._flight_sequence(now)
+            ph = self.phase
+        if ph in (Phase.FAILED, Phase.FLIGHT):
             return
         if ph == Phase.RECOVER:
             link_ok = self.link_lost_since is None and self._last_ap_rx is not None and now - self._last_ap_rx < 0.1
@@ -932,7 +965,7 @@ class Bridge:
             return
         if ph == Phase.CONFIGURE:
             if self.acks.get(511) == 0 and self.params.done and not self.origin_wanted and now - self.phase_since > 0.05:
-                self._enter(Phase.STREAM)
+                self._enter(Phase.STREAM if self.flight is None else Phase.FLIGHT)
                 return
             if now >= self.next_action:
                 if not self.params.done:
@@ -949,6 +982,9 @@ class Bridge:
                             self._command(511, msgid, -1)
                 if self.hover_est is not None:
                     self._command(511, 105, interval)  # HIGHRES_IMU for the hover estimate
+                if self.flight is not None:  # the phase policy's facts: health, landed state (2 Hz)
+                    for msgid in (1, 245, 193):
+                        self._command(511, msgid, 500_000)
                 for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED (last: theirs is the ACK awaited)
                     self._command(511, msgid, interval)
                 self.next_action = now + c.retry_s
@@ -1021,6 +1057,134 @@ class Bridge:
         self._enter(Phase.RUN)
         self._next_tick = time.monotonic()
 
+    # --- flight phases (bridge.phases: rdv_mav/bridge/phases.py decides, this only carries it out) ---
+    def _flight_init(self, sc: Scenario, key_dir) -> None:
+        pc = self.cfg.phases
+        self.facts = Facts()
+        agreement = StartAgreement(sc.n, self.vid)
+        self.flight = FlightPlan(pc, self.ap, agreement, retry_s=self.cfg.retry_s,
+                                 max_arm_attempts=self.cfg.max_arm_attempts, offboard_stream_s=self.cfg.offboard_stream_s)  # fmt: skip
+        verifier = None
+        if key_dir is not None:  # graph neighbours' keys, and the operator's (rdv-mav land) if it has one
+            keys = {sc.vehicles[j - 1].system_id: read_key(neighbour_key_path(key_dir, j)) for j in self.nbr_ids}
+            op = operator_key_path(key_dir)
+            if op.exists():
+                keys[pc.operator_system_id] = read_key(op)
+            else:
+                self.log(f"no {op}: land-all requests (rdv-mav land) cannot be verified and will be dropped; run rdv-mav keygen")
+            verifier = Verifier(keys)
+        self.plink = PhaseLink(agreement, tuple(v.system_id for v in sc.vehicles), pc.operator_system_id,
+                               verifier=verifier, verifier_epoch_us=UNIX_EPOCH_US if self.clock == "lockstep" else 0,
+                               future_tol_us=int(self.cfg.neighbour_future_tolerance_s * 1e6))  # fmt: skip
+        self._operator_addr = None
+        if self.clock == "realtime":
+            self._operator_addr = peer_addresses([pc.operator_host], pc.operator_port, [1])[1]
+        self._next_announce = -math.inf
+        self._ctl = [0, None, None]  # control time: closed ms, open stretch first / last tick ms
+
+    def _shared_now_s(self) -> float:
+        return self.ap_time_ms / 1000.0 if self.clock == "lockstep" else time.time()
+
+    def _flight_sequence(self, now: float) -> None:
+        fl, t = self.flight, self._shared_now_s()
+        if self.phase == Phase.FAILED and fl.phase != FlightPhase.FAILED:
+            fl.fail(t, self.failure or "the bridge failed")
+        if not (self.clock == "lockstep" and self._ticking() and self.last_tick_ms is not None):
+            self._flight_announce(t)  # once ticking in lockstep, it goes in the tick's datagram
+        if self.phase != Phase.FLIGHT and not (self.phase in (Phase.RUN, Phase.PAUSED, Phase.RECOVER) and fl.phase == FlightPhase.RUN):
+            return
+        for a in fl.step(t, self.facts):
+            if a.kind == "command":
+                self._command(a.command.command, *a.command.params)
+            elif a.kind == "log":
+                self._event(a.text)
+            elif a.kind == "stream" and self.facts.armed and now >= self._next_stream:
+                self._next_stream = now + 0.02  # 50 Hz hover setpoints, armed only: PX4 needs them for OFFBOARD
+                self._hover_setpoint()
+            elif a.kind == "handover":
+                if self.ap.mode_before_arm:
+                    self._start_running("entered and armed before the take-off")
+                else:
+                    self._enter(Phase.OFFBOARD)  # hover setpoints flowing: DO_SET_MODE, then RUN on its ACK
+            elif a.kind == "stop" and self.phase in (Phase.RUN, Phase.OFFBOARD, Phase.PAUSED, Phase.RECOVER):
+                self._enter(Phase.FLIGHT)  # no more setpoints from this tick on: the autopilot flies
+            elif a.kind == "failed":
+                self.failure = a.text
+                self._enter(Phase.FAILED)
+
+    def _flight_fact(self, t: str, m) -> None:
+        f = self.facts
+        if t == "SYS_STATUS":
+            f.sys_status(m.onboard_control_sensors_present, m.onboard_control_sensors_enabled,
+                         m.onboard_control_sensors_health)  # fmt: skip
+        elif t == "HOME_POSITION":
+            f.home_alt_m = m.altitude / 1000.0
+        elif t == "EKF_STATUS_REPORT":
+            f.ekf_flags = m.flags
+        f.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
+
+    def _flight_announce(self, t_s: float) -> None:
+        """RDV_PHASE to the graph neighbours, at bridge.phases.announce_hz on the shared clock."""
+        if t_s < self._next_announce:
+            return
+        self._next_announce = t_s + 1.0 / self.cfg.phases.announce_hz
+        self.facts.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
+        fl, a = self.flight, self.flight.agreement
+        flags = a.ready | (a.confirmed << 1) | ((fl.phase == FlightPhase.FAILED) << 2)
+        t_us = int(self.ap_time_ms * 1000) if self.clock == "lockstep" else int(t_s * 1e6)
+        msg = self.mav.rdv_phase_encode(t_us, a.start_us, a.ready_mask, a.confirmed_mask, a.land_seq, self.vid,
+                                        int(fl.phase), flags)  # fmt: skip
+        data = self._pack(msg)
+        if self.nb_signer is not None:
+            data = self.nb_signer.sign(data)
+        if self.clock == "lockstep":
+            self._send_ap(data)  # the SITL's radio relays it (sitl.radio.relay_msgids)
+            return
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.tlog.write(self._now_us(), data)
+        for j in self.nbr_ids:
+            self.nb_ep.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
+
+    def _phase_frame(self, frame: bytes) -> None:
+        msgs = self._parse(frame)
+        m = msgs[0] if msgs and msgs[0].get_type() == "RDV_PHASE" else None
+        rx_us = 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us
+        self.plink.message(frame, m, rx_us)
+
+    def _phase_datagram(self, data: bytes, addr) -> bool:
+        """Realtime neighbour socket: True if it was RDV_PHASE traffic (handled here), from a graph
+        neighbour's address or the operator's (bridge.phases.operator_host:operator_port)."""
+        frames = split_frames(data)
+        if not frames or any((f[7] | (f[8] << 8) | (f[9] << 16)) != PHASE_MSGID for f in frames):
+            return False
+        if addr != self._operator_addr and (self.nlink.peer_of is None or addr not in self.nlink.peer_of):
+            self.plink.drops["wrong_source"] += 1
+            return True
+        for f in frames:
+            self.tlog.write(self._rx_stamp(), f)
+            self._phase_frame(f)
+        return True
+
+    def _control_tick(self, t_ms: int) -> None:
+        """Count this bridge's own control time: stretches of consecutive control setpoints."""
+        c = self._ctl if self.flight is not None else None
+        if c is None:
+            return
+        period_ms = 1000.0 * self.period
+        if c[2] is not None and t_ms - c[2] > 2.5 * period_ms:
+            c[0] += c[2] - c[1] + period_ms
+            c[1] = None
+        if c[1] is None:
+            c[1] = t_ms
+        c[2] = t_ms
+
+    def _control_ms(self, final: bool = False) -> float:
+        c = self._ctl
+        return c[0] + (c[2] - c[1] + 1000.0 * self.period if c[1] is not None else 0.0)
+
+    def _flight_report(self) -> dict:
+        return {**self.flight.report(), "link": self.plink.counts(), "control_time_s": self._control_ms() / 1000.0}
+
     # --- main loop -----------------------------------------------------------------------------
     def run(self) -> dict:
         self._open()
@@ -1090,6 +1254,8 @@ class Bridge:
 
     def _offboard_s(self) -> float:
         """Time this bridge has been commanding in the control mode (its own control time only)."""
+        if self.flight is not None:  # bridge.phases: the ticks it sent control setpoints in, on the autopilot clock
+            return self._control_ms(final=True) / 1000.0
         ms = self.offboard_ms + (self.ap_time_ms - self.offboard_since_ms if self.offboard_since_ms is not None else 0)
         return ms / 1000.0
 
@@ -1098,7 +1264,8 @@ class Bridge:
         return {"component": "bridge", "vehicle": self.vid, "system_id": self.sysid, "clock": self.clock,
                 "autopilot": self.cfg.autopilot, "phase": self.phase.value, "counters": dict(self.counters),
                 "time_in_offboard_s": self._offboard_s(), "failure": self.failure,
-                "mode_events": list(self.mode_events)}  # fmt: skip
+                "mode_events": list(self.mode_events),
+                **({"flight_phases": self._flight_report()} if self.flight is not None else {})}  # fmt: skip
 
     def summary(self) -> dict:
         nb = {}
@@ -1146,4 +1313,5 @@ class Bridge:
             "neighbour_stamp_lag_ms": {str(j): _pct([x * 1e-3 for x in v]) for j, v in self.nb_lag_us.items()},
             "mode_events": self.mode_events,
             "tlog_records": self.tlog.records,
+            **({"flight_phases": self._flight_report()} if self.flight is not None else {}),
         }

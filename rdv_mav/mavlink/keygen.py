@@ -2,7 +2,8 @@
 
 Writes, into ``bridge.signing_key_dir``, for every vehicle I: ``vehicleI.key`` (what vehicle I's
 bridge signs its neighbour messages with; every bridge that receives from it holds a copy) and
-``autopilotI.key`` (vehicle I's autopilot link, held by its bridge and its autopilot/SITL). 32
+``autopilotI.key`` (vehicle I's autopilot link, held by its bridge and its autopilot/SITL), and
+``operator.key`` (``rdv-mav land``'s land-all request, checked by every bridge; docs/phases.md). 32
 random bytes each, mode 0600. Prints the paths, never a key.
 """
 
@@ -34,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
         KeyFileError,
         autopilot_key_path,
         neighbour_key_path,
+        operator_key_path,
         resolve_key_dir,
         write_key,
     )
@@ -54,15 +56,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"rdv-mav keygen: --vehicle {bad[0]}: the scenario has vehicles 1..{sc.n}", file=sys.stderr)
         return 2
     made = kept = 0
-    for i in ids:
-        for path in (neighbour_key_path(d, i), autopilot_key_path(d, i)):
-            try:
-                write_key(path, overwrite=args.force)
-                made += 1
-            except KeyFileError:
-                kept += 1
-            except OSError as e:
-                print(f"rdv-mav keygen: {path}: {e.strerror}", file=sys.stderr)
-                return 2
+    paths = [p for i in ids for p in (neighbour_key_path(d, i), autopilot_key_path(d, i))]
+    if not args.vehicle:
+        paths.append(operator_key_path(d))
+    for path in paths:
+        try:
+            write_key(path, overwrite=args.force)
+            made += 1
+        except KeyFileError:
+            kept += 1
+        except OSError as e:
+            print(f"rdv-mav keygen: {path}: {e.strerror}", file=sys.stderr)
+            return 2
     print(f"{d}: {made} key(s) written" + (f", {kept} existing kept (--force replaces them)" if kept else ""))
     return 0

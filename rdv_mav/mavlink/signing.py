@@ -94,6 +94,11 @@ def autopilot_key_path(key_dir: str | Path, vehicle_id: int) -> Path:
     return Path(key_dir) / f"autopilot{vehicle_id}.key"
 
 
+def operator_key_path(key_dir: str | Path) -> Path:
+    """The key ``rdv-mav land`` signs its land-all request with (every bridge holds a copy; docs/phases.md)."""
+    return Path(key_dir) / "operator.key"
+
+
 def write_key(path: str | Path, *, overwrite: bool = False) -> Path:
     """A new random 32-byte key at ``path``, created with mode 0600 (never world- or group-readable,
     not even for an instant). Refuses to replace an existing key unless ``overwrite``."""

@@ -26,6 +26,7 @@ from rdv_mav.progress import Progress
 from rdv_mav.simulation.metrics import rendezvous_metrics
 
 NEIGHBOUR_MSGID = 44100
+PHASE_MSGID = 44102  # RDV_PHASE (bridge.phases): relayed by the lockstep radio too
 
 
 def _pdeathsig() -> None:
@@ -127,7 +128,7 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
     common = [a for s in sets for a in ("--set", s)]
     sitl_sets = list(common)
     if clock == "lockstep":
-        sitl_sets += ["--set", f"sitl.radio.relay_msgids=[{NEIGHBOUR_MSGID}]"]
+        sitl_sets += ["--set", f"sitl.radio.relay_msgids=[{NEIGHBOUR_MSGID}, {PHASE_MSGID}]"]
     if not any(s.startswith("sitl.release_timeout_s") for s in sets):
         sitl_sets += ["--set", "sitl.release_timeout_s=60"]
     if clock == "lockstep" and not any(s.startswith("sitl.gcs_port") for s in sets):

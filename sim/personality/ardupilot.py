@@ -131,7 +131,9 @@ class ArduCopterAutopilot(Autopilot):
         return self.mode == CopterMode.GUIDED and self._setpoints_fresh()
 
     def ready_for_release(self) -> bool:
-        return self.armed and self.mode == CopterMode.GUIDED
+        # flying the client's setpoints: armed in GUIDED after a take-off, it flies its own climb and
+        # hold until setpoints arrive (the flight phases' hand-over), so a lockstep release waits for them
+        return self.armed and self.offboard_active()
 
     def flight_task(self) -> FlightTask:
         m = self.mode

@@ -14,7 +14,8 @@ COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED"
                 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD",
                 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD",
                 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL"}  # fmt: skip
-COPTER_GUIDED = 4
+COPTER_GUIDED, COPTER_LOITER, COPTER_LAND = 4, 5, 9
+CMD_NAV_TAKEOFF = 22
 
 
 class ArduPilotAdapter(AutopilotAdapter):
@@ -40,3 +41,21 @@ class ArduPilotAdapter(AutopilotAdapter):
         return (f"set ArduPilot's MAV_SYSID = {configured} (older builds: SYSID_THISMAV; an unknown name in a "
                 f"defaults file is silently ignored) or start the SITL with --sysid {configured}; or set this "
                 f"vehicle's system_id = {seen} in the scenario")
+
+    # --- flight phases ---------------------------------------------------------------------------
+    def takeoff(self, alt_above_home_m: float, home_amsl_m: float | None) -> Command:
+        """MAV_CMD_NAV_TAKEOFF in GUIDED, armed: param7 is the altitude above home (§3.15); sent at
+        once after arming, before the ~10 s auto-disarm (DISARM_DELAY)."""
+        return Command(CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, alt_above_home_m))
+
+    def land(self) -> Command:
+        return Command(CMD_DO_SET_MODE, (1.0, float(COPTER_LAND), 0.0))
+
+    def hold(self) -> Command:
+        return Command(CMD_DO_SET_MODE, (1.0, float(COPTER_LOITER), 0.0))
+
+    def is_landing(self, custom_mode: int | None) -> bool:
+        return custom_mode == COPTER_LAND
+
+    def is_holding(self, custom_mode: int | None) -> bool:
+        return custom_mode == COPTER_LOITER

@@ -91,6 +91,26 @@ class AutopilotAdapter:
     def arm(self) -> Command:
         return Command(CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
 
+    # --- flight phases (rdv_mav/bridge/phases.py, docs/phases.md) -----------------------------
+    takeoff_needs_home = False  # the take-off altitude is AMSL (PX4): home's altitude must be known
+
+    def takeoff(self, alt_above_home_m: float, home_amsl_m: float | None) -> Command:
+        """The autopilot's own take-off to ``alt_above_home_m``."""
+        raise NotImplementedError
+
+    def land(self) -> Command:
+        raise NotImplementedError
+
+    def hold(self) -> Command:
+        """The autopilot's own position hold (the end of a run with at_end = "hold")."""
+        raise NotImplementedError
+
+    def is_landing(self, custom_mode: int | None) -> bool:
+        raise NotImplementedError
+
+    def is_holding(self, custom_mode: int | None) -> bool:
+        raise NotImplementedError
+
     # --- parameters ------------------------------------------------------------------------
     def param_to_wire(self, ptype: int, value: float) -> float:
         """The float a PARAM_SET carries for ``value`` of MAV_PARAM_TYPE ``ptype``."""

@@ -10,6 +10,8 @@ PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFF
 PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
             9: "PRECLAND"}  # fmt: skip
 PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_AUTO, PX4_AUTO_LOITER, PX4_AUTO_LAND = 4, 3, 6
+CMD_NAV_LAND, CMD_NAV_TAKEOFF = 21, 22
 
 
 class Px4Adapter(AutopilotAdapter):
@@ -36,3 +38,25 @@ class Px4Adapter(AutopilotAdapter):
     def sysid_advice(self, configured: int, seen: int) -> str:
         return (f"set PX4's MAV_SYS_ID = {configured} (PX4 SITL: instance {configured - 1} comes up as sysid "
                 f"{configured}), or set this vehicle's system_id = {seen} in the scenario")
+
+    # --- flight phases ---------------------------------------------------------------------------
+    takeoff_needs_home = True
+
+    def takeoff(self, alt_above_home_m: float, home_amsl_m: float | None) -> Command:
+        """MAV_CMD_NAV_TAKEOFF: param7 is AMSL (NaN would mean MIS_TAKEOFF_ALT above home), lat/lon NaN:
+        here (docs/autopilot-facts.md §2.20)."""
+        nan = float("nan")
+        return Command(CMD_NAV_TAKEOFF, (nan, 0.0, 0.0, nan, nan, nan, home_amsl_m + alt_above_home_m))
+
+    def land(self) -> Command:
+        nan = float("nan")
+        return Command(CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan))  # here; PX4 enters AUTO.LAND
+
+    def hold(self) -> Command:
+        return Command(CMD_DO_SET_MODE, (1.0, float(PX4_MAIN_AUTO), float(PX4_AUTO_LOITER)))
+
+    def is_landing(self, custom_mode: int | None) -> bool:
+        return custom_mode == (PX4_MAIN_AUTO << 16) | (PX4_AUTO_LAND << 24)
+
+    def is_holding(self, custom_mode: int | None) -> bool:
+        return custom_mode == (PX4_MAIN_AUTO << 16) | (PX4_AUTO_LOITER << 24)
