@@ -25,6 +25,7 @@ SUBCOMMANDS = {
     "plot": "rdv_mav.plotting.cli",
     "montecarlo": "rdv_mav.montecarlo.cli",
     "keygen": "rdv_mav.mavlink.keygen",
+    "land": "rdv_mav.bridge.land",
 }
 # rdv-mav bench --suite NAME: (module, function(json_path=, quick=) -> exit code)
 BENCH_SUITES = {

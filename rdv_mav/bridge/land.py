@@ -1,0 +1,85 @@
+"""``rdv-mav land CONFIG``: tell a running swarm to land, every vehicle (docs/phases.md).
+
+Sends RDV_PHASE with vehicle_id 0 and a land sequence number to every bridge's neighbour port
+(``bridge.peer_hosts[j-1]:neighbour_port_base + j - 1``), from the operator's address
+(``bridge.phases.operator_host:operator_port``, the only non-bridge address a bridge accepts it
+from), signed with ``operator.key`` when ``bridge.signing_key_dir`` is set. Each bridge with
+``bridge.phases`` on stops streaming and commands its autopilot to land (PX4: MAV_CMD_NAV_LAND;
+ArduPilot: LAND mode), and floods the request on to its graph neighbours. Realtime bridges only:
+a lockstep bridge has no neighbour socket (its neighbour traffic goes through the SITL's radio).
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import sys
+import time
+
+from rdv_mav.cli_args import add_scenario_args
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("land", help="tell a running swarm (bridge.phases on) to land, every vehicle",
+                       description="Send the land-all request (RDV_PHASE, signed when bridge.signing_key_dir is "
+                       "set) to every bridge's neighbour port, from bridge.phases.operator_host:operator_port.")  # fmt: skip
+    add_scenario_args(p, run=False)
+    p.add_argument("--seq", type=int, default=1, metavar="N",
+                   help="land request sequence number, 1..65535 (a bridge acts on a number higher than it has seen)")  # fmt: skip
+    p.add_argument("--repeat", type=int, default=3, metavar="K", help="send K times, 0.2 s apart (UDP may drop one)")
+    return p
+
+
+def send_land(sc, cfg, *, seq: int = 1, repeat: int = 3, log=print) -> int:
+    """Send the request; the number of datagrams sent."""
+    from rdv_mav.mavlink import dialect as mavlink
+    from rdv_mav.mavlink.signing import Signer, operator_key_path, resolve_key_dir
+
+    pc = cfg.phases
+    signer = None
+    key_dir = resolve_key_dir(sc.source, cfg.signing_key_dir)
+    if key_dir is not None:
+        signer = Signer.for_realtime(operator_key_path(key_dir), 0, lambda: int(time.time() * 1e6))
+    mav = mavlink.MAVLink(None, srcSystem=pc.operator_system_id, srcComponent=190)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = 0
+    try:
+        sock.bind((pc.operator_host, pc.operator_port))
+        for k in range(repeat):
+            data = mav.rdv_phase_encode(int(time.time() * 1e6), 0, 0, 0, seq, 0, 0, 0).pack(mav)
+            mav.seq = (mav.seq + 1) % 256
+            if signer is not None:
+                data = signer.sign(data)
+            for j in range(1, sc.n + 1):
+                sock.sendto(data, (cfg.peer_hosts[j - 1], cfg.neighbour_port_base + j - 1))
+                sent += 1
+            if k + 1 < repeat:
+                time.sleep(0.2)
+    finally:
+        sock.close()
+        if signer is not None:
+            signer.save()
+    log(f"land-all request {seq} sent to {sc.n} bridges ({'signed' if signer else 'unsigned'}) from "
+        f"{pc.operator_host}:{pc.operator_port}")  # fmt: skip
+    return sent
+
+
+def run(args: argparse.Namespace) -> int:
+    from rdv_mav.bridge.config import parse_bridge
+    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.mavlink.signing import KeyFileError
+
+    if not 1 <= args.seq <= 65535 or args.repeat < 1:
+        print("rdv-mav land: --seq must be 1..65535 and --repeat >= 1", file=sys.stderr)
+        return 2
+    try:
+        sc = load_scenario(args.config, args.set)
+        cfg = parse_bridge(sc)
+        send_land(sc, cfg, seq=args.seq, repeat=args.repeat)
+    except (ConfigError, KeyFileError) as e:
+        print(f"rdv-mav land: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"rdv-mav land: {e}", file=sys.stderr)
+        return 1
+    return 0
