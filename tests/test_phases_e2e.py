@@ -1,0 +1,163 @@
+"""Flight phases end to end (bridge.phases, docs/phases.md): the real SITL and one bridge process per
+vehicle over MAVLink UDP on 127.0.0.1, rate mode, every vehicle starting on the ground. Lockstep
+where the assertion needs it (the hand-over tick); realtime where the run must go on without a
+release (an arming refusal) or take a command from outside (rdv-mav land). Assertions are on
+counts, orders, phases and SITL/autopilot clock stamps, never on wall-clock speed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rdv_mav.mavlink.tlog import iter_tlog
+from tests.sitl_harness import ROOT, free_port_block
+
+THREE = ROOT / "configs" / "three_rate.toml"
+GROUND = ("sitl.start_on_ground=true", "bridge.phases.enabled=true", "bridge.phases.takeoff_alt_m=5.0",
+          "bridge.phases.start_lead_s=3.0", "sitl.lockstep_release_s=0")  # fmt: skip
+ARDU = ("sitl.autopilot=\"ardupilot\"",)
+ATT_TARGET, HEARTBEAT = 82, 0
+
+
+def _ports(n: int = 3) -> tuple[list[str], int]:
+    b, o, g = free_port_block(2 * n + 1)
+    sets = [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
+            f"bridge.neighbour_port_base={o + n}", f"bridge.phases.operator_port={o + 2 * n}"]  # fmt: skip
+    return sets, o + 2 * n
+
+
+def _swarm_cmd(out: Path, sets, clock: str, duration: float) -> list[str]:
+    return [sys.executable, "-m", "rdv_mav", "swarm", str(THREE), "--clock", clock, "--duration", str(duration),
+            "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+
+
+def _bridge(out: Path, i: int) -> dict:
+    return json.loads((out / f"bridge{i}" / "summary.json").read_text())
+
+
+def _phases(s: dict) -> list[str]:
+    return [p["phase"] for p in s["flight_phases"]["timeline"]]
+
+
+def _setpoints_and_arming(tlog: Path, sysid: int):
+    """Control setpoints sent (stamp, armed per the autopilot's last heartbeat before it)."""
+    armed, out = False, []
+    for _, p in iter_tlog(tlog):
+        mid = p[7] | (p[8] << 8) | (p[9] << 16)
+        if mid == HEARTBEAT and p[5] == sysid and p[6] == 1:
+            armed = bool(p[10 + 6] & 128)  # custom_mode u32, type, autopilot, base_mode
+        elif mid == ATT_TARGET and p[6] == 191:
+            out.append((int.from_bytes(p[10:14], "little"), armed))
+    return out
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_from_the_ground_take_off_hand_over_together_run_and_land(tmp_path, autopilot):
+    out = tmp_path / autopilot
+    sets, _ = _ports()
+    sets += [*GROUND, "bridge.phases.run_s=12", "bridge.phases.at_end=\"land\"", *(ARDU if autopilot == "ardupilot" else ())]
+    p = subprocess.run(_swarm_cmd(out, sets, "lockstep", 40.0), cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    sitl = json.loads((out / "sitl" / "summary.json").read_text())
+    first_ticks, handovers = set(), set()
+    for i in (1, 2, 3):
+        s = _bridge(out, i)
+        fp = s["flight_phases"]
+        want = ["health", "arm", "takeoff", "wait_start", "run", "land", "landed"]
+        if autopilot == "ardupilot":
+            want.insert(1, "mode")
+        assert _phases(s) == want, (i, fp["timeline"])
+        assert fp["failure"] is None and fp["confirmed_mask"] == 7 and fp["link"]["dropped"]["wrong_sender"] == 0
+        handovers.add(fp["handover_s"])
+        sent = _setpoints_and_arming(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
+        assert sent and all(armed for _, armed in sent), "a setpoint went to a disarmed vehicle"
+        control = sorted({t for t, _ in sent if t > 0})  # stamp 0: the hover stream before the release
+        first_ticks.add(control[0])
+        # its own control time: the ticks it sent a control setpoint in (4 ms at 250 Hz), within two ticks
+        assert abs(s["time_in_offboard_s"] - len(control) * 0.004) <= 0.008, (s["time_in_offboard_s"], len(control))
+        assert abs(s["time_in_offboard_s"] - 12.0) < 0.1, s["time_in_offboard_s"]
+        v = sitl["vehicles"][i - 1]
+        assert not v["armed"], v
+    assert len(first_ticks) == 1, first_ticks  # every vehicle's first control setpoint at the same tick
+    assert len(handovers) <= 2, handovers
+    # take-off to the configured altitude: at the release (the hand-over) every vehicle hovers ~5 m up
+    rows = (out / "sitl" / "ground_truth.csv").read_text().splitlines()
+    head = rows[0].split(",")
+    zi, ti = head.index("z_m"), head.index("t_s")
+    z0 = [float(r.split(",")[zi]) for r in rows[1:4] if float(r.split(",")[ti]) == 0.0]
+    assert len(z0) == 3 and all(-5.5 < z < -4.5 for z in z0), z0
+
+
+def test_an_arming_refusal_ends_failed_with_the_reason_and_the_others_land(tmp_path):
+    out = tmp_path / "refusal"
+    sets, _ = _ports()
+    sets += [*GROUND, "bridge.max_arm_attempts=3", "bridge.phases.agree_timeout_s=6", "bridge.phases.on_timeout=\"land\"",
+             'sitl.faults=[{vehicle = 2, text = "Preflight Fail: baro stale"}]']  # fmt: skip
+    p = subprocess.run(_swarm_cmd(out, sets, "realtime", 30.0), cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    s2 = _bridge(out, 2)
+    assert s2["phase"] == "failed" and s2["flight_phases"]["phase"] == "failed", s2["flight_phases"]
+    assert s2["counters"]["arm_refusals"] == 3 and "baro stale" in s2["failure"], (s2["counters"], s2["failure"])
+    events = [e["event"] for e in s2["mode_events"]]
+    assert sum("arming refused" in e and "baro stale" in e for e in events) == 3, events
+    sitl = json.loads((out / "sitl" / "summary.json").read_text())
+    assert sitl["vehicles"][1]["arming_refusals"] == 3 if "arming_refusals" in sitl["vehicles"][1] else True
+    for i in (1, 3):
+        s = _bridge(out, i)
+        assert _phases(s) == ["health", "arm", "takeoff", "wait_start", "land", "landed"], s["flight_phases"]["timeline"]
+        assert "not ready: [2]" in s["flight_phases"]["timeline"][-2]["why"]
+        assert s["time_in_offboard_s"] == 0.0 and s["counters"]["ticks"] == 0  # never handed over
+        sent = _setpoints_and_arming(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
+        assert all(armed for _, armed in sent)
+
+
+def _wait_for(paths, text, timeout):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if all(p.exists() and text in p.read_text() for p in paths):
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def test_rdv_mav_land_lands_a_running_swarm_and_only_from_the_operator_address(tmp_path):
+    out = tmp_path / "land"
+    sets, op_port = _ports()
+    sets += [*GROUND]
+    swarm = subprocess.Popen(_swarm_cmd(out, sets, "realtime", 45.0), cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        logs = [out / f"bridge{i}.log" for i in (1, 2, 3)]
+        assert _wait_for(logs, "phase run:", 40), [p.read_text()[-800:] for p in logs if p.exists()]
+        land = [sys.executable, "-m", "rdv_mav", "land", str(THREE), *[a for s in sets for a in ("--set", s)]]
+        wrong = land[:-1] + [land[-1]] if False else [*land, "--set", f"bridge.phases.operator_port={op_port + 1}"]
+        r = subprocess.run(wrong, cwd=ROOT, capture_output=True, text=True, timeout=30)
+        assert r.returncode == 0, r.stderr
+        time.sleep(1.0)
+        assert not any("land-all request" in p.read_text() for p in logs)  # not the operator's address: dropped
+        r = subprocess.run(land, cwd=ROOT, capture_output=True, text=True, timeout=30)
+        assert r.returncode == 0 and "sent to 3 bridges" in r.stdout, (r.stdout, r.stderr)
+        assert _wait_for(logs, "phase landed:", 40), [p.read_text()[-800:] for p in logs]
+        rc = swarm.wait(120)
+        assert rc == 0, swarm.stderr.read()[-3000:]
+    finally:
+        if swarm.poll() is None:
+            swarm.terminate()
+            swarm.wait(30)
+        swarm.stdout.close()
+        swarm.stderr.close()
+    sitl = json.loads((out / "sitl" / "summary.json").read_text())
+    for i in (1, 2, 3):
+        s = _bridge(out, i)
+        tl = s["flight_phases"]["timeline"]
+        assert [p["phase"] for p in tl][-3:] == ["run", "land", "landed"], tl
+        assert "land-all request 1" in tl[-2]["why"], tl
+        assert s["flight_phases"]["link"]["dropped"]["wrong_source"] >= 1, s["flight_phases"]["link"]
+        assert not sitl["vehicles"][i - 1]["armed"]
+        sent = _setpoints_and_arming(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
+        assert all(armed for _, armed in sent)
