@@ -25,7 +25,7 @@ ATT_TARGET, HEARTBEAT = 82, 0
 
 
 def _ports(n: int = 3) -> tuple[list[str], int]:
-    b, o, g = free_port_block(2 * n + 1)
+    b, o, g = free_port_block(2 * n + 2)  # the last two: the operator port and a wrong one
     sets = [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
             f"bridge.neighbour_port_base={o + n}", f"bridge.phases.operator_port={o + 2 * n}"]  # fmt: skip
     return sets, o + 2 * n
@@ -64,7 +64,7 @@ def test_from_the_ground_take_off_hand_over_together_run_and_land(tmp_path, auto
     p = subprocess.run(_swarm_cmd(out, sets, "lockstep", 40.0), cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     sitl = json.loads((out / "sitl" / "summary.json").read_text())
-    first_ticks, handovers = set(), set()
+    first_ticks, starts = set(), set()
     for i in (1, 2, 3):
         s = _bridge(out, i)
         fp = s["flight_phases"]
@@ -73,7 +73,9 @@ def test_from_the_ground_take_off_hand_over_together_run_and_land(tmp_path, auto
             want.insert(1, "mode")
         assert _phases(s) == want, (i, fp["timeline"])
         assert fp["failure"] is None and fp["confirmed_mask"] == 7 and fp["link"]["dropped"]["wrong_sender"] == 0
-        handovers.add(fp["handover_s"])
+        starts.add(fp["start_s"])
+        # the hand-over is noticed on the pre-release (wall-paced) telemetry: within a few ms of the start
+        assert 0.0 <= fp["handover_s"] - fp["start_s"] < 0.1, fp
         sent = _setpoints_and_arming(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
         assert sent and all(armed for _, armed in sent), "a setpoint went to a disarmed vehicle"
         control = sorted({t for t, _ in sent if t > 0})  # stamp 0: the hover stream before the release
@@ -84,7 +86,7 @@ def test_from_the_ground_take_off_hand_over_together_run_and_land(tmp_path, auto
         v = sitl["vehicles"][i - 1]
         assert not v["armed"], v
     assert len(first_ticks) == 1, first_ticks  # every vehicle's first control setpoint at the same tick
-    assert len(handovers) <= 2, handovers
+    assert len(starts) == 1, starts  # one agreed start time
     # take-off to the configured altitude: at the release (the hand-over) every vehicle hovers ~5 m up
     rows = (out / "sitl" / "ground_truth.csv").read_text().splitlines()
     head = rows[0].split(",")
@@ -135,7 +137,7 @@ def test_rdv_mav_land_lands_a_running_swarm_and_only_from_the_operator_address(t
         logs = [out / f"bridge{i}.log" for i in (1, 2, 3)]
         assert _wait_for(logs, "phase run:", 40), [p.read_text()[-800:] for p in logs if p.exists()]
         land = [sys.executable, "-m", "rdv_mav", "land", str(THREE), *[a for s in sets for a in ("--set", s)]]
-        wrong = land[:-1] + [land[-1]] if False else [*land, "--set", f"bridge.phases.operator_port={op_port + 1}"]
+        wrong = [*land, "--set", f"bridge.phases.operator_port={op_port + 1}"]
         r = subprocess.run(wrong, cwd=ROOT, capture_output=True, text=True, timeout=30)
         assert r.returncode == 0, r.stderr
         time.sleep(1.0)
