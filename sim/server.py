@@ -495,6 +495,8 @@ class Sitl:
     def _setpoint_ok(self, slot: Slot, stamp_ms: int) -> None:
         slot.counters.setpoints_accepted += 1
         slot.ap.setpoint_received(self.t)
+        if slot.vehicle.frozen:
+            self._maybe_release()  # ArduCopter is ready once it flies the client's setpoints (realtime; lockstep: at a tick)
         if stamp_ms == int(round(self.t * 1000.0)):
             slot.answered_ms = stamp_ms
             slot.misses = 0

@@ -181,7 +181,8 @@ def test_keygen_writes_two_keys_per_vehicle_and_prints_none(tmp_path, capsys):
     keys = tmp_path / "keys"
     assert cli_main(["keygen", str(ROOT / "configs/paper_table1.toml"), "--set", f'bridge.signing_key_dir="{keys}"']) == 0
     names = sorted(p.name for p in keys.iterdir())
-    assert names == sorted([f"vehicle{i}.key" for i in range(1, 6)] + [f"autopilot{i}.key" for i in range(1, 6)])
+    assert names == sorted([f"vehicle{i}.key" for i in range(1, 6)] + [f"autopilot{i}.key" for i in range(1, 6)]
+                           + ["operator.key"])  # rdv-mav land's (docs/phases.md)
     out = capsys.readouterr().out
     for p in keys.iterdir():
         assert stat.S_IMODE(p.stat().st_mode) == 0o600
