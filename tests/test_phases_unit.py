@@ -188,3 +188,32 @@ def test_land_all_request_lands_from_any_flying_phase():
     acts = plan.step(1.0, f)
     assert acts[0].kind == "stop" and plan.phase == FlightPhase.LAND
     assert not math.isnan(plan.timeline[-1]["t_s"])
+
+
+def test_phase_link_with_signing_drops_unsigned_and_foreign_keys_and_takes_the_operators():
+    """Signing on: the land-all request counts only signed with operator.key (docs/phases.md)."""
+    from rdv_mav.bridge.phases import PhaseLink
+    from rdv_mav.mavlink import dialect as mavlink
+    from rdv_mav.mavlink.signing import Signer, Verifier
+
+    op_key, other_key = bytes(range(32)), bytes(range(1, 33))
+    agreement = StartAgreement(3, 1)
+    now = 1_800_000_000 * S
+
+    def frame(key, t_us):
+        mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
+        data = mav.rdv_phase_encode(t_us, 0, 0, 0, 1, 0, 0, 0).pack(mav)
+        if key is not None:
+            data = Signer(key, 0, lambda: t_us).sign(data)
+        parser = mavlink.MAVLink(None)
+        return data, parser.parse_buffer(data)[0]
+
+    link = PhaseLink(agreement, (11, 12, 13), 250, verifier=Verifier({250: op_key, 12: other_key}))
+    for key in (None, other_key):  # unsigned; signed with vehicle 2's key but claiming the operator
+        data, m = frame(key, now)
+        assert not link.message(data, m, now)
+    assert link.drops["signature"] == 2 and agreement.land_seq == 0
+    data, m = frame(op_key, now + 1)
+    assert link.message(data, m, now + 1) and agreement.land_seq == 1 and link.land_requests == 1
+    assert not link.message(data, m, now + 2)  # the same frame again: a replay
+    assert agreement.land_seq == 1
