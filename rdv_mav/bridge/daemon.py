@@ -18,12 +18,11 @@ import selectors
 import signal
 import sys
 import time
-from collections import deque
 from enum import Enum
 from pathlib import Path
 
 from rdv_mav.bridge import realtime
-from rdv_mav.bridge.autopilot import MAV_RESULT, ParamSync, make_adapter
+from rdv_mav.bridge.autopilot import ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
@@ -32,6 +31,7 @@ from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.phases import Facts, FlightPhase, FlightPlan, PhaseLink, StartAgreement
+from rdv_mav.bridge.statustext import AutopilotVoice, Refusal
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
@@ -55,13 +55,10 @@ UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated
 COMP_ONBOARD_COMPUTER = 191
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
 MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
-SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
 # SYSTEM_TIME, GPS_RAW_INT, GPS_STATUS, ATTITUDE, GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW, NAV_CONTROLLER_OUTPUT,
 # VFR_HUD, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, HIGHRES_IMU, TIMESYNC, ALTITUDE, BATTERY_STATUS,
 # ESTIMATOR_STATUS, WIND_COV, VIBRATION, HOME_POSITION, ODOMETRY, UTM_GLOBAL_POSITION
 LOCKSTEP_UNUSED_STREAMS = (2, 24, 25, 30, 33, 36, 62, 74, 83, 85, 105, 111, 141, 147, 230, 231, 241, 242, 331, 340)
-STATUSTEXT_FRESH_S = 3.0  # an autopilot message this recent is taken as the reason for a refusal
-REASON_WAIT_S = 0.3  # a refusal's STATUSTEXT is taken from this long before or after its ACK
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
@@ -198,12 +195,10 @@ class Bridge:
         self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
         self._await_heartbeat = False  # after a stall with re-entry off: no setpoint before a fresh heartbeat
         self._stall_pending = 0.0  # a pass stalled (s) after its check: catch up before the next tick
-        self._refusal: tuple[int, int, float] | None = None  # (command, MAV_RESULT, monotonic) awaiting its reason
         self._tick_w0 = 0.0
         self._arm_ack_at = -1e9
         self._link_back_at = -1e9
-        self.statustext: deque[dict] = deque(maxlen=50)  # the autopilot's last messages (STATUSTEXT)
-        self._statustext_at = -1e9  # monotonic time of the last one
+        self.voice = AutopilotVoice(cfg.max_arm_attempts, cfg.retry_s, self.ap.control_mode_name)  # STATUSTEXT, refusals
         self.failure: str | None = None
         self.foreign_sysids: dict[int, int] = {}  # heartbeats from other autopilots on our port: sysid -> count
         self.timesync = TimeSync()
@@ -606,45 +601,25 @@ class Bridge:
         moding = self.phase == Phase.OFFBOARD or (self.phase == Phase.FLIGHT and self.flight.phase == FlightPhase.MODE)
         if (m.command == 400 and arming) or (m.command == 176 and moding):
             # the reason (STATUSTEXT) may come just before or just after the ACK: report when it is in
-            self._refusal = (m.command, m.result, time.monotonic())
-            if time.monotonic() - self._statustext_at < REASON_WAIT_S:
-                self._report_refusal()
+            self._refusal(self.voice.refused(m.command, m.result, time.monotonic()))
 
-    def _report_refusal(self) -> None:
-        command, code, _ = self._refusal
-        self._refusal = None
-        result = MAV_RESULT.get(code, str(code))
-        if command == 400:
-            self.counters["arm_refusals"] += 1
-            k, n = self.counters["arm_refusals"], self.cfg.max_arm_attempts
-            self._event(f"arming refused ({result}): {self._reason()} (attempt {k} of {n})")
-            if k >= n:
-                self.failure = (f"the autopilot refused to arm {k} times (last: {result}, {self._reason()}); fix the "
-                                "cause it names, or raise bridge.max_arm_attempts")  # fmt: skip
-                self._event(f"giving up: {self.failure}")
-                self._enter(Phase.FAILED)
-        else:
-            self.counters["mode_refusals"] += 1
-            if self.counters["mode_refusals"] in (1, 2, 5) or self.counters["mode_refusals"] % 20 == 0:
-                self._event(f"{self.ap.control_mode_name} refused ({result}, {self.counters['mode_refusals']} so far): "
-                            f"{self._reason()}; retrying every {self.cfg.retry_s:g} s")  # fmt: skip
-
-    def _reason(self) -> str:
-        if self.statustext and time.monotonic() - self._statustext_at < STATUSTEXT_FRESH_S:
-            return f"the autopilot says '{self.statustext[-1]['text']}'"
-        return "the autopilot gave no reason (no STATUSTEXT)"
+    def _refusal(self, r: Refusal | None) -> None:
+        """Report a refusal (rdv_mav/bridge/statustext.py); arming refused too often: phase failed."""
+        if r is None:
+            return
+        self.counters["arm_refusals"], self.counters["mode_refusals"] = self.voice.arm_refusals, self.voice.mode_refusals
+        if r.event:
+            self._event(r.event)
+        if r.failure:
+            self.failure = r.failure
+            self._event(f"giving up: {self.failure}")
+            self._enter(Phase.FAILED)
 
     def _on_statustext(self, m) -> None:
-        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-        text = text.rstrip("\x00").strip()
-        sev = SEVERITY[m.severity] if 0 <= m.severity < len(SEVERITY) else str(m.severity)
-        repeat = bool(self.statustext) and self.statustext[-1]["text"] == text
-        self.statustext.append({"t_ms": self.ap_time_ms, "severity": sev, "text": text})
-        self._statustext_at = time.monotonic()
-        if not repeat:
-            self.log(f"autopilot [{sev}]: {text}")
-        if self._refusal is not None:
-            self._report_refusal()
+        line, r = self.voice.heard(m.text, m.severity, self.ap_time_ms, time.monotonic())
+        if line:
+            self.log(line)
+        self._refusal(r)
 
     def _on_timesync(self, tc1: int, ts1: int) -> None:
         now_ns = self._now_us() * 1000 if self.clock == "lockstep" else time.time_ns()
@@ -933,8 +908,7 @@ class Bridge:
         if now >= self._next_heartbeat and (self.clock == "realtime" or self.last_tick_ms is None):
             self._next_heartbeat = now + 1.0  # lockstep after the release: on simulated time, in the tick
             self._heartbeat_out()
-        if self._refusal is not None and now - self._refusal[2] > REASON_WAIT_S:
-            self._report_refusal()  # no STATUSTEXT came with it
+        self._refusal(self.voice.due(now))  # a refusal no STATUSTEXT came with
         if self.flight is not None:
             self._flight_sequence(now)
             ph = self.phase
@@ -1306,7 +1280,7 @@ class Bridge:
                       "neighbour": self.nb_ep.counts() if getattr(self, "nb_ep", None) else None,
                       "autopilot_address": list(self.authority.address) if self.authority.address else None,
                       "autopilot_wrong_source": self.authority.wrong_source, "autopilot_relocks": self.authority.relocks},
-            "autopilot_statustext": list(self.statustext),
+            "autopilot_statustext": list(self.voice.messages),
             "foreign_autopilot_sysids": {str(k): v for k, v in self.foreign_sysids.items()},
             "timesync": self.timesync.summary() if self.clock == "realtime" else None,
             "telemetry_age_autopilot_clock_ms": _pct(self.att_age_ap_s, 1e3),
