@@ -30,7 +30,7 @@ from rdv_mav.bridge.hover import HoverEstimator
 from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
-from rdv_mav.bridge.phases import Facts, FlightPhase, FlightPlan, PhaseLink, StartAgreement
+from rdv_mav.bridge.phases import ControlClock, Facts, FlightPhase, FlightPlan, PhaseLink, StartAgreement
 from rdv_mav.bridge.statustext import AutopilotVoice, Refusal
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
@@ -177,8 +177,7 @@ class Bridge:
         self.compute_s: list[float] = []
         self.tick_intervals_s: list[float] = []
         self.att_age_s: list[float] = []
-        self.offboard_since_ms: int | None = None
-        self.offboard_ms = 0
+        self.control_clock = ControlClock(1000.0 * self.period)  # time_in_offboard_s: our own control time
         self.mode_events: list[dict] = []
         self._last_tick_wall: float | None = None
         self._batch: list[bytes] | None = None
@@ -693,11 +692,6 @@ class Bridge:
             return  # sent before the OFFBOARD the ACK confirmed took effect: the next heartbeat tells
         if not armed and self.hb_armed and time.monotonic() - self._arm_ack_at < ACK_HEARTBEAT_GRACE_S:
             return  # sent before the arming the ACK confirmed
-        if in_offboard and self.offboard_since_ms is None and self._commanding():
-            self.offboard_since_ms = self.ap_time_ms  # our own control time: not while someone else flies GUIDED
-        if not in_offboard and self.offboard_since_ms is not None:
-            self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
-            self.offboard_since_ms = None
         if self.phase == Phase.RUN and self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode) and not in_offboard:
             self._left_offboard(mode, armed, hb.failsafe)
         elif self.phase == Phase.RUN and not armed:
@@ -813,9 +807,10 @@ class Bridge:
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None, True)
                 flags |= FLAG_SENT
                 self._x_sent = thrust
-                self._control_tick(t_ms)
+                self.control_clock.tick(t_ms)
             else:
                 self._x_sent = None
+                self.control_clock.stop()
             if self._batch is not None:
                 self._flush_batch()
             self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
@@ -1025,8 +1020,6 @@ class Bridge:
             self.counters["offboard_reentries"] += 1
             self._event(f"re-entered {self.ap.control_mode_name} after the failsafe")
             self.failsafe_mode = None
-        if self.offboard_since_ms is None:
-            self.offboard_since_ms = self.ap_time_ms  # the ACK is ~1 s ahead of the next heartbeat
         self.hb_mode = self.ap.control_mode
         self._enter(Phase.RUN)
         self._next_tick = time.monotonic()
@@ -1047,14 +1040,13 @@ class Bridge:
             else:
                 self.log(f"no {op}: land-all requests (rdv-mav land) cannot be verified and will be dropped; run rdv-mav keygen")
             verifier = Verifier(keys)
+        addresses = None
+        if self.clock == "realtime":  # graph neighbours and the operator (rdv-mav land)
+            addresses = [*self.nlink.peer_of, peer_addresses([pc.operator_host], pc.operator_port, [1])[1]]
         self.plink = PhaseLink(agreement, tuple(v.system_id for v in sc.vehicles), pc.operator_system_id,
                                verifier=verifier, verifier_epoch_us=UNIX_EPOCH_US if self.clock == "lockstep" else 0,
-                               future_tol_us=int(self.cfg.neighbour_future_tolerance_s * 1e6))  # fmt: skip
-        self._operator_addr = None
-        if self.clock == "realtime":
-            self._operator_addr = peer_addresses([pc.operator_host], pc.operator_port, [1])[1]
+                               future_tol_us=int(self.cfg.neighbour_future_tolerance_s * 1e6), addresses=addresses)  # fmt: skip
         self._next_announce = -math.inf
-        self._ctl = [0, None, None]  # control time: closed ms, open stretch first / last tick ms
 
     def _shared_now_s(self) -> float:
         return self.ap_time_ms / 1000.0 if self.clock == "lockstep" else time.time()
@@ -1087,15 +1079,8 @@ class Bridge:
                 self._enter(Phase.FAILED)
 
     def _flight_fact(self, t: str, m) -> None:
-        f = self.facts
-        if t == "SYS_STATUS":
-            f.sys_status(m.onboard_control_sensors_present, m.onboard_control_sensors_enabled,
-                         m.onboard_control_sensors_health)  # fmt: skip
-        elif t == "HOME_POSITION":
-            f.home_alt_m = m.altitude / 1000.0
-        elif t == "EKF_STATUS_REPORT":
-            f.ekf_flags = m.flags
-        f.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
+        self.facts.heard(t, m)
+        self.facts.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
 
     def _flight_announce(self, t_s: float) -> None:
         """RDV_PHASE to the graph neighbours, at bridge.phases.announce_hz on the shared clock."""
@@ -1103,12 +1088,8 @@ class Bridge:
             return
         self._next_announce = t_s + 1.0 / self.cfg.phases.announce_hz
         self.facts.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
-        fl, a = self.flight, self.flight.agreement
-        flags = a.ready | (a.confirmed << 1) | ((fl.phase == FlightPhase.FAILED) << 2)
         t_us = int(self.ap_time_ms * 1000) if self.clock == "lockstep" else int(t_s * 1e6)
-        msg = self.mav.rdv_phase_encode(t_us, a.start_us, a.ready_mask, a.confirmed_mask, a.land_seq, self.vid,
-                                        int(fl.phase), flags)  # fmt: skip
-        data = self._pack(msg)
+        data = PhaseLink.encode(self.mav, self.flight, self.vid, t_us)
         if self.nb_signer is not None:
             data = self.nb_signer.sign(data)
         if self.clock == "lockstep":
@@ -1131,33 +1112,15 @@ class Bridge:
         frames = split_frames(data)
         if not frames or any((f[7] | (f[8] << 8) | (f[9] << 16)) != PHASE_MSGID for f in frames):
             return False
-        if addr != self._operator_addr and (self.nlink.peer_of is None or addr not in self.nlink.peer_of):
-            self.plink.drops["wrong_source"] += 1
+        if not self.plink.admits(addr):
             return True
         for f in frames:
             self.tlog.write(self._rx_stamp(), f)
             self._phase_frame(f)
         return True
 
-    def _control_tick(self, t_ms: int) -> None:
-        """Count this bridge's own control time: stretches of consecutive control setpoints."""
-        c = self._ctl if self.flight is not None else None
-        if c is None:
-            return
-        period_ms = 1000.0 * self.period
-        if c[2] is not None and t_ms - c[2] > 2.5 * period_ms:
-            c[0] += c[2] - c[1] + period_ms
-            c[1] = None
-        if c[1] is None:
-            c[1] = t_ms
-        c[2] = t_ms
-
-    def _control_ms(self, final: bool = False) -> float:
-        c = self._ctl
-        return c[0] + (c[2] - c[1] + 1000.0 * self.period if c[1] is not None else 0.0)
-
     def _flight_report(self) -> dict:
-        return {**self.flight.report(), "link": self.plink.counts(), "control_time_s": self._control_ms() / 1000.0}
+        return {**self.flight.report(), "link": self.plink.counts(), "control_time_s": self.control_clock.seconds}
 
     # --- main loop -----------------------------------------------------------------------------
     def run(self) -> dict:
@@ -1227,11 +1190,8 @@ class Bridge:
         return summary
 
     def _offboard_s(self) -> float:
-        """Time this bridge has been commanding in the control mode (its own control time only)."""
-        if self.flight is not None:  # bridge.phases: the ticks it sent control setpoints in, on the autopilot clock
-            return self._control_ms(final=True) / 1000.0
-        ms = self.offboard_ms + (self.ap_time_ms - self.offboard_since_ms if self.offboard_since_ms is not None else 0)
-        return ms / 1000.0
+        """Time this bridge has been commanding (its own control time only: phases.ControlClock)."""
+        return self.control_clock.seconds
 
     def partial_summary(self) -> dict:
         """What a running bridge keeps on disk (cheap: no percentiles over the run's samples)."""

@@ -100,6 +100,16 @@ class Facts:
         self.ekf_flags: int | None = None  # EKF_STATUS_REPORT.flags, if the autopilot sends it (ArduPilot)
         self.mode_name = ""
 
+    def heard(self, name: str, m) -> None:
+        """SYS_STATUS, HOME_POSITION or EKF_STATUS_REPORT from our autopilot (``m``: the decoded message)."""
+        if name == "SYS_STATUS":
+            self.sys_status(m.onboard_control_sensors_present, m.onboard_control_sensors_enabled,
+                            m.onboard_control_sensors_health)  # fmt: skip
+        elif name == "HOME_POSITION":
+            self.home_alt_m = m.altitude / 1000.0
+        elif name == "EKF_STATUS_REPORT":
+            self.ekf_flags = m.flags
+
     def sys_status(self, present: int, enabled: int, health: int) -> None:
         need = enabled & ~MAV_SYS_STATUS_PREARM_CHECK
         self.missing_sensors = need & ~health
@@ -438,6 +448,34 @@ def parse_phases(t) -> PhaseConfig:
     return cfg
 
 
+class ControlClock:
+    """The bridge's own control time (``time_in_offboard_s``): the stretches of ticks in which it sent
+    a control setpoint, each from its first to its last tick plus one period, on the autopilot's
+    clock (ms). A tick without a control setpoint ends a stretch (``stop``); not the autopilot's
+    time in the mode, which counts from whenever someone selected it."""
+
+    def __init__(self, period_ms: float) -> None:
+        self.period_ms = period_ms
+        self.closed_ms = 0.0
+        self.first_ms: int | None = None
+        self.last_ms: int | None = None
+
+    def tick(self, t_ms: int) -> None:
+        if self.first_ms is None:
+            self.first_ms = t_ms
+        self.last_ms = t_ms
+
+    def stop(self) -> None:
+        if self.first_ms is not None:
+            self.closed_ms += self.last_ms - self.first_ms + self.period_ms
+            self.first_ms = None
+
+    @property
+    def seconds(self) -> float:
+        open_ms = self.last_ms - self.first_ms + self.period_ms if self.first_ms is not None else 0.0
+        return (self.closed_ms + open_ms) / 1000.0
+
+
 # --- the RDV_PHASE link -----------------------------------------------------------------------------
 PHASE_DROP_REASONS = ("wrong_source", "signature", "malformed", "wrong_sender", "future", "stale", "bounds")
 
@@ -449,7 +487,8 @@ class PhaseLink:
 
     def __init__(self, agreement: StartAgreement, system_ids: tuple[int, ...], operator_sysid: int, *,
                  verifier=None, verifier_epoch_us: int = 0, future_tol_us: int = 50_000,
-                 max_lead_us: int = 3600 * 1_000_000) -> None:  # fmt: skip
+                 max_lead_us: int = 3600 * 1_000_000, addresses=None) -> None:  # fmt: skip
+        self.addresses = None if addresses is None else set(addresses)  # realtime: graph neighbours + operator
         self.agreement = agreement
         self.system_ids = tuple(system_ids)
         self.operator_sysid = operator_sysid
@@ -462,6 +501,21 @@ class PhaseLink:
         self.accepted = 0
         self.land_requests = 0
         self.peer_phase: dict[int, int] = {}  # vehicle id -> its last reported phase
+
+    def admits(self, addr) -> bool:
+        """Realtime: only a graph neighbour's configured address or the operator's (counted if not)."""
+        if self.addresses is None or addr in self.addresses:
+            return True
+        self.drops["wrong_source"] += 1
+        return False
+
+    @staticmethod
+    def encode(mav, plan: FlightPlan, vid: int, t_us: int) -> bytes:
+        """This vehicle's RDV_PHASE at ``t_us`` (shared clock), packed with ``mav`` (not signed)."""
+        a = plan.agreement
+        flags = a.ready | (a.confirmed << 1) | ((plan.phase == FlightPhase.FAILED) << 2)
+        msg = mav.rdv_phase_encode(t_us, a.start_us, a.ready_mask, a.confirmed_mask, a.land_seq, vid, int(plan.phase), flags)
+        return msg.pack(mav)
 
     def message(self, frame: bytes, m, rx_us: int, verifier_rx_us: int | None = None) -> bool:
         """``frame``: the whole MAVLink 2 frame; ``m``: its decoded RDV_PHASE (pymavlink), or None
