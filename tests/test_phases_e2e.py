@@ -127,23 +127,40 @@ def _wait_for(paths, text, timeout):
     return False
 
 
-def test_rdv_mav_land_lands_a_running_swarm_and_only_from_the_operator_address(tmp_path):
+@pytest.mark.parametrize("signed", [False, True])
+def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, signed):
+    """Not signed: a request from another address is dropped. Signed (keys configured): an unsigned
+    request from the operator's own address is dropped, the signed one lands every vehicle."""
+    import shutil
+
     out = tmp_path / "land"
+    config = THREE
     sets, op_port = _ports()
     sets += [*GROUND]
-    swarm = subprocess.Popen(_swarm_cmd(out, sets, "realtime", 45.0), cwd=ROOT, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+    if signed:
+        config = tmp_path / "three.toml"
+        shutil.copy(THREE, config)
+        sets.append('bridge.signing_key_dir="keys"')
+        assert subprocess.run([sys.executable, "-m", "rdv_mav", "keygen", str(config), "--set", sets[-1]], cwd=ROOT,
+                              capture_output=True, timeout=60).returncode == 0  # fmt: skip
+    cmd = _swarm_cmd(out, sets, "realtime", 45.0)
+    cmd[cmd.index(str(THREE))] = str(config)
+    swarm = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         logs = [out / f"bridge{i}.log" for i in (1, 2, 3)]
         assert _wait_for(logs, "phase run:", 40), [p.read_text()[-800:] for p in logs if p.exists()]
-        land = [sys.executable, "-m", "rdv_mav", "land", str(THREE), *[a for s in sets for a in ("--set", s)]]
-        wrong = [*land, "--set", f"bridge.phases.operator_port={op_port + 1}"]
+        land = [sys.executable, "-m", "rdv_mav", "land", str(config), *[a for s in sets for a in ("--set", s)]]
+        if signed:  # the operator's address, no signature
+            wrong = [*land, "--set", 'bridge.signing_key_dir=""']
+        else:
+            wrong = [*land, "--set", f"bridge.phases.operator_port={op_port + 1}"]
         r = subprocess.run(wrong, cwd=ROOT, capture_output=True, text=True, timeout=30)
         assert r.returncode == 0, r.stderr
         time.sleep(1.0)
-        assert not any("land-all request" in p.read_text() for p in logs)  # not the operator's address: dropped
+        assert not any("land-all request" in p.read_text() for p in logs)  # dropped
         r = subprocess.run(land, cwd=ROOT, capture_output=True, text=True, timeout=30)
         assert r.returncode == 0 and "sent to 3 bridges" in r.stdout, (r.stdout, r.stderr)
+        assert ("(signed)" in r.stdout) == signed, r.stdout
         assert _wait_for(logs, "phase landed:", 40), [p.read_text()[-800:] for p in logs]
         rc = swarm.wait(120)
         assert rc == 0, swarm.stderr.read()[-3000:]
@@ -159,7 +176,8 @@ def test_rdv_mav_land_lands_a_running_swarm_and_only_from_the_operator_address(t
         tl = s["flight_phases"]["timeline"]
         assert [p["phase"] for p in tl][-3:] == ["run", "land", "landed"], tl
         assert "land-all request 1" in tl[-2]["why"], tl
-        assert s["flight_phases"]["link"]["dropped"]["wrong_source"] >= 1, s["flight_phases"]["link"]
+        dropped = s["flight_phases"]["link"]["dropped"]
+        assert dropped["signature" if signed else "wrong_source"] >= 1, dropped
         assert not sitl["vehicles"][i - 1]["armed"]
         sent = _setpoints_and_arming(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
         assert all(armed for _, armed in sent)
