@@ -217,3 +217,19 @@ def test_phase_link_with_signing_drops_unsigned_and_foreign_keys_and_takes_the_o
     assert link.message(data, m, now + 1) and agreement.land_seq == 1 and link.land_requests == 1
     assert not link.message(data, m, now + 2)  # the same frame again: a replay
     assert agreement.land_seq == 1
+
+
+def test_hold_at_the_end_asks_for_the_autopilots_hold_until_it_shows():
+    for ap, hold_mode, want in ((Px4Adapter(), (4 << 16) | (3 << 24), (1.0, 4.0, 3.0)), (ArduPilotAdapter(), 5, (1.0, 5.0, 0.0))):
+        plan = FlightPlan(PhaseConfig(enabled=True, run_s=5.0, at_end="hold"), ap, StartAgreement(1, 1), retry_s=1.0)
+        plan.phase, plan.handover_s = FlightPhase.RUN, 0.0
+        f = Feed().f
+        f.armed = True
+        assert plan.step(4.9, f) == []
+        acts = plan.step(5.0, f)
+        assert acts[0].kind == "stop" and plan.phase == FlightPhase.HOLD
+        (c,) = _commands(plan.step(5.1, f))
+        assert c.command == 176 and c.params == want
+        assert _commands(plan.step(5.5, f)) == []  # retried only every retry_s
+        f.custom_mode = hold_mode
+        assert _commands(plan.step(7.0, f)) == []  # holding: nothing more
