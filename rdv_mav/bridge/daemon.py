@@ -30,7 +30,15 @@ from rdv_mav.bridge.hover import HoverEstimator
 from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
-from rdv_mav.bridge.phases import ControlClock, Facts, FlightPhase, FlightPlan, PhaseLink, StartAgreement
+from rdv_mav.bridge.phases import (
+    ControlClock,
+    Facts,
+    FlightPhase,
+    FlightPlan,
+    PhaseLink,
+    StartAgreement,
+    phase_verifier,
+)
 from rdv_mav.bridge.statustext import AutopilotVoice, Refusal
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
@@ -43,7 +51,6 @@ from rdv_mav.mavlink.signing import (
     Verifier,
     autopilot_key_path,
     neighbour_key_path,
-    operator_key_path,
     read_key,
     resolve_key_dir,
 )
@@ -480,7 +487,7 @@ class Bridge:
             elif t == "PARAM_VALUE":
                 self._on_param_value(m)
             elif t in FACT_TYPES and self.flight is not None:
-                self._flight_fact(t, m)
+                self.facts.heard(t, m)
             elif t == "HIGHRES_IMU":
                 if self.hover_est is not None and self._x_sent is not None:
                     o = self.meas.own
@@ -1031,15 +1038,8 @@ class Bridge:
         agreement = StartAgreement(sc.n, self.vid)
         self.flight = FlightPlan(pc, self.ap, agreement, retry_s=self.cfg.retry_s,
                                  max_arm_attempts=self.cfg.max_arm_attempts, offboard_stream_s=self.cfg.offboard_stream_s)  # fmt: skip
-        verifier = None
-        if key_dir is not None:  # graph neighbours' keys, and the operator's (rdv-mav land) if it has one
-            keys = {sc.vehicles[j - 1].system_id: read_key(neighbour_key_path(key_dir, j)) for j in self.nbr_ids}
-            op = operator_key_path(key_dir)
-            if op.exists():
-                keys[pc.operator_system_id] = read_key(op)
-            else:
-                self.log(f"no {op}: land-all requests (rdv-mav land) cannot be verified and will be dropped; run rdv-mav keygen")
-            verifier = Verifier(keys)
+        verifier = phase_verifier(key_dir, {sc.vehicles[j - 1].system_id: j for j in self.nbr_ids},
+                                  pc.operator_system_id, self.log)  # fmt: skip
         addresses = None
         if self.clock == "realtime":  # graph neighbours and the operator (rdv-mav land)
             addresses = [*self.nlink.peer_of, peer_addresses([pc.operator_host], pc.operator_port, [1])[1]]
@@ -1059,6 +1059,7 @@ class Bridge:
             self._flight_announce(t)  # once ticking in lockstep, it goes in the tick's datagram
         if self.phase != Phase.FLIGHT and not (self.phase in (Phase.RUN, Phase.PAUSED, Phase.RECOVER) and fl.phase == FlightPhase.RUN):
             return
+        self.facts.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
         for a in fl.step(t, self.facts):
             if a.kind == "command":
                 self._command(a.command.command, *a.command.params)
@@ -1078,16 +1079,11 @@ class Bridge:
                 self.failure = a.text
                 self._enter(Phase.FAILED)
 
-    def _flight_fact(self, t: str, m) -> None:
-        self.facts.heard(t, m)
-        self.facts.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
-
     def _flight_announce(self, t_s: float) -> None:
         """RDV_PHASE to the graph neighbours, at bridge.phases.announce_hz on the shared clock."""
         if t_s < self._next_announce:
             return
         self._next_announce = t_s + 1.0 / self.cfg.phases.announce_hz
-        self.facts.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
         t_us = int(self.ap_time_ms * 1000) if self.clock == "lockstep" else int(t_s * 1e6)
         data = PhaseLink.encode(self.mav, self.flight, self.vid, t_us)
         if self.nb_signer is not None:
@@ -1101,10 +1097,7 @@ class Bridge:
             self.nb_ep.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
 
     def _phase_frame(self, frame: bytes) -> None:
-        msgs = self._parse(frame)
-        m = msgs[0] if msgs and msgs[0].get_type() == "RDV_PHASE" else None
-        rx_us = 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us
-        self.plink.message(frame, m, rx_us)
+        self.plink.message(frame, self._parse(frame), 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us)
 
     def _phase_datagram(self, data: bytes, addr) -> bool:
         """Realtime neighbour socket: True if it was RDV_PHASE traffic (handled here), from a graph

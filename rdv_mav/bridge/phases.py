@@ -31,6 +31,7 @@ from rdv_mav.bridge.autopilot.base import (
     AutopilotAdapter,
     Command,
 )
+from rdv_mav.mavlink.signing import Verifier, neighbour_key_path, operator_key_path, read_key
 
 CMD_NAV_TAKEOFF = 22
 MSG_HOME_POSITION = 242
@@ -518,13 +519,14 @@ class PhaseLink:
         return msg.pack(mav)
 
     def message(self, frame: bytes, m, rx_us: int, verifier_rx_us: int | None = None) -> bool:
-        """``frame``: the whole MAVLink 2 frame; ``m``: its decoded RDV_PHASE (pymavlink), or None
-        if it did not decode; ``rx_us``: now on the shared clock (the stamps' clock)."""
+        """``frame``: the whole MAVLink 2 frame; ``m``: its decoded RDV_PHASE (pymavlink; or the parser's
+        list of messages for it), None if it did not decode; ``rx_us``: now on the shared clock (the stamps' clock)."""
         if self.verifier is not None and not self.verifier.check(frame, (rx_us if verifier_rx_us is None else verifier_rx_us)
                                                                  + self.verifier_epoch_us):  # fmt: skip
             self.drops["signature"] += 1
             return False
-        if m is None:
+        m = m[0] if isinstance(m, list) and len(m) == 1 else m  # the parser's list for one frame
+        if m is None or isinstance(m, list) or m.get_type() != "RDV_PHASE":
             self.drops["malformed"] += 1
             return False
         src = frame[5]
@@ -549,3 +551,17 @@ class PhaseLink:
         if self.verifier is not None:
             out["signing"] = self.verifier.counts()
         return out
+
+
+def phase_verifier(key_dir, neighbours: dict[int, int], operator_sysid: int, log) -> Verifier | None:
+    """Signing on (``key_dir``): a verifier with each graph neighbour's key (``neighbours``: system id
+    -> vehicle id) and the operator's (``operator.key``, rdv-mav land) if it exists; else None."""
+    if key_dir is None:
+        return None
+    keys = {sysid: read_key(neighbour_key_path(key_dir, j)) for sysid, j in neighbours.items()}
+    op = operator_key_path(key_dir)
+    if op.exists():
+        keys[operator_sysid] = read_key(op)
+    else:
+        log(f"no {op}: land-all requests (rdv-mav land) cannot be verified and will be dropped; run rdv-mav keygen")
+    return Verifier(keys)
