@@ -56,12 +56,30 @@ def _setpoints_and_arming(tlog: Path, sysid: int):
     return out
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def _keys(tmp_path: Path, sets: list[str]) -> Path:
+    """A copy of the config with signing keys beside it (rdv-mav keygen): returns the config."""
+    import shutil
+
+    config = tmp_path / "three.toml"
+    shutil.copy(THREE, config)
+    sets.append('bridge.signing_key_dir="keys"')
+    assert subprocess.run([sys.executable, "-m", "rdv_mav", "keygen", str(config), "--set", sets[-1]], cwd=ROOT,
+                          capture_output=True, timeout=60).returncode == 0  # fmt: skip
+    return config
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot", "px4-signed"])
 def test_from_the_ground_take_off_hand_over_together_run_and_land(tmp_path, autopilot):
+    """``px4-signed``: with signing keys, RDV_PHASE goes signed through the SITL's radio."""
     out = tmp_path / autopilot
     sets, _ = _ports()
     sets += [*GROUND, "bridge.phases.run_s=12", "bridge.phases.at_end=\"land\"", *(ARDU if autopilot == "ardupilot" else ())]
-    p = subprocess.run(_swarm_cmd(out, sets, "lockstep", 40.0), cwd=ROOT, capture_output=True, text=True, timeout=600)
+    cmd = _swarm_cmd(out, sets, "lockstep", 40.0)
+    if autopilot == "px4-signed":
+        config = _keys(tmp_path, sets)
+        cmd = _swarm_cmd(out, sets, "lockstep", 40.0)
+        cmd[cmd.index(str(THREE))] = str(config)
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     sitl = json.loads((out / "sitl" / "summary.json").read_text())
     first_ticks, starts = set(), set()
@@ -72,7 +90,10 @@ def test_from_the_ground_take_off_hand_over_together_run_and_land(tmp_path, auto
         if autopilot == "ardupilot":
             want.insert(1, "mode")
         assert _phases(s) == want, (i, fp["timeline"])
-        assert fp["failure"] is None and fp["confirmed_mask"] == 7 and fp["link"]["dropped"]["wrong_sender"] == 0
+        assert fp["failure"] is None and fp["confirmed_mask"] == 7 and fp["link"]["dropped"]["signature"] == 0, fp["link"]
+        # (a "future" drop is possible before the release: the SITL's clock reaches each bridge at its own wall moment)
+        assert fp["link"]["dropped"]["wrong_sender"] == fp["link"]["dropped"]["bounds"] == 0, fp["link"]
+        assert ("signing" in fp["link"]) == (autopilot == "px4-signed") and fp["link"]["accepted"] > 0, fp["link"]
         starts.add(fp["start_s"])
         # the hand-over is noticed on the pre-release (wall-paced) telemetry: within a few ms of the start
         assert 0.0 <= fp["handover_s"] - fp["start_s"] < 0.1, fp
@@ -131,18 +152,12 @@ def _wait_for(paths, text, timeout):
 def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, signed):
     """Not signed: a request from another address is dropped. Signed (keys configured): an unsigned
     request from the operator's own address is dropped, the signed one lands every vehicle."""
-    import shutil
-
     out = tmp_path / "land"
     config = THREE
     sets, op_port = _ports()
     sets += [*GROUND]
     if signed:
-        config = tmp_path / "three.toml"
-        shutil.copy(THREE, config)
-        sets.append('bridge.signing_key_dir="keys"')
-        assert subprocess.run([sys.executable, "-m", "rdv_mav", "keygen", str(config), "--set", sets[-1]], cwd=ROOT,
-                              capture_output=True, timeout=60).returncode == 0  # fmt: skip
+        config = _keys(tmp_path, sets)
     cmd = _swarm_cmd(out, sets, "realtime", 45.0)
     cmd[cmd.index(str(THREE))] = str(config)
     swarm = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
