@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from rdv_mav.bridge.geofence import parse_geofence
+from rdv_mav.bridge.phases import MAX_VEHICLES, PhaseConfig, parse_phases
 from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
@@ -73,6 +74,7 @@ class BridgeConfig:
     stream_max_bytes_per_poll: int = 8192  # byte streams (TCP, serial): bytes read per loop pass; the rest waits
     hover_from_autopilot: bool = False  # read MPC_THR_HOVER / MOT_THST_HOVER: seeds the normalisation and the estimate (D55)
     geofence: object = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
+    phases: PhaseConfig = PhaseConfig()  # [bridge.phases]: ground to landing (rdv_mav/bridge/phases.py, docs/phases.md)
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:
@@ -195,6 +197,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         stream_max_bytes_per_poll=t.integer("stream_max_bytes_per_poll", 8192, ge=512, lt=1 << 24),
         hover_from_autopilot=t.boolean("hover_from_autopilot", False),
         geofence=parse_geofence(t, sc, t.data.get("autopilot", _sitl_autopilot(sitl))),
+        phases=parse_phases(t.table("phases")),
     )
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:
@@ -214,4 +217,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
                           f"{sc.controller.control_rate_hz:g} Hz plus bridge.neighbour_future_tolerance_s = "
                           f"{cfg.neighbour_future_tolerance_s:g} one hostile packet could keep a neighbour out for "
                           f"{lockout:.2f} s; the sum must stay < 1 s")  # fmt: skip
+    if cfg.phases.enabled and sc.n > MAX_VEHICLES:
+        raise ConfigError(f"{sc.source}: bridge.phases.enabled: at most {MAX_VEHICLES} vehicles (RDV_PHASE's masks), "
+                          f"the scenario has {sc.n}")  # fmt: skip
     return cfg

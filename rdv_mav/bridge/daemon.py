@@ -18,12 +18,11 @@ import selectors
 import signal
 import sys
 import time
-from collections import deque
 from enum import Enum
 from pathlib import Path
 
 from rdv_mav.bridge import realtime
-from rdv_mav.bridge.autopilot import MAV_RESULT, ParamSync, make_adapter
+from rdv_mav.bridge.autopilot import ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.connection import open_autopilot_link, parse_url
@@ -33,6 +32,16 @@ from rdv_mav.bridge.hover import HoverEstimator
 from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
+from rdv_mav.bridge.phases import (
+    ControlClock,
+    Facts,
+    FlightPhase,
+    FlightPlan,
+    PhaseLink,
+    StartAgreement,
+    phase_verifier,
+)
+from rdv_mav.bridge.statustext import AutopilotVoice, Refusal
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
@@ -56,18 +65,17 @@ UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated
 COMP_ONBOARD_COMPUTER = 191
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
 MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
-SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
 # SYSTEM_TIME, GPS_RAW_INT, GPS_STATUS, ATTITUDE, GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW, NAV_CONTROLLER_OUTPUT,
 # VFR_HUD, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, HIGHRES_IMU, TIMESYNC, ALTITUDE, BATTERY_STATUS,
 # ESTIMATOR_STATUS, WIND_COV, VIBRATION, HOME_POSITION, ODOMETRY, UTM_GLOBAL_POSITION
 LOCKSTEP_UNUSED_STREAMS = (2, 24, 25, 30, 33, 36, 62, 74, 83, 85, 105, 111, 141, 147, 230, 231, 241, 242, 331, 340)
-STATUSTEXT_FRESH_S = 3.0  # an autopilot message this recent is taken as the reason for a refusal
-REASON_WAIT_S = 0.3  # a refusal's STATUSTEXT is taken from this long before or after its ACK
 _ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
 _ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
 _ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
 _ENC_TICK = FastEncoder(mavlink.MAVLink_rdv_bridge_tick_message)
 NEIGHBOUR_MSGID = mavlink.MAVLink_rdv_neighbour_state_message.id
+PHASE_MSGID = mavlink.MAVLink_rdv_phase_message.id
+FACT_TYPES = ("SYS_STATUS", "HOME_POSITION", "EXTENDED_SYS_STATE", "EKF_STATUS_REPORT")
 _FAST = FastDecoder([mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLink_local_position_ned_message,
                      mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message])  # fmt: skip
 
@@ -82,6 +90,7 @@ class Phase(Enum):
     PAUSED = "paused"  # someone else changed the mode: we stay out
     RECOVER = "recover"  # left OFFBOARD through the autopilot's failsafe: wait for the link, then re-enter
     FAILED = "failed"  # the autopilot refused to arm bridge.max_arm_attempts times: nothing more is tried
+    FLIGHT = "flight"  # bridge.phases: the phase policy (rdv_mav/bridge/phases.py) decides, the autopilot flies
 
 
 RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # while failsafe_mode is set
@@ -179,8 +188,7 @@ class Bridge:
         self.compute_s: list[float] = []
         self.tick_intervals_s: list[float] = []
         self.att_age_s: list[float] = []
-        self.offboard_since_ms: int | None = None
-        self.offboard_ms = 0
+        self.control_clock = ControlClock(1000.0 * self.period)  # time_in_offboard_s: our own control time
         self.mode_events: list[dict] = []
         self._last_tick_wall: float | None = None
         self._batch: list[bytes] | None = None
@@ -207,12 +215,10 @@ class Bridge:
         self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
         self._await_heartbeat = False  # after a stall with re-entry off: no setpoint before a fresh heartbeat
         self._stall_pending = 0.0  # a pass stalled (s) after its check: catch up before the next tick
-        self._refusal: tuple[int, int, float] | None = None  # (command, MAV_RESULT, monotonic) awaiting its reason
         self._tick_w0 = 0.0
         self._arm_ack_at = -1e9
         self._link_back_at = -1e9
-        self.statustext: deque[dict] = deque(maxlen=50)  # the autopilot's last messages (STATUSTEXT)
-        self._statustext_at = -1e9  # monotonic time of the last one
+        self.voice = AutopilotVoice(cfg.max_arm_attempts, cfg.retry_s, self.ap.control_mode_name)  # STATUSTEXT, refusals
         self.failure: str | None = None
         self.foreign_sysids: dict[int, int] = {}  # heartbeats from other autopilots on our port: sysid -> count
         self.timesync = TimeSync()
@@ -229,6 +235,9 @@ class Bridge:
         self.origin_wanted = cfg.frame_origin != "config"
         self._next_heartbeat = 0.0
         self._hb_second = -1
+        self.flight: FlightPlan | None = None  # bridge.phases (docs/phases.md); None: the paper's frozen start
+        if cfg.phases.enabled:
+            self._flight_init(sc, key_dir)
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -391,7 +400,12 @@ class Bridge:
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
             self.tlog.write(self._rx_stamp(), frame)
-            neighbour = (frame[7] | (frame[8] << 8) | (frame[9] << 16)) == NEIGHBOUR_MSGID
+            msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+            if msgid == PHASE_MSGID and self.flight is not None:
+                if self._neighbour_allowed(origin):  # lockstep: through the SITL's radio; replay: as logged
+                    self._phase_frame(frame)
+                continue
+            neighbour = msgid == NEIGHBOUR_MSGID
             if self.nlink.verifier is not None and neighbour:
                 if self._neighbour_allowed(origin):  # signed neighbour link: verified before anything else
                     self._signed_neighbour(frame, 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us)
@@ -412,6 +426,8 @@ class Bridge:
     def _neighbour_datagram(self, data: bytes, addr) -> None:
         """Realtime neighbour socket: only the configured peers' addresses (checked before parsing or
         logging), only RDV_NEIGHBOUR_STATE, each claiming the vehicle its address belongs to."""
+        if self.flight is not None and self._phase_datagram(data, addr):
+            return  # RDV_PHASE from a graph neighbour or the operator (bridge.phases)
         peer = self.nlink.source(addr)
         if peer is None:
             return
@@ -501,6 +517,8 @@ class Bridge:
                 self._on_origin(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
             elif t == "PARAM_VALUE":
                 self._on_param_value(m)
+            elif t in FACT_TYPES and self.flight is not None:
+                self.facts.heard(t, m)
             elif t == "HIGHRES_IMU":
                 if self.hover_est is not None and self._x_sent is not None:
                     o = self.meas.own
@@ -628,52 +646,37 @@ class Bridge:
             self.counters["acks_not_for_us"] += 1
             return
         self.acks[m.command] = m.result
+        if self.flight is not None:
+            self.flight.on_ack(m.command, m.result)
+        arming = self.phase == Phase.ARM or (self.phase == Phase.FLIGHT and self.flight.phase == FlightPhase.ARM)
         if m.result in (0, 5):  # ACCEPTED, IN_PROGRESS
-            if m.command == 400 and self.phase == Phase.ARM:
+            if m.command == 400 and arming:
                 self.hb_armed = True  # the ACK counts as armed; the next heartbeat may predate it
                 self._arm_ack_at = time.monotonic()
             return
-        if (m.command == 400 and self.phase == Phase.ARM) or (m.command == 176 and self.phase == Phase.OFFBOARD):
+        moding = self.phase == Phase.OFFBOARD or (self.phase == Phase.FLIGHT and self.flight.phase == FlightPhase.MODE)
+        if (m.command == 400 and arming) or (m.command == 176 and moding):
             # the reason (STATUSTEXT) may come just before or just after the ACK: report when it is in
-            self._refusal = (m.command, m.result, time.monotonic())
-            if time.monotonic() - self._statustext_at < REASON_WAIT_S:
-                self._report_refusal()
+            self._refusal(self.voice.refused(m.command, m.result, time.monotonic()))
 
-    def _report_refusal(self) -> None:
-        command, code, _ = self._refusal
-        self._refusal = None
-        result = MAV_RESULT.get(code, str(code))
-        if command == 400:
-            self.counters["arm_refusals"] += 1
-            k, n = self.counters["arm_refusals"], self.cfg.max_arm_attempts
-            self._event(f"arming refused ({result}): {self._reason()} (attempt {k} of {n})")
-            if k >= n:
-                self.failure = (f"the autopilot refused to arm {k} times (last: {result}, {self._reason()}); fix the "
-                                "cause it names, or raise bridge.max_arm_attempts")  # fmt: skip
-                self._event(f"giving up: {self.failure}")
-                self._enter(Phase.FAILED)
-        else:
-            self.counters["mode_refusals"] += 1
-            if self.counters["mode_refusals"] in (1, 2, 5) or self.counters["mode_refusals"] % 20 == 0:
-                self._event(f"{self.ap.control_mode_name} refused ({result}, {self.counters['mode_refusals']} so far): "
-                            f"{self._reason()}; retrying every {self.cfg.retry_s:g} s")  # fmt: skip
-
-    def _reason(self) -> str:
-        if self.statustext and time.monotonic() - self._statustext_at < STATUSTEXT_FRESH_S:
-            return f"the autopilot says '{self.statustext[-1]['text']}'"
-        return "the autopilot gave no reason (no STATUSTEXT)"
+    def _refusal(self, r: Refusal | None) -> None:
+        """Report a refusal (rdv_mav/bridge/statustext.py); arming refused too often: phase failed."""
+        if r is None:
+            return
+        self.counters["arm_refusals"], self.counters["mode_refusals"] = self.voice.arm_refusals, self.voice.mode_refusals
+        if r.event:
+            self._event(r.event)
+        if r.failure:
+            self.failure = r.failure
+            self._event(f"giving up: {self.failure}")
+            self._enter(Phase.FAILED)
 
     def _on_statustext(self, m) -> None:
-        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-        text = text.rstrip("\x00").strip()
-        sev = SEVERITY[m.severity] if 0 <= m.severity < len(SEVERITY) else str(m.severity)
-        repeat = bool(self.statustext) and self.statustext[-1]["text"] == text
-        self.statustext.append({"t_ms": self.ap_time_ms, "severity": sev, "text": text})
-        self._statustext_at = time.monotonic()
-        if not repeat:
-            self.log(f"autopilot [{sev}]: {text}")
-        if self._refusal is not None:
-            self._report_refusal()
+        line, r = self.voice.heard(m.text, m.severity, self.ap_time_ms, time.monotonic())
+        if line:
+            self.log(line)
+        self._refusal(r)
+        text = self.voice.messages[-1]["text"]  # decoded and stripped by heard()
         if self.fence is not None and self.fence.on_statustext(self.ap_time_ms, text):
             self._event(f"the autopilot reports its geofence breached ('{text}'): the bridge will not re-enter "
                         f"{self.ap.control_mode_name}")  # fmt: skip
@@ -737,6 +740,12 @@ class Bridge:
         self.autopilot_off = False
         mode, armed, in_offboard = hb.custom_mode, hb.armed, hb.in_control_mode
         self._await_heartbeat = False
+        if self.flight is not None:
+            f = self.facts
+            f.custom_mode, f.in_control_mode, f.system_status = mode, in_offboard, hb.system_status
+            f.mode_name = self.ap.mode_name(mode)
+            if not (armed is False and self.hb_armed and time.monotonic() - self._arm_ack_at < ACK_HEARTBEAT_GRACE_S):
+                f.armed = armed
         if self.phase == Phase.WAIT_HEARTBEAT:
             self.log(f"autopilot sysid {self.sysid} found ({'PX4' if m.autopilot == 12 else 'ArduPilot' if m.autopilot == 3 else m.autopilot})")
             self._enter(Phase.CONFIGURE)
@@ -744,11 +753,6 @@ class Bridge:
             return  # sent before the OFFBOARD the ACK confirmed took effect: the next heartbeat tells
         if not armed and self.hb_armed and time.monotonic() - self._arm_ack_at < ACK_HEARTBEAT_GRACE_S:
             return  # sent before the arming the ACK confirmed
-        if in_offboard and self.offboard_since_ms is None and self._commanding():
-            self.offboard_since_ms = self.ap_time_ms  # our own control time: not while someone else flies GUIDED
-        if not in_offboard and self.offboard_since_ms is not None:
-            self.offboard_ms += self.ap_time_ms - self.offboard_since_ms
-            self.offboard_since_ms = None
         if self.phase == Phase.RUN and self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode) and not in_offboard:
             self._left_offboard(mode, armed, hb.failsafe)
         elif self.phase == Phase.RUN and not armed:
@@ -864,12 +868,16 @@ class Bridge:
                     self._hb_second = t_ms // 1000
                     self._heartbeat_out()
             self._neighbour_state(t_us)
+            if self.flight is not None and self.clock == "lockstep":
+                self._flight_announce(t_ms / 1000.0)  # in the tick's datagram: lockstep delivery stays on the tick grid
             if self._commanding():
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None, True)
                 flags |= FLAG_SENT
                 self._x_sent = thrust
+                self.control_clock.tick(t_ms)
             else:
                 self._x_sent = None
+                self.control_clock.stop()
             if self._batch is not None:
                 self._flush_batch()
             self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
@@ -993,9 +1001,11 @@ class Bridge:
         if now >= self._next_heartbeat and (self.clock == "realtime" or self.last_tick_ms is None):
             self._next_heartbeat = now + 1.0  # lockstep after the release: on simulated time, in the tick
             self._heartbeat_out()
-        if self._refusal is not None and now - self._refusal[2] > REASON_WAIT_S:
-            self._report_refusal()  # no STATUSTEXT came with it
-        if ph == Phase.FAILED:
+        self._refusal(self.voice.due(now))  # a refusal no STATUSTEXT came with
+        if self.flight is not None:
+            self._flight_sequence(now)
+            ph = self.phase
+        if ph in (Phase.FAILED, Phase.FLIGHT):
             return
         if ph == Phase.RECOVER:
             link_ok = self.link_lost_since is None and self._last_ap_rx is not None and now - self._last_ap_rx < 0.1
@@ -1022,7 +1032,7 @@ class Bridge:
             return
         if ph == Phase.CONFIGURE:
             if self.acks.get(511) == 0 and self.params.done and not self.origin_wanted and now - self.phase_since > 0.05:
-                self._enter(Phase.STREAM)
+                self._enter(Phase.STREAM if self.flight is None else Phase.FLIGHT)
                 return
             if now >= self.next_action:
                 if not self.params.done:
@@ -1039,6 +1049,9 @@ class Bridge:
                             self._command(511, msgid, -1)
                 if self.hover_est is not None:
                     self._command(511, 105, interval)  # HIGHRES_IMU for the hover estimate
+                if self.flight is not None:  # the phase policy's facts: health, landed state (2 Hz)
+                    for msgid in (1, 245, 193):
+                        self._command(511, msgid, 500_000)
                 for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED (last: theirs is the ACK awaited)
                     self._command(511, msgid, interval)
                 self.next_action = now + c.retry_s
@@ -1107,11 +1120,93 @@ class Bridge:
             self.counters["offboard_reentries"] += 1
             self._event(f"re-entered {self.ap.control_mode_name} after the failsafe")
             self.failsafe_mode = None
-        if self.offboard_since_ms is None:
-            self.offboard_since_ms = self.ap_time_ms  # the ACK is ~1 s ahead of the next heartbeat
         self.hb_mode = self.ap.control_mode
         self._enter(Phase.RUN)
         self._next_tick = time.monotonic()
+
+    # --- flight phases (bridge.phases: rdv_mav/bridge/phases.py decides, this only carries it out) ---
+    def _flight_init(self, sc: Scenario, key_dir) -> None:
+        pc = self.cfg.phases
+        self.facts = Facts()
+        agreement = StartAgreement(sc.n, self.vid)
+        self.flight = FlightPlan(pc, self.ap, agreement, retry_s=self.cfg.retry_s,
+                                 max_arm_attempts=self.cfg.max_arm_attempts, offboard_stream_s=self.cfg.offboard_stream_s)  # fmt: skip
+        verifier = phase_verifier(key_dir, {sc.vehicles[j - 1].system_id: j for j in self.nbr_ids},
+                                  pc.operator_system_id, self.log)  # fmt: skip
+        addresses = None
+        if self.clock == "realtime":  # graph neighbours and the operator (rdv-mav land)
+            addresses = [*self.nlink.peer_of, peer_addresses([pc.operator_host], pc.operator_port, [1])[1]]
+        self.plink = PhaseLink(agreement, tuple(v.system_id for v in sc.vehicles), pc.operator_system_id,
+                               verifier=verifier, verifier_epoch_us=UNIX_EPOCH_US if self.clock == "lockstep" else 0,
+                               future_tol_us=int(self.cfg.neighbour_future_tolerance_s * 1e6), addresses=addresses)  # fmt: skip
+        self._next_announce = -math.inf
+
+    def _shared_now_s(self) -> float:
+        return self.ap_time_ms / 1000.0 if self.clock == "lockstep" else time.time()
+
+    def _flight_sequence(self, now: float) -> None:
+        fl, t = self.flight, self._shared_now_s()
+        if self.phase == Phase.FAILED and fl.phase != FlightPhase.FAILED:
+            fl.fail(t, self.failure or "the bridge failed")
+        if not (self.clock == "lockstep" and self._ticking() and self.last_tick_ms is not None):
+            self._flight_announce(t)  # once ticking in lockstep, it goes in the tick's datagram
+        if self.phase != Phase.FLIGHT and not (self.phase in (Phase.RUN, Phase.PAUSED, Phase.RECOVER) and fl.phase == FlightPhase.RUN):
+            return
+        self.facts.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
+        for a in fl.step(t, self.facts):
+            if a.kind == "command":
+                self._command(a.command.command, *a.command.params)
+            elif a.kind == "log":
+                self._event(a.text)
+            elif a.kind == "stream" and self.facts.armed and now >= self._next_stream:
+                self._next_stream = now + 0.02  # 50 Hz hover setpoints, armed only: PX4 needs them for OFFBOARD
+                self._hover_setpoint()
+            elif a.kind == "handover":
+                if self.ap.mode_before_arm:
+                    self._start_running("entered and armed before the take-off")
+                else:
+                    self._enter(Phase.OFFBOARD)  # hover setpoints flowing: DO_SET_MODE, then RUN on its ACK
+            elif a.kind == "stop" and self.phase in (Phase.RUN, Phase.OFFBOARD, Phase.PAUSED, Phase.RECOVER):
+                self._enter(Phase.FLIGHT)  # no more setpoints from this tick on: the autopilot flies
+            elif a.kind == "failed":
+                self.failure = a.text
+                self._enter(Phase.FAILED)
+
+    def _flight_announce(self, t_s: float) -> None:
+        """RDV_PHASE to the graph neighbours, at bridge.phases.announce_hz on the shared clock."""
+        if t_s < self._next_announce:
+            return
+        self._next_announce = t_s + 1.0 / self.cfg.phases.announce_hz
+        t_us = int(self.ap_time_ms * 1000) if self.clock == "lockstep" else int(t_s * 1e6)
+        data = PhaseLink.encode(self.mav, self.flight, self.vid, t_us)
+        if self.nb_signer is not None:
+            data = self.nb_signer.sign(data)
+        if self.clock == "lockstep":
+            self._send_ap(data)  # the SITL's radio relays it (sitl.radio.relay_msgids)
+            return
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.tlog.write(self._now_us(), data)
+        for j in self.nbr_ids:
+            self.nb_ep.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
+
+    def _phase_frame(self, frame: bytes) -> None:
+        self.plink.message(frame, self._parse(frame), 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us)
+
+    def _phase_datagram(self, data: bytes, addr) -> bool:
+        """Realtime neighbour socket: True if it was RDV_PHASE traffic (handled here), from a graph
+        neighbour's address or the operator's (bridge.phases.operator_host:operator_port)."""
+        frames = split_frames(data)
+        if not frames or any((f[7] | (f[8] << 8) | (f[9] << 16)) != PHASE_MSGID for f in frames):
+            return False
+        if not self.plink.admits(addr):
+            return True
+        for f in frames:
+            self.tlog.write(self._rx_stamp(), f)
+            self._phase_frame(f)
+        return True
+
+    def _flight_report(self) -> dict:
+        return {**self.flight.report(), "link": self.plink.counts(), "control_time_s": self.control_clock.seconds}
 
     # --- main loop -----------------------------------------------------------------------------
     def run(self) -> dict:
@@ -1192,16 +1287,16 @@ class Bridge:
         return summary
 
     def _offboard_s(self) -> float:
-        """Time this bridge has been commanding in the control mode (its own control time only)."""
-        ms = self.offboard_ms + (self.ap_time_ms - self.offboard_since_ms if self.offboard_since_ms is not None else 0)
-        return ms / 1000.0
+        """Time this bridge has been commanding (its own control time only: phases.ControlClock)."""
+        return self.control_clock.seconds
 
     def partial_summary(self) -> dict:
         """What a running bridge keeps on disk (cheap: no percentiles over the run's samples)."""
         return {"component": "bridge", "vehicle": self.vid, "system_id": self.sysid, "clock": self.clock,
                 "autopilot": self.cfg.autopilot, "phase": self.phase.value, "counters": dict(self.counters),
                 "time_in_offboard_s": self._offboard_s(), "failure": self.failure,
-                "mode_events": list(self.mode_events)}  # fmt: skip
+                "mode_events": list(self.mode_events),
+                **({"flight_phases": self._flight_report()} if self.flight is not None else {})}  # fmt: skip
 
     def summary(self) -> dict:
         nb = {}
@@ -1247,7 +1342,7 @@ class Bridge:
                       "neighbour": self.nb_ep.counts() if getattr(self, "nb_ep", None) else None,
                       "autopilot_address": list(self.authority.address) if self.authority.address else None,
                       "autopilot_wrong_source": self.authority.wrong_source, "autopilot_relocks": self.authority.relocks},
-            "autopilot_statustext": list(self.statustext),
+            "autopilot_statustext": list(self.voice.messages),
             "foreign_autopilot_sysids": {str(k): v for k, v in self.foreign_sysids.items()},
             "timesync": self.timesync.summary() if self.clock == "realtime" else None,
             "telemetry_age_autopilot_clock_ms": _pct(self.att_age_ap_s, 1e3),
@@ -1255,4 +1350,5 @@ class Bridge:
             "mode_events": self.mode_events,
             "tlog_records": self.tlog.records,
             "tlog_segments": self.tlog.segments,
+            **({"flight_phases": self._flight_report()} if self.flight is not None else {}),
         }
