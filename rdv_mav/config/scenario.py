@@ -51,6 +51,7 @@ class VehicleSpec:
     omega_radps: tuple[float, float, float]
     system_id: int  # MAVLink system id of the vehicle's autopilot
     local_origin_ned_m: tuple[float, float, float]  # its LOCAL_POSITION_NED origin in the shared datum
+    formation_offset_m: tuple[float, float, float] | None = None  # d_i, shared NED (rdv_mav/control/formation.py)
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,27 @@ class ControllerSpec:
     control_rate_hz: float
     drift_removal: bool
     drift_gain_N: float
+
+
+@dataclass(frozen=True)
+class SeparationSpec:
+    """``[separation]`` (docs/separation.md, docs/config.md): the minimum-separation guard."""
+
+    min_distance_m: float  # D, between reported positions
+    margin_m: float  # true clearance the SITL check demands beyond 2 x its GNSS bias
+    brake_accel_mps2: float  # a_b
+    max_accel_mps2: float  # a_cap
+    turn_accel_mps2: float  # a_t
+    max_body_rate_radps: float
+    latency_s: float
+    gamma_per_s: float
+    max_speed_mps: float  # v_max of a stale vehicle's ball
+    stale_after_s: float  # older data: a ball around the last report, not a cooperating neighbour
+
+    @property
+    def turn_time_s(self) -> float:
+        """``τ = π / max body rate + latency``: the time to turn the thrust the other way."""
+        return math.pi / self.max_body_rate_radps + self.latency_s
 
 
 @dataclass(frozen=True)
@@ -94,10 +116,23 @@ class Scenario:
     rendezvous_tolerance_m: float
     raw: dict[str, Any] = field(repr=False, compare=False, default_factory=dict)
     overridden: frozenset[str] = frozenset()  # keys set with --set (error messages say so)
+    separation: SeparationSpec | None = None  # None: off (the paper's law)
 
     @property
     def n(self) -> int:
         return len(self.vehicles)
+
+    @property
+    def formation(self) -> bool:
+        """Formation offsets are configured (every vehicle has ``formation_offset_m``)."""
+        return bool(self.vehicles) and self.vehicles[0].formation_offset_m is not None
+
+    def link_neighbours(self, i: int) -> list[int]:
+        """0-based vehicles ``i`` exchanges neighbour data with: its graph neighbours, or every other
+        vehicle when the separation guard is on (safety data go all-to-all, docs/separation.md)."""
+        if self.separation is not None:
+            return [j for j in range(self.n) if j != i]
+        return self.neighbours(i)
 
     def neighbours(self, i: int) -> list[int]:
         """0-based neighbours of 0-based vehicle ``i``."""
@@ -269,6 +304,7 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
                 omega_radps=t.vector("omega_radps", 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
                 system_id=t.integer("system_id", k + 1, ge=1),
                 local_origin_ned_m=t.vector("local_origin_ned_m", 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+                formation_offset_m=t.vector("formation_offset_m") if t.has("formation_offset_m") else None,  # type: ignore[arg-type]
             )
         )
         if t.has("system_id") and vehicles[-1].system_id > MAVLINK_MAX_VEHICLES:
@@ -354,6 +390,9 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
     tol = mt.number("rendezvous_tolerance_m", 0.1, gt=0.0)
     mt.done()
 
+    separation = _separation(top.table("separation"), model, g, controller, weights, origin)
+    _check_formation(vehicles, separation, origin)
+
     # Sections owned by other components are validated by them (the Monte Carlo runner reads
     # [montecarlo]); keep their data intact.
     for later in ("sitl", "bridge", "links", "montecarlo"):
@@ -362,8 +401,63 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
     top.done()
     return Scenario(
         name, description, origin, seed, g, model, tuple(vehicles), weights, controller, dist, sim, tol, raw,
-        frozenset(overridden or ()),
+        frozenset(overridden or ()), separation,
     )
+
+
+def _separation(t: Table, model: VehicleModel, g: float, c: ControllerSpec, weights, origin: str) -> SeparationSpec | None:
+    """``[separation]``: off unless ``enabled``; the design values are checked against the vehicle
+    (docs/separation.md, D60-D62)."""
+    if not t.boolean("enabled", False):
+        for k in ("min_distance_m", "margin_m", "brake_accel_mps2", "max_accel_mps2", "turn_accel_mps2",
+                  "max_body_rate_radps", "latency_s", "gamma_per_s", "max_speed_mps", "stale_after_s"):  # fmt: skip
+            if t.has(k):
+                t.raw(k)
+        t.done()
+        return None
+    a_lim = min(0.9 * g, model.max_thrust_N / model.mass_kg - g)
+    if not a_lim > 0.0:
+        raise t.fail("enabled", True, f"vehicle.max_thrust_N = {model.max_thrust_N:g} leaves no acceleration "
+                     "beyond hover: the guard cannot brake")  # fmt: skip
+    a_cap = t.number("max_accel_mps2", 0.5 * a_lim, gt=0.0)
+    if a_cap > a_lim:
+        raise t.fail("max_accel_mps2", a_cap, f"must be <= min(0.9 g, max_thrust_N/mass_kg - g) = {a_lim:.4g} "
+                     "(the filtered thrust must stay positive and within the vehicle's maximum)")  # fmt: skip
+    a_b = t.number("brake_accel_mps2", 0.5 * a_cap, gt=0.0)
+    if a_b > a_cap:
+        raise t.fail("brake_accel_mps2", a_b, f"must be <= separation.max_accel_mps2 = {a_cap:g}")
+    nominal = max((2.0 * sum(r) + (c.drift_gain_N if c.drift_removal else 0.0)) / model.mass_kg for r in weights)
+    spec = SeparationSpec(
+        min_distance_m=t.number("min_distance_m", gt=0.0),
+        margin_m=t.number("margin_m", 0.2, ge=0.0),
+        brake_accel_mps2=a_b,
+        max_accel_mps2=a_cap,
+        turn_accel_mps2=t.number("turn_accel_mps2", nominal, ge=0.0),
+        max_body_rate_radps=t.number("max_body_rate_radps", 3.84, gt=0.0),
+        latency_s=t.number("latency_s", 2.0 / c.control_rate_hz, ge=0.0),
+        gamma_per_s=t.number("gamma_per_s", 1.0, gt=0.0),
+        max_speed_mps=t.number("max_speed_mps", 10.0, gt=0.0),
+        stale_after_s=t.number("stale_after_s", 0.1, gt=0.0),
+    )
+    t.done()
+    return spec
+
+
+def _check_formation(vehicles: list[VehicleSpec], sep: SeparationSpec | None, origin: str) -> None:
+    """Offsets on every vehicle or none; with the guard, each pair at least ``min_distance_m`` apart."""
+    have = [v.formation_offset_m is not None for v in vehicles]
+    if any(have) and not all(have):
+        k = have.index(False)
+        raise ConfigError(f"{origin}: vehicles.{k + 1}.formation_offset_m: missing; give every vehicle an offset "
+                          "(shared NED, m) or none")  # fmt: skip
+    if not any(have) or sep is None:
+        return
+    for a in range(len(vehicles)):
+        for b in range(a + 1, len(vehicles)):
+            d = math.dist(vehicles[a].formation_offset_m, vehicles[b].formation_offset_m)  # type: ignore[arg-type]
+            if d < sep.min_distance_m:
+                raise ConfigError(f"{origin}: vehicles.{b + 1}.formation_offset_m: {d:.3g} m from vehicle {a + 1}'s: "
+                                  f"offsets must be at least separation.min_distance_m = {sep.min_distance_m:g} apart")  # fmt: skip
 
 
 def _needs_expansion(raw: dict[str, Any]) -> bool:

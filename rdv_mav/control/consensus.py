@@ -19,6 +19,7 @@ import math
 from collections.abc import Mapping
 
 from rdv_mav.control.errors import ClassConditionError
+from rdv_mav.control.formation import FormationOffsets
 from rdv_mav.control.graph import check_gain_condition
 from rdv_mav.control.inputs import LocalInput
 from rdv_mav.control.saturation import RadialSaturation, TanhSaturation
@@ -45,6 +46,9 @@ class NestedSaturationConsensus:
     Raises:
         ClassConditionError: ``b <= 1``, a negative or non-finite weight, or
             ``2 Σ_j a_ij + a_0 >= ‖α w‖`` (named with the vehicle).
+
+    ``formation``: opt-in offsets ``d_ij`` (rdv_mav/control/formation.py): the law then drives
+    ``x_ij -> d_ij`` and reads the heading reference ``LocalInput.R_own``.
     """
 
     def __init__(
@@ -58,6 +62,7 @@ class NestedSaturationConsensus:
         gravity_mps2: float,
         saturation: RadialSaturation | None = None,
         drift_gain_N: float = 0.0,
+        formation: FormationOffsets | None = None,
     ) -> None:
         if not (math.isfinite(b) and b > 1.0):
             raise ClassConditionError(f"vehicle {vehicle_id}: b = {b}: class CC needs b > 1")
@@ -79,9 +84,12 @@ class NestedSaturationConsensus:
         self.gravity_mps2 = float(gravity_mps2)
         self.saturation = saturation if saturation is not None else TanhSaturation()
         self.drift_gain_N = float(drift_gain_N)
+        self.formation = formation
 
     def thrust_jet(self, inp: LocalInput) -> ThrustJet:
         """``(T_d, Ṫ_d, T̈_d, u, u̇)`` in body frame for the input (eq. 7, Lemma 1)."""
+        if self.formation is not None:  # x_ij -> x_ij - d_ij; the derivatives are unchanged (formation.py)
+            inp = self.formation.shift(inp)
         coeffs = self.saturation.coeffs
         weights = self.weights
         inv_b = 1.0 / self.b

@@ -48,12 +48,19 @@ class LocalInput(NamedTuple):
         neighbours: one entry per neighbour in the sensing graph.
         v_own_body: ABSOLUTE own velocity ``R_i^T v_i`` (m/s). Leaves the paper's relative-only
             setting; read only when the drift-removal term is enabled, otherwise ``None``.
+        R_own: ABSOLUTE own attitude (body->shared NED, row-major): the heading reference a
+            formation needs to rotate its NED offsets into the body frame (rdv_mav/control/formation.py);
+            ``None`` unless formation offsets are configured.
+        others: every other vehicle (all-to-all, not the graph) for the separation guard
+            (rdv_mav/control/separation.py); empty unless ``[separation]`` is enabled.
     """
 
     up_body: Vec3
     omega_body: Vec3
     neighbours: tuple[NeighbourInput, ...]
     v_own_body: Vec3 | None = None
+    R_own: Mat3 | None = None
+    others: tuple = ()  # tuple[SafetyNeighbour, ...]
 
 
 class RCOutput(NamedTuple):

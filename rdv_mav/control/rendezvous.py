@@ -14,6 +14,7 @@ from rdv_mav.control.consensus import NestedSaturationConsensus
 from rdv_mav.control.errors import ClassConditionError
 from rdv_mav.control.errors import symmetric_pd as _symmetric_pd
 from rdv_mav.control.inputs import LocalInput, RateCommand, RCOutput
+from rdv_mav.control.separation import FilterResult, SeparationParams, filter_thrust
 from rdv_mav.control.thrust_direction import PaperTDC, SaturatedDampingTDC, rate_law
 
 
@@ -26,6 +27,8 @@ class RendezvousController:
         inertia_kgm2: ``J`` as 3 diagonal entries or a 3x3 symmetric positive-definite matrix.
         max_thrust_N: thrust at normalised thrust 1 (rate mode's normalisation).
         rate_gain_per_s: ``k`` of the rate-level law ``ω_cmd = ω_ref + k e3×q̃``.
+        separation: opt-in minimum-separation guard on ``T_d`` (rdv_mav/control/separation.py), fed
+            by ``LocalInput.others``; ``None`` is the paper's law.
     """
 
     def __init__(
@@ -36,6 +39,7 @@ class RendezvousController:
         *,
         max_thrust_N: float = math.inf,
         rate_gain_per_s: float = 4.0,
+        separation: SeparationParams | None = None,
     ) -> None:
         self.consensus = consensus
         self.tdc = tdc
@@ -46,6 +50,8 @@ class RendezvousController:
             raise ClassConditionError(f"vehicle {consensus.vehicle_id}: rate gain {rate_gain_per_s} must be > 0")
         self.max_thrust_N = float(max_thrust_N)
         self.rate_gain_per_s = float(rate_gain_per_s)
+        self.separation = separation
+        self.last_guard: FilterResult | None = None  # the guard's result of the latest compute()
 
     @property
     def vehicle_id(self) -> int:
@@ -55,6 +61,14 @@ class RendezvousController:
         """Eq. 5: ``u``, ``u̇``, ``τ``, with ``ω_ref = a × b``, ``ω̇_ref = ω × (b × a) + a × c``
         where ``a, b, c`` are ``q_ref, q̇_ref, q̈_ref`` in body coordinates."""
         T, D, A, u, ud = self.consensus.thrust_jet(inp)
+        if self.separation is not None:
+            # the guard moves T_d only; Ṫ_d, T̈_d stay the nominal's (its own derivative is not
+            # computed: the thrust-direction error turns the vehicle), u̇ is re-projected (D61)
+            g = self.last_guard = filter_thrust(self.separation, T, inp.up_body, inp.others)
+            if g.active:
+                T = g.T_d
+                u = math.sqrt(T[0] * T[0] + T[1] * T[1] + T[2] * T[2])
+                ud = (T[0] * D[0] + T[1] * D[1] + T[2] * D[2]) / u
         Tx, Ty, Tz = T
         Dx, Dy, Dz = D
         Ax, Ay, Az = A

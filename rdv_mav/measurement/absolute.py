@@ -92,3 +92,26 @@ def build_local_input(
             R[2] * vi0 + R[5] * vi1 + R[8] * vi2,
         )
     return LocalInput(up, mi.omega_body, tuple(nbs), v_own)
+
+
+def safety_others(i: int, meas: Sequence[AbsoluteMeasurement], ids: Sequence[int] | None = None) -> tuple:
+    """Every other vehicle's exact relative state in i's body frame, for the separation guard
+    (all-to-all: ``meas`` holds the whole swarm; ``ids`` their 1-based ids, default index + 1)."""
+    from rdv_mav.control.separation import SafetyNeighbour
+
+    mi = meas[i]
+    R = mi.R
+    xi0, xi1, xi2 = mi.position_m
+    vi0, vi1, vi2 = mi.velocity_mps
+    out = []
+    for j, mj in enumerate(meas):
+        if j == i:
+            continue
+        d0, d1, d2 = mj.position_m[0] - xi0, mj.position_m[1] - xi1, mj.position_m[2] - xi2
+        e0, e1, e2 = mj.velocity_mps[0] - vi0, mj.velocity_mps[1] - vi1, mj.velocity_mps[2] - vi2
+        out.append(SafetyNeighbour(
+            j + 1 if ids is None else ids[j],
+            (R[0] * d0 + R[3] * d1 + R[6] * d2, R[1] * d0 + R[4] * d1 + R[7] * d2, R[2] * d0 + R[5] * d1 + R[8] * d2),
+            (R[0] * e0 + R[3] * e1 + R[6] * e2, R[1] * e0 + R[4] * e1 + R[7] * e2, R[2] * e0 + R[5] * e1 + R[8] * e2),
+        ))  # fmt: skip
+    return tuple(out)

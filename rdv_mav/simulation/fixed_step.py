@@ -25,7 +25,7 @@ from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams, make_state
 from rdv_mav.dynamics.rate_loop import rate_loop_torque
 from rdv_mav.geometry import orthonormality_error, quat_mul, quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement
-from rdv_mav.simulation.metrics import rendezvous_metrics
+from rdv_mav.simulation.metrics import closest_approach, rendezvous_metrics
 from rdv_mav.simulation.swarm import SwarmController, build_rigid_body, is_finite_output
 
 ProgressFn = Callable[[float, float, float], None]
@@ -121,6 +121,12 @@ class FixedStepSimulator:
         next_report = wall0 + 0.5
         u_cmd = [0.0] * n
         tau_cmd = [zero3] * n
+        # with the guard (or a formation) the closest approach is taken at every control tick, not
+        # only at the recorded samples; guard activity per vehicle
+        per_tick = sc.separation is not None or sc.formation
+        tick_t: list[float] = []
+        tick_x: list[list[tuple[float, ...]]] = []
+        guard = {"active_ticks": [0] * n, "infeasible_ticks": [0] * n, "min_barrier_m": [math.inf] * n}
 
         for k in range(n_ticks + 1):
             t = k * dt
@@ -140,6 +146,16 @@ class FixedStepSimulator:
                     w = (s[10], s[11], s[12])
                 meas.append(AbsoluteMeasurement((s[0], s[1], s[2]), (s[3], s[4], s[5]), R, w, thrusts[i][0], thrusts[i][1]))
             outs = swarm.evaluate_simultaneous(meas) if (simultaneous or k == 0) else swarm.evaluate(meas)
+            if per_tick:
+                tick_t.append(t)
+                tick_x.append([s[0:3] for s in states])
+                if sc.separation is not None:
+                    for i, c in enumerate(swarm.controllers):
+                        gr = c.last_guard
+                        guard["active_ticks"][i] += gr.active
+                        guard["infeasible_ticks"][i] += not gr.feasible
+                        if gr.min_h_m < guard["min_barrier_m"][i]:
+                            guard["min_barrier_m"][i] = gr.min_h_m
             for i, o in enumerate(outs):
                 if not is_finite_output(o):
                     nan_at = t
@@ -198,5 +214,12 @@ class FixedStepSimulator:
                                rate, sub, sc.controller.output_mode, "per-vehicle"))  # fmt: skip
         if nan_at is not None:
             summ.update({"t_final_s": float(res.t[-1]), "time_to_rendezvous_s": None})
+        if per_tick:
+            summ.update(closest_approach(np.asarray(tick_t), np.asarray(tick_x, dtype=float)))
+        else:
+            summ.update(closest_approach(res.t, res.x))
+        if sc.separation is not None:
+            guard["min_barrier_m"] = [v if math.isfinite(v) else None for v in guard["min_barrier_m"]]
+            summ["separation"] = {"min_distance_m": sc.separation.min_distance_m, **guard}
         res.summary = summ
         return res

@@ -45,3 +45,24 @@ def metrics_from_spread(t: np.ndarray, spread: np.ndarray, final_speed_spread: f
         "time_to_rendezvous_s": time_to_rendezvous(t, spread, tolerance_m),
         "peak_spread_m": float(spread.max()),
     }
+
+
+MAX_PAIR_REPORT = 64  # vehicles: above this the per-pair table is left out (N² pairs)
+
+
+def closest_approach(t: np.ndarray, x: np.ndarray) -> dict:
+    """The summary's closest-approach fields from positions ``x`` (K, N, 3) at times ``t`` (K,):
+    per pair ``i < j`` (1-based ids) the smallest distance (m) and when (s), and the smallest of all
+    (docs/outputs.md). Empty above :data:`MAX_PAIR_REPORT` vehicles."""
+    n = x.shape[1]
+    if n < 2 or n > MAX_PAIR_REPORT:
+        return {}
+    pairs = []
+    for i in range(n):
+        d = np.sqrt(((x[:, i + 1:, :] - x[:, i:i + 1, :]) ** 2).sum(axis=-1))  # (K, n-i-1)
+        k = d.argmin(axis=0)
+        for c, j in enumerate(range(i + 1, n)):
+            pairs.append({"pair": [i + 1, j + 1], "distance_m": float(d[k[c], c]), "t_s": float(t[k[c]])})
+    worst = min(pairs, key=lambda p: p["distance_m"])
+    return {"closest_approach_m": worst["distance_m"], "closest_approach_pair": worst["pair"],
+            "closest_approach_pairs": pairs}  # fmt: skip

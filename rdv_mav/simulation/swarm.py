@@ -18,14 +18,30 @@ from rdv_mav.control import (
     SaturatedDampingTDC,
     TanhSaturation,
 )
+from rdv_mav.control.formation import FormationOffsets
+from rdv_mav.control.separation import SeparationParams
 from rdv_mav.dynamics import RigidBody, RigidBodyParams
 from rdv_mav.geometry import quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement, build_local_input
+from rdv_mav.measurement.absolute import safety_others
+
+
+def separation_params(scenario: Scenario) -> SeparationParams | None:
+    """The guard's parameters from ``[separation]`` (None when it is off)."""
+    s = scenario.separation
+    if s is None:
+        return None
+    return SeparationParams(s.min_distance_m, s.brake_accel_mps2, s.max_accel_mps2, s.turn_accel_mps2, s.turn_time_s,
+                            s.gamma_per_s, scenario.vehicle.mass_kg, scenario.gravity_mps2)  # fmt: skip
 
 
 def build_controller(scenario: Scenario, i: int) -> RendezvousController:
-    """The RC controller of 0-based vehicle ``i`` as the scenario configures it."""
+    """The RC controller of 0-based vehicle ``i`` as the scenario configures it (with the opt-in
+    formation offsets and separation guard when configured)."""
     c = scenario.controller
+    formation = None
+    if scenario.formation:
+        formation = FormationOffsets(i + 1, {k + 1: v.formation_offset_m for k, v in enumerate(scenario.vehicles)})
     sat = TanhSaturation() if c.saturation == "tanh" else AlgebraicSaturation()
     weights = {j + 1: a for j, a in enumerate(scenario.weights[i]) if a > 0.0}
     cc = NestedSaturationConsensus(
@@ -37,6 +53,7 @@ def build_controller(scenario: Scenario, i: int) -> RendezvousController:
         gravity_mps2=scenario.gravity_mps2,
         saturation=sat,
         drift_gain_N=c.drift_gain_N if c.drift_removal else 0.0,
+        formation=formation,
     )
     K = c.K_omega_Nms
     if c.thrust_direction == "paper":
@@ -50,6 +67,7 @@ def build_controller(scenario: Scenario, i: int) -> RendezvousController:
         [list(J[0:3]), list(J[3:6]), list(J[6:9])],
         max_thrust_N=scenario.vehicle.max_thrust_N,
         rate_gain_per_s=c.rate_gain_per_s,
+        separation=separation_params(scenario),
     )
 
 
@@ -65,14 +83,24 @@ class SwarmController:
         self.controllers = [build_controller(scenario, i) for i in range(scenario.n)]
         self.neighbours = [scenario.neighbours(i) for i in range(scenario.n)]
         self.with_own_velocity = scenario.controller.drift_removal
+        self.formation = scenario.formation
+        self.separation = scenario.separation is not None
 
     def evaluate(self, meas: Sequence[AbsoluteMeasurement]) -> list[RCOutput]:
         """Each vehicle's RC output, using the ``(u, u̇)`` carried in ``meas`` for its neighbours."""
         wv = self.with_own_velocity
         nb = self.neighbours
-        return [
-            c.compute(build_local_input(i, meas, nb[i], with_own_velocity=wv)) for i, c in enumerate(self.controllers)
-        ]
+        if not (self.formation or self.separation):
+            return [
+                c.compute(build_local_input(i, meas, nb[i], with_own_velocity=wv)) for i, c in enumerate(self.controllers)
+            ]
+        out = []
+        for i, c in enumerate(self.controllers):
+            inp = build_local_input(i, meas, nb[i], with_own_velocity=wv)
+            inp = inp._replace(R_own=meas[i].R if self.formation else None,
+                               others=safety_others(i, meas) if self.separation else ())  # fmt: skip
+            out.append(c.compute(inp))
+        return out
 
     def evaluate_simultaneous(self, meas: Sequence[AbsoluteMeasurement]) -> list[RCOutput]:
         """The continuous-time law: neighbours' ``(u_j, u̇_j)`` evaluated at the same instant.

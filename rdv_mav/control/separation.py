@@ -1,0 +1,198 @@
+"""Minimum-separation guard: a control barrier function (CBF) on relative position, acting on the
+desired thrust vector ``T_d`` (the consensus outer loop's output) before the inner loop.
+
+Opt-in (``[separation]``, docs/separation.md; docs/decisions.md D60-D62); outside the paper's law.
+
+Each vehicle is a double integrator in the outer loop: ``ẍ_i = g e3 + T_d/m`` (world), i.e. the
+commanded acceleration in vehicle i's body frame is ``a = T_d/m - g up_body``. For every other
+vehicle ``j`` (all-to-all, independent of the control graph) with relative position ``p`` (its
+possible position: the centre of a ball of radius ``ρ``), relative velocity ``v``, ``r = ‖p‖``,
+``n = p/r``, the gap and closing speed are::
+
+    gap = r - D - ρ            c = -n·v + ρ̇
+
+and the barrier (the braking distance, with the time ``τ`` to turn the thrust and the worst
+relative acceleration ``A_R`` while it turns, then braking at ``A``)::
+
+    h = gap - c τ - A_R τ²/2 - (c + A_R τ)⁺² / (2 A)
+
+``h ≥ 0`` is the guaranteed set (docs/separation.md derives it). The filter keeps
+``ḣ ≥ -γ h``, linear in the vehicle's acceleration: with ``β = τ + (c + A_R τ)⁺/A``::
+
+    n·a_rel ≥ R = (c - γ h)/β - ‖v_t‖²/r + ρ̈         (a_rel = a_j - a_i)
+
+A cooperating neighbour (fresh data, running the same filter) takes half: ``n·a_i ≤ -R/2``;
+a stale one (a ball around its last report, which may not be filtering) none: ``n·a_i ≤ -R``.
+All constraints and the bound ``‖a‖ ≤ a_cap`` (so that ``m(g - a_cap) ≤ ‖T_d‖ ≤ m(g + a_cap)``)
+are solved as the projection of the nominal ``a`` onto their intersection (Dykstra's
+alternating projections, a few dozen iterations on ≤ N-1 half-spaces: pure floats, no solver).
+When the nominal command satisfies every constraint it passes unchanged: far from everyone the
+law is the paper's.
+
+Pure: no clock, no I/O. Frames: every vector is in vehicle i's FRD body frame (a rotation
+preserves the projection, so no heading is needed).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from rdv_mav.geometry import Vec3
+
+
+class SafetyNeighbour(NamedTuple):
+    """What vehicle ``i`` knows about another vehicle ``j`` for the guard (any vehicle, not just
+    graph neighbours).
+
+    Attributes:
+        vehicle_id: j's 1-based id.
+        x_rel_body: centre of j's possible position relative to i, m, i's body frame.
+        v_rel_body: velocity of that centre relative to i, m/s, i's body frame.
+        radius_m: ``ρ``, radius of the ball j may be anywhere in (0: exact).
+        radius_rate_mps: ``ρ̇``, m/s.
+        radius_accel_mps2: ``ρ̈``, m/s².
+        cooperative: j runs the same filter on fresh data (the pair's braking is shared).
+    """
+
+    vehicle_id: int
+    x_rel_body: Vec3
+    v_rel_body: Vec3
+    radius_m: float = 0.0
+    radius_rate_mps: float = 0.0
+    radius_accel_mps2: float = 0.0
+    cooperative: bool = True
+
+
+class SeparationParams(NamedTuple):
+    """The guard's design values (``[separation]``, docs/config.md).
+
+    Attributes:
+        min_distance_m: ``D``, between the positions the vehicles report.
+        brake_accel_mps2: ``a_b``, each vehicle's share of the braking (cooperative ``A = 2 a_b``).
+        max_accel_mps2: ``a_cap``, bound on the filtered commanded acceleration, < g.
+        turn_accel_mps2: ``a_t``, the worst acceleration of one vehicle while its thrust turns
+            (``A_R = 2 a_t`` cooperative, ``a_t`` against a stale ball whose growth holds the other's).
+        turn_time_s: ``τ``, the time to turn the thrust (π / max body rate plus latency).
+        gamma_per_s: ``γ`` of ``ḣ ≥ -γ h``.
+        mass_kg, gravity_mps2: the vehicle model of the outer loop.
+    """
+
+    min_distance_m: float
+    brake_accel_mps2: float
+    max_accel_mps2: float
+    turn_accel_mps2: float
+    turn_time_s: float
+    gamma_per_s: float
+    mass_kg: float
+    gravity_mps2: float
+
+
+class FilterResult(NamedTuple):
+    """``T_d`` after the guard (body frame, N) and how it got there."""
+
+    T_d: Vec3
+    active: bool  # the nominal command violated a constraint and was changed
+    constraints: int  # constraints that bound the command (nominal violated them)
+    feasible: bool  # the projection satisfies every constraint (to 1e-6 m/s²)
+    min_h_m: float  # the smallest barrier value over the pairs (inf without any)
+
+
+def pair_barrier(p: SeparationParams, x: Vec3, v: Vec3, rho: float, rho_dot: float, rho_ddot: float,
+                 cooperative: bool) -> tuple[float, Vec3, float]:  # fmt: skip
+    """``(h, n, R)`` for one pair: the barrier value (m), the unit vector from i towards j and the
+    required relative acceleration along it (module docstring)."""
+    x0, x1, x2 = x
+    r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    if r < 1e-9:
+        return -math.inf, (1.0, 0.0, 0.0), math.inf
+    n0, n1, n2 = x0 / r, x1 / r, x2 / r
+    nv = n0 * v[0] + n1 * v[1] + n2 * v[2]
+    vt2 = max(v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - nv * nv, 0.0)
+    c = -nv + rho_dot
+    A = (2.0 if cooperative else 1.0) * p.brake_accel_mps2
+    AR = (2.0 if cooperative else 1.0) * p.turn_accel_mps2
+    tau = p.turn_time_s
+    cp = max(c + AR * tau, 0.0)
+    h = r - p.min_distance_m - rho - c * tau - 0.5 * AR * tau * tau - cp * cp / (2.0 * A)
+    beta = tau + cp / A
+    R = (c - p.gamma_per_s * h) / beta - vt2 / r + rho_ddot
+    return h, (n0, n1, n2), R
+
+
+def barrier_value(p: SeparationParams, x: Vec3, v: Vec3, cooperative: bool = True) -> float:
+    """``h`` (m) of one pair with exact data: ``≥ 0`` inside the guaranteed set."""
+    return pair_barrier(p, x, v, 0.0, 0.0, 0.0, cooperative)[0]
+
+
+def stale_ball(age_s: float, max_speed_mps: float, max_accel_mps2: float) -> tuple[float, float, float]:
+    """``(ρ, ρ̇, ρ̈)`` of the ball a vehicle heard ``age_s`` ago may be anywhere in, around its last
+    reported position: ``ρ = v_max age + a_max age²/2``. It only grows: a stale vehicle is never
+    dropped from the guard, however old (docs/separation.md)."""
+    a = max(age_s, 0.0)
+    return max_speed_mps * a + 0.5 * max_accel_mps2 * a * a, max_speed_mps + max_accel_mps2 * a, max_accel_mps2
+
+
+_ITERATIONS = 60
+_TOL = 1e-6
+
+
+def filter_thrust(p: SeparationParams, T_d: Vec3, up_body: Vec3, others: tuple[SafetyNeighbour, ...]) -> FilterResult:
+    """The guard: ``T_d`` (N, body frame) projected so that every pair keeps ``ḣ ≥ -γ h``."""
+    m, g = p.mass_kg, p.gravity_mps2
+    ux, uy, uz = up_body
+    a0 = (T_d[0] / m - g * ux, T_d[1] / m - g * uy, T_d[2] / m - g * uz)
+    halfspaces: list[tuple[float, float, float, float]] = []  # n·a <= b
+    min_h = math.inf
+    for o in others:
+        h, n, R = pair_barrier(p, o.x_rel_body, o.v_rel_body, o.radius_m, o.radius_rate_mps, o.radius_accel_mps2,
+                               o.cooperative)  # fmt: skip
+        if h < min_h:
+            min_h = h
+        b = -(0.5 * R if o.cooperative else R)
+        if n[0] * a0[0] + n[1] * a0[1] + n[2] * a0[2] > b:
+            halfspaces.append((n[0], n[1], n[2], b))
+    if not halfspaces:
+        return FilterResult(T_d, False, 0, True, min_h)
+    # every constraint of a pair, not only the violated ones, bounds the projection
+    active = len(halfspaces)
+    halfspaces = []
+    for o in others:
+        h, n, R = pair_barrier(p, o.x_rel_body, o.v_rel_body, o.radius_m, o.radius_rate_mps, o.radius_accel_mps2,
+                               o.cooperative)  # fmt: skip
+        halfspaces.append((n[0], n[1], n[2], -(0.5 * R if o.cooperative else R)))
+    a = _dykstra(a0, halfspaces, p.max_accel_mps2)
+    worst = max(h[0] * a[0] + h[1] * a[1] + h[2] * a[2] - h[3] for h in halfspaces)
+    feasible = worst <= _TOL and a[0] * a[0] + a[1] * a[1] + a[2] * a[2] <= p.max_accel_mps2**2 * (1 + 1e-9) + _TOL
+    T = (m * (a[0] + g * ux), m * (a[1] + g * uy), m * (a[2] + g * uz))
+    return FilterResult(T, True, active, feasible, min_h)
+
+
+def _dykstra(a0: Vec3, halfspaces: list[tuple[float, float, float, float]], cap: float) -> Vec3:
+    """Projection of ``a0`` onto ``{n_k·a ≤ b_k} ∩ {‖a‖ ≤ cap}`` by Dykstra's algorithm (converges
+    to the projection when the set is not empty; otherwise ends near a least-violation point)."""
+    sets = len(halfspaces) + 1
+    corr = [[0.0, 0.0, 0.0] for _ in range(sets)]
+    x0, x1, x2 = a0
+    for _ in range(_ITERATIONS):
+        moved = 0.0
+        for k in range(sets):
+            ck = corr[k]
+            y0, y1, y2 = x0 + ck[0], x1 + ck[1], x2 + ck[2]
+            if k < sets - 1:
+                n0, n1, n2, b = halfspaces[k]
+                s = n0 * y0 + n1 * y1 + n2 * y2 - b
+                if s > 0.0:
+                    z0, z1, z2 = y0 - s * n0, y1 - s * n1, y2 - s * n2
+                else:
+                    z0, z1, z2 = y0, y1, y2
+            else:
+                ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+                f = cap / ny if ny > cap else 1.0
+                z0, z1, z2 = y0 * f, y1 * f, y2 * f
+            ck[0], ck[1], ck[2] = y0 - z0, y1 - z1, y2 - z2
+            moved = max(moved, abs(z0 - x0) + abs(z1 - x1) + abs(z2 - x2))
+            x0, x1, x2 = z0, z1, z2
+        if moved < 1e-10:
+            break
+    return (x0, x1, x2)
