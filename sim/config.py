@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
-from rdv_mav.link.impairment import ImpairmentSpec
+from rdv_mav.link.impairment import ImpairmentSpec, derive_seed
 from rdv_mav.link.spec import parse_link_policy
 from sim.autopilot import Fault
 from sim.personality.ardupilot import ArduOptions
@@ -144,6 +144,8 @@ class SitlConfig:
     faults: dict[int, tuple[Fault, ...]] = field(default_factory=dict)  # 0-based vehicle -> arming faults
     # MAVLink 2 signing like an autopilot with a key set (docs/SECURITY.md): "" = off; relative to the config
     signing_key_dir: str = ""
+    # per-vehicle GNSS position bias, m, NED, added to every position the SITL reports (not ground truth)
+    gnss_bias_ned_m: tuple[tuple[float, float, float], ...] = ()
 
     @property
     def offboard_loss_timeout_s(self) -> float:
@@ -243,6 +245,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         radio_links=_radio_links(ra, scenario),
         faults=_faults(t, scenario.n),
         signing_key_dir=t.string("signing_key_dir", _bridge_key_dir(scenario)),
+        gnss_bias_ned_m=_gnss_bias(t, scenario),
     )
     gr.done()
     ra.done()
@@ -298,8 +301,33 @@ def _radio_links(ra: Table, scenario: Scenario) -> dict[tuple[int, int], Impairm
     policy = parse_link_policy(ra, scenario.n)
     if policy.ideal:
         return {}
-    specs = {(i, j): policy.spec_for(i + 1, j + 1) for i in range(scenario.n) for j in scenario.neighbours(i)}
+    specs = {(i, j): policy.spec_for(i + 1, j + 1) for i in range(scenario.n) for j in scenario.link_neighbours(i)}
     return {k: v for k, v in specs.items() if not v.ideal}
+
+
+def _gnss_bias(t: Table, scenario: Scenario) -> tuple[tuple[float, float, float], ...]:
+    """``gnss_bias_m``: each vehicle's reported position is off by a constant vector of this length
+    (m, default 0) in a direction drawn uniformly on the sphere, seeded by ``gnss_bias_seed``
+    (default ``scenario.seed``) and the vehicle id. With the separation guard on, the guard keeps the
+    REPORTED positions ``D`` apart, so the true distance is at least ``D - 2 b``: the config must have
+    ``separation.min_distance_m >= 2 gnss_bias_m + separation.margin_m`` (docs/separation.md)."""
+    b = t.number("gnss_bias_m", 0.0, ge=0.0)
+    seed = t.integer("gnss_bias_seed", scenario.seed, ge=0)
+    sep = scenario.separation
+    if sep is not None and not sep.min_distance_m >= 2.0 * b + sep.margin_m:
+        raise t.fail("gnss_bias_m", b, f"separation.min_distance_m = {sep.min_distance_m:g} must be at least "
+                     f"2 x gnss_bias_m + separation.margin_m = {2.0 * b + sep.margin_m:g}: the guard keeps the "
+                     "reported positions apart, each off by up to the bias")  # fmt: skip
+    if b == 0.0:
+        return ()
+    import numpy as np
+
+    out = []
+    for i in range(scenario.n):
+        d = np.random.default_rng(derive_seed(seed, "sitl.gnss_bias", i + 1)).normal(size=3)
+        d = d / np.linalg.norm(d)
+        out.append((float(b * d[0]), float(b * d[1]), float(b * d[2])))
+    return tuple(out)
 
 
 def _ground_start(t: Table, n: int) -> tuple[bool, ...]:

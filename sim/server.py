@@ -179,7 +179,9 @@ class Sitl:
         self._gt_file = None
         self._gt = None
         self._partial: PartialSummary | None = None
-        self.neighbours = [scenario.neighbours(i) for i in range(scenario.n)]
+        # whom the radio relays a vehicle's RDV_NEIGHBOUR_STATE to: its graph neighbours, or everyone
+        # with the separation guard on (safety data go all-to-all, docs/separation.md)
+        self.neighbours = [scenario.link_neighbours(i) for i in range(scenario.n)]
         self.wall_start = 0.0
         self.wall_release: float | None = None
 

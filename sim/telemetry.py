@@ -57,6 +57,13 @@ class Telemetry:
         self.cfg = cfg
         self.v = vehicle
         self.origin = vehicle.spec.local_origin_ned_m
+        b = cfg.gnss_bias_ned_m[vehicle.index] if cfg.gnss_bias_ned_m else (0.0, 0.0, 0.0)
+        # the GNSS bias moves every reported position (sitl.gnss_bias_m, not ground truth): folded into
+        # the origin the local messages subtract and added in _latlon/_amsl; the EKF origin itself
+        # (GPS_GLOBAL_ORIGIN, HOME_POSITION) stays true, so the shared-frame position is truth + bias
+        self.bias = b
+        self.origin = (self.origin[0] - b[0], self.origin[1] - b[1], self.origin[2] - b[2])
+        self.true_origin = vehicle.spec.local_origin_ned_m
 
     def _pack(self, msg) -> bytes:
         """Pack and advance the sequence number (``msg.pack`` alone does not; ``mav.send`` would)."""
@@ -87,8 +94,9 @@ class Telemetry:
     def _latlon(self) -> tuple[float, float]:
         c = self.cfg
         st = self.v.state
-        lat = c.home_lat_deg + math.degrees(st[0] / EARTH_RADIUS_M)
-        lon = c.home_lon_deg + math.degrees(st[1] / (EARTH_RADIUS_M * math.cos(math.radians(c.home_lat_deg))))
+        b = self.bias
+        lat = c.home_lat_deg + math.degrees((st[0] + b[0]) / EARTH_RADIUS_M)
+        lon = c.home_lon_deg + math.degrees((st[1] + b[1]) / (EARTH_RADIUS_M * math.cos(math.radians(c.home_lat_deg))))
         return lat, lon
 
     def global_position_int(self, t_ms: int, s: Sensors) -> bytes:
@@ -97,7 +105,7 @@ class Telemetry:
         _, _, yaw = quat_to_euler(s.q)
         hdg = int(round(math.degrees(yaw) * 100)) % 36000
         return self._pack(self.mav.global_position_int_encode(
-            t_ms, _i32(lat * 1e7), _i32(lon * 1e7), _i32((self.cfg.home_alt_m - st[2]) * 1000), _i32(-st[2] * 1000),
+            t_ms, _i32(lat * 1e7), _i32(lon * 1e7), _i32(self._amsl() * 1000), _i32(-(st[2] + self.bias[2]) * 1000),
             _i16(st[3] * 100), _i16(st[4] * 100), _i16(st[5] * 100), hdg,
         ))  # fmt: skip
 
@@ -126,7 +134,7 @@ class Telemetry:
 
     # --- the rest of PX4's onboard streams (autopilot-facts §2.9): real values from the state ---
     def _amsl(self) -> float:
-        return self.cfg.home_alt_m - self.v.state[2]
+        return self.cfg.home_alt_m - (self.v.state[2] + self.bias[2])
 
     def gps_raw_int(self, t_us: int) -> bytes:
         st = self.v.state
@@ -228,7 +236,7 @@ class Telemetry:
 
     def home_position(self, t_us: int) -> bytes:
         c = self.cfg
-        o = self.origin
+        o = self.true_origin
         return self._pack(self.mav.home_position_encode(
             _i32(c.home_lat_deg * 1e7), _i32(c.home_lon_deg * 1e7), _i32(c.home_alt_m * 1000),
             -o[0], -o[1], -o[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us,
@@ -238,7 +246,7 @@ class Telemetry:
         """The EKF origin: where this vehicle's LOCAL_POSITION_NED is zero (``local_origin_ned_m`` in
         the shared frame whose datum is the configured home), flat earth like GLOBAL_POSITION_INT."""
         c = self.cfg
-        o = self.origin
+        o = self.true_origin
         lat = c.home_lat_deg + math.degrees(o[0] / EARTH_RADIUS_M)
         lon = c.home_lon_deg + math.degrees(o[1] / (EARTH_RADIUS_M * math.cos(math.radians(c.home_lat_deg))))
         return self._pack(self.mav.gps_global_origin_encode(_i32(lat * 1e7), _i32(lon * 1e7), _i32((c.home_alt_m - o[2]) * 1000), t_us))

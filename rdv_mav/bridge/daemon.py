@@ -30,6 +30,7 @@ from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardSta
 from rdv_mav.bridge.hover import HoverEstimator
 from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits
+from rdv_mav.bridge.measurement import SafetyModel
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
@@ -103,12 +104,17 @@ class Bridge:
         self.sysid = self.spec.system_id
         self.ap = make_adapter(cfg.autopilot)  # everything PX4/ArduPilot-specific (rdv_mav/bridge/autopilot)
         self.ctrl = build_controller(sc, index)
-        self.nbr_ids = [j + 1 for j in sc.neighbours(index)]
+        # graph neighbours, or every vehicle with the separation guard (safety data all-to-all; the
+        # consensus still weighs only its graph neighbours: docs/separation.md)
+        self.nbr_ids = [j + 1 for j in sc.link_neighbours(index)]
+        sep = sc.separation
         self.meas = BridgeMeasurement(
             self.vid, self.nbr_ids, mass_kg=sc.vehicle.mass_kg, gravity_mps2=sc.gravity_mps2,
             fade_start_s=cfg.fade_start_s, fade_end_s=cfg.fade_end_s, max_extrapolation_s=cfg.max_extrapolation_s,
             with_own_velocity=sc.controller.drift_removal,
             limits=NeighbourLimits.from_config(cfg, sc.controller.control_rate_hz),
+            safety=None if sep is None else SafetyModel(sep.max_speed_mps, sep.max_accel_mps2, sep.stale_after_s),
+            heading=sc.formation,
         )  # fmt: skip
         # the neighbour link's checks before the table (docs/SECURITY.md): the sender's address (realtime),
         # the claimed vehicle id against its system id; the table then checks stamps, bounds and jumps
@@ -844,6 +850,10 @@ class Bridge:
             return rates, thrust, torque, 0, []
         inp, used = self.meas.build(t_us)
         out = self.ctrl.compute(inp)
+        if self.ctrl.last_guard is not None:  # the separation guard's activity (docs/separation.md)
+            c, gr = self.counters, self.ctrl.last_guard
+            c["separation_active_ticks"] = c.get("separation_active_ticks", 0) + gr.active
+            c["separation_infeasible_ticks"] = c.get("separation_infeasible_ticks", 0) + (not gr.feasible)
         if is_finite_output(out):
             self.u, self.u_dot = out.u, out.u_dot
         else:

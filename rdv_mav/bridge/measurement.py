@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass, field
 
 from rdv_mav.control.inputs import LocalInput
+from rdv_mav.control.separation import SafetyNeighbour, stale_ball
 from rdv_mav.geometry import Quat, Vec3, quat_mul, quat_normalize, quat_to_rot
 from rdv_mav.measurement.absolute import AbsoluteMeasurement, build_local_input
 
@@ -287,6 +288,16 @@ def _jump(a: NeighbourSample, b: NeighbourSample, lim: NeighbourLimits) -> str |
     return None
 
 
+@dataclass(frozen=True, slots=True)
+class SafetyModel:
+    """How the bridge bounds where another vehicle may be for the separation guard
+    (``[separation]``: ``max_speed_mps``, ``max_accel_mps2``, ``stale_after_s``)."""
+
+    max_speed_mps: float
+    max_accel_mps2: float
+    stale_after_s: float
+
+
 @dataclass
 class OwnState:
     t_att_us: int | None = None
@@ -306,8 +317,12 @@ class OwnState:
 class BridgeMeasurement:
     def __init__(self, vehicle_id: int, neighbour_ids: list[int], *, mass_kg: float, gravity_mps2: float,
                  fade_start_s: float, fade_end_s: float, max_extrapolation_s: float, with_own_velocity: bool,
-                 limits: NeighbourLimits | None = None) -> None:  # fmt: skip
+                 limits: NeighbourLimits | None = None, safety: SafetyModel | None = None,
+                 heading: bool = False) -> None:  # fmt: skip
         self.vehicle_id = vehicle_id
+        self.safety = safety  # the separation guard's view of every vehicle (LocalInput.others)
+        self.heading = heading  # formation: pass the own attitude as the heading reference (LocalInput.R_own)
+        self.safety_unheard_ticks = 0  # vehicle-ticks with a vehicle the guard has never heard from
         self.own = OwnState()
         self.table = NeighbourTable(neighbour_ids, limits)
         self.m = mass_kg
@@ -347,7 +362,45 @@ class BridgeMeasurement:
             fades.append(f)
         inp = build_local_input(0, meas, list(range(1, len(meas))), with_own_velocity=self.with_own_velocity,
                                 fades=fades, ids=ids)  # fmt: skip
+        if self.safety is not None or self.heading:
+            inp = inp._replace(R_own=meas[0].R if self.heading else None,
+                               others=self._others(t_us, meas[0]) if self.safety is not None else ())  # fmt: skip
         return inp, used
+
+    def _others(self, t_us: int, me: AbsoluteMeasurement) -> tuple[SafetyNeighbour, ...]:
+        """Every vehicle in the table for the separation guard, whatever its fade or quarantine:
+        fresh data (age <= ``stale_after_s``) extrapolated like the consensus's, a cooperating
+        neighbour with a small ball for the unknown acceleration; older data a ball around the last
+        report growing with the age (:func:`stale_ball`), which the guard keeps out of alone. Fading
+        never removes a vehicle; one never heard from cannot be guarded against (counted)."""
+        sm = self.safety
+        R = me.R
+        xi, vi = me.position_m, me.velocity_mps
+        out = []
+        for j in self.table.ids:
+            nb = self.table.latest.get(j)
+            if nb is None:
+                self.safety_unheard_ticks += 1
+                continue
+            age = (t_us - nb.t_us) * 1e-6
+            if age <= sm.stale_after_s:
+                m = extrapolate(nb, t_us, self.m, self.g, self.max_dt)
+                p, v = m.position_m, m.velocity_mps
+                a = max(age, 0.0)
+                rho, rho_d, rho_dd, coop = 0.5 * sm.max_accel_mps2 * a * a, sm.max_accel_mps2 * a, sm.max_accel_mps2, True
+            else:
+                p, v = nb.position_m, (0.0, 0.0, 0.0)
+                rho, rho_d, rho_dd = stale_ball(age, sm.max_speed_mps, sm.max_accel_mps2)
+                coop = False
+            d0, d1, d2 = p[0] - xi[0], p[1] - xi[1], p[2] - xi[2]
+            e0, e1, e2 = v[0] - vi[0], v[1] - vi[1], v[2] - vi[2]
+            out.append(SafetyNeighbour(
+                j,
+                (R[0] * d0 + R[3] * d1 + R[6] * d2, R[1] * d0 + R[4] * d1 + R[7] * d2, R[2] * d0 + R[5] * d1 + R[8] * d2),
+                (R[0] * e0 + R[3] * e1 + R[6] * e2, R[1] * e0 + R[4] * e1 + R[7] * e2, R[2] * e0 + R[5] * e1 + R[8] * e2),
+                rho, rho_d, rho_dd, coop,
+            ))  # fmt: skip
+        return tuple(out)
 
 
 def _not_newer(s: NeighbourSample, ref: NeighbourSample | None, st: NeighbourStats) -> bool:

@@ -23,7 +23,7 @@ import numpy as np
 from rdv_mav.config.outdir import write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.progress import Progress
-from rdv_mav.simulation.metrics import rendezvous_metrics
+from rdv_mav.simulation.metrics import closest_approach, rendezvous_metrics
 
 NEIGHBOUR_MSGID = 44100
 
@@ -277,6 +277,7 @@ def score(sc: Scenario, out: Path, launch: dict) -> dict:
         t, x, v, q = read_ground_truth(gt, sc.n)
         if len(t) >= 2:
             summ.update(rendezvous_metrics(t, x, v, sc.rendezvous_tolerance_m))
+            summ.update(closest_approach(t, x))  # per pair, on ground truth (at sitl.ground_truth_rate_hz)
             n = np.sqrt((q * q).sum(axis=-1))
             summ["max_quaternion_norm_error"] = float(np.abs(n - 1).max())
             summ["nan_detected"] = bool(not np.isfinite(x).all())
@@ -320,4 +321,6 @@ def _bridge_digest(b: dict) -> dict:
     return {"phase": b.get("phase"), "ticks": c.get("ticks"), "setpoints_sent": c.get("setpoints_sent"),
             "compute_us": b.get("compute_us"), "loop_period_ms": b.get("loop_period_ms"),
             "loop_jitter_ms": b.get("loop_jitter_ms"), "telemetry_age_ms": b.get("telemetry_age_ms"),
-            "time_in_offboard_s": b.get("time_in_offboard_s"), "guard": b.get("guard"), "partial": bool(b.get("partial"))}  # fmt: skip
+            "time_in_offboard_s": b.get("time_in_offboard_s"), "guard": b.get("guard"), "partial": bool(b.get("partial")),
+            "separation_active_ticks": c.get("separation_active_ticks"),
+            "separation_infeasible_ticks": c.get("separation_infeasible_ticks")}  # fmt: skip
