@@ -370,7 +370,7 @@ class BridgeMeasurement:
     def _others(self, t_us: int, me: AbsoluteMeasurement) -> tuple[SafetyNeighbour, ...]:
         """Every vehicle in the table for the separation guard, whatever its fade or quarantine:
         fresh data (age <= ``stale_after_s``) extrapolated like the consensus's, a cooperating
-        neighbour with a small ball for the unknown acceleration; older data a ball around the last
+        neighbour with a margin ``a_max age²/2`` for the extrapolation; older data a ball around the last
         report growing with the age (:func:`stale_ball`), which the guard keeps out of alone. Fading
         never removes a vehicle; one never heard from cannot be guarded against (counted)."""
         sm = self.safety
@@ -387,7 +387,9 @@ class BridgeMeasurement:
                 m = extrapolate(nb, t_us, self.m, self.g, self.max_dt)
                 p, v = m.position_m, m.velocity_mps
                 a = max(age, 0.0)
-                rho, rho_d, rho_dd, coop = 0.5 * sm.max_accel_mps2 * a * a, sm.max_accel_mps2 * a, sm.max_accel_mps2, True
+                # the extrapolation's error bound, a margin reset by each new sample (not a growing
+                # ball: the cooperating neighbour's acceleration is what the pair's barrier reasons about)
+                rho, rho_d, rho_dd, coop = 0.5 * sm.max_accel_mps2 * a * a, 0.0, 0.0, True
             else:
                 p, v = nb.position_m, (0.0, 0.0, 0.0)
                 rho, rho_d, rho_dd = stale_ball(age, sm.max_speed_mps, sm.max_accel_mps2)

@@ -1,0 +1,182 @@
+"""Formations and the minimum-separation guard (docs/separation.md, docs/decisions.md D60-D64): the
+filter's logic, the bridge keeping a stale vehicle in the guard, the GNSS-bias config check, a formation
+reaching its offsets, dense starts in-process, and the guard over MAVLink in lockstep rate mode."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample, SafetyModel
+from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.control.separation import (
+    SafetyNeighbour,
+    SeparationParams,
+    barrier_value,
+    filter_thrust,
+    pair_barrier,
+    stale_ball,
+)
+from rdv_mav.simulation import FixedStepSimulator
+from tests.sitl_harness import ROOT
+
+DENSE = ROOT / "configs" / "separation_dense.toml"
+FOUR = ROOT / "configs" / "separation_four.toml"
+THREE = ROOT / "configs" / "three_rate.toml"
+P = SeparationParams(1.0, 2.0, 4.0, 1.0, 0.83, 1.0, 2.0, 9.80665)
+UP = (0.0, 0.0, -1.0)  # level, FRD: up is -z
+HOVER = (0.0, 0.0, -2.0 * 9.80665)  # T_d of hover, body frame
+
+
+def test_far_vehicles_leave_the_command_unchanged():
+    r = filter_thrust(P, (1.0, 0.5, -19.0), UP, (SafetyNeighbour(2, (30.0, 0.0, 0.0), (0.0, 0.0, 0.0)),))
+    assert not r.active and r.T_d == (1.0, 0.5, -19.0) and r.feasible
+
+
+def test_closing_pair_is_pushed_apart_and_holds_the_cbf_condition():
+    """Vehicle 2 is 3 m ahead (+x) closing at 2 m/s; the nominal command pushes towards it. The filtered
+    acceleration along n is at most -R/2 (the cooperative half), and the change is the smallest that
+    does it (only along n)."""
+    x, v = (3.0, 0.0, 0.0), (-2.0, 0.0, 0.0)
+    T_nom = (4.0, 1.0, HOVER[2])
+    r = filter_thrust(P, T_nom, UP, (SafetyNeighbour(2, x, v),))
+    h, n, R = pair_barrier(P, x, v, 0.0, 0.0, 0.0, True)
+    a_x = r.T_d[0] / P.mass_kg
+    assert r.active and r.feasible and a_x <= -0.5 * R + 1e-6 and a_x < 0.0
+    assert r.T_d[1] == pytest.approx(1.0) and r.T_d[2] == pytest.approx(HOVER[2])  # projection: only along n
+
+
+def test_a_stale_neighbour_takes_full_responsibility():
+    x, v = (3.0, 0.0, 0.0), (-1.0, 0.0, 0.0)
+    coop = filter_thrust(P, HOVER, UP, (SafetyNeighbour(2, x, v, cooperative=True),))
+    alone = filter_thrust(P, HOVER, UP, (SafetyNeighbour(2, x, v, cooperative=False),))
+    assert alone.T_d[0] < coop.T_d[0] < 0.0
+
+
+def test_projection_respects_the_acceleration_bound_and_reports_infeasible():
+    """Squeezed between two closing vehicles on one line, no acceleration satisfies both: the result
+    stays within |a| <= a_cap and says it is infeasible."""
+    others = (SafetyNeighbour(2, (1.6, 0.0, 0.0), (-3.0, 0.0, 0.0)), SafetyNeighbour(3, (-1.6, 0.0, 0.0), (3.0, 0.0, 0.0)))
+    r = filter_thrust(P, HOVER, UP, others)
+    a = (r.T_d[0] / 2.0, r.T_d[1] / 2.0, r.T_d[2] / 2.0 + 9.80665)
+    assert r.active and not r.feasible and math.sqrt(sum(c * c for c in a)) <= P.max_accel_mps2 + 1e-6
+
+
+def test_barrier_sign_and_stale_ball_growth():
+    assert barrier_value(P, (5.0, 0.0, 0.0), (0.0, 0.0, 0.0)) > 0.0
+    assert barrier_value(P, (1.5, 0.0, 0.0), (-2.0, 0.0, 0.0)) < 0.0
+    r1, r2 = stale_ball(1.0, 10.0, 4.0)[0], stale_ball(2.0, 10.0, 4.0)[0]
+    assert r1 == pytest.approx(12.0) and r2 == pytest.approx(28.0)
+
+
+def _sample(j: int, t_us: int, pos) -> NeighbourSample:
+    return NeighbourSample(j, t_us, t_us // 4000, pos, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 19.6, 0.0)
+
+
+def test_stale_vehicle_stays_in_the_guard_with_a_growing_ball():
+    """Vehicle 2 is heard once; long after the consensus has faded it out (fade 0 beyond fade_end_s),
+    the guard still holds it, as a non-cooperating ball of radius v_max age + a_max age²/2."""
+    m = BridgeMeasurement(1, [2, 3], mass_kg=2.0, gravity_mps2=9.80665, fade_start_s=0.1, fade_end_s=0.5,
+                          max_extrapolation_s=0.2, with_own_velocity=False,
+                          safety=SafetyModel(10.0, 4.0, 0.1))  # fmt: skip
+    m.own.t_att_us = m.own.t_pos_us = 0
+    m.own.position_m = (0.0, 0.0, -20.0)
+    assert m.table.offer(_sample(2, 0, (3.0, 0.0, -20.0)))
+    inp, used = m.build(2_000_000)  # 2 s later
+    assert used[0] == (2, 0, 0.0)  # faded out of the consensus
+    assert [o.vehicle_id for o in inp.others] == [2] and m.safety_unheard_ticks == 1  # 3 never heard
+    o = inp.others[0]
+    assert not o.cooperative and o.radius_m == pytest.approx(10.0 * 2 + 0.5 * 4.0 * 4)
+    assert filter_thrust(P, HOVER, UP, inp.others).active  # and it still pushes vehicle 1 away
+    fresh, _ = m.build(40_000)
+    assert fresh.others[0].cooperative and fresh.others[0].radius_m < 0.01
+
+
+def test_gnss_bias_must_fit_inside_the_minimum_distance():
+    from sim.config import parse_sitl
+
+    ok = parse_sitl(load_scenario(FOUR))
+    assert len(ok.gnss_bias_ned_m) == 4 and all(math.dist(b, (0, 0, 0)) == pytest.approx(0.2) for b in ok.gnss_bias_ned_m)
+    with pytest.raises(ConfigError, match=r"sitl.gnss_bias_m = 0.45.*2 x gnss_bias_m \+ separation.margin_m = 1.1"):
+        parse_sitl(load_scenario(FOUR, ["sitl.gnss_bias_m=0.45"]))
+
+
+def test_formation_offsets_closer_than_the_minimum_distance_are_refused():
+    sets = [f"vehicles.{k}.formation_offset_m=[{0.3 * k}, 0, 0]" for k in range(1, 5)]
+    with pytest.raises(ConfigError, match="formation_offset_m.*at least separation.min_distance_m"):
+        load_scenario(FOUR, sets)
+
+
+def test_formation_converges_to_its_offsets():
+    """Three vehicles, no guard: x_j - x_i -> d_j - d_i (shared NED), the rest of the law unchanged."""
+    d = [(0.0, 0.0, 0.0), (4.0, 0.0, 0.0), (0.0, 3.0, -1.0)]
+    sc = load_scenario(THREE, [f"vehicles.{k + 1}.formation_offset_m={list(d[k])}" for k in range(3)])
+    res = FixedStepSimulator(sc).run(40.0)
+    x = res.x[-1]
+    for i in range(3):
+        for j in range(3):
+            err = np.linalg.norm((x[j] - x[i]) - (np.array(d[j]) - np.array(d[i])))
+            assert err < 0.05, (i, j, err)
+    assert res.summary["closest_approach_m"] > 0.0 and len(res.summary["closest_approach_pairs"]) == 3
+
+
+def _dense_start(rng: random.Random, n: int) -> list[str]:
+    """Random positions within a 6 m cube, random velocities (|v| <= 0.5 m/s), every pair inside
+    the guaranteed set (tools/separation_study.py draws the same way)."""
+    from rdv_mav.simulation.swarm import separation_params
+
+    p = separation_params(load_scenario(DENSE))
+    while True:
+        x = [np.array([rng.uniform(0, 6), rng.uniform(0, 6), -20 + rng.uniform(-3, 3)]) for _ in range(n)]
+        v = [np.array([rng.uniform(-1, 1) for _ in range(3)]) * 0.5 / math.sqrt(3) for _ in range(n)]
+        if all(barrier_value(p, tuple(x[j] - x[i]), tuple(v[j] - v[i])) >= 0.0 for i in range(n) for j in range(i + 1, n)):
+            break
+    sets = []
+    for k in range(n):
+        sets += [f"vehicles.{k + 1}.position_m={[float(c) for c in x[k]]}", f"vehicles.{k + 1}.velocity_mps={[float(c) for c in v[k]]}"]
+    return sets
+
+
+def test_dense_starts_inside_the_set_never_come_closer_than_the_limit():
+    rng = random.Random(11)
+    for _ in range(3):
+        sc = load_scenario(DENSE, _dense_start(rng, 6), mavlink=False)
+        s = FixedStepSimulator(sc).run(6.0).summary
+        assert s["closest_approach_m"] >= sc.separation.min_distance_m, s["closest_approach_pairs"]
+
+
+def test_the_same_start_without_the_guard_collides():
+    """The check can fail: two vehicles 2 m apart with consensus pulling them together meet to well
+    below the limit with the guard off."""
+    sets = ["vehicles.1.position_m=[0, 0, -20]", "vehicles.2.position_m=[2, 0, -20]"]
+    on = FixedStepSimulator(load_scenario(DENSE, sets)).run(8.0).summary
+    off = FixedStepSimulator(load_scenario(DENSE, [*sets, "separation.enabled=false"])).run(8.0).summary
+    assert on["closest_approach_m"] >= 1.0 > 0.5 > off["closest_approach_m"]
+
+
+def test_guard_over_mavlink_lockstep_rate_mode_on_ground_truth(tmp_path):
+    """Four bridges and the SITL (PX4 personality, lockstep, rate mode) with a 0.2 m GNSS bias per
+    vehicle: every pair's closest approach on the SITL's ground truth stays above D - 2 x bias, the
+    safety data reach every vehicle (not only graph neighbours), and the run is deterministic."""
+    out = tmp_path / "run"
+    w = 10
+    base = random.Random().randrange(30000, 60000 - 4 * w)
+    sets = [f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + w}", f"sitl.gcs_port={base + 2 * w}",
+            f"bridge.neighbour_port_base={base + 3 * w}"]  # fmt: skip
+    cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(FOUR), "--clock", "lockstep", "--duration", "8", "--quiet",
+           "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["deterministic"] is True
+    assert s["closest_approach_m"] >= 1.0 - 2 * 0.2, s["closest_approach_pairs"]
+    assert len(s["closest_approach_pairs"]) == 6
+    b1 = json.loads((out / "bridge1" / "summary.json").read_text())
+    assert b1["output_mode"] == "rate" and b1["counters"]["separation_active_ticks"] > 0
+    assert b1["neighbours"]["3"]["received"] > 1000  # vehicle 3 is not a graph neighbour of 1 (ring 1-2-3-4)
