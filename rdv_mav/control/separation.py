@@ -154,15 +154,19 @@ def filter_thrust(p: SeparationParams, T_d: Vec3, up_body: Vec3, others: tuple[S
             halfspaces.append((n[0], n[1], n[2], b))
     if not halfspaces:
         return FilterResult(T_d, False, 0, True, min_h)
-    # every constraint of a pair, not only the violated ones, bounds the projection
+    # every constraint of a pair, not only the violated ones, bounds the projection; one with
+    # b >= a_cap is implied by the bound ‖a‖ <= a_cap and left out
     active = len(halfspaces)
+    cap = p.max_accel_mps2
     halfspaces = []
     for o in others:
         h, n, R = pair_barrier(p, o.x_rel_body, o.v_rel_body, o.radius_m, o.radius_rate_mps, o.radius_accel_mps2,
                                o.cooperative)  # fmt: skip
-        halfspaces.append((n[0], n[1], n[2], -(0.5 * R if o.cooperative else R)))
-    a = _dykstra(a0, halfspaces, p.max_accel_mps2)
-    worst = max(h[0] * a[0] + h[1] * a[1] + h[2] * a[2] - h[3] for h in halfspaces)
+        b = -(0.5 * R if o.cooperative else R)
+        if b < cap:
+            halfspaces.append((n[0], n[1], n[2], b))
+    a = _dykstra(a0, halfspaces, cap)
+    worst = max((h[0] * a[0] + h[1] * a[1] + h[2] * a[2] - h[3] for h in halfspaces), default=0.0)
     feasible = worst <= _TOL and a[0] * a[0] + a[1] * a[1] + a[2] * a[2] <= p.max_accel_mps2**2 * (1 + 1e-9) + _TOL
     T = (m * (a[0] + g * ux), m * (a[1] + g * uy), m * (a[2] + g * uz))
     return FilterResult(T, True, active, feasible, min_h)
