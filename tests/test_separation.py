@@ -180,3 +180,10 @@ def test_guard_over_mavlink_lockstep_rate_mode_on_ground_truth(tmp_path):
     b1 = json.loads((out / "bridge1" / "summary.json").read_text())
     assert b1["output_mode"] == "rate" and b1["counters"]["separation_active_ticks"] > 0
     assert b1["neighbours"]["3"]["received"] > 1000  # vehicle 3 is not a graph neighbour of 1 (ring 1-2-3-4)
+
+
+def test_batched_engine_refuses_the_guard_with_a_clear_error():
+    from rdv_mav.batched import BatchedSimulator
+
+    with pytest.raises(ConfigError, match="separation.enabled = true: the batched engine.*--engine per-vehicle"):
+        BatchedSimulator(load_scenario(FOUR))

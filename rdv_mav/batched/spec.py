@@ -19,6 +19,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from rdv_mav.config.errors import ConfigError
 from rdv_mav.config.scenario import ControllerSpec, Scenario, SimulationSpec, VehicleModel
 from rdv_mav.control.errors import ClassConditionError
 from rdv_mav.dynamics.disturbances import DisturbanceParams
@@ -67,7 +68,14 @@ class SwarmSpec:
     @classmethod
     def from_scenario(cls, scenario: Scenario, *, seed: int | None = None, disturbances: bool | None = None) -> SwarmSpec:
         """The scenario's swarm; ``seed`` and ``disturbances`` override ``scenario.seed`` and
-        ``disturbances.enabled`` as in :class:`~rdv_mav.simulation.FixedStepSimulator`."""
+        ``disturbances.enabled`` as in :class:`~rdv_mav.simulation.FixedStepSimulator`.
+
+        Raises:
+            ConfigError: the scenario enables the separation guard or formation offsets (per-vehicle only)."""
+        if scenario.separation is not None or scenario.formation:
+            what = "separation.enabled = true" if scenario.separation is not None else "vehicles.N.formation_offset_m"
+            raise ConfigError(f"{scenario.source}: {what}: the batched engine has no separation guard or formation "
+                              "offsets; run it with --engine per-vehicle (docs/separation.md)")  # fmt: skip
         W = np.asarray(scenario.weights, dtype=np.float64)
         i, j = np.nonzero(np.triu(W, 1))
         dp = scenario.disturbances
