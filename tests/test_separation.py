@@ -187,3 +187,15 @@ def test_batched_engine_refuses_the_guard_with_a_clear_error():
 
     with pytest.raises(ConfigError, match="separation.enabled = true: the batched engine.*--engine per-vehicle"):
         BatchedSimulator(load_scenario(FOUR))
+
+
+def test_formation_with_the_guard_on_reaches_offsets_outside_the_rest_boundary():
+    """Offsets 3 m apart (beyond the 2.02 m a pair at rest needs to be inside the set): the guard
+    lets the formation form exactly and no pair comes closer than D on the way."""
+    d = [(0.0, 0.0, 0.0), (3.0, 0.0, 0.0), (3.0, 3.0, 0.0), (0.0, 3.0, 0.0)]
+    sc = load_scenario(FOUR, [f"vehicles.{k + 1}.formation_offset_m={list(d[k])}" for k in range(4)])
+    res = FixedStepSimulator(sc).run(30.0)
+    x = res.x[-1]
+    err = max(np.linalg.norm((x[j] - x[0]) - np.array(d[j])) for j in range(1, 4))
+    assert err < 0.1, err
+    assert res.summary["closest_approach_m"] >= sc.separation.min_distance_m

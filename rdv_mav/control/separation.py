@@ -142,8 +142,10 @@ def filter_thrust(p: SeparationParams, T_d: Vec3, up_body: Vec3, others: tuple[S
     m, g = p.mass_kg, p.gravity_mps2
     ux, uy, uz = up_body
     a0 = (T_d[0] / m - g * ux, T_d[1] / m - g * uy, T_d[2] / m - g * uz)
-    halfspaces: list[tuple[float, float, float, float]] = []  # n·a <= b
+    cap = p.max_accel_mps2
+    halfspaces: list[tuple[float, float, float, float]] = []  # n·a <= b, every pair's
     min_h = math.inf
+    active = 0
     for o in others:
         h, n, R = pair_barrier(p, o.x_rel_body, o.v_rel_body, o.radius_m, o.radius_rate_mps, o.radius_accel_mps2,
                                o.cooperative)  # fmt: skip
@@ -151,20 +153,13 @@ def filter_thrust(p: SeparationParams, T_d: Vec3, up_body: Vec3, others: tuple[S
             min_h = h
         b = -(0.5 * R if o.cooperative else R)
         if n[0] * a0[0] + n[1] * a0[1] + n[2] * a0[2] > b:
-            halfspaces.append((n[0], n[1], n[2], b))
-    if not halfspaces:
-        return FilterResult(T_d, False, 0, True, min_h)
-    # every constraint of a pair, not only the violated ones, bounds the projection; one with
-    # b >= a_cap is implied by the bound ‖a‖ <= a_cap and left out
-    active = len(halfspaces)
-    cap = p.max_accel_mps2
-    halfspaces = []
-    for o in others:
-        h, n, R = pair_barrier(p, o.x_rel_body, o.v_rel_body, o.radius_m, o.radius_rate_mps, o.radius_accel_mps2,
-                               o.cooperative)  # fmt: skip
-        b = -(0.5 * R if o.cooperative else R)
+            active += 1
+        # every pair's constraint, not only the violated ones, bounds the projection; one with
+        # b >= a_cap is implied by the bound ‖a‖ <= a_cap and left out
         if b < cap:
             halfspaces.append((n[0], n[1], n[2], b))
+    if not active:
+        return FilterResult(T_d, False, 0, True, min_h)
     a = _dykstra(a0, halfspaces, cap)
     worst = max((h[0] * a[0] + h[1] * a[1] + h[2] * a[2] - h[3] for h in halfspaces), default=0.0)
     feasible = worst <= _TOL and a[0] * a[0] + a[1] * a[1] + a[2] * a[2] <= p.max_accel_mps2**2 * (1 + 1e-9) + _TOL
