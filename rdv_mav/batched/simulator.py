@@ -31,6 +31,7 @@ from rdv_mav.batched.rotations import orthonormality_error, quat_mul, quat_to_ro
 from rdv_mav.batched.spec import SwarmSpec
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.simulation.fixed_step import ProgressFn, SimulationResult, run_fields
+from rdv_mav.simulation.metrics import closest_approach
 
 TrialProgressFn = Callable[[float, float], None]
 """``progress(t_sim_s, t_end_s)``, called about every 0.5 s of wall time."""
@@ -266,6 +267,7 @@ class BatchedSimulator:
                                rate, eng.substeps, sc.controller.output_mode, ENGINE))  # fmt: skip
         if nan_at is not None:
             summ.update({"t_final_s": float(res.t[-1]), "time_to_rendezvous_s": None})
+        summ.update(closest_approach(res.t, res.x))  # the per-vehicle engine's fields (from the recorded samples)
         res.summary = summ
         return res
 
