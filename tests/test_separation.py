@@ -163,7 +163,8 @@ def test_the_same_start_without_the_guard_collides():
 def test_guard_over_mavlink_lockstep_rate_mode_on_ground_truth(tmp_path):
     """Four bridges and the SITL (PX4 personality, lockstep, rate mode) with a 0.2 m GNSS bias per
     vehicle: every pair's closest approach on the SITL's ground truth stays above D - 2 x bias, the
-    safety data reach every vehicle (not only graph neighbours), and the run is deterministic."""
+    safety data reach every vehicle (not only graph neighbours), the run is deterministic and a
+    bridge's log re-executes bit-exactly."""
     out = tmp_path / "run"
     w = 10
     base = random.Random().randrange(30000, 60000 - 4 * w)
@@ -180,6 +181,10 @@ def test_guard_over_mavlink_lockstep_rate_mode_on_ground_truth(tmp_path):
     b1 = json.loads((out / "bridge1" / "summary.json").read_text())
     assert b1["output_mode"] == "rate" and b1["counters"]["separation_active_ticks"] > 0
     assert b1["neighbours"]["3"]["received"] > 1000  # vehicle 3 is not a graph neighbour of 1 (ring 1-2-3-4)
+    # the guard is inside the bridge's pure tick: the log re-executes bit for bit
+    r = subprocess.run([sys.executable, "-m", "rdv_mav", "replay", str(out / "bridge1" / "bridge.tlog"), "--check"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0 and "0 mismatches" in r.stdout + r.stderr, (r.stdout + r.stderr)[-2000:]
 
 
 def test_batched_engine_refuses_the_guard_with_a_clear_error():
