@@ -204,3 +204,40 @@ def test_formation_with_the_guard_on_reaches_offsets_outside_the_rest_boundary()
     err = max(np.linalg.norm((x[j] - x[0]) - np.array(d[j])) for j in range(1, 4))
     assert err < 0.1, err
     assert res.summary["closest_approach_m"] >= sc.separation.min_distance_m
+
+
+def test_realtime_bridge_sends_its_state_to_every_vehicle_not_only_graph_neighbours(tmp_path):
+    """Realtime (unicast UDP, real sockets on 127.0.0.1): with the guard on, vehicle 1's bridge sends
+    its RDV_NEIGHBOUR_STATE to vehicles 2, 3 and 4, though its ring neighbours are 2 and 4 only, and
+    its consensus still weighs only 2 and 4."""
+    import socket
+
+    from rdv_mav.bridge.config import parse_bridge
+    from rdv_mav.bridge.daemon import Bridge
+    from rdv_mav.mavlink import rdv_mav_dialect as mavlink
+
+    base = random.Random().randrange(30000, 60000 - 50)
+    sc = load_scenario(FOUR, [f"bridge.neighbour_port_base={base}", f"bridge.autopilot_port_base={base + 20}"])
+    socks = []
+    b = None
+    try:
+        for j in (2, 3, 4):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", base + j - 1))
+            s.settimeout(5.0)
+            socks.append(s)
+        b = Bridge(sc, parse_bridge(sc), 0, clock="realtime", out_dir=tmp_path / "b")
+        b._open()
+        b._neighbour_state(1_000_000)
+        mav = mavlink.MAVLink(None)
+        for j, s in zip((2, 3, 4), socks):
+            m = mav.parse_char(s.recv(1024))
+            assert m is not None and m.get_type() == "RDV_NEIGHBOUR_STATE" and m.vehicle_id == 1, j
+        assert sorted(b.ctrl.consensus.weights) == [2, 4] and b.nbr_ids == [2, 3, 4]
+    finally:
+        for s in socks:
+            s.close()
+        if b is not None:
+            for ep in (b.ap_ep, b.nb_ep):
+                ep.close()
+            b.tlog.close()
