@@ -241,3 +241,21 @@ def test_realtime_bridge_sends_its_state_to_every_vehicle_not_only_graph_neighbo
             for ep in (b.ap_ep, b.nb_ep):
                 ep.close()
             b.tlog.close()
+
+
+def test_the_study_results_hold_and_the_docs_quote_them():
+    """docs/results/separation.json (tools/separation_study.py): no dense start inside the set came
+    closer than the limit, in-process or over MAVLink, the start outside the set failed, and
+    docs/separation.md quotes the file's figures."""
+    r = json.loads((ROOT / "docs" / "results" / "separation.json").read_text())
+    ip, mv, out = r["in_process"], r["mavlink"], r["outside"]
+    assert ip["n_samples"] >= 50 and ip["below_limit"] == 0 and ip["min_closest_approach_m"] >= r["limit_m"]
+    assert {s["n"] for s in ip["samples"]} == {6, 8, 10}
+    assert len(mv["samples"]) >= 3 and all(m["deterministic"] and m["output_mode"] == "rate" for m in mv["samples"])
+    assert mv["min_closest_approach_m"] >= mv["limit_true_m"]
+    assert out["at_c_fail"]["closest_approach_m"] < r["limit_m"] and out["at_c_fail_mavlink"]["closest_approach_m"] < r["limit_m"]
+    assert out["c_fail_mps"] > out["c_set_mps"] and out["at_c_set"]["closest_approach_m"] >= r["limit_m"]
+    doc = (ROOT / "docs" / "separation.md").read_text()
+    for v in (ip["min_closest_approach_m"], mv["min_closest_approach_m"], out["at_c_fail_mavlink"]["closest_approach_m"],
+              out["c_set_mps"], out["c_fail_mps"]):  # fmt: skip
+        assert f"{v:.3f}" in doc, v
