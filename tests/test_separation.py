@@ -259,3 +259,33 @@ def test_the_study_results_hold_and_the_docs_quote_them():
     for v in (ip["min_closest_approach_m"], mv["min_closest_approach_m"], out["at_c_fail_mavlink"]["closest_approach_m"],
               out["c_set_mps"], out["c_fail_mps"]):  # fmt: skip
         assert f"{v:.3f}" in doc, v
+
+
+def test_exact_projection_agrees_with_a_long_dykstra_run():
+    """The active-set projection against Dykstra's algorithm run long, on random feasible sets of
+    1-6 half-spaces and the acceleration ball: feasible, and the same point to 1e-3 (the ball is
+    handled by tangent cuts, to 1e-7 of its radius)."""
+    import rdv_mav.control.separation as S
+
+    rng = random.Random(5)
+    for _ in range(200):
+        hs = []
+        for _k in range(rng.randint(1, 6)):
+            n = np.array([rng.gauss(0, 1) for _ in range(3)])
+            n /= np.linalg.norm(n)
+            hs.append((float(n[0]), float(n[1]), float(n[2]), rng.uniform(-1.5, 2.0)))
+        a0 = tuple(rng.uniform(-6, 6) for _ in range(3))
+        old = S._ITERATIONS
+        S._ITERATIONS = 20000
+        try:
+            slow = S._dykstra(a0, hs, 4.0)
+        finally:
+            S._ITERATIONS = old
+        ok = all(h[0] * slow[0] + h[1] * slow[1] + h[2] * slow[2] - h[3] <= 1e-6 for h in hs)
+        if not ok:  # an empty set: nothing to compare
+            continue
+        fast = S._project(a0, hs, 4.0)
+        assert all(h[0] * fast[0] + h[1] * fast[1] + h[2] * fast[2] - h[3] <= 1e-6 for h in hs)
+        assert np.linalg.norm(fast) <= 4.0 * (1 + 1e-6)
+        assert np.linalg.norm(np.array(fast) - np.array(slow)) < 1e-3, (a0, hs, fast, slow)
+        assert np.linalg.norm(np.array(fast) - a0) <= np.linalg.norm(np.array(slow) - a0) + 1e-4

@@ -133,7 +133,7 @@ def stale_ball(age_s: float, max_speed_mps: float, max_accel_mps2: float) -> tup
     return max_speed_mps * a + 0.5 * max_accel_mps2 * a * a, max_speed_mps + max_accel_mps2 * a, max_accel_mps2
 
 
-_ITERATIONS = 60
+_ITERATIONS = 200
 _TOL = 1e-6
 
 
@@ -160,16 +160,99 @@ def filter_thrust(p: SeparationParams, T_d: Vec3, up_body: Vec3, others: tuple[S
             halfspaces.append((n[0], n[1], n[2], b))
     if not active:
         return FilterResult(T_d, False, 0, True, min_h)
-    a = _dykstra(a0, halfspaces, cap)
+    a = _project(a0, halfspaces, cap)
     worst = max((h[0] * a[0] + h[1] * a[1] + h[2] * a[2] - h[3] for h in halfspaces), default=0.0)
     feasible = worst <= _TOL and a[0] * a[0] + a[1] * a[1] + a[2] * a[2] <= p.max_accel_mps2**2 * (1 + 1e-9) + _TOL
     T = (m * (a[0] + g * ux), m * (a[1] + g * uy), m * (a[2] + g * uz))
     return FilterResult(T, True, active, feasible, min_h)
 
 
+def _project(a0: Vec3, halfspaces: list[tuple[float, float, float, float]], cap: float) -> Vec3:
+    """Exact projection of ``a0`` onto ``{n_k·a ≤ b_k}`` (KKT over active sets of at most 3
+    constraints: in 3-D the optimum has at most 3 linearly independent active ones), with the ball
+    ``‖a‖ ≤ cap`` as tangent cuts (each a half-space ``â·a ≤ cap``, 30 rounds at most; a projection
+    onto the larger cut set that lies in the ball is the projection onto the ball's set); Dykstra's
+    algorithm when no active set satisfies the KKT conditions (an empty or degenerate set)."""
+    hs = list(halfspaces)
+    a = None
+    for _ in range(30):
+        a = _polyhedron_projection(a0, hs)
+        if a is None:
+            return _dykstra(a0, halfspaces, cap)
+        na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+        if na <= cap * (1.0 + 1e-7):
+            return a
+        hs.append((a[0] / na, a[1] / na, a[2] / na, cap))
+    return _dykstra(a0, halfspaces, cap)
+
+
+def _polyhedron_projection(a0: Vec3, hs: list[tuple[float, float, float, float]]) -> Vec3 | None:
+    """``argmin ‖a - a0‖`` over ``{n_k·a ≤ b_k}``, or None (no active set of ≤ 3 passes the KKT test)."""
+    m = len(hs)
+    x0, x1, x2 = a0
+    viol = [h[0] * x0 + h[1] * x1 + h[2] * x2 - h[3] for h in hs]
+    if all(v <= 0.0 for v in viol):
+        return a0
+    best = None
+    best_d = math.inf
+    tol = 1e-9
+    for size in (1, 2, 3):
+        for A in _subsets(m, size):
+            # a = a0 - N_A^T λ with (N_A N_A^T) λ = N_A a0 - b_A, λ >= 0
+            G = [[hs[i][0] * hs[j][0] + hs[i][1] * hs[j][1] + hs[i][2] * hs[j][2] for j in A] for i in A]
+            r = [viol[i] for i in A]
+            lam = _solve(G, r)
+            if lam is None or min(lam) < -tol:
+                continue
+            a = [x0, x1, x2]
+            for li, i in zip(lam, A):
+                a[0] -= li * hs[i][0]
+                a[1] -= li * hs[i][1]
+                a[2] -= li * hs[i][2]
+            if any(h[0] * a[0] + h[1] * a[1] + h[2] * a[2] - h[3] > 1e-9 for h in hs):
+                continue
+            d = (a[0] - x0) ** 2 + (a[1] - x1) ** 2 + (a[2] - x2) ** 2
+            if d < best_d:
+                best, best_d = (a[0], a[1], a[2]), d
+        if best is not None:
+            return best  # KKT point: the unique optimum (a smaller active set found it first)
+    return None
+
+
+def _subsets(m: int, size: int):
+    if size == 1:
+        return ((i,) for i in range(m))
+    if size == 2:
+        return ((i, j) for i in range(m) for j in range(i + 1, m))
+    return ((i, j, k) for i in range(m) for j in range(i + 1, m) for k in range(j + 1, m))
+
+
+def _solve(G: list[list[float]], r: list[float]) -> list[float] | None:
+    """``G λ = r`` for a 1x1, 2x2 or 3x3 Gram matrix (None when singular)."""
+    n = len(G)
+    if n == 1:
+        return None if G[0][0] < 1e-12 else [r[0] / G[0][0]]
+    if n == 2:
+        det = G[0][0] * G[1][1] - G[0][1] * G[1][0]
+        if abs(det) < 1e-10:
+            return None
+        return [(r[0] * G[1][1] - G[0][1] * r[1]) / det, (G[0][0] * r[1] - G[1][0] * r[0]) / det]
+    (a, b, c), (d, e, f), (g, h, i) = G
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if abs(det) < 1e-10:
+        return None
+    x, y, z = r
+    return [
+        (x * (e * i - f * h) - b * (y * i - f * z) + c * (y * h - e * z)) / det,
+        (a * (y * i - f * z) - x * (d * i - f * g) + c * (d * z - y * g)) / det,
+        (a * (e * z - y * h) - b * (d * z - y * g) + x * (d * h - e * g)) / det,
+    ]
+
+
 def _dykstra(a0: Vec3, halfspaces: list[tuple[float, float, float, float]], cap: float) -> Vec3:
-    """Projection of ``a0`` onto ``{n_k·a ≤ b_k} ∩ {‖a‖ ≤ cap}`` by Dykstra's algorithm (converges
-    to the projection when the set is not empty; otherwise ends near a least-violation point)."""
+    """Projection of ``a0`` onto ``{n_k·a ≤ b_k} ∩ {‖a‖ ≤ cap}`` by Dykstra's algorithm (converges,
+    slowly, to the projection when the set is not empty; otherwise ends near a least-violation
+    point): the fallback of :func:`_project`."""
     sets = len(halfspaces) + 1
     corr = [[0.0, 0.0, 0.0] for _ in range(sets)]
     x0, x1, x2 = a0
