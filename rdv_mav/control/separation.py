@@ -24,8 +24,9 @@ relative acceleration ``A_R`` while it turns, then braking at ``A``)::
 A cooperating neighbour (fresh data, running the same filter) takes half: ``n·a_i ≤ -R/2``;
 a stale one (a ball around its last report, which may not be filtering) none: ``n·a_i ≤ -R``.
 All constraints and the bound ``‖a‖ ≤ a_cap`` (so that ``m(g - a_cap) ≤ ‖T_d‖ ≤ m(g + a_cap)``)
-are solved as the projection of the nominal ``a`` onto their intersection (Dykstra's
-alternating projections, a few dozen iterations on ≤ N-1 half-spaces: pure floats, no solver).
+are solved as the projection of the nominal ``a`` onto their intersection (exactly: KKT over the
+active sets of ≤ 3 half-spaces, the ball by tangent cuts, Dykstra's alternating projections as the
+fallback; pure floats, no solver).
 When the nominal command satisfies every constraint it passes unchanged: far from everyone the
 law is the paper's.
 
