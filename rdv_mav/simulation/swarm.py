@@ -19,14 +19,30 @@ from rdv_mav.control import (
     TanhSaturation,
 )
 from rdv_mav.control.envelope import AbsoluteAnchor, anchor_weights
+from rdv_mav.control.formation import FormationOffsets
+from rdv_mav.control.separation import SeparationParams
 from rdv_mav.dynamics import RigidBody, RigidBodyParams
 from rdv_mav.geometry import quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement, build_local_input
+from rdv_mav.measurement.absolute import safety_others
+
+
+def separation_params(scenario: Scenario) -> SeparationParams | None:
+    """The guard's parameters from ``[separation]`` (None when it is off)."""
+    s = scenario.separation
+    if s is None:
+        return None
+    return SeparationParams(s.min_distance_m, s.brake_accel_mps2, s.max_accel_mps2, s.turn_accel_mps2, s.turn_time_s,
+                            s.gamma_per_s, scenario.vehicle.mass_kg, scenario.gravity_mps2)  # fmt: skip
 
 
 def build_controller(scenario: Scenario, i: int) -> RendezvousController:
-    """The RC controller of 0-based vehicle ``i`` as the scenario configures it."""
+    """The RC controller of 0-based vehicle ``i`` as the scenario configures it (with the opt-in
+    formation offsets and separation guard when configured)."""
     c = scenario.controller
+    formation = None
+    if scenario.formation:
+        formation = FormationOffsets(i + 1, {k + 1: v.formation_offset_m for k, v in enumerate(scenario.vehicles)})
     sat = TanhSaturation() if c.saturation == "tanh" else AlgebraicSaturation()
     weights = {j + 1: a for j, a in enumerate(scenario.weights[i]) if a > 0.0}
     if c.anchor:  # the ABSOLUTE anchor's virtual leader is one more neighbour (rdv_mav/control/envelope.py)
@@ -40,6 +56,7 @@ def build_controller(scenario: Scenario, i: int) -> RendezvousController:
         gravity_mps2=scenario.gravity_mps2,
         saturation=sat,
         drift_gain_N=c.drift_gain_N if c.drift_removal else 0.0,
+        formation=formation,
     )
     K = c.K_omega_Nms
     if c.thrust_direction == "paper":
@@ -53,6 +70,7 @@ def build_controller(scenario: Scenario, i: int) -> RendezvousController:
         [list(J[0:3]), list(J[3:6]), list(J[6:9])],
         max_thrust_N=scenario.vehicle.max_thrust_N,
         rate_gain_per_s=c.rate_gain_per_s,
+        separation=separation_params(scenario),
     )
 
 
@@ -78,21 +96,28 @@ class SwarmController:
         self.neighbours = [scenario.neighbours(i) for i in range(scenario.n)]
         self.with_own_velocity = scenario.controller.drift_removal
         self.anchors = [build_anchor(scenario, i) for i in range(scenario.n)] if scenario.controller.anchor else None
+        self.formation = scenario.formation
+        self.separation = scenario.separation is not None
 
     def evaluate(self, meas: Sequence[AbsoluteMeasurement]) -> list[RCOutput]:
         """Each vehicle's RC output, using the ``(u, u̇)`` carried in ``meas`` for its neighbours."""
         wv = self.with_own_velocity
         nb = self.neighbours
-        if self.anchors is not None:  # the ABSOLUTE anchor: from each vehicle's own position and velocity
-            out = []
-            for i, c in enumerate(self.controllers):
-                m = meas[i]
-                inp = build_local_input(i, meas, nb[i], with_own_velocity=wv)
-                out.append(c.compute(self.anchors[i].attach(inp, m.position_m, m.velocity_mps, m.R)))
-            return out
-        return [
-            c.compute(build_local_input(i, meas, nb[i], with_own_velocity=wv)) for i, c in enumerate(self.controllers)
-        ]
+        if not (self.anchors is not None or self.formation or self.separation):
+            return [
+                c.compute(build_local_input(i, meas, nb[i], with_own_velocity=wv)) for i, c in enumerate(self.controllers)
+            ]
+        out = []
+        for i, c in enumerate(self.controllers):
+            m = meas[i]
+            inp = build_local_input(i, meas, nb[i], with_own_velocity=wv)
+            if self.anchors is not None:  # the ABSOLUTE anchor: from each vehicle's own position and velocity
+                inp = self.anchors[i].attach(inp, m.position_m, m.velocity_mps, m.R)
+            if self.formation or self.separation:
+                inp = inp._replace(R_own=m.R if self.formation else None,
+                                   others=safety_others(i, meas) if self.separation else ())  # fmt: skip
+            out.append(c.compute(inp))
+        return out
 
     def evaluate_simultaneous(self, meas: Sequence[AbsoluteMeasurement]) -> list[RCOutput]:
         """The continuous-time law: neighbours' ``(u_j, u̇_j)`` evaluated at the same instant.
