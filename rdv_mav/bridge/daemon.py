@@ -350,12 +350,15 @@ class Bridge:
             return
         if frames is None:
             msgs = self._parse(data)
-            if any(not isinstance(m, mavlink.MAVLink_unknown) and m.get_type() != "BAD_DATA" for m in msgs) \
-                    or len(data) <= LOG_PREFIX:  # fmt: skip
-                self.tlog.write(self._rx_stamp(), data)
-            else:  # garbage is logged truncated, never whole (a flood must not fill the disk)
-                self.counters["rx_logged_truncated"] += 1
-                self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+            # each frame that parses is logged as itself (as whole MAVLink 2 frames are, below); the rest of the
+            # datagram is garbage, logged truncated, never whole (a flood must not fill the disk; fuzzing, D70)
+            good = [bytes(m.get_msgbuf()) for m in msgs if not isinstance(m, mavlink.MAVLink_unknown) and m.get_type() != "BAD_DATA"]
+            for frame in good:
+                self.tlog.write(self._rx_stamp(), frame)
+            if len(data) > sum(map(len, good)):
+                self.counters["rx_logged_truncated"] += len(data) > LOG_PREFIX
+                if not good:
+                    self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
             self._handle_slow(msgs, addr, origin)
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
@@ -474,6 +477,10 @@ class Bridge:
                 if self.hover_est is not None and self._x_sent is not None:
                     o = self.meas.own
                     self.hover_est.update(m.time_usec * 1e-6, (m.xacc, m.yacc, m.zacc), o.q, o.velocity_mps, self._x_sent)
+            elif t in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and not all(map(math.isfinite, (
+                    (m.q1, m.q2, m.q3, m.q4, m.rollspeed, m.pitchspeed, m.yawspeed) if t == "ATTITUDE_QUATERNION"
+                    else (m.x, m.y, m.z, m.vx, m.vy, m.vz)))):  # fmt: skip
+                self.counters["rx_malformed"] += 1  # as the fast path: NaN/inf own telemetry is never used (D70)
             elif t == "ATTITUDE_QUATERNION":
                 o = self.meas.own
                 self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
@@ -504,6 +511,9 @@ class Bridge:
                                       (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
             return
         if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
+            return
+        if name != "SYSTEM_TIME" and not all(map(math.isfinite, f[1:8])):
+            self.counters["rx_malformed"] += 1  # NaN/inf own telemetry is never used, nor relayed (fuzzing, D70)
             return
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
             o = self.meas.own

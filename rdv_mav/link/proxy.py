@@ -19,6 +19,7 @@ import signal
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from rdv_mav.link.impairment import ChannelCounters, ImpairedChannel, ImpairmentSpec, derive_seed
@@ -68,6 +69,8 @@ class LinkProxy:
     name: str = ""
     per_client: bool = False  # one channel pair per client address instead of one for the link
     t0: float = 0.0  # time.monotonic() at bind: t = 0 of the partition schedule
+    # the receive-time clock (tests and the fuzz harness drive it; run() schedules on time.monotonic)
+    clock: Callable[[], float] = field(default=time.monotonic, repr=False)
     up_channel: ImpairedChannel = field(init=False)
     down_channel: ImpairedChannel = field(init=False)
 
@@ -223,7 +226,7 @@ class LinkProxy:
                 return
             except OSError:
                 return  # an ICMP error reported on a later read: not a datagram
-            t = time.monotonic()
+            t = self.clock()
             addr = addr[:2]
             c = self.clients.get(addr)
             if c is None:
@@ -264,7 +267,7 @@ class LinkProxy:
                 return
             except OSError:
                 return
-            t = time.monotonic()
+            t = self.clock()
             if addr[:2] != to:
                 st.foreign_source_dropped += 1
                 continue

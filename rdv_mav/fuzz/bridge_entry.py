@@ -1,0 +1,198 @@
+"""Fuzz entry points b and c: the bridge's autopilot path (``Bridge._handle(data, addr, "ap")``) and
+its neighbour path (``Bridge._handle(data, addr, "nb")`` -> ``_neighbour_datagram``).
+
+One input drives ONE :class:`~rdv_mav.bridge.daemon.Bridge` (vehicle 2 of a 1-2-3 path graph),
+built without sockets: its endpoints and tlog are replaced by capturing stand-ins, so everything it
+would send is decoded and checked, and nothing leaves the process. Flags byte (bit: meaning):
+
+    0  clock: 0 lockstep, 1 realtime (the neighbour path is always realtime)
+    1  MAVLink 2 signing on (fixed keys, rdv_mav.fuzz.common)
+    2  output mode: 0 torque (the paper's), 1 rate
+    3  autopilot personality: 0 PX4, 1 ArduPilot
+    4  start flying: a genuine autopilot's heartbeat (locks the address) and own telemetry, then RUN
+    5  bridge.hover_estimate on
+
+Meta byte of each datagram: bits 0-1 the sender (0 the autopilot's address, 1 another port of its
+host, 2 neighbour 1's peer address, 3 neighbour 3's peer address), bit 2 a control tick after it
+(realtime; lockstep ticks on SYSTEM_TIME as in production), bits 3-7 the virtual clock's advance
+in 4 ms steps before it.
+
+Properties (a :class:`~rdv_mav.fuzz.common.Violation` otherwise): no exception escapes
+``_handle``/``_tick``/``_sequence``; every datagram sent is whole CRC-valid MAVLink 2; every
+SET_ATTITUDE_TARGET / SET_ACTUATOR_CONTROL_TARGET is finite and within bridge.max_rate_radps,
+[thrust_min, thrust_max] and max_torque_Nm; every float sent is finite; nothing is logged to the
+tlog longer than one MAVLink frame; once the autopilot's address is locked, a datagram from any
+other address (or any datagram on the neighbour socket) changes nothing of the vehicle's own state,
+phase, mode or autopilot address.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+from rdv_mav.fuzz import common as C
+from rdv_mav.fuzz.sequence import decode
+
+T0_US = 1_767_230_000_000_000  # the realtime harness's virtual Unix clock starts here (µs)
+AP_HOST = "127.0.0.1"
+
+
+class CaptureEndpoint:
+    """Stands in for a bridge UdpEndpoint: ``sendto`` keeps the datagram for the checks."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[bytes, object]] = []
+
+    def sendto(self, data: bytes, addr) -> None:
+        self.sent.append((bytes(data), addr))
+
+    def counts(self) -> dict:
+        return {}
+
+    def close(self) -> None:
+        pass
+
+
+class CaptureTlog:
+    """Stands in for the TlogWriter: checks that no record is longer than one frame."""
+
+    def __init__(self) -> None:
+        self.records = 0
+
+    def write(self, t_unix_us: int, packet: bytes) -> None:
+        if len(packet) > C.MAX_FRAME:
+            raise C.Violation(f"tlog record of {len(packet)} bytes: a datagram was logged whole, not truncated")
+        self.records += 1
+
+    def close(self) -> None:
+        pass
+
+
+@lru_cache(maxsize=64)
+def scenario(variant: int):
+    """(Scenario, BridgeConfig) for a flags byte's bits 1, 2, 3, 5."""
+    from rdv_mav.bridge.config import parse_bridge
+    from rdv_mav.config import parse_scenario
+
+    raw = C.base_raw()
+    b = raw.setdefault("bridge", {})
+    if variant & 2:
+        b["signing_key_dir"] = C.key_dir()
+    if variant & 4:
+        raw["controller"]["output_mode"] = "rate"
+    if variant & 8:
+        b["autopilot"] = "ardupilot"
+        raw.setdefault("sitl", {})["autopilot"] = "ardupilot"
+    if variant & 32:
+        b["hover_estimate"] = True
+    sc = parse_scenario(raw, str(C.PAPER))
+    return sc, parse_bridge(sc)
+
+
+def _own(b) -> tuple:
+    o = b.meas.own
+    return (b.phase, b.ap_addr, b.hb_mode, b.hb_armed, b.failsafe_mode, o.q, o.omega, o.position_m, o.velocity_mps,
+            o.t_att_us, o.t_pos_us, b.autopilot_off, b.origin_ned)  # fmt: skip
+
+
+class BridgeHarness:
+    """One bridge for one input; :meth:`feed` one datagram, then check what it sent."""
+
+    def __init__(self, flags: int, neighbour_path: bool) -> None:
+        from rdv_mav.bridge.daemon import Bridge
+
+        self.realtime = bool(flags & 1) or neighbour_path
+        self.nb_path = neighbour_path
+        sc, cfg = scenario(flags & 0b101110)
+        self.b = b = Bridge(sc, cfg, 1, clock="realtime" if self.realtime else "lockstep", out_dir="/nonexistent/fuzz",
+                            log=lambda m: None)  # fmt: skip
+        b.ap_ep, b.nb_ep, b.tlog = CaptureEndpoint(), CaptureEndpoint(), CaptureTlog()
+        self.cfg = cfg
+        self.t_us = T0_US
+        port = cfg.autopilot_port_base + 1
+        self.addrs = ((AP_HOST, port + 1000), (AP_HOST, port + 1001),
+                      (cfg.peer_hosts[0], cfg.neighbour_port_base), (cfg.peer_hosts[2], cfg.neighbour_port_base + 2))  # fmt: skip
+        self.signed = bool(flags & 2)
+        if flags & 16 or neighbour_path:
+            self._fly()
+
+    # --- a genuine autopilot, before the input's datagrams ------------------------------------
+    def _genuine(self, msg) -> bytes:
+        from rdv_mav.mavlink import dialect as mavlink
+        from rdv_mav.mavlink.signing import Signer
+
+        if not hasattr(self, "_mav"):
+            self._mav = mavlink.MAVLink(None, srcSystem=self.b.sysid, srcComponent=1)
+            self._signer = Signer(C.autopilot_key(self.b.vid), 0, lambda: self.t_us) if self.signed else None
+        data = msg.pack(self._mav)
+        return self._signer.sign(data) if self._signer is not None else data
+
+    def _fly(self) -> None:
+        """The autopilot's heartbeat (armed, in the control mode) locks its address; its attitude
+        and position make own telemetry ready; then the bridge runs as after a good entry."""
+        b = self.b
+        from rdv_mav.mavlink import dialect as mavlink
+
+        ardu = b.cfg.autopilot == "ardupilot"
+        custom = 4 if ardu else (6 << 16)  # GUIDED / PX4 main mode OFFBOARD
+        hb = mavlink.MAVLink_heartbeat_message(2, 3 if ardu else 12, 129 | 128, custom, 4, 3)
+        self.genuine_addr = self.addrs[0]
+        self._ap(self._genuine(hb))
+        t_ms = 1000
+        self._ap(self._genuine(mavlink.MAVLink_attitude_quaternion_message(t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4)))
+        self._ap(self._genuine(mavlink.MAVLink_local_position_ned_message(t_ms, 0.0, 10.0, -5.0, 0.0, 0.0, 0.0)))
+        b.origin_wanted = False
+        b._start_running("by the fuzz harness")
+        b.ap_time_ms = t_ms
+        self.check_sent()
+
+    def _ap(self, data: bytes) -> None:
+        self.b._handle(data, self.addrs[0], "ap", rx_us=self.t_us)
+
+    # --- the input -----------------------------------------------------------------------------
+    def feed(self, meta: int, data: bytes) -> None:
+        import time
+
+        b = self.b
+        self.t_us += (meta >> 3) * 4000
+        addr = self.addrs[meta & 3]
+        locked = b.authority.address
+        before = _own(b) if (self.nb_path or (locked is not None and addr != locked)) else None
+        if self.nb_path:
+            b._handle(data, addr, "nb", rx_us=self.t_us)
+        else:
+            b._handle(data, addr, "ap", rx_us=self.t_us)
+            if b.phase.value not in ("run", "paused"):
+                b._sequence(time.monotonic())
+        if before is not None and _own(b) != before:
+            where = "the neighbour socket" if self.nb_path else f"{addr}, not the locked autopilot {locked}"
+            raise C.Violation(f"a datagram from {where} changed the bridge's own state: {before} -> {_own(b)}")
+        if meta & 4 and self.realtime and b._ticking():
+            b._tick(self.t_us, b.ap_time_ms)
+        self.check_sent()
+
+    def check_sent(self) -> None:
+        lim = self.b.limits
+        for ep in (self.b.ap_ep, self.b.nb_ep):
+            for data, _addr in ep.sent:
+                for msgid, v, _sys, _comp in C.decode_sent(data):
+                    if msgid in (C.MSG_SET_ATTITUDE_TARGET, C.MSG_SET_ACTUATOR_CONTROL_TARGET):
+                        C.check_setpoint(msgid, v, max_rate=lim.max_rate_radps, thrust_min=lim.thrust_min,
+                                         thrust_max=lim.thrust_max, max_torque=lim.max_torque_Nm, what="bridge")  # fmt: skip
+                    elif not C.all_finite(v):
+                        raise C.Violation(f"bridge sent message {msgid} with a non-finite value: {v}")
+            ep.sent.clear()
+
+
+def run_autopilot(data: bytes) -> None:
+    s = decode(data)
+    h = BridgeHarness(s.flags, neighbour_path=False)
+    for c in s.chunks:
+        h.feed(c.meta, c.data)
+
+
+def run_neighbour(data: bytes) -> None:
+    s = decode(data)
+    h = BridgeHarness(s.flags, neighbour_path=True)
+    for c in s.chunks:
+        h.feed(c.meta, c.data)
