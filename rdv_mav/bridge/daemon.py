@@ -84,6 +84,16 @@ class Phase(Enum):
 RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # while failsafe_mode is set
 
 
+OWN_QUATERNION_TOLERANCE = 0.01  # | |q|^2 - 1 | above this: not an attitude (a zero q crashed the tick; D70)
+
+
+def _own_sample_ok(is_attitude: bool, values) -> bool:
+    """Own telemetry the bridge may use: all finite, and an attitude quaternion of unit norm."""
+    if not all(map(math.isfinite, values)):
+        return False
+    return not is_attitude or abs(sum(c * c for c in values[:4]) - 1.0) <= OWN_QUATERNION_TOLERANCE
+
+
 def _pct(xs: list[float], scale: float = 1.0) -> dict | None:
     if not xs:
         return None
@@ -477,10 +487,10 @@ class Bridge:
                 if self.hover_est is not None and self._x_sent is not None:
                     o = self.meas.own
                     self.hover_est.update(m.time_usec * 1e-6, (m.xacc, m.yacc, m.zacc), o.q, o.velocity_mps, self._x_sent)
-            elif t in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and not all(map(math.isfinite, (
+            elif t in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and not _own_sample_ok(t == "ATTITUDE_QUATERNION", (
                     (m.q1, m.q2, m.q3, m.q4, m.rollspeed, m.pitchspeed, m.yawspeed) if t == "ATTITUDE_QUATERNION"
-                    else (m.x, m.y, m.z, m.vx, m.vy, m.vz)))):  # fmt: skip
-                self.counters["rx_malformed"] += 1  # as the fast path: NaN/inf own telemetry is never used (D70)
+                    else (m.x, m.y, m.z, m.vx, m.vy, m.vz))):  # fmt: skip
+                self.counters["rx_malformed"] += 1  # as the fast path (D70)
             elif t == "ATTITUDE_QUATERNION":
                 o = self.meas.own
                 self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
@@ -512,8 +522,8 @@ class Bridge:
             return
         if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
             return
-        if name != "SYSTEM_TIME" and not all(map(math.isfinite, f[1:8])):
-            self.counters["rx_malformed"] += 1  # NaN/inf own telemetry is never used, nor relayed (fuzzing, D70)
+        if name != "SYSTEM_TIME" and not _own_sample_ok(name == "ATTITUDE_QUATERNION", f[1:8]):
+            self.counters["rx_malformed"] += 1  # never used, nor relayed (fuzzing, D70)
             return
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
             o = self.meas.own

@@ -156,7 +156,8 @@ class BridgeHarness:
         b = self.b
         self.t_us += (meta >> 3) * 4000
         addr = self.addrs[meta & 3]
-        locked = b.authority.address
+        # the address the genuine autopilot spoke from first (harness knowledge, not the bridge's own lock)
+        locked = getattr(self, "genuine_addr", None) or b.authority.address
         before = _own(b) if (self.nb_path or (locked is not None and addr != locked)) else None
         if self.nb_path:
             b._handle(data, addr, "nb", rx_us=self.t_us)
