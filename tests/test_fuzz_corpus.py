@@ -145,3 +145,26 @@ def _accept_anything(self, slot, m, addr):
     from sim.vehicle import Setpoint
 
     slot.vehicle.setpoint = Setpoint("rate", (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), thrust=m.thrust)
+
+
+def test_neighbour_harness_catches_a_lockout(monkeypatch):
+    """The table's first row: one neighbour packet stamped an hour ahead. Rejected today (future
+    tolerance); with that check off, the genuine sender is locked out and the harness says so."""
+    import dataclasses
+
+    from rdv_mav.bridge import measurement
+    from rdv_mav.fuzz.bridge_entry import T0_US
+    from rdv_mav.fuzz.seeds import Sender, _meta, neighbour_frame
+
+    future = neighbour_frame(Sender(1, 1, None, lambda: 0), 1, T0_US + 3_600_000_000, 5, (10.0, 0.0, -5.0))
+    data = encode(Sequence(1, [Chunk(_meta(2, True, 1), future)]))
+    run = ENTRIES["bridge_neighbour"].run_one()
+    run(data)
+    real = measurement.NeighbourLimits.from_config.__func__
+
+    def lax(cls, cfg, rate):
+        return dataclasses.replace(real(cls, cfg, rate), future_tolerance_us=10**13)
+
+    monkeypatch.setattr(measurement.NeighbourLimits, "from_config", classmethod(lax))
+    with pytest.raises(C.Violation, match="locked out"):
+        run(data)

@@ -23,7 +23,9 @@ SET_ATTITUDE_TARGET / SET_ACTUATOR_CONTROL_TARGET is finite and within bridge.ma
 [thrust_min, thrust_max] and max_torque_Nm; every float sent is finite; nothing is logged to the
 tlog longer than one MAVLink frame; once the autopilot's address is locked, a datagram from any
 other address (or any datagram on the neighbour socket) changes nothing of the vehicle's own state,
-phase, mode or autopilot address.
+phase, mode or autopilot address; neighbour path, signing off: the genuine neighbour 1, sending
+consistent samples from 1 s after the input's last datagram, is accepted and out of quarantine
+within 0.24 s (no packet locks it out for longer: issue 12).
 """
 
 from __future__ import annotations
@@ -192,8 +194,35 @@ def run_autopilot(data: bytes) -> None:
         h.feed(c.meta, c.data)
 
 
+LOCKOUT_S = 1.0  # issue 12: no packet locks the genuine sender out for longer
+PROBES = 60  # genuine samples, 4 ms apart, from LOCKOUT_S after the last datagram of the input
+
+
+def genuine_rejoins(h: BridgeHarness) -> None:
+    """Unsigned runs: neighbour 1, from its own address with consistent samples starting
+    :data:`LOCKOUT_S` after the input, is accepted and out of quarantine by the last probe,
+    whatever the input's datagrams claimed (stamps, sequence numbers, values)."""
+    from rdv_mav.fuzz.seeds import Sender, neighbour_frame
+
+    b = h.b
+    snd = Sender(1, 1, None, lambda: 0)
+    t0 = h.t_us + int(LOCKOUT_S * 1e6)
+    for k in range(PROBES):
+        t = t0 + 4000 * k
+        data = neighbour_frame(snd, 1, t, 1000 + k, (10.0 + 0.1 * (t - t0) * 1e-6, 0.0, -5.0))
+        b._handle(data, h.addrs[2], "nb", rx_us=t)
+    s = b.meas.table.latest.get(1)
+    tr = b.meas.table.tracks[1]
+    if s is None or s.t_us != t0 + 4000 * (PROBES - 1) or tr.quarantined:
+        raise C.Violation(f"the genuine neighbour 1 is still locked out {LOCKOUT_S + 0.004 * PROBES:g} s after the input: "
+                          f"held sample at {None if s is None else s.t_us - t0} us from the probes' start, "
+                          f"quarantined {tr.quarantined}, stats {b.meas.table.stats[1]}")  # fmt: skip
+
+
 def run_neighbour(data: bytes) -> None:
     s = decode(data)
     h = BridgeHarness(s.flags, neighbour_path=True)
     for c in s.chunks:
         h.feed(c.meta, c.data)
+    if not h.signed:
+        genuine_rejoins(h)

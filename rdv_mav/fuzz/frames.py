@@ -128,15 +128,21 @@ _INT_RANGE = {"b": (-128, 127), "B": (0, 255), "h": (-32768, 32767), "H": (0, 65
               "I": (0, 2**32 - 1), "q": (-2**63, 2**63 - 1), "Q": (0, 2**64 - 1), "c": (0, 255)}  # fmt: skip
 
 
+FLT_MAX = 3.4028234663852886e38
+
+
 def mutate_value(code: int | str, size: int, v, rnd: Random):
     """A new value for one field of struct type ``code`` (edges most of the time, else nearby)."""
-    if code in ("f", "d"):
+    if code == "f":
+        x = mutate_value("d", size, v, rnd)
+        return x if not abs(x) > FLT_MAX else math.copysign(FLT_MAX if rnd.random() < 0.5 else math.inf, x)
+    if code == "d":
         r = rnd.random()
         if r < 0.45:
             return rnd.choice(_FLOATS)
         if r < 0.7 and isinstance(v, float) and math.isfinite(v):
             return v * rnd.choice((1.0001, 0.9999, 2.0, 0.5, -1.0, 10.0, 1e3, 1e-3)) + rnd.choice((0.0, 1e-3, -1e-3))
-        return rnd.uniform(-1, 1) * 10 ** rnd.randint(-3, 38 if code == "f" else 300)
+        return rnd.uniform(-1, 1) * 10 ** rnd.randint(-3, 300)
     if code == "s":
         choice = rnd.randrange(4)
         if choice == 0:
