@@ -113,25 +113,44 @@ def bridge_seeds(neighbour_path: bool) -> dict[str, bytes]:
 
 
 # --- the SITL (what a bridge / ground station sends it) ---------------------------------------
+class _Raw(bytes):
+    """Already a frame (packed by another sender): passed through as is."""
+
+
+class _Lazy(dict):
+    """name -> frame, each packed (and signed: one signing timestamp) only when asked for."""
+
+    def __missing__(self, name):
+        return self.make[name]()
+
+
 def sitl_frames(snd: Sender, t_ms: int, ardu: bool, thrust: float = 0.5) -> dict[str, bytes]:
+    """What a bridge (``snd``) sends a SITL, by name; each frame packed when first asked for."""
+    out = _Lazy()
+    out.make = {k: (lambda v=v: (lambda x: bytes(x) if isinstance(x, _Raw) else snd(x))(v()))
+                for k, v in _sitl_messages(snd, t_ms, ardu, thrust).items()}
+    return out
+
+
+def _sitl_messages(snd: Sender, t_ms: int, ardu: bool, thrust: float) -> dict:
     m = mavlink
     return {
-        "setpoint": snd(m.MAVLink_set_attitude_target_message(t_ms, 2, 1, 128, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, thrust)),
-        "actuator": snd(m.MAVLink_set_actuator_control_target_message(t_ms * 1000, 0, 2, 1, [0.1, -0.1, 0.0, thrust, 0, 0, 0, 0])),
-        "interval": snd(m.MAVLink_command_long_message(2, 1, 511, 0, 31, 4000, 0, 0, 0, 0, 0)),
-        "request": snd(m.MAVLink_command_long_message(2, 1, 512, 0, 49, 0, 0, 0, 0, 0, 0)),
-        "caps": snd(m.MAVLink_command_long_message(2, 1, 520, 0, 1, 0, 0, 0, 0, 0, 0)),
-        "mode": snd(m.MAVLink_command_long_message(2, 1, 176, 0, 1, 4 if ardu else 6, 0, 0, 0, 0, 0)),
-        "arm": snd(m.MAVLink_command_long_message(2, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)),
-        "disarm": snd(m.MAVLink_command_long_message(2, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0)),
-        "land": snd(m.MAVLink_command_long_message(2, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)),
-        "takeoff": snd(m.MAVLink_command_int_message(2, 1, 0, 22, 0, 0, 0, 0, 0, 0, 0, 0, 5.0)),
-        "param_list": snd(m.MAVLink_param_request_list_message(2, 1)),
-        "param_read": snd(m.MAVLink_param_request_read_message(2, 1, b"MPC_THR_HOVER", -1)),
-        "param_set": snd(m.MAVLink_param_set_message(2, 1, b"MPC_THR_HOVER", 0.45, 9)),
-        "timesync": snd(m.MAVLink_timesync_message(0, 5555)),
-        "heartbeat": snd(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)),
-        "neighbour": neighbour_frame(Sender(snd.mav.srcSystem, 191, None, lambda: 0), 2, t_ms * 1000, t_ms, (0.0, 10.0, -5.0)),
+        "setpoint": lambda: m.MAVLink_set_attitude_target_message(t_ms, 2, 1, 128, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, thrust),
+        "actuator": lambda: m.MAVLink_set_actuator_control_target_message(t_ms * 1000, 0, 2, 1, [0.1, -0.1, 0.0, thrust, 0, 0, 0, 0]),
+        "interval": lambda: m.MAVLink_command_long_message(2, 1, 511, 0, 31, 4000, 0, 0, 0, 0, 0),
+        "request": lambda: m.MAVLink_command_long_message(2, 1, 512, 0, 49, 0, 0, 0, 0, 0, 0),
+        "caps": lambda: m.MAVLink_command_long_message(2, 1, 520, 0, 1, 0, 0, 0, 0, 0, 0),
+        "mode": lambda: m.MAVLink_command_long_message(2, 1, 176, 0, 1, 4 if ardu else 6, 0, 0, 0, 0, 0),
+        "arm": lambda: m.MAVLink_command_long_message(2, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+        "disarm": lambda: m.MAVLink_command_long_message(2, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),
+        "land": lambda: m.MAVLink_command_long_message(2, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0),
+        "takeoff": lambda: m.MAVLink_command_int_message(2, 1, 0, 22, 0, 0, 0, 0, 0, 0, 0, 0, 5.0),
+        "param_list": lambda: m.MAVLink_param_request_list_message(2, 1),
+        "param_read": lambda: m.MAVLink_param_request_read_message(2, 1, b"MPC_THR_HOVER", -1),
+        "param_set": lambda: m.MAVLink_param_set_message(2, 1, b"MPC_THR_HOVER", 0.45, 9),
+        "timesync": lambda: m.MAVLink_timesync_message(0, 5555),
+        "heartbeat": lambda: m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3),
+        "neighbour": lambda: _Raw(neighbour_frame(Sender(snd.mav.srcSystem, 191, None, lambda: 0), 2, t_ms * 1000, t_ms, (0.0, 10.0, -5.0))),
     }
 
 

@@ -62,6 +62,7 @@ def scenario(variant: int):
         sitl["signing_key_dir"] = C.key_dir()
     if variant & 2:
         sitl["autopilot"] = "ardupilot"
+        sitl["ekf_position_ready_s"] = 0.0  # GUIDED at once, not after 20 s of simulated warm-up
         raw.setdefault("bridge", {})["autopilot"] = "ardupilot"
     sc = parse_scenario(raw, str(C.PAPER))
     return sc, parse_sitl(sc)
@@ -85,6 +86,7 @@ class SitlHarness:
 
         s = self.s
         snd = Sender(2, 191, C.autopilot_key(2) if signed else None, s._sign_clock_us)
+        s._jump_to_release_time()  # as run() does: the warm-up's seconds (ArduPilot's position estimate) at once
         for k in range(12):
             s.handle_datagram(1, sitl_frames(snd, int(round(s.t * 1000)), ardu)["setpoint"], self.addrs[0])
             self.tick()
