@@ -87,11 +87,18 @@ RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # wh
 OWN_QUATERNION_TOLERANCE = 0.01  # | |q|^2 - 1 | above this: not an attitude (a zero q crashed the tick; D70)
 
 
-def _own_sample_ok(is_attitude: bool, values) -> bool:
-    """Own telemetry the bridge may use: all finite, and an attitude quaternion of unit norm."""
+def _own_sample_ok(is_attitude: bool, values, lim: NeighbourLimits | None) -> bool:
+    """Own telemetry the bridge may use (D70): all finite; an attitude quaternion of unit norm; and
+    within the physical bounds it holds its neighbours to (bridge.neighbour_max_*: the same vehicles),
+    else its own RDV_NEIGHBOUR_STATE would get it quarantined by them."""
     if not all(map(math.isfinite, values)):
         return False
-    return not is_attitude or abs(sum(c * c for c in values[:4]) - 1.0) <= OWN_QUATERNION_TOLERANCE
+    if is_attitude:
+        if abs(sum(c * c for c in values[:4]) - 1.0) > OWN_QUATERNION_TOLERANCE:
+            return False
+        return lim is None or sum(c * c for c in values[4:7]) <= lim.max_rate_radps**2
+    return lim is None or (sum(c * c for c in values[0:3]) <= lim.max_position_m**2
+                           and sum(c * c for c in values[3:6]) <= lim.max_speed_mps**2)  # fmt: skip
 
 
 def _pct(xs: list[float], scale: float = 1.0) -> dict | None:
@@ -489,7 +496,7 @@ class Bridge:
                     self.hover_est.update(m.time_usec * 1e-6, (m.xacc, m.yacc, m.zacc), o.q, o.velocity_mps, self._x_sent)
             elif t in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and not _own_sample_ok(t == "ATTITUDE_QUATERNION", (
                     (m.q1, m.q2, m.q3, m.q4, m.rollspeed, m.pitchspeed, m.yawspeed) if t == "ATTITUDE_QUATERNION"
-                    else (m.x, m.y, m.z, m.vx, m.vy, m.vz))):  # fmt: skip
+                    else (m.x, m.y, m.z, m.vx, m.vy, m.vz)), self.meas.table.limits):  # fmt: skip
                 self.counters["rx_malformed"] += 1  # as the fast path (D70)
             elif t == "ATTITUDE_QUATERNION":
                 o = self.meas.own
@@ -522,7 +529,7 @@ class Bridge:
             return
         if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
             return
-        if name != "SYSTEM_TIME" and not _own_sample_ok(name == "ATTITUDE_QUATERNION", f[1:8]):
+        if name != "SYSTEM_TIME" and not _own_sample_ok(name == "ATTITUDE_QUATERNION", f[1:8], self.meas.table.limits):
             self.counters["rx_malformed"] += 1  # never used, nor relayed (fuzzing, D70)
             return
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]

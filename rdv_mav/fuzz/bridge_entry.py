@@ -174,6 +174,15 @@ class BridgeHarness:
             b._tick(self.t_us, b.ap_time_ms)
         self.check_sent()
 
+    def _check_own_neighbour_state(self, v: tuple) -> None:
+        """What the bridge computes itself (u, u_dot) must pass its neighbours' bounds (configured
+        alike): else a genuine vehicle would be quarantined by its neighbours."""
+        lim = self.b.meas.table.limits
+        u, u_dot = v[15], v[16]  # wire order: time_usec, x, y, z, seq, vx, vy, vz, q[4], rates[3], u, u_dot, ...
+        if lim is not None and not (0.0 <= u <= lim.u_max_N * (1 + 1e-6) and abs(u_dot) <= lim.max_u_dot_Nps * (1 + 1e-6)):
+            raise C.Violation(f"bridge sent u = {u}, u_dot = {u_dot} outside its neighbours' bounds "
+                              f"[0, {lim.u_max_N}], {lim.max_u_dot_Nps}: they would quarantine it")  # fmt: skip
+
     def check_sent(self) -> None:
         lim = self.b.limits
         for ep in (self.b.ap_ep, self.b.nb_ep):
@@ -184,6 +193,8 @@ class BridgeHarness:
                                          thrust_max=lim.thrust_max, max_torque=lim.max_torque_Nm, what="bridge")  # fmt: skip
                     elif not C.all_finite(v):
                         raise C.Violation(f"bridge sent message {msgid} with a non-finite value: {v}")
+                    elif msgid == C.MSG_RDV_NEIGHBOUR_STATE:
+                        self._check_own_neighbour_state(v)
             ep.sent.clear()
 
 
