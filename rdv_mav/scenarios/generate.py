@@ -85,7 +85,7 @@ def _ic_spec(t: Table, given: bool, default_seed: int) -> _ICSpec:
         seed=seed,
         count=count,
         positions=t.string("positions", dflt or "uniform_box", choices=POSITION_MODES),
-        position_scale_m=t.number("position_scale_m", 10.0, gt=0.0),
+        position_scale_m=t.number("position_scale_m", 10.0, gt=0.0, lt=1e7),  # < 10,000 km: 1e308 overflowed the draw (D70)
         velocities=t.string("velocities", dflt or "zero", choices=VELOCITY_MODES),
         speed_max_mps=t.number("speed_max_mps", 1.0, ge=0.0),
         attitudes=t.string("attitudes", dflt or "level", choices=ATTITUDE_MODES),
