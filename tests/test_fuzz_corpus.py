@@ -79,12 +79,13 @@ def test_mutator_output_differs_and_is_deterministic():
 
 
 def _spinning_input() -> bytes:
-    """Own telemetry claiming 1,000 rad/s of roll, then control ticks (lockstep SYSTEM_TIME)."""
+    """Own telemetry with 30 rad/s of roll (K_omega 10 N m s: 300 N m asked for, the guard allows 100),
+    then control ticks (lockstep SYSTEM_TIME)."""
     from rdv_mav.fuzz.seeds import Sender, _meta
     from rdv_mav.mavlink import dialect as mavlink
 
     snd = Sender(2, 1, None, lambda: 0)
-    chunks = [Chunk(_meta(0), snd(mavlink.MAVLink_attitude_quaternion_message(1000, 1.0, 0.0, 0.0, 0.0, 1000.0, 0.0, 0.0)))]
+    chunks = [Chunk(_meta(0), snd(mavlink.MAVLink_attitude_quaternion_message(1000, 1.0, 0.0, 0.0, 0.0, 30.0, 0.0, 0.0)))]
     for k in range(5):
         chunks.append(Chunk(_meta(0, True, 1), snd(mavlink.MAVLink_system_time_message(0, 1004 + 4 * k))))
     return encode(Sequence(16, chunks))  # lockstep, torque mode, flying
