@@ -3,9 +3,11 @@ handler sends, and :class:`Violation` (a property broke: the fuzzer reports it a
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import math
 import os
+import shutil
 import struct
 import tempfile
 from functools import lru_cache
@@ -42,6 +44,7 @@ def autopilot_key(vehicle_id: int) -> bytes:
 def key_dir() -> str:
     """A private folder with the fixed keys (mode 0600), made once per process."""
     d = Path(tempfile.mkdtemp(prefix="rdv-fuzz-keys-"))
+    atexit.register(shutil.rmtree, d, True)
     for j in range(1, N_VEHICLES + 1):
         for name, key in ((f"vehicle{j}.key", neighbour_key(j)), (f"autopilot{j}.key", autopilot_key(j))):
             fd = os.open(d / name, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
