@@ -96,6 +96,23 @@ class Phase(Enum):
 RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # while failsafe_mode is set
 
 
+OWN_QUATERNION_TOLERANCE = 0.01  # | |q|^2 - 1 | above this: not an attitude (a zero q crashed the tick; D70)
+
+
+def _own_sample_ok(is_attitude: bool, values, lim: NeighbourLimits | None) -> bool:
+    """Own telemetry the bridge may use (D70): all finite; an attitude quaternion of unit norm; and
+    within the physical bounds it holds its neighbours to (bridge.neighbour_max_*: the same vehicles),
+    else its own RDV_NEIGHBOUR_STATE would get it quarantined by them."""
+    if not all(map(math.isfinite, values)):
+        return False
+    if is_attitude:
+        if abs(sum(c * c for c in values[:4]) - 1.0) > OWN_QUATERNION_TOLERANCE:
+            return False
+        return lim is None or sum(c * c for c in values[4:7]) <= lim.max_rate_radps**2
+    return lim is None or (sum(c * c for c in values[0:3]) <= lim.max_position_m**2
+                           and sum(c * c for c in values[3:6]) <= lim.max_speed_mps**2)  # fmt: skip
+
+
 def _pct(xs: list[float], scale: float = 1.0) -> dict | None:
     if not xs:
         return None
@@ -395,12 +412,15 @@ class Bridge:
             return
         if frames is None:
             msgs = self._parse(data)
-            if any(not isinstance(m, mavlink.MAVLink_unknown) and m.get_type() != "BAD_DATA" for m in msgs) \
-                    or len(data) <= LOG_PREFIX:  # fmt: skip
-                self.tlog.write(self._rx_stamp(), data)
-            else:  # garbage is logged truncated, never whole (a flood must not fill the disk)
-                self.counters["rx_logged_truncated"] += 1
-                self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+            # each frame that parses is logged as itself (as whole MAVLink 2 frames are, below); the rest of the
+            # datagram is garbage, logged truncated, never whole (a flood must not fill the disk; fuzzing, D70)
+            good = [bytes(m.get_msgbuf()) for m in msgs if not isinstance(m, mavlink.MAVLink_unknown) and m.get_type() != "BAD_DATA"]
+            for frame in good:
+                self.tlog.write(self._rx_stamp(), frame)
+            if len(data) > sum(map(len, good)):
+                self.counters["rx_logged_truncated"] += len(data) > LOG_PREFIX
+                if not good:
+                    self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
             self._handle_slow(msgs, addr, origin)
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
@@ -528,6 +548,10 @@ class Bridge:
                 if self.hover_est is not None and self._x_sent is not None:
                     o = self.meas.own
                     self.hover_est.update(m.time_usec * 1e-6, (m.xacc, m.yacc, m.zacc), o.q, o.velocity_mps, self._x_sent)
+            elif t in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and not _own_sample_ok(t == "ATTITUDE_QUATERNION", (
+                    (m.q1, m.q2, m.q3, m.q4, m.rollspeed, m.pitchspeed, m.yawspeed) if t == "ATTITUDE_QUATERNION"
+                    else (m.x, m.y, m.z, m.vx, m.vy, m.vz)), self.meas.table.limits):  # fmt: skip
+                self.counters["rx_malformed"] += 1  # as the fast path (D70)
             elif t == "ATTITUDE_QUATERNION":
                 o = self.meas.own
                 self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
@@ -558,6 +582,9 @@ class Bridge:
                                       (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
             return
         if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
+            return
+        if name != "SYSTEM_TIME" and not _own_sample_ok(name == "ATTITUDE_QUATERNION", f[1:8], self.meas.table.limits):
+            self.counters["rx_malformed"] += 1  # never used, nor relayed (fuzzing, D70)
             return
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
             o = self.meas.own
