@@ -32,9 +32,11 @@ def parse_limits(t: Table) -> DemandLimits | None:
     return DemandLimits(rate, lo, hi, tilt)  # type: ignore[arg-type]
 
 
-def vehicle_bounds(weights: Any, alpha_N: float, b: float, max_thrust_N: float, drift_gain_N: float) -> list[DemandBounds]:
-    """Each vehicle's a-priori bounds (``weights`` the dense ``a_ij`` table)."""
-    return [demand_bounds(sum(row), b, alpha_N, max_thrust_N, drift_gain_N) for row in weights]
+def vehicle_bounds(weights: Any, alpha_N: float, b: float, max_thrust_N: float, drift_gain_N: float,
+                   anchor_gain_N: float = 0.0) -> list[DemandBounds]:  # fmt: skip
+    """Each vehicle's a-priori bounds (``weights`` the dense ``a_ij`` table). The ABSOLUTE anchor's
+    virtual leader (``anchor_gain_N`` = a_L, 0 when off) is one more neighbour of every vehicle (D73)."""
+    return [demand_bounds(sum(row) + anchor_gain_N, b, alpha_N, max_thrust_N, drift_gain_N) for row in weights]
 
 
 def check_limits(limits: DemandLimits | None, bounds: list[DemandBounds], origin: str) -> None:
@@ -61,5 +63,6 @@ def scenario_limits(sc: Any) -> tuple[DemandLimits | None, list[DemandBounds]]:
     raw = sc.raw.get("limits")
     lim = parse_limits(Table(raw, "limits", sc.source)) if isinstance(raw, dict) else None
     c = sc.controller
-    bounds = vehicle_bounds(sc.weights, c.alpha_w_N, c.b, sc.vehicle.max_thrust_N, c.drift_gain_N if c.drift_removal else 0.0)
+    bounds = vehicle_bounds(sc.weights, c.alpha_w_N, c.b, sc.vehicle.max_thrust_N, c.drift_gain_N if c.drift_removal else 0.0,
+                            c.anchor_gain_N if c.anchor else 0.0)  # fmt: skip
     return lim, bounds

@@ -388,7 +388,8 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
     from rdv_mav.config.limits import check_limits, parse_limits, vehicle_bounds
 
     check_limits(parse_limits(top.table("limits")),
-                 vehicle_bounds(weights, alpha, b, max_thrust, drift_gain if drift_on else 0.0), origin)  # fmt: skip
+                 vehicle_bounds(weights, alpha, b, max_thrust, drift_gain if drift_on else 0.0,
+                                anchor_gain if anchor_on else 0.0), origin)  # fmt: skip
 
     dt = top.table("disturbances")
     dist = DisturbanceParams(

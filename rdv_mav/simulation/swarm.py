@@ -75,11 +75,21 @@ def build_controller(scenario: Scenario, i: int) -> RendezvousController:
 
 
 def build_anchor(scenario: Scenario, i: int) -> AbsoluteAnchor | None:
-    """The ABSOLUTE group anchor of 0-based vehicle ``i`` (``controller.anchor``), or None when off."""
+    """The ABSOLUTE group anchor of 0-based vehicle ``i`` (``controller.anchor``), or None when off.
+
+    With a formation the target is the formation's centroid: vehicle ``i``'s virtual leader sits at
+    ``p* + d_i - mean_k d_k`` (D73), so the anchor and the offsets agree on one equilibrium (every
+    vehicle at its formation slot around ``p*``) instead of pulling the formation in towards ``p*``.
+    """
     c = scenario.controller
     if not c.anchor:
         return None
-    return AbsoluteAnchor(i + 1, c.anchor_gain_N, c.anchor_target_ned_m, mass_kg=scenario.vehicle.mass_kg,
+    target = tuple(c.anchor_target_ned_m)
+    if scenario.formation:
+        offs = [v.formation_offset_m for v in scenario.vehicles]
+        di = offs[i]
+        target = tuple(target[k] + di[k] - sum(d[k] for d in offs) / len(offs) for k in range(3))
+    return AbsoluteAnchor(i + 1, c.anchor_gain_N, target, mass_kg=scenario.vehicle.mass_kg,
                           gravity_mps2=scenario.gravity_mps2)  # fmt: skip
 
 
