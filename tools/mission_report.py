@@ -106,7 +106,7 @@ def report(out: Path, config: Path) -> dict:
         fp.append(s["flight_phases"])
     v1 = sitl["vehicles"][0]
     return {
-        "autopilot": sitl["vehicles"][0].get("autopilot", sc.raw.get("sitl", {}).get("autopilot")),
+        "autopilot": bridges[0]["autopilot"],
         "phases": [[p["phase"] for p in f["timeline"]] for f in fp],
         "failures": [f["failure"] for f in fp],
         "timeline_boot_s": {  # vehicle 1's
