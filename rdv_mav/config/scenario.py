@@ -459,7 +459,8 @@ def _separation(t: Table, model: VehicleModel, g: float, c: ControllerSpec, weig
     a_b = t.number("brake_accel_mps2", 0.5 * a_cap, gt=0.0)
     if a_b > a_cap:
         raise t.fail("brake_accel_mps2", a_b, f"must be <= separation.max_accel_mps2 = {a_cap:g}")
-    nominal = max((2.0 * sum(r) + (c.drift_gain_N if c.drift_removal else 0.0)) / model.mass_kg for r in weights)
+    a_L = c.anchor_gain_N if c.anchor else 0.0  # the anchor's virtual leader is one more neighbour (D73)
+    nominal = max((2.0 * (sum(r) + a_L) + (c.drift_gain_N if c.drift_removal else 0.0)) / model.mass_kg for r in weights)
     spec = SeparationSpec(
         min_distance_m=t.number("min_distance_m", gt=0.0),
         margin_m=t.number("margin_m", 0.2, ge=0.0),
