@@ -4,7 +4,7 @@ the bridges' summaries and tlogs. Used by tests/test_missions.py and to write th
 
     .venv/bin/python tools/mission_report.py RUN_FOLDER CONFIG
 
-Times: ``*_boot_s`` on the SITL's clock since boot (the bridges' shared clock before the release, as
+Lockstep runs only (``--clock lockstep``). Times: ``*_boot_s`` on the SITL's clock since boot (the bridges' shared clock before the release, as
 in the phase timeline); ``*_s`` after that on ground truth's clock (0 = the release = the hand-over).
 """
 
@@ -69,6 +69,9 @@ def report(out: Path, config: Path) -> dict:
     slot = [[d[k] - dmean[k] for k in range(3)] for d in offs]
     sitl = json.loads((out / "sitl" / "summary.json").read_text())
     swarm = json.loads((out / "summary.json").read_text())
+    if swarm.get("clock") != "lockstep":  # realtime: ground truth from boot, the phases on Unix time
+        raise SystemExit(f"{out}: a lockstep run is needed (clock {swarm.get('clock')!r}): the windows are "
+                         "counted from the release, ground truth's t = 0")
     bridges = [json.loads((out / f"bridge{i}" / "summary.json").read_text()) for i in range(1, n + 1)]
     times, gt = _ground_truth(out / "sitl" / "ground_truth.csv")
 
