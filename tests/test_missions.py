@@ -78,6 +78,8 @@ def test_formation_reached_separation_held_group_held_still(x500_px4):
     assert len(r["closest_approach_m"]) == 6
     assert min(r["closest_approach_m"].values()) > r["min_distance_m"], r["closest_approach_m"]
     assert r["separation_infeasible_ticks"] == [0] * 4
+    # the guard is on and filtered part of each approach (the closing vehicles), without ever being infeasible
+    assert all(0 < t < 3000 for t in r["separation_active_ticks"]), r["separation_active_ticks"]
     # the anchor: the centroid at the target altitude and position, the group at rest
     lo, hi = r["centroid_alt_error_last10_m"]
     assert -0.5 < lo <= hi < 0.5, (lo, hi)
