@@ -22,7 +22,6 @@ import argparse
 import copy
 import datetime as _dt
 import json
-import math
 import random
 import subprocess
 import sys
