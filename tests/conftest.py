@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import copy
+import os
 import tomllib
 from pathlib import Path
+
+# pymavlink's mavutil picks its wire protocol when it is first imported (MAVLink 2 only with
+# MAVLINK20 set) and keeps it for the process: set it here, before any test module can import
+# mavutil ahead of tests/sitl_harness.py (isort puts `from pymavlink import mavutil` first), so
+# every pymavlink client in the suite speaks MAVLink 2 whatever the order tests are collected in
+os.environ.setdefault("MAVLINK20", "1")
 
 import pytest
 
