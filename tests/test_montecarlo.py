@@ -217,16 +217,14 @@ def _wait_lines(path: Path, n: int, proc: subprocess.Popen, timeout: float = 60.
 
 
 def test_sigint_and_sigkill_then_resume_without_redoing_finished_trials(reference, tmp_path):
-    """SIGINT, then SIGKILL, then a rerun that finishes. 40 trials (~0.3 s each): the signals are
-    sent once 3 (then 2 more) trials are on disk, and a test process starved by a busy machine for
-    seconds must still find the run going (with 12 trials, 9 left after the third was not enough:
-    the run once finished before the SIGINT was delivered). Trials depend only on their index, so
-    the first 12 rows are the 12-trial reference's."""
+    """SIGINT, then SIGKILL, then a rerun that finishes. The child inherits this process's signal
+    dispositions: under a pytest-xdist worker, or as a background job of a non-interactive shell,
+    SIGINT arrives ignored, and the CLI must install its own handler (it once did not, and ran to
+    the end through the SIGINT)."""
     _, study, res = reference
-    n = 40
     out = tmp_path / "resume"
     jl = out / "results.jsonl"
-    args = (str(study.origin), "--trials", str(n), "--workers", "1", "--chunk-size", "1", "--out", str(out), "--no-plots")
+    args = (str(study.origin), "--trials", "12", "--workers", "1", "--chunk-size", "1", "--out", str(out), "--no-plots")
 
     p = _cli(*args)
     _wait_lines(jl, 3, p)
@@ -236,7 +234,7 @@ def test_sigint_and_sigkill_then_resume_without_redoing_finished_trials(referenc
     assert "interrupted" in err and "rerun the same command to resume" in err
     first = jl.read_bytes()
     n1 = len(first.splitlines())
-    assert 3 <= n1 < n
+    assert 3 <= n1 < 12
 
     p = _cli(*args, start_new_session=True)  # its own group: the kill reaches only what we started
     _wait_lines(jl, n1 + 2, p)
@@ -245,18 +243,17 @@ def test_sigint_and_sigkill_then_resume_without_redoing_finished_trials(referenc
     second = jl.read_bytes()
     assert second.startswith(first)  # finished trials were kept, not rewritten
     n2 = len(second.splitlines())
-    assert n1 < n2 < n
+    assert n1 < n2 < 12
 
     p = _cli(*args)
-    rc, stdout, err = _finish(p, timeout=180.0)
+    rc, stdout, err = _finish(p)
     assert rc == 0, err
-    assert f"resuming: {n2} of {n} trials already" in err
+    assert f"resuming: {n2} of 12 trials already" in err
     lines = jl.read_bytes().splitlines()
     trials = [json.loads(x)["trial"] for x in lines]
-    assert len(lines) == n and sorted(trials) == list(range(n))  # each trial exactly once
+    assert len(lines) == 12 and sorted(trials) == list(range(12))  # each trial exactly once
     assert jl.read_bytes().startswith(second)
-    ref = _rows(res.out)
-    assert _rows(out)[: len(ref)] == ref
+    assert _rows(out) == _rows(res.out)
     assert "ETA" in err and "converged (" in stdout
 
 

@@ -84,7 +84,11 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, EngineUnavailable, OutDirError) as e:
         return _fail(str(e))
     log = (lambda m: None) if args.quiet else (lambda m: print(f"[montecarlo] {m}", file=sys.stderr, flush=True))
+    # SIGINT and SIGTERM stop the study with its finished trials kept, as they stop the SITL, the
+    # bridge and the swarm; installed explicitly, since Python leaves SIGINT ignored when it was
+    # ignored at start (a background job of a non-interactive shell, a pytest-xdist worker's child)
     old = signal.signal(signal.SIGTERM, _sigterm)
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         res = run_study(
             study, args.trials, out, engine=engine, workers=args.workers or default_workers(), dask_address=args.dask,
@@ -101,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     finally:
         signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)
     s = res.summary
     s_out = {"component": "montecarlo", "study": study.name, "config": study.origin, **study.identity(engine, args.chunk_size or study.default_chunk_size), "trials_requested": args.trials,
              "ran_now": res.ran_now, "resumed_from": res.resumed_from, "errors": res.errors, **s}  # fmt: skip
