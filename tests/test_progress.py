@@ -103,6 +103,21 @@ def test_study_progress_counts_trials_only_when_they_are_done():
     assert done == ["[montecarlo] 0/3", "[montecarlo] 1/3", "[montecarlo] 2/3", "[montecarlo] 3/3"]
 
 
+def test_a_chunk_report_arriving_after_its_results_is_not_counted_again():
+    """With pool workers a chunk's last progress report and its results come back on different
+    queues: the report can arrive second. Seen in a suite run as '6/4 trials done (150.0 %)'."""
+    out = io.StringIO()
+    sp = StudyProgress(Progress("montecarlo", stream=out, every_s=1e9, clock=FakeClock()), 4, 0, 4, sequential=True)
+    sp.chunk(0, 0.5, 2)
+    sp.chunk(2, 0.5, 2)
+    sp.finished(0, 2, 0)
+    sp.chunk(0, 1.0, 2)  # late: chunk 0 is already counted
+    sp.finished(2, 2, 0)
+    sp.chunk(2, 1.0, 2)
+    counts = [int(ln.split("] ")[1].split("/")[0]) for ln in out.getvalue().splitlines()]
+    assert max(counts) == 4 and counts[-1] == 4, out.getvalue()
+
+
 # --- the commands ------------------------------------------------------------------------------
 
 

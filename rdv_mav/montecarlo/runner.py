@@ -195,18 +195,24 @@ class StudyProgress:
         self.running: dict[int, tuple[int, float]] = {}  # first index -> (trials, fraction simulated)
         self.not_converged = 0
         self._shown: tuple[int, int] | None = None
+        # chunks already counted as finished: a pool worker's last progress report for a chunk can
+        # arrive after the chunk's results (two queues), and must not make it "running" again
+        self._closed: set[int] = set()
 
     def _done(self) -> int:
         within = sum(int(n * f + 1e-9) for n, f in self.running.values()) if self.sequential else 0
         return self.done + within
 
     def chunk(self, first: int, fraction: float, size: int) -> None:
+        if first in self._closed:
+            return
         before = self._done()
         self.running[first] = (size, min(max(fraction, 0.0), 1.0))
         self._show(force=self._done() > before)
 
     def finished(self, first: int, n: int, not_converged: int) -> None:
         self.running.pop(first, None)
+        self._closed.add(first)
         self.finished_now += n
         self.done += n
         self.not_converged = not_converged
