@@ -33,11 +33,36 @@ def _free(port: int) -> bool:
         s.close()
 
 
+def port_range() -> tuple[int, int]:
+    """This test process's share of the ports tests pick from: below the kernel's ephemeral range
+    (ip_local_port_range, 32768 by default), where the source ports of other processes' unbound
+    sockets are assigned and could take a port between our check and our bind, and split between
+    pytest-xdist workers so two tests running at once never draw the same block."""
+    low_eph = 32768
+    try:
+        low_eph = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        pass
+    lo, hi = 10000, max(low_eph, 20000)
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:]
+    k = int(worker) if worker.isdigit() else 0
+    count = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1))
+    span = (hi - lo) // count
+    return lo + (k % count) * span, lo + (k % count + 1) * span
+
+
+def random_port_base(width: int) -> int:
+    """A random base for ``width`` consecutive ports in this process's share (:func:`port_range`)."""
+    lo, hi = port_range()
+    return random.Random(os.getpid() ^ time.monotonic_ns()).randrange(lo, hi - width)
+
+
 def free_port_block(n: int) -> tuple[int, int, int]:
     """``(bind_base, offboard_base, gcs_port)`` with all 2n+1 UDP ports free on 127.0.0.1."""
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    lo, hi = port_range()
     for _ in range(200):
-        base = rng.randrange(20000, 60000 - 4 * n - 8)
+        base = rng.randrange(lo, hi - 4 * n - 8)
         bind, off, gcs = base, base + n + 2, base + 2 * n + 4
         if all(_free(p) for p in [*range(bind, bind + n), *range(off, off + n), gcs]):
             return bind, off, gcs

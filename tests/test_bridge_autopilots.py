@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -16,7 +15,7 @@ import pytest
 from pymavlink import mavutil
 
 from rdv_mav.mavlink.tlog import iter_tlog
-from tests.sitl_harness import PAPER, ROOT, command, sitl, wait
+from tests.sitl_harness import PAPER, ROOT, command, random_port_base, sitl, wait
 from tests.test_bridge_failsafe import _mode_changes, bridge
 
 ARDU = ("sitl.autopilot=\"ardupilot\"", "sitl.ekf_position_ready_s=6.0", "controller.output_mode=\"rate\"",
@@ -166,7 +165,7 @@ def test_three_vehicles_in_rate_mode_fly_both_personalities_with_one_config(tmp_
     ref = FixedStepSimulator(load_scenario(THREE)).run(16.0).summary["time_to_rendezvous_s"]
     out = tmp_path / "run"
     w = 10
-    base = random.Random().randrange(30000, 60000 - 4 * w)
+    base = random_port_base(4 * w)
     sets = [f'sitl.autopilot="{autopilot}"', f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + w}",
             f"sitl.gcs_port={base + 2 * w}", f"bridge.neighbour_port_base={base + 3 * w}"]  # fmt: skip
     cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(THREE), "--clock", clock, "--duration", "16", "--quiet",

@@ -24,7 +24,7 @@ from rdv_mav.control.separation import (
     stale_ball,
 )
 from rdv_mav.simulation import FixedStepSimulator
-from tests.sitl_harness import ROOT
+from tests.sitl_harness import ROOT, random_port_base
 
 DENSE = ROOT / "configs" / "separation_dense.toml"
 FOUR = ROOT / "configs" / "separation_four.toml"
@@ -167,7 +167,7 @@ def test_guard_over_mavlink_lockstep_rate_mode_on_ground_truth(tmp_path):
     bridge's log re-executes bit-exactly."""
     out = tmp_path / "run"
     w = 10
-    base = random.Random().randrange(30000, 60000 - 4 * w)
+    base = random_port_base(4 * w)
     sets = [f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + w}", f"sitl.gcs_port={base + 2 * w}",
             f"bridge.neighbour_port_base={base + 3 * w}"]  # fmt: skip
     cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(FOUR), "--clock", "lockstep", "--duration", "8", "--quiet",
@@ -216,7 +216,7 @@ def test_realtime_bridge_sends_its_state_to_every_vehicle_not_only_graph_neighbo
     from rdv_mav.bridge.daemon import Bridge
     from rdv_mav.mavlink import rdv_mav_dialect as mavlink
 
-    base = random.Random().randrange(30000, 60000 - 50)
+    base = random_port_base(50)
     sc = load_scenario(FOUR, [f"bridge.neighbour_port_base={base}", f"bridge.autopilot_port_base={base + 20}"])
     socks = []
     b = None

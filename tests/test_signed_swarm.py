@@ -5,12 +5,11 @@ still meet. Real SITL (its radio relays the signed frames as they are) and real 
 from __future__ import annotations
 
 import json
-import random
 import shutil
 import subprocess
 import sys
 
-from tests.sitl_harness import ROOT
+from tests.sitl_harness import ROOT, random_port_base
 
 THREE = ROOT / "configs" / "three_rate.toml"
 
@@ -41,7 +40,7 @@ def test_a_vehicle_with_the_wrong_key_is_isolated_and_the_others_meet(tmp_path):
     (tmp_path / "keys_bad" / "vehicle3.key").write_bytes(bytes(range(32)))  # not the key the others hold
     (tmp_path / "keys_bad" / "vehicle3.key").chmod(0o600)
     w = 10
-    base = random.Random().randrange(30000, 60000 - 4 * w)
+    base = random_port_base(4 * w)
     sets = [f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + w}", f"sitl.gcs_port={base + 2 * w}",
             f"bridge.neighbour_port_base={base + 3 * w}"]  # fmt: skip
     out = tmp_path / "run"
