@@ -79,3 +79,20 @@ def ardu_breach(ap, rel_ned_m) -> str | None:
     if types & ARDU_FENCE_CIRCLE and math.hypot(rel_ned_m[0], rel_ned_m[1]) > ap.pval("FENCE_RADIUS"):
         return "Fence Breached: Circle"
     return None
+
+
+def new_breach(ap, breach, rel_ned_m) -> str | None:
+    """The reason for a breach that starts now, else None: not flying (disarmed, on the ground or
+    crashed), inside the fence (which also clears the latch), or still outside since the breach
+    already acted on. Each personality acts once per breach, as both autopilots do; ``breach`` is
+    :func:`px4_breach` or :func:`ardu_breach`."""
+    if not ap.armed or not ap.in_air or ap.crashed:
+        return None
+    why = breach(ap, rel_ned_m)
+    if why is None:
+        ap.fence_breached = False
+        return None
+    if ap.fence_breached:
+        return None
+    ap.fence_breached = True
+    return why

@@ -183,6 +183,7 @@ class Sitl:
         # with the separation guard on (safety data go all-to-all, docs/separation.md)
         self.neighbours = [scenario.link_neighbours(i) for i in range(scenario.n)]
         self.wall_start = 0.0
+        self.boot_unix_s: float | None = None
         self.wall_release: float | None = None
 
     # --- setup ---------------------------------------------------------------------------------
@@ -785,6 +786,7 @@ class Sitl:
         self.transport.open()
         self._open_ground_truth()
         self.wall_start = time.perf_counter()
+        self.boot_unix_s = time.time()  # simulated time 0 (realtime: the clock TIMESYNC answers with)
         old = {}
         if not isinstance(self.transport, LoopbackTransport):
             for sig in (signal.SIGINT, signal.SIGTERM):
@@ -941,6 +943,7 @@ class Sitl:
             "release_time_s": self.t_release,
             "scenario_time_s": sim_since_release,
             "wall_time_s": wall,
+            "boot_unix_s": self.boot_unix_s,
             "realtime_factor_since_release": (sim_since_release / wall_since_release) if wall_since_release else None,
             "hover_throttle": self.sc.vehicle.mass_kg * self.sc.gravity_mps2 / self.sc.vehicle.max_thrust_N,
             "ground_truth_rows": self.gt_rows,

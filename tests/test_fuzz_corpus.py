@@ -20,7 +20,7 @@ CORPUS = Path(__file__).parent / "fuzz_corpus"
 CASES = sorted((e, p) for e in ENTRIES for p in (CORPUS / e).glob("*.bin"))
 # inputs per entry point for the seeded run: a few seconds each on a quiet machine
 SEEDED_RUNS = {"sitl": 150, "bridge_autopilot": 600, "bridge_neighbour": 600, "link_proxy": 1500,
-               "tlog_reader": 4000, "config_reader": 800}  # fmt: skip
+               "tlog_reader": 4000, "config_reader": 800, "stream_parser": 3000}  # fmt: skip
 
 
 @pytest.mark.parametrize("entry,path", CASES, ids=[f"{e}/{p.name}" for e, p in CASES])
@@ -169,3 +169,41 @@ def test_neighbour_harness_catches_a_lockout(monkeypatch):
     monkeypatch.setattr(measurement.NeighbourLimits, "from_config", classmethod(lax))
     with pytest.raises(C.Violation, match="locked out"):
         run(data)
+
+
+def test_stream_harness_catches_a_parser_without_crc_check(monkeypatch):
+    """The serial/TCP stream parser drops a frame whose CRC does not match; with the check broken
+    (every CRC accepted), the harness's independent checksum reports the frame it returned."""
+    from rdv_mav.bridge import connection
+    from rdv_mav.fuzz.seeds import stream_seeds
+
+    run = ENTRIES["stream_parser"].run_one()
+    frame = bytearray(decode(stream_seeds()["seed-clean"]).chunks[2].data)
+    frame[-1] ^= 0x55  # a corrupted CRC
+    bad = encode(Sequence(0, [Chunk(0, bytes(frame))]))
+    run(bad)  # the parser drops it as garbage: nothing to report
+    monkeypatch.setattr(connection, "_crc", lambda data, extra: int.from_bytes(bytes(frame[-2:]), "little"))
+    with pytest.raises(C.Violation, match="wrong CRC"):
+        run(bad)
+
+
+def test_stream_harness_catches_a_parse_that_depends_on_the_cut(monkeypatch):
+    """A parser that forgets a partial frame between reads loses every frame a read cut in two;
+    the harness compares the cut stream's parse with the whole stream's and reports it."""
+    from rdv_mav.bridge import connection
+    from rdv_mav.fuzz.seeds import stream_seeds
+
+    run = ENTRIES["stream_parser"].run_one()
+    cut = stream_seeds()["seed-cut"]
+    run(cut)
+    feed = connection.StreamParser.feed
+
+    def forgetful(self, data):
+        out = feed(self, data)
+        self._skip(len(self.buf))
+        self.buf.clear()
+        return out
+
+    monkeypatch.setattr(connection.StreamParser, "feed", forgetful)
+    with pytest.raises(C.Violation, match="depends on how the stream was cut"):
+        run(cut)

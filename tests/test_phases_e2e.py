@@ -14,14 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from rdv_mav.mavlink.tlog import iter_tlog
+from rdv_mav.mavlink.tlog import setpoints_and_armed
 from tests.sitl_harness import ROOT, free_port_block
 
 THREE = ROOT / "configs" / "three_rate.toml"
 GROUND = ("sitl.start_on_ground=true", "bridge.phases.enabled=true", "bridge.phases.takeoff_alt_m=5.0",
           "bridge.phases.start_lead_s=3.0", "sitl.lockstep_release_s=0")  # fmt: skip
 ARDU = ("sitl.autopilot=\"ardupilot\"",)
-ATT_TARGET, HEARTBEAT = 82, 0
 
 
 def _ports(n: int = 3) -> tuple[list[str], int]:
@@ -42,18 +41,6 @@ def _bridge(out: Path, i: int) -> dict:
 
 def _phases(s: dict) -> list[str]:
     return [p["phase"] for p in s["flight_phases"]["timeline"]]
-
-
-def _setpoints_and_arming(tlog: Path, sysid: int):
-    """Control setpoints sent (stamp, armed per the autopilot's last heartbeat before it)."""
-    armed, out = False, []
-    for _, p in iter_tlog(tlog):
-        mid = p[7] | (p[8] << 8) | (p[9] << 16)
-        if mid == HEARTBEAT and p[5] == sysid and p[6] == 1:
-            armed = bool(p[10 + 6] & 128)  # custom_mode u32, type, autopilot, base_mode
-        elif mid == ATT_TARGET and p[6] == 191:
-            out.append((int.from_bytes(p[10:14], "little"), armed))
-    return out
 
 
 def _keys(tmp_path: Path, sets: list[str]) -> Path:
@@ -90,6 +77,7 @@ def test_from_the_ground_take_off_hand_over_together_run_and_land(tmp_path, auto
         if autopilot == "ardupilot":
             want.insert(1, "mode")
         assert _phases(s) == want, (i, fp["timeline"])
+        assert s["phase"] == "flight" and s["flight_phase"] == "landed", (s["phase"], s.get("flight_phase"))
         assert fp["failure"] is None and fp["confirmed_mask"] == 7 and fp["link"]["dropped"]["signature"] == 0, fp["link"]
         # (a "future" drop is possible before the release: the SITL's clock reaches each bridge at its own wall moment)
         assert fp["link"]["dropped"]["wrong_sender"] == fp["link"]["dropped"]["bounds"] == 0, fp["link"]
@@ -97,7 +85,7 @@ def test_from_the_ground_take_off_hand_over_together_run_and_land(tmp_path, auto
         starts.add(fp["start_s"])
         # the hand-over is noticed on the pre-release (wall-paced) telemetry: within a few ms of the start
         assert 0.0 <= fp["handover_s"] - fp["start_s"] < 0.1, fp
-        sent = _setpoints_and_arming(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
+        sent = setpoints_and_armed(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
         assert sent and all(armed for _, armed in sent), "a setpoint went to a disarmed vehicle"
         control = sorted({t for t, _ in sent if t > 0})  # stamp 0: the hover stream before the release
         first_ticks.add(control[0])
@@ -135,7 +123,7 @@ def test_an_arming_refusal_ends_failed_with_the_reason_and_the_others_land(tmp_p
         assert _phases(s) == ["health", "arm", "takeoff", "wait_start", "land", "landed"], s["flight_phases"]["timeline"]
         assert "not ready: [2]" in s["flight_phases"]["timeline"][-2]["why"]
         assert s["time_in_offboard_s"] == 0.0 and s["counters"]["ticks"] == 0  # never handed over
-        sent = _setpoints_and_arming(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
+        sent = setpoints_and_armed(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
         assert all(armed for _, armed in sent)
 
 
@@ -194,5 +182,5 @@ def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, sig
         dropped = s["flight_phases"]["link"]["dropped"]
         assert dropped["signature" if signed else "wrong_source"] >= 1, dropped
         assert not sitl["vehicles"][i - 1]["armed"]
-        sent = _setpoints_and_arming(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
+        sent = setpoints_and_armed(out / f"bridge{i}" / "bridge.tlog", sitl["vehicles"][i - 1]["system_id"])
         assert all(armed for _, armed in sent)

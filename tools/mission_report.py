@@ -16,22 +16,9 @@ import sys
 from pathlib import Path
 
 from rdv_mav.config import load_scenario
-from rdv_mav.mavlink.tlog import iter_tlog
+from rdv_mav.mavlink.tlog import setpoints_and_armed
 
-ATT_TARGET, HEARTBEAT = 82, 0
 FORMATION_TOLERANCE_M = 0.5  # "reached": every vehicle this close to its slot (relative GNSS bias up to 2 x 0.2 m)
-
-
-def _setpoints_and_arming(tlog: Path, sysid: int) -> list[tuple[int, bool]]:
-    """Control setpoints the bridge sent: (stamp, armed per the autopilot's last heartbeat before it)."""
-    armed, out = False, []
-    for _, p in iter_tlog(tlog):
-        mid = p[7] | (p[8] << 8) | (p[9] << 16)
-        if mid == HEARTBEAT and p[5] == sysid and p[6] == 1:
-            armed = bool(p[10 + 6] & 128)  # custom_mode u32, type, autopilot, base_mode
-        elif mid == ATT_TARGET and p[6] == 191:
-            out.append((int.from_bytes(p[10:14], "little"), armed))
-    return out
 
 
 def _ground_truth(path: Path) -> tuple[list[float], dict[int, list[dict]]]:
@@ -102,7 +89,7 @@ def report(out: Path, config: Path) -> dict:
 
     first_ticks, disarmed_setpoints, fp = set(), 0, []
     for i, s in enumerate(bridges):
-        sent = _setpoints_and_arming(out / f"bridge{i + 1}" / "bridge.tlog", sitl["vehicles"][i]["system_id"])
+        sent = setpoints_and_armed(out / f"bridge{i + 1}" / "bridge.tlog", sitl["vehicles"][i]["system_id"])
         disarmed_setpoints += sum(not armed for _, armed in sent)
         control = sorted({t for t, _ in sent if t > 0})
         first_ticks.add(control[0] if control else None)

@@ -31,6 +31,32 @@ from rdv_mav.simulation import FixedStepSimulator, build_controller, build_rigid
 PAPER = Path(__file__).resolve().parents[2] / "configs" / "paper_table1.toml"
 
 
+def machine_line(info: dict, quick: bool, numpy: bool = False) -> str:
+    """The first line of every suite's output: the machine, the load, and a --quick warning."""
+    np_part = f", numpy {info['numpy']}" if numpy else ""
+    return (f"machine: {info['cpu']} ({info['cores']} cores), Python {info['python']}{np_part}, "
+            f"load {info['loadavg_1min']:.2f}" + ("   [--quick: not for reporting]" if quick else ""))  # fmt: skip
+
+
+def swarm_cmd(config: Path, clock: str, duration: float, out: Path, sets: list[str], quiet: bool = False) -> list[str]:
+    """``rdv-mav swarm`` as a child process of this interpreter, with ``--set`` overrides."""
+    return [sys.executable, "-m", "rdv_mav", "swarm", str(config), "--clock", clock, "--duration", str(duration),
+            *(["--quiet"] if quiet else []), "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+
+
+def median_of(rows: list[dict], key: str):
+    """Median of ``rows[*][key]`` over the rows where it is a number; None when there is none."""
+    xs = [r[key] for r in rows if isinstance(r.get(key), (int, float)) and not isinstance(r.get(key), bool)]
+    return statistics.median(xs) if xs else None
+
+
+def write_json(json_path: str | None, doc: dict) -> None:
+    """``--json FILE``: the suite's results, and a line saying where they went."""
+    if json_path:
+        Path(json_path).write_text(json.dumps(doc, indent=2) + "\n")
+        print(f"wrote {json_path}")
+
+
 def machine_info() -> dict:
     cpu = platform.processor() or ""
     try:
@@ -159,8 +185,7 @@ def bench_simulator(quick: bool) -> list[dict]:
 
 def run_core_suite(json_path: str | None = None, quick: bool = False) -> int:
     info = machine_info()
-    print(f"machine: {info['cpu']} ({info['cores']} cores), Python {info['python']}, numpy {info['numpy']}, "
-          f"load {info['loadavg_1min']:.2f}" + ("   [--quick: not for reporting]" if quick else ""))  # fmt: skip
+    print(machine_line(info, quick, numpy=True))
     print("\ncontroller step, one vehicle (RC: eq. 7 + eq. 8 + eq. 5 with both derivative levels)")
     print(f"  {'neighbours':>10} {'fast median':>12} {'fast p99':>10} {'numpy ref median':>17} {'speed-up':>9}")
     ctrl = bench_controller(quick)
@@ -178,8 +203,6 @@ def run_core_suite(json_path: str | None = None, quick: bool = False) -> int:
         "paper_scenario_250Hz_ge_20x_realtime": bool(sim[0]["closed_loop_realtime_factor_median"] >= 20.0),
     }
     print("\ntargets: " + ", ".join(f"{k}: {'met' if v else 'NOT met'}" for k, v in targets.items()))
-    if json_path:
-        doc = {"suite": "core", "quick": quick, "machine": info, "controller": ctrl, "simulator": sim, "targets": targets}
-        Path(json_path).write_text(json.dumps(doc, indent=2) + "\n")
-        print(f"wrote {json_path}")
+    write_json(json_path, {"suite": "core", "quick": quick, "machine": info, "controller": ctrl, "simulator": sim,
+                           "targets": targets})  # fmt: skip
     return 0

@@ -25,14 +25,13 @@ from __future__ import annotations
 import json
 import os
 import random
-import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from rdv_mav.bench.core import PAPER, machine_info
+from rdv_mav.bench.core import PAPER, machine_info, machine_line, median_of, swarm_cmd, write_json
 
 TARGET = 2  # vehicle id of the flooded bridge
 RATE_HZ = 250.0
@@ -134,8 +133,7 @@ def run_once(flood: bool, duration: float) -> dict:
         sets = [f"sitl.bind_port_base={ports['bind']}", f"sitl.offboard_port_base={ports['offboard']}",
                 f"sitl.gcs_port={ports['gcs']}", f"bridge.neighbour_port_base={ports['neighbour']}",
                 f"controller.control_rate_hz={RATE_HZ:g}", "disturbances.enabled=false"]  # fmt: skip
-        cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--clock", "realtime", "--duration", str(duration),
-               "--quiet", "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+        cmd = swarm_cmd(PAPER, "realtime", duration, out, sets, quiet=True)
         sw = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         flooder = None
         flood_sent = None
@@ -203,17 +201,11 @@ def run_once(flood: bool, duration: float) -> dict:
         }
 
 
-def _median(rows: list[dict], key: str):
-    xs = [r[key] for r in rows if isinstance(r.get(key), (int, float))]
-    return statistics.median(xs) if xs else None
-
-
 def run_flood_suite(json_path: str | None = None, quick: bool = False) -> int:
     info = machine_info()
     dur = 20.0 if quick else 70.0
     rounds = 1 if quick else 3
-    print(f"machine: {info['cpu']} ({info['cores']} cores), Python {info['python']}, load {info['loadavg_1min']:.2f}"
-          + ("   [--quick: not for reporting]" if quick else ""))  # fmt: skip
+    print(machine_line(info, quick))
     print(f"realtime swarm (paper config, 5 bridges, {RATE_HZ:g} Hz, {dur:g} s); bridge {TARGET} flooded at 10x its "
           f"normal rate on both ports; medians over {rounds} rounds, alternating order")  # fmt: skip
     cols = ("telemetry_age_p99_ms", "period_p50_ms", "jitter_p99_ms", "neighbour_lost", "autopilot_wrong_source",
@@ -228,7 +220,7 @@ def run_flood_suite(json_path: str | None = None, quick: bool = False) -> int:
     result: dict = {"suite": "flood", "quick": quick, "machine": info, "duration_s": dur, "rounds": rounds,
                     "target_vehicle": TARGET, "control_rate_hz": RATE_HZ}  # fmt: skip
     for flood, name in ((False, "unflooded"), (True, "flooded")):
-        med = {c: _median(runs[flood], c) for c in cols}
+        med = {c: median_of(runs[flood], c) for c in cols}
         cells = "".join(f"{'-' if med[c] is None else format(med[c], '.3f' if isinstance(med[c], float) else 'd'):>14}"
                         for c in cols)  # fmt: skip
         print(f"  {name:<12}{cells}", flush=True)
@@ -245,7 +237,5 @@ def run_flood_suite(json_path: str | None = None, quick: bool = False) -> int:
     }
     result["targets"] = targets
     print("\ntargets (flooded run): " + ", ".join(f"{k} {'met' if v else 'NOT met'}" for k, v in targets.items()))
-    if json_path:
-        Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
-        print(f"wrote {json_path}")
+    write_json(json_path, result)
     return 0

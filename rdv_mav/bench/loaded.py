@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from rdv_mav.bench.core import PAPER, machine_info
+from rdv_mav.bench.core import PAPER, machine_info, machine_line, median_of, swarm_cmd, write_json
 from rdv_mav.bench.swarm import _ports
 from rdv_mav.mavlink.tlog import iter_tlog
 
@@ -74,8 +73,7 @@ def run_once(tuned: bool, duration: float) -> dict:
         out = Path(tmp) / "run"
         sets = [*_ports(5), "controller.control_rate_hz=250", "disturbances.enabled=false",
                 f"bridge.realtime.enabled={'true' if tuned else 'false'}"]  # fmt: skip
-        cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--clock", "realtime", "--duration", str(duration),
-               "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+        cmd = swarm_cmd(PAPER, "realtime", duration, out, sets)
         st0, tot0 = _cpu_times()
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         st1, tot1 = _cpu_times()
@@ -102,24 +100,18 @@ def run_once(tuned: bool, duration: float) -> dict:
         }
 
 
-def _median(rows: list[dict], key: str):
-    xs = [r[key] for r in rows if r.get(key) is not None]
-    return statistics.median(xs) if xs else None
-
-
 def run_loaded_suite(json_path: str | None = None, quick: bool = False) -> int:
     info = machine_info()
     dur = 6.0 if quick else 15.0
     rounds = 1 if quick else 3
-    print(f"machine: {info['cpu']} ({info['cores']} cores), Python {info['python']}, load {info['loadavg_1min']:.2f}"
-          + ("   [--quick: not for reporting]" if quick else ""))  # fmt: skip
+    print(machine_line(info, quick))
     print(f"realtime swarm (paper config, 5 bridges, 250 Hz, {dur:g} s) per run; worst bridge per run, medians over runs")
     cols = ("period_p50_ms", "jitter_p99_ms", "overruns_max", "setpoint_rate_hz_min", "sitl_attitude_interval_p99_ms", "steal_pct")
     head = f"  {'variant':<26}" + "".join(f"{c:>16}" for c in ("period p50 ms", "jitter p99 ms", "overruns", "setpoints Hz",
                                                               "SITL att p99 ms", "steal %"))  # fmt: skip
 
     def show(name: str, rows: list[dict]) -> dict:
-        med = {c: _median(rows, c) for c in cols + ("period_p99_ms", "jitter_max_ms", "telemetry_age_p99_ms")}
+        med = {c: median_of(rows, c) for c in cols + ("period_p99_ms", "jitter_max_ms", "telemetry_age_p99_ms")}
         cells = "".join(f"{'-' if med[c] is None else format(med[c], '.3f' if 'ms' in c else '.1f'):>16}" for c in cols)
         print(f"  {name:<26}{cells}", flush=True)
         return {"median": med, "runs": rows}
@@ -144,7 +136,5 @@ def run_loaded_suite(json_path: str | None = None, quick: bool = False) -> int:
     result["targets"] = {"loaded_tuned_jitter_p99_le_2ms": ok, "sched_fifo_granted": granted}
     print(f"\ntarget: tuned jitter p99 <= 2 ms under load: {'met' if ok else 'NOT met'}"
           + ("" if granted else " (SCHED_FIFO was refused: run as root or with CAP_SYS_NICE)"))  # fmt: skip
-    if json_path:
-        Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
-        print(f"wrote {json_path}")
+    write_json(json_path, result)
     return 0

@@ -21,18 +21,16 @@ Measured in the same run, interleaved so that the shared machine's load hits bot
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 import tracemalloc
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
 from rdv_mav.batched import BatchEngine, SwarmSpec
 from rdv_mav.batched.metrics import SpreadCalculator
-from rdv_mav.bench.core import PAPER, machine_info
+from rdv_mav.bench.core import PAPER, machine_info, machine_line, write_json
 from rdv_mav.config import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 
@@ -335,8 +333,7 @@ def run_scale_suite(*, quick: bool, json_path: str | None = None) -> dict:
     """Run the suite, print the table, optionally write JSON; returns the JSON-able results."""
     info = machine_info()
     repeats = 2 if quick else 5
-    print(f"machine: {info['cpu']} ({info['cores']} cores), Python {info['python']}, numpy {info['numpy']}, "
-          f"load {info['loadavg_1min']:.2f}" + ("   [--quick: not for reporting]" if quick else ""))  # fmt: skip
+    print(machine_line(info, quick, numpy=True))
     print("\nfull closed loop (sensors + RC law + command + RK4), ring lattice degree 4, median of "
           f"{repeats}; reference = plain numpy RK4 18-state + PD hover + re-orthonormalisation")
     print(f"  {'N':>6} {'closed loop':>14} {'reference':>14} {'ratio':>6} {'ctrl ns/veh':>12} {'RK4 ns/veh':>11} {'bytes/veh':>10}")
@@ -372,9 +369,7 @@ def run_scale_suite(*, quick: bool, json_path: str | None = None) -> dict:
           f"{'met' if targets['N1000_closed_loop_ge_half_reference'] else 'NOT met'})")
     doc = {"suite": "scale", "quick": quick, "machine": info, "vehicle_step": "one control evaluation + one RK4 step",
            "sizes": sizes, "degree": deg, "converged": conv, "metrics": met, "stacked_trials": st, "targets": targets}  # fmt: skip
-    if json_path:
-        Path(json_path).write_text(json.dumps(doc, indent=2) + "\n")
-        print(f"wrote {json_path}")
+    write_json(json_path, doc)
     return doc
 
 

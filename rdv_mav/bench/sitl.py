@@ -10,13 +10,11 @@
 
 from __future__ import annotations
 
-import json
 import statistics
 import threading
 import time
-from pathlib import Path
 
-from rdv_mav.bench.core import PAPER, machine_info
+from rdv_mav.bench.core import PAPER, machine_info, machine_line, write_json
 from rdv_mav.config import load_scenario
 from sim.autopilot import Mode
 from sim.config import parse_sitl
@@ -87,8 +85,7 @@ def realtime_timing(rate_hz: float, wall_s: float = 5.0) -> dict:
 
 def run_sitl_suite(json_path: str | None = None, quick: bool = False) -> int:
     info = machine_info()
-    print(f"machine: {info['cpu']} ({info['cores']} cores), Python {info['python']}, load {info['loadavg_1min']:.2f}"
-          + ("   [--quick: not for reporting]" if quick else ""))  # fmt: skip
+    print(machine_line(info, quick))
     print("\nSITL lockstep, 1 kHz physics, 250 Hz ticks, in-process responder (simulated s per wall s after release)")
     print(f"  {'vehicles':>8} {'lockstep':>10} {'physics only':>13}")
     lock = []
@@ -111,9 +108,6 @@ def run_sitl_suite(json_path: str | None = None, quick: bool = False) -> int:
               f"{r['interval_p50_ms_median']:.3f} ms, p99 {r['interval_p99_ms_max']:.3f} ms, max {r['interval_max_ms_max']:.3f} ms")  # fmt: skip
     target = bool(lock[0]["lockstep_realtime_factor_median"] >= 20.0)
     print(f"\ntarget lockstep >= 20x real time with 5 vehicles: {'met' if target else 'NOT met'}")
-    if json_path:
-        doc = {"suite": "sitl", "quick": quick, "machine": info, "lockstep": lock, "realtime": rt,
-               "targets": {"lockstep_5_vehicles_ge_20x": target}}  # fmt: skip
-        Path(json_path).write_text(json.dumps(doc, indent=2) + "\n")
-        print(f"wrote {json_path}")
+    write_json(json_path, {"suite": "sitl", "quick": quick, "machine": info, "lockstep": lock, "realtime": rt,
+                           "targets": {"lockstep_5_vehicles_ge_20x": target}})  # fmt: skip
     return 0

@@ -11,11 +11,10 @@ from __future__ import annotations
 import json
 import random
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-from rdv_mav.bench.core import PAPER, machine_info
+from rdv_mav.bench.core import PAPER, machine_info, machine_line, swarm_cmd, write_json
 from rdv_mav.config import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 
@@ -46,8 +45,7 @@ def _swarm(clock: str, rate: float, duration: float, config: Path = PAPER, n: in
         sets = [*_ports(n), f"controller.control_rate_hz={rate}"]
         if 1000.0 % rate:
             raise ValueError(rate)
-        cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(config), "--clock", clock, "--duration", str(duration),
-               "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+        cmd = swarm_cmd(config, clock, duration, out, sets)
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
         if p.returncode != 0:
             raise RuntimeError(f"swarm failed: {p.stderr[-2000:]}")
@@ -56,8 +54,7 @@ def _swarm(clock: str, rate: float, duration: float, config: Path = PAPER, n: in
 
 def run_swarm_suite(json_path: str | None = None, quick: bool = False) -> int:
     info = machine_info()
-    print(f"machine: {info['cpu']} ({info['cores']} cores), Python {info['python']}, load {info['loadavg_1min']:.2f}"
-          + ("   [--quick: not for reporting]" if quick else ""))  # fmt: skip
+    print(machine_line(info, quick))
     dur = 5.0 if quick else 30.0
     print(f"\nlockstep swarm, paper scenario with disturbances, {dur:g} s simulated (SITL + 5 bridge processes)")
     print(f"  {'control':>8} {'speed-up':>9} {'wall s':>7} {'bridge compute p50/p99 us':>27} {'in-process':>11}")
@@ -110,9 +107,6 @@ def run_swarm_suite(json_path: str | None = None, quick: bool = False) -> int:
         "realtime_250Hz_jitter_p99_le_2ms": bool(rt[0]["jitter_p99_ms"] <= 2.0),
     }
     print("\ntargets: " + ", ".join(f"{k}: {'met' if v else 'NOT met'}" for k, v in targets.items()))
-    if json_path:
-        Path(json_path).write_text(json.dumps({"suite": "swarm", "quick": quick, "machine": info, "lockstep": lock,
-                                               "realtime": rt, "capacity_250Hz": cap,
-                                               "targets": targets}, indent=2) + "\n")  # fmt: skip
-        print(f"wrote {json_path}")
+    write_json(json_path, {"suite": "swarm", "quick": quick, "machine": info, "lockstep": lock, "realtime": rt,
+                           "capacity_250Hz": cap, "targets": targets})  # fmt: skip
     return 0

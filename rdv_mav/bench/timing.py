@@ -24,11 +24,10 @@ from __future__ import annotations
 import json
 import statistics
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-from rdv_mav.bench.core import PAPER, machine_info
+from rdv_mav.bench.core import PAPER, machine_info, machine_line, swarm_cmd, write_json
 from rdv_mav.bench.swarm import _ports
 
 RATE_HZ = 250.0
@@ -67,8 +66,7 @@ def run_once(duration_s: float, rate_hz: float = RATE_HZ) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         sets = [*_ports(5), "disturbances.enabled=false", f"controller.control_rate_hz={rate_hz}"]
-        cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--clock", "realtime", "--duration", str(duration_s),
-               "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+        cmd = swarm_cmd(PAPER, "realtime", duration_s, out, sets)
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         if p.returncode != 0:
             raise RuntimeError(f"swarm failed (rc {p.returncode}): {p.stderr[-2000:]}")
@@ -120,8 +118,7 @@ def run_timing_suite(json_path: str | None = None, quick: bool = False, repeats:
     info = machine_info()
     n = repeats or (1 if quick else 3)
     dur = 3.0 if quick else 8.0
-    print(f"machine: {info['cpu']} ({info['cores']} cores), Python {info['python']}, load {info['loadavg_1min']:.2f}"
-          + ("   [--quick: not for reporting]" if quick else ""))  # fmt: skip
+    print(machine_line(info, quick))
     print(f"\nrealtime swarm (SITL + 5 bridge processes), {RATE_HZ:g} Hz control, {dur:g} s, {n} repeat(s); "
           "per repeat the worst bridge")  # fmt: skip
     runs = []
@@ -148,9 +145,6 @@ def run_timing_suite(json_path: str | None = None, quick: bool = False, repeats:
         "neighbour_age_max_lt_100ms": bool(m["neighbour_age_max_ms"] < 100.0),
     }
     print("\ntargets (medians): " + ", ".join(f"{k}: {'met' if v else 'NOT met'}" for k, v in targets.items()))
-    if json_path:
-        doc = {"suite": "timing", "quick": quick, "machine": info, "control_rate_hz": RATE_HZ, "duration_s": dur,
-               "repeats": runs, "medians": med, "targets": targets}  # fmt: skip
-        Path(json_path).write_text(json.dumps(doc, indent=2) + "\n")
-        print(f"wrote {json_path}")
+    write_json(json_path, {"suite": "timing", "quick": quick, "machine": info, "control_rate_hz": RATE_HZ,
+                           "duration_s": dur, "repeats": runs, "medians": med, "targets": targets})  # fmt: skip
     return 0

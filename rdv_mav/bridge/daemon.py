@@ -18,6 +18,7 @@ import selectors
 import signal
 import sys
 import time
+from array import array
 from enum import Enum
 from pathlib import Path
 
@@ -113,7 +114,7 @@ def _own_sample_ok(is_attitude: bool, values, lim: NeighbourLimits | None) -> bo
                            and sum(c * c for c in values[3:6]) <= lim.max_speed_mps**2)  # fmt: skip
 
 
-def _pct(xs: list[float], scale: float = 1.0) -> dict | None:
+def _pct(xs, scale: float = 1.0) -> dict | None:
     if not xs:
         return None
     s = sorted(xs)
@@ -207,9 +208,11 @@ class Bridge:
                          "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0,
                          "rx_signing_rejected": 0}  # fmt: skip
         self.authority = AutopilotAuthority(cfg.relock_after_s)
-        self.compute_s: list[float] = []
-        self.tick_intervals_s: list[float] = []
-        self.att_age_s: list[float] = []
+        # per-tick samples for the summary's percentiles: packed doubles (8 B each, a list of floats
+        # takes 32 B), so a 250 Hz bridge grows by ~0.5 MB a minute, not ~4 MB
+        self.compute_s = array("d")
+        self.tick_intervals_s = array("d")
+        self.att_age_s = array("d")
         self.control_clock = ControlClock(1000.0 * self.period)  # time_in_offboard_s: our own control time
         self.mode_events: list[dict] = []
         self._last_tick_wall: float | None = None
@@ -245,7 +248,7 @@ class Bridge:
         self.foreign_sysids: dict[int, int] = {}  # heartbeats from other autopilots on our port: sysid -> count
         self.timesync = TimeSync()
         self._next_timesync = 0.0
-        self.att_age_ap_s: list[float] = []  # telemetry age at use from the autopilot's own stamp (TIMESYNC offset)
+        self.att_age_ap_s = array("d")  # telemetry age at use from the autopilot's own stamp (TIMESYNC offset)
         self.nb_lag_us: dict[int, list[int]] = {}  # per neighbour: receive time - its stamp (realtime)
         self.rt_report: dict | None = None
         # this vehicle's LOCAL_POSITION_NED origin in the shared frame: from the autopilot's GPS_GLOBAL_ORIGIN
@@ -1241,6 +1244,11 @@ class Bridge:
             self._phase_frame(f)
         return True
 
+    def _flight_phase(self) -> dict:
+        """With bridge.phases: where the mission is (``landed`` after a landing), beside ``phase``, the
+        bridge's own control state (``flight`` whenever the phase policy has the autopilot fly)."""
+        return {"flight_phase": self.flight.phase.label} if self.flight is not None else {}
+
     def _flight_report(self) -> dict:
         return {**self.flight.report(), "link": self.plink.counts(), "control_time_s": self.control_clock.seconds}
 
@@ -1329,7 +1337,8 @@ class Bridge:
     def partial_summary(self) -> dict:
         """What a running bridge keeps on disk (cheap: no percentiles over the run's samples)."""
         return {"component": "bridge", "vehicle": self.vid, "system_id": self.sysid, "clock": self.clock,
-                "autopilot": self.cfg.autopilot, "phase": self.phase.value, "counters": dict(self.counters),
+                "autopilot": self.cfg.autopilot, "phase": self.phase.value, **self._flight_phase(),
+                "counters": dict(self.counters),
                 "time_in_offboard_s": self._offboard_s(), "failure": self.failure,
                 "mode_events": list(self.mode_events),
                 **({"flight_phases": self._flight_report()} if self.flight is not None else {})}  # fmt: skip
@@ -1351,6 +1360,7 @@ class Bridge:
             "output_mode": self.sc.controller.output_mode,
             "autopilot": self.cfg.autopilot,
             "phase": self.phase.value,
+            **self._flight_phase(),
             "counters": self.counters,
             "guard": {"nonfinite_replaced_by_hover": self.gstats.nonfinite, "clipped": self.gstats.clipped},
             **({"demand": self.gstats.demand_report()} if self.gstats.demand is not None else {}),

@@ -17,6 +17,7 @@ not depend on when (in absolute time) the release happened.
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass, field
 
 from rdv_mav.control.inputs import LocalInput
@@ -48,7 +49,7 @@ class NeighbourStats:
     sender_restarts: int = 0  # seq went back while the stamp moved on (the neighbour's bridge restarted)
     stale_ticks: int = 0  # ticks with 0 < fade < 1 or 0
     faded_out_ticks: int = 0  # ticks with fade == 0 (includes "never heard")
-    ages_s: list[float] = field(default_factory=list)
+    ages_s: array = field(default_factory=lambda: array("d"))  # packed doubles: 8 B per sample
     future: int = 0  # stamped more than the tolerance ahead of the receiver's clock: dropped
     sequence_resets: int = 0  # seq jumped further than the stamps allow: a reset, not losses
     rejected: dict[str, int] = field(default_factory=dict)  # out-of-bound samples by reason

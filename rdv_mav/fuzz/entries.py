@@ -1,6 +1,5 @@
 """The entry points by name: each a ``run_one(data)`` plus what the mutator knows about it.
-A new entry (e.g. a byte-stream parser for serial/TCP links) is one more :class:`Entry` in
-:data:`ENTRIES` and its seeds in rdv_mav/fuzz/seeds.py."""
+A new entry is one more :class:`Entry` in :data:`ENTRIES` and its seeds in rdv_mav/fuzz/seeds.py."""
 
 from __future__ import annotations
 
@@ -51,8 +50,8 @@ ENTRIES: dict[str, Entry] = {
               about="rdv_mav.mavlink.tlog.iter_tlog, rdv_mav.replay.reader.TlogReader"),
         Entry("config_reader", "rdv_mav.fuzz.io_entries:run_config", (), text=True,
               about="rdv_mav.config.load_scenario + parse_bridge + parse_sitl"),
-        # slot for the byte-stream (serial/TCP) resyncing parser of the autopilot link, when it lands:
-        # Entry("stream_parser", "rdv_mav.fuzz.<module>:run_stream", _BRIDGE_IN, about="..."),
+        Entry("stream_parser", "rdv_mav.fuzz.stream_entry:run_stream", _BRIDGE_IN,
+              about="rdv_mav.bridge.connection.StreamParser.feed (serial and TCP autopilot links)"),
     )
 }
 

@@ -195,6 +195,25 @@ def tlog_seeds() -> dict[str, bytes]:
     return out
 
 
+def stream_seeds() -> dict[str, bytes]:
+    """What a serial or TCP autopilot link carries: the autopilot's frames, signed and unsigned, a
+    MAVLink 1 frame; clean, cut at odd places, and with line noise between frames."""
+    ap = autopilot_frames(Sender(2, 1, None, lambda: 0), 1000, False)
+    sig = autopilot_frames(Sender(2, 1, C.autopilot_key(2), lambda: LOCKSTEP_EPOCH_US), 1020, True)[:6]
+    v1 = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    hb1 = mavlink.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3).pack(v1)
+    frames = ap + sig + [hb1]
+    out = {"seed-clean": encode(Sequence(0, [Chunk(0, f) for f in frames[:16]]))}
+    blob = b"".join(frames)
+    cuts = [blob[k : k + 37] for k in range(0, min(len(blob), 37 * 16), 37)]  # reads that cut frames anywhere
+    out["seed-cut"] = encode(Sequence(0, [Chunk(0, c) for c in cuts]))
+    noisy = [Chunk(m, f) for m, f in zip((1, 2, 4, 0, 8, 3, 5, 0, 6, 0, 1, 4), frames)]
+    out["seed-noise"] = encode(Sequence(0, noisy))
+    out["seed-bytewise-small-buffer"] = encode(Sequence(4 | 2, [Chunk(0, f) for f in frames[:8]]))
+    return out
+
+
 def config_seeds() -> dict[str, bytes]:
     import glob
 
@@ -230,5 +249,6 @@ def all_seeds() -> dict[str, dict[str, bytes]]:
         "link_proxy": proxy_seeds(),
         "tlog_reader": tlog_seeds(),
         "config_reader": config_seeds(),
+        "stream_parser": stream_seeds(),
     }
 

@@ -117,3 +117,23 @@ def _iter_one(path: Path):
             return  # truncated last record
         yield t, data[j : j + ln]
         i = j + ln
+
+
+_HEARTBEAT, _SET_ATTITUDE_TARGET, _BRIDGE_COMPONENT = 0, 82, 191
+
+
+def setpoints_and_armed(path: str | Path, sysid: int) -> list[tuple[int, bool]]:
+    """The attitude setpoints a bridge sent, read from its tlog: ``(time_boot_ms, armed)`` per
+    SET_ATTITUDE_TARGET from component 191, where ``armed`` is the SAFETY_ARMED flag of the last
+    HEARTBEAT of autopilot ``sysid`` (component 1) recorded before it. MAVLink 2 frames only (the
+    bridge speaks nothing else). ``time_boot_ms`` 0 marks the hover stream before the release."""
+    armed, out = False, []
+    for _, p in iter_tlog(path):
+        if p[0] != 0xFD:
+            continue
+        mid = p[7] | (p[8] << 8) | (p[9] << 16)
+        if mid == _HEARTBEAT and p[5] == sysid and p[6] == 1:
+            armed = bool(p[10 + 6] & 128)  # custom_mode u32, type, autopilot, base_mode
+        elif mid == _SET_ATTITUDE_TARGET and p[6] == _BRIDGE_COMPONENT:
+            out.append((int.from_bytes(p[10:14], "little"), armed))
+    return out

@@ -45,6 +45,7 @@ from sim.fence import (
     ARDU_ACTION_RTL,
     ardu_breach,
     ardu_fence_params,
+    new_breach,
 )
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -281,19 +282,13 @@ class ArduCopterAutopilot(Autopilot):
     def on_touchdown(self, crash: bool) -> None:
         super().on_touchdown(crash)
         if not crash and self.armed and self.mode in LANDING_MODES:
-            self._do_disarm(self.now, "landing")  # LAND disarms once landed  # LAND disarms once landed
+            self._do_disarm(self.now, "landing")  # LAND disarms once landed
 
     def fence_check(self, t: float, rel_ned_m: tuple[float, float, float]) -> None:
         """FENCE_ENABLE / FENCE_TYPE / FENCE_ALT_MAX / FENCE_ALT_MIN / FENCE_RADIUS, FENCE_ACTION (sim/fence.py)."""
-        if not self.armed or not self.in_air or self.crashed:
-            return
-        why = ardu_breach(self, rel_ned_m)
+        why = new_breach(self, ardu_breach, rel_ned_m)
         if why is None:
-            self.fence_breached = False
             return
-        if self.fence_breached:
-            return
-        self.fence_breached = True
         self.say(SEV_CRITICAL, why)
         act = int(self.pval("FENCE_ACTION"))
         if act != ARDU_ACTION_REPORT:

@@ -53,7 +53,16 @@ from sim.autopilot import (
     Mode,
     Param,
 )  # fmt: skip
-from sim.fence import PX4_GF_HOLD, PX4_GF_LAND, PX4_GF_NONE, PX4_GF_RTL, PX4_GF_TERMINATE, px4_breach, px4_fence_params
+from sim.fence import (
+    PX4_GF_HOLD,
+    PX4_GF_LAND,
+    PX4_GF_NONE,
+    PX4_GF_RTL,
+    PX4_GF_TERMINATE,
+    new_breach,
+    px4_breach,
+    px4_fence_params,
+)
 
 MAV_AUTOPILOT_PX4 = 12
 # COM_OBL_RC_ACT (autopilot-facts §2.17)
@@ -293,15 +302,9 @@ class Px4Autopilot(Autopilot):
 
     def fence_check(self, t: float, rel_ned_m: tuple[float, float, float]) -> None:
         """GF_MAX_HOR_DIST / GF_MAX_VER_DIST from home, GF_ACTION on a breach (sim/fence.py)."""
-        if not self.armed or not self.in_air or self.crashed:
-            return
-        why = px4_breach(self, rel_ned_m)
+        why = new_breach(self, px4_breach, rel_ned_m)
         if why is None:
-            self.fence_breached = False
             return
-        if self.fence_breached:
-            return
-        self.fence_breached = True
         act = int(self.pval("GF_ACTION"))
         if act == PX4_GF_NONE:
             return
