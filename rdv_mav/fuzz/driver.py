@@ -115,6 +115,28 @@ def write_seeds(out: str) -> int:
     return n
 
 
+# Not instrumented (D72): the generated dialect module (25,000 lines of straight-line packers), the
+# fuzz harness and mutator themselves (the custom mutator runs once per input: instrumented, its own
+# branches would read as new coverage of the code under test), and the numeric code behind the
+# handlers (rigid-body physics, rotations, the SITL's telemetry packers, plotting, benchmarks):
+# branch-poor, run many times per input, where coverage says nothing and costs most of the speed.
+NOT_INSTRUMENTED_PACKAGES = ("rdv_mav.fuzz", "rdv_mav.dynamics", "rdv_mav.plotting", "rdv_mav.bench")
+NOT_INSTRUMENTED_MODULES = ("rdv_mav.mavlink.rdv_mav_dialect", "sim.vehicle", "sim.telemetry", "rdv_mav.geometry.rotations")
+
+
+def not_instrumented() -> list[str]:
+    """Every module name atheris must leave alone (it matches exact names, not packages)."""
+    import importlib
+    import pkgutil
+
+    out = list(NOT_INSTRUMENTED_MODULES)
+    for pkg in NOT_INSTRUMENTED_PACKAGES:
+        out.append(pkg)
+        path = importlib.util.find_spec(pkg).submodule_search_locations
+        out += [f"{pkg}.{m.name}" for m in pkgutil.iter_modules(path)]
+    return out
+
+
 def atheris_main(argv: list[str]) -> int:
     """``python -m rdv_mav.fuzz atheris ENTRY [libFuzzer flags and corpus folders]``."""
     try:
@@ -127,9 +149,7 @@ def atheris_main(argv: list[str]) -> int:
         print(f"name an entry point: {', '.join(ENTRIES)}", file=sys.stderr)
         return 2
     name, flags = argv[0], argv[1:]
-    # the project's code is instrumented, not the generated dialect modules (25,000 lines each, straight-line
-    # packers: coverage there says nothing and costs most of the speed)
-    with atheris.instrument_imports(include=["rdv_mav", "sim"], exclude=["rdv_mav.mavlink.rdv_mav_dialect"]):
+    with atheris.instrument_imports(include=["rdv_mav", "sim"], exclude=not_instrumented()):
         run = ENTRIES[name].run_one()
         spec = mutator_spec(name)
         for s in spec.seeds:  # imports everything the harness imports lazily, inside the instrumented block

@@ -16,7 +16,7 @@ Properties, checked after every feed and at the end:
   independent checksum (pymavlink's pure-Python ``x25crc``) gives with the message's CRC extra;
 - the frames are non-overlapping pieces of the stream fed, in order;
 - every byte fed is accounted for: frame bytes + garbage bytes + the kept partial frame = bytes fed;
-  the kept partial frame stays shorter than ``max_buffer``;
+  the kept partial frame stays shorter than ``max_buffer`` and than the longest frame (280 bytes);
 - the parse does not depend on how the stream was cut: a second parser fed the whole stream at once
   returns the same frames, counters and kept bytes;
 - a clean stream (every chunk one valid frame, nothing inserted or cut) comes back frame for frame
@@ -29,6 +29,7 @@ from rdv_mav.fuzz import common as C
 from rdv_mav.fuzz.sequence import decode
 
 MAX_BUFFERS = (4096, 300, 64, 281)
+MAX_FRAME = 280  # a signed MAVLink 2 frame with a 255-byte payload: what is kept between reads is shorter
 _FALSE_HEADER = bytes((0xFD, 40, 0, 0, 0, 2, 1, 30, 0, 0))  # MAVLink 2, 40-byte payload, msgid 30 (ATTITUDE)
 
 
@@ -103,8 +104,8 @@ def run_stream(data: bytes) -> None:
             if why is not None:
                 raise C.Violation(f"StreamParser returned a frame that is not whole and valid: {why}")
         frames += got
-        if len(p.buf) >= max_buffer:
-            raise C.Violation(f"StreamParser keeps {len(p.buf)} bytes (max_buffer {max_buffer})")
+        if len(p.buf) >= min(max_buffer, MAX_FRAME):
+            raise C.Violation(f"StreamParser keeps {len(p.buf)} bytes (max_buffer {max_buffer}, longest frame {MAX_FRAME})")
         if p.frame_bytes + p.garbage_bytes + len(p.buf) != len(stream):
             raise C.Violation(f"bytes unaccounted for: {p.frame_bytes} in frames + {p.garbage_bytes} garbage + "
                               f"{len(p.buf)} kept != {len(stream)} fed")  # fmt: skip
