@@ -46,7 +46,8 @@ def test_authority_locks_on_the_first_heartbeat_and_relocks_only_after_silence()
     sitl_addr, other = ("127.0.0.1", 14580), ("127.0.0.1", 40000)
     assert a.believe(sitl_addr, False, 0.0) == (False, False)  # telemetry before any heartbeat: not believed
     assert a.believe(sitl_addr, True, 0.1) == (True, False) and a.address == sitl_addr
-    assert not a.admit(other, 0.2) and a.wrong_source == 2  # dropped before parsing
+    assert a.before_lock == 1 and a.wrong_source == 0  # from the autopilot's own address: early, not wrong
+    assert not a.admit(other, 0.2) and a.wrong_source == 1  # dropped before parsing
     assert a.believe(other, True, 0.3) == (False, False)  # a heartbeat from elsewhere does not move it
     assert a.admit(sitl_addr, 1.0) and a.believe(sitl_addr, False, 1.0) == (True, False)
     # the locked address silent for longer than relock_after_s: a heartbeat from a new address takes over

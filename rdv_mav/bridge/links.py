@@ -86,6 +86,7 @@ class AutopilotAuthority:
         self.relock_after_s = relock_after_s
         self.last_heard = -1e18
         self.wrong_source = 0
+        self.before_lock = 0  # frames of our autopilot's system id before its first heartbeat: not believed, not "wrong"
         self.relocks = 0
 
     @property
@@ -117,5 +118,8 @@ class AutopilotAuthority:
             self.lock = addr
             self.last_heard = now
             return True, moved
-        self.wrong_source += 1
+        if self.lock is _UNLOCKED:
+            self.before_lock += 1  # telemetry that came before the heartbeat: the source is not known wrong
+        else:
+            self.wrong_source += 1
         return False, False
