@@ -20,8 +20,9 @@ def test_paper_scenario_rendezvous_without_disturbances():
     assert not s["nan_detected"]
     assert s["max_pairwise_distance_m"] < 1e-3  # 5.2e-4 m at 150 s, still shrinking (4e-11 m at 400 s)
     assert s["max_pairwise_speed_mps"] < 1e-3
-    # the README's figure, to one trajectory sample (50 Hz)
-    assert s["time_to_rendezvous_s"] == pytest.approx(96.94, abs=0.02), s["time_to_rendezvous_s"]
+    # the README's figure, exactly: a trajectory sample time (50 Hz), so a shift by one sample
+    # (0.02 s, e.g. an off-by-one in time_to_rendezvous) must fail
+    assert s["time_to_rendezvous_s"] == pytest.approx(96.94, abs=1e-6), s["time_to_rendezvous_s"]
     assert s["max_orthonormality_error"] < 1e-12
     # vehicle 3 starts upside down (thrust axis up) and flips
     q3 = res.q[:, 2, :]
