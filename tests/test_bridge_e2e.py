@@ -72,6 +72,8 @@ def test_one_bridge_flies_and_sigterm_hands_over_to_the_failsafe(tmp_path):
     # loaded machine loses a few to overruns; rdv-mav bench --suite timing measures the rate)
     ticks = bs["counters"]["ticks"]
     assert 0.75 * 250 * t_off <= ticks <= 250 * t_off + 25, (ticks, t_off)  # + the ticks after the SITL's last heartbeat
+    # that slack lets a scheduler up to ~5 % fast through: the tick grid itself (tests/timing_checks.py) does not
+    assert_scheduler_kept_its_grid(read_bridge_log(out / "bridge.tlog"), 0.004, bs["counters"]["overruns"])
     # the neighbour never came: its weight stays at zero on every tick, counted
     assert bs["neighbours"]["2"]["received"] == 0 and bs["neighbours"]["2"]["faded_out_ticks"] == ticks
     kinds = {p[7] | (p[8] << 8) | (p[9] << 16) for _, p in iter_tlog(out / "bridge.tlog")}
