@@ -150,7 +150,9 @@ def test_play_keeps_order_contents_and_timing(tmp_path, listener):
 
 def test_speed_scales_and_zero_is_as_fast_as_possible(tmp_path, listener):
     p = tmp_path / "flight.tlog"
-    recs = flight_log(p, seconds=1.0)
+    # 4 s of log, 1 s at speed 4: the 0.1 s scheduling slack below is 10 % of it (with 1 s of log
+    # a player running at 0.8x the requested speed passed)
+    recs = flight_log(p, seconds=4.0)
     exp = sent_expected(recs)
     port = listener.port
     rep = play(p, ("127.0.0.1", port), speed=4.0, progress=False)
