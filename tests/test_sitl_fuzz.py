@@ -120,12 +120,15 @@ def test_lockstep_over_udp_waits_for_the_client_and_counts_lost_ticks(tmp_path):
                 assert command(c, i + 1, 176, 1, 6, 0) == 0
             # answer 2 s of ticks from both, then only from vehicle 1
             answered = 0
+            reads = []  # when vehicle 1's client read each tick
             deadline = time.monotonic() + 60
             while time.monotonic() < deadline and sp.proc.poll() is None:
                 for i, c in enumerate(cs):
                     m = c.recv_match(type="SYSTEM_TIME", blocking=True, timeout=0.2)
                     if m is None:
                         continue
+                    if i == 0:
+                        reads.append(time.monotonic())
                     if i == 1 and answered > 500:
                         continue  # vehicle 2's controller went silent
                     c.mav.set_attitude_target_send(m.time_boot_ms, i + 1, 1, 128, [0, 0, 0, 0], 0, 0, 0, HOVER)
@@ -141,5 +144,11 @@ def test_lockstep_over_udp_waits_for_the_client_and_counts_lost_ticks(tmp_path):
     # the answering client loses a tick only if this test process stalls for a whole lockstep_timeout_s
     # (0.3 s; it was 0.05 s, which a loaded machine's scheduler does not promise)
     assert v1["counters"]["lockstep_lost_setpoints"] <= 5
+    # the SITL waited for the silent client: MISSES_BEFORE_GIVING_UP (3) ticks of lockstep_timeout_s
+    # each, so some 4 consecutive reads of vehicle 1's client span >= 0.9 s (a lower bound: holds
+    # under load; vehicle 1 reads tick k - 1 before the SITL sends tick k). A SITL that did not
+    # wait passed the counts above whenever this client kept up
+    spans = [b - a for a, b in zip(reads, reads[4:])]
+    assert spans and max(spans) >= 3 * 0.3 - 0.01, max(spans, default=None)
     assert v2["counters"]["lockstep_lost_setpoints"] > 200  # ~250 ticks after it stopped answering
     assert v2["failsafe_events"] == 1  # its autopilot's own failsafe took over (PX4: 1.4 s of silence)
