@@ -210,6 +210,17 @@ def markdown(doc: dict) -> str:
     if est:
         lines += ["", f"Over MAVLink every bridge read MPC_THR_HOVER = 0.5 as its seed; its final hover estimate was "
                   f"within {100 * max(est):.1e} % of the vehicle's true hover (worst of {len(est)} bridges)."]  # fmt: skip
+    slow = [r for r in doc["results"] if r["where"] == "in-process" and not r["pass"]]
+    if slow:
+        ms = [r["measured_settling_time_s"] for r in slow if r["measured_settling_time_s"] is not None]
+        over = [r for r in doc["results"] if r["where"] != "in-process"]
+        lines += ["", "In-process there is no hover estimate: the anchor alone removes the thrust error, and "
+                  "the drag that `simulate` applies (D76) slows the approach, so "
+                  f"{len(slow)} of the in-process cases settle after the stated time"
+                  + (f" ({min(ms):.1f}-{max(ms):.1f} s)" if ms else "")
+                  + "; tests/test_envelope.py checks the in-process bounds from 80 s of a 110 s run."
+                  + (" Over MAVLink, with the hover estimate, every case passes." if over and all(r["pass"] for r in over)
+                     else "")]  # fmt: skip
     for r in doc.get("pure_law", []):
         lines += ["", f"Pure law (envelope off), {r['n']} vehicles, true hover "
                   f"{', '.join(f'{h:.3f}' for h in r['hover_true'])}: centroid at "
