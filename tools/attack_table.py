@@ -276,11 +276,17 @@ def _keys(tmp: Path) -> Path:
     return kd
 
 
-def run(row: str | None, signed: bool, seed: int) -> dict:
+def run(row: str | None, signed: bool, seed: int, keep: Path | None = None) -> dict:
     ports = _ports(seed)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        out = tmp / "run"
+        out = (
+            tmp / "run"
+            if keep is None
+            else keep / f"{row or 'no_attack'}-{'signed' if signed else 'unsigned'}"
+        )
+        if keep is not None and out.exists():
+            raise SystemExit(f"{out} exists: give --keep an empty folder")
         sets = [f"sitl.bind_port_base={ports['bind']}", f"sitl.offboard_port_base={ports['offboard']}",
                 f"sitl.gcs_port={ports['gcs']}", f"bridge.neighbour_port_base={ports['neighbour']}"]  # fmt: skip
         if signed:
@@ -339,6 +345,7 @@ def _score(out: Path, row, signed, t_attack_wall, err_attack, ports) -> dict:
     w_max = max(math.sqrt(sum(float(r[k]) ** 2 for k in ("wx_radps", "wy_radps", "wz_radps"))) for r in after)
     vz_max = max(float(r["vz_mps"]) for r in after)  # NED: + is down
     n2 = b[1]["neighbours"].get("2", {})
+    gap = _largest_gap(out / "bridge1" / "bridge.tlog", t_attack_wall)
     return {
         "row": row,
         "signed": signed,
@@ -376,6 +383,9 @@ def _score(out: Path, row, signed, t_attack_wall, err_attack, ports) -> dict:
         "bridge1_neighbour_link": b[1].get("neighbour_link"),
         "bridge2_loop_period_max_ms": b[2]["loop_period_ms"]["max"],
         "bridge2_stalls": b[2]["counters"].get("stalls"),
+        "nb2_largest_gap_s": gap[0],
+        "nb2_largest_gap_at_s_from_attack": gap[1],
+        "nb2_first_after_bridge1_start_s": gap[2],
         "sitl_vehicle1_address": ["127.0.0.1", ports["bind"]],
         "bridge1_links": {
             k: b[1]["links"].get(k)
@@ -385,6 +395,26 @@ def _score(out: Path, row, signed, t_attack_wall, err_attack, ports) -> dict:
         "bridge1_rx_signing_rejected": b[1]["counters"].get("rx_signing_rejected"),
         "bridge1_time_in_offboard_s": b[1].get("time_in_offboard_s"),
     }
+
+
+def _largest_gap(tlog: Path, t_attack_wall: float | None) -> tuple:
+    """Vehicle 2's RDV_NEIGHBOUR_STATE as bridge 1 logged them: the largest gap between two (s), where
+    it began (s from the attack), and how long after bridge 1's controller started the first one came."""
+    nb = mavlink.MAVLINK_MSG_ID_RDV_NEIGHBOUR_STATE
+    ts, first_sp = [], None
+    for t_us, pk in iter_tlog(tlog):
+        if len(pk) < 10 or pk[0] != 0xFD:
+            continue
+        mid = pk[7] | (pk[8] << 8) | (pk[9] << 16)
+        if mid == nb and pk[5] == 2:
+            ts.append(t_us * 1e-6)
+        elif first_sp is None and pk[5] == 1 and mid == nb:  # bridge 1's own: its controller runs
+            first_sp = t_us * 1e-6
+    if len(ts) < 2:
+        return None, None, None
+    k = max(range(1, len(ts)), key=lambda i: ts[i] - ts[i - 1])
+    at = ts[k - 1] - t_attack_wall if t_attack_wall is not None else None
+    return ts[k] - ts[k - 1], at, (ts[0] - first_sp) if first_sp is not None else None
 
 
 # --- report --------------------------------------------------------------------------------------
@@ -453,9 +483,15 @@ def _why(r: dict, base: dict) -> str:
             and ("reject" in k or "drop" in k or "foreign" in k or "refus" in k)
         ):
             out.append(f"SITL {k} {c0.get(k)} -> {v}")
-    if (
-        r["bridge2_loop_period_max_ms"] > 100.0
-    ):  # vehicle 2's bridge itself stalled: its data aged for that reason
+    if (r["nb2_largest_gap_s"] or 0.0) > 0.1:
+        at = r["nb2_largest_gap_at_s_from_attack"]
+        out.append(f"(vehicle 2's messages paused {r['nb2_largest_gap_s']:.2f} s"
+                   + (f", {at:+.1f} s from the attack)" if at is not None else ")"))  # fmt: skip
+    if (r["nb2_first_after_bridge1_start_s"] or 0.0) > 0.1:
+        out.append(
+            f"(vehicle 2's first message came {r['nb2_first_after_bridge1_start_s']:.2f} s after bridge 1 started)"
+        )
+    if r["bridge2_loop_period_max_ms"] > 100.0:  # vehicle 2's bridge stalled: its data aged for that reason
         out.append(f"(bridge 2's longest loop period {r['bridge2_loop_period_max_ms']:.0f} ms)")
     return "; ".join(out) or "(no counter moved)"
 
@@ -471,6 +507,9 @@ def main(argv=None) -> int:
         "--out", default="attacks.json", help="results JSON; a Markdown table is written beside it (.md)"
     )
     ap.add_argument("--seed", type=int, default=1215, help="seed for the port choice")
+    ap.add_argument(
+        "--keep", metavar="DIR", help="keep each run's swarm folder (logs, tlogs, summaries) under DIR"
+    )
     a = ap.parse_args(argv)
     rows = [x for x in a.rows.split(",") if x]
     bad = [x for x in rows if x not in ROWS]
@@ -494,7 +533,7 @@ def main(argv=None) -> int:
     for k, (row, signed) in enumerate(todo):
         print(f"[attacks] {k + 1}/{len(todo)}: {row or 'no attack'} (signing {'on' if signed else 'off'}), "
               f"{time.monotonic() - t0:.0f} s so far", file=sys.stderr, flush=True)  # fmt: skip
-        r = run(row, signed, a.seed + k)
+        r = run(row, signed, a.seed + k, Path(a.keep) if a.keep else None)
         results.append(r)
         Path(a.out).write_text(json.dumps({"partial": True, "results": results}, indent=2) + "\n")
         if row is None:
