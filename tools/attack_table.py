@@ -165,10 +165,11 @@ def _a_cmd(s, p, out, forged):
 
 
 def _a_replay(s, p, out, forged):
-    hb, nb = 0, mavlink.MAVLINK_MSG_ID_RDV_NEIGHBOUR_STATE
+    # what bridge 1 sent its autopilot: not its heartbeats, neighbour messages or RDV_BRIDGE_TICK (tlog only, never sent)
+    skip = (0, mavlink.MAVLINK_MSG_ID_RDV_NEIGHBOUR_STATE, mavlink.MAVLINK_MSG_ID_RDV_BRIDGE_TICK)
     rec = [pk for _, pk in iter_tlog(out / "bridge1" / "bridge.tlog")
            if len(pk) > 10 and pk[0] == 0xFD and pk[5] == 1 and pk[6] == 191
-           and (pk[7] | (pk[8] << 8) | (pk[9] << 16)) not in (hb, nb)]  # fmt: skip
+           and (pk[7] | (pk[8] << 8) | (pk[9] << 16)) not in skip]  # fmt: skip
     if len(rec) < 100:
         raise RuntimeError(f"only {len(rec)} recorded setpoints in bridge 1's tlog")
     src = p["offboard"] if forged else None
