@@ -21,7 +21,7 @@ vehicles 1-2 distance at the end, the largest pairwise distance at the end, vehi
 body rate and descent speed after the attack, vehicle 1's mode and armed state at the end and its
 mode changes, bridge 1's phase, and the counters that name what stopped the packet.
 
-    sudo .venv/bin/python tools/attack_table.py --out docs/results/attacks.json   # ~8 min
+    sudo .venv/bin/python tools/attack_table.py --out docs/results/attacks.json   # ~9 min
     .venv/bin/python tools/attack_table.py --rows future_1h,hb_hold --out /tmp/a.json
 
 Needs root for the forged-source rows (raw sockets); without it they are skipped and said so.
