@@ -151,6 +151,8 @@ class SitlConfig:
     signing_key_dir: str = ""
     # per-vehicle GNSS position bias, m, NED, added to every position the SITL reports (not ground truth)
     gnss_bias_ned_m: tuple[tuple[float, float, float], ...] = ()
+    # SET_MESSAGE_INTERVAL for these message ids is answered DENIED (an autopilot that refuses a stream request)
+    refused_interval_msgids: tuple[int, ...] = ()
 
     @property
     def offboard_loss_timeout_s(self) -> float:
@@ -251,6 +253,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         faults=_faults(t, scenario.n),
         signing_key_dir=t.string("signing_key_dir", _bridge_key_dir(scenario)),
         gnss_bias_ned_m=_gnss_bias(t, scenario),
+        refused_interval_msgids=tuple(_int_list(t, "refused_interval_msgids")),
     )
     gr.done()
     ra.done()

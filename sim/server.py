@@ -433,6 +433,8 @@ class Sitl:
         name = _STREAM_BY_ID.get(int(msgid))
         if name is None:
             return ap_mod.UNSUPPORTED
+        if int(msgid) in self.cfg.refused_interval_msgids:
+            return ap_mod.DENIED  # sitl.refused_interval_msgids: an autopilot that refuses this stream request
         st = slot.streams[slot.cur][name]  # per link, as PX4
         if interval_us == -1:
             st[0] = 0.0

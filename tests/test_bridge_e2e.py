@@ -149,3 +149,25 @@ def test_realtime_swarm_keeps_the_tick_grid_and_answers_every_tick(tmp_path):
 
     rep = reexecute(tmp_path / "rt" / "bridge1" / "bridge.tlog")
     assert rep.ticks_compared > 500 and rep.mismatches == 0, rep.as_dict()
+
+
+def test_each_bridge_sends_its_own_1hz_onboard_controller_heartbeat(paper_swarm):
+    """Not a second vehicle: type ONBOARD_CONTROLLER (18), autopilot INVALID (8), component 191, the
+    vehicle's system id; 1 Hz on simulated time once ticking (lockstep), from each bridge's tlog."""
+    import struct
+
+    out, s = paper_swarm
+    for i in range(1, 6):
+        hbs, first_tick = [], None
+        for t, p in iter_tlog(out / f"bridge{i}" / "bridge.tlog"):
+            mid = p[7] | (p[8] << 8) | (p[9] << 16)
+            if mid == 44101 and first_tick is None:
+                first_tick = t
+            elif mid == 0 and p[5] == i and p[6] == 191:
+                hbs.append((t, p))
+        assert hbs and first_tick is not None, i
+        for _, p in hbs:
+            custom_mode, typ, autopilot, base_mode, status = struct.unpack_from("<IBBBB", p, 10)
+            assert (typ, autopilot, base_mode, status) == (18, 8, 0, 4), (i, typ, autopilot, base_mode, status)
+        ticking = [t for t, _ in hbs if t >= first_tick]
+        assert 128 <= len(ticking) <= 132, (i, len(ticking))  # 130 s of simulated flight

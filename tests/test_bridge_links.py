@@ -106,3 +106,65 @@ def test_a_killed_bridge_leaves_a_marked_partial_summary(tmp_path):
         s = json.loads((out / "summary.json").read_text())
     assert s["partial"] is True and s["component"] == "bridge" and s["phase"] == "run", s
     assert s["counters"]["ticks"] > 0 and s["counters"]["setpoints_sent"] > 0
+
+
+# --- COMMAND_ACK matching (rdv_mav/bridge/links.py CommandAcks) ----------------------------------
+def test_acks_count_only_ours_and_one_refusal_is_never_hidden_by_another_acceptance():
+    from rdv_mav.bridge.links import ACCEPTED, IN_PROGRESS, CommandAcks
+
+    a = CommandAcks(sysid=3, compid=191)
+    a.start(511)
+    for _ in range(3):
+        a.sent(511)  # three SET_MESSAGE_INTERVAL requests in one round
+    assert a.result(511) is None and a.pending(511) == 3
+    assert not a.offer(511, 4, 255, 190)  # a ground station's refusal of its own request: not ours
+    assert a.not_for_us == 1 and a.result(511) is None
+    assert a.offer(511, ACCEPTED, 3, 191) and a.result(511) is None  # 1 of 3: still waiting
+    assert a.offer(511, 2, 3, 191)  # DENIED for one stream ...
+    assert a.offer(511, ACCEPTED, 0, 0)  # ... and accepted for the last (broadcast targets count as ours)
+    assert a.result(511) == 2 and a.refusals(511) == [2] and a.pending(511) == 0
+    a.start(511)  # a new round: the old refusal no longer counts ...
+    assert a.offer(511, ACCEPTED, 3, 191) and a.unsolicited == 1 and a.result(511) is None  # ... nor a late answer
+    a.sent(511)
+    assert a.result(511) is None
+    a.offer(511, ACCEPTED, 3, 191)
+    assert a.result(511) == ACCEPTED
+    a.start(400)
+    a.sent(400)
+    a.offer(400, IN_PROGRESS, 3, 191)
+    assert a.result(400) == IN_PROGRESS and a.pending(400) == 1
+    a.offer(400, ACCEPTED, 3, 191)
+    assert a.result(400) == ACCEPTED and a.pending(400) == 0
+    assert not a.offer(400, 4, 3, 1) and a.result(400) == ACCEPTED  # addressed to the autopilot's component 1
+
+
+def test_a_refused_control_rate_stream_is_reported_and_the_vehicle_never_armed(tmp_path):
+    """ATTITUDE_QUATERNION at the control rate refused (DENIED) while LOCAL_POSITION_NED's request,
+    sent in the same round, is accepted: the bridge used to take the last ACK for the round's."""
+    with sitl(tmp_path, "disturbances.enabled=false", "sitl.refused_interval_msgids=[31]") as sp:
+        with bridge(tmp_path, sp) as (b, until, lines, out):
+            assert until("refused the control-rate telemetry"), "".join(lines)
+            time.sleep(3.0)  # several retry rounds
+            b.send_signal(signal.SIGTERM)
+            assert b.wait(10) == 0
+        sp.stop()
+        v = sp.summary()["vehicles"][0]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["phase"] == "configure", s["phase"]
+    assert s["counters"]["interval_refusals"] >= 3, s["counters"]
+    assert s["counters"]["setpoints_sent"] == 0 and not v["armed"] and not v["arming_events"], v
+    assert sum("refused the control-rate telemetry" in e["event"] for e in s["mode_events"]) == 1  # said once
+
+
+def test_a_refused_optional_stream_is_reported_and_the_vehicle_flies(tmp_path):
+    """HIGHRES_IMU (the hover estimate's) refused: reported with its result, not hidden, not fatal."""
+    with sitl(tmp_path, "disturbances.enabled=false", "sitl.refused_interval_msgids=[105]") as sp:
+        with bridge(tmp_path, sp, "bridge.hover_estimate=true") as (b, until, lines, out):
+            assert until("OFFBOARD accepted"), "".join(lines)
+            b.send_signal(signal.SIGTERM)
+            assert b.wait(10) == 0
+        sp.stop()
+    s = json.loads((out / "summary.json").read_text())
+    ev = [e["event"] for e in s["mode_events"] if "optional stream-rate requests" in e["event"]]
+    assert len(ev) == 1 and "refused 1 of 1" in ev[0] and "[105]" in ev[0] and "MAV_RESULT [2]" in ev[0], ev
+    assert s["counters"]["interval_refusals"] == 1 and s["counters"]["setpoints_sent"] > 0

@@ -30,7 +30,7 @@ from rdv_mav.bridge.connection import open_autopilot_link, parse_url
 from rdv_mav.bridge.geofence import GeofenceMonitor, autopilot_fence_params
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.hover import HoverEstimator
-from rdv_mav.bridge.links import LOG_PREFIX, AutopilotAuthority, UdpEndpoint
+from rdv_mav.bridge.links import ACCEPTED, LOG_PREFIX, AutopilotAuthority, CommandAcks, UdpEndpoint
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits, SafetyModel
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.phases import (
@@ -191,7 +191,9 @@ class Bridge:
         self.ap_addr: tuple[str, int] | None = None
         self.hb_mode: int | None = None
         self.hb_armed = False
-        self.acks: dict[int, int] = {}
+        self.acks = CommandAcks(self.sysid, COMP_ONBOARD_COMPUTER)  # COMMAND_ACKs of our own commands
+        self._interval_stage = 0  # CONFIGURE: 0 the optional streams' round, 1 the essential streams' round
+        self._interval_refusals_seen: set[tuple] = set()
         self.next_action = 0.0
         self.phase_since = time.monotonic()
         self.seq = 0
@@ -203,7 +205,7 @@ class Bridge:
                          "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
                          "controller_nonfinite": 0, "autopilot_link_losses": 0, "failsafe_exits": 0,
                          "offboard_reentries": 0, "autopilot_resumed": 0, "arm_refusals": 0, "mode_refusals": 0,
-                         "acks_not_for_us": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
+                         "acks_not_for_us": 0, "interval_refusals": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
                          "rx_neighbour_on_autopilot_link": 0, "rx_not_neighbour_on_neighbour_link": 0,
                          "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0,
                          "rx_signing_rejected": 0}  # fmt: skip
@@ -333,9 +335,13 @@ class Bridge:
         return msg.pack(self.mav)
 
     # --- messages out ------------------------------------------------------------------------
-    def _command(self, cmd: int, *p: float) -> None:
+    def _command(self, cmd: int, *p: float, more: bool = False) -> None:
+        """COMMAND_LONG to our autopilot. ``more``: another request of the round already begun
+        (``self.acks.start``), else a round of its own."""
         params = list(p) + [0.0] * (7 - len(p))
-        self.acks.pop(cmd, None)
+        if not more:
+            self.acks.start(cmd)
+        self.acks.sent(cmd)
         self._send_ap(self._pack(self.mav.command_long_encode(self.sysid, 1, cmd, 0, *params)))
 
     def _fast(self, enc: FastEncoder, *values) -> bytes:
@@ -677,10 +683,9 @@ class Bridge:
 
     def _on_ack(self, m) -> None:
         """COMMAND_ACK from our autopilot: ours only if addressed to us (a ground station's is not)."""
-        if m.target_system not in (0, self.sysid) or m.target_component not in (0, COMP_ONBOARD_COMPUTER):
-            self.counters["acks_not_for_us"] += 1
+        if not self.acks.offer(m.command, m.result, m.target_system, m.target_component):
+            self.counters["acks_not_for_us"] = self.acks.not_for_us
             return
-        self.acks[m.command] = m.result
         if self.flight is not None:
             self.flight.on_ack(m.command, m.result)
         arming = self.phase == Phase.ARM or (self.phase == Phase.FLIGHT and self.flight.phase == FlightPhase.ARM)
@@ -752,7 +757,7 @@ class Bridge:
     def _ask_origin(self) -> None:
         """REQUEST_MESSAGE GPS_GLOBAL_ORIGIN (49). ``auto`` falls back to the config after 5 tries or
         a refusal; ``autopilot`` waits for it (the shared frame is wrong without it)."""
-        refused = self.acks.get(512) not in (None, 0)
+        refused = bool(self.acks.refusals(512))
         if self.cfg.frame_origin == "auto" and (refused or self.origin_tries >= 5):
             why = "refused it" if refused else f"did not send it after {self.origin_tries} requests"
             self.log(f"the autopilot {why} (GPS_GLOBAL_ORIGIN): using vehicles.{self.vid}.local_origin_ned_m = "
@@ -1017,11 +1022,73 @@ class Bridge:
             return False
         return self.phase in (Phase.RUN, Phase.PAUSED, Phase.RECOVER) or self.failsafe_mode is not None
 
+    def _interval_requests(self) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+        """SET_MESSAGE_INTERVAL requests as (message id, interval µs): (optional, essential). The
+        essential ones are the control-rate telemetry the controller reads each tick."""
+        c = self.cfg
+        interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.clock == "lockstep" else c.telemetry_rate_hz)))
+        optional: list[tuple[int, int]] = []
+        if self.clock == "lockstep":
+            # the SITL's tick markers are the only SYSTEM_TIME we want; PX4's other default streams
+            # are unused here and would make every tick's burst longer (and TIMESYNC requests answered
+            # on the wall clock would make lockstep output differ between runs)
+            optional += [(m, -1) for m in LOCKSTEP_UNUSED_STREAMS if not (m == 105 and self.hover_est is not None)]
+        if self.hover_est is not None:
+            optional.append((105, interval))  # HIGHRES_IMU for the hover estimate
+        if self.flight is not None:  # the phase policy's facts: health, landed state, EKF (2 Hz)
+            optional += [(m, 500_000) for m in (1, 245, 193)]
+        return optional, [(31, interval), (32, interval)]  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED
+
+    def _configure(self, now: float) -> None:
+        """Parameters, the EKF origin, then the stream rates in two rounds (COMMAND_ACK does not say
+        which stream it answers): first the optional streams, whose refusal is reported and flown
+        without; then the control-rate ones, which must all be ACCEPTED (a refusal is reported and
+        the round asked again every ``retry_s``; the vehicle is never armed without them)."""
+        c = self.cfg
+        optional, essential = self._interval_requests()
+        if self._interval_stage == 0 and not optional:
+            self._interval_stage = 1
+        res = self.acks.result(511)
+        if self._interval_stage == 0 and self.acks.pending(511) == 0 and self.acks.started(511):
+            refused = self.acks.refusals(511)
+            if refused:
+                self.counters["interval_refusals"] += 1
+                self._event(f"the autopilot refused {len(refused)} of {len(optional)} optional stream-rate requests "
+                            f"(SET_MESSAGE_INTERVAL for message ids {[m for m, _ in optional]}; MAV_RESULT "
+                            f"{sorted(set(refused))}): those streams stay at the autopilot's own rates")  # fmt: skip
+            self._interval_stage = 1
+            self.next_action = now  # the essential round at once
+            res = None
+        elif self._interval_stage == 1 and res not in (None, ACCEPTED, 5):
+            self.counters["interval_refusals"] += 1
+            key = tuple(sorted(set(self.acks.refusals(511))))
+            if key not in self._interval_refusals_seen:
+                self._interval_refusals_seen.add(key)
+                self._event(f"the autopilot refused the control-rate telemetry (SET_MESSAGE_INTERVAL for "
+                            f"ATTITUDE_QUATERNION and LOCAL_POSITION_NED at {essential[0][1]} µs; MAV_RESULT {list(key)}): "
+                            f"the controller needs them; not arming, asking again every {c.retry_s:g} s")  # fmt: skip
+            self.acks.start(511)  # this round is over: the next one starts clean
+        if (self._interval_stage == 1 and res == ACCEPTED and self.params.done and not self.origin_wanted
+                and now - self.phase_since > 0.05):  # fmt: skip
+            self._enter(Phase.STREAM if self.flight is None else Phase.FLIGHT)
+            return
+        if now >= self.next_action:
+            if not self.params.done:
+                self._request_params()
+            if self.origin_wanted:
+                self._ask_origin()
+            if self._interval_stage == 0 and self.acks.started(511):
+                self._interval_stage = 1  # the optional round went unanswered for retry_s: fly without it
+            self.acks.start(511)
+            for msgid, us in optional if self._interval_stage == 0 else essential:
+                self._command(511, msgid, us, more=True)
+            self.next_action = now + c.retry_s
+
     def _enter(self, phase: Phase) -> None:
         if phase == Phase.ARM:
-            self.acks.pop(400, None)  # an ACK from an earlier entry must not count for this one
+            self.acks.start(400)  # an ACK from an earlier entry must not count for this one
         elif phase == Phase.OFFBOARD:
-            self.acks.pop(176, None)
+            self.acks.start(176)
         self.phase = phase
         self.phase_since = time.monotonic()
         self.next_action = 0.0
@@ -1070,30 +1137,7 @@ class Bridge:
                 self.next_action = now + c.heartbeat_timeout_s
             return
         if ph == Phase.CONFIGURE:
-            if self.acks.get(511) == 0 and self.params.done and not self.origin_wanted and now - self.phase_since > 0.05:
-                self._enter(Phase.STREAM if self.flight is None else Phase.FLIGHT)
-                return
-            if now >= self.next_action:
-                if not self.params.done:
-                    self._request_params()
-                if self.origin_wanted:
-                    self._ask_origin()
-                interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.clock == "lockstep" else c.telemetry_rate_hz)))
-                if self.clock == "lockstep":
-                    # the SITL's tick markers are the only SYSTEM_TIME we want; PX4's other default streams
-                    # are unused here and would make every tick's burst longer (and TIMESYNC requests answered
-                    # on the wall clock would make lockstep output differ between runs)
-                    for msgid in LOCKSTEP_UNUSED_STREAMS:
-                        if not (msgid == 105 and self.hover_est is not None):
-                            self._command(511, msgid, -1)
-                if self.hover_est is not None:
-                    self._command(511, 105, interval)  # HIGHRES_IMU for the hover estimate
-                if self.flight is not None:  # the phase policy's facts: health, landed state (2 Hz)
-                    for msgid in (1, 245, 193):
-                        self._command(511, msgid, 500_000)
-                for msgid in (31, 32):  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED (last: theirs is the ACK awaited)
-                    self._command(511, msgid, interval)
-                self.next_action = now + c.retry_s
+            self._configure(now)
             return
         if ph in (Phase.STREAM, Phase.ARM, Phase.OFFBOARD) or (ph == Phase.RUN and self.clock == "lockstep" and self.last_tick_ms is None):
             if now >= self._next_stream:
@@ -1105,7 +1149,7 @@ class Bridge:
         if ph == Phase.STREAM and now - self.phase_since >= c.offboard_stream_s:
             self._enter(Phase.OFFBOARD if mode_first else Phase.ARM)
         elif ph == Phase.ARM:
-            if self.acks.get(400) == 0 or self.hb_armed:
+            if self.acks.result(400) == ACCEPTED or self.hb_armed:
                 if mode_first:
                     self._start_running("and armed")
                 else:
@@ -1115,7 +1159,7 @@ class Bridge:
                 self._command(cmd.command, *cmd.params)
                 self.next_action = now + c.retry_s
         elif ph == Phase.OFFBOARD:
-            if self.acks.get(176) == 0:
+            if self.acks.result(176) == ACCEPTED:
                 # from the ACK on we are in the control mode: a mode change before the next heartbeat must count
                 self.hb_mode = self.ap.control_mode
                 self._offboard_ack_at = time.monotonic()

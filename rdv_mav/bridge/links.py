@@ -12,6 +12,8 @@ Two jobs, kept apart from the daemon's phase and tick logic:
   the locked one has been silent for ``relock_after_s`` and a heartbeat comes from the new one
   (an autopilot restarted on another port), which is reported. Without signing this stops a
   spoofer on another port, not one who can forge the source address (docs/SECURITY.md).
+- :class:`CommandAcks`: which COMMAND_ACKs answer the bridge's own commands, and what a round of
+  them adds up to (below).
 """
 
 from __future__ import annotations
@@ -123,3 +125,73 @@ class AutopilotAuthority:
         else:
             self.wrong_source += 1
         return False, False
+
+
+ACCEPTED, IN_PROGRESS = 0, 5  # MAV_RESULT
+
+
+class CommandAcks:
+    """COMMAND_ACKs of the bridge's own commands, by command id.
+
+    An ACK counts only when it is addressed to this bridge (target system 0 or ours, target
+    component 0 or ours): a ground station's ACK of the same command is not ours (``not_for_us``).
+    COMMAND_ACK names the command, not its parameters, so when one command goes out several times
+    in a round (SET_MESSAGE_INTERVAL, once per stream), the round is accepted only when every
+    request has been answered and accepted, and refused as soon as any answer refuses: one stream's
+    acceptance never hides another's refusal. :meth:`start` begins a round (answers before it no
+    longer count), :meth:`sent` counts a request in it.
+    """
+
+    def __init__(self, sysid: int, compid: int) -> None:
+        self.sysid, self.compid = sysid, compid
+        self._sent: dict[int, int] = {}
+        self._answers: dict[int, list[int]] = {}
+        self.not_for_us = 0
+        self.unsolicited = 0
+
+    def start(self, cmd: int) -> None:
+        self._sent[cmd] = 0
+        self._answers[cmd] = []
+
+    def sent(self, cmd: int) -> None:
+        self._sent[cmd] = self._sent.get(cmd, 0) + 1
+        self._answers.setdefault(cmd, [])
+
+    def started(self, cmd: int) -> bool:
+        """A round of ``cmd`` has been sent."""
+        return self._sent.get(cmd, 0) > 0
+
+    def pending(self, cmd: int) -> int:
+        """Requests of the round without a final answer yet."""
+        return max(0, self._sent.get(cmd, 0) - sum(r != IN_PROGRESS for r in self._answers.get(cmd, ())))
+
+    def offer(self, command: int, result: int, target_system: int, target_component: int) -> bool:
+        """An ACK from our autopilot: True if it is addressed to us. It counts for the round only
+        while a request of it is unanswered: the rest of a round already decided by a refusal, or
+        an answer to nothing we asked, is ``unsolicited``."""
+        if target_system not in (0, self.sysid) or target_component not in (0, self.compid):
+            self.not_for_us += 1
+            return False
+        if self.pending(command) == 0:
+            self.unsolicited += 1
+            return True
+        self._answers.setdefault(command, []).append(result)
+        return True
+
+    def result(self, cmd: int) -> int | None:
+        """The round's result: a refusal (the first MAV_RESULT that is neither ACCEPTED nor
+        IN_PROGRESS) as soon as one arrives; ACCEPTED once every request sent in the round has a
+        final ACCEPTED answer; IN_PROGRESS while the last answer says so; else None (waiting)."""
+        answers = self._answers.get(cmd)
+        if not answers or not self._sent.get(cmd):
+            return None
+        for r in answers:
+            if r not in (ACCEPTED, IN_PROGRESS):
+                return r
+        if sum(r == ACCEPTED for r in answers) >= max(1, self._sent.get(cmd, 0)):
+            return ACCEPTED
+        return IN_PROGRESS if answers[-1] == IN_PROGRESS else None
+
+    def refusals(self, cmd: int) -> list[int]:
+        """The refusing results of the round so far."""
+        return [r for r in self._answers.get(cmd, ()) if r not in (ACCEPTED, IN_PROGRESS)]
