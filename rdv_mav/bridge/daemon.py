@@ -30,7 +30,14 @@ from rdv_mav.bridge.connection import open_autopilot_link, parse_url
 from rdv_mav.bridge.geofence import GeofenceMonitor, autopilot_fence_params
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.hover import HoverEstimator
-from rdv_mav.bridge.links import ACCEPTED, LOG_PREFIX, AutopilotAuthority, CommandAcks, UdpEndpoint
+from rdv_mav.bridge.links import (
+    ACCEPTED,
+    IN_PROGRESS,
+    LOG_PREFIX,
+    AutopilotAuthority,
+    CommandAcks,
+    UdpEndpoint,
+)
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits, SafetyModel
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.phases import (
@@ -205,7 +212,7 @@ class Bridge:
                          "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
                          "controller_nonfinite": 0, "autopilot_link_losses": 0, "failsafe_exits": 0,
                          "offboard_reentries": 0, "autopilot_resumed": 0, "arm_refusals": 0, "mode_refusals": 0,
-                         "acks_not_for_us": 0, "interval_refusals": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
+                         "acks_not_for_us": 0, "acks_unsolicited": 0, "interval_refusals": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
                          "rx_neighbour_on_autopilot_link": 0, "rx_not_neighbour_on_neighbour_link": 0,
                          "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0,
                          "rx_signing_rejected": 0}  # fmt: skip
@@ -683,8 +690,9 @@ class Bridge:
 
     def _on_ack(self, m) -> None:
         """COMMAND_ACK from our autopilot: ours only if addressed to us (a ground station's is not)."""
-        if not self.acks.offer(m.command, m.result, m.target_system, m.target_component):
-            self.counters["acks_not_for_us"] = self.acks.not_for_us
+        ours = self.acks.offer(m.command, m.result, m.target_system, m.target_component)
+        self.counters["acks_not_for_us"], self.counters["acks_unsolicited"] = self.acks.not_for_us, self.acks.unsolicited
+        if not ours:
             return
         if self.flight is not None:
             self.flight.on_ack(m.command, m.result)
@@ -1059,7 +1067,7 @@ class Bridge:
             self._interval_stage = 1
             self.next_action = now  # the essential round at once
             res = None
-        elif self._interval_stage == 1 and res not in (None, ACCEPTED, 5):
+        elif self._interval_stage == 1 and res not in (None, ACCEPTED, IN_PROGRESS):
             self.counters["interval_refusals"] += 1
             key = tuple(sorted(set(self.acks.refusals(511))))
             if key not in self._interval_refusals_seen:
