@@ -77,7 +77,6 @@ class Sender:
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.udp.bind(("127.0.0.1", 0))
         self.raw = socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW) if can_forge() else None
-        self.sent = 0
 
     def send(self, data: bytes, port: int, forged_from: int | None = None) -> None:
         """To 127.0.0.1:port; from this sender's own socket, or with the source port forged."""
@@ -90,7 +89,6 @@ class Sender:
             udp = struct.pack("!HHHH", forged_from, port, 8 + len(data), 0) + data  # checksum 0: none (IPv4)
             ip = struct.pack("!BBHHHBBH4s4s", 0x45, 0, 20 + len(udp), 0, 0, 64, socket.IPPROTO_UDP, 0, lo, lo)
             self.raw.sendto(ip + udp, ("127.0.0.1", 0))  # the kernel fills the IP checksum
-        self.sent += 1
 
     def close(self) -> None:
         self.udp.close()
