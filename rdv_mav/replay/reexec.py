@@ -183,6 +183,7 @@ def reexecute(tlog: Path, *, config: Path | None = None, rows: list | None = Non
                         rep.setpoints_compared += 1
                         rep.mismatched_setpoints += not sok
                 pending_sp = None
+                b._x_sent = thrust if rec_flags & FLAG_SENT else None
                 if rows is not None:
                     rows.append((tick, t_us, *rates, *torque, thrust, b.u, b.u_dot, g, *seqs))
         else:
