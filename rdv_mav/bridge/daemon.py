@@ -50,6 +50,7 @@ from rdv_mav.bridge.phases import (
     phase_verifier,
 )
 from rdv_mav.bridge.statustext import AutopilotVoice, Refusal
+from rdv_mav.bridge.tick.result import TickResult, UsedNeighbour
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
@@ -121,6 +122,19 @@ def _own_sample_ok(is_attitude: bool, values, lim: NeighbourLimits | None) -> bo
                            and sum(c * c for c in values[3:6]) <= lim.max_speed_mps**2)  # fmt: skip
 
 
+class _NullTlog:
+    """The tlog of a replayed bridge: nothing is written."""
+
+    records = 0
+    segments = 1
+
+    def write(self, t_unix_us: int, packet: bytes) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def _pct(xs, scale: float = 1.0) -> dict | None:
     if not xs:
         return None
@@ -131,7 +145,9 @@ def _pct(xs, scale: float = 1.0) -> dict | None:
 
 class Bridge:
     def __init__(self, sc: Scenario, cfg: BridgeConfig, index: int, *, clock: str = "realtime",
-                 out_dir: str | Path | None = None, log=None) -> None:  # fmt: skip
+                 out_dir: str | Path | None = None, log=None, replay: bool = False) -> None:  # fmt: skip
+        """``replay``: rebuilt from a recording by ``rdv-mav replay`` (no sockets, nothing logged, ticks
+        driven by the log's tick records through :meth:`replay_tick`, not by SYSTEM_TIME)."""
         if clock not in ("realtime", "lockstep"):
             raise ValueError(f"clock must be realtime or lockstep, got {clock!r}")
         self.sc, self.cfg, self.i, self.clock = sc, cfg, index, clock
@@ -228,7 +244,9 @@ class Bridge:
         self._batch: list[bytes] | None = None
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
         self._rx_us = 0  # receive time of the datagram being handled (realtime)
-        self.replaying = False  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
+        self.replaying = replay  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
+        self.ap_ep = self.nb_ep = None
+        self.tlog = _NullTlog() if replay else None
         self._last_ap_rx: float | None = None  # monotonic time of the last packet from our autopilot
         self.link_lost_since: float | None = None
         self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
@@ -301,7 +319,7 @@ class Bridge:
         if self.clock == "realtime":
             self.nb_ep = UdpEndpoint(c.neighbour_host, c.neighbour_port_base + self.i, **caps)
             self.sel.register(self.nb_ep.sock, selectors.EVENT_READ, ("nb", self.nb_ep))
-        self.tlog = TlogWriter(self.out / "bridge.tlog", max_bytes=c.tlog_max_bytes)
+        self.attach(self.ap_ep, self.nb_ep, TlogWriter(self.out / "bridge.tlog", max_bytes=c.tlog_max_bytes))
         self._write_run_config()
         # a marked partial summary every 5 s, so that a SIGKILL leaves one (docs/outputs.md)
         self._partial = PartialSummary(self.out / "summary.json", every_s=5.0)
@@ -312,6 +330,56 @@ class Bridge:
         doc = {"format": RUN_CONFIG_FORMAT, "source": self.sc.source, "overridden": sorted(self.sc.overridden),
                "vehicle_index": self.i, "clock": self.clock, "scenario": self.sc.raw}  # fmt: skip
         write_json_atomic(self.out / "run_config.json", doc, indent=1)
+
+    # --- the public seams: the run loop, rdv-mav replay, the fuzz harness and tests drive the bridge by these ---
+    def attach(self, ap_ep, nb_ep, tlog) -> None:
+        """The bridge's transport: the autopilot endpoint, the neighbour endpoint (realtime; None in
+        lockstep) and the tlog writer. Anything with ``sendto(data, addr)`` / ``write(t_us, frame)``
+        will do (the fuzz harness captures what would be sent)."""
+        self.ap_ep, self.nb_ep, self.tlog = ap_ep, nb_ep, tlog
+
+    def feed(self, data: bytes, addr, origin: str, rx_us: int | None = None) -> None:
+        """One received datagram, as the run loop hands it over. ``origin``: ``"ap"`` (the autopilot
+        socket), ``"nb"`` (the realtime neighbour socket) or ``"log"`` (a replayed recording: both
+        links, as recorded). ``rx_us``: its receive time (realtime: Unix µs; None: now). Before the
+        controller runs, the entry sequence reacts to each packet (a command goes out as soon as the
+        heartbeat that allows it is in), as in the run loop; a replay only re-executes."""
+        self._handle(data, addr, origin, rx_us)
+        if origin != "log" and self.phase not in (Phase.RUN, Phase.PAUSED):
+            self._sequence(time.monotonic())
+
+    def step(self, now: float) -> None:
+        """One pass of the entry/supervision sequence at monotonic time ``now`` (s)."""
+        self._sequence(now)
+
+    @property
+    def ticking(self) -> bool:
+        """The control tick runs (flying, also while paused or recovering from a failsafe)."""
+        return self._ticking()
+
+    def tick(self, t_us: int, t_ms: int) -> None:
+        """One control tick at ``t_us`` (shared clock, µs); ``t_ms`` stamps the setpoint. Realtime: the
+        run loop's timer calls it; lockstep: each SITL SYSTEM_TIME marker does."""
+        self._tick(t_us, t_ms)
+
+    def replay_tick(self, t_us: int, sent: bool) -> TickResult:
+        """Re-execute a recorded tick at ``t_us``: :meth:`compute`, then what the live tick carries on
+        (the thrust the hover estimate sees) if the recording says its setpoint was ``sent``."""
+        r = self.compute(t_us)
+        self._x_sent = r.thrust if sent else None
+        return r
+
+    def assume_running(self, how: str) -> None:
+        """For harnesses (fuzzing): treat the vehicle as armed and in the control mode, as after a good
+        entry, so the controller's setpoints go out from the next tick."""
+        self._start_running(how)
+
+    def snapshot(self) -> tuple:
+        """The vehicle-level state a harness compares before and after a datagram: phase, autopilot
+        address, mode, armed, failsafe mode, the own sample and its stamps, power-off, frame origin."""
+        o = self.meas.own
+        return (self.phase, self.ap_addr, self.hb_mode, self.hb_armed, self.failsafe_mode, o.q, o.omega, o.position_m,
+                o.velocity_mps, o.t_att_us, o.t_pos_us, self.autopilot_off, self.origin_ned)  # fmt: skip
 
     def _rx_stamp(self) -> int:
         return self._rx_us if self.clock == "realtime" else UNIX_EPOCH_US + 1000 * self.ap_time_ms
@@ -900,7 +968,8 @@ class Bridge:
         self.tick_count += 1
         self.counters["ticks"] += 1
         ready = self.meas.own.ready
-        rates, thrust, torque, flags, used = self.control(t_us)
+        r = self.compute(t_us)
+        rates, thrust, torque, flags = r.rates_frd_radps, r.thrust, r.torque_frd_Nm, r.guard_flags
         if self.fence is not None and ready:
             self._geofence_tick(t_ms)
         if not ready:
@@ -937,9 +1006,7 @@ class Bridge:
             flags |= FLAG_OFFBOARD
         compute = time.perf_counter() - w0
         self.compute_s.append(compute)
-        ids = [u[0] for u in used][:8] + [0] * (8 - min(8, len(used)))
-        seqs = [u[1] for u in used][:8] + [0] * (8 - min(8, len(used)))
-        fades = [u[2] for u in used][:8] + [0.0] * (8 - min(8, len(used)))
+        ids, seqs, fades = r.padded()
         o = self.meas.own
         # wire order: time_usec, tick, att/pos stamps, seqs[8], fades[8], rates[3], torque[3], thrust, u, u_dot,
         # compute_us, ids[8], flags, then the extensions compute_us32, wall_interval_us
@@ -967,18 +1034,17 @@ class Bridge:
         elif self.fence.action_confirmed_ms == t_ms:
             self._event(f"geofence action confirmed: the autopilot is in {self.ap.mode_name(self.hb_mode)}", self.hb_mode)
 
-    def control(self, t_us: int) -> tuple[tuple[float, float, float], float, tuple[float, float, float], int, list]:
-        """The tick's computation, no I/O: measurement -> controller -> guard at ``t_us``.
-
-        Returns ``(rates, thrust, torque, guard flags, used)`` where ``used`` lists
-        ``(neighbour id, seq, fade)``; without own telemetry yet, the hover setpoint. Also what
-        ``rdv-mav replay`` re-executes (rdv_mav/replay/reexec.py)."""
+    def compute(self, t_us: int) -> TickResult:
+        """The tick's computation, no I/O: measurement -> controller -> guard at ``t_us`` (the
+        shared clock, µs). Without own telemetry yet, the hover setpoint (``ready`` False). Also what
+        ``rdv-mav replay`` re-executes (rdv_mav/replay/reexec.py, through :meth:`replay_tick`)."""
+        o = self.meas.own
         rates, thrust, torque = (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0)
-        if not self.meas.own.ready:
-            return rates, thrust, torque, 0, []
+        stamps = (o.att_time_boot_ms, o.pos_time_boot_ms)
+        if not o.ready:
+            return TickResult(rates, thrust, torque, 0, (), self.u, self.u_dot, *stamps, False)
         inp, used = self.meas.build(t_us)
         if self.anchor is not None:  # the ABSOLUTE group anchor: own position and velocity, shared frame
-            o = self.meas.own
             inp = self.anchor.attach(inp, o.position_m, o.velocity_mps, quat_to_rot(o.q))
         out = self.ctrl.compute(inp)
         if self.ctrl.last_guard is not None:  # the separation guard's activity (docs/separation.md)
@@ -1008,7 +1074,8 @@ class Bridge:
                 self.gstats.demand.update(cmd.omega_cmd, out.u / self.sc.vehicle.max_thrust_N if h is None
                                           else out.u * h / mg, out.T_d, inp.up_body)  # fmt: skip
             rates, thrust, g = guard_rate(cmd.omega_cmd, x, self.limits, self.gstats)
-        return rates, thrust, torque, g, used
+        return TickResult(rates, thrust, torque, g, tuple(UsedNeighbour(*u) for u in used), self.u, self.u_dot,
+                          *stamps, True)  # fmt: skip
 
     # --- the offboard entry sequence ---------------------------------------------------------
     def _heartbeat_out(self) -> None:
@@ -1336,16 +1403,10 @@ class Bridge:
                 for key, _ in self.sel.select(timeout):
                     origin, ep = key.data
                     for data, addr in ep.read():  # bounded: a flood is deferred, never the tick (links.py)
-                        self._handle(data, addr, origin)
-                        if self.phase not in (Phase.RUN, Phase.PAUSED):
-                            # the start-up sequence reacts to each packet: a command goes out as
-                            # soon as the heartbeat that allows it is in, before later packets
-                            self._sequence(time.monotonic())
+                        self.feed(data, addr, origin)
                 if stream is not None and stream.pending:  # the rest of the frame budget, if any is left
                     for data, addr in stream.read():
-                        self._handle(data, addr, "ap")
-                        if self.phase not in (Phase.RUN, Phase.PAUSED):
-                            self._sequence(time.monotonic())
+                        self.feed(data, addr, "ap")
                 now = time.monotonic()
                 if self.clock == "realtime" and (now - last_pass > self.cfg.link_loss_s or self._stall_pending):
                     self._catch_up(now - last_pass)  # the process was stopped or starved: hear first, then act

@@ -1,8 +1,8 @@
-"""Fuzz entry points b and c: the bridge's autopilot path (``Bridge._handle(data, addr, "ap")``) and
-its neighbour path (``Bridge._handle(data, addr, "nb")`` -> ``_neighbour_datagram``).
+"""Fuzz entry points b and c: the bridge's autopilot path (``Bridge.feed(data, addr, "ap")``) and
+its neighbour path (``Bridge.feed(data, addr, "nb")``), through the bridge's public seams only.
 
 One input drives ONE :class:`~rdv_mav.bridge.daemon.Bridge` (vehicle 2 of a 1-2-3 path graph),
-built without sockets: its endpoints and tlog are replaced by capturing stand-ins, so everything it
+built without sockets: its transport is capturing stand-ins (``Bridge.attach``), so everything it
 would send is decoded and checked, and nothing leaves the process. Flags byte (bit: meaning):
 
     0  clock: 0 lockstep, 1 realtime (the neighbour path is always realtime)
@@ -18,7 +18,7 @@ host, 2 neighbour 1's peer address, 3 neighbour 3's peer address), bit 2 a contr
 in 4 ms steps before it.
 
 Properties (a :class:`~rdv_mav.fuzz.common.Violation` otherwise): no exception escapes
-``_handle``/``_tick``/``_sequence``; every datagram sent is whole CRC-valid MAVLink 2; every
+``feed``/``tick``/``step``; every datagram sent is whole CRC-valid MAVLink 2; every
 SET_ATTITUDE_TARGET / SET_ACTUATOR_CONTROL_TARGET is finite and within bridge.max_rate_radps,
 [thrust_min, thrust_max] and max_torque_Nm; every float sent is finite; nothing is logged to the
 tlog longer than one MAVLink frame; once the autopilot's address is locked, a datagram from any
@@ -91,12 +91,6 @@ def scenario(variant: int):
     return sc, parse_bridge(sc)
 
 
-def _own(b) -> tuple:
-    o = b.meas.own
-    return (b.phase, b.ap_addr, b.hb_mode, b.hb_armed, b.failsafe_mode, o.q, o.omega, o.position_m, o.velocity_mps,
-            o.t_att_us, o.t_pos_us, b.autopilot_off, b.origin_ned)  # fmt: skip
-
-
 class BridgeHarness:
     """One bridge for one input; :meth:`feed` one datagram, then check what it sent."""
 
@@ -108,7 +102,8 @@ class BridgeHarness:
         sc, cfg = scenario(flags & 0b101110)
         self.b = b = Bridge(sc, cfg, 1, clock="realtime" if self.realtime else "lockstep", out_dir="/nonexistent/fuzz",
                             log=lambda m: None)  # fmt: skip
-        b.ap_ep, b.nb_ep, b.tlog = CaptureEndpoint(), CaptureEndpoint(), CaptureTlog()
+        self.ap_ep, self.nb_ep = CaptureEndpoint(), CaptureEndpoint()
+        b.attach(self.ap_ep, self.nb_ep, CaptureTlog())
         self.cfg = cfg
         self.t_us = T0_US
         port = cfg.autopilot_port_base + 1
@@ -143,35 +138,27 @@ class BridgeHarness:
         t_ms = 1000
         self._ap(self._genuine(mavlink.MAVLink_attitude_quaternion_message(t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4)))
         self._ap(self._genuine(mavlink.MAVLink_local_position_ned_message(t_ms, 0.0, 10.0, -5.0, 0.0, 0.0, 0.0)))
-        b.origin_wanted = False
-        b._start_running("by the fuzz harness")
+        b.assume_running("by the fuzz harness")
         b.ap_time_ms = t_ms
         self.check_sent()
 
     def _ap(self, data: bytes) -> None:
-        self.b._handle(data, self.addrs[0], "ap", rx_us=self.t_us)
+        self.b.feed(data, self.addrs[0], "ap", rx_us=self.t_us)
 
     # --- the input -----------------------------------------------------------------------------
     def feed(self, meta: int, data: bytes) -> None:
-        import time
-
         b = self.b
         self.t_us += (meta >> 3) * 4000
         addr = self.addrs[meta & 3]
         # the address the genuine autopilot spoke from first (harness knowledge, not the bridge's own lock)
         locked = getattr(self, "genuine_addr", None) or b.authority.address
-        before = _own(b) if (self.nb_path or (locked is not None and addr != locked)) else None
-        if self.nb_path:
-            b._handle(data, addr, "nb", rx_us=self.t_us)
-        else:
-            b._handle(data, addr, "ap", rx_us=self.t_us)
-            if b.phase.value not in ("run", "paused"):
-                b._sequence(time.monotonic())
-        if before is not None and _own(b) != before:
+        before = b.snapshot() if (self.nb_path or (locked is not None and addr != locked)) else None
+        b.feed(data, addr, "nb" if self.nb_path else "ap", rx_us=self.t_us)
+        if before is not None and b.snapshot() != before:
             where = "the neighbour socket" if self.nb_path else f"{addr}, not the locked autopilot {locked}"
-            raise C.Violation(f"a datagram from {where} changed the bridge's own state: {before} -> {_own(b)}")
-        if meta & 4 and self.realtime and b._ticking():
-            b._tick(self.t_us, b.ap_time_ms)
+            raise C.Violation(f"a datagram from {where} changed the bridge's own state: {before} -> {b.snapshot()}")
+        if meta & 4 and self.realtime and b.ticking:
+            b.tick(self.t_us, b.ap_time_ms)
         self.check_sent()
 
     def _check_own_neighbour_state(self, v: tuple) -> None:
@@ -185,7 +172,7 @@ class BridgeHarness:
 
     def check_sent(self) -> None:
         lim = self.b.limits
-        for ep in (self.b.ap_ep, self.b.nb_ep):
+        for ep in (self.ap_ep, self.nb_ep):
             for data, _addr in ep.sent:
                 for msgid, v, _sys, _comp in C.decode_sent(data):
                     if msgid in (C.MSG_SET_ATTITUDE_TARGET, C.MSG_SET_ACTUATOR_CONTROL_TARGET):
@@ -221,7 +208,7 @@ def genuine_rejoins(h: BridgeHarness) -> None:
     for k in range(PROBES):
         t = t0 + 4000 * k
         data = neighbour_frame(snd, 1, t, 1000 + k, (10.0 + 0.1 * (t - t0) * 1e-6, 0.0, -5.0))
-        b._handle(data, h.addrs[2], "nb", rx_us=t)
+        b.feed(data, h.addrs[2], "nb", rx_us=t)
     s = b.meas.table.latest.get(1)
     tr = b.meas.table.tracks[1]
     if s is None or s.t_us != t0 + 4000 * (PROBES - 1) or tr.quarantined:

@@ -7,7 +7,7 @@ the time the bridge saw it, and one RDV_BRIDGE_TICK record after each control ti
 Replay rebuilds the same :class:`~rdv_mav.bridge.daemon.Bridge` without sockets and walks the
 log: every frame not sent by the bridge itself goes through the bridge's own receive path with its
 recorded receive time, so the measurement layer sees the same samples in the same order; at each
-RDV_BRIDGE_TICK record, :meth:`Bridge.control` runs at the recorded control instant (the same
+RDV_BRIDGE_TICK record, :meth:`Bridge.replay_tick` runs at the recorded control instant (the same
 measurement, controller and guard code as the live tick). What it computes is compared, as the
 float32 values that go on the wire, with the tick record and with the setpoint frame the bridge
 sent for that tick. Sources of exactness: integer-µs times throughout the measurement layer, and
@@ -45,17 +45,6 @@ def f32(x: float) -> float:
 
 class ReplayError(Exception):
     """The log cannot be re-executed (the message names the fix)."""
-
-
-class _NullTlog:
-    records = 0
-    segments = 1
-
-    def write(self, t_unix_us: int, packet: bytes) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
 
 @dataclass
@@ -112,9 +101,7 @@ def reexecute(tlog: Path, *, config: Path | None = None, rows: list | None = Non
 
     tlog = Path(tlog)
     sc, cfg, index, clock = load_run_config(tlog, config)
-    b = Bridge(sc, cfg, index, clock=clock, out_dir=tlog.parent, log=lambda m: None)
-    b.tlog = _NullTlog()
-    b.replaying = True
+    b = Bridge(sc, cfg, index, clock=clock, out_dir=tlog.parent, log=lambda m: None, replay=True)
     own = b.sysid
     rep = ReplayReport(str(tlog), b.vid, clock)
     pending_sp: tuple | None = None  # (msgid, fields) of the last setpoint sent since the previous tick record
@@ -153,19 +140,17 @@ def reexecute(tlog: Path, *, config: Path | None = None, rows: list | None = Non
                 # thrust, u, u_dot, compute_us, ids[8], flags
                 t_us, tick = f[0], f[1]
                 rec_flags = f[38]
-                o = b.meas.own
-                stamps = (o.att_time_boot_ms, o.pos_time_boot_ms)
-                rates, thrust, torque, g, used = b.control(t_us)
+                r = b.replay_tick(t_us, sent=bool(rec_flags & FLAG_SENT))
+                rates, thrust, torque, g = r.rates_frd_radps, r.thrust, r.torque_frd_Nm, r.guard_flags
+                stamps = (r.att_stamp_ms, r.pos_stamp_ms)
                 rep.ticks += 1
-                ids = ([u[0] for u in used] + [0] * 8)[:8]
-                seqs = ([u[1] for u in used] + [0] * 8)[:8]
-                fades = ([u[2] for u in used] + [0.0] * 8)[:8]
+                ids, seqs, fades = r.padded()
                 ok = compare("tick", "stamps", stamps, f[2:4], tick)
                 ok &= compare("tick", "neighbour_seqs", seqs, f[4:12], tick)
                 ok &= compare("tick", "fades", fades, f[12:20], tick)
                 ok &= compare("tick", "rates", rates, f[20:23], tick)
                 ok &= compare("tick", "torque", torque, f[23:26], tick)
-                ok &= compare("tick", "thrust,u,u_dot", (thrust, b.u, b.u_dot), f[26:29], tick)
+                ok &= compare("tick", "thrust,u,u_dot", (thrust, r.u_N, r.u_dot_Nps), f[26:29], tick)
                 ok &= compare("tick", "neighbour_ids", ids, f[30:38], tick)
                 ok &= compare("tick", "guard_flags", (g,), (rec_flags & 0b110,), tick)
                 rep.ticks_compared += 1
@@ -183,12 +168,11 @@ def reexecute(tlog: Path, *, config: Path | None = None, rows: list | None = Non
                         rep.setpoints_compared += 1
                         rep.mismatched_setpoints += not sok
                 pending_sp = None
-                b._x_sent = thrust if rec_flags & FLAG_SENT else None
                 if rows is not None:
-                    rows.append((tick, t_us, *rates, *torque, thrust, b.u, b.u_dot, g, *seqs))
+                    rows.append((tick, t_us, *rates, *torque, thrust, r.u_N, r.u_dot_Nps, g, *seqs))
         else:
             rep.frames_in += 1
-            b._handle(frame, None, "log", rx_us=t_us_log)  # routed by message type, as recorded
+            b.feed(frame, None, "log", rx_us=t_us_log)  # routed by message type, as recorded
     if rep.ticks == 0:
         raise ReplayError(f"{tlog}: no RDV_BRIDGE_TICK records (not a bridge log, or the bridge never ran a tick)")
     return rep
