@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from sim.fastpath import pack_set_attitude_target
 
 MSG_SYSTEM_TIME = 2
@@ -42,7 +43,7 @@ class HoverResponder:
     def _one(self, i: int, data: bytes) -> list[bytes]:
         if len(data) < 14 or data[0] != 0xFD:
             return []
-        msgid = data[7] | (data[8] << 8) | (data[9] << 16)
+        msgid = msgid_v2(data)
         # MAVLink 2 truncates trailing zero bytes of a payload: pad it back before reading fields
         payload = bytes(data[10 : 10 + data[1]]).ljust(32, b"\0")
         if msgid == MSG_SYSTEM_TIME:

@@ -33,7 +33,8 @@ from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.dynamics import DisturbanceModel
 from rdv_mav.link.impairment import IDEAL, ChannelCounters, ImpairedChannel, derive_seed
-from rdv_mav.mavlink.fastcodec import split_frames
+from rdv_mav.mavlink.fastcodec import msgid_v2, split_frames
+from rdv_mav.mavlink.parse import parse_datagram
 from rdv_mav.mavlink.signing import Signer, Verifier, autopilot_key_path, read_key, resolve_key_dir
 from sim import autopilot as ap_mod
 from sim.autopilot import Autopilot
@@ -301,19 +302,12 @@ class Sitl:
 
     # --- input ---------------------------------------------------------------------------------
     def _parse(self, slot: Slot, data: bytes) -> list:
-        p = slot.parser
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = mavlink.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
-        try:
-            msgs = p.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed input even with robust_parsing
+        r = parse_datagram(slot.parser, data)
+        if r.error is not None:  # pymavlink raises on some malformed input even with robust_parsing
             slot.counters.rx_bad_data += 1
-            return []
-        if len(p.buf) - p.buf_index > 0:
+        elif r.truncated:
             slot.counters.rx_truncated += 1
-        return msgs
+        return r.messages
 
     def handle_datagram(self, i: int, data: bytes, addr: Addr) -> None:
         slot = self.slots[i]
@@ -328,7 +322,7 @@ class Sitl:
     def _handle_frame(self, slot: Slot, data: bytes, addr: Addr) -> None:
         c = slot.counters
         relay = self.cfg.radio_relay_msgids
-        if relay and len(data) > 12 and data[0] == 0xFD and (data[7] | (data[8] << 8) | (data[9] << 16)) in relay:
+        if relay and len(data) > 12 and data[0] == 0xFD and msgid_v2(data) in relay:
             c.rx_packets += 1  # relayed as is: the SITL does not know the dialect, its receiver checks the CRC
             self._radio_submit(slot, bytes(data))
             return
@@ -349,7 +343,7 @@ class Sitl:
         for m in self._parse(slot, data):
             if isinstance(m, mavlink.MAVLink_unknown):
                 buf = m.get_msgbuf()  # pymavlink reports unknown ids as -2: read the id off the header
-                real_id = (buf[7] | (buf[8] << 8) | (buf[9] << 16)) if len(buf) > 10 and buf[0] == 0xFD else -1
+                real_id = msgid_v2(buf) if len(buf) > 10 and buf[0] == 0xFD else -1
                 if real_id in self.cfg.radio_relay_msgids:
                     c.rx_packets += 1
                     self._radio_submit(slot, m.get_msgbuf())  # e.g. the bridge's RDV_NEIGHBOUR_STATE

@@ -9,6 +9,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from rdv_mav.geometry import mat_t_vec, quat_to_euler, quat_to_rot
 from rdv_mav.mavlink.fastcodec import FastEncoder
+from rdv_mav.mavlink.lockstep import LOCKSTEP_EPOCH_US as UNIX_EPOCH_US
 from sim.autopilot import LANDED_ON_GROUND, STATE_POWEROFF, Autopilot
 from sim.config import SitlConfig
 from sim.fastpath import pack_system_time
@@ -16,7 +17,6 @@ from sim.vehicle import Sensors, SimVehicle
 
 EARTH_RADIUS_M = 6378137.0
 # A fixed Unix epoch for SYSTEM_TIME so lockstep runs are byte-identical (2026-01-01T00:00:00Z).
-UNIX_EPOCH_US = 1767225600 * 1_000_000
 
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO

@@ -14,6 +14,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from rdv_mav.mavlink.tlog import iter_tlog
 from tests.sitl_harness import PAPER, ROOT, command, random_port_base, sitl, wait
 from tests.test_bridge_failsafe import _mode_changes, bridge
@@ -25,7 +26,7 @@ SETPOINT_IDS = (82, 139)
 
 
 def _msgid(p: bytes) -> int:
-    return p[7] | (p[8] << 8) | (p[9] << 16)
+    return msgid_v2(p)
 
 
 def test_ardupilot_guided_first_then_arm_and_guid_timeout_only_holds(tmp_path):

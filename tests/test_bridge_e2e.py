@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from rdv_mav.mavlink.tlog import iter_tlog
 from tests.sitl_harness import PAPER, ROOT, free_port_block, sitl
 from tests.timing_checks import (
@@ -76,7 +77,7 @@ def test_one_bridge_flies_and_sigterm_hands_over_to_the_failsafe(tmp_path):
     assert_scheduler_kept_its_grid(read_bridge_log(out / "bridge.tlog"), 0.004, bs["counters"]["overruns"])
     # the neighbour never came: its weight stays at zero on every tick, counted
     assert bs["neighbours"]["2"]["received"] == 0 and bs["neighbours"]["2"]["faded_out_ticks"] == ticks
-    kinds = {p[7] | (p[8] << 8) | (p[9] << 16) for _, p in iter_tlog(out / "bridge.tlog")}
+    kinds = {msgid_v2(p) for _, p in iter_tlog(out / "bridge.tlog")}
     assert {0, 31, 32, 139, 44100, 44101} <= kinds  # heartbeat, telemetry, torque setpoints, neighbour, tick records
 
 
@@ -109,7 +110,7 @@ def test_swarm_matches_the_in_process_simulator(paper_swarm):
 
 
 def _setpoints_after_release(tlog: Path) -> list[bytes]:
-    return [p for _, p in iter_tlog(tlog) if p[7] | (p[8] << 8) | (p[9] << 16) == 139
+    return [p for _, p in iter_tlog(tlog) if msgid_v2(p) == 139
             and int.from_bytes(p[10:18].ljust(8, b"\0"), "little") >= 10_000_000]  # fmt: skip
 
 
@@ -160,7 +161,7 @@ def test_each_bridge_sends_its_own_1hz_onboard_controller_heartbeat(paper_swarm)
     for i in range(1, 6):
         hbs, first_tick = [], None
         for t, p in iter_tlog(out / f"bridge{i}" / "bridge.tlog"):
-            mid = p[7] | (p[8] << 8) | (p[9] << 16)
+            mid = msgid_v2(p)
             if mid == 44101 and first_tick is None:
                 first_tick = t
             elif mid == 0 and p[5] == i and p[6] == 191:

@@ -16,6 +16,7 @@ import statistics
 import numpy as np
 import pytest
 
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from tests.test_bridge_e2e import swarm
 from tests.timing_checks import assert_one_setpoint_per_run_tick, loss_runs, read_bridge_log, run_ticks
 
@@ -61,7 +62,7 @@ def _rates(tlog, kinds: dict[str, tuple[int, int | None]], t_from_s: float) -> d
         t0 = t_us if t0 is None else t0
         if (t_us - t0) * 1e-6 < t_from_s or p[0] != 0xFD:
             continue
-        mid, src = p[7] | p[8] << 8 | p[9] << 16, p[5]
+        mid, src = msgid_v2(p), p[5]
         for k, (m, s) in kinds.items():
             if mid == m and (s is None or src == s):
                 ts[k].append(t_us * 1e-6)

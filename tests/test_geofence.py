@@ -17,9 +17,10 @@ import sys
 import pytest
 
 from rdv_mav.bridge.config import parse_bridge
-from rdv_mav.bridge.daemon import UNIX_EPOCH_US
 from rdv_mav.bridge.geofence import GeofenceConfig, GeofenceMonitor, autopilot_fence_params, breach_reason
 from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.mavlink.fastcodec import msgid_v2
+from rdv_mav.mavlink.lockstep import LOCKSTEP_EPOCH_US as UNIX_EPOCH_US
 from rdv_mav.mavlink.tlog import iter_tlog
 from sim.autopilot import ACCEPTED, SEV_CRITICAL, Mode
 from sim.personality import ArduCopterAutopilot, ArduOptions, Px4Autopilot, Px4Options
@@ -164,7 +165,7 @@ def test_bridge_breach_stops_setpoints_and_commands_hold(tmp_path):
         # no control setpoint leaves the bridge after the breach (SET_ATTITUDE_TARGET, 82, from component 191)
         t_breach = UNIX_EPOCH_US + 1000 * g["breach"]["t_ms"]
         sent = [t for t, p in iter_tlog(run / f"bridge{k}" / "bridge.tlog")
-                if p[0] == 0xFD and p[6] == 191 and (p[7] | p[8] << 8 | p[9] << 16) == 82]  # fmt: skip
+                if p[0] == 0xFD and p[6] == 191 and msgid_v2(p) == 82]  # fmt: skip
         assert sent and sent[0] < t_breach and max(sent) < t_breach, (len(sent), max(sent) - t_breach)
     sitl = json.loads((run / "sitl" / "summary.json").read_text())
     for v in sitl["vehicles"]:

@@ -33,6 +33,7 @@ from rdv_mav.link.spec import (
     parse_link_policy,
     read_spec_fields,
 )
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from sim.config import parse_sitl
 from sim.responder import HoverResponder
 from sim.server import Sitl
@@ -406,7 +407,7 @@ class RadioResponder(HoverResponder):
             ln = 12 + data[k + 1] + (13 if data[k + 2] & 1 else 0)
             f = bytes(data[k : k + ln])
             k += ln
-            mid = f[7] | (f[8] << 8) | (f[9] << 16)
+            mid = msgid_v2(f)
             if mid == RELAY_ID:
                 t_ms, src = struct.unpack_from("<Ii", f[10 : 10 + f[1]].ljust(18, b"\0"))
                 pending.append((src, t_ms))

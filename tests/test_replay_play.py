@@ -16,6 +16,7 @@ import pytest
 from pymavlink import mavutil  # noqa: E402
 
 from rdv_mav.mavlink import dialect as rdv  # noqa: E402
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from rdv_mav.replay import cli as replay_cli  # noqa: E402
 from rdv_mav.replay.play import PlayError, Selection, parse_udp_target, play  # noqa: E402
 from rdv_mav.replay.reader import TlogReader, pack_record  # noqa: E402
@@ -99,7 +100,7 @@ def sent_expected(recs, max_gap_us: int | None = None):
     """Frames a default --play sends and their due offsets (s), with the step back re-based."""
     out, v, prev = [], 0, None
     for t, f in recs:
-        msgid = f[7] | (f[8] << 8) | (f[9] << 16)
+        msgid = msgid_v2(f)
         if msgid == 44101:
             continue
         if prev is not None:
@@ -127,7 +128,7 @@ def test_play_keeps_order_contents_and_timing(tmp_path, listener):
     rep = play(p, ("127.0.0.1", port), speed=1.0, progress=False)
     listener.wait_for(len(exp), 3.0)
     assert rep.sent == len(exp) and rep.send_errors == 0 and rep.time_backwards == 1
-    assert rep.filtered == sum(1 for _, f in recs if f[7] | (f[8] << 8) | (f[9] << 16) == 44101)
+    assert rep.filtered == sum(1 for _, f in recs if msgid_v2(f) == 44101)
     got = listener.got
     assert [f for _, f, _ in got] == [f for _, f in exp]  # order and bytes
     assert "RDV_BRIDGE_TICK" not in {ty for _, _, ty in got}
@@ -198,7 +199,7 @@ def test_a_damaged_log_plays_what_can_be_read(tmp_path, listener):
     data = bytearray(p.read_bytes())
     data[200:200] = b"\xfe\x10garbage-garbage-garbage"
     p.write_bytes(bytes(data[:-7]))
-    good = [f for f in (r.frame for r in TlogReader(p)) if f[7] | (f[8] << 8) | (f[9] << 16) != 44101]
+    good = [f for f in (r.frame for r in TlogReader(p)) if msgid_v2(f) != 44101]
     port = listener.port
     rep = play(p, ("127.0.0.1", port), speed=0.0, progress=False)
     listener.wait_for(len(good), 3.0)

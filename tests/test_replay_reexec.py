@@ -7,6 +7,7 @@ import shutil
 
 import pytest
 
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from rdv_mav.replay.reexec import reexecute, replay_bridge_log
 from tests.test_bridge_e2e import swarm
 
@@ -71,7 +72,7 @@ def test_a_tampered_neighbour_message_is_a_mismatch_not_a_crash(lockstep_run, tm
 
     out, k = bytearray(), 0
     for t, p in iter_tlog(d / "bridge.tlog"):
-        if p[0] == 0xFD and (p[7] | p[8] << 8 | p[9] << 16) == 44100 and p[5] != 2:
+        if p[0] == 0xFD and msgid_v2(p) == 44100 and p[5] != 2:
             k += 1
             if k % 7 == 0:
                 continue

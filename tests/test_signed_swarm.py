@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from tests.sitl_harness import ROOT, random_port_base
 
 THREE = ROOT / "configs" / "three_rate.toml"
@@ -106,7 +107,7 @@ def test_with_a_key_set_the_sitl_refuses_unsigned_commands_and_replayed_setpoint
                 tx.sendto(evil.command_long_encode(1, 1, 176, 0, 1, 4, 6, 0, 0, 0, 0).pack(evil), to)  # AUTO.LAND
                 # the bridge's own signed setpoints, recorded in its tlog, sent again
                 sent = [p for _, p in iter_tlog(out / "bridge.tlog") if p[5] == 1 and p[6] == 191 and p[2] & 1
-                        and (p[7] | (p[8] << 8) | (p[9] << 16)) == 82]  # fmt: skip
+                        and msgid_v2(p) == 82]  # fmt: skip
                 assert len(sent) > 100
                 for p in sent[:50]:
                     tx.sendto(p, to)

@@ -118,7 +118,9 @@ def test_a_forged_far_future_timestamp_does_not_lock_the_genuine_stream_out():
 
 def test_timestamps_increase_follow_the_link_clock_and_are_reproducible_in_lockstep():
     sim = [0]
-    epoch = 1767225600 * 1_000_000  # the bridge's lockstep epoch + simulated time
+    from rdv_mav.mavlink.lockstep import (
+        LOCKSTEP_EPOCH_US as epoch,  # the bridge's lockstep epoch + simulated time
+    )
 
     def signed_run():
         sim[0] = 0
@@ -266,8 +268,7 @@ def test_the_epoch_is_2015():
 def test_signed_neighbour_link_takes_only_the_senders_key_and_still_bounds_an_authenticated_liar():
     """Lockstep-style clocks: stamps in simulated µs, signing timestamps on the bridge's epoch."""
     from rdv_mav.bridge.measurement import NeighbourLimits
-
-    epoch = 1767225600 * 1_000_000
+    from rdv_mav.mavlink.lockstep import LOCKSTEP_EPOCH_US as epoch
     lim = NeighbourLimits(50_000, 1e5, 50.0, 60.0, 40.0, 1000.0, 35.0, 0.01, 0.05, 10, 250.0)
     link = NeighbourLink(NeighbourTable([2], lim), [1, 2, 3], verifier=Verifier({2: K2, 3: K3}), verifier_epoch_us=epoch)
     sim = [0]

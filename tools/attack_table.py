@@ -47,6 +47,7 @@ sys.path.insert(0, str(ROOT))
 
 from rdv_mav.bench.core import machine_info, machine_line, swarm_cmd  # noqa: E402
 from rdv_mav.mavlink import dialect as mavlink  # noqa: E402
+from rdv_mav.mavlink.fastcodec import msgid_v2  # noqa: E402
 from rdv_mav.mavlink.tlog import iter_tlog  # noqa: E402
 
 PAPER = ROOT / "configs" / "paper_table1.toml"
@@ -167,7 +168,7 @@ def _a_replay(s, p, out, forged):
     skip = (0, mavlink.MAVLINK_MSG_ID_RDV_NEIGHBOUR_STATE, mavlink.MAVLINK_MSG_ID_RDV_BRIDGE_TICK)
     rec = [pk for _, pk in iter_tlog(out / "bridge1" / "bridge.tlog")
            if len(pk) > 10 and pk[0] == 0xFD and pk[5] == 1 and pk[6] == 191
-           and (pk[7] | (pk[8] << 8) | (pk[9] << 16)) not in skip]  # fmt: skip
+           and msgid_v2(pk) not in skip]  # fmt: skip
     if len(rec) < 100:
         raise RuntimeError(f"only {len(rec)} recorded setpoints in bridge 1's tlog")
     src = p["offboard"] if forged else None
@@ -404,7 +405,7 @@ def _largest_gap(tlog: Path, t_attack_wall: float | None) -> tuple:
     for t_us, pk in iter_tlog(tlog):
         if len(pk) < 10 or pk[0] != 0xFD:
             continue
-        mid = pk[7] | (pk[8] << 8) | (pk[9] << 16)
+        mid = msgid_v2(pk)
         if mid == nb and pk[5] == 2:
             ts.append(t_us * 1e-6)
         elif first_sp is None and pk[5] == 1 and mid == nb:  # bridge 1's own: its controller runs

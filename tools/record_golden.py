@@ -34,6 +34,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from rdv_mav.mavlink.fastcodec import msgid_v2  # noqa: E402
 from rdv_mav.mavlink.tlog import iter_tlog  # noqa: E402
 
 GOLDEN = ROOT / "tests" / "golden"
@@ -101,7 +102,7 @@ def stream_digests(tlog: Path, sysid: int) -> dict:
     for _t, p in iter_tlog(tlog):
         if p[0] != 0xFD or p[5] != sysid or p[6] != COMP_ONBOARD_COMPUTER:
             continue
-        msgid = p[7] | (p[8] << 8) | (p[9] << 16)
+        msgid = msgid_v2(p)
         if msgid in SETPOINT_IDS:
             stamp = int.from_bytes(p[10:14 if msgid == 82 else 18].ljust(8, b"\0"), "little")
             if stamp == 0:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from rdv_mav.bench.core import PAPER, machine_info, machine_line, median_of, swarm_cmd, write_json
 from rdv_mav.bench.swarm import _ports
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from rdv_mav.mavlink.tlog import iter_tlog
 
 SETPOINT_IDS = (82, 139)  # SET_ATTITUDE_TARGET, SET_ACTUATOR_CONTROL_TARGET
@@ -61,7 +62,7 @@ def stop_load(procs: list[subprocess.Popen]) -> None:
 
 def _setpoint_rate(tlog: Path, sysid: int) -> float | None:
     ts = [t for t, p in iter_tlog(tlog) if len(p) > 10 and p[0] == 0xFD and p[5] == sysid and p[6] == 191
-          and (p[7] | (p[8] << 8) | (p[9] << 16)) in SETPOINT_IDS]  # fmt: skip
+          and msgid_v2(p) in SETPOINT_IDS]  # fmt: skip
     ts = ts[len(ts) // 3:]  # steady state: the last two thirds
     if len(ts) < 10:
         return None

@@ -57,7 +57,9 @@ from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry import quat_to_rot
 from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink import dialect as mavlink
-from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, split_frames
+from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, msgid_v2, split_frames
+from rdv_mav.mavlink.lockstep import LOCKSTEP_EPOCH_US as UNIX_EPOCH_US
+from rdv_mav.mavlink.parse import parse_datagram
 from rdv_mav.mavlink.signing import (
     Signer,
     Verifier,
@@ -70,7 +72,6 @@ from rdv_mav.mavlink.tlog import TlogWriter
 from rdv_mav.simulation.swarm import build_anchor, build_controller, is_finite_output
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
-UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated time (as the SITL)
 COMP_ONBOARD_COMPUTER = 191
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
 MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
@@ -465,16 +466,10 @@ class Bridge:
 
     # --- messages in -------------------------------------------------------------------------
     def _parse(self, data: bytes) -> list:
-        p = self.parser
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = mavlink.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
-        try:
-            return p.parse_buffer(data) or []
-        except Exception:
+        r = parse_datagram(self.parser, data)
+        if r.error is not None:
             self.counters["rx_malformed"] += 1
-            return []
+        return r.messages
 
     def _handle(self, data: bytes, addr, origin: str, rx_us: int | None = None) -> None:
         """One received datagram. ``rx_us``: its receive time on the shared clock (realtime: Unix µs,
@@ -509,7 +504,7 @@ class Bridge:
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
             self.tlog.write(self._rx_stamp(), frame)
-            msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+            msgid = msgid_v2(frame)
             if msgid == PHASE_MSGID and self.flight is not None:
                 if self._neighbour_allowed(origin):  # lockstep: through the SITL's radio; replay: as logged
                     self._phase_frame(frame)
@@ -1354,7 +1349,7 @@ class Bridge:
         """Realtime neighbour socket: True if it was RDV_PHASE traffic (handled here), from a graph
         neighbour's address or the operator's (bridge.phases.operator_host:operator_port)."""
         frames = split_frames(data)
-        if not frames or any((f[7] | (f[8] << 8) | (f[9] << 16)) != PHASE_MSGID for f in frames):
+        if not frames or any(msgid_v2(f) != PHASE_MSGID for f in frames):
             return False
         if not self.plink.admits(addr):
             return True

@@ -18,7 +18,7 @@ from collections.abc import Mapping, Sequence
 
 from rdv_mav.bridge.measurement import NeighbourSample, NeighbourTable
 from rdv_mav.mavlink import dialect as mavlink
-from rdv_mav.mavlink.fastcodec import split_frames
+from rdv_mav.mavlink.fastcodec import msgid_v2, split_frames
 from rdv_mav.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, Verifier, crc_x25
 
 _NB = mavlink.MAVLink_rdv_neighbour_state_message
@@ -104,7 +104,7 @@ class NeighbourLink:
         if self.verifier is not None and not self.verifier.check(f, rx_us + self.verifier_epoch_us):
             self.drops["signature"] += 1  # the reason is in verifier.rejected
             return False
-        if (f[7] | (f[8] << 8) | (f[9] << 16)) != _NB_ID:
+        if msgid_v2(f) != _NB_ID:
             self.drops["not_neighbour_message"] += 1
             return False
         plen = f[1]

@@ -14,7 +14,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from rdv_mav.mavlink import dialect as mavlink
-from rdv_mav.mavlink.fastcodec import split_frames
+from rdv_mav.mavlink.fastcodec import msgid_v2, split_frames
 from rdv_mav.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, crc_x25
 
 PAPER = Path(__file__).resolve().parents[2] / "configs" / "paper_table1.toml"
@@ -84,7 +84,7 @@ def decode_sent(data: bytes) -> list[tuple[int, tuple, int, int]]:
     out = []
     for f in frames:
         plen = f[1]
-        msgid = f[7] | (f[8] << 8) | (f[9] << 16)
+        msgid = msgid_v2(f)
         cls = mavlink.mavlink_map.get(msgid)
         if cls is None:
             raise Violation(f"sent a frame of unknown message id {msgid}")

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from random import Random
 
 from rdv_mav.mavlink import dialect as mavlink
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from rdv_mav.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, crc_x25
 
 _ITEM = re.compile(r"(\d*)([a-zA-Z])")
@@ -100,7 +101,7 @@ def parse_frame(data: bytes) -> Frame | None:
     n = len(data)
     if n >= 12 and data[0] == 0xFD:
         plen = data[1]
-        msgid = data[7] | (data[8] << 8) | (data[9] << 16)
+        msgid = msgid_v2(data)
         cls = mavlink.mavlink_map.get(msgid)
         if cls is None or n < 12 + plen:
             return None

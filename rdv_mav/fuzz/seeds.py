@@ -9,9 +9,8 @@ import math
 from rdv_mav.fuzz import common as C
 from rdv_mav.fuzz.sequence import Chunk, Sequence, encode
 from rdv_mav.mavlink import dialect as mavlink
+from rdv_mav.mavlink.lockstep import LOCKSTEP_EPOCH_US
 from rdv_mav.mavlink.signing import Signer
-
-LOCKSTEP_EPOCH_US = 1767225600 * 1_000_000  # the bridge's and SITL's lockstep signing epoch
 
 
 class Sender:

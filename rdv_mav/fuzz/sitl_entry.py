@@ -30,7 +30,6 @@ from rdv_mav.fuzz.sequence import decode
 _TELEMETRY_CHECKED = (30, 31, 32, 105, 331)  # ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, HIGHRES_IMU, ODOMETRY
 
 
-SIGN_EPOCH_US = 1767225600 * 1_000_000  # the SITL's lockstep signing clock: this + simulated time
 
 
 class CaptureTransport:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from rdv_mav.fuzz import common as C
 from rdv_mav.fuzz.sequence import decode
+from rdv_mav.mavlink.fastcodec import msgid_v2
 
 MAX_BUFFERS = (4096, 300, 64, 281)
 MAX_FRAME = 280  # a signed MAVLink 2 frame with a 255-byte payload: what is kept between reads is shorter
@@ -53,7 +54,7 @@ def _frame_problem(f: bytes, extras: dict[int, int]) -> str | None:
             return f"incompatibility flags {f[2]:#x}"
         body = 10 + f[1]
         size = body + 2 + (13 if f[2] & 1 else 0)
-        msgid = f[7] | (f[8] << 8) | (f[9] << 16)
+        msgid = msgid_v2(f)
     else:
         body = 6 + f[1]
         size = body + 2

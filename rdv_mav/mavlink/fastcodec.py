@@ -13,6 +13,12 @@ import struct
 from rdv_mav.mavlink import dialect as mavlink
 
 
+def msgid_v2(frame: bytes) -> int:
+    """The 24-bit message id in a MAVLink 2 frame's header (bytes 7-9, little-endian); the caller
+    has checked ``frame[0] == 0xFD`` and ``len(frame) >= 10``."""
+    return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+
+
 class FastDecoder:
     def __init__(self, message_classes) -> None:
         self.table = {}
@@ -30,7 +36,7 @@ class FastDecoder:
         # (rdv_mav.mavlink.signing.Verifier) before it trusts what this returns
         if len(data) != n + (15 if data[2] else 2):
             return None
-        entry = self.table.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        entry = self.table.get(data[7] | (data[8] << 8) | (data[9] << 16))  # msgid_v2, inlined: the hottest path
         if entry is None:
             return None
         extra, s, size, name = entry

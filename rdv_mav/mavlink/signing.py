@@ -35,6 +35,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 from rdv_mav.mavlink import dialect as mavlink
+from rdv_mav.mavlink.fastcodec import msgid_v2
 
 KEY_LEN = 32
 IFLAG_SIGNED = 0x01
@@ -197,7 +198,7 @@ class Signer:
         n = len(frame)
         if n < 12 or frame[0] != 0xFD or frame[2] & IFLAG_SIGNED or n != frame[1] + 12:
             raise ValueError("sign() takes one whole unsigned MAVLink 2 frame")
-        extra = _crc_extra(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+        extra = _crc_extra(msgid_v2(frame))
         body = bytes((frame[1], frame[2] | IFLAG_SIGNED)) + frame[3 : n - 2]  # header from LEN on + payload
         ts = timestamp_of(self.clock_us())
         if ts <= self.last:
@@ -254,7 +255,7 @@ class Verifier:
         n = len(frame)
         if n < 12 or frame[0] != 0xFD:
             return "mavlink1" if n and frame[0] == 0xFE else "not_mavlink2"
-        msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        msgid = msgid_v2(frame)
         if msgid == MSG_SETUP_SIGNING:
             return "setup_signing"
         if not frame[2] & IFLAG_SIGNED:

@@ -18,6 +18,8 @@ from __future__ import annotations
 import struct
 from pathlib import Path
 
+from rdv_mav.mavlink.fastcodec import msgid_v2
+
 _TS = struct.Struct(">Q")
 
 
@@ -131,7 +133,7 @@ def setpoints_and_armed(path: str | Path, sysid: int) -> list[tuple[int, bool]]:
     for _, p in iter_tlog(path):
         if p[0] != 0xFD:
             continue
-        mid = p[7] | (p[8] << 8) | (p[9] << 16)
+        mid = msgid_v2(p)
         if mid == _HEARTBEAT and p[5] == sysid and p[6] == 1:
             armed = bool(p[10 + 6] & 128)  # custom_mode u32, type, autopilot, base_mode
         elif mid == _SET_ATTITUDE_TARGET and p[6] == _BRIDGE_COMPONENT:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, NamedTuple
 
+from rdv_mav.mavlink.fastcodec import msgid_v2
 from rdv_mav.mavlink.tlog import tlog_segments
 
 STX_V2, STX_V1 = 0xFD, 0xFE
@@ -115,7 +116,7 @@ def message_table() -> MessageTable:
 
 def frame_msgid(frame: bytes) -> int:
     if frame[0] == STX_V2:
-        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        return msgid_v2(frame)
     return frame[5]
 
 
