@@ -30,6 +30,7 @@ from rdv_mav.bridge.connection import open_autopilot_link, parse_url
 from rdv_mav.bridge.geofence import GeofenceMonitor, autopilot_fence_params
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.hover import HoverEstimator
+from rdv_mav.bridge.link.clock import make_clock
 from rdv_mav.bridge.links import (
     ACCEPTED,
     IN_PROGRESS,
@@ -58,7 +59,6 @@ from rdv_mav.geometry import quat_to_rot
 from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, msgid_v2, split_frames
-from rdv_mav.mavlink.lockstep import LOCKSTEP_EPOCH_US as UNIX_EPOCH_US
 from rdv_mav.mavlink.parse import parse_datagram
 from rdv_mav.mavlink.signing import (
     Signer,
@@ -149,9 +149,9 @@ class Bridge:
                  out_dir: str | Path | None = None, log=None, replay: bool = False) -> None:  # fmt: skip
         """``replay``: rebuilt from a recording by ``rdv-mav replay`` (no sockets, nothing logged, ticks
         driven by the log's tick records through :meth:`replay_tick`, not by SYSTEM_TIME)."""
-        if clock not in ("realtime", "lockstep"):
-            raise ValueError(f"clock must be realtime or lockstep, got {clock!r}")
-        self.sc, self.cfg, self.i, self.clock = sc, cfg, index, clock
+        self.sc, self.cfg, self.i = sc, cfg, index
+        self.clock = make_clock(clock)  # the time bases (link/clock.py)
+        self.lockstep = self.clock.lockstep
         self.spec = sc.vehicles[index]
         self.vid = index + 1
         self.sysid = self.spec.system_id
@@ -172,7 +172,7 @@ class Bridge:
         )  # fmt: skip
         # the neighbour link's checks before the table (docs/SECURITY.md): the sender's address (realtime),
         # the claimed vehicle id against its system id; the table then checks stamps, bounds and jumps
-        peers = peer_addresses(cfg.peer_hosts, cfg.neighbour_port_base, self.nbr_ids) if clock == "realtime" else None
+        peers = peer_addresses(cfg.peer_hosts, cfg.neighbour_port_base, self.nbr_ids) if not self.lockstep else None
         # MAVLink 2 signing of the neighbour link (docs/SECURITY.md): we sign with our own key, and check each
         # neighbour's frames with its key (picked by system id), so a stolen key speaks only as its vehicle
         self.nb_signer: Signer | None = None
@@ -182,21 +182,15 @@ class Bridge:
         key_dir = resolve_key_dir(sc.source, cfg.signing_key_dir)
         if key_dir is not None:
             own = neighbour_key_path(key_dir, self.vid)
-            if clock == "lockstep":
-                self.nb_signer = Signer(read_key(own), 0, lambda: UNIX_EPOCH_US + 1000 * self.ap_time_ms)
-            else:
-                self.nb_signer = Signer.for_realtime(own, 0, lambda: int(time.time() * 1e6))
+            self.nb_signer = self._signer(own)
             verifier = Verifier({sc.vehicles[j - 1].system_id: read_key(neighbour_key_path(key_dir, j)) for j in self.nbr_ids})
             # the autopilot link has a key of its own (autopilotI.key, held by the autopilot too)
             ap_key_path = autopilot_key_path(key_dir, self.vid)
-            if clock == "lockstep":
-                self.ap_signer = Signer(read_key(ap_key_path), 0, lambda: UNIX_EPOCH_US + 1000 * self.ap_time_ms)
-            else:
-                self.ap_signer = Signer.for_realtime(ap_key_path, 0, lambda: int(time.time() * 1e6))
+            self.ap_signer = self._signer(ap_key_path)
             self.ap_verifier = Verifier({self.sysid: read_key(ap_key_path)})
         self.sc_vid_of_sysid = {v.system_id: k + 1 for k, v in enumerate(sc.vehicles)}
         self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers, verifier=verifier,
-                                   verifier_epoch_us=UNIX_EPOCH_US if clock == "lockstep" else 0)  # fmt: skip
+                                   verifier_epoch_us=self.clock.verifier_epoch_us)  # fmt: skip
         self.hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
         self.limits = GuardLimits(cfg.max_rate_radps, cfg.thrust_min, cfg.thrust_max, cfg.max_torque_Nm, self.hover)
         self.gstats = GuardStats.for_scenario(sc, self.vid)
@@ -224,7 +218,6 @@ class Bridge:
         self.tick_count = 0
         self.u, self.u_dot = 0.0, 0.0
         self.last_tick_ms: int | None = None
-        self.ap_time_ms = 0  # newest autopilot time_boot_ms seen
         self.counters = {"rx_packets": 0, "rx_malformed": 0, "rx_unknown": 0, "setpoints_sent": 0,
                          "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
                          "controller_nonfinite": 0, "autopilot_link_losses": 0, "failsafe_exits": 0,
@@ -244,7 +237,6 @@ class Bridge:
         self._last_tick_wall: float | None = None
         self._batch: list[bytes] | None = None
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
-        self._rx_us = 0  # receive time of the datagram being handled (realtime)
         self.replaying = replay  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
         self.ap_ep = self.nb_ep = None
         self.tlog = _NullTlog() if replay else None
@@ -317,7 +309,7 @@ class Bridge:
             self.ap_ep = UdpEndpoint(c.autopilot_host, c.autopilot_port_base + self.i, **caps)
             self.sel.register(self.ap_ep.sock, selectors.EVENT_READ, ("ap", self.ap_ep))
         self.nb_ep = None
-        if self.clock == "realtime":
+        if not self.lockstep:
             self.nb_ep = UdpEndpoint(c.neighbour_host, c.neighbour_port_base + self.i, **caps)
             self.sel.register(self.nb_ep.sock, selectors.EVENT_READ, ("nb", self.nb_ep))
         self.attach(self.ap_ep, self.nb_ep, TlogWriter(self.out / "bridge.tlog", max_bytes=c.tlog_max_bytes))
@@ -329,7 +321,7 @@ class Bridge:
         """What ``rdv-mav replay`` needs to rebuild this bridge exactly: the scenario as parsed
         (overrides applied), the vehicle index and the clock (docs/replay.md)."""
         doc = {"format": RUN_CONFIG_FORMAT, "source": self.sc.source, "overridden": sorted(self.sc.overridden),
-               "vehicle_index": self.i, "clock": self.clock, "scenario": self.sc.raw}  # fmt: skip
+               "vehicle_index": self.i, "clock": self.clock.kind, "scenario": self.sc.raw}  # fmt: skip
         write_json_atomic(self.out / "run_config.json", doc, indent=1)
 
     # --- the public seams: the run loop, rdv-mav replay, the fuzz harness and tests drive the bridge by these ---
@@ -382,19 +374,23 @@ class Bridge:
         return (self.phase, self.ap_addr, self.hb_mode, self.hb_armed, self.failsafe_mode, o.q, o.omega, o.position_m,
                 o.velocity_mps, o.t_att_us, o.t_pos_us, self.autopilot_off, self.origin_ned)  # fmt: skip
 
-    def _rx_stamp(self) -> int:
-        return self._rx_us if self.clock == "realtime" else UNIX_EPOCH_US + 1000 * self.ap_time_ms
+    def _signer(self, key_path: Path) -> Signer:
+        """A signer on the link's clock: lockstep, simulated time from a fixed start (runs repeat byte for
+        byte); realtime, Unix time above the key's saved timestamp (the next run starts above it)."""
+        if self.lockstep:
+            return Signer(read_key(key_path), 0, self.clock.sign_us)
+        return Signer.for_realtime(key_path, 0, self.clock.sign_us)
 
-    def _now_us(self) -> int:
-        if self.clock == "lockstep":
-            return UNIX_EPOCH_US + 1000 * self.ap_time_ms
-        return int(time.time() * 1e6)
+    @property
+    def ap_time_ms(self) -> int:
+        """The newest time_boot_ms the autopilot sent (link/clock.py)."""
+        return self.clock.ap_time_ms
 
     def _send_ap(self, data: bytes) -> None:
         if self.ap_signer is not None and not data[2] & 1:  # a neighbour frame comes signed with its own key
             data = self.ap_signer.sign(data)
         self.mav.seq = (self.mav.seq + 1) % 256
-        self.tlog.write(self._now_us(), data)
+        self.tlog.write(self.clock.log_us(), data)
         if self._batch is not None:
             self._batch.append(data)
             return
@@ -428,7 +424,7 @@ class Bridge:
         return data
 
     def _setpoint(self, t_ms: int, rates, thrust: float, torque=None, in_tick: bool = False) -> None:
-        if in_tick and self.clock == "realtime" and time.perf_counter() - self._tick_w0 > self.cfg.link_loss_s:
+        if in_tick and not self.lockstep and time.perf_counter() - self._tick_w0 > self.cfg.link_loss_s:
             # the process stalled inside this tick: its setpoint is stale, and the autopilot may have failed
             # over meanwhile (PX4 returns to OFFBOARD on the first setpoint): hear it first
             self.counters["setpoints_withheld_after_stall"] += 1
@@ -443,7 +439,7 @@ class Bridge:
 
     def _hover_setpoint(self) -> None:
         # In lockstep, stamp 0: a pre-release stream setpoint must never look like the answer to a tick.
-        stamp = 0 if self.clock == "lockstep" else self.ap_time_ms
+        stamp = 0 if self.lockstep else self.ap_time_ms
         self._setpoint(stamp, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
 
     def _neighbour_state(self, t_us: int) -> None:
@@ -456,11 +452,11 @@ class Bridge:
             data = self.nb_signer.sign(data)
         self.seq = (self.seq + 1) % 2**32
         self.counters["neighbour_sent"] += 1
-        if self.clock == "lockstep":
+        if self.lockstep:
             self._send_ap(data)  # the SITL's radio relays it to our graph neighbours
             return
         self.mav.seq = (self.mav.seq + 1) % 256
-        self.tlog.write(self._now_us(), data)
+        self.tlog.write(self.clock.log_us(), data)
         for j in self.nbr_ids:
             self.nb_ep.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
 
@@ -475,8 +471,7 @@ class Bridge:
         """One received datagram. ``rx_us``: its receive time on the shared clock (realtime: Unix µs,
         taken once per datagram, so the tlog stamp and the sample time used by the measurement layer
         are the same number and a replay can re-execute it exactly)."""
-        if self.clock == "realtime":
-            self._rx_us = int(time.time() * 1e6) if rx_us is None else rx_us
+        self.clock.received(rx_us)
         if origin == "ap" and not self.authority.admit(addr, time.monotonic()):
             return  # not our autopilot's address: dropped before parsing or logging (counted)
         if origin == "nb":
@@ -485,9 +480,9 @@ class Bridge:
         frames = split_frames(data)
         check = self.ap_verifier is not None and origin in ("ap", "log")
         if frames is None and check:  # not whole MAVLink 2 frames: never signed (MAVLink 1, garbage)
-            self.ap_verifier.check(data, self._sign_rx_us())
+            self.ap_verifier.check(data, self.clock.verify_us())
             self.counters["rx_signing_rejected"] += 1
-            self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+            self.tlog.write(self.clock.rx_log_us(), data[:LOG_PREFIX])
             return
         if frames is None:
             msgs = self._parse(data)
@@ -495,15 +490,15 @@ class Bridge:
             # datagram is garbage, logged truncated, never whole (a flood must not fill the disk; fuzzing, D70)
             good = [bytes(m.get_msgbuf()) for m in msgs if not isinstance(m, mavlink.MAVLink_unknown) and m.get_type() != "BAD_DATA"]
             for frame in good:
-                self.tlog.write(self._rx_stamp(), frame)
+                self.tlog.write(self.clock.rx_log_us(), frame)
             if len(data) > sum(map(len, good)):
                 self.counters["rx_logged_truncated"] += len(data) > LOG_PREFIX
                 if not good:
-                    self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+                    self.tlog.write(self.clock.rx_log_us(), data[:LOG_PREFIX])
             self._handle_slow(msgs, addr, origin)
             return
         for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
-            self.tlog.write(self._rx_stamp(), frame)
+            self.tlog.write(self.clock.rx_log_us(), frame)
             msgid = msgid_v2(frame)
             if msgid == PHASE_MSGID and self.flight is not None:
                 if self._neighbour_allowed(origin):  # lockstep: through the SITL's radio; replay: as logged
@@ -512,9 +507,9 @@ class Bridge:
             neighbour = msgid == NEIGHBOUR_MSGID
             if self.nlink.verifier is not None and neighbour:
                 if self._neighbour_allowed(origin):  # signed neighbour link: verified before anything else
-                    self._signed_neighbour(frame, 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us)
+                    self._signed_neighbour(frame, self.clock.neighbour_rx_us())
                 continue
-            if check and not neighbour and not self.ap_verifier.check(frame, self._sign_rx_us()):
+            if check and not neighbour and not self.ap_verifier.check(frame, self.clock.verify_us()):
                 self.counters["rx_signing_rejected"] += 1  # unsigned, wrongly signed, replayed: reason in the counts
                 continue
             fast = _FAST.decode(frame)
@@ -522,10 +517,6 @@ class Bridge:
                 self._handle_fast(fast, addr, origin)
             else:
                 self._handle_slow(self._parse(frame), addr, origin)
-
-    def _sign_rx_us(self) -> int:
-        """Now on the signing timestamps' clock (the link's clock: simulated in lockstep)."""
-        return UNIX_EPOCH_US + 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us
 
     def _neighbour_datagram(self, data: bytes, addr) -> None:
         """Realtime neighbour socket: only the configured peers' addresses (checked before parsing or
@@ -539,12 +530,12 @@ class Bridge:
         if frames is None:
             self.nlink.drops["not_mavlink2"] += 1
             self.counters["rx_logged_truncated"] += len(data) > LOG_PREFIX
-            self.tlog.write(self._rx_stamp(), data[:LOG_PREFIX])
+            self.tlog.write(self.clock.rx_log_us(), data[:LOG_PREFIX])
             return
         for frame in frames:
-            self.tlog.write(self._rx_stamp(), frame)
+            self.tlog.write(self.clock.rx_log_us(), frame)
             if self.nlink.verifier is not None:
-                self._signed_neighbour(frame, self._rx_us, peer)
+                self._signed_neighbour(frame, self.clock.rx_us, peer)
                 continue
             fast = _FAST.decode(frame)
             if fast is None or fast[0] != "RDV_NEIGHBOUR_STATE":
@@ -560,16 +551,16 @@ class Bridge:
         sender and the table's checks."""
         if self.nlink.frame(frame, rx_us, peer):
             self.counters["rx_packets"] += 1
-            if self.clock == "realtime":
+            if not self.lockstep:
                 s = self.meas.table.latest.get(self.sc_vid_of_sysid.get(frame[5], 0))
                 lag = self.nb_lag_us.setdefault(s.vehicle_id, []) if s is not None else None
                 if lag is not None and len(lag) < 100_000:
-                    lag.append(self._rx_us - s.t_us)
+                    lag.append(self.clock.rx_us - s.t_us)
 
     def _neighbour_allowed(self, origin: str) -> bool:
         """On the autopilot link, neighbour messages are accepted only through the SITL's radio (lockstep)
         or from a replay ("log", which feeds both links as recorded); realtime: neighbour socket only."""
-        if origin == "log" or self.clock == "lockstep":
+        if origin == "log" or self.lockstep:
             return True
         self.counters["rx_neighbour_on_autopilot_link"] += 1
         return False
@@ -633,21 +624,21 @@ class Bridge:
                 self.counters["rx_malformed"] += 1  # as the fast path (D70)
             elif t == "ATTITUDE_QUATERNION":
                 o = self.meas.own
-                self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
+                self.clock.saw(m.time_boot_ms)
                 o.q = (m.q1, m.q2, m.q3, m.q4)
                 o.omega = (m.rollspeed, m.pitchspeed, m.yawspeed)
                 o.att_time_boot_ms = m.time_boot_ms
-                o.t_att_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else self._rx_us
+                o.t_att_us = self.clock.sample_us(m.time_boot_ms)
             elif t == "LOCAL_POSITION_NED":
                 o = self.meas.own
                 org = self.origin_ned
                 o.position_m = (m.x + org[0], m.y + org[1], m.z + org[2])
                 o.velocity_mps = (m.vx, m.vy, m.vz)
                 o.pos_time_boot_ms = m.time_boot_ms
-                o.t_pos_us = m.time_boot_ms * 1000 if self.clock == "lockstep" else self._rx_us
+                o.t_pos_us = self.clock.sample_us(m.time_boot_ms)
             elif t == "SYSTEM_TIME":
-                self.ap_time_ms = max(self.ap_time_ms, m.time_boot_ms)
-                if self.clock == "lockstep" and self._ticking() and not self.replaying:
+                self.clock.saw(m.time_boot_ms)
+                if self.lockstep and self._ticking() and not self.replaying:
                     self._tick(m.time_boot_ms * 1000, m.time_boot_ms)
 
     def _handle_fast(self, fast, addr, origin: str) -> None:
@@ -667,35 +658,33 @@ class Bridge:
             return
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
             o = self.meas.own
-            if f[0] > self.ap_time_ms:
-                self.ap_time_ms = f[0]
+            self.clock.saw(f[0])
             o.q = (f[1], f[2], f[3], f[4])
             o.omega = (f[5], f[6], f[7])
             o.att_time_boot_ms = f[0]
-            o.t_att_us = f[0] * 1000 if self.clock == "lockstep" else self._rx_us
+            o.t_att_us = self.clock.sample_us(f[0])
         elif name == "LOCAL_POSITION_NED":  # time_boot_ms, x, y, z, vx, vy, vz
             o = self.meas.own
             org = self.origin_ned
             o.position_m = (f[1] + org[0], f[2] + org[1], f[3] + org[2])
             o.velocity_mps = (f[4], f[5], f[6])
             o.pos_time_boot_ms = f[0]
-            o.t_pos_us = f[0] * 1000 if self.clock == "lockstep" else self._rx_us
+            o.t_pos_us = self.clock.sample_us(f[0])
         elif name == "SYSTEM_TIME":  # time_unix_usec, time_boot_ms
-            if f[1] > self.ap_time_ms:
-                self.ap_time_ms = f[1]
-            if self.clock == "lockstep" and self._ticking() and not self.replaying:
+            self.clock.saw(f[1])
+            if self.lockstep and self._ticking() and not self.replaying:
                 self._tick(f[1] * 1000, f[1])
 
     def _offer_neighbour(self, src: int, vid: int, t_us: int, seq: int, pos, vel, q, w, u: float, u_dot: float,
                          peer: int = 0) -> None:  # fmt: skip
         # the receive time on the neighbour stamps' clock: simulated µs in lockstep, Unix µs in realtime
-        rx = 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us
+        rx = self.clock.neighbour_rx_us()
         if not self.nlink.offer(src, vid, t_us, seq, pos, vel, q, w, u, u_dot, rx, peer):
             return
-        if self.clock == "realtime":
+        if not self.lockstep:
             lag = self.nb_lag_us.setdefault(vid, [])
             if len(lag) < 100_000:
-                lag.append(self._rx_us - t_us)  # one-way delay + the two companion computers' clock offset
+                lag.append(self.clock.rx_us - t_us)  # one-way delay + the two companion computers' clock offset
 
     def _on_neighbour(self, m) -> None:
         self._offer_neighbour(m.get_srcSystem(), m.vehicle_id, m.time_usec, m.seq, (m.x, m.y, m.z),
@@ -793,7 +782,7 @@ class Bridge:
                         f"{self.ap.control_mode_name}")  # fmt: skip
 
     def _on_timesync(self, tc1: int, ts1: int) -> None:
-        now_ns = self._now_us() * 1000 if self.clock == "lockstep" else time.time_ns()
+        now_ns = self.clock.timesync_ns()
         if tc1 == 0:  # the autopilot asks (PX4 does, at 10 Hz): answer with our time
             self._send_ap(self._pack(self.mav.timesync_encode(now_ns, ts1)))
         else:
@@ -946,15 +935,15 @@ class Bridge:
     # --- the control tick ----------------------------------------------------------------------
     def _tick(self, t_us: int, t_ms: int) -> None:
         """One control tick at ``t_us`` (shared clock, µs); ``t_ms`` stamps the setpoint."""
-        if self.clock == "lockstep" and self.last_tick_ms == t_ms:
+        if self.lockstep and self.last_tick_ms == t_ms:
             return  # one answer per lockstep tick
         w0 = self._tick_w0 = time.perf_counter()
-        if self.clock == "lockstep" and self.last_tick_ms is None:
+        if self.lockstep and self.last_tick_ms is None:
             self.mav.seq = 0  # the first packet after the release carries seq 0: lockstep output repeats byte for byte
         wall_dt = 0.0
         if self._last_tick_wall is not None:
             wall_dt = w0 - self._last_tick_wall
-            if self.clock == "realtime":
+            if not self.lockstep:
                 self.tick_intervals_s.append(wall_dt)
             else:
                 self.tick_intervals_s.append((t_ms - self.last_tick_ms) / 1000.0)
@@ -974,13 +963,13 @@ class Bridge:
         else:
             # the neighbour state first: in lockstep the SITL must hold it before it sees the
             # setpoint that completes the tick (same datagram, in order), or its radio slot slips
-            if self.clock == "lockstep":
+            if self.lockstep:
                 self._batch = []
                 if t_ms // 1000 != self._hb_second:  # 1 Hz on simulated time: lockstep output still repeats
                     self._hb_second = t_ms // 1000
                     self._heartbeat_out()
             self._neighbour_state(t_us)
-            if self.flight is not None and self.clock == "lockstep":
+            if self.flight is not None and self.lockstep:
                 self._flight_announce(t_ms / 1000.0)  # in the tick's datagram: lockstep delivery stays on the tick grid
             if self._commanding():
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None, True)
@@ -994,7 +983,7 @@ class Bridge:
                 self._flush_batch()
             self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
             off = self.timesync.offset_ns
-            if off is not None and self.clock == "realtime" and len(self.att_age_ap_s) < 1_000_000:
+            if off is not None and not self.lockstep and len(self.att_age_ap_s) < 1_000_000:
                 # the attitude's own stamp (autopilot boot time) on our clock through the TIMESYNC offset
                 self.att_age_ap_s.append(t_us * 1e-6 - (self.meas.own.att_time_boot_ms * 1e6 - off) * 1e-9)
         if self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode):
@@ -1008,7 +997,7 @@ class Bridge:
         rec = self._fast(_ENC_TICK, t_us, self.tick_count, o.att_time_boot_ms, o.pos_time_boot_ms, *seqs, *fades,
                          *rates, *torque, thrust, self.u, self.u_dot, min(65535, int(compute * 1e6)), *ids, flags,
                          min(2**32 - 1, int(compute * 1e6)), min(2**32 - 1, int(wall_dt * 1e6)))  # fmt: skip
-        self.tlog.write(self._now_us(), rec)
+        self.tlog.write(self.clock.log_us(), rec)
 
     def _geofence_tick(self, t_ms: int) -> None:
         """The bridge's geofence (bridge/geofence.py): checked while commanding; a breach stops the setpoints
@@ -1096,9 +1085,9 @@ class Bridge:
         """SET_MESSAGE_INTERVAL requests as (message id, interval µs): (optional, essential). The
         essential ones are the control-rate telemetry the controller reads each tick."""
         c = self.cfg
-        interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.clock == "lockstep" else c.telemetry_rate_hz)))
+        interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.lockstep else c.telemetry_rate_hz)))
         optional: list[tuple[int, int]] = []
-        if self.clock == "lockstep":
+        if self.lockstep:
             # the SITL's tick markers are the only SYSTEM_TIME we want; PX4's other default streams
             # are unused here and would make every tick's burst longer (and TIMESYNC requests answered
             # on the wall clock would make lockstep output differ between runs)
@@ -1170,11 +1159,11 @@ class Bridge:
             self.link_lost_since = self._last_ap_rx
             self.counters["autopilot_link_losses"] += 1
             self._event(f"autopilot link lost: nothing for {now - self._last_ap_rx:.2f} s (phase {ph.value})")
-        if self.clock == "realtime" and ph != Phase.WAIT_HEARTBEAT and now >= self._next_timesync:
+        if not self.lockstep and ph != Phase.WAIT_HEARTBEAT and now >= self._next_timesync:
             # TIMESYNC: 5 quick samples, then 1 Hz (lockstep runs on the SITL's clock: offset 0 by construction)
             self._next_timesync = now + (0.2 if self.timesync.requests < 5 else 1.0)
             self._send_ap(self._pack(self.mav.timesync_encode(0, self.timesync.request(time.time_ns()))))
-        if now >= self._next_heartbeat and (self.clock == "realtime" or self.last_tick_ms is None):
+        if now >= self._next_heartbeat and (not self.lockstep or self.last_tick_ms is None):
             self._next_heartbeat = now + 1.0  # lockstep after the release: on simulated time, in the tick
             self._heartbeat_out()
         self._refusal(self.voice.due(now))  # a refusal no STATUSTEXT came with
@@ -1209,7 +1198,7 @@ class Bridge:
         if ph == Phase.CONFIGURE:
             self._configure(now)
             return
-        if ph in (Phase.STREAM, Phase.ARM, Phase.OFFBOARD) or (ph == Phase.RUN and self.clock == "lockstep" and self.last_tick_ms is None):
+        if ph in (Phase.STREAM, Phase.ARM, Phase.OFFBOARD) or (ph == Phase.RUN and self.lockstep and self.last_tick_ms is None):
             if now >= self._next_stream:
                 self._next_stream = now + 0.02  # 50 Hz before the controller runs
                 self._hover_setpoint()
@@ -1287,21 +1276,18 @@ class Bridge:
         verifier = phase_verifier(key_dir, {sc.vehicles[j - 1].system_id: j for j in self.nbr_ids},
                                   pc.operator_system_id, self.log)  # fmt: skip
         addresses = None
-        if self.clock == "realtime":  # graph neighbours and the operator (rdv-mav land)
+        if not self.lockstep:  # graph neighbours and the operator (rdv-mav land)
             addresses = [*self.nlink.peer_of, peer_addresses([pc.operator_host], pc.operator_port, [1])[1]]
         self.plink = PhaseLink(agreement, tuple(v.system_id for v in sc.vehicles), pc.operator_system_id,
-                               verifier=verifier, verifier_epoch_us=UNIX_EPOCH_US if self.clock == "lockstep" else 0,
+                               verifier=verifier, verifier_epoch_us=self.clock.verifier_epoch_us,
                                future_tol_us=int(self.cfg.neighbour_future_tolerance_s * 1e6), addresses=addresses)  # fmt: skip
         self._next_announce = -math.inf
 
-    def _shared_now_s(self) -> float:
-        return self.ap_time_ms / 1000.0 if self.clock == "lockstep" else time.time()
-
     def _flight_sequence(self, now: float) -> None:
-        fl, t = self.flight, self._shared_now_s()
+        fl, t = self.flight, self.clock.shared_s()
         if self.phase == Phase.FAILED and fl.phase != FlightPhase.FAILED:
             fl.fail(t, self.failure or "the bridge failed")
-        if not (self.clock == "lockstep" and self._ticking() and self.last_tick_ms is not None):
+        if not (self.lockstep and self._ticking() and self.last_tick_ms is not None):
             self._flight_announce(t)  # once ticking in lockstep, it goes in the tick's datagram
         if self.phase != Phase.FLIGHT and not (self.phase in (Phase.RUN, Phase.PAUSED, Phase.RECOVER) and fl.phase == FlightPhase.RUN):
             return
@@ -1330,20 +1316,20 @@ class Bridge:
         if t_s < self._next_announce:
             return
         self._next_announce = t_s + 1.0 / self.cfg.phases.announce_hz
-        t_us = int(self.ap_time_ms * 1000) if self.clock == "lockstep" else int(t_s * 1e6)
+        t_us = self.clock.stamp_us(t_s)
         data = PhaseLink.encode(self.mav, self.flight, self.vid, t_us)
         if self.nb_signer is not None:
             data = self.nb_signer.sign(data)
-        if self.clock == "lockstep":
+        if self.lockstep:
             self._send_ap(data)  # the SITL's radio relays it (sitl.radio.relay_msgids)
             return
         self.mav.seq = (self.mav.seq + 1) % 256
-        self.tlog.write(self._now_us(), data)
+        self.tlog.write(self.clock.log_us(), data)
         for j in self.nbr_ids:
             self.nb_ep.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
 
     def _phase_frame(self, frame: bytes) -> None:
-        self.plink.message(frame, self._parse(frame), 1000 * self.ap_time_ms if self.clock == "lockstep" else self._rx_us)
+        self.plink.message(frame, self._parse(frame), self.clock.neighbour_rx_us())
 
     def _phase_datagram(self, data: bytes, addr) -> bool:
         """Realtime neighbour socket: True if it was RDV_PHASE traffic (handled here), from a graph
@@ -1354,7 +1340,7 @@ class Bridge:
         if not self.plink.admits(addr):
             return True
         for f in frames:
-            self.tlog.write(self._rx_stamp(), f)
+            self.tlog.write(self.clock.rx_log_us(), f)
             self._phase_frame(f)
         return True
 
@@ -1377,7 +1363,7 @@ class Bridge:
                 pass
         where = self.cfg.autopilot_url[self.i] if self.cfg.autopilot_url else f"{self.cfg.autopilot_host}:{self.cfg.autopilot_port_base + self.i}"
         self.log(f"vehicle {self.vid} (sysid {self.sysid}): autopilot on {where}, "
-                 f"clock {self.clock}, {self.sc.controller.output_mode} mode, neighbours {self.nbr_ids}")  # fmt: skip
+                 f"clock {self.clock.kind}, {self.sc.controller.output_mode} mode, neighbours {self.nbr_ids}")  # fmt: skip
         self.rt_report = realtime.apply(self.cfg.realtime, self.log)
         loop_gc = realtime.LoopGc(self.cfg.realtime)
         loop_gc.start()
@@ -1388,7 +1374,7 @@ class Bridge:
                 now = time.monotonic()
                 last_pass = now
                 timeout = 0.01
-                if self.clock == "realtime" and self._ticking():
+                if not self.lockstep and self._ticking():
                     timeout = max(0.0, self._next_tick - now)
                 stream = self.ap_stream
                 if stream is not None:
@@ -1403,11 +1389,11 @@ class Bridge:
                     for data, addr in stream.read():
                         self.feed(data, addr, "ap")
                 now = time.monotonic()
-                if self.clock == "realtime" and (now - last_pass > self.cfg.link_loss_s or self._stall_pending):
+                if not self.lockstep and (now - last_pass > self.cfg.link_loss_s or self._stall_pending):
                     self._catch_up(now - last_pass)  # the process was stopped or starved: hear first, then act
                     now = time.monotonic()
                 self._sequence(now)
-                if self.clock == "realtime" and self._ticking() and now >= self._next_tick:
+                if not self.lockstep and self._ticking() and now >= self._next_tick:
                     late = now - self._next_tick
                     if late > self.period:
                         self.counters["overruns"] += 1
@@ -1417,7 +1403,7 @@ class Bridge:
                     loop_gc.after_tick(self._next_tick - time.monotonic())
                     if self._next_tick - time.monotonic() > 0.5 * self.period:  # only in the tick's slack
                         self._partial.update(self.partial_summary)
-                if self.clock == "realtime" and time.monotonic() - last_pass > self.cfg.link_loss_s:
+                if not self.lockstep and time.monotonic() - last_pass > self.cfg.link_loss_s:
                     self._stall_pending = time.monotonic() - last_pass  # stalled after the check: catch up next pass
         finally:
             loop_gc.stop()
@@ -1444,7 +1430,7 @@ class Bridge:
 
     def partial_summary(self) -> dict:
         """What a running bridge keeps on disk (cheap: no percentiles over the run's samples)."""
-        return {"component": "bridge", "vehicle": self.vid, "system_id": self.sysid, "clock": self.clock,
+        return {"component": "bridge", "vehicle": self.vid, "system_id": self.sysid, "clock": self.clock.kind,
                 "autopilot": self.cfg.autopilot, "phase": self.phase.value, **self._flight_phase(),
                 "counters": dict(self.counters),
                 "time_in_offboard_s": self._offboard_s(), "failure": self.failure,
@@ -1464,7 +1450,7 @@ class Bridge:
             "component": "bridge",
             "vehicle": self.vid,
             "system_id": self.sysid,
-            "clock": self.clock,
+            "clock": self.clock.kind,
             "output_mode": self.sc.controller.output_mode,
             "autopilot": self.cfg.autopilot,
             "phase": self.phase.value,
@@ -1499,7 +1485,7 @@ class Bridge:
                       "autopilot_before_lock": self.authority.before_lock, "autopilot_relocks": self.authority.relocks},
             "autopilot_statustext": list(self.voice.messages),
             "foreign_autopilot_sysids": {str(k): v for k, v in self.foreign_sysids.items()},
-            "timesync": self.timesync.summary() if self.clock == "realtime" else None,
+            "timesync": self.timesync.summary() if not self.lockstep else None,
             "telemetry_age_autopilot_clock_ms": _pct(self.att_age_ap_s, 1e3),
             "neighbour_stamp_lag_ms": {str(j): _pct([x * 1e-3 for x in v]) for j, v in self.nb_lag_us.items()},
             "mode_events": self.mode_events,

@@ -138,8 +138,7 @@ class BridgeHarness:
         t_ms = 1000
         self._ap(self._genuine(mavlink.MAVLink_attitude_quaternion_message(t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4)))
         self._ap(self._genuine(mavlink.MAVLink_local_position_ned_message(t_ms, 0.0, 10.0, -5.0, 0.0, 0.0, 0.0)))
-        b.assume_running("by the fuzz harness")
-        b.ap_time_ms = t_ms
+        b.assume_running("by the fuzz harness")  # the attitude above set its clock to t_ms
         self.check_sent()
 
     def _ap(self, data: bytes) -> None:
