@@ -92,7 +92,7 @@ def _spinning_input() -> bytes:
 
 
 def test_harness_catches_a_setpoint_the_guard_did_not_clip(monkeypatch):
-    from rdv_mav.bridge import daemon
+    from rdv_mav.bridge.tick import control
 
     run = ENTRIES["bridge_autopilot"].run_one()
     run(_spinning_input())  # the guard clips the torque: nothing to report
@@ -100,7 +100,7 @@ def test_harness_catches_a_setpoint_the_guard_did_not_clip(monkeypatch):
     def no_guard(tau, x, limits, stats):
         return tuple(tau), min(max(x, 0.0), 1.0), 0
 
-    monkeypatch.setattr(daemon, "guard_torque", no_guard)
+    monkeypatch.setattr(control, "guard_torque", no_guard)
     with pytest.raises(C.Violation, match="torque"):
         run(_spinning_input())
 

@@ -28,9 +28,9 @@ from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.connection import open_autopilot_link, parse_url
 from rdv_mav.bridge.geofence import GeofenceMonitor, autopilot_fence_params
-from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats, guard_rate, guard_torque
-from rdv_mav.bridge.hover import HoverEstimator
+from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats
 from rdv_mav.bridge.link.clock import make_clock
+from rdv_mav.bridge.link.outbox import COMP_ONBOARD_COMPUTER, Outbox
 from rdv_mav.bridge.links import (
     ACCEPTED,
     IN_PROGRESS,
@@ -51,14 +51,15 @@ from rdv_mav.bridge.phases import (
     phase_verifier,
 )
 from rdv_mav.bridge.statustext import AutopilotVoice, Refusal
-from rdv_mav.bridge.tick.result import TickResult, UsedNeighbour
+from rdv_mav.bridge.tick.control import ControlTick
+from rdv_mav.bridge.tick.result import TickResult
+from rdv_mav.bridge.tick.thrust import ThrustMap
 from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
-from rdv_mav.geometry import quat_to_rot
 from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink import dialect as mavlink
-from rdv_mav.mavlink.fastcodec import FastDecoder, FastEncoder, msgid_v2, split_frames
+from rdv_mav.mavlink.fastcodec import FastDecoder, msgid_v2, split_frames
 from rdv_mav.mavlink.parse import parse_datagram
 from rdv_mav.mavlink.signing import (
     Signer,
@@ -69,20 +70,15 @@ from rdv_mav.mavlink.signing import (
     resolve_key_dir,
 )
 from rdv_mav.mavlink.tlog import TlogWriter
-from rdv_mav.simulation.swarm import build_anchor, build_controller, is_finite_output
+from rdv_mav.simulation.swarm import build_anchor, build_controller
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
-COMP_ONBOARD_COMPUTER = 191
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
 MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
 # SYSTEM_TIME, GPS_RAW_INT, GPS_STATUS, ATTITUDE, GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW, NAV_CONTROLLER_OUTPUT,
 # VFR_HUD, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, HIGHRES_IMU, TIMESYNC, ALTITUDE, BATTERY_STATUS,
 # ESTIMATOR_STATUS, WIND_COV, VIBRATION, HOME_POSITION, ODOMETRY, UTM_GLOBAL_POSITION
 LOCKSTEP_UNUSED_STREAMS = (2, 24, 25, 30, 33, 36, 62, 74, 83, 85, 105, 111, 141, 147, 230, 231, 241, 242, 331, 340)
-_ENC_ATT = FastEncoder(mavlink.MAVLink_set_attitude_target_message)
-_ENC_ACT = FastEncoder(mavlink.MAVLink_set_actuator_control_target_message)
-_ENC_NB = FastEncoder(mavlink.MAVLink_rdv_neighbour_state_message)
-_ENC_TICK = FastEncoder(mavlink.MAVLink_rdv_bridge_tick_message)
 NEIGHBOUR_MSGID = mavlink.MAVLink_rdv_neighbour_state_message.id
 PHASE_MSGID = mavlink.MAVLink_rdv_phase_message.id
 FACT_TYPES = ("SYS_STATUS", "HOME_POSITION", "EXTENDED_SYS_STATE", "EKF_STATUS_REPORT")
@@ -191,22 +187,19 @@ class Bridge:
         self.sc_vid_of_sysid = {v.system_id: k + 1 for k, v in enumerate(sc.vehicles)}
         self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers, verifier=verifier,
                                    verifier_epoch_us=self.clock.verifier_epoch_us)  # fmt: skip
-        self.hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
-        self.limits = GuardLimits(cfg.max_rate_radps, cfg.thrust_min, cfg.thrust_max, cfg.max_torque_Nm, self.hover)
+        self.thrust = ThrustMap(sc.vehicle.mass_kg, sc.gravity_mps2, sc.vehicle.max_thrust_N, max_rate_radps=cfg.max_rate_radps,
+                                thrust_min=cfg.thrust_min, thrust_max=cfg.thrust_max, max_torque_Nm=cfg.max_torque_Nm,
+                                estimate=cfg.hover_estimate)  # fmt: skip
         self.gstats = GuardStats.for_scenario(sc, self.vid)
-        # bridge.hover_estimate: seeded at m g / max_thrust_N (set max_thrust_N from the advertised hover parameter)
-        self.hover_est = HoverEstimator(self.hover, sc.gravity_mps2) if cfg.hover_estimate else None
-        self._x_sent: float | None = None  # the normalised thrust of the last control setpoint (hover estimate)
         self.torque_mode = sc.controller.output_mode == "torque"
         self.period = 1.0 / sc.controller.control_rate_hz
         self.log = log or (lambda m: print(f"[bridge {self.vid}] {m}", file=sys.stderr, flush=True))
         self.out = Path(out_dir) if out_dir else Path("runs") / f"{sc.name}-bridge{self.vid}"
-        self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=COMP_ONBOARD_COMPUTER)
+        nb_addrs = [(cfg.peer_hosts[j - 1], cfg.neighbour_port_base + j - 1) for j in self.nbr_ids]
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.phase = Phase.WAIT_HEARTBEAT
         self.stop_requested = False
-        self.ap_addr: tuple[str, int] | None = None
         self.hb_mode: int | None = None
         self.hb_armed = False
         self.acks = CommandAcks(self.sysid, COMP_ONBOARD_COMPUTER)  # COMMAND_ACKs of our own commands
@@ -214,9 +207,7 @@ class Bridge:
         self._interval_refusals_seen: set[tuple] = set()
         self.next_action = 0.0
         self.phase_since = time.monotonic()
-        self.seq = 0
         self.tick_count = 0
-        self.u, self.u_dot = 0.0, 0.0
         self.last_tick_ms: int | None = None
         self.counters = {"rx_packets": 0, "rx_malformed": 0, "rx_unknown": 0, "setpoints_sent": 0,
                          "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
@@ -227,6 +218,11 @@ class Bridge:
                          "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0,
                          "rx_signing_rejected": 0}  # fmt: skip
         self.authority = AutopilotAuthority(cfg.relock_after_s)
+        self.outbox = Outbox(self.sysid, self.clock, ap_signer=self.ap_signer, nb_signer=self.nb_signer,
+                             neighbour_addrs=nb_addrs, counters=self.counters)  # fmt: skip
+        self.attach(None, None, _NullTlog() if replay else None)  # run() attaches the sockets and the tlog
+        self.control = ControlTick(self.meas, self.ctrl, self.anchor, self.thrust, self.gstats, torque_mode=self.torque_mode,
+                                   counters=self.counters)  # fmt: skip
         # per-tick samples for the summary's percentiles: packed doubles (8 B each, a list of floats
         # takes 32 B), so a 250 Hz bridge grows by ~0.5 MB a minute, not ~4 MB
         self.compute_s = array("d")
@@ -235,11 +231,8 @@ class Bridge:
         self.control_clock = ControlClock(1000.0 * self.period)  # time_in_offboard_s: our own control time
         self.mode_events: list[dict] = []
         self._last_tick_wall: float | None = None
-        self._batch: list[bytes] | None = None
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
         self.replaying = replay  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
-        self.ap_ep = self.nb_ep = None
-        self.tlog = _NullTlog() if replay else None
         self._last_ap_rx: float | None = None  # monotonic time of the last packet from our autopilot
         self.link_lost_since: float | None = None
         self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
@@ -254,8 +247,6 @@ class Bridge:
             targets.update(autopilot_fence_params(gf, cfg.autopilot, self.spec.position_m))
         reads = (self.ap.hover_param,) if cfg.hover_from_autopilot else ()
         self.params = ParamSync(self.ap, targets, reads)  # set and confirmed before streaming
-        self.hover_param: dict | None = None  # what the autopilot advertised, and whether it was used
-        self._hover_norm: float | None = None  # normalise u by m g / this (the advertised hover), not max_thrust_N
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
         self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
         self._await_heartbeat = False  # after a stall with re-entry off: no setpoint before a fresh heartbeat
@@ -299,7 +290,7 @@ class Bridge:
                 self.log(f"autopilot link {url}: sending from port {self.ap_ep.sock.getsockname()[1]}")
             if self.ap_ep.fixed_peer is not None:  # the URL names the autopilot: locked to it from the start
                 self.authority = AutopilotAuthority(c.relock_after_s, fixed=self.ap_ep.fixed_peer)
-                self.ap_addr = self.ap_ep.fixed_peer
+                self.outbox.ap_addr = self.ap_ep.fixed_peer
             if url.stream:
                 self.ap_stream = self.ap_ep
                 self.ap_ep.register(self.sel, ("ap", self.ap_ep))
@@ -330,6 +321,12 @@ class Bridge:
         lockstep) and the tlog writer. Anything with ``sendto(data, addr)`` / ``write(t_us, frame)``
         will do (the fuzz harness captures what would be sent)."""
         self.ap_ep, self.nb_ep, self.tlog = ap_ep, nb_ep, tlog
+        self.outbox.attach(ap_ep, nb_ep, tlog)
+
+    @property
+    def ap_addr(self) -> tuple[str, int] | None:
+        """The autopilot's locked address (None: no heartbeat from it yet)."""
+        return self.outbox.ap_addr
 
     def feed(self, data: bytes, addr, origin: str, rx_us: int | None = None) -> None:
         """One received datagram, as the run loop hands it over. ``origin``: ``"ap"`` (the autopilot
@@ -358,8 +355,8 @@ class Bridge:
     def replay_tick(self, t_us: int, sent: bool) -> TickResult:
         """Re-execute a recorded tick at ``t_us``: :meth:`compute`, then what the live tick carries on
         (the thrust the hover estimate sees) if the recording says its setpoint was ``sent``."""
-        r = self.compute(t_us)
-        self._x_sent = r.thrust if sent else None
+        r = self.control.compute(t_us)
+        self.thrust.sent(r.thrust if sent else None)
         return r
 
     def assume_running(self, how: str) -> None:
@@ -386,26 +383,6 @@ class Bridge:
         """The newest time_boot_ms the autopilot sent (link/clock.py)."""
         return self.clock.ap_time_ms
 
-    def _send_ap(self, data: bytes) -> None:
-        if self.ap_signer is not None and not data[2] & 1:  # a neighbour frame comes signed with its own key
-            data = self.ap_signer.sign(data)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        self.tlog.write(self.clock.log_us(), data)
-        if self._batch is not None:
-            self._batch.append(data)
-            return
-        if self.ap_addr is not None:
-            self.ap_ep.sendto(data, self.ap_addr)
-
-    def _flush_batch(self) -> None:
-        """Lockstep: the tick's neighbour message and setpoint leave as one datagram (in that order)."""
-        batch, self._batch = self._batch, None
-        if batch and self.ap_addr is not None:
-            self.ap_ep.sendto(b"".join(batch), self.ap_addr)
-
-    def _pack(self, msg) -> bytes:
-        return msg.pack(self.mav)
-
     # --- messages out ------------------------------------------------------------------------
     def _command(self, cmd: int, *p: float, more: bool = False) -> None:
         """COMMAND_LONG to our autopilot. ``more``: another request of the round already begun
@@ -414,14 +391,7 @@ class Bridge:
         if not more:
             self.acks.start(cmd)
         self.acks.sent(cmd)
-        self._send_ap(self._pack(self.mav.command_long_encode(self.sysid, 1, cmd, 0, *params)))
-
-    def _fast(self, enc: FastEncoder, *values) -> bytes:
-        """Pack without advancing the sequence (``_send_ap`` does, as for ``msg.pack``)."""
-        seq = self.mav.seq
-        data = enc.pack(self.mav, *values)
-        self.mav.seq = seq
-        return data
+        self.outbox.command_long(cmd, params)
 
     def _setpoint(self, t_ms: int, rates, thrust: float, torque=None, in_tick: bool = False) -> None:
         if in_tick and not self.lockstep and time.perf_counter() - self._tick_w0 > self.cfg.link_loss_s:
@@ -430,35 +400,15 @@ class Bridge:
             self.counters["setpoints_withheld_after_stall"] += 1
             self._stall_pending = max(self._stall_pending, time.perf_counter() - self._tick_w0)
             return
-        if torque is not None:  # wire order: time_usec, controls[8], group_mlx, target_system, target_component
-            data = self._fast(_ENC_ACT, t_ms * 1000, *torque, thrust, 0.0, 0.0, 0.0, 0.0, 0, self.sysid, 1)
-        else:  # time_boot_ms, q[4], roll, pitch, yaw, thrust, target_system, target_component, type_mask
-            data = self._fast(_ENC_ATT, t_ms, 1.0, 0.0, 0.0, 0.0, *rates, thrust, self.sysid, 1, 128)
-        self._send_ap(data)
-        self.counters["setpoints_sent"] += 1
+        self.outbox.setpoint(t_ms, rates, thrust, torque)
 
     def _hover_setpoint(self) -> None:
         # In lockstep, stamp 0: a pre-release stream setpoint must never look like the answer to a tick.
         stamp = 0 if self.lockstep else self.ap_time_ms
-        self._setpoint(stamp, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
+        self._setpoint(stamp, (0.0, 0.0, 0.0), self.thrust.hover, (0.0, 0.0, 0.0) if self.torque_mode else None)
 
     def _neighbour_state(self, t_us: int) -> None:
-        o = self.meas.own
-        flags = 1 if self.phase == Phase.RUN else 0
-        # wire order: time_usec, x, y, z, seq, vx, vy, vz, q[4], rates, u, u_dot, vehicle_id, flags
-        data = self._fast(_ENC_NB, t_us, *o.position_m, self.seq, *o.velocity_mps, *o.q, *o.omega, self.u,
-                          self.u_dot, self.vid, flags)  # fmt: skip
-        if self.nb_signer is not None:
-            data = self.nb_signer.sign(data)
-        self.seq = (self.seq + 1) % 2**32
-        self.counters["neighbour_sent"] += 1
-        if self.lockstep:
-            self._send_ap(data)  # the SITL's radio relays it to our graph neighbours
-            return
-        self.mav.seq = (self.mav.seq + 1) % 256
-        self.tlog.write(self.clock.log_us(), data)
-        for j in self.nbr_ids:
-            self.nb_ep.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
+        self.outbox.neighbour_state(t_us, self.meas.own, self.control.u_N, self.control.u_dot_Nps, self.vid, 1 if self.phase == Phase.RUN else 0)
 
     # --- messages in -------------------------------------------------------------------------
     def _parse(self, data: bytes) -> list:
@@ -573,7 +523,7 @@ class Bridge:
         if moved:
             self._event(f"the autopilot now speaks from {addr} (the old address was silent "
                         f"{self.authority.relock_after_s:g} s)")  # fmt: skip
-        self.ap_addr = self.authority.address
+        self.outbox.ap_addr = self.authority.address
         self._ap_alive()
         return True
 
@@ -615,9 +565,8 @@ class Bridge:
             elif t in FACT_TYPES and self.flight is not None:
                 self.facts.heard(t, m)
             elif t == "HIGHRES_IMU":
-                if self.hover_est is not None and self._x_sent is not None:
-                    o = self.meas.own
-                    self.hover_est.update(m.time_usec * 1e-6, (m.xacc, m.yacc, m.zacc), o.q, o.velocity_mps, self._x_sent)
+                o = self.meas.own
+                self.thrust.imu(m.time_usec * 1e-6, (m.xacc, m.yacc, m.zacc), o.q, o.velocity_mps)
             elif t in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and not _own_sample_ok(t == "ATTITUDE_QUATERNION", (
                     (m.q1, m.q2, m.q3, m.q4, m.rollspeed, m.pitchspeed, m.yawspeed) if t == "ATTITUDE_QUATERNION"
                     else (m.x, m.y, m.z, m.vx, m.vy, m.vz)), self.meas.table.limits):  # fmt: skip
@@ -692,41 +641,24 @@ class Bridge:
 
     # --- autopilot parameters --------------------------------------------------------------
     def _param_set(self, ps: ParamSet) -> None:
-        self._send_ap(self._pack(self.mav.param_set_encode(self.sysid, 1, ps.name.encode(), ps.wire, ps.ptype)))
+        self.outbox.param_set(ps)
 
     def _on_param_value(self, m) -> None:
         name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode(errors="replace").rstrip("\x00")
         r = self.params.on_value(name, m.param_type, m.param_value)
-        if name in self.params.values and self.hover_param is None:
-            self._on_hover_param(name, self.params.values[name])
+        if name in self.params.values and self.thrust.advert is None:
+            self.log(self.thrust.advertised(name, self.params.values[name]))
         if isinstance(r, ParamSet):
             self._param_set(r)
         elif r is not None:
             self.log(f"autopilot parameter {name} = {r:g} confirmed")
-
-    def _on_hover_param(self, name: str, value: float) -> None:
-        """The autopilot's advertised hover thrust (D55): seeds the thrust normalisation and the online
-        estimate, if it arrives before the first control setpoint and is plausible."""
-        used = math.isfinite(value) and 0.1 <= value <= 0.9 and self._x_sent is None
-        self.hover_param = {"name": name, "value": value, "used": used,
-                            "config_hover": self.sc.vehicle.mass_kg * self.sc.gravity_mps2 / self.sc.vehicle.max_thrust_N}
-        if not used:
-            self.log(f"autopilot {name} = {value:g}: not used (outside 0.1..0.9, or control already running); "
-                     f"normalising by m g / max_thrust_N = {self.hover:.3f}")  # fmt: skip
-            return
-        self.log(f"autopilot {name} = {value:g}: thrust normalised by m g / {value:g} (was m g / max_thrust_N: "
-                 f"{self.hover:.3f}){'; hover estimate seeded with it' if self.hover_est is not None else ''}")
-        self.hover = self._hover_norm = value
-        self.limits = GuardLimits(self.cfg.max_rate_radps, self.cfg.thrust_min, self.cfg.thrust_max, self.cfg.max_torque_Nm, value)
-        if self.hover_est is not None:
-            self.hover_est = HoverEstimator(value, self.sc.gravity_mps2)
 
     def _request_params(self) -> None:
         for req in self.params.requests():
             if isinstance(req, ParamSet):
                 self._param_set(req)
             else:
-                self._send_ap(self._pack(self.mav.param_request_read_encode(self.sysid, 1, req.name.encode(), -1)))
+                self.outbox.param_read(req.name)
         msg = self.params.stalled()
         if msg:
             self.log(msg)
@@ -784,7 +716,7 @@ class Bridge:
     def _on_timesync(self, tc1: int, ts1: int) -> None:
         now_ns = self.clock.timesync_ns()
         if tc1 == 0:  # the autopilot asks (PX4 does, at 10 Hz): answer with our time
-            self._send_ap(self._pack(self.mav.timesync_encode(now_ns, ts1)))
+            self.outbox.timesync(now_ns, ts1)
         else:
             self.timesync.reply(tc1, ts1, now_ns)
 
@@ -939,7 +871,7 @@ class Bridge:
             return  # one answer per lockstep tick
         w0 = self._tick_w0 = time.perf_counter()
         if self.lockstep and self.last_tick_ms is None:
-            self.mav.seq = 0  # the first packet after the release carries seq 0: lockstep output repeats byte for byte
+            self.outbox.restart_sequence()
         wall_dt = 0.0
         if self._last_tick_wall is not None:
             wall_dt = w0 - self._last_tick_wall
@@ -952,19 +884,19 @@ class Bridge:
         self.tick_count += 1
         self.counters["ticks"] += 1
         ready = self.meas.own.ready
-        r = self.compute(t_us)
+        r = self.control.compute(t_us)
         rates, thrust, torque, flags = r.rates_frd_radps, r.thrust, r.torque_frd_Nm, r.guard_flags
         if self.fence is not None and ready:
             self._geofence_tick(t_ms)
         if not ready:
             self.counters["ticks_without_telemetry"] += 1
             if self._commanding():  # no telemetry yet: answer the tick with the safe hover setpoint
-                self._setpoint(t_ms, (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0) if self.torque_mode else None, True)
+                self._setpoint(t_ms, (0.0, 0.0, 0.0), self.thrust.hover, (0.0, 0.0, 0.0) if self.torque_mode else None, True)
         else:
             # the neighbour state first: in lockstep the SITL must hold it before it sees the
             # setpoint that completes the tick (same datagram, in order), or its radio slot slips
             if self.lockstep:
-                self._batch = []
+                self.outbox.begin_batch()
                 if t_ms // 1000 != self._hb_second:  # 1 Hz on simulated time: lockstep output still repeats
                     self._hb_second = t_ms // 1000
                     self._heartbeat_out()
@@ -974,13 +906,13 @@ class Bridge:
             if self._commanding():
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None, True)
                 flags |= FLAG_SENT
-                self._x_sent = thrust
+                self.thrust.sent(thrust)
                 self.control_clock.tick(t_ms)
             else:
-                self._x_sent = None
+                self.thrust.sent(None)
                 self.control_clock.stop()
-            if self._batch is not None:
-                self._flush_batch()
+            if self.lockstep:
+                self.outbox.flush_batch()
             self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
             off = self.timesync.offset_ns
             if off is not None and not self.lockstep and len(self.att_age_ap_s) < 1_000_000:
@@ -994,10 +926,9 @@ class Bridge:
         o = self.meas.own
         # wire order: time_usec, tick, att/pos stamps, seqs[8], fades[8], rates[3], torque[3], thrust, u, u_dot,
         # compute_us, ids[8], flags, then the extensions compute_us32, wall_interval_us
-        rec = self._fast(_ENC_TICK, t_us, self.tick_count, o.att_time_boot_ms, o.pos_time_boot_ms, *seqs, *fades,
-                         *rates, *torque, thrust, self.u, self.u_dot, min(65535, int(compute * 1e6)), *ids, flags,
+        self.outbox.tick_record(t_us, self.tick_count, o.att_time_boot_ms, o.pos_time_boot_ms, *seqs, *fades,
+                         *rates, *torque, thrust, r.u_N, r.u_dot_Nps, min(65535, int(compute * 1e6)), *ids, flags,
                          min(2**32 - 1, int(compute * 1e6)), min(2**32 - 1, int(wall_dt * 1e6)))  # fmt: skip
-        self.tlog.write(self.clock.log_us(), rec)
 
     def _geofence_tick(self, t_ms: int) -> None:
         """The bridge's geofence (bridge/geofence.py): checked while commanding; a breach stops the setpoints
@@ -1019,54 +950,19 @@ class Bridge:
             self._event(f"geofence action confirmed: the autopilot is in {self.ap.mode_name(self.hb_mode)}", self.hb_mode)
 
     def compute(self, t_us: int) -> TickResult:
-        """The tick's computation, no I/O: measurement -> controller -> guard at ``t_us`` (the
-        shared clock, µs). Without own telemetry yet, the hover setpoint (``ready`` False). Also what
-        ``rdv-mav replay`` re-executes (rdv_mav/replay/reexec.py, through :meth:`replay_tick`)."""
-        o = self.meas.own
-        rates, thrust, torque = (0.0, 0.0, 0.0), self.hover, (0.0, 0.0, 0.0)
-        stamps = (o.att_time_boot_ms, o.pos_time_boot_ms)
-        if not o.ready:
-            return TickResult(rates, thrust, torque, 0, (), self.u, self.u_dot, *stamps, False)
-        inp, used = self.meas.build(t_us)
-        if self.anchor is not None:  # the ABSOLUTE group anchor: own position and velocity, shared frame
-            inp = self.anchor.attach(inp, o.position_m, o.velocity_mps, quat_to_rot(o.q))
-        out = self.ctrl.compute(inp)
-        if self.ctrl.last_guard is not None:  # the separation guard's activity (docs/separation.md)
-            c, gr = self.counters, self.ctrl.last_guard
-            c["separation_active_ticks"] = c.get("separation_active_ticks", 0) + gr.active
-            c["separation_infeasible_ticks"] = c.get("separation_infeasible_ticks", 0) + (not gr.feasible)
-        if is_finite_output(out):
-            self.u, self.u_dot = out.u, out.u_dot
-        else:
-            self.counters["controller_nonfinite"] += 1
-        he = self.hover_est
-        # the hover throttle that normalises thrust: the online estimate, else the autopilot's advertised
-        # value (bridge.hover_from_autopilot), else none (u / max_thrust_N, the vehicle block's own)
-        h = he.hover if he is not None else self._hover_norm
-        mg = self.sc.vehicle.mass_kg * self.sc.gravity_mps2
-        if self.torque_mode:
-            u_max = self.sc.vehicle.max_thrust_N if h is None else mg / h
-            if self.gstats.demand is not None:  # demand peaks (D75)
-                self.gstats.demand.update(None, out.u / u_max, out.T_d, inp.up_body)
-            torque, thrust, g = guard_torque(out.tau, out.u / u_max, self.limits, self.gstats)
-        else:
-            cmd = self.ctrl.rate_command(out)
-            x = cmd.thrust_normalised
-            if h is not None:  # u / (m g / h) in place of u / max_thrust_N
-                x = min(out.u * h / mg, 1.0)
-            if self.gstats.demand is not None:  # demand peaks before any clipping (D75)
-                self.gstats.demand.update(cmd.omega_cmd, out.u / self.sc.vehicle.max_thrust_N if h is None
-                                          else out.u * h / mg, out.T_d, inp.up_body)  # fmt: skip
-            rates, thrust, g = guard_rate(cmd.omega_cmd, x, self.limits, self.gstats)
-        return TickResult(rates, thrust, torque, g, tuple(UsedNeighbour(*u) for u in used), self.u, self.u_dot,
-                          *stamps, True)  # fmt: skip
+        """The tick's computation at ``t_us``, no I/O (tick/control.py)."""
+        return self.control.compute(t_us)
+
+    @property
+    def limits(self) -> GuardLimits:
+        """The guard's limits (the setpoint bounds every output respects)."""
+        return self.thrust.limits
 
     # --- the offboard entry sequence ---------------------------------------------------------
     def _heartbeat_out(self) -> None:
         """Our own 1 Hz HEARTBEAT: an onboard controller, not a second vehicle (type ONBOARD_CONTROLLER,
         autopilot INVALID), so ground stations and SDKs list it as a component of this system."""
-        self.counters["heartbeats_sent"] += 1
-        self._send_ap(self._pack(self.mav.heartbeat_encode(18, MAV_AUTOPILOT_INVALID, 0, 0, 4)))
+        self.outbox.heartbeat()
 
     def _commanding(self) -> bool:
         """Control setpoints go out in RUN, and while PX4's failsafe waits for them to come back."""
@@ -1091,8 +987,8 @@ class Bridge:
             # the SITL's tick markers are the only SYSTEM_TIME we want; PX4's other default streams
             # are unused here and would make every tick's burst longer (and TIMESYNC requests answered
             # on the wall clock would make lockstep output differ between runs)
-            optional += [(m, -1) for m in LOCKSTEP_UNUSED_STREAMS if not (m == 105 and self.hover_est is not None)]
-        if self.hover_est is not None:
+            optional += [(m, -1) for m in LOCKSTEP_UNUSED_STREAMS if not (m == 105 and self.thrust.estimator is not None)]
+        if self.thrust.estimator is not None:
             optional.append((105, interval))  # HIGHRES_IMU for the hover estimate
         if self.flight is not None:  # the phase policy's facts: health, landed state, EKF (2 Hz)
             optional += [(m, 500_000) for m in (1, 245, 193)]
@@ -1162,7 +1058,7 @@ class Bridge:
         if not self.lockstep and ph != Phase.WAIT_HEARTBEAT and now >= self._next_timesync:
             # TIMESYNC: 5 quick samples, then 1 Hz (lockstep runs on the SITL's clock: offset 0 by construction)
             self._next_timesync = now + (0.2 if self.timesync.requests < 5 else 1.0)
-            self._send_ap(self._pack(self.mav.timesync_encode(0, self.timesync.request(time.time_ns()))))
+            self.outbox.timesync(0, self.timesync.request(time.time_ns()))
         if now >= self._next_heartbeat and (not self.lockstep or self.last_tick_ms is None):
             self._next_heartbeat = now + 1.0  # lockstep after the release: on simulated time, in the tick
             self._heartbeat_out()
@@ -1317,16 +1213,8 @@ class Bridge:
             return
         self._next_announce = t_s + 1.0 / self.cfg.phases.announce_hz
         t_us = self.clock.stamp_us(t_s)
-        data = PhaseLink.encode(self.mav, self.flight, self.vid, t_us)
-        if self.nb_signer is not None:
-            data = self.nb_signer.sign(data)
-        if self.lockstep:
-            self._send_ap(data)  # the SITL's radio relays it (sitl.radio.relay_msgids)
-            return
-        self.mav.seq = (self.mav.seq + 1) % 256
-        self.tlog.write(self.clock.log_us(), data)
-        for j in self.nbr_ids:
-            self.nb_ep.sendto(data, (self.cfg.peer_hosts[j - 1], self.cfg.neighbour_port_base + j - 1))
+        # lockstep: the SITL's radio relays it (sitl.radio.relay_msgids)
+        self.outbox.neighbours(PhaseLink.encode(self.outbox.mav, self.flight, self.vid, t_us))
 
     def _phase_frame(self, frame: bytes) -> None:
         self.plink.message(frame, self._parse(frame), self.clock.neighbour_rx_us())
@@ -1470,8 +1358,8 @@ class Bridge:
             "autopilot_powered_off": self.autopilot_off,
             "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
             "failure": self.failure,
-            **({"hover_estimate": self.hover_est.report()} if self.hover_est is not None else {}),
-            **({"hover_param": self.hover_param} if self.cfg.hover_from_autopilot else {}),
+            **({"hover_estimate": self.thrust.estimator.report()} if self.thrust.estimator is not None else {}),
+            **({"hover_param": self.thrust.advert} if self.cfg.hover_from_autopilot else {}),
             **({"geofence": self.fence.report()} if self.fence is not None else {}),
             **({"anchor": {"gain_N": self.anchor.gain_N, "target_ned_m": list(self.anchor.target_ned_m)}}
                if self.anchor is not None else {}),
