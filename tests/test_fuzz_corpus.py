@@ -154,7 +154,7 @@ def test_neighbour_harness_catches_a_lockout(monkeypatch):
     import dataclasses
 
     from rdv_mav.bridge import measurement
-    from rdv_mav.fuzz.bridge_entry import T0_US
+    from rdv_mav.fuzz.common import T0_US
     from rdv_mav.fuzz.seeds import Sender, _meta, neighbour_frame
 
     future = neighbour_frame(Sender(1, 1, None, lambda: 0), 1, T0_US + 3_600_000_000, 5, (10.0, 0.0, -5.0))

@@ -35,7 +35,6 @@ from functools import lru_cache
 from rdv_mav.fuzz import common as C
 from rdv_mav.fuzz.sequence import decode
 
-T0_US = 1_767_230_000_000_000  # the realtime harness's virtual Unix clock starts here (µs)
 AP_HOST = "127.0.0.1"
 
 
@@ -110,7 +109,7 @@ class BridgeHarness:
                             log=lambda m: None)  # fmt: skip
         b.ap_ep, b.nb_ep, b.tlog = CaptureEndpoint(), CaptureEndpoint(), CaptureTlog()
         self.cfg = cfg
-        self.t_us = T0_US
+        self.t_us = C.T0_US
         port = cfg.autopilot_port_base + 1
         self.addrs = ((AP_HOST, port + 1000), (AP_HOST, port + 1001),
                       (cfg.peer_hosts[0], cfg.neighbour_port_base), (cfg.peer_hosts[2], cfg.neighbour_port_base + 2))  # fmt: skip

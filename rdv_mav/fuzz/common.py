@@ -20,6 +20,7 @@ from rdv_mav.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, crc_x25
 PAPER = Path(__file__).resolve().parents[2] / "configs" / "paper_table1.toml"
 N_VEHICLES = 3  # vehicles 1-2-3 of the paper's path graph: the bridge under test is vehicle 2 (two neighbours)
 MAX_FRAME = 280  # the longest MAVLink 2 frame (signed, 255-byte payload)
+T0_US = 1_767_230_000_000_000  # the realtime harness's virtual Unix clock starts here (µs)
 
 MSG_SET_ATTITUDE_TARGET = mavlink.MAVLink_set_attitude_target_message.id
 MSG_SET_ACTUATOR_CONTROL_TARGET = mavlink.MAVLink_set_actuator_control_target_message.id

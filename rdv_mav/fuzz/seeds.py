@@ -63,8 +63,6 @@ def neighbour_frame(snd: Sender, vid: int, t_us: int, seq: int, pos, u: float = 
 
 
 def bridge_seeds(neighbour_path: bool) -> dict[str, bytes]:
-    from rdv_mav.fuzz.bridge_entry import T0_US
-
     out = {}
     variants = [0, 1, 16, 17, 20, 21, 24, 25, 48, 49, 18, 19, 23, 31] if not neighbour_path else [1, 3, 5, 7, 21, 23]
     for flags in variants:
@@ -72,7 +70,7 @@ def bridge_seeds(neighbour_path: bool) -> dict[str, bytes]:
         signed = bool(flags & 2)
         ardu = bool(flags & 8)
         clock = {"t": 0}
-        base = T0_US if realtime else LOCKSTEP_EPOCH_US + 1_000_000
+        base = C.T0_US if realtime else LOCKSTEP_EPOCH_US + 1_000_000
         ck = lambda base=base, clock=clock: base + clock["t"]  # noqa: E731
         ap = Sender(2, 1, C.autopilot_key(2) if signed else None, ck)
         n1 = Sender(1, 1, C.neighbour_key(1) if signed else None, ck)
@@ -81,7 +79,7 @@ def bridge_seeds(neighbour_path: bool) -> dict[str, bytes]:
         for k in range(6):
             clock["t"] = 4000 * 5 * k
             t_ms = 1000 + 20 * k
-            stamp = (T0_US + clock["t"]) if realtime else 1000 * t_ms
+            stamp = (C.T0_US + clock["t"]) if realtime else 1000 * t_ms
             nb = [neighbour_frame(n1, 1, stamp, k, (10.0, 0.0, -5.0)), neighbour_frame(n3, 3, stamp, k, (0.0, 0.0, -5.0))]
             if neighbour_path:
                 s.chunks += [Chunk(_meta(2, False, 5), nb[0]), Chunk(_meta(3, True, 0), nb[1])]
@@ -103,7 +101,7 @@ def bridge_seeds(neighbour_path: bool) -> dict[str, bytes]:
     att = [
         hostile(mavlink.MAVLink_heartbeat_message(2, 12, 129 | 128, 4 << 16 | 3 << 24, 4, 3)),  # HOLD from elsewhere
         hostile(mavlink.MAVLink_attitude_quaternion_message(1500, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4)),
-        neighbour_frame(Sender(1, 1, None, lambda: 0), 1, T0_US + 3_600_000_000, 2**32 - 1, (1e300, 0, 0), 3e38),
+        neighbour_frame(Sender(1, 1, None, lambda: 0), 1, C.T0_US + 3_600_000_000, 2**32 - 1, (1e300, 0, 0), 3e38),
         b"\xfe\x09\x00\x02\x01\x00" + bytes(9) + b"\x00\x00",  # MAVLink 1 heartbeat, CRC wrong
         bytes(range(256)) * 8,  # 2 kB of garbage
     ]
