@@ -24,7 +24,7 @@ SUBCOMMANDS = {
     "replay": "rdv_mav.replay.cli",
     "plot": "rdv_mav.plotting.cli",
     "montecarlo": "rdv_mav.montecarlo.cli",
-    "keygen": "rdv_mav.mavlink.keygen",
+    "keygen": "rdv_mav.bridge.keygen_cli",
     "land": "rdv_mav.bridge.land",
 }
 # rdv-mav bench --suite NAME: (module, function(json_path=, quick=) -> exit code)
@@ -113,10 +113,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config import ConfigError
     from rdv_mav.config.outdir import OutDirError, check_out_dir, default_out_dir
     from rdv_mav.control.errors import ClassConditionError
     from rdv_mav.progress import Progress
+    from rdv_mav.scenarios.load import load_scenario
     from rdv_mav.simulation import FixedStepSimulator
     from rdv_mav.simulation.output import write_run
 
@@ -155,7 +156,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         print("rdv-mav simulate: interrupted, nothing written", file=sys.stderr)
         return EXIT_INTERRUPTED
     prog.phase(f"simulated in {prog.elapsed():.1f} s; writing {out}/")
-    summary = write_run(out, res, sc, {"overrides": args.set})
+    from rdv_mav.plotting import draw_run_figures
+
+    summary = write_run(out, res, sc, {"overrides": args.set}, figures=draw_run_figures)
     s = summary
     ttr = s.get("time_to_rendezvous_s")
     print(f"wrote {out}/summary.json, trajectory.npz, scenario.json" + (", figure.png" if s.get("figure") else ""))

@@ -28,8 +28,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config import ConfigError
     from rdv_mav.config.outdir import check_out_dir, default_out_dir
+    from rdv_mav.scenarios.load import load_scenario
     from sim.config import parse_sitl
     from sim.server import Sitl
     from sim.transport import TransportError

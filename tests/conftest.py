@@ -15,7 +15,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 import pytest
 
-from rdv_mav.config import apply_overrides, parse_scenario
+from rdv_mav.config import apply_overrides
+from rdv_mav.scenarios.load import expand_and_parse
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper_table1.toml"
@@ -38,7 +39,7 @@ def paper_raw() -> dict:
 
 def scenario_from(raw: dict, *sets: str):
     raw2, keys = apply_overrides(copy.deepcopy(raw), list(sets))
-    return parse_scenario(raw2, "test-scenario", keys)
+    return expand_and_parse(raw2, "test-scenario", keys)
 
 
 def paper(*sets: str):

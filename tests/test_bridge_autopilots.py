@@ -159,7 +159,7 @@ def test_three_vehicles_in_rate_mode_fly_both_personalities_with_one_config(tmp_
     """configs/three_rate.toml, the same config apart from sitl.autopilot (the bridges follow it):
     each personality is entered its own way (PX4: arm, OFFBOARD; ArduPilot: GUIDED after the EKF
     position, then arm) and the swarm meets when the in-process simulator says it does."""
-    from rdv_mav.config import load_scenario
+    from rdv_mav.scenarios.load import load_scenario
     from rdv_mav.simulation import FixedStepSimulator
 
     ref = FixedStepSimulator(load_scenario(THREE)).run(16.0).summary["time_to_rendezvous_s"]

@@ -100,7 +100,7 @@ def test_swarm_reaches_rendezvous_on_ground_truth(paper_swarm):
 
 def test_swarm_matches_the_in_process_simulator(paper_swarm):
     out, s = paper_swarm
-    from rdv_mav.config import load_scenario
+    from rdv_mav.scenarios.load import load_scenario
     from rdv_mav.simulation import FixedStepSimulator
 
     ref = FixedStepSimulator(load_scenario(PAPER), disturbances=False).run(130.0).summary

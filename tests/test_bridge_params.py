@@ -9,7 +9,8 @@ import json
 import pytest
 
 from rdv_mav.bridge.config import DEFAULT_PARAMS, parse_bridge
-from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.config import ConfigError
+from rdv_mav.scenarios.load import load_scenario
 from tests.sitl_harness import PAPER, sitl
 from tests.test_bridge_failsafe import bridge
 

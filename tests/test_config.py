@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.config import ConfigError
 from rdv_mav.control import (
     ClassConditionError,
     NestedSaturationConsensus,
@@ -14,6 +14,7 @@ from rdv_mav.control import (
     SaturatedDampingTDC,
     check_weights,
 )
+from rdv_mav.scenarios.load import load_scenario
 from tests.conftest import PAPER, paper, paper_raw, scenario_from
 
 

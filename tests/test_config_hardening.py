@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from rdv_mav.config import MAVLINK_MAX_VEHICLES, MAX_VEHICLES, ConfigError, load_scenario
+from rdv_mav.config import MAVLINK_MAX_VEHICLES, MAX_VEHICLES, ConfigError
+from rdv_mav.scenarios.load import load_scenario
 from tests.conftest import PAPER, ROOT
 
 

@@ -34,8 +34,9 @@ from rdv_mav.bridge.connection import (
     UrlError,
     parse_url,
 )
-from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.config import ConfigError
 from rdv_mav.mavlink import dialect as mavlink
+from rdv_mav.scenarios.load import load_scenario
 from tests.sitl_harness import ROOT, sitl
 
 THREE = ROOT / "configs" / "three_rate.toml"

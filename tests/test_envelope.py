@@ -15,11 +15,12 @@ import sys
 import numpy as np
 import pytest
 
-from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.config import ConfigError
 from rdv_mav.config.scenario import parse_scenario
 from rdv_mav.control.envelope import ANCHOR_ID, AbsoluteAnchor
 from rdv_mav.geometry import quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement, build_local_input
+from rdv_mav.scenarios.load import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 from tests.conftest import paper, scenario_from
 from tests.sitl_harness import ROOT

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import sim.vehicle as sim_vehicle
-from rdv_mav.config import load_scenario
 from rdv_mav.dynamics import DisturbanceModel, RigidBody, RigidBodyParams, make_state
 from rdv_mav.dynamics.rigid_body import fast_kernels
+from rdv_mav.scenarios.load import load_scenario
 from sim.autopilot import Mode
 from sim.config import parse_sitl
 from sim.personality import Px4Autopilot, Px4Options

@@ -74,8 +74,8 @@ def test_sitl_telemetry_encoders_match_pymavlink():
 
     from pymavlink.dialects.v20 import common
 
-    from rdv_mav.config import load_scenario
     from rdv_mav.dynamics import DisturbanceModel
+    from rdv_mav.scenarios.load import load_scenario
     from sim.config import parse_sitl
     from sim.telemetry import Telemetry
     from sim.vehicle import Sensors, SimVehicle

@@ -19,8 +19,9 @@ import pytest
 from rdv_mav.bridge.config import parse_bridge
 from rdv_mav.bridge.daemon import UNIX_EPOCH_US
 from rdv_mav.bridge.geofence import GeofenceConfig, GeofenceMonitor, autopilot_fence_params, breach_reason
-from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.config import ConfigError
 from rdv_mav.mavlink.tlog import iter_tlog
+from rdv_mav.scenarios.load import load_scenario
 from sim.autopilot import ACCEPTED, SEV_CRITICAL, Mode
 from sim.personality import ArduCopterAutopilot, ArduOptions, Px4Autopilot, Px4Options
 from sim.personality.ardupilot import CopterMode

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from rdv_mav.config import ConfigError, parse_scenario
+from rdv_mav.config import ConfigError
 from rdv_mav.scenarios import initial_conditions as ic
 from rdv_mav.scenarios.generate import expand
 from rdv_mav.scenarios.graphs import (
@@ -31,6 +31,7 @@ from rdv_mav.scenarios.graphs import (
     star_edges,
     weighted_graph,
 )
+from rdv_mav.scenarios.load import expand_and_parse
 from rdv_mav.scenarios.toml_out import dumps
 from tests.conftest import paper, paper_raw
 
@@ -228,7 +229,7 @@ def _generated_raw(**ic_keys):
 def test_a_path_generator_gives_the_papers_graph():
     raw = paper_raw()
     raw["graph"] = {"generator": "path"}
-    sc = parse_scenario(raw, "gen")
+    sc = expand_and_parse(raw, "gen")
     assert sc.weights == paper().weights
     assert sc.raw["graph"] == {"edges": [[1, 2], [2, 3], [3, 4], [4, 5]], "weights": [1.0, 1.0, 1.0, 1.0]}
 
@@ -238,7 +239,7 @@ def test_generated_scenarios_are_seeded_valid_and_round_trip_as_explicit_configs
     a = expand(raw, "gen", seed=3)
     assert a.raw == expand(raw, "gen", seed=3).raw and a.raw != expand(raw, "gen", seed=4).raw
     assert "initial_conditions" not in a.raw and "generator" not in a.raw["graph"]
-    sc = parse_scenario(raw | {"scenario": {"seed": 3}}, "gen")
+    sc = expand_and_parse(raw | {"scenario": {"seed": 3}}, "gen")
     assert 10 <= sc.n <= 30 and sc.n == a.n
     assert [v.position_m for v in sc.vehicles] == [tuple(v["position_m"]) for v in a.raw["vehicles"]]
     for i in range(sc.n):  # the gain condition holds for every vehicle (parse_scenario checks it too)
@@ -246,7 +247,7 @@ def test_generated_scenarios_are_seeded_valid_and_round_trip_as_explicit_configs
     assert "upside_down" in a.attitude_kinds and "uniform_so3" in a.attitude_kinds
     # the materialised table written as TOML reads back to the same scenario
     text = dumps(sc.raw, "generated\nby a test")
-    back = parse_scenario(tomllib.loads(text), "back")
+    back = expand_and_parse(tomllib.loads(text), "back")
     assert back.vehicles == sc.vehicles and back.weights == sc.weights
     assert text.startswith("# generated\n# by a test\n")
 
@@ -254,7 +255,7 @@ def test_generated_scenarios_are_seeded_valid_and_round_trip_as_explicit_configs
 def test_given_vehicles_keep_what_is_not_drawn():
     raw = paper_raw()
     raw["initial_conditions"] = {"attitudes": "uniform_so3"}
-    sc = parse_scenario(raw, "gen")
+    sc = expand_and_parse(raw, "gen")
     ref = paper()
     assert [v.position_m for v in sc.vehicles] == [v.position_m for v in ref.vehicles]
     assert [v.velocity_mps for v in sc.vehicles] == [v.velocity_mps for v in ref.vehicles]
@@ -305,7 +306,7 @@ def test_bad_generator_configs_are_rejected_naming_the_key(mutate, pattern):
     raw = copy.deepcopy(_generated_raw())
     mutate(raw)
     with pytest.raises(ConfigError) as e:
-        parse_scenario(raw, "gen.toml")
+        expand_and_parse(raw, "gen.toml")
     msg = str(e.value)
     assert msg.startswith("gen.toml: ") and "\n" not in msg
     assert re.search(pattern, msg), msg
@@ -316,3 +317,14 @@ def test_toml_writer_round_trips_the_paper_config():
     assert tomllib.loads(dumps(raw)) == raw
     with pytest.raises(ValueError, match="cannot be written"):
         dumps({"a": float("nan")})
+
+
+def test_the_explicit_reader_refuses_a_generated_table_it_would_have_to_expand():
+    """D80: expansion is the loader's (rdv_mav/scenarios/load.py); rdv_mav.config never imports the generators."""
+    from rdv_mav.config import parse_scenario
+
+    raw = paper_raw()
+    raw["graph"] = {"generator": "path"}
+    with pytest.raises(ConfigError, match=r"^gen: \[initial_conditions\] or graph\.generator: .*load_scenario"):
+        parse_scenario(raw, "gen")
+    assert expand_and_parse(raw, "gen").weights == parse_scenario(expand(raw, "gen").raw, "gen").weights

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.config import ConfigError
 from rdv_mav.config.reader import Table
 from rdv_mav.link.config import parse_links
 from rdv_mav.link.impairment import (
@@ -33,6 +33,7 @@ from rdv_mav.link.spec import (
     parse_link_policy,
     read_spec_fields,
 )
+from rdv_mav.scenarios.load import load_scenario
 from sim.config import parse_sitl
 from sim.responder import HoverResponder
 from sim.server import Sitl

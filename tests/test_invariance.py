@@ -9,10 +9,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from rdv_mav.config.controller import build_controller
 from rdv_mav.control.inputs import LocalInput, NeighbourInput
 from rdv_mav.geometry import mat_mul, mat_t_mul, mat_vec, quat_normalize, quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement, build_local_input
-from rdv_mav.simulation import build_controller
 from tests.conftest import paper
 
 SC = paper("controller.thrust_direction='paper'")

@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-from rdv_mav.config import load_scenario
+from rdv_mav.scenarios.load import load_scenario
 from tests.sitl_harness import ROOT, free_port_block
 from tools.mission_report import report
 
@@ -105,8 +105,7 @@ def test_envelope_limits_and_fence_held(x500_px4):
 def test_the_anchor_target_is_the_formations_centroid_and_the_limits_count_the_anchor():
     """D73, pure: with a formation each vehicle's virtual leader sits at its slot around the target,
     and the a-priori tilt/thrust bounds and the guard's turn acceleration include a_L."""
-    from rdv_mav.config.limits import scenario_limits
-    from rdv_mav.simulation.swarm import build_anchor
+    from rdv_mav.config.controller import build_anchor
 
     sc = load_scenario(MISSION)
     offs = [v.formation_offset_m for v in sc.vehicles]
@@ -114,7 +113,7 @@ def test_the_anchor_target_is_the_formations_centroid_and_the_limits_count_the_a
     for i in range(sc.n):
         want = [sc.controller.anchor_target_ned_m[k] + offs[i][k] - mean[k] for k in range(3)]
         assert build_anchor(sc, i).target_ned_m == pytest.approx(want), i
-    _, bounds = scenario_limits(sc)
+    bounds = sc.demand_bounds
     # Σ_j a_ij = 1.5, a_L = 1.5, a_0 = 0.5, b = 1.1: r = 3 (1 + 1/1.1) + 0.5/1.1 = 6.18 N on m g = 20.24 N
     assert all(b.tilt_max_deg == pytest.approx(17.78, abs=0.01) for b in bounds), bounds
     assert sc.separation.turn_accel_mps2 == pytest.approx(3.15, abs=0.01)

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rdv_mav.config import load_scenario
 from rdv_mav.montecarlo.results import ResultsStore, diagnose, summarize, wilson_interval
 from rdv_mav.montecarlo.runner import run_chunk, run_study
 from rdv_mav.montecarlo.study import build_trial, load_study, trial_seed
+from rdv_mav.scenarios.load import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 from tests.conftest import ROOT
 

@@ -16,8 +16,8 @@ import pytest
 from rdv_mav.bridge.config import parse_bridge
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits, NeighbourSample, NeighbourTable
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
-from rdv_mav.config import load_scenario
 from rdv_mav.mavlink import dialect as mavlink
+from rdv_mav.scenarios.load import load_scenario
 
 PAPER = "configs/paper_table1.toml"
 T = 4000  # µs: one message per 250 Hz tick

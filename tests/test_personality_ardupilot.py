@@ -235,7 +235,7 @@ def test_hover_learning_over_mavlink(tmp_path):
 
 
 def test_ardupilot_default_ports():
-    from rdv_mav.config import load_scenario
+    from rdv_mav.scenarios.load import load_scenario
     from sim.config import parse_sitl
     from tests.sitl_harness import PAPER
 

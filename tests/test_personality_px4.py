@@ -280,7 +280,7 @@ def test_ground_station_traffic_leaves_from_18570_plus_i_socket(tmp_path):
 
 
 def test_default_layout_binds_18570(tmp_path):
-    from rdv_mav.config import load_scenario
+    from rdv_mav.scenarios.load import load_scenario
     from sim.config import parse_sitl
     from tests.sitl_harness import PAPER
 
@@ -320,7 +320,8 @@ def test_arming_refused_for_health_with_statustext(tmp_path):
 
 
 def test_fault_config_errors_name_the_key():
-    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config import ConfigError
+    from rdv_mav.scenarios.load import load_scenario
     from sim.config import parse_sitl
     from tests.sitl_harness import PAPER
 

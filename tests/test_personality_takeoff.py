@@ -96,7 +96,8 @@ def test_px4_takeoff_loiter_land_and_disarm(tmp_path):
 
 
 def test_ground_start_config():
-    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config import ConfigError
+    from rdv_mav.scenarios.load import load_scenario
     from sim.config import parse_sitl
     from tests.sitl_harness import PAPER
 

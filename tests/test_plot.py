@@ -76,7 +76,7 @@ def test_bridge_log_and_bridge_folder(run_dir, capsys):
 
 
 def test_simulate_folder_gives_figure3_and_says_why_no_timing(tmp_path, capsys):
-    from rdv_mav.config import load_scenario
+    from rdv_mav.scenarios.load import load_scenario
     from rdv_mav.simulation import FixedStepSimulator
     from rdv_mav.simulation.output import write_run
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rdv_mav.config.controller import build_controller
 from rdv_mav.control import LocalInput, NeighbourInput
 from rdv_mav.control.reference import reference_compute
 from rdv_mav.geometry import quat_normalize, quat_to_rot
-from rdv_mav.simulation import build_controller
 from tests.conftest import paper
 
 FIELDS = ["T_d", "T_d_dot", "T_d_ddot", "q_tilde", "q_ref_dot", "q_ref_ddot", "omega_ref", "omega_ref_dot",

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample, SafetyModel
-from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.config import ConfigError
 from rdv_mav.control.separation import (
     SafetyNeighbour,
     SeparationParams,
@@ -23,6 +23,7 @@ from rdv_mav.control.separation import (
     pair_barrier,
     stale_ball,
 )
+from rdv_mav.scenarios.load import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 from tests.sitl_harness import ROOT, random_port_base
 
@@ -129,7 +130,7 @@ def test_formation_converges_to_its_offsets():
 def _dense_start(rng: random.Random, n: int) -> list[str]:
     """Random positions within a 6 m cube, random velocities (|v| <= 0.5 m/s), every pair inside
     the guaranteed set (tools/separation_study.py draws the same way)."""
-    from rdv_mav.simulation.swarm import separation_params
+    from rdv_mav.config.controller import separation_params
 
     p = separation_params(load_scenario(DENSE))
     while True:

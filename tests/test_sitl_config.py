@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.config import ConfigError
+from rdv_mav.scenarios.load import load_scenario
 from sim.config import parse_sitl
 from tests.conftest import PAPER, ROOT
 

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from rdv_mav.config import load_scenario
 from rdv_mav.dynamics import DisturbanceModel
+from rdv_mav.scenarios.load import load_scenario
 from sim.autopilot import Mode
 from sim.config import parse_sitl
 from sim.personality import Px4Autopilot

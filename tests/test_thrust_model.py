@@ -12,7 +12,8 @@ import time
 
 import pytest
 
-from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.config import ConfigError
+from rdv_mav.scenarios.load import load_scenario
 from sim.config import parse_sitl
 from sim.responder import HoverResponder
 from tests.sitl_harness import ROOT, sitl

@@ -74,7 +74,7 @@ def test_a_segment_size_below_the_minimum_is_refused():
     with pytest.raises(ValueError, match="must be 0"):
         TlogWriter("/tmp/never.tlog", max_bytes=1000)
     from rdv_mav.bridge.config import parse_bridge
-    from rdv_mav.config import load_scenario
+    from rdv_mav.scenarios.load import load_scenario
 
     with pytest.raises(ConfigError, match=r"bridge\.tlog_max_bytes = 1000.*at least 65536"):
         parse_bridge(load_scenario("configs/three_rate.toml", overrides=["bridge.tlog_max_bytes=1000"]))

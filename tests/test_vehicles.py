@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from rdv_mav.bridge.guard import GuardStats
-from rdv_mav.config import ConfigError, load_scenario
-from rdv_mav.config.limits import scenario_limits
+from rdv_mav.config import ConfigError
 from rdv_mav.control.demand import DemandLimits, DemandPeaks, demand_bounds, demanded_tilt_rad, merge_reports
 from rdv_mav.geometry import quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement
+from rdv_mav.scenarios.load import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 from rdv_mav.simulation.fixed_step import vehicle_drag
 from rdv_mav.simulation.swarm import SwarmController
@@ -120,9 +120,10 @@ def test_limits_refuse_gains_that_can_demand_too_much():
         load_scenario(X500, ["limits.max_tilt_dg=30"])
     with pytest.raises(ConfigError, match=r"limits.max_rate_radps = \[1.0, 0.0, 1.0\].*must be > 0"):
         load_scenario(X500, ["limits.max_rate_radps=[1, 0, 1]"])
-    lim, bounds = scenario_limits(load_scenario(X500))
+    x500 = load_scenario(X500)
+    lim, bounds = x500.limits, x500.demand_bounds
     assert lim.max_rate_radps == (3.8397, 3.8397, 3.4907) and lim.max_tilt_deg == 45.0 and len(bounds) == 4
-    assert scenario_limits(load_scenario(PAPER))[0] is None
+    assert load_scenario(PAPER).limits is None
 
 
 def test_in_process_drag_is_the_sitl_drag():

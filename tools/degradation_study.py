@@ -30,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rdv_mav.bench.swarm import _ports  # noqa: E402
-from rdv_mav.config import load_scenario  # noqa: E402
+from rdv_mav.plotting import draw_run_figures  # noqa: E402
+from rdv_mav.scenarios.load import load_scenario  # noqa: E402
 from rdv_mav.swarm.launcher import run_swarm, score  # noqa: E402
 
 CONFIG = ROOT / "configs" / "paper_table1.toml"
@@ -76,7 +77,7 @@ def run_case(c: dict, duration: float, seed: int) -> dict:
         out = Path(tmp) / "run"
         launch = run_swarm(sc, str(CONFIG), clock="lockstep", duration_s=duration, seed=seed, no_disturbances=True,
                            sets=sets, out=out, log=lambda m: None)  # fmt: skip
-        s = score(sc, out, launch)
+        s = score(sc, out, launch, figures=draw_run_figures)
         nb = {}
         for i in range(1, sc.n + 1):
             p = out / f"bridge{i}" / "summary.json"

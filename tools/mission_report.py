@@ -15,8 +15,8 @@ import math
 import sys
 from pathlib import Path
 
-from rdv_mav.config import load_scenario
 from rdv_mav.mavlink.tlog import setpoints_and_armed
+from rdv_mav.scenarios.load import load_scenario
 
 FORMATION_TOLERANCE_M = 0.5  # "reached": every vehicle this close to its slot (relative GNSS bias up to 2 x 0.2 m)
 

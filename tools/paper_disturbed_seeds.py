@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rdv_mav.bench.core import machine_info  # noqa: E402
-from rdv_mav.config import load_scenario  # noqa: E402
+from rdv_mav.scenarios.load import load_scenario  # noqa: E402
 from rdv_mav.simulation import FixedStepSimulator, pairwise_max  # noqa: E402
 
 CONFIG = ROOT / "configs" / "paper_table1.toml"

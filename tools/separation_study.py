@@ -35,10 +35,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rdv_mav.bench.core import machine_info  # noqa: E402
+from rdv_mav.config.controller import separation_params  # noqa: E402
 from rdv_mav.config.scenario import parse_scenario, read_toml_file  # noqa: E402
 from rdv_mav.control.separation import barrier_value  # noqa: E402
 from rdv_mav.simulation import FixedStepSimulator  # noqa: E402
-from rdv_mav.simulation.swarm import separation_params  # noqa: E402
 
 BASE = ROOT / "configs" / "separation_dense.toml"
 CENTRE = (3.0, 3.0, -20.0)

@@ -11,7 +11,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from rdv_mav.config import ConfigError, load_scenario
+from rdv_mav.config import ConfigError
+from rdv_mav.scenarios.load import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 
 

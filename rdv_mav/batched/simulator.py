@@ -103,7 +103,7 @@ class BatchEngine:
         self.body = BatchedRigidBody(self.params)
         s0 = self.specs[0]
         self.rate_hz = float(s0.controller.control_rate_hz)
-        self.dt = 1.0 / self.rate_hz
+        self.dt = s0.controller.period_s
         self.substeps = int(s0.simulation.physics_substeps)
         self.h = self.dt / self.substeps
         self.simultaneous = s0.simulation.neighbour_data == "simultaneous"
@@ -341,7 +341,7 @@ def run_specs(
         raise ValueError(f"duration_s = {duration_s}: must be > 0")
     s0 = specs[0]
     rate = float(s0.controller.control_rate_hz)
-    dt = 1.0 / rate
+    dt = s0.controller.period_s
     rec_every = int(round(rate / s0.simulation.trajectory_rate_hz))
     ends = np.array([int(round((s.simulation.duration_s if duration_s is None else duration_s) * rate)) for s in specs])
     K_max = int(ends.max()) // rec_every + 2

@@ -21,12 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from rdv_mav.config import load_scenario
+from rdv_mav.config.controller import build_controller
 from rdv_mav.control import LocalInput, NeighbourInput
 from rdv_mav.control.reference import reference_compute
 from rdv_mav.dynamics import DisturbanceModel
 from rdv_mav.geometry import quat_normalize, quat_to_rot
-from rdv_mav.simulation import FixedStepSimulator, build_controller, build_rigid_body, initial_states
+from rdv_mav.scenarios.load import load_scenario
+from rdv_mav.simulation import FixedStepSimulator, build_rigid_body, initial_states
 
 PAPER = Path(__file__).resolve().parents[2] / "configs" / "paper_table1.toml"
 
@@ -147,7 +148,7 @@ def _physics_only(sc, duration_s: float, seed: int) -> float:
     dist = DisturbanceModel(sc.disturbances, sc.n, seed)
     states = initial_states(sc)
     rate = sc.controller.control_rate_hz
-    dt = 1.0 / rate
+    dt = sc.controller.period_s
     hover = sc.vehicle.mass_kg * sc.gravity_mps2
     zero = (0.0, 0.0, 0.0)
     t0 = time.perf_counter()

@@ -31,7 +31,7 @@ import numpy as np
 from rdv_mav.batched import BatchEngine, SwarmSpec
 from rdv_mav.batched.metrics import SpreadCalculator
 from rdv_mav.bench.core import PAPER, machine_info, machine_line, write_json
-from rdv_mav.config import load_scenario
+from rdv_mav.scenarios.load import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 
 SIZES = (10, 100, 1000, 10000)

@@ -15,7 +15,7 @@ import threading
 import time
 
 from rdv_mav.bench.core import PAPER, machine_info, machine_line, write_json
-from rdv_mav.config import load_scenario
+from rdv_mav.scenarios.load import load_scenario
 from sim.autopilot import Mode
 from sim.config import parse_sitl
 from sim.responder import HoverResponder
@@ -35,7 +35,7 @@ def _scenario(n: int, extra: list[str] | None = None):
 def lockstep_speed(n: int, duration_s: float) -> float:
     sc = _scenario(n)
     cfg = parse_sitl(sc)
-    hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
+    hover = sc.hover_throttle
     resp = HoverResponder([v.system_id for v in sc.vehicles], hover, warmup=30)
     tr = LoopbackTransport(n, resp, lambda i: (cfg.host, cfg.offboard_port_base + i))
     s = Sitl(sc, cfg, clock="lockstep", duration_s=duration_s, transport=tr, log=lambda m: None)
@@ -46,7 +46,7 @@ def physics_only_speed(n: int, duration_s: float) -> float:
     sc = _scenario(n)
     cfg = parse_sitl(sc)
     s = Sitl(sc, cfg, clock="lockstep", transport=LoopbackTransport(n, lambda i, d: [], lambda i: ("", 0)), log=lambda m: None)
-    hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
+    hover = sc.hover_throttle
     for slot in s.slots:
         slot.ap.armed, slot.ap.mode = True, Mode.OFFBOARD
         slot.vehicle.frozen = False

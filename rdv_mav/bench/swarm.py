@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 
 from rdv_mav.bench.core import PAPER, machine_info, machine_line, swarm_cmd, write_json
-from rdv_mav.config import load_scenario
+from rdv_mav.scenarios.load import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 
 

@@ -29,10 +29,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from rdv_mav.bridge.config import parse_bridge
     from rdv_mav.bridge.daemon import Bridge
-    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config import ConfigError
     from rdv_mav.config.outdir import check_out_dir, default_out_dir
     from rdv_mav.control.errors import ClassConditionError
     from rdv_mav.mavlink.signing import KeyFileError
+    from rdv_mav.scenarios.load import load_scenario
 
     try:
         sc = load_scenario(args.config, args.set)

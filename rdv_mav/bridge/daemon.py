@@ -51,6 +51,7 @@ from rdv_mav.bridge.phases import (
 )
 from rdv_mav.bridge.statustext import AutopilotVoice, Refusal
 from rdv_mav.bridge.timesync import TimeSync
+from rdv_mav.config.controller import build_anchor, build_controller, is_finite_output
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry import quat_to_rot
@@ -66,7 +67,6 @@ from rdv_mav.mavlink.signing import (
     resolve_key_dir,
 )
 from rdv_mav.mavlink.tlog import TlogWriter
-from rdv_mav.simulation.swarm import build_anchor, build_controller, is_finite_output
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
 UNIX_EPOCH_US = 1767225600 * 1_000_000  # lockstep logs: fixed epoch + simulated time (as the SITL)

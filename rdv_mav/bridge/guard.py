@@ -32,12 +32,9 @@ class GuardStats:
     @classmethod
     def for_scenario(cls, sc, vehicle: int) -> GuardStats:
         """Stats for 1-based ``vehicle``; demand peaks recorded only when the scenario has ``[limits]``."""
-        from rdv_mav.config.limits import scenario_limits
-
-        lim, bounds = scenario_limits(sc)
-        if lim is None:
+        if sc.limits is None:  # [limits] as parse_scenario kept it (D84)
             return cls()
-        return cls(demand=DemandPeaks(), demand_limits=lim, demand_bounds=bounds[vehicle - 1])
+        return cls(demand=DemandPeaks(), demand_limits=sc.limits, demand_bounds=sc.demand_bounds[vehicle - 1])
 
     def demand_report(self) -> dict | None:
         return self.demand.report(self.demand_limits, self.demand_bounds) if self.demand is not None else None

@@ -66,8 +66,9 @@ def send_land(sc, cfg, *, seq: int = 1, repeat: int = 3, log=print) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from rdv_mav.bridge.config import parse_bridge
-    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config import ConfigError
     from rdv_mav.mavlink.signing import KeyFileError
+    from rdv_mav.scenarios.load import load_scenario
 
     if not 1 <= args.seq <= 65535 or args.repeat < 1:
         print("rdv-mav land: --seq must be 1..65535 and --repeat >= 1", file=sys.stderr)

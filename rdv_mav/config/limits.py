@@ -15,6 +15,9 @@ from rdv_mav.config.errors import ConfigError
 from rdv_mav.config.reader import Table
 from rdv_mav.control.demand import DemandBounds, DemandLimits, demand_bounds
 
+MAVLINK_MAX_VEHICLES = 255  # MAVLink system ids are 1..255: the limit of sitl, bridge and swarm
+MAX_VEHICLES = 2000  # in-process (simulate, montecarlo): Scenario.weights is a dense N x N table (2000: 13 s, 280 MB)
+
 
 def parse_limits(t: Table) -> DemandLimits | None:
     """Read the ``[limits]`` table (``None`` when absent)."""
@@ -56,13 +59,3 @@ def check_limits(limits: DemandLimits | None, bounds: list[DemandBounds], origin
                 f"{bd.tilt_max_deg:.3g} deg (asin(Σ_j a_ij (1 + 1/b) / alpha_w_N); lower the graph weights)"
             )
 
-
-def scenario_limits(sc: Any) -> tuple[DemandLimits | None, list[DemandBounds]]:
-    """``[limits]`` and the per-vehicle bounds of a loaded :class:`~rdv_mav.config.Scenario` (already
-    validated by :func:`rdv_mav.config.parse_scenario`, so this cannot fail)."""
-    raw = sc.raw.get("limits")
-    lim = parse_limits(Table(raw, "limits", sc.source)) if isinstance(raw, dict) else None
-    c = sc.controller
-    bounds = vehicle_bounds(sc.weights, c.alpha_w_N, c.b, sc.vehicle.max_thrust_N, c.drift_gain_N if c.drift_removal else 0.0,
-                            c.anchor_gain_N if c.anchor else 0.0)  # fmt: skip
-    return lim, bounds

@@ -1,8 +1,11 @@
 """The scenario file (TOML): one file drives ``simulate`` and, later, the SITL and the bridges.
 
 The schema is documented in docs/config.md; every key carries its unit in its name.
-:func:`load_scenario` validates everything before anything starts: a bad value raises
-:class:`ConfigError` with one line naming the file, the key and the reason.
+:func:`parse_scenario` validates an explicit scenario table before anything starts: a bad value
+raises :class:`ConfigError` with one line naming the file, the key and the reason. Reading a file
+(``--set`` overrides, generated scenarios expanded first) is
+:func:`rdv_mav.scenarios.load.load_scenario`, a floor above: this package never imports the
+generators (D80).
 """
 
 from __future__ import annotations
@@ -16,7 +19,15 @@ from pathlib import Path
 from typing import Any
 
 from rdv_mav.config.errors import ConfigError
+from rdv_mav.config.limits import (
+    MAVLINK_MAX_VEHICLES,
+    MAX_VEHICLES,
+    check_limits,
+    parse_limits,
+    vehicle_bounds,
+)
 from rdv_mav.config.reader import Table
+from rdv_mav.control.demand import DemandBounds, DemandLimits
 from rdv_mav.control.errors import ClassConditionError, symmetric_pd
 from rdv_mav.control.graph import check_weights
 from rdv_mav.dynamics.disturbances import DisturbanceParams
@@ -27,8 +38,6 @@ THRUST_DIRECTION_LAWS = ("paper", "saturated_damping")
 OUTPUT_MODES = ("torque", "rate")
 NEIGHBOUR_DATA = ("previous_tick", "simultaneous")
 
-MAVLINK_MAX_VEHICLES = 255  # MAVLink system ids are 1..255: the limit of sitl, bridge and swarm
-MAX_VEHICLES = 2000  # in-process (simulate, montecarlo): Scenario.weights is a dense N x N table (2000: 13 s, 280 MB)
 MAX_CONFIG_BYTES = 64 * 1024 * 1024  # a scenario file larger than this is refused before parsing
 _VEHICLE_TABLE = re.compile(rb"^[ \t]*\[\[[ \t]*vehicles[ \t]*\]\]", re.MULTILINE)
 _NAME_FORBIDDEN = re.compile(r"[/\\\x00-\x1f\x7f]")
@@ -39,6 +48,11 @@ class VehicleModel:
     mass_kg: float
     inertia_kgm2: tuple[float, ...]  # row-major 3x3
     max_thrust_N: float
+
+    def hover_throttle(self, gravity_mps2: float) -> float:
+        """The normalised thrust that holds the vehicle up, ``m g / max_thrust_N`` (gravity is the
+        world's, ``Scenario.gravity_mps2``: see :attr:`Scenario.hover_throttle`)."""
+        return self.mass_kg * gravity_mps2 / self.max_thrust_N
 
 
 @dataclass(frozen=True)
@@ -72,6 +86,17 @@ class ControllerSpec:
     anchor: bool = False
     anchor_gain_N: float = 1.0
     anchor_target_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def period_s(self) -> float:
+        """The control period ``Δ = 1 / control_rate_hz`` (s)."""
+        return 1.0 / self.control_rate_hz
+
+    @property
+    def tick_ms(self) -> int:
+        """The control period in whole milliseconds, as the SITL and the bridge stamp a lockstep tick
+        (``time_boot_ms``; ``sitl`` refuses a rate whose period is not a whole number of ms)."""
+        return int(round(1000.0 * self.period_s))
 
 
 @dataclass(frozen=True)
@@ -121,10 +146,19 @@ class Scenario:
     raw: dict[str, Any] = field(repr=False, compare=False, default_factory=dict)
     overridden: frozenset[str] = frozenset()  # keys set with --set (error messages say so)
     separation: SeparationSpec | None = None  # None: off (the paper's law)
+    # [limits] as parse_scenario validated it (None: absent) and each vehicle's a-priori demand
+    # bounds (eq. 7, rdv_mav/control/demand.py), kept so that no caller parses the table again (D84)
+    limits: DemandLimits | None = None
+    demand_bounds: tuple[DemandBounds, ...] = ()
 
     @property
     def n(self) -> int:
         return len(self.vehicles)
+
+    @property
+    def hover_throttle(self) -> float:
+        """``m g / max_thrust_N`` of the scenario's vehicle in its world's gravity."""
+        return self.vehicle.hover_throttle(self.gravity_mps2)
 
     @property
     def formation(self) -> bool:
@@ -248,26 +282,16 @@ def check_vehicle_count(n: int, origin: str, *, mavlink: bool) -> None:
         )
 
 
-def load_scenario(path: str | Path, overrides: list[str] | None = None, *, mavlink: bool = True) -> Scenario:
-    """Read, override and validate a scenario file. With ``mavlink`` (the default: sitl, bridge,
-    swarm) the scenario must also fit MAVLink's system ids;
-    in-process runs pass ``mavlink=False`` and may hold up to :data:`MAX_VEHICLES` vehicles
-    (:func:`check_vehicle_count`)."""
-    p = Path(path)
-    raw = read_toml_file(p)
-    raw, keys = apply_overrides(raw, overrides or [])
-    return parse_scenario(raw, str(p), keys, mavlink=mavlink)
-
-
 def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: set[str] | None = None, *,
                    mavlink: bool = True) -> Scenario:  # fmt: skip
-    """Validate a scenario table. ``[initial_conditions]`` and ``graph.generator`` are expanded
-    first (seeded by ``scenario.seed`` unless they name their own), so ``Scenario.raw`` holds the
-    explicit vehicles and edges that were run. ``mavlink``: as in :func:`load_scenario`."""
-    if _needs_expansion(raw):
-        from rdv_mav.scenarios.generate import expand  # numpy; only scenarios that generate pay for it
-
-        raw = expand(raw, origin, overridden).raw
+    """Validate an explicit scenario table, which becomes ``Scenario.raw``. A generated one
+    (``[initial_conditions]``, ``graph.generator``) is expanded first, by the caller:
+    :func:`rdv_mav.scenarios.load.expand_and_parse` (D80). With ``mavlink`` (the default: sitl,
+    bridge, swarm) the scenario must also fit MAVLink's system ids; in-process runs pass
+    ``mavlink=False`` and may hold up to :data:`MAX_VEHICLES` vehicles (:func:`check_vehicle_count`)."""
+    if needs_expansion(raw):
+        raise ConfigError(f"{origin}: [initial_conditions] or graph.generator: a generated scenario reached the "
+                          "explicit reader unexpanded (read it with rdv_mav.scenarios.load.load_scenario)")  # fmt: skip
     if isinstance(raw.get("vehicles"), list):
         check_vehicle_count(len(raw["vehicles"]), origin, mavlink=mavlink)
     top = Table(raw, "", origin, overridden)
@@ -385,11 +409,10 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
         )
 
     # [limits] (issue 11 item 4, D75): the gains' a-priori thrust/tilt bounds inside the vehicle's limits
-    from rdv_mav.config.limits import check_limits, parse_limits, vehicle_bounds
-
-    check_limits(parse_limits(top.table("limits")),
-                 vehicle_bounds(weights, alpha, b, max_thrust, drift_gain if drift_on else 0.0,
-                                anchor_gain if anchor_on else 0.0), origin)  # fmt: skip
+    limits = parse_limits(top.table("limits"))
+    bounds = tuple(vehicle_bounds(weights, alpha, b, max_thrust, drift_gain if drift_on else 0.0,
+                                  anchor_gain if anchor_on else 0.0))  # fmt: skip
+    check_limits(limits, list(bounds), origin)
 
     dt = top.table("disturbances")
     dist = DisturbanceParams(
@@ -434,7 +457,7 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
     top.done()
     return Scenario(
         name, description, origin, seed, g, model, tuple(vehicles), weights, controller, dist, sim, tol, raw,
-        frozenset(overridden or ()), separation,
+        frozenset(overridden or ()), separation, limits, bounds,
     )
 
 
@@ -494,7 +517,8 @@ def _check_formation(vehicles: list[VehicleSpec], sep: SeparationSpec | None, or
                                   f"offsets must be at least separation.min_distance_m = {sep.min_distance_m:g} apart")  # fmt: skip
 
 
-def _needs_expansion(raw: dict[str, Any]) -> bool:
+def needs_expansion(raw: dict[str, Any]) -> bool:
+    """Whether ``raw`` is a generated scenario (``[initial_conditions]`` or ``graph.generator``)."""
     g = raw.get("graph")
     return "initial_conditions" in raw or (isinstance(g, dict) and "generator" in g)
 

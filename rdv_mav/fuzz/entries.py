@@ -49,7 +49,7 @@ ENTRIES: dict[str, Entry] = {
         Entry("tlog_reader", "rdv_mav.fuzz.io_entries:run_tlog", _BRIDGE_IN + _SITL_IN,
               about="rdv_mav.mavlink.tlog.iter_tlog, rdv_mav.replay.reader.TlogReader"),
         Entry("config_reader", "rdv_mav.fuzz.io_entries:run_config", (), text=True,
-              about="rdv_mav.config.load_scenario + parse_bridge + parse_sitl"),
+              about="rdv_mav.scenarios.load.load_scenario + parse_bridge + parse_sitl"),
         Entry("stream_parser", "rdv_mav.fuzz.stream_entry:run_stream", _BRIDGE_IN,
               about="rdv_mav.bridge.connection.StreamParser.feed (serial and TCP autopilot links)"),
     )

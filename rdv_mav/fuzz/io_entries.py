@@ -204,7 +204,8 @@ def run_tlog(data: bytes) -> None:
 # --- f. the config reader -------------------------------------------------------------------------
 def run_config(data: bytes) -> None:
     from rdv_mav.bridge.config import parse_bridge
-    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config import ConfigError
+    from rdv_mav.scenarios.load import load_scenario
     from sim.config import parse_sitl
 
     s = decode(data)

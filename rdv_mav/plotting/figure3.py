@@ -62,6 +62,17 @@ def _spread_panel(ax, t, x, names, tolerance_m) -> None:
     ax.legend(loc="upper right", ncol=3 if len(names) > 4 else 2, fontsize=7, framealpha=0.9)
 
 
+def draw_run_figures(out_dir: str | Path, t: np.ndarray, x: np.ndarray, v: np.ndarray, names: list[str],
+                     **kw) -> None:  # fmt: skip
+    """A run folder's figure.png and figure_centroid.png (``simulate``, ``swarm``): :func:`plot_figure3`
+    in the world frame and about the centroid, ``kw`` passed to both. The commands hand this to
+    :func:`rdv_mav.simulation.output.write_run` and :func:`rdv_mav.swarm.launcher.score`, which
+    never import the plotting layer themselves (D82)."""
+    out = Path(out_dir)
+    plot_figure3(out / "figure.png", t, x, v, names, **kw)
+    plot_figure3(out / "figure_centroid.png", t, x, v, names, **kw, centroid_frame=True)
+
+
 def plot_figure3(
     path: str | Path,
     t: np.ndarray,

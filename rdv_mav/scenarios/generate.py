@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from rdv_mav.config.errors import ConfigError
+from rdv_mav.config.limits import MAX_VEHICLES  # the MAVLink limit is checked where MAVLink is used
 from rdv_mav.config.reader import Table
 from rdv_mav.scenarios import initial_conditions as ic
 from rdv_mav.scenarios.graphs import GRAPH_KINDS, WEIGHT_RULES, Graph, GraphError, make_graph, weighted_graph
@@ -74,8 +75,6 @@ def _ic_spec(t: Table, given: bool, default_seed: int) -> _ICSpec:
             raise t.fail("vehicles", v, "expected a vehicle count or [min, max] (drawn uniformly, inclusive)")
         if not 2 <= count[0] <= count[1]:
             raise t.fail("vehicles", v, "needs 2 <= min <= max")
-        from rdv_mav.config.scenario import MAX_VEHICLES  # the MAVLink limit is checked where MAVLink is used
-
         if count[1] > MAX_VEHICLES:
             raise t.fail("vehicles", v, f"at most {MAX_VEHICLES} vehicles in-process (sitl, bridge and swarm: 255)")
     elif not given:

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rdv_mav.config.controller import is_finite_output
 from rdv_mav.config.errors import ConfigError
-from rdv_mav.config.limits import scenario_limits
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.control.demand import DemandPeaks, merge_reports
 from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams, make_state
@@ -29,7 +29,7 @@ from rdv_mav.dynamics.rate_loop import rate_loop_torque
 from rdv_mav.geometry import orthonormality_error, quat_mul, quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement
 from rdv_mav.simulation.metrics import closest_approach, rendezvous_metrics
-from rdv_mav.simulation.swarm import SwarmController, build_rigid_body, is_finite_output
+from rdv_mav.simulation.swarm import SwarmController, build_rigid_body
 
 ProgressFn = Callable[[float, float, float], None]
 """``progress(t_sim_s, t_end_s, spread_m)``, called about every 0.5 s of wall time."""
@@ -114,7 +114,7 @@ class FixedStepSimulator:
         n = sc.n
         T_end = sc.simulation.duration_s if duration_s is None else float(duration_s)
         rate = sc.controller.control_rate_hz
-        dt = 1.0 / rate
+        dt = sc.controller.period_s
         n_ticks = int(round(T_end * rate))
         sub = sc.simulation.physics_substeps
         h = dt / sub
@@ -143,7 +143,7 @@ class FixedStepSimulator:
         next_report = wall0 + 0.5
         u_cmd = [0.0] * n
         tau_cmd = [zero3] * n
-        limits, bounds = scenario_limits(sc)
+        limits, bounds = sc.limits, sc.demand_bounds  # as parse_scenario validated them (D84)
         peaks = [DemandPeaks() for _ in range(n)] if limits is not None else None  # opt-in with [limits] (D75)
         drag = vehicle_drag(sc)  # the SITL's linear drag, so that simulate predicts the swarm (D76); None: none
         # with the guard (or a formation) the closest approach is taken at every control tick, not

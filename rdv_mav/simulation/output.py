@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import platform
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,10 @@ from rdv_mav.simulation.fixed_step import SimulationResult
 SUMMARY_SCHEMA_VERSION = 1
 
 
+class _NoFigures(Exception):
+    """No drawing function was given (write_run's ``figures=None``)."""
+
+
 def _clean(o):
     """JSON-safe: numpy scalars to Python, non-finite floats to null."""
     if isinstance(o, dict):
@@ -43,9 +48,15 @@ def _clean(o):
     return o
 
 
-def write_run(out_dir: str | Path, result: SimulationResult, scenario: Scenario, extra: dict | None = None) -> dict:
-    """Write a run folder; returns the summary that was written. A figure that cannot be drawn
-    (matplotlib missing) is reported in ``summary["figure"]`` instead of failing the run."""
+def write_run(out_dir: str | Path, result: SimulationResult, scenario: Scenario, extra: dict | None = None, *,
+              figures: Callable[..., None] | None = None) -> dict:  # fmt: skip
+    """Write a run folder; returns the summary that was written.
+
+    ``figures``: the drawing function, ``figures(out_dir, t, x, v, names, title=, tolerance_m=,
+    time_to_rendezvous_s=)`` (the command passes :func:`rdv_mav.plotting.draw_run_figures`; this
+    layer never imports the plotting one, D82); ``None`` draws nothing and reports no figure keys.
+    A figure that cannot be drawn (matplotlib missing) is reported in ``summary["figure"]``
+    instead of failing the run."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = {
@@ -73,17 +84,17 @@ def write_run(out_dir: str | Path, result: SimulationResult, scenario: Scenario,
     )
     write_json_atomic(out / "scenario.json", _clean(scenario.raw))
     try:
-        from rdv_mav.plotting import plot_figure3
-
-        args = (result.t, result.x, result.v, [v.name for v in scenario.vehicles])
+        if figures is None:
+            raise _NoFigures
         kw = dict(title=f"{scenario.name}: seed {summary.get('seed')}, disturbances "
                   f"{'on' if summary.get('disturbances') else 'off'}, {summary.get('control_rate_hz'):g} Hz",
                   tolerance_m=summary.get("rendezvous_tolerance_m"),
                   time_to_rendezvous_s=summary.get("time_to_rendezvous_s"))  # fmt: skip
-        plot_figure3(out / "figure.png", *args, **kw)
-        plot_figure3(out / "figure_centroid.png", *args, **kw, centroid_frame=True)
+        figures(out, result.t, result.x, result.v, [v.name for v in scenario.vehicles], **kw)
         summary["figure"] = "figure.png"
         summary["figure_centroid"] = "figure_centroid.png"
+    except _NoFigures:
+        pass
     except Exception as e:  # a figure must never cost the user the run's data
         summary["figure"] = summary["figure_centroid"] = None
         summary["figure_error"] = f"figure.png not drawn: {e}"

@@ -41,9 +41,10 @@ def _bridge_sets(items: list[str], n: int) -> dict[int, list[str]]:
 
 def run(args: argparse.Namespace) -> int:
     from rdv_mav.bridge.config import parse_bridge
-    from rdv_mav.config import ConfigError, load_scenario
+    from rdv_mav.config import ConfigError
     from rdv_mav.config.outdir import OutDirError, check_out_dir, default_out_dir
     from rdv_mav.progress import Progress
+    from rdv_mav.scenarios.load import load_scenario
     from rdv_mav.swarm.launcher import run_swarm, score
     from sim.config import parse_sitl
 
@@ -73,7 +74,9 @@ def run(args: argparse.Namespace) -> int:
                        no_disturbances=args.no_disturbances, sets=args.set, out=out, kills=kills,
                        log=lambda m: print(m, file=sys.stderr, flush=True),
                        progress=Progress("swarm", enabled=not args.quiet), bridge_sets=bridge_sets)  # fmt: skip
-    s = score(sc, out, launch)
+    from rdv_mav.plotting import draw_run_figures
+
+    s = score(sc, out, launch, figures=draw_run_figures)
     print(f"wrote {out}/summary.json" + (", figure.png" if s.get("figure") else "") + f" (logs: {out}/*.log)")
     if s.get("partial"):
         what = [f"{n}: no summary ({launch['ended'].get(n, 'did not run')})" for n in s["missing_summaries"]]

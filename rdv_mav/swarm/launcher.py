@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -248,8 +249,10 @@ def _read_summary(path: Path) -> dict | None:
     return d if isinstance(d, dict) else None
 
 
-def score(sc: Scenario, out: Path, launch: dict) -> dict:
-    """summary.json of the swarm run: rendezvous metrics on the SITL's ground truth.
+def score(sc: Scenario, out: Path, launch: dict, *, figures: Callable[..., None] | None = None) -> dict:
+    """summary.json of the swarm run: rendezvous metrics on the SITL's ground truth, and with
+    ``figures`` (the command passes :func:`rdv_mav.plotting.draw_run_figures`; this layer never
+    imports the plotting one, D82) figure.png and figure_centroid.png drawn from it.
 
     Children are those of this launch (``launch["children"]``), so a stale folder of an earlier
     run is never read. The summary is ``"partial": true``, with ``missing_summaries`` and
@@ -284,14 +287,12 @@ def score(sc: Scenario, out: Path, launch: dict) -> dict:
             summ["max_quaternion_norm_error"] = float(np.abs(n - 1).max())
             summ["nan_detected"] = bool(not np.isfinite(x).all())
             try:
-                from rdv_mav.plotting import plot_figure3
-
-                kw = dict(title=f"{sc.name}: swarm over MAVLink ({sitl_summary.get('clock')}), seed {sitl_summary.get('seed')}",
-                          tolerance_m=sc.rendezvous_tolerance_m, time_to_rendezvous_s=summ.get("time_to_rendezvous_s"))  # fmt: skip
-                plot_figure3(out / "figure.png", t, x, v, [vv.name for vv in sc.vehicles], **kw)
-                plot_figure3(out / "figure_centroid.png", t, x, v, [vv.name for vv in sc.vehicles], **kw, centroid_frame=True)
-                summ["figure"] = "figure.png"
-                summ["figure_centroid"] = "figure_centroid.png"
+                if figures is not None:
+                    kw = dict(title=f"{sc.name}: swarm over MAVLink ({sitl_summary.get('clock')}), seed {sitl_summary.get('seed')}",
+                              tolerance_m=sc.rendezvous_tolerance_m, time_to_rendezvous_s=summ.get("time_to_rendezvous_s"))  # fmt: skip
+                    figures(out, t, x, v, [vv.name for vv in sc.vehicles], **kw)
+                    summ["figure"] = "figure.png"
+                    summ["figure_centroid"] = "figure_centroid.png"
             except Exception as e:  # the data matter more than the picture
                 summ["figure"] = None
                 summ["figure_error"] = str(e)
