@@ -55,6 +55,7 @@ from rdv_mav.bridge.tick.control import ControlTick
 from rdv_mav.bridge.tick.result import TickResult
 from rdv_mav.bridge.tick.thrust import ThrustMap
 from rdv_mav.bridge.timesync import TimeSync
+from rdv_mav.config.controller import build_anchor, build_controller
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry.geodetic import ned_from_geodetic
@@ -70,7 +71,6 @@ from rdv_mav.mavlink.signing import (
     resolve_key_dir,
 )
 from rdv_mav.mavlink.tlog import TlogWriter
-from rdv_mav.simulation.swarm import build_anchor, build_controller
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed

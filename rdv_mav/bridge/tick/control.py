@@ -15,8 +15,8 @@ from rdv_mav.bridge.guard import GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.measurement import BridgeMeasurement
 from rdv_mav.bridge.tick.result import TickResult, UsedNeighbour
 from rdv_mav.bridge.tick.thrust import ThrustMap
+from rdv_mav.config.controller import is_finite_output
 from rdv_mav.geometry import quat_to_rot
-from rdv_mav.simulation.swarm import is_finite_output  # moving to rdv_mav/config/controller.py
 
 
 class ControlTick:
