@@ -233,3 +233,69 @@ def test_hold_at_the_end_asks_for_the_autopilots_hold_until_it_shows():
         assert _commands(plan.step(5.5, f)) == []  # retried only every retry_s
         f.custom_mode = hold_mode
         assert _commands(plan.step(7.0, f)) == []  # holding: nothing more
+
+
+# --- the daemon tells the plan when it stops commanding (the pause reaches the plan) ------------------
+class _Capture:
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def sendto(self, data: bytes, addr) -> None:
+        self.sent.append(bytes(data))
+
+
+class _NoTlog:
+    records, segments = 0, 1
+
+    def write(self, t_us: int, frame: bytes) -> None:
+        pass
+
+
+def _running_mission_bridge():
+    """A phases bridge (configs/small_quad_mission.toml, PX4, lockstep) whose plan has handed over
+    and whose controller is commanding; its transport captures what it would send."""
+    from rdv_mav.bridge.config import parse_bridge
+    from rdv_mav.bridge.daemon import Bridge
+    from rdv_mav.mavlink import dialect as mavlink
+    from rdv_mav.scenarios.load import load_scenario
+    from tests.conftest import ROOT
+
+    sc = load_scenario(ROOT / "configs" / "small_quad_mission.toml")
+    b = Bridge(sc, parse_bridge(sc), 0, clock="lockstep", out_dir="/nonexistent", log=lambda m: None)
+    ap = _Capture()
+    b.attach(ap, None, _NoTlog())
+    mav = mavlink.MAVLink(None, srcSystem=b.sysid, srcComponent=1)
+
+    def heartbeat(main_mode: int, status: int = 4) -> None:  # PX4 custom mode: main mode in bits 16-23
+        b.feed(mavlink.MAVLink_heartbeat_message(2, 12, 129 | 128, main_mode << 16, status, 3).pack(mav), ("127.0.0.1", 1), "ap")
+
+    heartbeat(6)  # armed, OFFBOARD: locks the autopilot's address
+    b.flight.phase, b.flight.handover_s = FlightPhase.RUN, 0.0
+    b.assume_running("test: handed over")
+    return b, ap, heartbeat
+
+
+def test_a_pilot_taking_over_in_run_moves_the_plan_out_of_run_and_nothing_is_commanded():
+    """Issue: FlightPlan.left_control was never called, so a paused vehicle's plan stayed in RUN (and its
+    end of run or a land-all request could then command the vehicle a pilot had taken)."""
+    b, ap, heartbeat = _running_mission_bridge()
+    heartbeat(3)  # POSCTL, not a failsafe (status ACTIVE): someone else's decision
+    assert b.phase.value == "paused"
+    assert b.flight.phase == FlightPhase.HOLD
+    last = b.flight.timeline[-1]
+    assert last["phase"] == "hold" and "left the control mode, not by a failsafe" in last["why"], last
+    assert b.partial_summary()["flight_phase"] == "hold"
+    ap.sent.clear()
+    b.flight.cfg = PhaseConfig(enabled=True, run_s=0.001)  # past its end of run: would have commanded LAND
+    b.flight.agreement.land_seq += 1  # and a land-all request: neither overrides the pilot
+    for k in range(5):
+        b.step(1e9 + k)
+    from rdv_mav.mavlink.fastcodec import msgid_v2
+
+    assert 76 not in {msgid_v2(f) for f in ap.sent}, "a command went to a vehicle the pilot had taken over"
+
+
+def test_a_failsafe_exit_keeps_the_plan_in_run_for_the_re_entry():
+    b, ap, heartbeat = _running_mission_bridge()
+    heartbeat(3, status=5)  # POSCTL by the autopilot's failsafe (CRITICAL): the bridge comes back
+    assert b.phase.value == "recover" and b.flight.phase == FlightPhase.RUN

@@ -792,7 +792,7 @@ class Bridge:
             self.counters["disarmed_stops"] += 1
             self._event(f"the vehicle is disarmed in {self.ap.mode_name(mode)}: stopped sending setpoints, "
                         "not re-arming", mode)  # fmt: skip
-            self._enter(Phase.PAUSED)
+            self._enter(Phase.PAUSED, why="the vehicle is disarmed")
         elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and in_offboard and armed \
                 and self.ap.resumes_control_by_itself:  # fmt: skip
             self.counters["autopilot_resumed"] += 1
@@ -805,14 +805,14 @@ class Bridge:
             self._event(f"the vehicle was disarmed during the failsafe ({self.ap.mode_name(mode)}): staying out", mode)
             self.failsafe_mode = None
             self._resuming = False
-            self._enter(Phase.PAUSED)
+            self._enter(Phase.PAUSED, why="disarmed during the failsafe")
         elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not in_offboard and not hb.failsafe \
                 and mode != self.failsafe_mode:  # fmt: skip
             self._event(f"mode changed to {self.ap.mode_name(mode)} during the re-entry, failsafe over: someone else "
                         "has the vehicle; staying out", mode)  # fmt: skip
             self.failsafe_mode = None
             self._resuming = False
-            self._enter(Phase.PAUSED)
+            self._enter(Phase.PAUSED, why="mode changed during the re-entry: someone else has the vehicle")
         self.hb_mode, self.hb_armed = mode, armed
 
     def _event(self, text: str, mode: int | None = None) -> None:
@@ -827,7 +827,7 @@ class Bridge:
         if not failsafe:
             self._event(f"left {self.ap.control_mode_name} ({name}), not by a failsafe: stopped sending setpoints, "
                         "not re-entering", mode)  # fmt: skip
-            self._enter(Phase.PAUSED)
+            self._enter(Phase.PAUSED, why="left the control mode, not by a failsafe")
             return
         self.counters["failsafe_exits"] += 1
         why = None
@@ -841,7 +841,7 @@ class Bridge:
             why = "the geofence was breached (bridge/geofence.py): never back in after a breach"
         if why:
             self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); staying out: {why}", mode)
-            self._enter(Phase.PAUSED)
+            self._enter(Phase.PAUSED, why="left the control mode by the autopilot's failsafe, staying out")
             return
         self.failsafe_mode = mode
         if self.ap.resumes_control_by_itself:
@@ -942,7 +942,7 @@ class Bridge:
                             f"{self.fence.cfg.action}", self.hb_mode)  # fmt: skip
                 self.failsafe_mode = None
                 self._resuming = False
-                self._enter(Phase.PAUSED)
+                self._enter(Phase.PAUSED, why="geofence breached")
         cmd = self.fence.action_due(t_ms, self.hb_mode)
         if cmd is not None:
             self._command(cmd.command, *cmd.params)
@@ -1039,7 +1039,13 @@ class Bridge:
                 self._command(511, msgid, us, more=True)
             self.next_action = now + c.retry_s
 
-    def _enter(self, phase: Phase) -> None:
+    def _enter(self, phase: Phase, why: str = "") -> None:
+        """``why``: for PAUSED, what made the bridge stop commanding (the flight plan records it)."""
+        if phase == Phase.PAUSED and self.flight is not None:
+            # the plan's timeline leaves RUN too (HOLD: the autopilot or whoever took over has the vehicle);
+            # a paused vehicle's plan is not stepped (its mode is never overridden), so nothing is commanded
+            for a in self.flight.left_control(self.clock.shared_s(), f"the bridge stopped commanding: {why}"):
+                self._event(a.text)
         if phase == Phase.ARM:
             self.acks.start(400)  # an ACK from an earlier entry must not count for this one
         elif phase == Phase.OFFBOARD:
