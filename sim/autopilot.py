@@ -13,8 +13,10 @@ Facts are cited as "autopilot-facts §N" (docs/autopilot-facts.md).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import ClassVar
 
 # PX4 main modes / auto sub modes (px4_custom_mode.h; autopilot-facts §2.1)
 PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_AUTO, PX4_MAIN_ACRO, PX4_MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
@@ -130,7 +132,9 @@ class Autopilot:
     fence_breached: bool = False  # the autopilot's own geofence (sim/fence.py): latched until back inside
     fence_events: list[tuple[float, str, str]] = field(default_factory=list)  # (t, reason, mode after)
 
-    thrust_scale = None  # or a method cos(tilt) -> factor on the setpoint thrust (ArduPilot's angle boost)
+    # None, or a method cos(tilt) -> factor on the setpoint thrust (ArduPilot's angle boost); a class
+    # attribute, not a dataclass field
+    thrust_scale: ClassVar[Callable[[Autopilot, float], float] | None] = None
 
     # --- parameters -------------------------------------------------------------------------
     def param(self, name: str) -> Param | None:

@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from typing import Any
 
 from rdv_mav.cli_args import add_scenario_args
 
 EXIT_OK, EXIT_CONFIG, EXIT_NOT_RELEASED = 0, 2, 4
 
 
-def add_parser(sub) -> argparse.ArgumentParser:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "sitl",
         help="run the bundled multi-quadrotor SITL (speaks MAVLink like PX4)",
@@ -54,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         if prof:
             import cProfile
 
-            box = {}
+            box: dict[str, dict[str, Any]] = {}
             cProfile.runctx("box['s'] = sitl.run()", globals(), {"sitl": sitl, "box": box}, prof)
             summary = box["s"]
         else:

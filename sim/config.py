@@ -290,7 +290,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
 
 
 def _thrust_model(th: Table, n: int) -> ThrustModel:
-    hover = None
+    hover: float | tuple[float, ...] | None = None
     if isinstance(th.data.get("hover_true"), list):  # one per vehicle (the envelope study's ±7 %, D56)
         v = th.raw("hover_true")
         if not (len(v) == n and all(isinstance(c, (int, float)) and not isinstance(c, bool) and 0 < c < 1 for c in v)):
@@ -303,7 +303,8 @@ def _thrust_model(th: Table, n: int) -> ThrustModel:
     if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0:
         drag = (float(v),) * 3
     elif isinstance(v, list) and len(v) == 3:
-        drag = th.vector("drag_N_per_mps", 3, nonneg=True)
+        dn, de, dd = th.vector("drag_N_per_mps", 3, nonneg=True)
+        drag = (dn, de, dd)
     else:
         raise th.fail("drag_N_per_mps", v, "expected a number >= 0 (every axis) or [north, east, down] >= 0, N/(m/s)")
     th.done()

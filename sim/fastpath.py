@@ -9,6 +9,7 @@ anything else, which then takes the full pymavlink path (so every error is still
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -21,7 +22,7 @@ _ACT = mavlink.MAVLink_set_actuator_control_target_message
 
 class AttitudeTarget(NamedTuple):
     time_boot_ms: int
-    q: tuple
+    q: tuple[float, ...]  # 4
     body_roll_rate: float
     body_pitch_rate: float
     body_yaw_rate: float
@@ -35,7 +36,7 @@ class AttitudeTarget(NamedTuple):
 
 class ActuatorTarget(NamedTuple):
     time_usec: int
-    controls: tuple
+    controls: tuple[float, ...]  # 8
     group_mlx: int
     target_system: int
     target_component: int
@@ -46,7 +47,7 @@ class ActuatorTarget(NamedTuple):
 _DECODER = FastDecoder([_ATT, _ACT])
 
 
-def decode_setpoint(data: bytes):
+def decode_setpoint(data: bytes) -> AttitudeTarget | ActuatorTarget | None:
     r = _DECODER.decode(data)
     if r is None:
         return None
@@ -66,6 +67,6 @@ def pack_system_time(mav: mavlink.MAVLink, time_unix_usec: int, time_boot_ms: in
 
 
 def pack_set_attitude_target(mav: mavlink.MAVLink, time_boot_ms: int, target_system: int, target_component: int,
-                             type_mask: int, q, roll: float, pitch: float, yaw: float, thrust: float) -> bytes:  # fmt: skip
+                             type_mask: int, q: Sequence[float], roll: float, pitch: float, yaw: float, thrust: float) -> bytes:  # fmt: skip
     payload = _ATT_PACK.pack(time_boot_ms, *q, roll, pitch, yaw, thrust, target_system, target_component, type_mask)
     return pack_v2(mav, 82, _ATT.crc_extra, payload)

@@ -24,8 +24,11 @@ take it for someone else's mode change and stay out, which is the safe side.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 
-from sim.autopilot import Param
+from sim.autopilot import Autopilot, Param
+
+Breach = Callable[[Autopilot, Sequence[float]], str | None]  # px4_breach or ardu_breach
 
 PX4_GF_NONE, PX4_GF_WARN, PX4_GF_HOLD, PX4_GF_RTL, PX4_GF_TERMINATE, PX4_GF_LAND = range(6)
 ARDU_ACTION_REPORT, ARDU_ACTION_RTL, ARDU_ACTION_LAND, ARDU_ACTION_SMART_RTL, ARDU_ACTION_BRAKE = range(5)
@@ -54,7 +57,7 @@ def ardu_fence_params() -> list[Param]:
     ]
 
 
-def px4_breach(ap, rel_ned_m) -> str | None:
+def px4_breach(ap: Autopilot, rel_ned_m: Sequence[float]) -> str | None:
     """Why PX4's geofence is breached at this position relative to home (NED, m), or None."""
     hor = ap.pval("GF_MAX_HOR_DIST")
     ver = ap.pval("GF_MAX_VER_DIST")
@@ -66,7 +69,7 @@ def px4_breach(ap, rel_ned_m) -> str | None:
     return None
 
 
-def ardu_breach(ap, rel_ned_m) -> str | None:
+def ardu_breach(ap: Autopilot, rel_ned_m: Sequence[float]) -> str | None:
     """Why ArduPilot's fence is breached at this position relative to home (NED, m), or None."""
     if int(ap.pval("FENCE_ENABLE")) != 1:
         return None
@@ -81,7 +84,7 @@ def ardu_breach(ap, rel_ned_m) -> str | None:
     return None
 
 
-def new_breach(ap, breach, rel_ned_m) -> str | None:
+def new_breach(ap: Autopilot, breach: Breach, rel_ned_m: Sequence[float]) -> str | None:
     """The reason for a breach that starts now, else None: not flying (disarmed, on the ground or
     crashed), inside the fence (which also clears the latch), or still outside since the breach
     already acted on. Each personality acts once per breach, as both autopilots do; ``breach`` is

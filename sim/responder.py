@@ -16,7 +16,8 @@ MSG_ATTITUDE_QUATERNION = 31
 
 
 class HoverResponder:
-    def __init__(self, sysids: list[int], thrust: float, warmup: int = 60, rates=(0.0, 0.0, 0.0)) -> None:
+    def __init__(self, sysids: list[int], thrust: float, warmup: int = 60,
+                 rates: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:  # fmt: skip
         self.sysids = sysids
         self.thrust = thrust
         self.rates = rates

@@ -24,8 +24,11 @@ import signal
 import sys
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import FrameType
+from typing import TYPE_CHECKING, Any, TextIO, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -41,8 +44,13 @@ from sim.config import STREAMS, TCP_STRIDE, SitlConfig
 from sim.fastpath import AttitudeTarget, decode_setpoint
 from sim.personality import make_autopilot
 from sim.telemetry import UNIX_EPOCH_US, Telemetry
-from sim.transport import Addr, LoopbackTransport, UdpTransport
+from sim.transport import Addr, LoopbackTransport, Transport, UdpTransport
 from sim.vehicle import Setpoint, SimVehicle
+
+if TYPE_CHECKING:
+    from _csv import Writer as CsvWriter
+
+Msg: TypeAlias = Any  # a decoded pymavlink MAVLink_message (pymavlink ships no type information)
 
 MAX_PEERS = 8
 MISSES_BEFORE_GIVING_UP = 3
@@ -130,8 +138,8 @@ class Sitl:
         duration_s: float | None = None,
         out_dir: str | Path | None = None,
         disturbances: bool | None = None,
-        transport=None,
-        log=None,
+        transport: Transport | None = None,
+        log: Callable[[str], None] | None = None,
     ) -> None:
         if clock not in ("realtime", "lockstep"):
             raise ValueError(f"clock must be realtime or lockstep, got {clock!r}")
@@ -165,7 +173,7 @@ class Sitl:
         self.radio_channels: dict[tuple[int, int], ImpairedChannel] | None = None  # (src, dst) slots; from the release
         self.slots = [self._make_slot(i) for i in range(scenario.n)]
         n = scenario.n
-        self.transport = transport or UdpTransport(
+        self.transport: Transport = transport or UdpTransport(
             cfg.host, [cfg.bind_port_base + i for i in range(n)],
             gcs_ports=[cfg.gcs_bind_port_base + i if cfg.gcs_bind_port_base else 0 for i in range(n)] if cfg.gcs_port else None,
             tcp_ports=[cfg.tcp_port_base + TCP_STRIDE * i if cfg.tcp_port_base else 0 for i in range(n)]
@@ -173,18 +181,18 @@ class Sitl:
         )  # fmt: skip
         if clock == "realtime" and any(cfg.start_on_ground):
             self.t_release = 0.0  # vehicles on the ground are live from boot: scenario time = time since boot
-            self.wall_release = None
+            self.wall_release: float | None = None
         self.gt_rows = 0
         self.gt_next = 0.0
-        self._gt_file = None
-        self._gt = None
+        self._gt_file: TextIO | None = None
+        self._gt: CsvWriter | None = None
         self._partial: PartialSummary | None = None
         # whom the radio relays a vehicle's RDV_NEIGHBOUR_STATE to: its graph neighbours, or everyone
         # with the separation guard on (safety data go all-to-all, docs/separation.md)
         self.neighbours = [scenario.link_neighbours(i) for i in range(scenario.n)]
         self.wall_start = 0.0
         self.boot_unix_s: float | None = None
-        self.wall_release: float | None = None
+        self.wall_release = None
 
     # --- setup ---------------------------------------------------------------------------------
     def _make_slot(self, i: int) -> Slot:
@@ -229,6 +237,7 @@ class Sitl:
         """Lockstep: each vehicle's tick burst (telemetry, radio deliveries, tick marker) leaves as
         one datagram of concatenated MAVLink packets: one wake-up of its client per tick."""
         bundle, self._bundle = self._bundle, None
+        assert bundle is not None  # called only at the end of a tick burst, which opened the bundles
         for s in self.slots:
             parts = bundle[s.index]
             if parts:
@@ -377,7 +386,7 @@ class Sitl:
             else:
                 handler(self, slot, m, addr)
 
-    def _for_me(self, slot: Slot, m, sys_field: str = "target_system", comp_field: str | None = "target_component") -> bool:
+    def _for_me(self, slot: Slot, m: Msg, sys_field: str = "target_system", comp_field: str | None = "target_component") -> bool:
         ts = getattr(m, sys_field)
         tc = getattr(m, comp_field) if comp_field else 0
         if ts not in (0, slot.sysid) or tc not in (0, 1):
@@ -385,11 +394,11 @@ class Sitl:
             return False
         return True
 
-    def _ack(self, slot: Slot, m, result: int, command: int, addr: Addr) -> None:
+    def _ack(self, slot: Slot, m: Msg, result: int, command: int, addr: Addr) -> None:
         data = slot.tel.command_ack(command, result, m.get_srcSystem(), m.get_srcComponent())
         self._send(slot, data, "COMMAND_ACK")
 
-    def _on_command(self, slot: Slot, m, addr: Addr) -> None:
+    def _on_command(self, slot: Slot, m: Msg, addr: Addr) -> None:
         if not self._for_me(slot, m):
             return
         c = slot.counters
@@ -453,7 +462,7 @@ class Sitl:
         st[1] = self.t
         return ap_mod.ACCEPTED
 
-    def _on_set_attitude_target(self, slot: Slot, m, addr: Addr) -> None:
+    def _on_set_attitude_target(self, slot: Slot, m: Msg, addr: Addr) -> None:
         if not self._for_me(slot, m):
             return
         c = slot.counters
@@ -478,7 +487,7 @@ class Sitl:
         slot.vehicle.setpoint = Setpoint("rate", (m.body_roll_rate, m.body_pitch_rate, yaw), thrust=thrust, stamp_ms=m.time_boot_ms)
         self._setpoint_ok(slot, m.time_boot_ms)
 
-    def _on_actuator_target(self, slot: Slot, m, addr: Addr) -> None:
+    def _on_actuator_target(self, slot: Slot, m: Msg, addr: Addr) -> None:
         if not self._for_me(slot, m):
             return
         c = slot.counters
@@ -506,7 +515,7 @@ class Sitl:
             slot.answered_ms = stamp_ms
             slot.misses = 0
 
-    def _on_param_request_list(self, slot: Slot, m, addr: Addr) -> None:
+    def _on_param_request_list(self, slot: Slot, m: Msg, addr: Addr) -> None:
         if not self._for_me(slot, m):
             return
         ps = slot.ap.params
@@ -514,7 +523,7 @@ class Sitl:
         for k, p in enumerate(ps):
             self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(ps), bw), "PARAM_VALUE")
 
-    def _on_param_request_read(self, slot: Slot, m, addr: Addr) -> None:
+    def _on_param_request_read(self, slot: Slot, m: Msg, addr: Addr) -> None:
         if not self._for_me(slot, m):
             return
         ps = slot.ap.params
@@ -525,7 +534,7 @@ class Sitl:
                 self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(ps), slot.ap.param_bytewise), "PARAM_VALUE")
                 return
 
-    def _on_param_set(self, slot: Slot, m, addr: Addr) -> None:
+    def _on_param_set(self, slot: Slot, m: Msg, addr: Addr) -> None:
         if not self._for_me(slot, m):
             return
         import struct
@@ -538,15 +547,16 @@ class Sitl:
         if p.is_int and slot.ap.param_bytewise:
             value = struct.unpack("<i", struct.pack("<f", value))[0]
         p = slot.ap.set_param(name, value)
+        assert p is not None  # the parameter exists (looked up above)
         k = slot.ap.params.index(p)
         self._send(slot, slot.tel.param_value(p.name, p.value, p.is_int, k, len(slot.ap.params), slot.ap.param_bytewise),
                    "PARAM_VALUE")  # fmt: skip
 
-    def _on_timesync(self, slot: Slot, m, addr: Addr) -> None:
+    def _on_timesync(self, slot: Slot, m: Msg, addr: Addr) -> None:
         if m.tc1 == 0:
             self._send(slot, slot.tel.timesync(int(self.t * 1e9), m.ts1), "TIMESYNC")
 
-    def _on_ignore(self, slot: Slot, m, addr: Addr) -> None:
+    def _on_ignore(self, slot: Slot, m: Msg, addr: Addr) -> None:
         pass  # heartbeats of clients: remembered as peers above
 
     # --- radio ---------------------------------------------------------------------------------
@@ -568,6 +578,7 @@ class Sitl:
                 heapq.heappush(q, (floor, self.radio_order, j, packet))
                 continue
             t_rel = self.t_release
+            assert t_rel is not None  # the channels are opened at the release
             for t_d, pkt in chans[src, j].submit(self.t - t_rel, packet):
                 due = t_rel + t_d - 1e-9
                 self.radio_order += 1
@@ -687,15 +698,16 @@ class Sitl:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         # a marked partial summary every 5 s of wall time, so that a killed SITL leaves one (docs/outputs.md)
         self._partial = PartialSummary(self.out_dir / "summary.json", every_s=5.0)
-        self._gt_file = open(self.out_dir / "ground_truth.csv", "w", newline="")
-        self._gt = csv.writer(self._gt_file, lineterminator="\n")
-        self._gt.writerow(
+        self._gt_file = gt_file = open(self.out_dir / "ground_truth.csv", "w", newline="")
+        self._gt = gt = csv.writer(gt_file, lineterminator="\n")
+        gt.writerow(
             ["t_s", "vehicle", "system_id", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "qw", "qx", "qy", "qz",
              "wx_radps", "wy_radps", "wz_radps", "thrust_N", "armed", "mode", "released"]
         )  # fmt: skip
 
     def _ground_truth_due(self) -> None:
         if self._partial is not None and self._partial.update(self.partial_summary):
+            assert self._gt_file is not None  # opened with the partial summary
             self._gt_file.flush()  # the rows the partial summary counts are on disk too
         if self._gt is None or self.t_release is None:
             return
@@ -728,7 +740,7 @@ class Sitl:
         return False
 
     # --- main loops ----------------------------------------------------------------------------
-    def _realtime_until(self, condition) -> None:
+    def _realtime_until(self, condition: Callable[[], bool]) -> None:
         """Physics paced by the wall clock (times ``speed``; speed 1 in lockstep's warm-up)."""
         speed = self.speed if self.clock == "realtime" else 1.0
         wall0 = time.perf_counter()
@@ -847,7 +859,7 @@ class Sitl:
                     except OSError:
                         pass
 
-    def _on_signal(self, signum, frame) -> None:
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.stop_requested = True
         self.exit_reason = f"signal {signal.Signals(signum).name}"
 

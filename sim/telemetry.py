@@ -65,7 +65,7 @@ class Telemetry:
         self.origin = (self.origin[0] - b[0], self.origin[1] - b[1], self.origin[2] - b[2])
         self.true_origin = vehicle.spec.local_origin_ned_m
 
-    def _pack(self, msg) -> bytes:
+    def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
         """Pack and advance the sequence number (``msg.pack`` alone does not; ``mav.send`` would)."""
         data = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256

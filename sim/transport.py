@@ -6,12 +6,26 @@ import errno
 import selectors
 import socket
 from collections.abc import Callable
+from typing import Protocol, cast
 
 Addr = tuple[str, int]
 
 
 class TransportError(RuntimeError):
     pass
+
+
+class Transport(Protocol):
+    """What the SITL needs of a transport (:class:`UdpTransport`, :class:`LoopbackTransport`, or a
+    test's own); ``bound_port(kind, i)`` is optional (looked up with ``hasattr``)."""
+
+    def open(self) -> None: ...
+
+    def send(self, i: int, data: bytes, addr: Addr, gcs: bool = False) -> None: ...
+
+    def poll(self, timeout: float) -> list[tuple[int, bytes, Addr]]: ...
+
+    def close(self) -> None: ...
 
 
 def _frames_end(buf: bytearray) -> int:
@@ -108,23 +122,23 @@ class UdpTransport:
             self.tx_errors[i] += 1
 
     def poll(self, timeout: float) -> list[tuple[int, bytes, Addr]]:
-        out = []
+        out: list[tuple[int, bytes, Addr]] = []
         for key, _ in self.sel.select(max(0.0, timeout)):
             kind, i = key.data
-            s = key.fileobj
+            s = cast(socket.socket, key.fileobj)  # only sockets are registered (open(), _accept())
             if kind == "listen":
-                self._accept(i, s)  # type: ignore[arg-type]
+                self._accept(i, s)
             elif kind == "tcp":
-                self._read_tcp(i, s, out)  # type: ignore[arg-type]
+                self._read_tcp(i, s, out)
             else:
                 while True:
                     try:
-                        data, addr = s.recvfrom(65536)  # type: ignore[union-attr]
+                        data, addr = s.recvfrom(65536)
                     except (BlockingIOError, InterruptedError):
                         break
                     except OSError:
                         break  # e.g. ICMP port unreachable reported on a later read: not a packet
-                    self.via[i][addr] = s  # type: ignore[assignment]
+                    self.via[i][addr] = s
                     out.append((i, data, addr))
         return out
 
@@ -139,7 +153,7 @@ class UdpTransport:
         self.tcp[addr] = (i, conn, bytearray())
         self.sel.register(conn, selectors.EVENT_READ, ("tcp", i))
 
-    def _read_tcp(self, i: int, conn: socket.socket, out: list) -> None:
+    def _read_tcp(self, i: int, conn: socket.socket, out: list[tuple[int, bytes, Addr]]) -> None:
         addr = next((a for a, c in self.tcp.items() if c[1] is conn), None)
         if addr is None:
             return

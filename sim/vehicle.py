@@ -15,7 +15,7 @@ from rdv_mav.config.scenario import Scenario, VehicleSpec
 from rdv_mav.dynamics import DisturbanceModel, DisturbanceSample, RigidBody, RigidBodyParams, make_state
 from rdv_mav.dynamics.rate_loop import rate_loop_torque
 from rdv_mav.dynamics.rigid_body import fast_kernels
-from rdv_mav.geometry import Quat, Vec3, mat_t_vec, quat_mul, quat_to_rot
+from rdv_mav.geometry import Mat3, Quat, Vec3, mat_t_vec, quat_mul, quat_to_rot
 from sim.autopilot import Autopilot, FlightTask
 from sim.config import SitlConfig
 
@@ -56,7 +56,9 @@ class SimVehicle:
         if th.exact_linear:
             self.max_thrust = scenario.vehicle.max_thrust_N  # bit-for-bit today's vehicle
         else:
-            h = th.hover_of(index) if th.hover_true is not None else self.m * self.g / scenario.vehicle.max_thrust_N
+            h = th.hover_of(index)  # None without hover_true: the fraction the vehicle's max thrust gives
+            if h is None:
+                h = self.m * self.g / scenario.vehicle.max_thrust_N
             self.max_thrust = self.m * self.g / (self._curve * h * h + (1.0 - self._curve) * h)  # T(hover_true) = m g
         self._drag = th.drag_N_per_mps if th.has_drag else None
         self.body = RigidBody(RigidBodyParams(self.m, self.J, self.g))
@@ -108,9 +110,9 @@ class SimVehicle:
         if an > 0.0:
             k = int(max(t_scn, 0.0) / self.dist.params.sample_period_s + 1e-9)
             if k != self._acc_k:
-                d = self._acc_rng.standard_normal(3)
-                d *= an * float(np.cbrt(self._acc_rng.random())) / float(np.linalg.norm(d))
-                self._acc_noise = (float(d[0]), float(d[1]), float(d[2]))
+                nd = self._acc_rng.standard_normal(3)
+                nd *= an * float(np.cbrt(self._acc_rng.random())) / float(np.linalg.norm(nd))
+                self._acc_noise = (float(nd[0]), float(nd[1]), float(nd[2]))
                 self._acc_k = k
             f = (f[0] + self._acc_noise[0], f[1] + self._acc_noise[1], f[2] + self._acc_noise[2])
         return Sensors(q, self.gyro(t_scn), f)
@@ -168,6 +170,7 @@ class SimVehicle:
         elif kind == "climb":
             # a velocity loop at the take-off speed, slowing over the last speed / CLIMB_KP metres
             v = task.speed_mps
+            assert task.z_m is not None  # a climb always has its altitude
             vz_cmd = min(max((task.z_m - s[2]) * CLIMB_KP_PER_S, -v), v)
             az = CLIMB_KV_PER_S * (vz_cmd - s[5])
         else:
@@ -295,7 +298,7 @@ class SimVehicle:
         if self.cfg.ground_enabled and new[2] >= self.cfg.ground_z_m:
             self._touch_ground(ap, t_scn + h, quat_to_rot((new[6], new[7], new[8], new[9])))
 
-    def _touch_ground(self, ap: Autopilot, t: float, R) -> None:
+    def _touch_ground(self, ap: Autopilot, t: float, R: Mat3) -> None:
         s = self.state
         speed = math.sqrt(s[3] * s[3] + s[4] * s[4] + s[5] * s[5])
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, R[8]))))

@@ -9,18 +9,20 @@ path, where errors are counted). Field layouts and CRC extras come from the gene
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable
+from typing import Any
 
 from rdv_mav.mavlink import dialect as mavlink
 
 
 class FastDecoder:
-    def __init__(self, message_classes) -> None:
-        self.table = {}
+    def __init__(self, message_classes: Iterable[type[mavlink.MAVLink_message]]) -> None:
+        self.table: dict[int, tuple[int, struct.Struct, int, str]] = {}  # msgid -> (crc extra, layout, size, name)
         for cls in message_classes:
             s = struct.Struct(cls.unpacker.format)
             self.table[cls.id] = (cls.crc_extra, s, s.size, cls.msgname)
 
-    def decode(self, data: bytes):
+    def decode(self, data: bytes) -> tuple[str, tuple[Any, ...], int, int] | None:
         """``(msgname, fields tuple (arrays flattened, wire order), src_system, src_component)`` or None."""
         if len(data) < 12 or data[0] != 0xFD or data[2] & ~1:
             return None
@@ -46,7 +48,7 @@ class FastDecoder:
 def split_frames(data: bytes) -> list[bytes] | None:
     """Split a datagram holding one or more whole MAVLink 2 frames; ``None`` if it holds anything
     else (MAVLink 1, garbage, a truncated frame), which then goes to the full parser."""
-    out = []
+    out: list[bytes] = []
     i, n = 0, len(data)
     while i < n:
         if data[i] != 0xFD or i + 12 > n:
@@ -62,7 +64,7 @@ def split_frames(data: bytes) -> list[bytes] | None:
 _HDR = struct.Struct("<BBBBBBBHB")
 
 
-def pack_v2(mav, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+def pack_v2(mav: mavlink.MAVLink, msgid: int, crc_extra: int, payload: bytes) -> bytes:
     """Frame an unsigned MAVLink 2 packet exactly as pymavlink does (trailing zero bytes of the
     payload truncated, at least one kept) and advance ``mav.seq``."""
     n = len(payload)
@@ -82,10 +84,10 @@ class FastEncoder:
     flattened): the same bytes as ``mav.<msg>_encode(...).pack(mav)`` (tested), and ``mav.seq``
     advances."""
 
-    def __init__(self, cls) -> None:
+    def __init__(self, cls: type[mavlink.MAVLink_message]) -> None:
         self.struct = struct.Struct(cls.unpacker.format)
         self.msgid = cls.id
         self.crc_extra = cls.crc_extra
 
-    def pack(self, mav, *values) -> bytes:
+    def pack(self, mav: mavlink.MAVLink, *values: Any) -> bytes:
         return pack_v2(mav, self.msgid, self.crc_extra, self.struct.pack(*values))

@@ -16,6 +16,7 @@ compressed: the writer runs inside the control loop.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator
 from pathlib import Path
 
 _TS = struct.Struct(">Q")
@@ -92,7 +93,7 @@ class TlogWriter:
             self._f.close()
 
 
-def iter_tlog(path: str | Path):
+def iter_tlog(path: str | Path) -> Iterator[tuple[int, bytes]]:
     """Yield ``(t_unix_us, packet bytes)`` from a .tlog and its follow-on segments; stops cleanly
     at a truncated last record and resynchronises on garbage (skipping bytes until a MAVLink start
     marker)."""
@@ -100,7 +101,7 @@ def iter_tlog(path: str | Path):
         yield from _iter_one(seg)
 
 
-def _iter_one(path: Path):
+def _iter_one(path: Path) -> Iterator[tuple[int, bytes]]:
     data = path.read_bytes()
     i, n = 0, len(data)
     while i + 8 < n:

@@ -6,14 +6,19 @@ by :func:`make_autopilot` from the ``[sitl]`` config.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from sim.autopilot import Autopilot
 from sim.personality.ardupilot import ArduCopterAutopilot, ArduOptions
 from sim.personality.px4 import Px4Autopilot, Px4Options
 
+if TYPE_CHECKING:
+    from sim.config import SitlConfig
+
 AUTOPILOTS = ("px4", "ardupilot")
 
 
-def make_autopilot(cfg, index: int, configured_sysid: int, home_z_m: float) -> Autopilot:
+def make_autopilot(cfg: SitlConfig, index: int, configured_sysid: int, home_z_m: float) -> Autopilot:
     """The autopilot of vehicle ``index`` (0-based) for a :class:`sim.config.SitlConfig`."""
     faults = cfg.faults.get(index, ())
     if cfg.autopilot == "px4":

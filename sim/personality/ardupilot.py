@@ -6,8 +6,10 @@ Every behaviour cites docs/autopilot-facts.md §3 (measured on ArduCopter SITL w
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 from sim.autopilot import (
     ACCEPTED,
@@ -35,6 +37,7 @@ from sim.autopilot import (
     STATE_STANDBY,
     UNSUPPORTED,
     Autopilot,
+    Fault,
     FlightTask,
     Param,
 )  # fmt: skip
@@ -116,7 +119,7 @@ def ardu_params(sysid: int, o: ArduOptions) -> list[Param]:
 class ArduCopterAutopilot(Autopilot):
     """ArduCopter's mode logic as an offboard client sees it (autopilot-facts §3)."""
 
-    def __init__(self, sysid: int, options: ArduOptions, faults=(), **kw) -> None:
+    def __init__(self, sysid: int, options: ArduOptions, faults: Iterable[Fault] = (), **kw: Any) -> None:
         super().__init__(sysid, ardu_params(sysid, options), tuple(faults), **kw)
         self.o = options
         self.mode = CopterMode.STABILIZE  # boot mode
@@ -302,4 +305,5 @@ class ArduCopterAutopilot(Autopilot):
         if int(self.pval("MOT_HOVER_LEARN")) == 0 or abs(vz) >= HOVER_LEARN_MAX_VZ or not 0.1 < thrust_norm < 0.9:
             return
         p = self.param("MOT_THST_HOVER")
+        assert p is not None  # one of ardu_params()
         p.value += (thrust_norm - p.value) * h / (h + HOVER_LEARN_TC_S)

@@ -6,7 +6,9 @@ Every behaviour cites docs/autopilot-facts.md §2 (measured on PX4 SIH where it 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 from sim.autopilot import (
     ACCEPTED,
@@ -49,6 +51,7 @@ from sim.autopilot import (
     TEMPORARILY_REJECTED,
     UNSUPPORTED,
     Autopilot,
+    Fault,
     FlightTask,
     Mode,
     Param,
@@ -108,7 +111,7 @@ def px4_params(sysid: int, o: Px4Options) -> list[Param]:
 class Px4Autopilot(Autopilot):
     """PX4 commander + navigator, reduced to what an offboard client sees (autopilot-facts §2)."""
 
-    def __init__(self, sysid: int, options: Px4Options, faults=(), **kw) -> None:
+    def __init__(self, sysid: int, options: Px4Options, faults: Iterable[Fault] = (), **kw: Any) -> None:
         super().__init__(sysid, px4_params(sysid, options), tuple(faults), **kw)
         self.o = options
         self.mode = Mode.HOLD  # the boot mode (§2.2)
