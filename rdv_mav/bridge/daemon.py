@@ -30,11 +30,11 @@ from rdv_mav.bridge.connection import open_autopilot_link, parse_url
 from rdv_mav.bridge.geofence import GeofenceMonitor, autopilot_fence_params
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats
 from rdv_mav.bridge.link.clock import make_clock
+from rdv_mav.bridge.link.inbox import ApMessage, ForeignHeartbeat, Inbox, LinkEvent, PhaseFrame, TickMarker
 from rdv_mav.bridge.link.outbox import COMP_ONBOARD_COMPUTER, Outbox
 from rdv_mav.bridge.links import (
     ACCEPTED,
     IN_PROGRESS,
-    LOG_PREFIX,
     AutopilotAuthority,
     CommandAcks,
     UdpEndpoint,
@@ -59,9 +59,6 @@ from rdv_mav.config.controller import build_anchor, build_controller
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry.geodetic import ned_from_geodetic
-from rdv_mav.mavlink import dialect as mavlink
-from rdv_mav.mavlink.fastcodec import FastDecoder, msgid_v2, split_frames
-from rdv_mav.mavlink.parse import parse_datagram
 from rdv_mav.mavlink.signing import (
     Signer,
     Verifier,
@@ -74,16 +71,10 @@ from rdv_mav.mavlink.tlog import TlogWriter
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
-MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
 # SYSTEM_TIME, GPS_RAW_INT, GPS_STATUS, ATTITUDE, GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW, NAV_CONTROLLER_OUTPUT,
 # VFR_HUD, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, HIGHRES_IMU, TIMESYNC, ALTITUDE, BATTERY_STATUS,
 # ESTIMATOR_STATUS, WIND_COV, VIBRATION, HOME_POSITION, ODOMETRY, UTM_GLOBAL_POSITION
 LOCKSTEP_UNUSED_STREAMS = (2, 24, 25, 30, 33, 36, 62, 74, 83, 85, 105, 111, 141, 147, 230, 231, 241, 242, 331, 340)
-NEIGHBOUR_MSGID = mavlink.MAVLink_rdv_neighbour_state_message.id
-PHASE_MSGID = mavlink.MAVLink_rdv_phase_message.id
-FACT_TYPES = ("SYS_STATUS", "HOME_POSITION", "EXTENDED_SYS_STATE", "EKF_STATUS_REPORT")
-_FAST = FastDecoder([mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLink_local_position_ned_message,
-                     mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message])  # fmt: skip
 
 
 class Phase(Enum):
@@ -100,23 +91,6 @@ class Phase(Enum):
 
 
 RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # while failsafe_mode is set
-
-
-OWN_QUATERNION_TOLERANCE = 0.01  # | |q|^2 - 1 | above this: not an attitude (a zero q crashed the tick; D70)
-
-
-def _own_sample_ok(is_attitude: bool, values, lim: NeighbourLimits | None) -> bool:
-    """Own telemetry the bridge may use (D70): all finite; an attitude quaternion of unit norm; and
-    within the physical bounds it holds its neighbours to (bridge.neighbour_max_*: the same vehicles),
-    else its own RDV_NEIGHBOUR_STATE would get it quarantined by them."""
-    if not all(map(math.isfinite, values)):
-        return False
-    if is_attitude:
-        if abs(sum(c * c for c in values[:4]) - 1.0) > OWN_QUATERNION_TOLERANCE:
-            return False
-        return lim is None or sum(c * c for c in values[4:7]) <= lim.max_rate_radps**2
-    return lim is None or (sum(c * c for c in values[0:3]) <= lim.max_position_m**2
-                           and sum(c * c for c in values[3:6]) <= lim.max_speed_mps**2)  # fmt: skip
 
 
 class _NullTlog:
@@ -196,8 +170,6 @@ class Bridge:
         self.log = log or (lambda m: print(f"[bridge {self.vid}] {m}", file=sys.stderr, flush=True))
         self.out = Path(out_dir) if out_dir else Path("runs") / f"{sc.name}-bridge{self.vid}"
         nb_addrs = [(cfg.peer_hosts[j - 1], cfg.neighbour_port_base + j - 1) for j in self.nbr_ids]
-        self.parser = mavlink.MAVLink(None)
-        self.parser.robust_parsing = True
         self.phase = Phase.WAIT_HEARTBEAT
         self.stop_requested = False
         self.hb_mode: int | None = None
@@ -218,11 +190,13 @@ class Bridge:
                          "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0,
                          "rx_signing_rejected": 0}  # fmt: skip
         self.authority = AutopilotAuthority(cfg.relock_after_s)
-        self.outbox = Outbox(self.sysid, self.clock, ap_signer=self.ap_signer, nb_signer=self.nb_signer,
+        self.outbox = Outbox(self.sysid, self.clock, self.authority, ap_signer=self.ap_signer, nb_signer=self.nb_signer,
                              neighbour_addrs=nb_addrs, counters=self.counters)  # fmt: skip
-        self.attach(None, None, _NullTlog() if replay else None)  # run() attaches the sockets and the tlog
         self.control = ControlTick(self.meas, self.ctrl, self.anchor, self.thrust, self.gstats, torque_mode=self.torque_mode,
                                    counters=self.counters)  # fmt: skip
+        self.inbox = Inbox(self.sysid, self.clock, self.authority, self.ap_verifier, self.nlink, self.meas, self.counters,
+                           vid_of_sysid=self.sc_vid_of_sysid, phases=cfg.phases.enabled)  # fmt: skip
+        self.attach(None, None, _NullTlog() if replay else None)  # run() attaches the sockets and the tlog
         # per-tick samples for the summary's percentiles: packed doubles (8 B each, a list of floats
         # takes 32 B), so a 250 Hz bridge grows by ~0.5 MB a minute, not ~4 MB
         self.compute_s = array("d")
@@ -233,8 +207,6 @@ class Bridge:
         self._last_tick_wall: float | None = None
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
         self.replaying = replay  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
-        self._last_ap_rx: float | None = None  # monotonic time of the last packet from our autopilot
-        self.link_lost_since: float | None = None
         self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
         self.reentries = 0
         self._offboard_ack_at = -1e9
@@ -253,18 +225,17 @@ class Bridge:
         self._stall_pending = 0.0  # a pass stalled (s) after its check: catch up before the next tick
         self._tick_w0 = 0.0
         self._arm_ack_at = -1e9
-        self._link_back_at = -1e9
         self.voice = AutopilotVoice(cfg.max_arm_attempts, cfg.retry_s, self.ap.control_mode_name)  # STATUSTEXT, refusals
         self.failure: str | None = None
         self.foreign_sysids: dict[int, int] = {}  # heartbeats from other autopilots on our port: sysid -> count
         self.timesync = TimeSync()
         self._next_timesync = 0.0
         self.att_age_ap_s = array("d")  # telemetry age at use from the autopilot's own stamp (TIMESYNC offset)
-        self.nb_lag_us: dict[int, list[int]] = {}  # per neighbour: receive time - its stamp (realtime)
         self.rt_report: dict | None = None
         # this vehicle's LOCAL_POSITION_NED origin in the shared frame: from the autopilot's GPS_GLOBAL_ORIGIN
         # and the datum (bridge.frame_origin), else vehicles.N.local_origin_ned_m
         self.origin_ned = tuple(self.spec.local_origin_ned_m)
+        self.inbox.origin_ned = self.origin_ned
         self.origin_source = "config"
         self.origin_geodetic: tuple[float, float, float] | None = None
         self.origin_tries = 0
@@ -289,8 +260,7 @@ class Bridge:
             if url.scheme == "udpout":
                 self.log(f"autopilot link {url}: sending from port {self.ap_ep.sock.getsockname()[1]}")
             if self.ap_ep.fixed_peer is not None:  # the URL names the autopilot: locked to it from the start
-                self.authority = AutopilotAuthority(c.relock_after_s, fixed=self.ap_ep.fixed_peer)
-                self.outbox.ap_addr = self.ap_ep.fixed_peer
+                self.authority.fix(self.ap_ep.fixed_peer)
             if url.stream:
                 self.ap_stream = self.ap_ep
                 self.ap_ep.register(self.sel, ("ap", self.ap_ep))
@@ -322,6 +292,7 @@ class Bridge:
         will do (the fuzz harness captures what would be sent)."""
         self.ap_ep, self.nb_ep, self.tlog = ap_ep, nb_ep, tlog
         self.outbox.attach(ap_ep, nb_ep, tlog)
+        self.inbox.tlog = tlog
 
     @property
     def ap_addr(self) -> tuple[str, int] | None:
@@ -411,233 +382,42 @@ class Bridge:
         self.outbox.neighbour_state(t_us, self.meas.own, self.control.u_N, self.control.u_dot_Nps, self.vid, 1 if self.phase == Phase.RUN else 0)
 
     # --- messages in -------------------------------------------------------------------------
-    def _parse(self, data: bytes) -> list:
-        r = parse_datagram(self.parser, data)
-        if r.error is not None:
-            self.counters["rx_malformed"] += 1
-        return r.messages
-
     def _handle(self, data: bytes, addr, origin: str, rx_us: int | None = None) -> None:
-        """One received datagram. ``rx_us``: its receive time on the shared clock (realtime: Unix µs,
-        taken once per datagram, so the tlog stamp and the sample time used by the measurement layer
-        are the same number and a replay can re-execute it exactly)."""
-        self.clock.received(rx_us)
-        if origin == "ap" and not self.authority.admit(addr, time.monotonic()):
-            return  # not our autopilot's address: dropped before parsing or logging (counted)
-        if origin == "nb":
-            self._neighbour_datagram(data, addr)
-            return
-        frames = split_frames(data)
-        check = self.ap_verifier is not None and origin in ("ap", "log")
-        if frames is None and check:  # not whole MAVLink 2 frames: never signed (MAVLink 1, garbage)
-            self.ap_verifier.check(data, self.clock.verify_us())
-            self.counters["rx_signing_rejected"] += 1
-            self.tlog.write(self.clock.rx_log_us(), data[:LOG_PREFIX])
-            return
-        if frames is None:
-            msgs = self._parse(data)
-            # each frame that parses is logged as itself (as whole MAVLink 2 frames are, below); the rest of the
-            # datagram is garbage, logged truncated, never whole (a flood must not fill the disk; fuzzing, D70)
-            good = [bytes(m.get_msgbuf()) for m in msgs if not isinstance(m, mavlink.MAVLink_unknown) and m.get_type() != "BAD_DATA"]
-            for frame in good:
-                self.tlog.write(self.clock.rx_log_us(), frame)
-            if len(data) > sum(map(len, good)):
-                self.counters["rx_logged_truncated"] += len(data) > LOG_PREFIX
-                if not good:
-                    self.tlog.write(self.clock.rx_log_us(), data[:LOG_PREFIX])
-            self._handle_slow(msgs, addr, origin)
-            return
-        for frame in frames:  # the SITL's lockstep burst is one datagram of several frames
-            self.tlog.write(self.clock.rx_log_us(), frame)
-            msgid = msgid_v2(frame)
-            if msgid == PHASE_MSGID and self.flight is not None:
-                if self._neighbour_allowed(origin):  # lockstep: through the SITL's radio; replay: as logged
-                    self._phase_frame(frame)
-                continue
-            neighbour = msgid == NEIGHBOUR_MSGID
-            if self.nlink.verifier is not None and neighbour:
-                if self._neighbour_allowed(origin):  # signed neighbour link: verified before anything else
-                    self._signed_neighbour(frame, self.clock.neighbour_rx_us())
-                continue
-            if check and not neighbour and not self.ap_verifier.check(frame, self.clock.verify_us()):
-                self.counters["rx_signing_rejected"] += 1  # unsigned, wrongly signed, replayed: reason in the counts
-                continue
-            fast = _FAST.decode(frame)
-            if fast is not None:
-                self._handle_fast(fast, addr, origin)
-            else:
-                self._handle_slow(self._parse(frame), addr, origin)
+        """One received datagram through the inbox (link/inbox.py); each item it hands up, in arrival order."""
+        for item in self.inbox.datagram(data, addr, origin, rx_us):
+            kind = type(item)
+            if kind is TickMarker:
+                if self._ticking() and not self.replaying:
+                    self._tick(item.time_boot_ms * 1000, item.time_boot_ms)
+            elif kind is ApMessage:
+                self._on_autopilot(item.name, item.msg)
+            elif kind is PhaseFrame:
+                self.plink.message(item.frame, item.msgs, item.rx_us)
+            elif kind is LinkEvent:
+                self._event(item.text)
+            elif kind is ForeignHeartbeat:
+                self._foreign_heartbeat(item.sysid)
 
-    def _neighbour_datagram(self, data: bytes, addr) -> None:
-        """Realtime neighbour socket: only the configured peers' addresses (checked before parsing or
-        logging), only RDV_NEIGHBOUR_STATE, each claiming the vehicle its address belongs to."""
-        if self.flight is not None and self._phase_datagram(data, addr):
-            return  # RDV_PHASE from a graph neighbour or the operator (bridge.phases)
-        peer = self.nlink.source(addr)
-        if peer is None:
-            return
-        frames = split_frames(data)
-        if frames is None:
-            self.nlink.drops["not_mavlink2"] += 1
-            self.counters["rx_logged_truncated"] += len(data) > LOG_PREFIX
-            self.tlog.write(self.clock.rx_log_us(), data[:LOG_PREFIX])
-            return
-        for frame in frames:
-            self.tlog.write(self.clock.rx_log_us(), frame)
-            if self.nlink.verifier is not None:
-                self._signed_neighbour(frame, self.clock.rx_us, peer)
-                continue
-            fast = _FAST.decode(frame)
-            if fast is None or fast[0] != "RDV_NEIGHBOUR_STATE":
-                self.counters["rx_not_neighbour_on_neighbour_link"] += 1
-                continue
-            self.counters["rx_packets"] += 1
-            f, src = fast[1], fast[2]
-            self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
-                                  (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16], peer)  # fmt: skip
-
-    def _signed_neighbour(self, frame: bytes, rx_us: int, peer: int = 0) -> None:
-        """Signing on: the NeighbourLink verifies the signature (key by system id), then the type, CRC,
-        sender and the table's checks."""
-        if self.nlink.frame(frame, rx_us, peer):
-            self.counters["rx_packets"] += 1
-            if not self.lockstep:
-                s = self.meas.table.latest.get(self.sc_vid_of_sysid.get(frame[5], 0))
-                lag = self.nb_lag_us.setdefault(s.vehicle_id, []) if s is not None else None
-                if lag is not None and len(lag) < 100_000:
-                    lag.append(self.clock.rx_us - s.t_us)
-
-    def _neighbour_allowed(self, origin: str) -> bool:
-        """On the autopilot link, neighbour messages are accepted only through the SITL's radio (lockstep)
-        or from a replay ("log", which feeds both links as recorded); realtime: neighbour socket only."""
-        if origin == "log" or self.lockstep:
-            return True
-        self.counters["rx_neighbour_on_autopilot_link"] += 1
-        return False
-
-    def _from_autopilot(self, addr, is_heartbeat: bool) -> bool:
-        """A frame from our system id, component 1: believed only from the locked address (links.py)."""
-        use, moved = self.authority.believe(addr, is_heartbeat, time.monotonic())
-        if not use:
-            return False
-        if moved:
-            self._event(f"the autopilot now speaks from {addr} (the old address was silent "
-                        f"{self.authority.relock_after_s:g} s)")  # fmt: skip
-        self.outbox.ap_addr = self.authority.address
-        self._ap_alive()
-        return True
-
-    def _handle_slow(self, msgs: list, addr, origin: str) -> None:
-        for m in msgs:
-            if isinstance(m, mavlink.MAVLink_unknown):
-                self.counters["rx_unknown"] += 1
-                continue
-            t = m.get_type()
-            if t == "BAD_DATA":
-                self.counters["rx_malformed"] += 1
-                continue
-            self.counters["rx_packets"] += 1
-            src = m.get_srcSystem()
-            if t == "RDV_NEIGHBOUR_STATE":
-                if self._neighbour_allowed(origin):
-                    self._on_neighbour(m)
-                continue
-            if src != self.sysid or m.get_srcComponent() != 1:
-                if t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != MAV_TYPE_GCS \
-                        and m.autopilot != MAV_AUTOPILOT_INVALID:  # fmt: skip
-                    self._foreign_heartbeat(src)
-                continue  # not our autopilot
-            if not self._from_autopilot(addr, t == "HEARTBEAT"):
-                continue
-            if t == "HEARTBEAT":
-                self._on_heartbeat(m)
-            elif t == "COMMAND_ACK":
-                self._on_ack(m)
-            elif t == "STATUSTEXT":
-                self._on_statustext(m)
-            elif t == "TIMESYNC":
-                self._on_timesync(m.tc1, m.ts1)
-            elif t == "GPS_GLOBAL_ORIGIN":
-                # division, not * 1e-7: correctly rounded, so a datum given to 7 decimals comes back exactly
-                self._on_origin(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
-            elif t == "PARAM_VALUE":
-                self._on_param_value(m)
-            elif t in FACT_TYPES and self.flight is not None:
-                self.facts.heard(t, m)
-            elif t == "HIGHRES_IMU":
-                o = self.meas.own
-                self.thrust.imu(m.time_usec * 1e-6, (m.xacc, m.yacc, m.zacc), o.q, o.velocity_mps)
-            elif t in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and not _own_sample_ok(t == "ATTITUDE_QUATERNION", (
-                    (m.q1, m.q2, m.q3, m.q4, m.rollspeed, m.pitchspeed, m.yawspeed) if t == "ATTITUDE_QUATERNION"
-                    else (m.x, m.y, m.z, m.vx, m.vy, m.vz)), self.meas.table.limits):  # fmt: skip
-                self.counters["rx_malformed"] += 1  # as the fast path (D70)
-            elif t == "ATTITUDE_QUATERNION":
-                o = self.meas.own
-                self.clock.saw(m.time_boot_ms)
-                o.q = (m.q1, m.q2, m.q3, m.q4)
-                o.omega = (m.rollspeed, m.pitchspeed, m.yawspeed)
-                o.att_time_boot_ms = m.time_boot_ms
-                o.t_att_us = self.clock.sample_us(m.time_boot_ms)
-            elif t == "LOCAL_POSITION_NED":
-                o = self.meas.own
-                org = self.origin_ned
-                o.position_m = (m.x + org[0], m.y + org[1], m.z + org[2])
-                o.velocity_mps = (m.vx, m.vy, m.vz)
-                o.pos_time_boot_ms = m.time_boot_ms
-                o.t_pos_us = self.clock.sample_us(m.time_boot_ms)
-            elif t == "SYSTEM_TIME":
-                self.clock.saw(m.time_boot_ms)
-                if self.lockstep and self._ticking() and not self.replaying:
-                    self._tick(m.time_boot_ms * 1000, m.time_boot_ms)
-
-    def _handle_fast(self, fast, addr, origin: str) -> None:
-        """The hot messages, decoded by struct (same semantics as the pymavlink path below)."""
-        name, f, src, comp = fast
-        self.counters["rx_packets"] += 1
-        if name == "RDV_NEIGHBOUR_STATE":
-            # time_usec, x, y, z, seq, vx, vy, vz, q[4], p, q, r, u, u_dot, vehicle_id, flags
-            if self._neighbour_allowed(origin):
-                self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
-                                      (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
-            return
-        if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
-            return
-        if name != "SYSTEM_TIME" and not _own_sample_ok(name == "ATTITUDE_QUATERNION", f[1:8], self.meas.table.limits):
-            self.counters["rx_malformed"] += 1  # never used, nor relayed (fuzzing, D70)
-            return
-        if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
+    def _on_autopilot(self, t: str, m) -> None:
+        """A message from our own autopilot the bridge acts on (link/inbox.py AP_MESSAGES, FACT_TYPES)."""
+        if t == "HEARTBEAT":
+            self._on_heartbeat(m)
+        elif t == "COMMAND_ACK":
+            self._on_ack(m)
+        elif t == "STATUSTEXT":
+            self._on_statustext(m)
+        elif t == "TIMESYNC":
+            self._on_timesync(m.tc1, m.ts1)
+        elif t == "GPS_GLOBAL_ORIGIN":
+            # division, not * 1e-7: correctly rounded, so a datum given to 7 decimals comes back exactly
+            self._on_origin(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
+        elif t == "PARAM_VALUE":
+            self._on_param_value(m)
+        elif t == "HIGHRES_IMU":
             o = self.meas.own
-            self.clock.saw(f[0])
-            o.q = (f[1], f[2], f[3], f[4])
-            o.omega = (f[5], f[6], f[7])
-            o.att_time_boot_ms = f[0]
-            o.t_att_us = self.clock.sample_us(f[0])
-        elif name == "LOCAL_POSITION_NED":  # time_boot_ms, x, y, z, vx, vy, vz
-            o = self.meas.own
-            org = self.origin_ned
-            o.position_m = (f[1] + org[0], f[2] + org[1], f[3] + org[2])
-            o.velocity_mps = (f[4], f[5], f[6])
-            o.pos_time_boot_ms = f[0]
-            o.t_pos_us = self.clock.sample_us(f[0])
-        elif name == "SYSTEM_TIME":  # time_unix_usec, time_boot_ms
-            self.clock.saw(f[1])
-            if self.lockstep and self._ticking() and not self.replaying:
-                self._tick(f[1] * 1000, f[1])
-
-    def _offer_neighbour(self, src: int, vid: int, t_us: int, seq: int, pos, vel, q, w, u: float, u_dot: float,
-                         peer: int = 0) -> None:  # fmt: skip
-        # the receive time on the neighbour stamps' clock: simulated µs in lockstep, Unix µs in realtime
-        rx = self.clock.neighbour_rx_us()
-        if not self.nlink.offer(src, vid, t_us, seq, pos, vel, q, w, u, u_dot, rx, peer):
-            return
-        if not self.lockstep:
-            lag = self.nb_lag_us.setdefault(vid, [])
-            if len(lag) < 100_000:
-                lag.append(self.clock.rx_us - t_us)  # one-way delay + the two companion computers' clock offset
-
-    def _on_neighbour(self, m) -> None:
-        self._offer_neighbour(m.get_srcSystem(), m.vehicle_id, m.time_usec, m.seq, (m.x, m.y, m.z),
-                              (m.vx, m.vy, m.vz), tuple(m.q), (m.rollspeed, m.pitchspeed, m.yawspeed), m.u, m.u_dot)  # fmt: skip
+            self.thrust.imu(m.time_usec * 1e-6, (m.xacc, m.yacc, m.zacc), o.q, o.velocity_mps)
+        else:  # FACT_TYPES (bridge.phases)
+            self.facts.heard(t, m)
 
     # --- autopilot parameters --------------------------------------------------------------
     def _param_set(self, ps: ParamSet) -> None:
@@ -742,7 +522,7 @@ class Bridge:
             self.log(f"shared frame: EKF origin {lat:.7f}, {lon:.7f}, {alt:.2f} m is ({new[0]:.2f}, {new[1]:.2f}, "
                      f"{new[2]:.2f}) m NED from the datum")  # fmt: skip
         self.origin_geodetic = (lat, lon, alt)
-        self.origin_ned = new
+        self.origin_ned = self.inbox.origin_ned = new
         self.origin_source = "autopilot"
         self.origin_wanted = False
 
@@ -855,14 +635,6 @@ class Bridge:
             self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); will re-enter by the "
                         f"safe sequence (stream, {self.ap.control_mode_name} and arm) once the link is back", mode)  # fmt: skip
         self._enter(Phase.RECOVER)
-
-    def _ap_alive(self) -> None:
-        now = time.monotonic()
-        if self.link_lost_since is not None:
-            self._event(f"autopilot link back after {now - self.link_lost_since:.2f} s")
-            self.link_lost_since = None
-            self._link_back_at = now
-        self._last_ap_rx = now
 
     # --- the control tick ----------------------------------------------------------------------
     def _tick(self, t_us: int, t_ms: int) -> None:
@@ -1057,10 +829,10 @@ class Bridge:
     def _sequence(self, now: float) -> None:
         c = self.cfg
         ph = self.phase
-        if self._last_ap_rx is not None and self.link_lost_since is None and now - self._last_ap_rx > c.link_loss_s:
-            self.link_lost_since = self._last_ap_rx
+        silent = self.inbox.health.lost(now, c.link_loss_s)
+        if silent is not None:
             self.counters["autopilot_link_losses"] += 1
-            self._event(f"autopilot link lost: nothing for {now - self._last_ap_rx:.2f} s (phase {ph.value})")
+            self._event(f"autopilot link lost: nothing for {silent:.2f} s (phase {ph.value})")
         if not self.lockstep and ph != Phase.WAIT_HEARTBEAT and now >= self._next_timesync:
             # TIMESYNC: 5 quick samples, then 1 Hz (lockstep runs on the SITL's clock: offset 0 by construction)
             self._next_timesync = now + (0.2 if self.timesync.requests < 5 else 1.0)
@@ -1075,9 +847,9 @@ class Bridge:
         if ph in (Phase.FAILED, Phase.FLIGHT):
             return
         if ph == Phase.RECOVER:
-            link_ok = self.link_lost_since is None and self._last_ap_rx is not None and now - self._last_ap_rx < 0.1
+            link_ok = self.inbox.health.fresh(now)
             if self._resuming:
-                if link_ok and now - max(self.phase_since, self._link_back_at) > c.resume_wait_s:
+                if link_ok and now - max(self.phase_since, self.inbox.health.back_at) > c.resume_wait_s:
                     self._resuming = False
                     self._event(f"{self.ap.label} has not returned to {self.ap.control_mode_name} by itself "
                                 f"{c.resume_wait_s:g} s into the failsafe: asking for it")  # fmt: skip
@@ -1184,6 +956,7 @@ class Bridge:
                                verifier=verifier, verifier_epoch_us=self.clock.verifier_epoch_us,
                                future_tol_us=int(self.cfg.neighbour_future_tolerance_s * 1e6), addresses=addresses)  # fmt: skip
         self._next_announce = -math.inf
+        self.inbox.phase_admits = self.plink.admits
 
     def _flight_sequence(self, now: float) -> None:
         fl, t = self.flight, self.clock.shared_s()
@@ -1221,22 +994,6 @@ class Bridge:
         t_us = self.clock.stamp_us(t_s)
         # lockstep: the SITL's radio relays it (sitl.radio.relay_msgids)
         self.outbox.neighbours(PhaseLink.encode(self.outbox.mav, self.flight, self.vid, t_us))
-
-    def _phase_frame(self, frame: bytes) -> None:
-        self.plink.message(frame, self._parse(frame), self.clock.neighbour_rx_us())
-
-    def _phase_datagram(self, data: bytes, addr) -> bool:
-        """Realtime neighbour socket: True if it was RDV_PHASE traffic (handled here), from a graph
-        neighbour's address or the operator's (bridge.phases.operator_host:operator_port)."""
-        frames = split_frames(data)
-        if not frames or any(msgid_v2(f) != PHASE_MSGID for f in frames):
-            return False
-        if not self.plink.admits(addr):
-            return True
-        for f in frames:
-            self.tlog.write(self.clock.rx_log_us(), f)
-            self._phase_frame(f)
-        return True
 
     def _flight_phase(self) -> dict:
         """With bridge.phases: where the mission is (``landed`` after a landing), beside ``phase``, the
@@ -1381,7 +1138,7 @@ class Bridge:
             "foreign_autopilot_sysids": {str(k): v for k, v in self.foreign_sysids.items()},
             "timesync": self.timesync.summary() if not self.lockstep else None,
             "telemetry_age_autopilot_clock_ms": _pct(self.att_age_ap_s, 1e3),
-            "neighbour_stamp_lag_ms": {str(j): _pct([x * 1e-3 for x in v]) for j, v in self.nb_lag_us.items()},
+            "neighbour_stamp_lag_ms": {str(j): _pct([x * 1e-3 for x in v]) for j, v in self.inbox.nb_lag_us.items()},
             "mode_events": self.mode_events,
             "tlog_records": self.tlog.records,
             "tlog_segments": self.tlog.segments,

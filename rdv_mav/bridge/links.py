@@ -91,6 +91,11 @@ class AutopilotAuthority:
         self.before_lock = 0  # frames of our autopilot's system id before its first heartbeat: not believed, not "wrong"
         self.relocks = 0
 
+    def fix(self, addr: Addr) -> None:
+        """The connection URL names the autopilot: locked to ``addr`` from now on, never moved."""
+        self.fixed = True
+        self.lock = addr
+
     @property
     def locked(self) -> bool:
         return self.lock is not _UNLOCKED

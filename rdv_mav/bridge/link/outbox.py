@@ -13,6 +13,7 @@ from typing import Any, Protocol
 
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.link.clock import BridgeClock
+from rdv_mav.bridge.links import AutopilotAuthority
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastEncoder
 from rdv_mav.mavlink.signing import Signer
@@ -36,8 +37,8 @@ class Recorder(Protocol):
 
 
 class Outbox:
-    def __init__(self, sysid: int, clock: BridgeClock, *, ap_signer: Signer | None, nb_signer: Signer | None,
-                 neighbour_addrs: list[Addr], counters: dict[str, int]) -> None:  # fmt: skip
+    def __init__(self, sysid: int, clock: BridgeClock, authority: AutopilotAuthority, *, ap_signer: Signer | None,
+                 nb_signer: Signer | None, neighbour_addrs: list[Addr], counters: dict[str, int]) -> None:  # fmt: skip
         self.sysid = sysid
         self.clock = clock
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMP_ONBOARD_COMPUTER)
@@ -47,9 +48,13 @@ class Outbox:
         self.ap_ep: Any = None
         self.nb_ep: Any = None
         self.tlog: Any = None
-        self.ap_addr: Addr | None = None  # the autopilot's locked address (links.AutopilotAuthority)
+        self.authority = authority  # the autopilot's address: where its frames go (None: not locked yet)
         self.nb_seq = 0  # RDV_NEIGHBOUR_STATE.seq
         self._batch: list[bytes] | None = None
+
+    @property
+    def ap_addr(self) -> Addr | None:
+        return self.authority.address
 
     def attach(self, ap_ep: Sender | None, nb_ep: Sender | None, tlog: Recorder | None) -> None:
         self.ap_ep, self.nb_ep, self.tlog = ap_ep, nb_ep, tlog
@@ -80,8 +85,9 @@ class Outbox:
         if self._batch is not None:
             self._batch.append(data)
             return
-        if self.ap_addr is not None:
-            self.ap_ep.sendto(data, self.ap_addr)
+        addr = self.authority.address
+        if addr is not None:
+            self.ap_ep.sendto(data, addr)
 
     def begin_batch(self) -> None:
         """Lockstep: the tick's frames leave as one datagram, in order (:meth:`flush_batch`)."""
@@ -89,8 +95,9 @@ class Outbox:
 
     def flush_batch(self) -> None:
         batch, self._batch = self._batch, None
-        if batch and self.ap_addr is not None:
-            self.ap_ep.sendto(b"".join(batch), self.ap_addr)
+        addr = self.authority.address
+        if batch and addr is not None:
+            self.ap_ep.sendto(b"".join(batch), addr)
 
     def neighbours(self, data: bytes) -> None:
         """A neighbour-link frame (RDV_NEIGHBOUR_STATE, RDV_PHASE) to the graph neighbours, signed with
