@@ -22,8 +22,9 @@ from array import array
 from enum import Enum
 from pathlib import Path
 
-from rdv_mav.bridge import realtime
+from rdv_mav.bridge import realtime, report
 from rdv_mav.bridge.autopilot import ParamSync, make_adapter
+from rdv_mav.bridge.autopilot.origin import FrameOrigin
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.connection import open_autopilot_link, parse_url
@@ -58,7 +59,6 @@ from rdv_mav.bridge.timesync import TimeSync
 from rdv_mav.config.controller import build_anchor, build_controller
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
-from rdv_mav.geometry.geodetic import ned_from_geodetic
 from rdv_mav.mavlink.signing import (
     Signer,
     Verifier,
@@ -104,14 +104,6 @@ class _NullTlog:
 
     def close(self) -> None:
         pass
-
-
-def _pct(xs, scale: float = 1.0) -> dict | None:
-    if not xs:
-        return None
-    s = sorted(xs)
-    n = len(s)
-    return {"p50": scale * s[n // 2], "p99": scale * s[min(n - 1, int(0.99 * n))], "max": scale * s[-1], "n": n}
 
 
 class Bridge:
@@ -234,12 +226,9 @@ class Bridge:
         self.rt_report: dict | None = None
         # this vehicle's LOCAL_POSITION_NED origin in the shared frame: from the autopilot's GPS_GLOBAL_ORIGIN
         # and the datum (bridge.frame_origin), else vehicles.N.local_origin_ned_m
-        self.origin_ned = tuple(self.spec.local_origin_ned_m)
-        self.inbox.origin_ned = self.origin_ned
-        self.origin_source = "config"
-        self.origin_geodetic: tuple[float, float, float] | None = None
-        self.origin_tries = 0
-        self.origin_wanted = cfg.frame_origin != "config"
+        self.origin = FrameOrigin(cfg.frame_origin, (cfg.datum_lat_deg, cfg.datum_lon_deg, cfg.datum_alt_m),
+                                  tuple(self.spec.local_origin_ned_m), self.vid)  # fmt: skip
+        self.inbox.origin_ned = self.origin.offset_ned_m
         self._next_heartbeat = 0.0
         self._hb_second = -1
         self.flight: FlightPlan | None = None  # bridge.phases (docs/phases.md); None: the paper's frozen start
@@ -340,7 +329,7 @@ class Bridge:
         address, mode, armed, failsafe mode, the own sample and its stamps, power-off, frame origin."""
         o = self.meas.own
         return (self.phase, self.ap_addr, self.hb_mode, self.hb_armed, self.failsafe_mode, o.q, o.omega, o.position_m,
-                o.velocity_mps, o.t_att_us, o.t_pos_us, self.autopilot_off, self.origin_ned)  # fmt: skip
+                o.velocity_mps, o.t_att_us, o.t_pos_us, self.autopilot_off, self.origin.offset_ned_m)  # fmt: skip
 
     def _signer(self, key_path: Path) -> Signer:
         """A signer on the link's clock: lockstep, simulated time from a fixed start (runs repeat byte for
@@ -501,46 +490,24 @@ class Bridge:
             self.timesync.reply(tc1, ts1, now_ns)
 
     def _on_origin(self, lat: float, lon: float, alt: float) -> None:
-        """GPS_GLOBAL_ORIGIN: where this autopilot's LOCAL_POSITION_NED is zero. Its offset from the
-        datum places the vehicle in the shared frame; recomputed whenever the origin changes."""
-        if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)) or abs(lat) > 90 or abs(lon) > 180:
+        """GPS_GLOBAL_ORIGIN (autopilot/origin.py): the vehicle's offset in the shared frame."""
+        news = self.origin.heard(lat, lon, alt)
+        if news.malformed:
             self.counters["rx_malformed"] += 1
             return
-        if self.origin_geodetic == (lat, lon, alt) or self.cfg.frame_origin == "config":
-            return
-        c = self.cfg
-        new = ned_from_geodetic(lat, lon, alt, c.datum_lat_deg, c.datum_lon_deg, c.datum_alt_m)
-        if self.origin_geodetic is not None:
-            moved = math.dist(new, self.origin_ned)
-            self._event(f"the autopilot's EKF origin moved by {moved:.2f} m: shared-frame offset now "
-                        f"({new[0]:.2f}, {new[1]:.2f}, {new[2]:.2f}) m")  # fmt: skip
-        else:
-            cfg_org = self.spec.local_origin_ned_m
-            if math.dist(new, cfg_org) > 0.05 and any(cfg_org):
-                self.log(f"warning: vehicles.{self.vid}.local_origin_ned_m = {list(cfg_org)} but the autopilot's origin "
-                         f"is at ({new[0]:.2f}, {new[1]:.2f}, {new[2]:.2f}) m from the datum: using the autopilot's")  # fmt: skip
-            self.log(f"shared frame: EKF origin {lat:.7f}, {lon:.7f}, {alt:.2f} m is ({new[0]:.2f}, {new[1]:.2f}, "
-                     f"{new[2]:.2f}) m NED from the datum")  # fmt: skip
-        self.origin_geodetic = (lat, lon, alt)
-        self.origin_ned = self.inbox.origin_ned = new
-        self.origin_source = "autopilot"
-        self.origin_wanted = False
+        if news.event:
+            self._event(news.event)
+        for line in news.logs:
+            self.log(line)
+        self.inbox.origin_ned = self.origin.offset_ned_m
 
     def _ask_origin(self) -> None:
-        """REQUEST_MESSAGE GPS_GLOBAL_ORIGIN (49). ``auto`` falls back to the config after 5 tries or
-        a refusal; ``autopilot`` waits for it (the shared frame is wrong without it)."""
-        refused = bool(self.acks.refusals(512))
-        if self.cfg.frame_origin == "auto" and (refused or self.origin_tries >= 5):
-            why = "refused it" if refused else f"did not send it after {self.origin_tries} requests"
-            self.log(f"the autopilot {why} (GPS_GLOBAL_ORIGIN): using vehicles.{self.vid}.local_origin_ned_m = "
-                     f"{list(self.spec.local_origin_ned_m)} as this vehicle's offset in the shared frame")  # fmt: skip
-            self.origin_wanted = False
-            return
-        if self.origin_tries and self.origin_tries % 5 == 0:
-            self.log(f"waiting for GPS_GLOBAL_ORIGIN ({self.origin_tries} requests; bridge.frame_origin = \"autopilot\"): "
-                     "has the autopilot's EKF an origin (GNSS fix)?")  # fmt: skip
-        self.origin_tries += 1
-        self._command(512, 49)
+        """REQUEST_MESSAGE GPS_GLOBAL_ORIGIN (49), while the origin is wanted."""
+        ask, lines = self.origin.request(bool(self.acks.refusals(512)))
+        for line in lines:
+            self.log(line)
+        if ask:
+            self._command(512, 49)
 
     def _on_heartbeat(self, m) -> None:
         hb = self.ap.heartbeat(m.custom_mode, m.base_mode, m.system_status)
@@ -795,14 +762,14 @@ class Bridge:
                             f"ATTITUDE_QUATERNION and LOCAL_POSITION_NED at {essential[0][1]} µs; MAV_RESULT {list(key)}): "
                             f"the controller needs them; not arming, asking again every {c.retry_s:g} s")  # fmt: skip
             self.acks.start(511)  # this round is over: the next one starts clean
-        if (self._interval_stage == 1 and res == ACCEPTED and self.params.done and not self.origin_wanted
+        if (self._interval_stage == 1 and res == ACCEPTED and self.params.done and not self.origin.wanted
                 and now - self.phase_since > 0.05):  # fmt: skip
             self._enter(Phase.STREAM if self.flight is None else Phase.FLIGHT)
             return
         if now >= self.next_action:
             if not self.params.done:
                 self._request_params()
-            if self.origin_wanted:
+            if self.origin.wanted:
                 self._ask_origin()
             if self._interval_stage == 0 and self.acks.started(511):
                 self._interval_stage = 1  # the optional round went unanswered for retry_s: fly without it
@@ -995,14 +962,6 @@ class Bridge:
         # lockstep: the SITL's radio relays it (sitl.radio.relay_msgids)
         self.outbox.neighbours(PhaseLink.encode(self.outbox.mav, self.flight, self.vid, t_us))
 
-    def _flight_phase(self) -> dict:
-        """With bridge.phases: where the mission is (``landed`` after a landing), beside ``phase``, the
-        bridge's own control state (``flight`` whenever the phase policy has the autopilot fly)."""
-        return {"flight_phase": self.flight.phase.label} if self.flight is not None else {}
-
-    def _flight_report(self) -> dict:
-        return {**self.flight.report(), "link": self.plink.counts(), "control_time_s": self.control_clock.seconds}
-
     # --- main loop -----------------------------------------------------------------------------
     def run(self) -> dict:
         self._open()
@@ -1081,66 +1040,7 @@ class Bridge:
 
     def partial_summary(self) -> dict:
         """What a running bridge keeps on disk (cheap: no percentiles over the run's samples)."""
-        return {"component": "bridge", "vehicle": self.vid, "system_id": self.sysid, "clock": self.clock.kind,
-                "autopilot": self.cfg.autopilot, "phase": self.phase.value, **self._flight_phase(),
-                "counters": dict(self.counters),
-                "time_in_offboard_s": self._offboard_s(), "failure": self.failure,
-                "mode_events": list(self.mode_events),
-                **({"flight_phases": self._flight_report()} if self.flight is not None else {})}  # fmt: skip
+        return report.partial_summary(self)
 
     def summary(self) -> dict:
-        nb = {}
-        for j, st in self.meas.table.stats.items():
-            nb[str(j)] = {"received": st.received, "duplicates": st.duplicates, "out_of_order": st.out_of_order,
-                          "malformed": st.malformed, "lost": st.lost, "sender_restarts": st.sender_restarts, "stale_ticks": st.stale_ticks,
-                          "faded_out_ticks": st.faded_out_ticks, "age_ms": _pct(st.ages_s, 1e3), "future": st.future,
-                          "sequence_resets": st.sequence_resets, "rejected": st.rejected, "quarantines": st.quarantines,
-                          "rejoins": st.rejoins, "quarantined_ticks": st.quarantined_ticks,
-                          "last_reject": st.last_reject}  # fmt: skip
-        return {
-            "component": "bridge",
-            "vehicle": self.vid,
-            "system_id": self.sysid,
-            "clock": self.clock.kind,
-            "output_mode": self.sc.controller.output_mode,
-            "autopilot": self.cfg.autopilot,
-            "phase": self.phase.value,
-            **self._flight_phase(),
-            "counters": self.counters,
-            "guard": {"nonfinite_replaced_by_hover": self.gstats.nonfinite, "clipped": self.gstats.clipped},
-            **({"demand": self.gstats.demand_report()} if self.gstats.demand is not None else {}),
-            "loop_period_ms": _pct(self.tick_intervals_s, 1e3),
-            "loop_jitter_ms": _pct([abs(x - self.period) for x in self.tick_intervals_s], 1e3),  # |period - nominal|
-            "compute_us": _pct(self.compute_s, 1e6),
-            "telemetry_age_ms": _pct(self.att_age_s, 1e3),
-            "neighbours": nb,
-            "neighbour_unknown_sender": self.nlink.drops["wrong_sender"],
-            "neighbour_link": self.nlink.counts(),
-            "autopilot_signing": self.ap_verifier.counts() if self.ap_verifier is not None else None,
-            "time_in_offboard_s": self._offboard_s(),
-            "autopilot_powered_off": self.autopilot_off,
-            "autopilot_params": {"confirmed": self.params.confirmed, "not_confirmed": self.params.pending},
-            "failure": self.failure,
-            **({"hover_estimate": self.thrust.estimator.report()} if self.thrust.estimator is not None else {}),
-            **({"hover_param": self.thrust.advert} if self.cfg.hover_from_autopilot else {}),
-            **({"geofence": self.fence.report()} if self.fence is not None else {}),
-            **({"anchor": {"gain_N": self.anchor.gain_N, "target_ned_m": list(self.anchor.target_ned_m)}}
-               if self.anchor is not None else {}),
-            "frame_origin": {"source": self.origin_source, "offset_ned_m": list(self.origin_ned),
-                             "ekf_origin_lat_lon_alt": list(self.origin_geodetic) if self.origin_geodetic else None},
-            "realtime": self.rt_report,
-            "links": {"autopilot": self.ap_ep.counts() if hasattr(self, "ap_ep") else None,
-                      "neighbour": self.nb_ep.counts() if getattr(self, "nb_ep", None) else None,
-                      "autopilot_address": list(self.authority.address) if self.authority.address else None,
-                      "autopilot_wrong_source": self.authority.wrong_source,
-                      "autopilot_before_lock": self.authority.before_lock, "autopilot_relocks": self.authority.relocks},
-            "autopilot_statustext": list(self.voice.messages),
-            "foreign_autopilot_sysids": {str(k): v for k, v in self.foreign_sysids.items()},
-            "timesync": self.timesync.summary() if not self.lockstep else None,
-            "telemetry_age_autopilot_clock_ms": _pct(self.att_age_ap_s, 1e3),
-            "neighbour_stamp_lag_ms": {str(j): _pct([x * 1e-3 for x in v]) for j, v in self.inbox.nb_lag_us.items()},
-            "mode_events": self.mode_events,
-            "tlog_records": self.tlog.records,
-            "tlog_segments": self.tlog.segments,
-            **({"flight_phases": self._flight_report()} if self.flight is not None else {}),
-        }
+        return report.summary(self)

@@ -1,4 +1,4 @@
-"""The bridge's time bases, in one place (docs/decisions.md D80).
+"""The bridge's time bases, in one place (docs/decisions.md D88).
 
 A bridge stamps and compares times on several clocks, and which one depends on how it runs:
 

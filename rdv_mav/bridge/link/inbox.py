@@ -254,7 +254,8 @@ class Inbox:
         frames = split_frames(data)
         if not frames or any(msgid_v2(f) != PHASE_MSGID for f in frames):
             return None
-        if not self.phase_admits(addr):  # type: ignore[misc]  # set whenever phases are on
+        admits = self.phase_admits
+        if admits is None or addr is None or not admits(addr):
             return []
         out = []
         for f in frames:
@@ -307,7 +308,7 @@ class Inbox:
             self._events.append(LinkEvent(f"autopilot link back after {back:.2f} s"))
         return True
 
-    def _own_attitude(self, t_ms: int, q: tuple[float, ...], omega: tuple[float, ...]) -> None:
+    def _own_attitude(self, t_ms: int, q: tuple[float, float, float, float], omega: tuple[float, float, float]) -> None:
         o = self.meas.own
         self.clock.saw(t_ms)
         o.q = q
@@ -315,7 +316,7 @@ class Inbox:
         o.att_time_boot_ms = t_ms
         o.t_att_us = self.clock.sample_us(t_ms)
 
-    def _own_position(self, t_ms: int, x: float, y: float, z: float, vel: tuple[float, ...]) -> None:
+    def _own_position(self, t_ms: int, x: float, y: float, z: float, vel: tuple[float, float, float]) -> None:
         o = self.meas.own
         org = self.origin_ned
         o.position_m = (x + org[0], y + org[1], z + org[2])

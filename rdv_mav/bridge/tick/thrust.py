@@ -68,7 +68,8 @@ class ThrustMap:
             self.estimator = HoverEstimator(value, self.gravity_mps2)
         return line
 
-    def imu(self, t_s: float, acc_frd: tuple[float, float, float], q, v_ned) -> None:
+    def imu(self, t_s: float, acc_frd: tuple[float, float, float], q: tuple[float, float, float, float],
+            v_ned: tuple[float, float, float]) -> None:  # fmt: skip
         """HIGHRES_IMU: the estimate learns from it while a control setpoint is out."""
         if self.estimator is not None and self.x_sent is not None:
             self.estimator.update(t_s, acc_frd, q, v_ned, self.x_sent)
