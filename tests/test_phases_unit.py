@@ -1,4 +1,4 @@
-"""The flight-phase policy as pure logic (rdv_mav/bridge/phases.py): the start agreement flooded over
+"""The flight-phase policy as pure logic (rdv_mav/bridge/supervisor/): the start agreement flooded over
 a line graph, RDV_PHASE validation, and the phase machine against a fake autopilot feed."""
 
 from __future__ import annotations
@@ -6,14 +6,9 @@ from __future__ import annotations
 import math
 
 from rdv_mav.bridge.autopilot import ArduPilotAdapter, Px4Adapter
-from rdv_mav.bridge.phases import (
-    Facts,
-    FlightPhase,
-    FlightPlan,
-    PhaseConfig,
-    StartAgreement,
-    check_phase_message,
-)
+from rdv_mav.bridge.supervisor.agreement import FlightPhase, StartAgreement, check_phase_message
+from rdv_mav.bridge.supervisor.facts import Facts
+from rdv_mav.bridge.supervisor.flight import FlightPlan, PhaseConfig
 
 S = 1_000_000
 
@@ -78,7 +73,7 @@ class Feed:
     def __init__(self, home=150.0):
         self.f = Facts()
         self.f.system_status = 3
-        self.f.sys_status(0xFFFF, 0xFFFF | (1 << 28), 0xFFFF | (1 << 28))
+        self.f.sys_status(0xFFFF | (1 << 28), 0xFFFF | (1 << 28))
         self.f.home_alt_m = home
         self.f.z_m = 0.0
         self.f.custom_mode = 0
@@ -192,7 +187,7 @@ def test_land_all_request_lands_from_any_flying_phase():
 
 def test_phase_link_with_signing_drops_unsigned_and_foreign_keys_and_takes_the_operators():
     """Signing on: the land-all request counts only signed with operator.key (docs/phases.md)."""
-    from rdv_mav.bridge.phases import PhaseLink
+    from rdv_mav.bridge.supervisor.agreement import PhaseLink
     from rdv_mav.mavlink import dialect as mavlink
     from rdv_mav.mavlink.signing import Signer, Verifier
 

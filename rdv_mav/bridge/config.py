@@ -5,8 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from rdv_mav.bridge.geofence import parse_geofence
-from rdv_mav.bridge.phases import MAX_VEHICLES, PhaseConfig, parse_phases
 from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
+from rdv_mav.bridge.supervisor.agreement import MAX_VEHICLES
+from rdv_mav.bridge.supervisor.flight import PhaseConfig, parse_phases
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
 from rdv_mav.mavlink.tlog import MIN_SEGMENT_BYTES
@@ -74,7 +75,7 @@ class BridgeConfig:
     stream_max_bytes_per_poll: int = 8192  # byte streams (TCP, serial): bytes read per loop pass; the rest waits
     hover_from_autopilot: bool = False  # read MPC_THR_HOVER / MOT_THST_HOVER: seeds the normalisation and the estimate (D55)
     geofence: object = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
-    phases: PhaseConfig = PhaseConfig()  # [bridge.phases]: ground to landing (rdv_mav/bridge/phases.py, docs/phases.md)
+    phases: PhaseConfig = PhaseConfig()  # [bridge.phases]: ground to landing (rdv_mav/bridge/supervisor/flight.py, docs/phases.md)
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:

@@ -42,17 +42,13 @@ from rdv_mav.bridge.links import (
 )
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits, SafetyModel
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
-from rdv_mav.bridge.phases import (
-    ControlClock,
-    Facts,
-    FlightPhase,
-    FlightPlan,
-    PhaseLink,
-    StartAgreement,
-    phase_verifier,
-)
 from rdv_mav.bridge.statustext import AutopilotVoice, Refusal
+from rdv_mav.bridge.supervisor.actions import Do
+from rdv_mav.bridge.supervisor.agreement import FlightPhase, PhaseLink, StartAgreement, phase_verifier
+from rdv_mav.bridge.supervisor.facts import Facts
+from rdv_mav.bridge.supervisor.flight import FlightPlan
 from rdv_mav.bridge.tick.control import ControlTick
+from rdv_mav.bridge.tick.control_time import ControlClock
 from rdv_mav.bridge.tick.result import TickResult
 from rdv_mav.bridge.tick.thrust import ThrustMap
 from rdv_mav.bridge.timesync import TimeSync
@@ -87,7 +83,7 @@ class Phase(Enum):
     PAUSED = "paused"  # someone else changed the mode: we stay out
     RECOVER = "recover"  # left OFFBOARD through the autopilot's failsafe: wait for the link, then re-enter
     FAILED = "failed"  # the autopilot refused to arm bridge.max_arm_attempts times: nothing more is tried
-    FLIGHT = "flight"  # bridge.phases: the phase policy (rdv_mav/bridge/phases.py) decides, the autopilot flies
+    FLIGHT = "flight"  # bridge.phases: the phase policy (rdv_mav/bridge/supervisor/flight.py) decides, the autopilot flies
 
 
 RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # while failsafe_mode is set
@@ -907,7 +903,7 @@ class Bridge:
         self._enter(Phase.RUN)
         self._next_tick = time.monotonic()
 
-    # --- flight phases (bridge.phases: rdv_mav/bridge/phases.py decides, this only carries it out) ---
+    # --- flight phases (bridge.phases: rdv_mav/bridge/supervisor/flight.py decides, this only carries it out) ---
     def _flight_init(self, sc: Scenario, key_dir) -> None:
         pc = self.cfg.phases
         self.facts = Facts()
@@ -935,21 +931,21 @@ class Bridge:
             return
         self.facts.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
         for a in fl.step(t, self.facts):
-            if a.kind == "command":
+            if a.kind == Do.COMMAND:
                 self._command(a.command.command, *a.command.params)
-            elif a.kind == "log":
+            elif a.kind == Do.EVENT:
                 self._event(a.text)
-            elif a.kind == "stream" and self.facts.armed and now >= self._next_stream:
+            elif a.kind == Do.STREAM and self.facts.armed and now >= self._next_stream:
                 self._next_stream = now + 0.02  # 50 Hz hover setpoints, armed only: PX4 needs them for OFFBOARD
                 self._hover_setpoint()
-            elif a.kind == "handover":
+            elif a.kind == Do.HANDOVER:
                 if self.ap.mode_before_arm:
                     self._start_running("entered and armed before the take-off")
                 else:
                     self._enter(Phase.OFFBOARD)  # hover setpoints flowing: DO_SET_MODE, then RUN on its ACK
-            elif a.kind == "stop" and self.phase in (Phase.RUN, Phase.OFFBOARD, Phase.PAUSED, Phase.RECOVER):
+            elif a.kind == Do.STOP and self.phase in (Phase.RUN, Phase.OFFBOARD, Phase.PAUSED, Phase.RECOVER):
                 self._enter(Phase.FLIGHT)  # no more setpoints from this tick on: the autopilot flies
-            elif a.kind == "failed":
+            elif a.kind == Do.FAILED:
                 self.failure = a.text
                 self._enter(Phase.FAILED)
 
@@ -960,7 +956,7 @@ class Bridge:
         self._next_announce = t_s + 1.0 / self.cfg.phases.announce_hz
         t_us = self.clock.stamp_us(t_s)
         # lockstep: the SITL's radio relays it (sitl.radio.relay_msgids)
-        self.outbox.neighbours(PhaseLink.encode(self.outbox.mav, self.flight, self.vid, t_us))
+        self.outbox.neighbours(PhaseLink.encode(self.outbox.mav, self.flight.agreement, self.flight.phase, self.vid, t_us))
 
     # --- main loop -----------------------------------------------------------------------------
     def run(self) -> dict:

@@ -5,7 +5,7 @@ change. A refused ARM or mode change (COMMAND_ACK) is reported together with the
 autopilot gives in a STATUSTEXT, which may arrive just before or just after the ACK: a refusal
 waits up to ``REASON_WAIT_S`` for it. Arming refusals are bounded (``max_arm_attempts``: then the
 report carries a failure); mode refusals are reported at 1, 2, 5 and every 20. Used by the entry
-sequence in daemon.py and by the flight phases (rdv_mav/bridge/phases.py). I/O-free: the caller
+sequence in daemon.py and by the flight phases (rdv_mav/bridge/supervisor/flight.py). I/O-free: the caller
 passes monotonic times and logs what comes back.
 """
 

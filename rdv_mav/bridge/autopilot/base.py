@@ -92,7 +92,7 @@ class AutopilotAdapter:
     def arm(self) -> Command:
         return Command(CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
 
-    # --- flight phases (rdv_mav/bridge/phases.py, docs/phases.md) -----------------------------
+    # --- flight phases (rdv_mav/bridge/supervisor/flight.py, docs/phases.md) -----------------------------
     takeoff_needs_home = False  # the take-off altitude is AMSL (PX4): home's altitude must be known
 
     def takeoff(self, alt_above_home_m: float, home_amsl_m: float | None) -> Command:

@@ -1,0 +1,73 @@
+"""What a plan asks the daemon to do (:class:`Action`), and the one retry policy (:class:`Retry`) every
+repeated request uses: ARM, the control mode, the take-off, HOLD, LAND, REQUEST_MESSAGE.
+
+Owns no state of the vehicle; touches nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+from rdv_mav.bridge.autopilot.base import Command
+
+
+class Do(StrEnum):
+    """The kind of an :class:`Action` (the value is what the summary's events and older tests spell)."""
+
+    COMMAND = "command"  # send ``command`` (COMMAND_LONG) to the autopilot
+    EVENT = "log"  # ``text`` into the mode events and the log (``mode``: the custom mode it concerns)
+    NOTE = "note"  # ``text`` into the log only
+    STREAM = "stream"  # a hover setpoint is due if the 50 Hz pre-control stream's slot has come
+    HANDOVER = "handover"  # the flight plan hands the vehicle to the rendezvous controller
+    START = "start"  # the controller's setpoints go out from the next tick (realtime: restart the tick grid)
+    STOP = "stop"  # stop commanding: the autopilot flies (the flight plan's HOLD / LAND)
+    FAILED = "failed"  # ``text`` is the failure; nothing more is tried
+
+
+@dataclass(frozen=True, slots=True)
+class Action:
+    kind: Do
+    command: Command | None = None
+    text: str = ""
+    mode: int | None = None  # EVENT: the autopilot custom mode the event is about
+
+
+def event(text: str, mode: int | None = None) -> Action:
+    return Action(Do.EVENT, text=text, mode=mode)
+
+
+def note(text: str) -> Action:
+    return Action(Do.NOTE, text=text)
+
+
+def command(cmd: Command) -> Action:
+    return Action(Do.COMMAND, command=cmd)
+
+
+@dataclass
+class Retry:
+    """A request repeated until the autopilot confirms it: at most every ``retry_s`` (the plan's
+    clock), at most ``max_attempts`` times (None: until the plan moves on)."""
+
+    retry_s: float
+    max_attempts: int | None = None
+    attempts: int = 0
+    next_s: float = -math.inf
+
+    def restart(self) -> None:
+        """A new request: the count and the clock start again."""
+        self.attempts = 0
+        self.next_s = -math.inf
+
+    def due(self, now_s: float) -> bool:
+        return now_s >= self.next_s
+
+    @property
+    def exhausted(self) -> bool:
+        return self.max_attempts is not None and self.attempts >= self.max_attempts
+
+    def sent(self, now_s: float) -> None:
+        self.attempts += 1
+        self.next_s = now_s + self.retry_s
