@@ -19,7 +19,6 @@ import signal
 import sys
 import time
 from array import array
-from enum import Enum
 from pathlib import Path
 
 from rdv_mav.bridge import realtime, report
@@ -34,8 +33,6 @@ from rdv_mav.bridge.link.clock import make_clock
 from rdv_mav.bridge.link.inbox import ApMessage, ForeignHeartbeat, Inbox, LinkEvent, PhaseFrame, TickMarker
 from rdv_mav.bridge.link.outbox import COMP_ONBOARD_COMPUTER, Outbox
 from rdv_mav.bridge.links import (
-    ACCEPTED,
-    IN_PROGRESS,
     AutopilotAuthority,
     CommandAcks,
     UdpEndpoint,
@@ -43,10 +40,12 @@ from rdv_mav.bridge.links import (
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits, SafetyModel
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.statustext import AutopilotVoice, Refusal
-from rdv_mav.bridge.supervisor.actions import Do
+from rdv_mav.bridge.supervisor.actions import Action, Do
 from rdv_mav.bridge.supervisor.agreement import FlightPhase, PhaseLink, StartAgreement, phase_verifier
+from rdv_mav.bridge.supervisor.entry import EntryConfig, EntryCounters, EntryPlan, Phase
 from rdv_mav.bridge.supervisor.facts import Facts
 from rdv_mav.bridge.supervisor.flight import FlightPlan
+from rdv_mav.bridge.supervisor.setup import LinkSetup, interval_requests
 from rdv_mav.bridge.tick.control import ControlTick
 from rdv_mav.bridge.tick.control_time import ControlClock
 from rdv_mav.bridge.tick.result import TickResult
@@ -66,27 +65,8 @@ from rdv_mav.mavlink.signing import (
 from rdv_mav.mavlink.tlog import TlogWriter
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
-ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
-# SYSTEM_TIME, GPS_RAW_INT, GPS_STATUS, ATTITUDE, GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW, NAV_CONTROLLER_OUTPUT,
-# VFR_HUD, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, HIGHRES_IMU, TIMESYNC, ALTITUDE, BATTERY_STATUS,
-# ESTIMATOR_STATUS, WIND_COV, VIBRATION, HOME_POSITION, ODOMETRY, UTM_GLOBAL_POSITION
-LOCKSTEP_UNUSED_STREAMS = (2, 24, 25, 30, 33, 36, 62, 74, 83, 85, 105, 111, 141, 147, 230, 231, 241, 242, 331, 340)
 
 
-class Phase(Enum):
-    WAIT_HEARTBEAT = "wait_heartbeat"
-    CONFIGURE = "configure"
-    STREAM = "stream"
-    ARM = "arm"
-    OFFBOARD = "offboard"
-    RUN = "run"
-    PAUSED = "paused"  # someone else changed the mode: we stay out
-    RECOVER = "recover"  # left OFFBOARD through the autopilot's failsafe: wait for the link, then re-enter
-    FAILED = "failed"  # the autopilot refused to arm bridge.max_arm_attempts times: nothing more is tried
-    FLIGHT = "flight"  # bridge.phases: the phase policy (rdv_mav/bridge/supervisor/flight.py) decides, the autopilot flies
-
-
-RECOVERY_PHASES = (Phase.RECOVER, Phase.STREAM, Phase.ARM, Phase.OFFBOARD)  # while failsafe_mode is set
 
 
 class _NullTlog:
@@ -158,22 +138,23 @@ class Bridge:
         self.log = log or (lambda m: print(f"[bridge {self.vid}] {m}", file=sys.stderr, flush=True))
         self.out = Path(out_dir) if out_dir else Path("runs") / f"{sc.name}-bridge{self.vid}"
         nb_addrs = [(cfg.peer_hosts[j - 1], cfg.neighbour_port_base + j - 1) for j in self.nbr_ids]
-        self.phase = Phase.WAIT_HEARTBEAT
         self.stop_requested = False
-        self.hb_mode: int | None = None
-        self.hb_armed = False
         self.acks = CommandAcks(self.sysid, COMP_ONBOARD_COMPUTER)  # COMMAND_ACKs of our own commands
-        self._interval_stage = 0  # CONFIGURE: 0 the optional streams' round, 1 the essential streams' round
-        self._interval_refusals_seen: set[tuple] = set()
-        self.next_action = 0.0
-        self.phase_since = time.monotonic()
+        # the one supervisor's control plan (supervisor/entry.py); bridge.phases adds the flight plan below
+        self.entry_counters = EntryCounters()
+        self.entry = EntryPlan(self.ap, self.acks, EntryConfig(cfg.retry_s, cfg.offboard_stream_s, cfg.resume_wait_s,
+                                                               cfg.reenter_after_failsafe, cfg.max_reentries),
+                               self.entry_counters)  # fmt: skip
+        self.entry.since = time.monotonic()
+        self.facts = Facts()  # what the autopilot said, as the plans read it
+        self.next_action = 0.0  # the link set-up's request clock (WAIT_HEARTBEAT, CONFIGURE; monotonic s)
         self.tick_count = 0
         self.last_tick_ms: int | None = None
         self.counters = {"rx_packets": 0, "rx_malformed": 0, "rx_unknown": 0, "setpoints_sent": 0,
                          "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
-                         "controller_nonfinite": 0, "autopilot_link_losses": 0, "failsafe_exits": 0,
-                         "offboard_reentries": 0, "autopilot_resumed": 0, "arm_refusals": 0, "mode_refusals": 0,
-                         "acks_not_for_us": 0, "acks_unsolicited": 0, "interval_refusals": 0, "disarmed_stops": 0, "rx_logged_truncated": 0,
+                         "controller_nonfinite": 0, "autopilot_link_losses": 0,
+                          "arm_refusals": 0, "mode_refusals": 0,
+                         "acks_not_for_us": 0, "acks_unsolicited": 0, "interval_refusals": 0,  "rx_logged_truncated": 0,
                          "rx_neighbour_on_autopilot_link": 0, "rx_not_neighbour_on_neighbour_link": 0,
                          "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0,
                          "rx_signing_rejected": 0}  # fmt: skip
@@ -195,9 +176,6 @@ class Bridge:
         self._last_tick_wall: float | None = None
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
         self.replaying = replay  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
-        self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
-        self.reentries = 0
-        self._offboard_ack_at = -1e9
         # envelope (docs/envelope.md): the geofence's and offboard-loss parameters join the ones set and
         # confirmed before streaming; the advertised hover thrust is read (bridge.hover_from_autopilot)
         gf = cfg.geofence
@@ -208,11 +186,8 @@ class Bridge:
         reads = (self.ap.hover_param,) if cfg.hover_from_autopilot else ()
         self.params = ParamSync(self.ap, targets, reads)  # set and confirmed before streaming
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
-        self._resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
-        self._await_heartbeat = False  # after a stall with re-entry off: no setpoint before a fresh heartbeat
         self._stall_pending = 0.0  # a pass stalled (s) after its check: catch up before the next tick
         self._tick_w0 = 0.0
-        self._arm_ack_at = -1e9
         self.voice = AutopilotVoice(cfg.max_arm_attempts, cfg.retry_s, self.ap.control_mode_name)  # STATUSTEXT, refusals
         self.failure: str | None = None
         self.foreign_sysids: dict[int, int] = {}  # heartbeats from other autopilots on our port: sysid -> count
@@ -230,6 +205,10 @@ class Bridge:
         self.flight: FlightPlan | None = None  # bridge.phases (docs/phases.md); None: the paper's frozen start
         if cfg.phases.enabled:
             self._flight_init(sc, key_dir)
+        optional, essential = interval_requests(
+            lockstep=self.lockstep, rate_hz=sc.controller.control_rate_hz if self.lockstep else cfg.telemetry_rate_hz,
+            hover_estimate=self.thrust.estimator is not None, phases=self.flight is not None)  # fmt: skip
+        self.setup = LinkSetup(self.acks, optional, essential, cfg.retry_s, self.counters)
 
     # --- sockets and logging ---------------------------------------------------------------
     def _open(self) -> None:
@@ -301,7 +280,7 @@ class Bridge:
     @property
     def ticking(self) -> bool:
         """The control tick runs (flying, also while paused or recovering from a failsafe)."""
-        return self._ticking()
+        return self.entry.ticking(self.autopilot_off)
 
     def tick(self, t_us: int, t_ms: int) -> None:
         """One control tick at ``t_us`` (shared clock, µs); ``t_ms`` stamps the setpoint. Realtime: the
@@ -324,7 +303,8 @@ class Bridge:
         """The vehicle-level state a harness compares before and after a datagram: phase, autopilot
         address, mode, armed, failsafe mode, the own sample and its stamps, power-off, frame origin."""
         o = self.meas.own
-        return (self.phase, self.ap_addr, self.hb_mode, self.hb_armed, self.failsafe_mode, o.q, o.omega, o.position_m,
+        e = self.entry
+        return (e.phase, self.ap_addr, e.hb_mode, e.hb_armed, e.failsafe_mode, o.q, o.omega, o.position_m,
                 o.velocity_mps, o.t_att_us, o.t_pos_us, self.autopilot_off, self.origin.offset_ned_m)  # fmt: skip
 
     def _signer(self, key_path: Path) -> Signer:
@@ -338,6 +318,57 @@ class Bridge:
     def ap_time_ms(self) -> int:
         """The newest time_boot_ms the autopilot sent (link/clock.py)."""
         return self.clock.ap_time_ms
+
+    @property
+    def phase(self) -> Phase:
+        """The control phase (supervisor/entry.py)."""
+        return self.entry.phase
+
+    def _enter(self, phase: Phase, why: str = "") -> None:
+        self.next_action = 0.0
+        if phase == Phase.CONFIGURE:
+            self.setup.restart()
+        now = time.monotonic()
+        self._do(self.entry.enter(phase, now, why), now)
+
+    def _do(self, actions: list[Action], now: float) -> None:
+        """Carry out what a plan of the supervisor asked (supervisor/actions.py), in order."""
+        for a in actions:
+            k = a.kind
+            if k is Do.COMMAND:
+                assert a.command is not None
+                self._command(a.command.command, *a.command.params, more=a.more)
+            elif k is Do.EVENT:
+                self._event(a.text, a.mode)
+            elif k is Do.NOTE:
+                self.log(a.text)
+            elif k is Do.STREAM:
+                if now >= self._next_stream:
+                    self._next_stream = now + 0.02  # 50 Hz hover setpoints before the controller runs
+                    self._hover_setpoint()
+            elif k is Do.START:
+                self._next_tick = time.monotonic()
+            elif k is Do.HANDOVER:
+                self._do(self.entry.handover(now), now)
+            elif k is Do.STOP:
+                if self.entry.phase in (Phase.RUN, Phase.OFFBOARD, Phase.PAUSED, Phase.RECOVER):
+                    self._enter(Phase.FLIGHT)  # no more setpoints from this tick on: the autopilot flies
+            elif k is Do.PAUSE:
+                if self.flight is not None:
+                    # the plan's timeline leaves RUN too (HOLD: whoever took over has the vehicle); a paused
+                    # vehicle's plan is not stepped (its mode is never overridden), so nothing is commanded
+                    for x in self.flight.left_control(self.clock.shared_s(), f"the bridge stopped commanding: {a.text}"):
+                        self._event(x.text)
+            elif k is Do.PARAMS:
+                self._request_params()
+            elif k is Do.ORIGIN:
+                self._ask_origin()
+            elif k is Do.CONFIGURED:
+                self._enter(Phase.STREAM if self.flight is None else Phase.FLIGHT)
+            elif k is Do.FAILED:
+                self.failure = a.text
+                if self.entry.phase != Phase.FAILED:
+                    self._enter(Phase.FAILED)
 
     # --- messages out ------------------------------------------------------------------------
     def _command(self, cmd: int, *p: float, more: bool = False) -> None:
@@ -372,7 +403,7 @@ class Bridge:
         for item in self.inbox.datagram(data, addr, origin, rx_us):
             kind = type(item)
             if kind is TickMarker:
-                if self._ticking() and not self.replaying:
+                if self.entry.ticking(self.autopilot_off) and not self.replaying:
                     self._tick(item.time_boot_ms * 1000, item.time_boot_ms)
             elif kind is ApMessage:
                 self._on_autopilot(item.name, item.msg)
@@ -443,18 +474,14 @@ class Bridge:
         self.counters["acks_not_for_us"], self.counters["acks_unsolicited"] = self.acks.not_for_us, self.acks.unsolicited
         if not ours:
             return
-        if self.flight is not None:
-            self.flight.on_ack(m.command, m.result)
-        arming = self.phase == Phase.ARM or (self.phase == Phase.FLIGHT and self.flight.phase == FlightPhase.ARM)
-        if m.result in (0, 5):  # ACCEPTED, IN_PROGRESS
-            if m.command == 400 and arming:
-                self.hb_armed = True  # the ACK counts as armed; the next heartbeat may predate it
-                self._arm_ack_at = time.monotonic()
-            return
-        moding = self.phase == Phase.OFFBOARD or (self.phase == Phase.FLIGHT and self.flight.phase == FlightPhase.MODE)
-        if (m.command == 400 and arming) or (m.command == 176 and moding):
+        fl = self.flight
+        if fl is not None:
+            fl.on_ack(m.command, m.result)
+        now = time.monotonic()
+        flight_arming, flight_moding = fl is not None and fl.phase == FlightPhase.ARM, fl is not None and fl.phase == FlightPhase.MODE
+        if self.entry.ack(m.command, m.result, now, flight_arming, flight_moding):
             # the reason (STATUSTEXT) may come just before or just after the ACK: report when it is in
-            self._refusal(self.voice.refused(m.command, m.result, time.monotonic()))
+            self._refusal(self.voice.refused(m.command, m.result, now))
 
     def _refusal(self, r: Refusal | None) -> None:
         """Report a refusal (rdv_mav/bridge/statustext.py); arming refused too often: phase failed."""
@@ -464,9 +491,8 @@ class Bridge:
         if r.event:
             self._event(r.event)
         if r.failure:
-            self.failure = r.failure
-            self._event(f"giving up: {self.failure}")
-            self._enter(Phase.FAILED)
+            now = time.monotonic()
+            self._do(self.entry.fail(r.failure, now), now)
 
     def _on_statustext(self, m) -> None:
         line, r = self.voice.heard(m.text, m.severity, self.ap_time_ms, time.monotonic())
@@ -513,91 +539,20 @@ class Bridge:
                 self._event("the autopilot announced its power-off: control loop stopped")
             return
         self.autopilot_off = False
-        mode, armed, in_offboard = hb.custom_mode, hb.armed, hb.in_control_mode
-        self._await_heartbeat = False
-        if self.flight is not None:
-            f = self.facts
-            f.custom_mode, f.in_control_mode, f.system_status = mode, in_offboard, hb.system_status
-            f.mode_name = self.ap.mode_name(mode)
-            if not (armed is False and self.hb_armed and time.monotonic() - self._arm_ack_at < ACK_HEARTBEAT_GRACE_S):
-                f.armed = armed
-        if self.phase == Phase.WAIT_HEARTBEAT:
+        now = time.monotonic()
+        f = self.facts
+        f.custom_mode, f.in_control_mode, f.system_status = hb.custom_mode, hb.in_control_mode, hb.system_status
+        f.mode_name = self.ap.mode_name(hb.custom_mode)
+        if not (hb.armed is False and self.entry.arm_grace(now)):
+            f.armed = hb.armed
+        if self.entry.phase == Phase.WAIT_HEARTBEAT:
             self.log(f"autopilot sysid {self.sysid} found ({'PX4' if m.autopilot == 12 else 'ArduPilot' if m.autopilot == 3 else m.autopilot})")
             self._enter(Phase.CONFIGURE)
-        if not in_offboard and self.phase == Phase.RUN and time.monotonic() - self._offboard_ack_at < ACK_HEARTBEAT_GRACE_S:
-            return  # sent before the OFFBOARD the ACK confirmed took effect: the next heartbeat tells
-        if not armed and self.hb_armed and time.monotonic() - self._arm_ack_at < ACK_HEARTBEAT_GRACE_S:
-            return  # sent before the arming the ACK confirmed
-        if self.phase == Phase.RUN and self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode) and not in_offboard:
-            self._left_offboard(mode, armed, hb.failsafe)
-        elif self.phase == Phase.RUN and not armed:
-            # e.g. ArduPilot auto-disarmed on the ground and still reports GUIDED: never stream to a disarmed vehicle
-            self.counters["disarmed_stops"] += 1
-            self._event(f"the vehicle is disarmed in {self.ap.mode_name(mode)}: stopped sending setpoints, "
-                        "not re-arming", mode)  # fmt: skip
-            self._enter(Phase.PAUSED, why="the vehicle is disarmed")
-        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and in_offboard and armed \
-                and self.ap.resumes_control_by_itself:  # fmt: skip
-            self.counters["autopilot_resumed"] += 1
-            self._event(f"{self.ap.label} returned to {self.ap.control_mode_name} by itself after its failsafe; "
-                        "commanding as before", mode)  # fmt: skip
-            self.failsafe_mode = None
-            self._resuming = False
-            self._start_running("resumed by the autopilot")
-        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not armed:
-            self._event(f"the vehicle was disarmed during the failsafe ({self.ap.mode_name(mode)}): staying out", mode)
-            self.failsafe_mode = None
-            self._resuming = False
-            self._enter(Phase.PAUSED, why="disarmed during the failsafe")
-        elif self.failsafe_mode is not None and self.phase in RECOVERY_PHASES and not in_offboard and not hb.failsafe \
-                and mode != self.failsafe_mode:  # fmt: skip
-            self._event(f"mode changed to {self.ap.mode_name(mode)} during the re-entry, failsafe over: someone else "
-                        "has the vehicle; staying out", mode)  # fmt: skip
-            self.failsafe_mode = None
-            self._resuming = False
-            self._enter(Phase.PAUSED, why="mode changed during the re-entry: someone else has the vehicle")
-        self.hb_mode, self.hb_armed = mode, armed
+        self._do(self.entry.heartbeat(hb, now, self.fence is not None and self.fence.breached), now)
 
     def _event(self, text: str, mode: int | None = None) -> None:
         self.mode_events.append({"t_ms": self.ap_time_ms, "event": text, "custom_mode": mode})
         self.log(text)
-
-    def _left_offboard(self, mode: int, armed: bool, failsafe: bool) -> None:
-        """We were flying in OFFBOARD and the heartbeat says we are not. Only the autopilot's own
-        failsafe (heartbeat system_status CRITICAL) lets us come back, and only while armed;
-        anything else is a pilot's or ground station's decision (docs/decisions.md D22)."""
-        name = f"{self.ap.mode_name(mode)}, custom_mode {mode}"
-        if not failsafe:
-            self._event(f"left {self.ap.control_mode_name} ({name}), not by a failsafe: stopped sending setpoints, "
-                        "not re-entering", mode)  # fmt: skip
-            self._enter(Phase.PAUSED, why="left the control mode, not by a failsafe")
-            return
-        self.counters["failsafe_exits"] += 1
-        why = None
-        if not self.cfg.reenter_after_failsafe:
-            why = "bridge.reenter_after_failsafe = false"
-        elif not armed:
-            why = "the failsafe disarmed the vehicle"
-        elif self.reentries >= self.cfg.max_reentries:
-            why = f"bridge.max_reentries = {self.cfg.max_reentries} reached"
-        elif self.fence is not None and self.fence.breached:
-            why = "the geofence was breached (bridge/geofence.py): never back in after a breach"
-        if why:
-            self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); staying out: {why}", mode)
-            self._enter(Phase.PAUSED, why="left the control mode by the autopilot's failsafe, staying out")
-            return
-        self.failsafe_mode = mode
-        if self.ap.resumes_control_by_itself:
-            # PX4 goes back to OFFBOARD by itself once setpoints arrive again (docs/autopilot-facts.md): keep
-            # commanding; ask explicitly only if it has not come back bridge.resume_wait_s after the link is good
-            self.reentries += 1
-            self._resuming = True
-            self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); still commanding: "
-                        f"{self.ap.label} returns by itself when setpoints resume", mode)  # fmt: skip
-        else:
-            self._event(f"left {self.ap.control_mode_name} by the autopilot's failsafe ({name}); will re-enter by the "
-                        f"safe sequence (stream, {self.ap.control_mode_name} and arm) once the link is back", mode)  # fmt: skip
-        self._enter(Phase.RECOVER)
 
     # --- the control tick ----------------------------------------------------------------------
     def _tick(self, t_us: int, t_ms: int) -> None:
@@ -625,7 +580,7 @@ class Bridge:
             self._geofence_tick(t_ms)
         if not ready:
             self.counters["ticks_without_telemetry"] += 1
-            if self._commanding():  # no telemetry yet: answer the tick with the safe hover setpoint
+            if self.entry.commanding():  # no telemetry yet: answer the tick with the safe hover setpoint
                 self._setpoint(t_ms, (0.0, 0.0, 0.0), self.thrust.hover, (0.0, 0.0, 0.0) if self.torque_mode else None, True)
         else:
             # the neighbour state first: in lockstep the SITL must hold it before it sees the
@@ -638,7 +593,7 @@ class Bridge:
             self._neighbour_state(t_us)
             if self.flight is not None and self.lockstep:
                 self._flight_announce(t_ms / 1000.0)  # in the tick's datagram: lockstep delivery stays on the tick grid
-            if self._commanding():
+            if self.entry.commanding():
                 self._setpoint(t_ms, rates, thrust, torque if self.torque_mode else None, True)
                 flags |= FLAG_SENT
                 self.thrust.sent(thrust)
@@ -653,7 +608,7 @@ class Bridge:
             if off is not None and not self.lockstep and len(self.att_age_ap_s) < 1_000_000:
                 # the attitude's own stamp (autopilot boot time) on our clock through the TIMESYNC offset
                 self.att_age_ap_s.append(t_us * 1e-6 - (self.meas.own.att_time_boot_ms * 1e6 - off) * 1e-9)
-        if self.hb_mode is not None and self.ap.is_control_mode(self.hb_mode):
+        if self.entry.in_control_mode():
             flags |= FLAG_OFFBOARD
         compute = time.perf_counter() - w0
         self.compute_s.append(compute)
@@ -669,20 +624,20 @@ class Bridge:
         """The bridge's geofence (bridge/geofence.py): checked while commanding; a breach stops the setpoints
         (PAUSED) and commands the configured action until the heartbeat shows it."""
         o = self.meas.own
-        if self._commanding():
+        if self.entry.commanding():
             why = self.fence.check(t_ms, o.position_m, o.velocity_mps)
             if why is not None:
                 self.counters["geofence_breaches"] = self.counters.get("geofence_breaches", 0) + 1
                 self._event(f"geofence breached: {why}: stopped sending setpoints, commanding "
-                            f"{self.fence.cfg.action}", self.hb_mode)  # fmt: skip
-                self.failsafe_mode = None
-                self._resuming = False
-                self._enter(Phase.PAUSED, why="geofence breached")
-        cmd = self.fence.action_due(t_ms, self.hb_mode)
+                            f"{self.fence.cfg.action}", self.entry.hb_mode)  # fmt: skip
+                now = time.monotonic()
+                self._do(self.entry.stay_out(now, "geofence breached"), now)
+        cmd = self.fence.action_due(t_ms, self.entry.hb_mode)
         if cmd is not None:
             self._command(cmd.command, *cmd.params)
         elif self.fence.action_confirmed_ms == t_ms:
-            self._event(f"geofence action confirmed: the autopilot is in {self.ap.mode_name(self.hb_mode)}", self.hb_mode)
+            hb_mode = self.entry.hb_mode
+            self._event(f"geofence action confirmed: the autopilot is in {self.ap.mode_name(hb_mode)}", hb_mode)
 
     def compute(self, t_us: int) -> TickResult:
         """The tick's computation at ``t_us``, no I/O (tick/control.py)."""
@@ -699,95 +654,9 @@ class Bridge:
         autopilot INVALID), so ground stations and SDKs list it as a component of this system."""
         self.outbox.heartbeat()
 
-    def _commanding(self) -> bool:
-        """Control setpoints go out in RUN, and while PX4's failsafe waits for them to come back."""
-        if self._await_heartbeat:
-            return False
-        return self.phase == Phase.RUN or (self._resuming and self.phase == Phase.RECOVER)
-
-    def _ticking(self) -> bool:
-        """The control tick runs (and the neighbour state goes out) once flying, also while paused or
-        recovering from a failsafe; setpoints go out only in RUN."""
-        if self.autopilot_off:
-            return False
-        return self.phase in (Phase.RUN, Phase.PAUSED, Phase.RECOVER) or self.failsafe_mode is not None
-
-    def _interval_requests(self) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
-        """SET_MESSAGE_INTERVAL requests as (message id, interval µs): (optional, essential). The
-        essential ones are the control-rate telemetry the controller reads each tick."""
-        c = self.cfg
-        interval = int(round(1e6 / (self.sc.controller.control_rate_hz if self.lockstep else c.telemetry_rate_hz)))
-        optional: list[tuple[int, int]] = []
-        if self.lockstep:
-            # the SITL's tick markers are the only SYSTEM_TIME we want; PX4's other default streams
-            # are unused here and would make every tick's burst longer (and TIMESYNC requests answered
-            # on the wall clock would make lockstep output differ between runs)
-            optional += [(m, -1) for m in LOCKSTEP_UNUSED_STREAMS if not (m == 105 and self.thrust.estimator is not None)]
-        if self.thrust.estimator is not None:
-            optional.append((105, interval))  # HIGHRES_IMU for the hover estimate
-        if self.flight is not None:  # the phase policy's facts: health, landed state, EKF (2 Hz)
-            optional += [(m, 500_000) for m in (1, 245, 193)]
-        return optional, [(31, interval), (32, interval)]  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED
-
     def _configure(self, now: float) -> None:
-        """Parameters, the EKF origin, then the stream rates in two rounds (COMMAND_ACK does not say
-        which stream it answers): first the optional streams, whose refusal is reported and flown
-        without; then the control-rate ones, which must all be ACCEPTED (a refusal is reported and
-        the round asked again every ``retry_s``; the vehicle is never armed without them)."""
-        c = self.cfg
-        optional, essential = self._interval_requests()
-        if self._interval_stage == 0 and not optional:
-            self._interval_stage = 1
-        res = self.acks.result(511)
-        if self._interval_stage == 0 and self.acks.pending(511) == 0 and self.acks.started(511):
-            refused = self.acks.refusals(511)
-            if refused:
-                self.counters["interval_refusals"] += 1
-                self._event(f"the autopilot refused {len(refused)} of {len(optional)} optional stream-rate requests "
-                            f"(SET_MESSAGE_INTERVAL for message ids {[m for m, _ in optional]}; MAV_RESULT "
-                            f"{sorted(set(refused))}): those streams stay at the autopilot's own rates")  # fmt: skip
-            self._interval_stage = 1
-            self.next_action = now  # the essential round at once
-            res = None
-        elif self._interval_stage == 1 and res not in (None, ACCEPTED, IN_PROGRESS):
-            self.counters["interval_refusals"] += 1
-            key = tuple(sorted(set(self.acks.refusals(511))))
-            if key not in self._interval_refusals_seen:
-                self._interval_refusals_seen.add(key)
-                self._event(f"the autopilot refused the control-rate telemetry (SET_MESSAGE_INTERVAL for "
-                            f"ATTITUDE_QUATERNION and LOCAL_POSITION_NED at {essential[0][1]} µs; MAV_RESULT {list(key)}): "
-                            f"the controller needs them; not arming, asking again every {c.retry_s:g} s")  # fmt: skip
-            self.acks.start(511)  # this round is over: the next one starts clean
-        if (self._interval_stage == 1 and res == ACCEPTED and self.params.done and not self.origin.wanted
-                and now - self.phase_since > 0.05):  # fmt: skip
-            self._enter(Phase.STREAM if self.flight is None else Phase.FLIGHT)
-            return
-        if now >= self.next_action:
-            if not self.params.done:
-                self._request_params()
-            if self.origin.wanted:
-                self._ask_origin()
-            if self._interval_stage == 0 and self.acks.started(511):
-                self._interval_stage = 1  # the optional round went unanswered for retry_s: fly without it
-            self.acks.start(511)
-            for msgid, us in optional if self._interval_stage == 0 else essential:
-                self._command(511, msgid, us, more=True)
-            self.next_action = now + c.retry_s
-
-    def _enter(self, phase: Phase, why: str = "") -> None:
-        """``why``: for PAUSED, what made the bridge stop commanding (the flight plan records it)."""
-        if phase == Phase.PAUSED and self.flight is not None:
-            # the plan's timeline leaves RUN too (HOLD: the autopilot or whoever took over has the vehicle);
-            # a paused vehicle's plan is not stepped (its mode is never overridden), so nothing is commanded
-            for a in self.flight.left_control(self.clock.shared_s(), f"the bridge stopped commanding: {why}"):
-                self._event(a.text)
-        if phase == Phase.ARM:
-            self.acks.start(400)  # an ACK from an earlier entry must not count for this one
-        elif phase == Phase.OFFBOARD:
-            self.acks.start(176)
-        self.phase = phase
-        self.phase_since = time.monotonic()
-        self.next_action = 0.0
+        """CONFIGURE (supervisor/setup.py): parameters, the EKF origin, the stream rates in two rounds."""
+        self._do(self.setup.step(now, self.entry.since, self.params.done, self.origin.wanted), now)
 
     def _sequence(self, now: float) -> None:
         c = self.cfg
@@ -809,25 +678,11 @@ class Bridge:
             ph = self.phase
         if ph in (Phase.FAILED, Phase.FLIGHT):
             return
-        if ph == Phase.RECOVER:
-            link_ok = self.inbox.health.fresh(now)
-            if self._resuming:
-                if link_ok and now - max(self.phase_since, self.inbox.health.back_at) > c.resume_wait_s:
-                    self._resuming = False
-                    self._event(f"{self.ap.label} has not returned to {self.ap.control_mode_name} by itself "
-                                f"{c.resume_wait_s:g} s into the failsafe: asking for it")  # fmt: skip
-                    self._enter(Phase.OFFBOARD)
-            elif link_ok:
-                self.reentries += 1
-                self._event(f"re-entry {self.reentries}: streaming setpoints before asking for "
-                            f"{self.ap.control_mode_name} again")  # fmt: skip
-                self._enter(Phase.STREAM)
-            return
         if ph == Phase.WAIT_HEARTBEAT:
-            if now - self.phase_since > c.heartbeat_timeout_s and now >= self.next_action:
+            if now - self.entry.since > c.heartbeat_timeout_s and now >= self.next_action:
                 other = ""
                 if self.foreign_sysids:
-                    seen = max(self.foreign_sysids, key=self.foreign_sysids.get)
+                    seen = max(self.foreign_sysids, key=self.foreign_sysids.__getitem__)
                     other = f"; heartbeats from system id {seen} arrive instead: {self.ap.sysid_advice(self.sysid, seen)}"
                 self.log(f"no heartbeat from sysid {self.sysid} on {c.autopilot_host}:{c.autopilot_port_base + self.i} yet{other}")
                 self.next_action = now + c.heartbeat_timeout_s
@@ -835,38 +690,8 @@ class Bridge:
         if ph == Phase.CONFIGURE:
             self._configure(now)
             return
-        if ph in (Phase.STREAM, Phase.ARM, Phase.OFFBOARD) or (ph == Phase.RUN and self.lockstep and self.last_tick_ms is None):
-            if now >= self._next_stream:
-                self._next_stream = now + 0.02  # 50 Hz before the controller runs
-                self._hover_setpoint()
-        # PX4: stream, arm, OFFBOARD. ArduPilot: stream, GUIDED, arm (arming needs GUIDED's position check,
-        # and an armed vehicle left on the ground auto-disarms: docs/autopilot-facts.md)
-        mode_first = self.ap.mode_before_arm
-        if ph == Phase.STREAM and now - self.phase_since >= c.offboard_stream_s:
-            self._enter(Phase.OFFBOARD if mode_first else Phase.ARM)
-        elif ph == Phase.ARM:
-            if self.acks.result(400) == ACCEPTED or self.hb_armed:
-                if mode_first:
-                    self._start_running("and armed")
-                else:
-                    self._enter(Phase.OFFBOARD)
-            elif now >= self.next_action:
-                cmd = self.ap.arm()
-                self._command(cmd.command, *cmd.params)
-                self.next_action = now + c.retry_s
-        elif ph == Phase.OFFBOARD:
-            if self.acks.result(176) == ACCEPTED:
-                # from the ACK on we are in the control mode: a mode change before the next heartbeat must count
-                self.hb_mode = self.ap.control_mode
-                self._offboard_ack_at = time.monotonic()
-                if mode_first and not self.hb_armed:
-                    self._enter(Phase.ARM)
-                else:
-                    self._start_running("accepted")
-            elif now >= self.next_action:
-                cmd = self.ap.set_control_mode()
-                self._command(cmd.command, *cmd.params)
-                self.next_action = now + c.retry_s
+        health = self.inbox.health
+        self._do(self.entry.step(now, health.fresh(now), health.back_at, self.lockstep and self.last_tick_ms is None), now)
 
     def _catch_up(self, late: float) -> None:
         """The loop stalled (the process was stopped or starved) for longer than bridge.link_loss_s: hear
@@ -887,26 +712,16 @@ class Bridge:
                 if len(got) < ep.max_datagrams:
                     break
         self._sequence(time.monotonic())
-        if self.phase == Phase.RUN and not self.cfg.reenter_after_failsafe:
-            # the autopilot may have failed over during the stall without a heartbeat saying so yet, and PX4
-            # returns to OFFBOARD on the first setpoint: with re-entry off, wait for a fresh heartbeat
-            self._await_heartbeat = True
+        self.entry.stalled()
 
     def _start_running(self, how: str) -> None:
         """In the control mode and armed: the controller's setpoints go out from the next tick."""
-        self.log(f"{self.ap.control_mode_name} {how}; running the rendezvous controller")
-        if self.failsafe_mode is not None:
-            self.counters["offboard_reentries"] += 1
-            self._event(f"re-entered {self.ap.control_mode_name} after the failsafe")
-            self.failsafe_mode = None
-        self.hb_mode = self.ap.control_mode
-        self._enter(Phase.RUN)
-        self._next_tick = time.monotonic()
+        now = time.monotonic()
+        self._do(self.entry.start_running(how, now), now)
 
     # --- flight phases (bridge.phases: rdv_mav/bridge/supervisor/flight.py decides, this only carries it out) ---
     def _flight_init(self, sc: Scenario, key_dir) -> None:
         pc = self.cfg.phases
-        self.facts = Facts()
         agreement = StartAgreement(sc.n, self.vid)
         self.flight = FlightPlan(pc, self.ap, agreement, retry_s=self.cfg.retry_s,
                                  max_arm_attempts=self.cfg.max_arm_attempts, offboard_stream_s=self.cfg.offboard_stream_s)  # fmt: skip
@@ -925,29 +740,12 @@ class Bridge:
         fl, t = self.flight, self.clock.shared_s()
         if self.phase == Phase.FAILED and fl.phase != FlightPhase.FAILED:
             fl.fail(t, self.failure or "the bridge failed")
-        if not (self.lockstep and self._ticking() and self.last_tick_ms is not None):
+        if not (self.lockstep and self.entry.ticking(self.autopilot_off) and self.last_tick_ms is not None):
             self._flight_announce(t)  # once ticking in lockstep, it goes in the tick's datagram
         if self.phase != Phase.FLIGHT and not (self.phase in (Phase.RUN, Phase.PAUSED, Phase.RECOVER) and fl.phase == FlightPhase.RUN):
             return
         self.facts.z_m = self.meas.own.position_m[2] if self.meas.own.t_pos_us is not None else None
-        for a in fl.step(t, self.facts):
-            if a.kind == Do.COMMAND:
-                self._command(a.command.command, *a.command.params)
-            elif a.kind == Do.EVENT:
-                self._event(a.text)
-            elif a.kind == Do.STREAM and self.facts.armed and now >= self._next_stream:
-                self._next_stream = now + 0.02  # 50 Hz hover setpoints, armed only: PX4 needs them for OFFBOARD
-                self._hover_setpoint()
-            elif a.kind == Do.HANDOVER:
-                if self.ap.mode_before_arm:
-                    self._start_running("entered and armed before the take-off")
-                else:
-                    self._enter(Phase.OFFBOARD)  # hover setpoints flowing: DO_SET_MODE, then RUN on its ACK
-            elif a.kind == Do.STOP and self.phase in (Phase.RUN, Phase.OFFBOARD, Phase.PAUSED, Phase.RECOVER):
-                self._enter(Phase.FLIGHT)  # no more setpoints from this tick on: the autopilot flies
-            elif a.kind == Do.FAILED:
-                self.failure = a.text
-                self._enter(Phase.FAILED)
+        self._do(fl.step(t, self.facts), now)
 
     def _flight_announce(self, t_s: float) -> None:
         """RDV_PHASE to the graph neighbours, at bridge.phases.announce_hz on the shared clock."""
@@ -980,7 +778,7 @@ class Bridge:
                 now = time.monotonic()
                 last_pass = now
                 timeout = 0.01
-                if not self.lockstep and self._ticking():
+                if not self.lockstep and self.entry.ticking(self.autopilot_off):
                     timeout = max(0.0, self._next_tick - now)
                 stream = self.ap_stream
                 if stream is not None:
@@ -999,7 +797,7 @@ class Bridge:
                     self._catch_up(now - last_pass)  # the process was stopped or starved: hear first, then act
                     now = time.monotonic()
                 self._sequence(now)
-                if not self.lockstep and self._ticking() and now >= self._next_tick:
+                if not self.lockstep and self.entry.ticking(self.autopilot_off) and now >= self._next_tick:
                     late = now - self._next_tick
                     if late > self.period:
                         self.counters["overruns"] += 1

@@ -7,6 +7,7 @@ running bridge keeps on disk (docs/outputs.md). Reads the bridge's jobs, changes
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import asdict
 from typing import Any
 
 
@@ -17,6 +18,11 @@ def pct(xs: Sequence[float], scale: float = 1.0) -> dict | None:
     s = sorted(xs)
     n = len(s)
     return {"p50": scale * s[n // 2], "p99": scale * s[min(n - 1, int(0.99 * n))], "max": scale * s[-1], "n": n}
+
+
+def counters(b: Any) -> dict:
+    """The bridge's counters: the shared table and each job's own (the supervisor's entry plan)."""
+    return {**b.counters, **asdict(b.entry_counters)}
 
 
 def _flight_phase(b: Any) -> dict:
@@ -33,7 +39,7 @@ def partial_summary(b: Any) -> dict:
     """What a running bridge keeps on disk (cheap: no percentiles over the run's samples)."""
     return {"component": "bridge", "vehicle": b.vid, "system_id": b.sysid, "clock": b.clock.kind,
             "autopilot": b.cfg.autopilot, "phase": b.phase.value, **_flight_phase(b),
-            "counters": dict(b.counters),
+            "counters": counters(b),
             "time_in_offboard_s": b.control_clock.seconds, "failure": b.failure,
             "mode_events": list(b.mode_events),
             **({"flight_phases": _flight_report(b)} if b.flight is not None else {})}  # fmt: skip
@@ -58,7 +64,7 @@ def summary(b: Any) -> dict:
         "autopilot": b.cfg.autopilot,
         "phase": b.phase.value,
         **_flight_phase(b),
-        "counters": b.counters,
+        "counters": counters(b),
         "guard": {"nonfinite_replaced_by_hover": b.gstats.nonfinite, "clipped": b.gstats.clipped},
         **({"demand": b.gstats.demand_report()} if b.gstats.demand is not None else {}),
         "loop_period_ms": pct(b.tick_intervals_s, 1e3),

@@ -23,7 +23,11 @@ class Do(StrEnum):
     HANDOVER = "handover"  # the flight plan hands the vehicle to the rendezvous controller
     START = "start"  # the controller's setpoints go out from the next tick (realtime: restart the tick grid)
     STOP = "stop"  # stop commanding: the autopilot flies (the flight plan's HOLD / LAND)
+    PAUSE = "pause"  # the bridge stopped commanding in RUN, ``text`` why (the flight plan records it)
     FAILED = "failed"  # ``text`` is the failure; nothing more is tried
+    PARAMS = "params"  # the link set-up: (re)send the parameter sets and reads still unconfirmed
+    ORIGIN = "origin"  # the link set-up: ask for the autopilot's EKF origin (GPS_GLOBAL_ORIGIN)
+    CONFIGURED = "configured"  # the link set-up is confirmed: on to the entry (or the flight plan)
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,6 +36,7 @@ class Action:
     command: Command | None = None
     text: str = ""
     mode: int | None = None  # EVENT: the autopilot custom mode the event is about
+    more: bool = False  # COMMAND: another request of the ACK round the plan began (CommandAcks.start)
 
 
 def event(text: str, mode: int | None = None) -> Action:
