@@ -24,13 +24,14 @@ import errno
 import os
 import re
 import select
+import selectors
 import socket
 import termios
 import time
 import tty
 from collections import deque
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, cast
 
 from rdv_mav.bridge.links import UdpEndpoint
 from rdv_mav.mavlink import dialect as mavlink
@@ -130,7 +131,7 @@ _START = re.compile(rb"[\xfd\xfe]")
 _MCRF4XX = getattr(mavlink, "mcrf4xx", None)  # fastcrc's C CRC when installed (pymavlink uses it too)
 
 
-def _crc(data, extra: int) -> int:
+def _crc(data: bytes | bytearray, extra: int) -> int:
     """CRC-16/MCRF4XX of ``data`` then the CRC extra byte (MAVLink's checksum)."""
     if _MCRF4XX is not None:
         return _MCRF4XX(bytes((extra,)), _MCRF4XX(data, 0xFFFF))
@@ -248,13 +249,13 @@ class StreamParser:
 class UdpOutEndpoint(UdpEndpoint):
     """``udpout://``: an OS-chosen local port; the autopilot is the configured address (fixed)."""
 
-    def __init__(self, url: LinkUrl, **caps) -> None:
+    def __init__(self, url: LinkUrl, **caps: int) -> None:
         try:
-            ip = socket.getaddrinfo(url.host, url.port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+            ip = _resolve_ipv4(url.host, url.port, socket.SOCK_DGRAM)
         except OSError as e:
             raise OSError(f"udpout: cannot resolve {url.host!r}: {e}") from None
         super().__init__("0.0.0.0", 0, **caps)
-        self.fixed_peer: Addr | None = (ip, url.port)
+        self.fixed_peer = (ip, url.port)
         self.url = url
 
 
@@ -284,8 +285,8 @@ class StreamEndpoint:
         self.fd: int | None = None  # the connected stream's descriptor
         self.sock: socket.socket | None = None
         self.listener: socket.socket | None = None
-        self.sel = None
-        self.sel_data = None
+        self.sel: selectors.BaseSelector | None = None
+        self.sel_data: object = None
         self.tx = bytearray()
         self._bytes_left = max_bytes
         self._frames_left = max_datagrams
@@ -306,7 +307,7 @@ class StreamEndpoint:
         self.tx_link_down = 0
         if url.scheme == "tcpout":
             try:
-                ip = socket.getaddrinfo(url.host, url.port, socket.AF_INET, socket.SOCK_STREAM)[0][4][0]
+                ip = _resolve_ipv4(url.host, url.port, socket.SOCK_STREAM)
             except OSError as e:
                 raise OSError(f"tcpout: cannot resolve {url.host!r}: {e}") from None
             self.remote = (ip, url.port)
@@ -328,7 +329,7 @@ class StreamEndpoint:
             raise ValueError(f"not a byte stream: {url}")
 
     # --- selector and pass bookkeeping ---
-    def register(self, sel, data) -> None:
+    def register(self, sel: selectors.BaseSelector, data: object) -> None:
         self.sel, self.sel_data = sel, data
         if self.listener is not None:
             sel.register(self.listener, 1, data)  # selectors.EVENT_READ
@@ -390,10 +391,11 @@ class StreamEndpoint:
         self._check_connect(now)
 
     def _check_connect(self, now: float) -> None:
-        s = self.sock
+        s, since = self.sock, self._connecting_since
+        assert s is not None and since is not None  # both set by _open; service() calls this only while connecting
         _, w, _ = select.select([], [s], [], 0.0)
         if not w:
-            if now - self._connecting_since > CONNECT_TIMEOUT_S:
+            if now - since > CONNECT_TIMEOUT_S:
                 self._connecting_since = None
                 self.sock = None
                 s.close()
@@ -409,6 +411,7 @@ class StreamEndpoint:
         self._connected(s.fileno(), s)
 
     def _accept(self) -> None:
+        assert self.listener is not None  # tcpin: opened in __init__, None only after close()
         try:
             conn, (host, port) = self.listener.accept()
         except OSError:
@@ -424,7 +427,7 @@ class StreamEndpoint:
             self.peer = self.fixed_peer
         self.connects += 1
         again = f" after {self._failures} failed attempts" if self._failures else ""
-        self.log(f"autopilot link {self.url}: connected{again}" + (f" (peer {self.peer[0]}:{self.peer[1]})" if self.url.scheme == "tcpin" else ""))
+        self.log(f"autopilot link {self.url}: connected{again}" + (f" (peer {_host_port(self.peer)})" if self.url.scheme == "tcpin" else ""))
         self._failures = 0
         self.parser.buf.clear()  # a new stream: no partial frame carries over
         self._watch(fd, True)
@@ -447,16 +450,18 @@ class StreamEndpoint:
         self.tx.clear()
         self.disconnects += 1
         if self.url.scheme == "tcpin":
-            self.log(f"autopilot link {self.url}: connection from {self.peer[0]}:{self.peer[1]} closed ({why}); listening")
+            self.log(f"autopilot link {self.url}: connection from {_host_port(self.peer)} closed ({why}); listening")
             self.peer = None
         else:
             self._failed(self.clock(), f"connection lost ({why})")
 
     # --- reading and writing ---
-    def read(self) -> list[tuple[bytes, Addr]]:
+    def read(self) -> list[tuple[bytes, Addr | None]]:
+        """Frames with the connection's address (``peer``); None (tcpin) for frames still pending
+        when the connection dropped, which clears ``peer``."""
         if self.listener is not None:
-            self._refuse_or_accept()
-        out: list[tuple[bytes, Addr]] = []
+            self._refuse_or_accept(self.listener)
+        out: list[tuple[bytes, Addr | None]] = []
         pend = self.pending
         while self.fd is not None and len(pend) < self._frames_left and self._bytes_left > 0:
             try:
@@ -483,12 +488,12 @@ class StreamEndpoint:
             self.deferred_frames_max = max(self.deferred_frames_max, len(pend))
         return out
 
-    def _refuse_or_accept(self) -> None:
+    def _refuse_or_accept(self, listener: socket.socket) -> None:
         if self.fd is None:
             self._accept()
             return
         try:
-            extra, _ = self.listener.accept()
+            extra, _ = listener.accept()
         except OSError:
             return
         extra.close()  # one autopilot per link: later clients are turned away (counted)
@@ -500,7 +505,7 @@ class StreamEndpoint:
         r, _, _ = select.select([self.fd], [], [], 0.0)
         return bool(r)
 
-    def sendto(self, data: bytes, addr) -> None:
+    def sendto(self, data: bytes, addr: Addr) -> None:
         if self.fd is None or addr != self.peer:
             self.tx_link_down += self.fd is None  # sent while (re)connecting: lost, as on a cut wire
             return
@@ -511,6 +516,7 @@ class StreamEndpoint:
         self._flush()
 
     def _flush(self) -> None:
+        assert self.fd is not None  # called only while connected (service, sendto)
         try:
             n = os.write(self.fd, self.tx)
         except (BlockingIOError, InterruptedError):
@@ -560,15 +566,24 @@ def _raw_serial(fd: int, baud: int) -> None:
     termios.tcsetattr(fd, termios.TCSANOW, a)
 
 
+def _resolve_ipv4(host: str, port: int, kind: socket.SocketKind) -> str:
+    """getaddrinfo's first IPv4 address for ``host`` (an AF_INET sockaddr is ``(address, port)``)."""
+    return cast(str, socket.getaddrinfo(host, port, socket.AF_INET, kind)[0][4][0])
+
+
+def _host_port(addr: Addr | None) -> str:
+    """``host:port`` of a tcpin peer for a log line."""
+    assert addr is not None  # tcpin: set by _accept, cleared only after the line that names it
+    return f"{addr[0]}:{addr[1]}"
+
+
 def open_autopilot_link(url: LinkUrl, *, rcvbuf: int, max_datagrams: int, max_bytes: int, stream_max_bytes: int,
-                        log: Callable[[str], None]):  # fmt: skip
+                        log: Callable[[str], None]) -> UdpEndpoint | StreamEndpoint:  # fmt: skip
     """The endpoint for ``url``: a UdpEndpoint (udpin), UdpOutEndpoint or StreamEndpoint. Every one has
     ``fixed_peer`` (the autopilot's address when the URL names it, else None) and ``read``/``sendto``."""
     caps = {"rcvbuf": rcvbuf, "max_datagrams": max_datagrams, "max_bytes": max_bytes}
     if url.scheme == "udpin":
-        ep = UdpEndpoint(url.host, url.port, **caps)
-        ep.fixed_peer = None
-        return ep
+        return UdpEndpoint(url.host, url.port, **caps)  # fixed_peer None: the address is learnt
     if url.scheme == "udpout":
         return UdpOutEndpoint(url, **caps)
     return StreamEndpoint(url, max_datagrams=max_datagrams, max_bytes=stream_max_bytes, log=log)

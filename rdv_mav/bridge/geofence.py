@@ -39,9 +39,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from rdv_mav.bridge.autopilot.base import CMD_DO_SET_MODE, Command
 from rdv_mav.config import ConfigError
+from rdv_mav.geometry import Vec3
+
+if TYPE_CHECKING:
+    from rdv_mav.config import Scenario
+    from rdv_mav.config.reader import Table
 
 ACTIONS = ("hold", "land", "rtl")
 PX4_GF_ACTION = {"hold": 2, "rtl": 3, "land": 5}
@@ -70,7 +76,7 @@ class GeofenceConfig:
     offboard_loss_timeout_s: float = 0.0  # 0 leaves it alone
 
 
-def parse_geofence(bridge, sc, autopilot: str) -> GeofenceConfig | None:
+def parse_geofence(bridge: Table, sc: Scenario, autopilot: str) -> GeofenceConfig | None:
     """The geofence and offboard-loss tables of ``[bridge]`` (a :class:`~rdv_mav.config.reader.Table`),
     or None when neither sets anything (the bridge then behaves exactly as before)."""
     if not (bridge.has("geofence") or bridge.has("offboard_loss")):
@@ -106,7 +112,7 @@ def parse_geofence(bridge, sc, autopilot: str) -> GeofenceConfig | None:
     return cfg
 
 
-def breach_reason(cfg: GeofenceConfig, position_ned_m, velocity_ned_mps, *, floor_armed: bool) -> str | None:
+def breach_reason(cfg: GeofenceConfig, position_ned_m: Vec3, velocity_ned_mps: Vec3, *, floor_armed: bool) -> str | None:
     """Why this position and velocity (shared NED frame) are outside the fence, or None."""
     alt = -position_ned_m[2]
     if alt > cfg.altitude_max_m:
@@ -122,7 +128,7 @@ def breach_reason(cfg: GeofenceConfig, position_ned_m, velocity_ned_mps, *, floo
     return None
 
 
-def autopilot_fence_params(cfg: GeofenceConfig, autopilot: str, home_ned_m) -> dict[str, float]:
+def autopilot_fence_params(cfg: GeofenceConfig, autopilot: str, home_ned_m: Vec3) -> dict[str, float]:
     """The parameters that put this fence (loosened by the margin and the home offset) and the
     offboard-loss action into the autopilot (module docstring)."""
     out: dict[str, float] = {}
@@ -180,7 +186,7 @@ class GeofenceMonitor:
     def breached(self) -> bool:
         return self.breach is not None
 
-    def check(self, t_ms: int, position_ned_m, velocity_ned_mps) -> str | None:
+    def check(self, t_ms: int, position_ned_m: Vec3, velocity_ned_mps: Vec3) -> str | None:
         """A new breach's reason (once), else None. Call only while the bridge commands."""
         if not self.cfg.enabled or self.breach is not None:
             return None

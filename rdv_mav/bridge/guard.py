@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from rdv_mav.control.demand import DemandBounds, DemandLimits, DemandPeaks
 from rdv_mav.geometry import Vec3
+
+if TYPE_CHECKING:
+    from rdv_mav.config import Scenario
 
 FLAG_SENT, FLAG_NONFINITE, FLAG_CLIPPED, FLAG_OFFBOARD = 1, 2, 4, 8
 
@@ -30,7 +34,7 @@ class GuardStats:
     demand_bounds: DemandBounds | None = None
 
     @classmethod
-    def for_scenario(cls, sc, vehicle: int) -> GuardStats:
+    def for_scenario(cls, sc: Scenario, vehicle: int) -> GuardStats:
         """Stats for 1-based ``vehicle``; demand peaks recorded only when the scenario has ``[limits]``."""
         if sc.limits is None:  # [limits] as parse_scenario kept it (D84)
             return cls()

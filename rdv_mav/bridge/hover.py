@@ -132,7 +132,7 @@ class HoverEstimator:
         y = -az
         last, self._last = self._last, (t_s, y, x)
         gap = 0.0 if last is None else t_s - last[0]
-        if not 0.0 < gap <= 0.1 or abs(y - last[1]) > self.o.max_jerk_mps3 * gap \
+        if last is None or not 0.0 < gap <= 0.1 or abs(y - last[1]) > self.o.max_jerk_mps3 * gap \
                 or abs(x - last[2]) > self.o.max_thrust_rate_per_s * gap:  # fmt: skip
             self.rejected_transient += 1  # no steady pair yet, the motors spinning up, or the setpoint moving
             return False

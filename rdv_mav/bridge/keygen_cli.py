@@ -12,7 +12,7 @@ import sys
 from rdv_mav.cli_args import add_scenario_args
 
 
-def add_parser(sub) -> argparse.ArgumentParser:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "keygen",
         help="make the MAVLink 2 signing key files a scenario names",

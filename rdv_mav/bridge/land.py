@@ -15,11 +15,17 @@ import argparse
 import socket
 import sys
 import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from rdv_mav.cli_args import add_scenario_args
 
+if TYPE_CHECKING:
+    from rdv_mav.bridge.config import BridgeConfig
+    from rdv_mav.config import Scenario
 
-def add_parser(sub) -> argparse.ArgumentParser:
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = sub.add_parser("land", help="tell a running swarm (bridge.phases on) to land, every vehicle",
                        description="Send the land-all request (RDV_PHASE, signed when bridge.signing_key_dir is "
                        "set) to every bridge's neighbour port, from bridge.phases.operator_host:operator_port.")  # fmt: skip
@@ -30,7 +36,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def send_land(sc, cfg, *, seq: int = 1, repeat: int = 3, log=print) -> int:
+def send_land(sc: Scenario, cfg: BridgeConfig, *, seq: int = 1, repeat: int = 3,
+              log: Callable[[str], None] = print) -> int:
     """Send the request; the number of datagrams sent."""
     from rdv_mav.mavlink import dialect as mavlink
     from rdv_mav.mavlink.signing import Signer, operator_key_path, resolve_key_dir

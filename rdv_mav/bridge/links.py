@@ -42,6 +42,7 @@ class UdpEndpoint:
         self.datagrams = 0
         self.bytes = 0
         self.deferred = 0  # reads that stopped at the cap with more waiting
+        self.fixed_peer: Addr | None = None  # the autopilot's address when a connection URL names it (udpout)
 
     def read(self) -> list[tuple[bytes, Addr]]:
         out: list[tuple[bytes, Addr]] = []
@@ -97,9 +98,10 @@ class AutopilotAuthority:
 
     @property
     def address(self) -> Addr | None:
+        # the lock is the _UNLOCKED sentinel or an address believe() took (None only in a replay): object to mypy
         return None if self.lock is _UNLOCKED else self.lock  # type: ignore[return-value]
 
-    def admit(self, addr, now: float) -> bool:
+    def admit(self, addr: Addr | None, now: float) -> bool:
         """Before parsing: may a datagram from ``addr`` be looked at?"""
         if self.lock is _UNLOCKED or addr == self.lock:
             return True
@@ -108,9 +110,10 @@ class AutopilotAuthority:
         self.wrong_source += 1
         return False
 
-    def believe(self, addr, is_heartbeat: bool, now: float) -> tuple[bool, bool]:
+    def believe(self, addr: Addr | None, is_heartbeat: bool, now: float) -> tuple[bool, bool]:
         """A valid frame from our autopilot's system id and component 1 arrived from ``addr``:
-        ``(use it, the lock moved)``. Before the lock only heartbeats count."""
+        ``(use it, the lock moved)``. Before the lock only heartbeats count. ``addr`` is None for a
+        replayed frame (no address recorded) or a tcpin frame left over from a dropped connection."""
         if addr == self.lock:
             self.last_heard = now
             return True, False

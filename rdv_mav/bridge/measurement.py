@@ -19,11 +19,15 @@ from __future__ import annotations
 import math
 from array import array
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from rdv_mav.control.inputs import LocalInput
 from rdv_mav.control.separation import SafetyNeighbour, stale_ball
 from rdv_mav.geometry import Quat, Vec3, quat_mul, quat_normalize, quat_to_rot
 from rdv_mav.measurement.absolute import AbsoluteMeasurement, build_local_input
+
+if TYPE_CHECKING:
+    from rdv_mav.bridge.config import BridgeConfig
 
 
 @dataclass(slots=True)
@@ -79,7 +83,7 @@ class NeighbourLimits:
     send_rate_hz: float  # the senders' message rate: a seq jump beyond 2 Δt rate + 8 is a reset
 
     @classmethod
-    def from_config(cls, cfg, send_rate_hz: float) -> NeighbourLimits:
+    def from_config(cls, cfg: BridgeConfig, send_rate_hz: float) -> NeighbourLimits:
         """From a :class:`rdv_mav.bridge.config.BridgeConfig` (its ``neighbour_*`` fields)."""
         return cls(int(round(cfg.neighbour_future_tolerance_s * 1e6)), cfg.neighbour_max_position_m,
                    cfg.neighbour_max_speed_mps, cfg.neighbour_max_accel_mps2, cfg.neighbour_max_thrust_N,
@@ -375,6 +379,7 @@ class BridgeMeasurement:
         report growing with the age (:func:`stale_ball`), which the guard keeps out of alone. Fading
         never removes a vehicle; one never heard from cannot be guarded against (counted)."""
         sm = self.safety
+        assert sm is not None  # build() calls this only with a safety model
         R = me.R
         xi, vi = me.position_m, me.velocity_mps
         out = []

@@ -15,8 +15,10 @@ from __future__ import annotations
 import socket
 import struct
 from collections.abc import Mapping, Sequence
+from typing import cast
 
 from rdv_mav.bridge.measurement import NeighbourSample, NeighbourTable
+from rdv_mav.geometry import Quat, Vec3
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import msgid_v2, split_frames
 from rdv_mav.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, Verifier, crc_x25
@@ -32,11 +34,12 @@ DROP_REASONS = ("wrong_source", "not_mavlink2", "not_neighbour_message", "bad_cr
 def peer_addresses(peer_hosts: Sequence[str], neighbour_port_base: int, vehicle_ids: Sequence[int]) -> dict[int, tuple[str, int]]:
     """Vehicle id -> the (IPv4 address, port) its bridge sends from (= where it listens):
     ``bridge.peer_hosts[j-1]``, resolved once, and ``neighbour_port_base + j - 1``."""
-    out = {}
+    out: dict[int, tuple[str, int]] = {}
     for j in vehicle_ids:
         host, port = peer_hosts[j - 1], neighbour_port_base + j - 1
         try:
-            ip = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+            # an AF_INET sockaddr is (address, port)
+            ip = cast(str, socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0])
         except OSError as e:
             raise ValueError(f"bridge.peer_hosts[{j - 1}] = {host!r}: cannot resolve it ({e}); give an IPv4 address "
                              "or a name this machine resolves") from None  # fmt: skip
@@ -70,7 +73,7 @@ class NeighbourLink:
         self.drops = dict.fromkeys(DROP_REASONS, 0)
         self.accepted = 0
 
-    def source(self, addr) -> int | None:
+    def source(self, addr: tuple[str, int]) -> int | None:
         """The neighbour whose configured address ``addr`` is (0 without an address check), or None
         (counted as ``wrong_source``). Cheap: call it before parsing or logging the datagram."""
         if self.peer_of is None:
@@ -80,7 +83,7 @@ class NeighbourLink:
             self.drops["wrong_source"] += 1
         return j
 
-    def datagram(self, data: bytes, addr, rx_us: int) -> int:
+    def datagram(self, data: bytes, addr: tuple[str, int], rx_us: int) -> int:
         """One datagram from the neighbour socket; the number of samples the table accepted."""
         j = self.source(addr)
         if j is None:
@@ -121,8 +124,8 @@ class NeighbourLink:
         return self.offer(f[5], v[17], v[0], v[4], (v[1], v[2], v[3]), (v[5], v[6], v[7]), (v[8], v[9], v[10], v[11]),
                           (v[12], v[13], v[14]), v[15], v[16], rx_us, peer)  # fmt: skip
 
-    def offer(self, src_sysid: int, vid: int, t_us: int, seq: int, pos, vel, q, w, u: float, u_dot: float,
-              rx_us: int | None, peer: int = 0) -> bool:  # fmt: skip
+    def offer(self, src_sysid: int, vid: int, t_us: int, seq: int, pos: Vec3, vel: Vec3, q: Quat, w: Vec3, u: float,
+              u_dot: float, rx_us: int | None, peer: int = 0) -> bool:  # fmt: skip
         """A decoded sample (the daemon's fast decoder path): its vehicle id must be the one whose
         system id sent it (and the peer whose address it came from); then the table decides."""
         if not (1 <= vid <= len(self.system_ids)) or self.system_ids[vid - 1] != src_sysid or (peer and vid != peer):

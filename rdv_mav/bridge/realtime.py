@@ -22,7 +22,12 @@ import ctypes
 import ctypes.util
 import gc
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rdv_mav.config.reader import Table
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 
@@ -71,7 +76,7 @@ class LoopGc:
                 gc.enable()
 
 
-def apply(opts: RealtimeOptions, log) -> dict:
+def apply(opts: RealtimeOptions, log: Callable[[str], None]) -> dict:
     """Apply what ``opts`` asks for to the calling process; returns what took effect (summary.json)."""
     report: dict = {"enabled": opts.enabled}
     if not opts.enabled:
@@ -94,7 +99,7 @@ def _mlockall() -> None:
         raise OSError(e, os.strerror(e))
 
 
-def _try(log, what: str, fn) -> bool:
+def _try(log: Callable[[str], None], what: str, fn: Callable[[], object]) -> bool:
     try:
         fn()
         return True
@@ -104,7 +109,7 @@ def _try(log, what: str, fn) -> bool:
         return False
 
 
-def parse_realtime(t) -> RealtimeOptions:
+def parse_realtime(t: Table) -> RealtimeOptions:
     """``[bridge.realtime]`` (``t``: the bridge Table's sub-table)."""
     cpus = t.raw("cpus", [])
     if not (isinstance(cpus, list) and all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c < 4096 for c in cpus)):

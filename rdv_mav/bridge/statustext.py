@@ -69,6 +69,7 @@ class AutopilotVoice:
         return "the autopilot gave no reason (no STATUSTEXT)"
 
     def _report(self, now: float) -> Refusal:
+        assert self.pending is not None  # called only with a refusal pending
         command, code, _ = self.pending
         self.pending = None
         result = MAV_RESULT.get(code, str(code))

@@ -57,11 +57,13 @@ class TimeSync:
         rtt = sorted(self.all_rtt_ns)
         best = min(zip(self.all_rtt_ns, self.all_offset_ns))
         low = [o for r, o in zip(self.all_rtt_ns, self.all_offset_ns) if r <= 2 * rtt[0] + 200_000]
+        offset_ns = self.offset_ns
+        assert offset_ns is not None  # a reply was sampled (all_rtt_ns is not empty)
         return {
             "requests": self.requests,
             "replies": self.replies,
             "unmatched": self.unmatched,
-            "offset_s": self.offset_ns * 1e-9,  # the current estimate (lowest round trip of the window)
+            "offset_s": offset_ns * 1e-9,  # the current estimate (lowest round trip of the window)
             "offset_best_rtt_s": best[1] * 1e-9,
             "offset_spread_low_rtt_ms": (max(low) - min(low)) * 1e-6,  # offsets of the near-minimum round trips
             "rtt_ms": {"min": rtt[0] * 1e-6, "p50": rtt[len(rtt) // 2] * 1e-6, "max": rtt[-1] * 1e-6, "n": len(rtt)},

@@ -46,6 +46,7 @@ class Px4Adapter(AutopilotAdapter):
     def takeoff(self, alt_above_home_m: float, home_amsl_m: float | None) -> Command:
         """MAV_CMD_NAV_TAKEOFF: param7 is AMSL (NaN would mean MIS_TAKEOFF_ALT above home), lat/lon NaN:
         here (docs/autopilot-facts.md §2.20)."""
+        assert home_amsl_m is not None  # takeoff_needs_home: the flight plan waits for home's altitude
         nan = float("nan")
         return Command(CMD_NAV_TAKEOFF, (nan, 0.0, 0.0, nan, nan, nan, home_amsl_m + alt_above_home_m))
 
