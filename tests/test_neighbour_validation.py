@@ -17,6 +17,7 @@ from rdv_mav.bridge.config import parse_bridge
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourLimits, NeighbourSample, NeighbourTable
 from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.mavlink import dialect as mavlink
+from rdv_mav.mavlink.fastcodec import split_frames
 from rdv_mav.scenarios.load import load_scenario
 
 PAPER = "configs/paper_table1.toml"
@@ -278,9 +279,15 @@ def test_over_udp_the_genuine_sender_is_back_within_a_second_after_one_hostile_p
         dst = rx.getsockname()
 
         def deliver(sock, data, rx_us):
+            """As the bridge's neighbour socket: the source address first, then each frame."""
             sock.sendto(data, dst)
             d, addr = rx.recvfrom(65536)
-            return link.datagram(d, addr, rx_us)
+            j = link.source(addr)
+            if j is None:
+                return 0
+            frames = split_frames(d)
+            assert frames is not None
+            return sum(link.frame(f, rx_us, j) for f in frames)
 
         for k in range(50):
             g = genuine(k)

@@ -527,10 +527,6 @@ class StreamEndpoint:
             return
         del self.tx[:n]
 
-    @property
-    def has_pending(self) -> bool:
-        return bool(self.pending)
-
     def close(self) -> None:
         if self.fd is not None:
             self._watch(self.fd, False)

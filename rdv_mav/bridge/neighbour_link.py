@@ -83,13 +83,6 @@ class NeighbourLink:
             self.drops["wrong_source"] += 1
         return j
 
-    def datagram(self, data: bytes, addr: tuple[str, int], rx_us: int) -> int:
-        """One datagram from the neighbour socket; the number of samples the table accepted."""
-        j = self.source(addr)
-        if j is None:
-            return 0
-        return self.frames(data, rx_us, j)
-
     def frames(self, data: bytes, rx_us: int, peer: int = 0) -> int:
         """The frames of one datagram that already passed the source check (``peer``: the vehicle
         id its address belongs to, 0 = any); also the path of a replay, which has no addresses."""
