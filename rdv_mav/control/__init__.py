@@ -13,7 +13,6 @@ _WHERE = {
     "ClassConditionError": "errors",
     "check_gain_condition": "graph",
     "check_weights": "graph",
-    "edges_to_weights": "graph",
     "LocalInput": "inputs",
     "NeighbourInput": "inputs",
     "RateCommand": "inputs",

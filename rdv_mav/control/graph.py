@@ -60,14 +60,3 @@ def check_gain_condition(vehicle_id: int, weight_sum: float, alpha_N: float, dri
             f"vehicle {vehicle_id}: gain condition violated: 2·Σ_j a_{vehicle_id}j{extra} = {lhs:g} "
             f"must be < ‖α w‖ = {alpha_N:g} N (lower the weights or raise alpha_w_N)"
         )
-
-
-def edges_to_weights(n: int, edges: Sequence[Sequence[int]], edge_weights: Sequence[float] | None = None) -> list[list[float]]:
-    """Dense symmetric weight matrix from 1-based undirected edges."""
-    w = [[0.0] * n for _ in range(n)]
-    for k, e in enumerate(edges):
-        i, j = int(e[0]) - 1, int(e[1]) - 1
-        a = 1.0 if edge_weights is None else float(edge_weights[k])
-        w[i][j] = a
-        w[j][i] = a
-    return w

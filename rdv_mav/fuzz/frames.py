@@ -207,7 +207,3 @@ def random_frame(rnd: Random, msgids: list[int], *, sysid: int = 2, compid: int 
             vals.append(rnd.randint(max(lo, 0), min(hi, 1000)) if rnd.random() < 0.7 else rnd.randint(lo, hi))
     f.set_values(vals)
     return f
-
-
-def all_msgids() -> list[int]:
-    return sorted(mavlink.mavlink_map)

@@ -1,4 +1,4 @@
-"""Geodetic <-> local NED for the swarm's shared frame (docs/bridge.md, "The shared frame").
+"""Geodetic -> local NED for the swarm's shared frame (docs/bridge.md, "The shared frame").
 
 A local-tangent-plane approximation on a sphere of the WGS-84 equatorial radius: north =
 Δlat R, east = Δlon R cos(lat0), down = -Δalt. Over the few kilometres a swarm spans its error
@@ -19,11 +19,3 @@ def ned_from_geodetic(lat_deg: float, lon_deg: float, alt_m: float, lat0_deg: fl
     n = math.radians(lat_deg - lat0_deg) * EARTH_RADIUS_M
     e = math.radians(lon_deg - lon0_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
     return (n, e, alt0_m - alt_m)
-
-
-def geodetic_from_ned(ned: tuple[float, float, float], lat0_deg: float, lon0_deg: float,
-                      alt0_m: float) -> tuple[float, float, float]:  # fmt: skip
-    """Inverse of :func:`ned_from_geodetic`: (lat deg, lon deg, alt m AMSL)."""
-    lat = lat0_deg + math.degrees(ned[0] / EARTH_RADIUS_M)
-    lon = lon0_deg + math.degrees(ned[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))))
-    return (lat, lon, alt0_m - ned[2])
