@@ -226,7 +226,7 @@ class Inbox:
             if phase is not None:
                 yield from phase
                 return
-        peer = self.nlink.source(addr)
+        peer = self.nlink.source(addr) if addr is not None else None
         if peer is None:
             return
         frames = split_frames(data)
