@@ -18,7 +18,6 @@ import selectors
 import signal
 import sys
 import time
-from array import array
 from pathlib import Path
 
 from rdv_mav.bridge import realtime, report
@@ -48,6 +47,7 @@ from rdv_mav.bridge.supervisor.flight import FlightPlan
 from rdv_mav.bridge.supervisor.setup import LinkSetup, interval_requests
 from rdv_mav.bridge.tick.control import ControlTick
 from rdv_mav.bridge.tick.control_time import ControlClock
+from rdv_mav.bridge.tick.record import TickStats
 from rdv_mav.bridge.tick.result import TickResult
 from rdv_mav.bridge.tick.thrust import ThrustMap
 from rdv_mav.bridge.timesync import TimeSync
@@ -148,8 +148,7 @@ class Bridge:
         self.entry.since = time.monotonic()
         self.facts = Facts()  # what the autopilot said, as the plans read it
         self.next_action = 0.0  # the link set-up's request clock (WAIT_HEARTBEAT, CONFIGURE; monotonic s)
-        self.tick_count = 0
-        self.last_tick_ms: int | None = None
+        self.stats = TickStats(self.lockstep)  # the tick's timing samples and count (tick/record.py)
         self.counters = {"rx_packets": 0, "rx_malformed": 0, "rx_unknown": 0, "setpoints_sent": 0,
                          "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
                          "controller_nonfinite": 0, "autopilot_link_losses": 0,
@@ -166,14 +165,8 @@ class Bridge:
         self.inbox = Inbox(self.sysid, self.clock, self.authority, self.ap_verifier, self.nlink, self.meas, self.counters,
                            vid_of_sysid=self.sc_vid_of_sysid, phases=cfg.phases.enabled)  # fmt: skip
         self.attach(None, None, _NullTlog() if replay else None)  # run() attaches the sockets and the tlog
-        # per-tick samples for the summary's percentiles: packed doubles (8 B each, a list of floats
-        # takes 32 B), so a 250 Hz bridge grows by ~0.5 MB a minute, not ~4 MB
-        self.compute_s = array("d")
-        self.tick_intervals_s = array("d")
-        self.att_age_s = array("d")
         self.control_clock = ControlClock(1000.0 * self.period)  # time_in_offboard_s: our own control time
         self.mode_events: list[dict] = []
-        self._last_tick_wall: float | None = None
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
         self.replaying = replay  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
         # envelope (docs/envelope.md): the geofence's and offboard-loss parameters join the ones set and
@@ -193,7 +186,6 @@ class Bridge:
         self.foreign_sysids: dict[int, int] = {}  # heartbeats from other autopilots on our port: sysid -> count
         self.timesync = TimeSync()
         self._next_timesync = 0.0
-        self.att_age_ap_s = array("d")  # telemetry age at use from the autopilot's own stamp (TIMESYNC offset)
         self.rt_report: dict | None = None
         # this vehicle's LOCAL_POSITION_NED origin in the shared frame: from the autopilot's GPS_GLOBAL_ORIGIN
         # and the datum (bridge.frame_origin), else vehicles.N.local_origin_ned_m
@@ -318,6 +310,11 @@ class Bridge:
     def ap_time_ms(self) -> int:
         """The newest time_boot_ms the autopilot sent (link/clock.py)."""
         return self.clock.ap_time_ms
+
+    @property
+    def last_tick_ms(self) -> int | None:
+        """The last control tick's stamp (autopilot time_boot_ms); None before the first."""
+        return self.stats.last_tick_ms
 
     @property
     def phase(self) -> Phase:
@@ -562,16 +559,7 @@ class Bridge:
         w0 = self._tick_w0 = time.perf_counter()
         if self.lockstep and self.last_tick_ms is None:
             self.outbox.restart_sequence()
-        wall_dt = 0.0
-        if self._last_tick_wall is not None:
-            wall_dt = w0 - self._last_tick_wall
-            if not self.lockstep:
-                self.tick_intervals_s.append(wall_dt)
-            else:
-                self.tick_intervals_s.append((t_ms - self.last_tick_ms) / 1000.0)
-        self._last_tick_wall = w0
-        self.last_tick_ms = t_ms
-        self.tick_count += 1
+        wall_dt = self.stats.begin(t_ms, w0)
         self.counters["ticks"] += 1
         ready = self.meas.own.ready
         r = self.control.compute(t_us)
@@ -603,20 +591,17 @@ class Bridge:
                 self.control_clock.stop()
             if self.lockstep:
                 self.outbox.flush_batch()
-            self.att_age_s.append((t_us - self.meas.own.t_att_us) * 1e-6)
-            off = self.timesync.offset_ns
-            if off is not None and not self.lockstep and len(self.att_age_ap_s) < 1_000_000:
-                # the attitude's own stamp (autopilot boot time) on our clock through the TIMESYNC offset
-                self.att_age_ap_s.append(t_us * 1e-6 - (self.meas.own.att_time_boot_ms * 1e6 - off) * 1e-9)
+            o = self.meas.own
+            self.stats.ages(t_us, o.t_att_us, o.att_time_boot_ms, self.timesync.offset_ns)
         if self.entry.in_control_mode():
             flags |= FLAG_OFFBOARD
         compute = time.perf_counter() - w0
-        self.compute_s.append(compute)
+        self.stats.compute_s.append(compute)
         ids, seqs, fades = r.padded()
         o = self.meas.own
         # wire order: time_usec, tick, att/pos stamps, seqs[8], fades[8], rates[3], torque[3], thrust, u, u_dot,
         # compute_us, ids[8], flags, then the extensions compute_us32, wall_interval_us
-        self.outbox.tick_record(t_us, self.tick_count, o.att_time_boot_ms, o.pos_time_boot_ms, *seqs, *fades,
+        self.outbox.tick_record(t_us, self.stats.count, o.att_time_boot_ms, o.pos_time_boot_ms, *seqs, *fades,
                          *rates, *torque, thrust, r.u_N, r.u_dot_Nps, min(65535, int(compute * 1e6)), *ids, flags,
                          min(2**32 - 1, int(compute * 1e6)), min(2**32 - 1, int(wall_dt * 1e6)))  # fmt: skip
 

@@ -67,10 +67,10 @@ def summary(b: Any) -> dict:
         "counters": counters(b),
         "guard": {"nonfinite_replaced_by_hover": b.gstats.nonfinite, "clipped": b.gstats.clipped},
         **({"demand": b.gstats.demand_report()} if b.gstats.demand is not None else {}),
-        "loop_period_ms": pct(b.tick_intervals_s, 1e3),
-        "loop_jitter_ms": pct([abs(x - b.period) for x in b.tick_intervals_s], 1e3),  # |period - nominal|
-        "compute_us": pct(b.compute_s, 1e6),
-        "telemetry_age_ms": pct(b.att_age_s, 1e3),
+        "loop_period_ms": pct(b.stats.intervals_s, 1e3),
+        "loop_jitter_ms": pct([abs(x - b.period) for x in b.stats.intervals_s], 1e3),  # |period - nominal|
+        "compute_us": pct(b.stats.compute_s, 1e6),
+        "telemetry_age_ms": pct(b.stats.att_age_s, 1e3),
         "neighbours": nb,
         "neighbour_unknown_sender": b.nlink.drops["wrong_sender"],
         "neighbour_link": b.nlink.counts(),
@@ -94,7 +94,7 @@ def summary(b: Any) -> dict:
         "autopilot_statustext": list(b.voice.messages),
         "foreign_autopilot_sysids": {str(k): v for k, v in b.foreign_sysids.items()},
         "timesync": b.timesync.summary() if not b.lockstep else None,
-        "telemetry_age_autopilot_clock_ms": pct(b.att_age_ap_s, 1e3),
+        "telemetry_age_autopilot_clock_ms": pct(b.stats.att_age_ap_s, 1e3),
         "neighbour_stamp_lag_ms": {str(j): pct([x * 1e-3 for x in v]) for j, v in b.inbox.nb_lag_us.items()},
         "mode_events": b.mode_events,
         "tlog_records": b.tlog.records,
