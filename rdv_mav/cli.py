@@ -82,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
         "over MAVLink: in-process simulation, the bundled SITL, benchmarks.",
     )
     ap.add_argument("--version", action="version", version=f"rdv-mav {__version__}")
+    ap.add_argument("--log-level", choices=["debug", "info", "warning", "error"], default=None,
+                    help="what the daemons and commands log on stderr (default: info, or $RDV_MAV_LOG_LEVEL; "
+                         "a swarm's SITL and bridges inherit it)")  # fmt: skip
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser(
@@ -185,6 +188,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    if args.log_level:
+        import os
+
+        from rdv_mav import logs
+
+        os.environ[logs.ENV] = args.log_level  # the child processes of a swarm inherit it
+        logs.setup(args.log_level)
     if args.command is None:
         ap.print_help()
         return EXIT_CONFIG

@@ -16,10 +16,10 @@ from __future__ import annotations
 import math
 import selectors
 import signal
-import sys
 import time
 from pathlib import Path
 
+from rdv_mav import logs
 from rdv_mav.bridge import realtime, report
 from rdv_mav.bridge.autopilot import ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.origin import FrameOrigin
@@ -135,7 +135,11 @@ class Bridge:
         self.gstats = GuardStats.for_scenario(sc, self.vid)
         self.torque_mode = sc.controller.output_mode == "torque"
         self.period = 1.0 / sc.controller.control_rate_hz
-        self.log = log or (lambda m: print(f"[bridge {self.vid}] {m}", file=sys.stderr, flush=True))
+        # stdlib logging (rdv_mav/logs.py: ``[bridge N] ...`` on stderr at --log-level); a caller's own ``log``
+        # callable (tests, the fuzz harness, replay) gets every line instead, warnings included
+        logger = logs.component("rdv_mav.bridge", f"[bridge {self.vid}] ")
+        self.log = log or logger.info
+        self.warn = log or logger.warning
         self.out = Path(out_dir) if out_dir else Path("runs") / f"{sc.name}-bridge{self.vid}"
         nb_addrs = [(cfg.peer_hosts[j - 1], cfg.neighbour_port_base + j - 1) for j in self.nbr_ids]
         self.stop_requested = False
@@ -517,7 +521,7 @@ class Bridge:
         if news.event:
             self._event(news.event)
         for line in news.logs:
-            self.log(line)
+            (self.warn if line.startswith("warning:") else self.log)(line)
         self.inbox.origin_ned = self.origin.offset_ned_m
 
     def _ask_origin(self) -> None:
@@ -753,7 +757,7 @@ class Bridge:
         where = self.cfg.autopilot_url[self.i] if self.cfg.autopilot_url else f"{self.cfg.autopilot_host}:{self.cfg.autopilot_port_base + self.i}"
         self.log(f"vehicle {self.vid} (sysid {self.sysid}): autopilot on {where}, "
                  f"clock {self.clock.kind}, {self.sc.controller.output_mode} mode, neighbours {self.nbr_ids}")  # fmt: skip
-        self.rt_report = realtime.apply(self.cfg.realtime, self.log)
+        self.rt_report = realtime.apply(self.cfg.realtime, lambda m: (self.warn if m.startswith("warning:") else self.log)(m))
         loop_gc = realtime.LoopGc(self.cfg.realtime)
         loop_gc.start()
         self._next_tick = time.monotonic()
