@@ -8,6 +8,7 @@ from rdv_mav.bridge.autopilot import ArduPilotAdapter, Px4Adapter
 from rdv_mav.bridge.links import CommandAcks
 from rdv_mav.bridge.supervisor.actions import Do
 from rdv_mav.bridge.supervisor.entry import EntryConfig, EntryCounters, EntryPlan, Phase
+from rdv_mav.bridge.supervisor.failure import Failure
 
 SYS, COMP = 1, 191
 ARMED = 128 | 1
@@ -198,6 +199,7 @@ def test_the_geofence_stays_out_and_failure_ends_everything():
     v.heartbeat(PX4_POSCTL, True, CRITICAL, 3.0)
     v.run(v.plan.stay_out(3.1, "geofence breached"))
     assert v.plan.phase == Phase.PAUSED and v.plan.failsafe_mode is None and not v.plan.resuming
-    acts = v.plan.fail("arming refused 10 times", 4.0)
+    acts = v.plan.fail("arming refused 10 times", 4.0, Failure.ARMING_REFUSED)
     assert v.plan.phase == Phase.FAILED and [a.kind for a in acts] == [Do.EVENT, Do.FAILED]
+    assert acts[1].failure is Failure.ARMING_REFUSED and acts[1].failure.message.startswith("the autopilot refused to arm")
     assert not v.plan.ticking(False) and v.plan.step(5.0, True, -1e9, False) == []

@@ -150,10 +150,13 @@ def test_ardupilot_enters_guided_before_arming_and_takes_off_relative():
 def test_arming_is_bounded_and_ends_failed():
     plan = FlightPlan(PhaseConfig(enabled=True), Px4Adapter(), StartAgreement(1, 1), retry_s=1.0, max_arm_attempts=3)
     f = Feed().f
-    sent = 0
+    sent, failed = 0, []
     for k in range(20):
-        sent += sum(1 for c in _commands(plan.step(float(k), f)) if c.command == 400)
+        acts = plan.step(float(k), f)
+        sent += sum(1 for c in _commands(acts) if c.command == 400)
+        failed += [a for a in acts if a.kind == "failed"]
     assert sent == 3 and plan.phase == FlightPhase.FAILED and "3 attempts" in plan.failure
+    assert [a.failure.value for a in failed] == ["not_armed"]  # one failure, typed (supervisor/failure.py)
 
 
 def test_agreement_timeout_lands_and_names_the_missing_vehicle():

@@ -43,6 +43,7 @@ from rdv_mav.bridge.supervisor.actions import Action, Do
 from rdv_mav.bridge.supervisor.agreement import FlightPhase, PhaseLink, StartAgreement, phase_verifier
 from rdv_mav.bridge.supervisor.entry import EntryConfig, EntryCounters, EntryPlan, Phase
 from rdv_mav.bridge.supervisor.facts import Facts
+from rdv_mav.bridge.supervisor.failure import Failure
 from rdv_mav.bridge.supervisor.flight import FlightPlan
 from rdv_mav.bridge.supervisor.setup import LinkSetup, interval_requests
 from rdv_mav.bridge.tick.control import ControlTick
@@ -186,7 +187,8 @@ class Bridge:
         self._stall_pending = 0.0  # a pass stalled (s) after its check: catch up before the next tick
         self._tick_w0 = 0.0
         self.voice = AutopilotVoice(cfg.max_arm_attempts, cfg.retry_s, self.ap.control_mode_name)  # STATUSTEXT, refusals
-        self.failure: str | None = None
+        self.failure: str | None = None  # what the supervisor gave up on, in words (failure_kind: which kind)
+        self.failure_kind: Failure | None = None
         self.foreign_sysids: dict[int, int] = {}  # heartbeats from other autopilots on our port: sysid -> count
         self.timesync = TimeSync()
         self._next_timesync = 0.0
@@ -367,7 +369,7 @@ class Bridge:
             elif k is Do.CONFIGURED:
                 self._enter(Phase.STREAM if self.flight is None else Phase.FLIGHT)
             elif k is Do.FAILED:
-                self.failure = a.text
+                self.failure, self.failure_kind = a.text, a.failure or Failure.BRIDGE
                 if self.entry.phase != Phase.FAILED:
                     self._enter(Phase.FAILED)
 
@@ -493,7 +495,7 @@ class Bridge:
             self._event(r.event)
         if r.failure:
             now = time.monotonic()
-            self._do(self.entry.fail(r.failure, now), now)
+            self._do(self.entry.fail(r.failure, now, Failure.ARMING_REFUSED), now)
 
     def _on_statustext(self, m) -> None:
         line, r = self.voice.heard(m.text, m.severity, self.ap_time_ms, time.monotonic())

@@ -25,6 +25,10 @@ def counters(b: Any) -> dict:
     return {**b.counters, **asdict(b.entry_counters)}
 
 
+def _kind(b: Any) -> str | None:
+    return None if b.failure_kind is None else b.failure_kind.value
+
+
 def _flight_phase(b: Any) -> dict:
     """With bridge.phases: where the mission is (``landed`` after a landing), beside ``phase``, the
     bridge's own control state (``flight`` whenever the phase policy has the autopilot fly)."""
@@ -40,7 +44,7 @@ def partial_summary(b: Any) -> dict:
     return {"component": "bridge", "vehicle": b.vid, "system_id": b.sysid, "clock": b.clock.kind,
             "autopilot": b.cfg.autopilot, "phase": b.phase.value, **_flight_phase(b),
             "counters": counters(b),
-            "time_in_offboard_s": b.control_clock.seconds, "failure": b.failure,
+            "time_in_offboard_s": b.control_clock.seconds, "failure": b.failure, "failure_kind": _kind(b),
             "mode_events": list(b.mode_events),
             **({"flight_phases": _flight_report(b)} if b.flight is not None else {})}  # fmt: skip
 
@@ -79,6 +83,7 @@ def summary(b: Any) -> dict:
         "autopilot_powered_off": b.autopilot_off,
         "autopilot_params": {"confirmed": b.params.confirmed, "not_confirmed": b.params.pending},
         "failure": b.failure,
+        "failure_kind": _kind(b),
         **({"hover_estimate": b.thrust.estimator.report()} if b.thrust.estimator is not None else {}),
         **({"hover_param": b.thrust.advert} if b.cfg.hover_from_autopilot else {}),
         **({"geofence": b.fence.report()} if b.fence is not None else {}),

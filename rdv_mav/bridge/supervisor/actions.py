@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from rdv_mav.bridge.autopilot.base import Command
+from rdv_mav.bridge.supervisor.failure import Failure
 
 
 class Do(StrEnum):
@@ -37,6 +38,7 @@ class Action:
     text: str = ""
     mode: int | None = None  # EVENT: the autopilot custom mode the event is about
     more: bool = False  # COMMAND: another request of the ACK round the plan began (CommandAcks.start)
+    failure: Failure | None = None  # FAILED: the kind (``text`` the details)
 
 
 def event(text: str, mode: int | None = None) -> Action:

@@ -28,6 +28,7 @@ from enum import Enum
 from rdv_mav.bridge.autopilot.base import AutopilotAdapter, Heartbeat
 from rdv_mav.bridge.links import ACCEPTED, CommandAcks
 from rdv_mav.bridge.supervisor.actions import Action, Do, Retry, command, event, note
+from rdv_mav.bridge.supervisor.failure import Failure
 
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
 CMD_ARM, CMD_DO_SET_MODE = 400, 176
@@ -135,9 +136,9 @@ class EntryPlan:
         out.append(Action(Do.START))
         return out
 
-    def fail(self, text: str, now: float) -> list[Action]:
+    def fail(self, text: str, now: float, kind: Failure) -> list[Action]:
         self.enter(Phase.FAILED, now)
-        return [event(f"giving up: {text}"), Action(Do.FAILED, text=text)]
+        return [event(f"giving up: {text}"), Action(Do.FAILED, text=text, failure=kind)]
 
     def handover(self, now: float) -> list[Action]:
         """The flight plan hands over: ArduPilot is GUIDED and armed already; PX4 has hover setpoints

@@ -27,6 +27,7 @@ from rdv_mav.bridge.autopilot.base import CMD_REQUEST_MESSAGE, MAV_STATE_STANDBY
 from rdv_mav.bridge.supervisor.actions import Action, Do, Retry, command, event
 from rdv_mav.bridge.supervisor.agreement import FlightPhase, StartAgreement
 from rdv_mav.bridge.supervisor.facts import EKF_POS_HORIZ_ABS, Facts
+from rdv_mav.bridge.supervisor.failure import Failure
 
 CMD_NAV_TAKEOFF = 22
 MSG_HOME_POSITION = 242
@@ -125,11 +126,11 @@ class FlightPlan:
         self.timeline.append({"t_s": now_s, "phase": phase.label, "why": why})
         return [event(f"phase {phase.label}: {why}")]
 
-    def fail(self, now_s: float, why: str) -> list[Action]:
+    def fail(self, now_s: float, why: str, kind: Failure = Failure.BRIDGE) -> list[Action]:
         if self.phase == FlightPhase.FAILED:
             return []
         self.failure = why
-        return [*self._enter(FlightPhase.FAILED, now_s, why), Action(Do.FAILED, text=why)]
+        return [*self._enter(FlightPhase.FAILED, now_s, why), Action(Do.FAILED, text=why, failure=kind)]
 
     # --- requests from outside -----------------------------------------------------------------
     def land_requested(self) -> bool:
@@ -161,7 +162,8 @@ class FlightPlan:
                 return self._enter(FlightPhase.ARM, now_s, f"in {self.ap.control_mode_name}")
             if now_s - self.since_s > self.cfg.health_timeout_s:
                 return self.fail(now_s, f"{self.ap.control_mode_name} not accepted within bridge.phases.health_timeout_s = "
-                                 f"{self.cfg.health_timeout_s:g} s (ArduPilot needs the EKF's position)")  # fmt: skip
+                                 f"{self.cfg.health_timeout_s:g} s (ArduPilot needs the EKF's position)",
+                                 Failure.MODE_NOT_ACCEPTED)  # fmt: skip
             if self.retry.due(now_s):
                 self.retry.sent(now_s)
                 out.append(command(self.ap.set_control_mode()))
@@ -171,16 +173,17 @@ class FlightPlan:
                 self.ground_z_m = f.z_m
                 return [*self._enter(FlightPhase.TAKEOFF, now_s, "armed"), *self._takeoff_command(now_s)]
             if self.ap.mode_before_arm and not f.in_control_mode:
-                return self.fail(now_s, f"left {self.ap.control_mode_name} before arming ({f.mode_name})")
+                return self.fail(now_s, f"left {self.ap.control_mode_name} before arming ({f.mode_name})", Failure.DISARMED)
             if self.arming.due(now_s):
                 if self.arming.exhausted:
-                    return self.fail(now_s, f"not armed after {self.arming.attempts} attempts (bridge.max_arm_attempts)")
+                    return self.fail(now_s, f"not armed after {self.arming.attempts} attempts (bridge.max_arm_attempts)",
+                                     Failure.NOT_ARMED)  # fmt: skip
                 self.arming.sent(now_s)
                 out.append(command(self.ap.arm()))
             return out
         if ph == FlightPhase.TAKEOFF:
             if not f.armed:
-                return self.fail(now_s, f"disarmed during the take-off ({f.mode_name})")
+                return self.fail(now_s, f"disarmed during the take-off ({f.mode_name})", Failure.DISARMED)
             if self._climbed(f) >= self.cfg.takeoff_alt_m - self.cfg.takeoff_tolerance_m:
                 self.agreement.propose(int(now_s * 1e6), int(self.cfg.start_lead_s * 1e6))
                 return self._enter(FlightPhase.WAIT_START, now_s, f"take-off altitude reached ({self._climbed(f):.2f} m "
@@ -195,7 +198,7 @@ class FlightPlan:
             return out
         if ph == FlightPhase.WAIT_START:
             if not f.armed:
-                return self.fail(now_s, f"disarmed while waiting at the start ({f.mode_name})")
+                return self.fail(now_s, f"disarmed while waiting at the start ({f.mode_name})", Failure.DISARMED)
             a = self.agreement
             if a.due(int(now_s * 1e6)):
                 self.handover_s = now_s
@@ -265,7 +268,7 @@ class FlightPlan:
             assert self.since_s is not None  # step() set it before calling this
             if now_s - self.since_s > self.cfg.health_timeout_s:
                 return self.fail(now_s, f"not healthy within bridge.phases.health_timeout_s = {self.cfg.health_timeout_s:g} s: "
-                                 + "; ".join(missing))  # fmt: skip
+                                 + "; ".join(missing), Failure.NOT_HEALTHY)  # fmt: skip
             return out
         if f.prearm_ok is False:
             if self._prearm_since is None:
