@@ -38,7 +38,12 @@ def _copy(case: str, tmp_path: Path) -> Path:
     d = tmp_path / case
     shutil.copytree(GOLDEN / case, d)
     rc = json.loads((d / "run_config.json").read_text())
-    rc["source"] = str(ROOT / rc["source"])
+    src = ROOT / rc["source"]
+    if src.parent == GOLDEN / case:  # the signed case's scenario and keys: use the copies
+        src = d / src.name
+        for key in (d / "keys").iterdir():  # git keeps no 0600: the key reader refuses keys others can read
+            key.chmod(0o600)
+    rc["source"] = str(src)
     (d / "run_config.json").write_text(json.dumps(rc))
     return d
 
