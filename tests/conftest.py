@@ -18,6 +18,10 @@ import pytest
 from rdv_mav.config import apply_overrides
 from rdv_mav.scenarios.load import expand_and_parse
 
+# the shared helpers' asserts report like a test's own (they were test modules before the suite's
+# layout, docs/testing.md): registered before any test module imports them
+pytest.register_assert_rewrite("tests.bridge_harness", "tests.derivatives_check")
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper_table1.toml"
 

@@ -16,8 +16,8 @@ from pymavlink import mavutil
 
 from rdv_mav.mavlink.fastcodec import msgid_v2
 from rdv_mav.mavlink.tlog import iter_tlog
+from tests.bridge_harness import bridge, mode_changes
 from tests.sitl_harness import PAPER, ROOT, command, random_port_base, sitl, wait
-from tests.test_bridge_failsafe import _mode_changes, bridge
 
 ARDU = ("sitl.autopilot=\"ardupilot\"", "sitl.ekf_position_ready_s=6.0", "controller.output_mode=\"rate\"",
         "disturbances.enabled=false")  # fmt: skip
@@ -45,7 +45,7 @@ def test_ardupilot_guided_first_then_arm_and_guid_timeout_only_holds(tmp_path):
             b.send_signal(signal.SIGTERM)
             assert b.wait(10) == 0
         sp.stop()
-        modes = _mode_changes(sp)
+        modes = mode_changes(sp)
         veh = sp.summary()["vehicles"][0]
     assert [m for m, _ in modes] == ["GUIDED"], modes  # GUID_TIMEOUT is not a mode change
     assert veh["armed"], veh

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -14,7 +13,8 @@ import pytest
 
 from rdv_mav.mavlink.fastcodec import msgid_v2
 from rdv_mav.mavlink.tlog import iter_tlog
-from tests.sitl_harness import PAPER, ROOT, free_port_block, sitl
+from tests.bridge_harness import bridge_command, swarm, wait_for_line
+from tests.sitl_harness import PAPER, ROOT, sitl
 from tests.timing_checks import (
     assert_one_setpoint_per_run_tick,
     assert_scheduler_kept_its_grid,
@@ -23,35 +23,13 @@ from tests.timing_checks import (
 )
 
 
-def _ports(n: int = 5) -> list[str]:
-    b, o, g = free_port_block(2 * n)  # 2n: the neighbour ports come from the same free block
-    return [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
-            f"bridge.neighbour_port_base={o + n}"]  # fmt: skip
-
-
-def swarm(out: Path, *sets: str, clock: str = "lockstep", duration: float = 5.0, timeout: float = 300,
-          extra: tuple[str, ...] = ()):  # fmt: skip
-    args = [sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--clock", clock, "--duration", str(duration),
-            "--out", str(out), *[a for s in (*_ports(), *sets) for a in ("--set", s)], *extra]  # fmt: skip
-    p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-    assert p.returncode == 0, f"rc {p.returncode}\n{p.stdout}\n{p.stderr[-4000:]}"
-    return json.loads((out / "summary.json").read_text())
-
-
 def test_one_bridge_flies_and_sigterm_hands_over_to_the_failsafe(tmp_path):
     with sitl(tmp_path, "disturbances.enabled=false") as sp:
         out = tmp_path / "bridge1"
-        cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(PAPER), "--vehicle", "1", "--out", str(out),
-               "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", "disturbances.enabled=false",
-               "--set", f"bridge.neighbour_port_base={sp.gcs + 10}"]  # fmt: skip
+        cmd = bridge_command(PAPER, out, sp, "disturbances.enabled=false")
         b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            deadline = time.monotonic() + 20
-            line = ""
-            while time.monotonic() < deadline and "OFFBOARD accepted" not in line:
-                line = b.stderr.readline()
-                assert line or b.poll() is None, "bridge exited"
-            assert "OFFBOARD accepted" in line
+            assert wait_for_line(b, "OFFBOARD accepted", 20)
             time.sleep(2.0)
             b.send_signal(signal.SIGTERM)
             assert b.wait(10) == 0

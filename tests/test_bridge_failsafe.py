@@ -11,62 +11,18 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import signal
 import subprocess
 import sys
-import threading
 import time
-from contextlib import contextmanager
 
 from pymavlink import mavutil
 
-from tests.sitl_harness import PAPER, ROOT, command, sitl, wait
+from tests.bridge_harness import bridge, mode_changes
+from tests.sitl_harness import ROOT, command, sitl, wait
 
 PX4_OFFBOARD = 6 << 16
 CUT_S = 12.0  # the link-proxy test's partition starts here (proxy clock): a loaded machine's start-up fits before it
-
-
-@contextmanager
-def bridge(tmp_path, sp, *sets: str):
-    out = tmp_path / "bridge1"
-    cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(PAPER), "--vehicle", "1", "--out", str(out),
-           "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", "disturbances.enabled=false",
-           "--set", f"bridge.neighbour_port_base={sp.gcs + 10}", *[a for s in sets for a in ("--set", s)]]  # fmt: skip
-    b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    q: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [q.put(line) for line in b.stderr], daemon=True).start()
-
-    def until(text: str, timeout: float = 20.0) -> bool:
-        """Wait for a stderr line containing ``text`` (never blocks past ``timeout``)."""
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                line = q.get(timeout=left)
-            except queue.Empty:
-                return False
-            lines.append(line)
-            if text in line:
-                return True
-        return False
-
-    try:
-        yield b, until, lines, out
-    finally:
-        if b.poll() is None:
-            os.kill(b.pid, signal.SIGCONT)
-            b.send_signal(signal.SIGTERM)
-            try:
-                b.wait(10)
-            except subprocess.TimeoutExpired:
-                b.kill()
-                b.wait(5)
-        b.stderr.close() if b.stderr.closed else None
-
-
-def _mode_changes(sp):
-    return [(mc["mode"], mc["why"]) for mc in sp.summary()["vehicles"][0]["mode_changes"]]
 
 
 def test_outage_past_the_offboard_timeout_then_px4_resumes_by_itself(tmp_path):
@@ -87,7 +43,7 @@ def test_outage_past_the_offboard_timeout_then_px4_resumes_by_itself(tmp_path):
             b.send_signal(signal.SIGTERM)
             assert b.wait(10) == 0
         sp.stop()
-        modes = _mode_changes(sp)
+        modes = mode_changes(sp)
     assert [m for m, _ in modes] == ["OFFBOARD", "POSCTL", "OFFBOARD"], modes
     assert modes[0][1] == "commanded" and modes[1][1].startswith("failsafe")
     assert not modes[2][1].startswith("commanded"), modes  # PX4 came back by itself, not on a request
@@ -123,7 +79,7 @@ def test_a_ground_station_mode_change_is_never_overridden(tmp_path):
         finally:
             gcs.close()
         sp.stop()
-        modes = _mode_changes(sp)
+        modes = mode_changes(sp)
     assert [m for m, _ in modes] == ["OFFBOARD", "HOLD"], modes
     s = json.loads((out / "summary.json").read_text())
     assert s["phase"] == "paused" and s["counters"]["offboard_reentries"] == 0
@@ -144,7 +100,7 @@ def test_reentry_can_be_switched_off(tmp_path):
             b.send_signal(signal.SIGTERM)
             assert b.wait(10) == 0
         sp.stop()
-        modes = _mode_changes(sp)
+        modes = mode_changes(sp)
     s = json.loads((out / "summary.json").read_text())
     assert [m for m, _ in modes] == ["OFFBOARD", "POSCTL"], (modes, s["mode_events"])
     assert s["counters"]["failsafe_exits"] == 1 and s["counters"]["offboard_reentries"] == 0
@@ -176,7 +132,7 @@ def test_autopilot_link_partition_through_the_link_proxy(tmp_path):
             assert proxy.wait(10) == 0
             proxy.stderr.close()
         sp.stop()
-        modes = _mode_changes(sp)
+        modes = mode_changes(sp)
     # PX4 left OFFBOARD during the partition and came back by itself when the bridge's setpoints (sent
     # all along) got through again
     assert [m for m, _ in modes] == ["OFFBOARD", "POSCTL", "OFFBOARD"], modes

@@ -11,8 +11,8 @@ import time
 
 from rdv_mav.bridge.links import AutopilotAuthority, UdpEndpoint
 from rdv_mav.mavlink import dialect as mavlink
+from tests.bridge_harness import bridge, mode_changes
 from tests.sitl_harness import sitl
-from tests.test_bridge_failsafe import _mode_changes, bridge
 
 PX4_HOLD = 50593792
 
@@ -84,7 +84,7 @@ def test_spoofed_heartbeat_and_attitude_do_not_pause_or_steer_the_bridge(tmp_pat
             b.send_signal(signal.SIGTERM)
             assert b.wait(10) == 0
         sp.stop()
-        modes = _mode_changes(sp)
+        modes = mode_changes(sp)
     s = json.loads((out / "summary.json").read_text())
     assert s["phase"] == "run", s["mode_events"]
     assert [m for m, _ in modes] == ["OFFBOARD"], modes  # the vehicle never left OFFBOARD

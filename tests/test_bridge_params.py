@@ -11,8 +11,8 @@ import pytest
 from rdv_mav.bridge.config import DEFAULT_PARAMS, parse_bridge
 from rdv_mav.config import ConfigError
 from rdv_mav.scenarios.load import load_scenario
+from tests.bridge_harness import bridge
 from tests.sitl_harness import PAPER, sitl
-from tests.test_bridge_failsafe import bridge
 
 
 def test_defaults_per_autopilot_and_bad_tables():

@@ -22,7 +22,6 @@ import termios
 import threading
 import time
 import tty
-from contextlib import contextmanager
 
 import pytest
 
@@ -37,6 +36,7 @@ from rdv_mav.bridge.connection import (
 from rdv_mav.config import ConfigError
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.scenarios.load import load_scenario
+from tests.bridge_harness import bridge
 from tests.sitl_harness import ROOT, sitl
 
 THREE = ROOT / "configs" / "three_rate.toml"
@@ -406,39 +406,9 @@ def _free_tcp() -> int:
     return port
 
 
-@contextmanager
 def _bridge(tmp_path, sp, *sets: str, config=THREE):
-    out = tmp_path / "bridge1"
-    cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(config), "--vehicle", "1", "--out", str(out),
-           "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", f"bridge.neighbour_port_base={sp.gcs + 10}",
-           *[a for s in sets for a in ("--set", s)]]  # fmt: skip
-    b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    q: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [q.put(line) for line in b.stderr], daemon=True).start()
-
-    def until(text: str, timeout: float = 40.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                line = q.get(timeout=left)
-            except queue.Empty:
-                return False
-            lines.append(line)
-            if text in line:
-                return True
-        return False
-
-    try:
-        yield b, until, lines, out
-    finally:
-        if b.poll() is None:
-            b.send_signal(signal.SIGTERM)
-            try:
-                b.wait(10)
-            except subprocess.TimeoutExpired:
-                b.kill()
-                b.wait(5)
+    """Bridge 1 on ``config`` (three_rate: its own disturbances), ``until`` waiting up to 40 s."""
+    return bridge(tmp_path, sp, *sets, config=config, calm=False, until_timeout=40.0)
 
 
 def _fly(tmp_path, sp, url: str, *sets: str, config=THREE, during=None) -> tuple[dict, dict, list[str]]:

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from rdv_mav.mavlink.fastcodec import msgid_v2
-from tests.test_bridge_e2e import swarm
+from tests.bridge_harness import swarm
 from tests.timing_checks import assert_one_setpoint_per_run_tick, loss_runs, read_bridge_log, run_ticks
 
 FAST = ("disturbances.enabled=false", "controller.control_rate_hz=100")

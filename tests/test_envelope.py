@@ -23,8 +23,8 @@ from rdv_mav.measurement import AbsoluteMeasurement, build_local_input
 from rdv_mav.scenarios.load import load_scenario
 from rdv_mav.simulation import FixedStepSimulator
 from tests.conftest import paper, scenario_from
+from tests.derivatives_check import check_derivatives, near_zero_raw
 from tests.sitl_harness import ROOT
-from tests.test_derivatives import _near_zero_raw, check_derivatives
 
 sys.path.insert(0, str(ROOT / "tools"))
 import envelope_study as study  # noqa: E402
@@ -52,7 +52,7 @@ def test_virtual_leader_is_a_neighbour_at_rest_at_the_target():
 def test_anchor_derivatives_are_exact_along_the_closed_loop(sets):
     """Lemma 1's derivatives with the leader as a neighbour, against finite differences of the
     continuous closed loop (tests/test_derivatives.py)."""
-    check_derivatives(scenario_from(_near_zero_raw(), *sets), 0.1)
+    check_derivatives(scenario_from(near_zero_raw(), *sets), 0.1)
     check_derivatives(paper("disturbances.enabled=false", *sets), 1.5)
 
 

@@ -23,8 +23,8 @@ from rdv_mav.config.outdir import (
     write_json_atomic,
 )
 from rdv_mav.swarm.launcher import _last_time
+from tests.bridge_harness import set_args, swarm_ports
 from tests.conftest import PAPER, ROOT
-from tests.sitl_harness import free_port_block
 
 
 def run(*args, timeout=300, cwd=ROOT):
@@ -175,12 +175,6 @@ def test_out_holding_another_runs_files_needs_force(tmp_path):
 # --- swarm: a killed child --------------------------------------------------------------------
 
 
-def _ports(n: int = 5) -> list[str]:
-    b, o, g = free_port_block(2 * n)
-    sets = [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}", f"bridge.neighbour_port_base={o + n}"]
-    return [a for s in sets for a in ("--set", s)]
-
-
 def _children(pid: int) -> dict[str, int]:
     """The swarm launcher's children by role (``sitl``, ``bridge3``), from /proc."""
     found = {}
@@ -205,7 +199,7 @@ def _children(pid: int) -> dict[str, int]:
 def test_swarm_reports_a_killed_bridge_and_writes_a_partial_summary(tmp_path):
     out = tmp_path / "swarm"
     proc = subprocess.Popen([sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--duration", "600", "--out", str(out),
-                             "--quiet", *_ports()], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+                             "--quiet", *set_args(swarm_ports())], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         deadline = time.monotonic() + 120
         kids: dict[str, int] = {}

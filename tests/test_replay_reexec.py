@@ -9,7 +9,7 @@ import pytest
 
 from rdv_mav.mavlink.fastcodec import msgid_v2
 from rdv_mav.replay.reexec import reexecute, replay_bridge_log
-from tests.test_bridge_e2e import swarm
+from tests.bridge_harness import swarm
 
 
 @pytest.fixture(scope="module")

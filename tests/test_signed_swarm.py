@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 from rdv_mav.mavlink.fastcodec import msgid_v2
+from tests.bridge_harness import bridge_command, wait_for_line
 from tests.sitl_harness import ROOT, random_port_base
 
 THREE = ROOT / "configs" / "three_rate.toml"
@@ -89,15 +90,10 @@ def test_with_a_key_set_the_sitl_refuses_unsigned_commands_and_replayed_setpoint
     cfg = _keys(tmp_path)
     with sitl(tmp_path, config=cfg, n=4) as sp:
         out = tmp_path / "bridge1"
-        cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(cfg), "--vehicle", "1", "--out", str(out),
-               "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", f"bridge.neighbour_port_base={sp.gcs + 10}"]  # fmt: skip
+        cmd = bridge_command(cfg, out, sp)
         b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
-            deadline = time.monotonic() + 25
-            line = ""
-            while time.monotonic() < deadline and "running the rendezvous controller" not in line:
-                line = b.stderr.readline()
-                assert line or b.poll() is None, "bridge exited"
+            wait_for_line(b, "running the rendezvous controller", 25)  # on to the attack even if it timed out
             time.sleep(1.0)
             evil = mavlink.MAVLink(None, srcSystem=200, srcComponent=190)
             tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -138,8 +134,7 @@ def test_a_signed_bridge_does_not_believe_an_unsigned_autopilot(tmp_path):
     cfg = _keys(tmp_path)
     with sitl(tmp_path, 'sitl.signing_key_dir=""', config=cfg, n=4) as sp:  # this autopilot has no key
         out = tmp_path / "bridge1"
-        cmd = [sys.executable, "-m", "rdv_mav", "bridge", str(cfg), "--vehicle", "1", "--out", str(out),
-               "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", f"bridge.neighbour_port_base={sp.gcs + 10}"]  # fmt: skip
+        cmd = bridge_command(cfg, out, sp)
         b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         time.sleep(3.0)
         b.send_signal(signal.SIGTERM)

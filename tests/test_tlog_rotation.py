@@ -14,8 +14,8 @@ from rdv_mav.config import ConfigError
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.tlog import MIN_SEGMENT_BYTES, TlogWriter, iter_tlog, segment_path, tlog_segments
 from rdv_mav.replay.reader import TlogReader
+from tests.bridge_harness import bridge
 from tests.sitl_harness import sitl
-from tests.test_bridge_failsafe import bridge
 
 
 def _frames(n: int) -> list[bytes]:
