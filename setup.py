@@ -1,7 +1,7 @@
 """Build hook for the optional C kernels (metadata lives in pyproject.toml).
 
 The extension is optional: without a C compiler the pure-Python kernels are used, with
-bit-identical results (tests/test_fast_kernels.py).
+bit-identical results (tests/dynamics/test_fast_kernels.py).
 """
 
 from setuptools import Extension, setup

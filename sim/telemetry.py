@@ -44,7 +44,7 @@ def _i32(x: float) -> int:
 def _finite(x: float, default: float = 0.0) -> float:
     return x if math.isfinite(x) else default
 
-# the two streams sent every tick: one struct call each, byte-identical to pymavlink (tests/test_fastpath.py)
+# the two streams sent every tick: one struct call each, byte-identical to pymavlink (tests/sim/test_fastpath.py)
 _ENC_ATTQ = FastEncoder(mavlink.MAVLink_attitude_quaternion_message)
 _ENC_LPOS = FastEncoder(mavlink.MAVLink_local_position_ned_message)
 

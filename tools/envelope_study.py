@@ -218,7 +218,7 @@ def markdown(doc: dict) -> str:
                   "the drag that `simulate` applies (D76) slows the approach, so "
                   f"{len(slow)} of the in-process cases settle after the stated time"
                   + (f" ({min(ms):.1f}-{max(ms):.1f} s)" if ms else "")
-                  + "; tests/test_envelope.py checks the in-process bounds from 80 s of a 110 s run."
+                  + "; tests/control/test_envelope.py checks the in-process bounds from 80 s of a 110 s run."
                   + (" Over MAVLink, with the hover estimate, every case passes." if over and all(r["pass"] for r in over)
                      else "")]  # fmt: skip
     for r in doc.get("pure_law", []):

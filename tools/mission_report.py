@@ -1,6 +1,6 @@
 """The measured figures of a mission run (configs/x500_mission.toml, configs/small_quad_mission.toml;
 docs/vehicles.md "Missions"), from a `rdv-mav swarm` folder: the SITL's ground truth, its summary and
-the bridges' summaries and tlogs. Used by tests/test_missions.py and to write the docs' numbers:
+the bridges' summaries and tlogs. Used by tests/swarm/test_missions.py and to write the docs' numbers:
 
     .venv/bin/python tools/mission_report.py RUN_FOLDER CONFIG
 

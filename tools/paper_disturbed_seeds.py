@@ -9,7 +9,7 @@ the date) and a short Markdown summary beside it:
         --out docs/results/paper_disturbed_seeds.json
 
 Each seed is exactly ``rdv-mav simulate configs/paper_table1.toml --seed S`` (same scenario, same
-simulator, same summary fields); ``tests/test_paper_disturbed_seeds.py`` re-runs one seed and
+simulator, same summary fields); ``tests/simulation/test_paper_disturbed_seeds.py`` re-runs one seed and
 checks it against this file, and checks the README's figures against the file.
 """
 

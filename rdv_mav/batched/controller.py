@@ -1,7 +1,7 @@
 """The RC law (eqs. 5, 7, 8, Lemma 1) for every vehicle of a stacked batch at once.
 
 Same mathematics as :class:`rdv_mav.control.RendezvousController` (the reference this module is
-tested against to 1e-9, tests/test_batched.py), organised for numpy:
+tested against to 1e-9, tests/batched/test_batched.py), organised for numpy:
 
 * **World frame, one rotation at the end.** Every term of eq. 7 and of its derivatives is
   rotation-equivariant (``R_iᵀ σ(z) = σ(R_iᵀ z)``, ``R_iᵀ Dσ(z) R_i = Dσ(R_iᵀ z)``), so

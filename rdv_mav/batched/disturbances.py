@@ -16,7 +16,7 @@ quantity (force direction, force radius, torque direction, torque radius, attitu
 direction, gyro radius), each drawing ``(samples, n, ...)`` in sample-major order. A generator
 that only ever draws one kind of number yields the same sequence whatever the block length, so a
 trial's noise depends only on its seed and vehicle count: not on the block size, nor on which
-other trials share the batch (tests/test_batched.py).
+other trials share the batch (tests/batched/test_batched.py).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``rdv-mav bench --suite timing``: the realtime swarm's wall-clock timing, as medians of repeats.
 
-These are the wall-clock targets that used to be pass/fail tests (tests/test_dropouts.py,
-tests/test_bridge_e2e.py). They depend on how much CPU the machine gives the six processes of a
+These are the wall-clock targets that used to be pass/fail tests (tests/bridge/test_dropouts.py,
+tests/bridge/test_bridge_e2e.py). They depend on how much CPU the machine gives the six processes of a
 swarm, so they are measured here and reported with the machine and its load; the test suite checks
 what holds under any load (counts, orders, stamps, the tick scheduler's grid: tests/timing_checks.py).
 

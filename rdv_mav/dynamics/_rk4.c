@@ -2,7 +2,7 @@
  *
  * They perform exactly the floating-point operations of the Python reference, in the same
  * order (built with -ffp-contract=off, no fast-math), so results are bit-identical with or
- * without the extension; tests/test_fast_kernels.py checks that.
+ * without the extension; tests/dynamics/test_fast_kernels.py checks that.
  *
  *   rk4_step(state13, u, tau3, dt, f_ext3, tau_ext3, params) -> state13
  *   rate_substeps(state13, n, h, thrust_cmd, w_cmd3, gyro_offset3, rate_k, torque_mode, tau_cmd3,

@@ -17,7 +17,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-try:  # optional C kernels, bit-identical to the Python below (tests/test_fast_kernels.py)
+try:  # optional C kernels, bit-identical to the Python below (tests/dynamics/test_fast_kernels.py)
     if os.environ.get("RDV_MAV_PURE_PYTHON"):
         raise ImportError("disabled by RDV_MAV_PURE_PYTHON")
     from rdv_mav.dynamics import _rk4 as fast_kernels

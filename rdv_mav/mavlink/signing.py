@@ -3,7 +3,7 @@ every rejection by reason.
 
 The format is the MAVLink signing spec's (https://mavlink.io/en/guide/message_signing.html), as
 pymavlink (``MAVLink_message.sign_packet``, ``MAVLink.check_signature``) and the C library
-implement it, byte for byte (tests/test_signing.py signs with pymavlink and verifies here, and
+implement it, byte for byte (tests/mavlink/test_signing.py signs with pymavlink and verifies here, and
 the other way round):
 
 - a signed frame has bit 0x01 of the incompatibility flags set (the CRC covers that byte) and a

@@ -1,7 +1,7 @@
 """Locally distributed input from absolute (simulated) states.
 
 This is the only place where absolute states become relative, body-frame quantities; the
-invariance test in tests/test_invariance.py checks that nothing absolute leaks through.
+invariance test in tests/control/test_invariance.py checks that nothing absolute leaks through.
 """
 
 from __future__ import annotations

@@ -74,7 +74,7 @@ KINDS = {"setpoint": (139, 3), "attitude": (31, 3), "position": (32, 3), "neighb
 
 def test_message_timing_realtime(tmp_path):
     """Realtime, 250 Hz, the telemetry and neighbour paths (the setpoint path and the tick
-    scheduler: tests/test_bridge_e2e.py). What holds under any load: the SITL stamps its telemetry
+    scheduler: tests/bridge/test_bridge_e2e.py). What holds under any load: the SITL stamps its telemetry
     on its own clock, so after the bridge's SET_MESSAGE_INTERVAL every ATTITUDE_QUATERNION and
     LOCAL_POSITION_NED stamp is exactly 4 ms after the one before (none lost, none repeated);
     every neighbour message sent arrives (loopback, no impairment), in order; the controller uses the

@@ -51,7 +51,7 @@ def test_virtual_leader_is_a_neighbour_at_rest_at_the_target():
 @pytest.mark.parametrize("sets", [ANCHOR, (*ANCHOR, "controller.drift_removal.enabled=true")])
 def test_anchor_derivatives_are_exact_along_the_closed_loop(sets):
     """Lemma 1's derivatives with the leader as a neighbour, against finite differences of the
-    continuous closed loop (tests/test_derivatives.py)."""
+    continuous closed loop (tests/control/test_derivatives.py)."""
     check_derivatives(scenario_from(near_zero_raw(), *sets), 0.1)
     check_derivatives(paper("disturbances.enabled=false", *sets), 1.5)
 

@@ -1,6 +1,6 @@
 """Size-rotated tlogs (``bridge.tlog_max_bytes``): whole records per segment, a chain that reads as
 one log, stale segments never mistaken for this run's, and a SIGKILL that can only cut the newest
-segment. The replay across segments is checked bit-exactly in tests/test_replay_reexec.py."""
+segment. The replay across segments is checked bit-exactly in tests/replay/test_replay_reexec.py."""
 
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ from rdv_mav.fuzz.driver import seeded_run
 from rdv_mav.fuzz.entries import ENTRIES, mutator_spec
 from rdv_mav.fuzz.sequence import Chunk, Sequence, decode, encode, mutate
 
-CORPUS = Path(__file__).parent / "fuzz_corpus"
+CORPUS = Path(__file__).resolve().parents[1] / "fuzz_corpus"  # tests/fuzz_corpus/, shared with rdv_mav/fuzz
 CASES = sorted((e, p) for e in ENTRIES for p in (CORPUS / e).glob("*.bin"))
 # inputs per entry point for the seeded run: a few seconds each on a quiet machine
 SEEDED_RUNS = {"sitl": 150, "bridge_autopilot": 600, "bridge_neighbour": 600, "link_proxy": 1500,
