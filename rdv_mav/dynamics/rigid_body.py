@@ -230,7 +230,7 @@ class RigidBody:
         tau_ext: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> State:
         """Textbook RK4 on :meth:`derivative`: the reference implementation the fast kernel
-        (:meth:`step`) is tested against (tests/test_simulation.py). Only tests call it; kept on purpose."""
+        (:meth:`step`) is tested against (tests/simulation/test_simulation.py). Only tests call it; kept on purpose."""
         d = self.derivative
         k1 = d(s, u, tau, f_ext, tau_ext)
         h2 = 0.5 * dt

@@ -1,6 +1,6 @@
 """The supervisor's link set-up as pure logic (rdv_mav/bridge/supervisor/setup.py, D79): the stream
 rates in two ACK rounds; a refused optional stream is reported and flown without, a refused
-control-rate stream keeps the vehicle in CONFIGURE (end to end: tests/test_bridge_links.py)."""
+control-rate stream keeps the vehicle in CONFIGURE (end to end: tests/bridge/test_bridge_links.py)."""
 
 from __future__ import annotations
 

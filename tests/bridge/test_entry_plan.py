@@ -1,6 +1,6 @@
 """The supervisor's control plan as pure logic (rdv_mav/bridge/supervisor/entry.py): the paper's
 mid-air start on both autopilots, a pilot taking over, the autopilot's failsafe and the re-entry,
-without processes or sockets (the same paths end to end: tests/test_bridge_failsafe.py)."""
+without processes or sockets (the same paths end to end: tests/bridge/test_bridge_failsafe.py)."""
 
 from __future__ import annotations
 
