@@ -17,7 +17,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-try:  # optional C kernels, bit-identical to the Python below (tests/test_fast_kernels.py)
+try:  # optional C kernels, bit-identical to the Python below (tests/dynamics/test_fast_kernels.py)
     if os.environ.get("RDV_MAV_PURE_PYTHON"):
         raise ImportError("disabled by RDV_MAV_PURE_PYTHON")
     from rdv_mav.dynamics import _rk4 as fast_kernels
@@ -230,7 +230,7 @@ class RigidBody:
         tau_ext: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> State:
         """Textbook RK4 on :meth:`derivative`: the reference implementation the fast kernel
-        (:meth:`step`) is tested against (tests/test_simulation.py). Only tests call it; kept on purpose."""
+        (:meth:`step`) is tested against (tests/simulation/test_simulation.py). Only tests call it; kept on purpose."""
         d = self.derivative
         k1 = d(s, u, tau, f_ext, tau_ext)
         h2 = 0.5 * dt

@@ -1,4 +1,6 @@
-"""Every analytic derivative against finite differences along continuous closed-loop trajectories.
+"""Analytic derivatives against finite differences along continuous closed-loop trajectories: the
+check itself and a near-zero-relative-state scenario, shared by tests/control/test_derivatives.py
+and tests/control/test_envelope.py (no test module imports another: docs/testing.md).
 
 NOTES.md's two traps are avoided: the trajectories come from the continuous reference (control
 re-evaluated inside the integrator, so u̇ is the real u̇), and inertial derivatives are checked by
@@ -10,11 +12,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from rdv_mav.geometry import quat_to_rot
 from rdv_mav.simulation.continuous import ContinuousReference
-from tests.conftest import paper, scenario_from, small_raw
+from tests.conftest import small_raw
 
 REL, ABS = 1e-6, 1e-9
 H = 2e-3  # s; 4th-order central stencil, truncation ~H^4
@@ -89,12 +90,7 @@ def check_derivatives(sc, t0: float) -> dict[str, float]:
     return worst
 
 
-@pytest.mark.parametrize("t0", [0.8, 2.5, 40.0])
-def test_paper_scenario_derivatives(t0):
-    check_derivatives(paper("disturbances.enabled=false"), t0)
-
-
-def _near_zero_raw(**controller):
+def near_zero_raw(**controller):
     c45 = math.cos(0.4)
     s45 = math.sin(0.4)
     vehicles = [
@@ -105,27 +101,3 @@ def _near_zero_raw(**controller):
         {"position_m": [3.0, 1.0, -0.5], "velocity_mps": [0.0, 0.5, 0.0], "quaternion_wxyz": [1.0, 0.0, 0.0, 0.0]},
     ]  # fmt: skip
     return small_raw(vehicles, [[1, 2], [2, 3]], **controller)
-
-
-def test_near_zero_relative_state_uses_series_branch_and_stays_exact():
-    sc = scenario_from(_near_zero_raw())
-    ref = ContinuousReference(sc)
-    o = ref.outputs(ref.initial_state())
-    # the x and v of pair (1, 2) are inside the series radius of the tanh saturation
-    check_derivatives(sc, 0.0)
-    check_derivatives(sc, 0.05)
-    assert all(math.isfinite(c) for c in o[0].tau)
-
-
-@pytest.mark.parametrize(
-    "sets",
-    [
-        ("controller.saturation='algebraic'",),
-        ("controller.thrust_direction='saturated_damping'",),
-        ("controller.drift_removal.enabled=true",),
-        ("controller.drift_removal.enabled=true", "controller.saturation='algebraic'"),
-    ],
-)
-def test_other_class_members_derivatives(sets):
-    check_derivatives(scenario_from(_near_zero_raw(), *sets), 0.1)
-    check_derivatives(paper("disturbances.enabled=false", *sets), 1.5)
