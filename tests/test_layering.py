@@ -238,3 +238,18 @@ def test_the_floor_block_is_read_from_the_doc(tmp_path):
     doc.write_text("```floors\n2: sim/\n1: sim/\n```\n")
     with pytest.raises(AssertionError, match="two floors"):
         read_floors(doc)
+
+
+def test_no_test_module_imports_another_test_module():
+    """Shared helpers live in tests/*_harness.py, tests/derivatives_check.py, tests/timing_checks.py or
+    conftest.py: a helper change must not break unrelated test files (docs/testing.md, Layout)."""
+    import ast
+
+    offenders = []
+    for path in sorted((ROOT / "tests").rglob("test_*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else \
+                [a.name for a in node.names] if isinstance(node, ast.Import) else []  # fmt: skip
+            offenders += [f"{path.relative_to(ROOT)} imports {n}" for n in names
+                          if n.startswith("tests.") and n.split(".")[-1].startswith("test_")]  # fmt: skip
+    assert offenders == []
