@@ -70,6 +70,13 @@ RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
 
 
 
+COUNTERS = ("rx_packets", "rx_malformed", "rx_unknown", "setpoints_sent", "neighbour_sent", "ticks",
+            "ticks_without_telemetry", "overruns", "controller_nonfinite", "autopilot_link_losses", "arm_refusals",
+            "mode_refusals", "acks_not_for_us", "acks_unsolicited", "interval_refusals", "rx_logged_truncated",
+            "rx_neighbour_on_autopilot_link", "rx_not_neighbour_on_neighbour_link", "heartbeats_sent", "stalls",
+            "setpoints_withheld_after_stall", "rx_signing_rejected")  # fmt: skip
+
+
 class _NullTlog:
     """The tlog of a replayed bridge: nothing is written."""
 
@@ -95,11 +102,31 @@ class Bridge:
         self.vid = index + 1
         self.sysid = self.spec.system_id
         self.ap = make_adapter(cfg.autopilot)  # everything PX4/ArduPilot-specific (rdv_mav/bridge/autopilot)
-        self.ctrl = build_controller(sc, index)
-        self.anchor = build_anchor(sc, index)  # the ABSOLUTE group anchor (controller.anchor), or None
+        self.torque_mode = sc.controller.output_mode == "torque"
+        self.period = 1.0 / sc.controller.control_rate_hz
+        # stdlib logging (rdv_mav/logs.py: ``[bridge N] ...`` on stderr at --log-level); a caller's own ``log``
+        # callable (tests, the fuzz harness, replay) gets every line instead, warnings included
+        logger = logs.component("rdv_mav.bridge", f"[bridge {self.vid}] ")
+        self.log = log or logger.info
+        self.warn = log or logger.warning
+        self.out = Path(out_dir) if out_dir else Path("runs") / f"{sc.name}-bridge{self.vid}"
+        self.counters = dict.fromkeys(COUNTERS, 0)  # the receive path's, the tick's and the link set-up's counts
+        self.stop_requested = False
+        self.replaying = replay  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
+        key_dir = resolve_key_dir(sc.source, cfg.signing_key_dir)
+        self._build_tick()
+        self._build_links(key_dir)
+        self.attach(None, None, _NullTlog() if replay else None)  # run() attaches the sockets and the tlog
+        self._build_supervisor(key_dir)
+
+    def _build_tick(self) -> None:
+        """Measurement, controller, guard and thrust map (tick/), and the tick's records."""
+        sc, cfg = self.sc, self.cfg
+        self.ctrl = build_controller(sc, self.i)
+        self.anchor = build_anchor(sc, self.i)  # the ABSOLUTE group anchor (controller.anchor), or None
         # graph neighbours, or every vehicle with the separation guard (safety data all-to-all; the
         # consensus still weighs only its graph neighbours: docs/separation.md)
-        self.nbr_ids = [j + 1 for j in sc.link_neighbours(index)]
+        self.nbr_ids = [j + 1 for j in sc.link_neighbours(self.i)]
         sep = sc.separation
         self.meas = BridgeMeasurement(
             self.vid, self.nbr_ids, mass_kg=sc.vehicle.mass_kg, gravity_mps2=sc.gravity_mps2,
@@ -109,6 +136,21 @@ class Bridge:
             safety=None if sep is None else SafetyModel(sep.max_speed_mps, sep.max_accel_mps2, sep.stale_after_s),
             heading=sc.formation,
         )  # fmt: skip
+        self.thrust = ThrustMap(sc.vehicle.mass_kg, sc.gravity_mps2, sc.vehicle.max_thrust_N, max_rate_radps=cfg.max_rate_radps,
+                                thrust_min=cfg.thrust_min, thrust_max=cfg.thrust_max, max_torque_Nm=cfg.max_torque_Nm,
+                                estimate=cfg.hover_estimate)  # fmt: skip
+        self.gstats = GuardStats.for_scenario(sc, self.vid)
+        self.control = ControlTick(self.meas, self.ctrl, self.anchor, self.thrust, self.gstats, torque_mode=self.torque_mode,
+                                   counters=self.counters)  # fmt: skip
+        self.stats = TickStats(self.lockstep)  # the tick's timing samples and count (tick/record.py)
+        self.control_clock = ControlClock(1000.0 * self.period)  # time_in_offboard_s: our own control time
+        self._stall_pending = 0.0  # a pass stalled (s) after its check: catch up before the next tick
+        self._tick_w0 = 0.0
+        self._hb_second = -1
+
+    def _build_links(self, key_dir: Path | None) -> None:
+        """Signing, the neighbour link's checks, the autopilot address lock, the inbox and the outbox (link/)."""
+        sc, cfg = self.sc, self.cfg
         # the neighbour link's checks before the table (docs/SECURITY.md): the sender's address (realtime),
         # the claimed vehicle id against its system id; the table then checks stamps, bounds and jumps
         peers = peer_addresses(cfg.peer_hosts, cfg.neighbour_port_base, self.nbr_ids) if not self.lockstep else None
@@ -118,10 +160,8 @@ class Bridge:
         self.ap_signer: Signer | None = None
         self.ap_verifier: Verifier | None = None
         verifier = None
-        key_dir = resolve_key_dir(sc.source, cfg.signing_key_dir)
         if key_dir is not None:
-            own = neighbour_key_path(key_dir, self.vid)
-            self.nb_signer = self._signer(own)
+            self.nb_signer = self._signer(neighbour_key_path(key_dir, self.vid))
             verifier = Verifier({sc.vehicles[j - 1].system_id: read_key(neighbour_key_path(key_dir, j)) for j in self.nbr_ids})
             # the autopilot link has a key of its own (autopilotI.key, held by the autopilot too)
             ap_key_path = autopilot_key_path(key_dir, self.vid)
@@ -130,20 +170,17 @@ class Bridge:
         self.sc_vid_of_sysid = {v.system_id: k + 1 for k, v in enumerate(sc.vehicles)}
         self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers, verifier=verifier,
                                    verifier_epoch_us=self.clock.verifier_epoch_us)  # fmt: skip
-        self.thrust = ThrustMap(sc.vehicle.mass_kg, sc.gravity_mps2, sc.vehicle.max_thrust_N, max_rate_radps=cfg.max_rate_radps,
-                                thrust_min=cfg.thrust_min, thrust_max=cfg.thrust_max, max_torque_Nm=cfg.max_torque_Nm,
-                                estimate=cfg.hover_estimate)  # fmt: skip
-        self.gstats = GuardStats.for_scenario(sc, self.vid)
-        self.torque_mode = sc.controller.output_mode == "torque"
-        self.period = 1.0 / sc.controller.control_rate_hz
-        # stdlib logging (rdv_mav/logs.py: ``[bridge N] ...`` on stderr at --log-level); a caller's own ``log``
-        # callable (tests, the fuzz harness, replay) gets every line instead, warnings included
-        logger = logs.component("rdv_mav.bridge", f"[bridge {self.vid}] ")
-        self.log = log or logger.info
-        self.warn = log or logger.warning
-        self.out = Path(out_dir) if out_dir else Path("runs") / f"{sc.name}-bridge{self.vid}"
+        self.authority = AutopilotAuthority(cfg.relock_after_s)
         nb_addrs = [(cfg.peer_hosts[j - 1], cfg.neighbour_port_base + j - 1) for j in self.nbr_ids]
-        self.stop_requested = False
+        self.outbox = Outbox(self.sysid, self.clock, self.authority, ap_signer=self.ap_signer, nb_signer=self.nb_signer,
+                             neighbour_addrs=nb_addrs, counters=self.counters)  # fmt: skip
+        self.inbox = Inbox(self.sysid, self.clock, self.authority, self.ap_verifier, self.nlink, self.meas, self.counters,
+                           vid_of_sysid=self.sc_vid_of_sysid, phases=cfg.phases.enabled)  # fmt: skip
+
+    def _build_supervisor(self, key_dir: Path | None) -> None:
+        """The plans (supervisor/), what the autopilot says (facts, ACKs, STATUSTEXT, parameters, TIMESYNC,
+        the frame origin) and the geofence."""
+        sc, cfg = self.sc, self.cfg
         self.acks = CommandAcks(self.sysid, COMP_ONBOARD_COMPUTER)  # COMMAND_ACKs of our own commands
         # the one supervisor's control plan (supervisor/entry.py); bridge.phases adds the flight plan below
         self.entry_counters = EntryCounters()
@@ -153,27 +190,9 @@ class Bridge:
         self.entry.since = time.monotonic()
         self.facts = Facts()  # what the autopilot said, as the plans read it
         self.next_action = 0.0  # the link set-up's request clock (WAIT_HEARTBEAT, CONFIGURE; monotonic s)
-        self.stats = TickStats(self.lockstep)  # the tick's timing samples and count (tick/record.py)
-        self.counters = {"rx_packets": 0, "rx_malformed": 0, "rx_unknown": 0, "setpoints_sent": 0,
-                         "neighbour_sent": 0, "ticks": 0, "ticks_without_telemetry": 0, "overruns": 0,
-                         "controller_nonfinite": 0, "autopilot_link_losses": 0,
-                          "arm_refusals": 0, "mode_refusals": 0,
-                         "acks_not_for_us": 0, "acks_unsolicited": 0, "interval_refusals": 0,  "rx_logged_truncated": 0,
-                         "rx_neighbour_on_autopilot_link": 0, "rx_not_neighbour_on_neighbour_link": 0,
-                         "heartbeats_sent": 0, "stalls": 0, "setpoints_withheld_after_stall": 0,
-                         "rx_signing_rejected": 0}  # fmt: skip
-        self.authority = AutopilotAuthority(cfg.relock_after_s)
-        self.outbox = Outbox(self.sysid, self.clock, self.authority, ap_signer=self.ap_signer, nb_signer=self.nb_signer,
-                             neighbour_addrs=nb_addrs, counters=self.counters)  # fmt: skip
-        self.control = ControlTick(self.meas, self.ctrl, self.anchor, self.thrust, self.gstats, torque_mode=self.torque_mode,
-                                   counters=self.counters)  # fmt: skip
-        self.inbox = Inbox(self.sysid, self.clock, self.authority, self.ap_verifier, self.nlink, self.meas, self.counters,
-                           vid_of_sysid=self.sc_vid_of_sysid, phases=cfg.phases.enabled)  # fmt: skip
-        self.attach(None, None, _NullTlog() if replay else None)  # run() attaches the sockets and the tlog
-        self.control_clock = ControlClock(1000.0 * self.period)  # time_in_offboard_s: our own control time
         self.mode_events: list[dict] = []
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)
-        self.replaying = replay  # rdv_mav.replay drives the ticks from the log's RDV_BRIDGE_TICK records
+        self._next_heartbeat = 0.0
         # envelope (docs/envelope.md): the geofence's and offboard-loss parameters join the ones set and
         # confirmed before streaming; the advertised hover thrust is read (bridge.hover_from_autopilot)
         gf = cfg.geofence
@@ -184,8 +203,6 @@ class Bridge:
         reads = (self.ap.hover_param,) if cfg.hover_from_autopilot else ()
         self.params = ParamSync(self.ap, targets, reads)  # set and confirmed before streaming
         self.autopilot_off = False  # it sent MAV_STATE_POWEROFF: no ticks until it is back
-        self._stall_pending = 0.0  # a pass stalled (s) after its check: catch up before the next tick
-        self._tick_w0 = 0.0
         self.voice = AutopilotVoice(cfg.max_arm_attempts, cfg.retry_s, self.ap.control_mode_name)  # STATUSTEXT, refusals
         self.failure: str | None = None  # what the supervisor gave up on, in words (failure_kind: which kind)
         self.failure_kind: Failure | None = None
@@ -198,8 +215,6 @@ class Bridge:
         self.origin = FrameOrigin(cfg.frame_origin, (cfg.datum_lat_deg, cfg.datum_lon_deg, cfg.datum_alt_m),
                                   tuple(self.spec.local_origin_ned_m), self.vid)  # fmt: skip
         self.inbox.origin_ned = self.origin.offset_ned_m
-        self._next_heartbeat = 0.0
-        self._hb_second = -1
         self.flight: FlightPlan | None = None  # bridge.phases (docs/phases.md); None: the paper's frozen start
         if cfg.phases.enabled:
             self._flight_init(sc, key_dir)
