@@ -20,6 +20,7 @@ since boot).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -95,7 +96,7 @@ class FlightPlan:
     max_arm_attempts: int = 10
     offboard_stream_s: float = 1.2  # PX4: hover setpoints this long before the start (OFFBOARD needs them)
     phase: FlightPhase = FlightPhase.HEALTH
-    since_s: float | None = None  # when the phase began (shared clock)
+    since_s: float = math.nan  # when the phase began (shared clock; nan: before the first step)
     ground_z_m: float | None = None  # local z when armed on the ground
     handover_s: float | None = None
     failure: str | None = None
@@ -144,11 +145,10 @@ class FlightPlan:
 
     # --- the machine ---------------------------------------------------------------------------
     def step(self, now_s: float, f: Facts) -> list[Action]:
-        if self.since_s is None:
+        if math.isnan(self.since_s):
             self.since_s = now_s
             self.timeline.append({"t_s": now_s, "phase": self.phase.label, "why": "start"})
         ph = self.phase
-        out: list[Action] = []
         if self.land_requested() and ph not in (FlightPhase.LAND, FlightPhase.LANDED, FlightPhase.FAILED):
             self.land_seq_seen = self.agreement.land_seq
             if f.armed:
@@ -157,79 +157,99 @@ class FlightPlan:
                 return self._enter(FlightPhase.LANDED, now_s, "land-all request while disarmed: staying on the ground")
         if ph == FlightPhase.HEALTH:
             return self._health(now_s, f)
-        if ph == FlightPhase.MODE:
-            if f.in_control_mode:
-                return self._enter(FlightPhase.ARM, now_s, f"in {self.ap.control_mode_name}")
-            if now_s - self.since_s > self.cfg.health_timeout_s:
-                return self.fail(now_s, f"{self.ap.control_mode_name} not accepted within bridge.phases.health_timeout_s = "
-                                 f"{self.cfg.health_timeout_s:g} s (ArduPilot needs the EKF's position)",
-                                 Failure.MODE_NOT_ACCEPTED)  # fmt: skip
-            if self.retry.due(now_s):
-                self.retry.sent(now_s)
-                out.append(command(self.ap.set_control_mode()))
-            return out
-        if ph == FlightPhase.ARM:
-            if f.armed:
-                self.ground_z_m = f.z_m
-                return [*self._enter(FlightPhase.TAKEOFF, now_s, "armed"), *self._takeoff_command(now_s)]
-            if self.ap.mode_before_arm and not f.in_control_mode:
-                return self.fail(now_s, f"left {self.ap.control_mode_name} before arming ({f.mode_name})", Failure.DISARMED)
-            if self.arming.due(now_s):
-                if self.arming.exhausted:
-                    return self.fail(now_s, f"not armed after {self.arming.attempts} attempts (bridge.max_arm_attempts)",
-                                     Failure.NOT_ARMED)  # fmt: skip
-                self.arming.sent(now_s)
-                out.append(command(self.ap.arm()))
-            return out
-        if ph == FlightPhase.TAKEOFF:
-            if not f.armed:
-                return self.fail(now_s, f"disarmed during the take-off ({f.mode_name})", Failure.DISARMED)
-            if self._climbed(f) >= self.cfg.takeoff_alt_m - self.cfg.takeoff_tolerance_m:
-                self.agreement.propose(int(now_s * 1e6), int(self.cfg.start_lead_s * 1e6))
-                return self._enter(FlightPhase.WAIT_START, now_s, f"take-off altitude reached ({self._climbed(f):.2f} m "
-                                   f"above the ground); ready, proposing to start at {self.agreement.start_us / 1e6:.3f} s")  # fmt: skip
-            if now_s - self.since_s > self.cfg.takeoff_timeout_s:
-                return [*self._enter(FlightPhase.LAND, now_s, f"take-off not done within bridge.phases.takeoff_timeout_s = "
-                                     f"{self.cfg.takeoff_timeout_s:g} s ({self._climbed(f):.2f} m)")]  # fmt: skip
-            if self.takeoff.due(now_s) and self.takeoff_acked is False:
-                if self.takeoff.exhausted:
-                    return self._enter(FlightPhase.LAND, now_s, f"take-off command not accepted after {self.takeoff.attempts} tries")
-                out.extend(self._takeoff_command(now_s))
-            return out
-        if ph == FlightPhase.WAIT_START:
-            if not f.armed:
-                return self.fail(now_s, f"disarmed while waiting at the start ({f.mode_name})", Failure.DISARMED)
-            a = self.agreement
-            if a.due(int(now_s * 1e6)):
-                self.handover_s = now_s
-                return [*self._enter(FlightPhase.RUN, now_s, f"start time {a.start_us / 1e6:.3f} s confirmed by all "
-                                     f"{a.n} vehicles: handing over"), Action(Do.HANDOVER)]  # fmt: skip
-            if now_s - self.since_s > self.cfg.agree_timeout_s:
-                not_ready, not_confirmed = a.missing()
-                why = (f"no confirmed start within bridge.phases.agree_timeout_s = {self.cfg.agree_timeout_s:g} s "
-                       f"(not ready: {not_ready or 'none'}; not confirmed: {not_confirmed})")  # fmt: skip
-                return self._enter(FlightPhase.LAND if self.cfg.on_timeout == "land" else FlightPhase.HOLD, now_s, why)
-            if a.confirmed and not self.ap.mode_before_arm and now_s >= a.start_us / 1e6 - self.offboard_stream_s:
-                out.append(Action(Do.STREAM))  # armed (checked above): PX4 takes OFFBOARD only with setpoints flowing
-            return out
-        if ph == FlightPhase.RUN:
-            if self.cfg.run_s > 0 and self.handover_s is not None and now_s - self.handover_s >= self.cfg.run_s:
-                nxt = FlightPhase.LAND if self.cfg.at_end == "land" else FlightPhase.HOLD
-                return [Action(Do.STOP), *self._enter(nxt, now_s, f"end of the run (bridge.phases.run_s = {self.cfg.run_s:g} s)")]
-            return out
-        if ph == FlightPhase.HOLD:
-            if f.armed and not self._holding(f) and self.retry.due(now_s):
-                self.retry.sent(now_s)
-                out.append(command(self.ap.hold()))
-            return out
-        if ph == FlightPhase.LAND:
-            if not f.armed:
-                return self._enter(FlightPhase.LANDED, now_s, f"disarmed ({f.mode_name})")
-            if not self.ap.is_landing(f.custom_mode) and self.retry.due(now_s):
-                self.retry.sent(now_s)
-                out.append(command(self.ap.land()))
-            return out
+        by_phase = self._BY_PHASE.get(ph)
+        return by_phase(self, now_s, f) if by_phase is not None else []
+
+    def _mode(self, now_s: float, f: Facts) -> list[Action]:
+        out: list[Action] = []
+        if f.in_control_mode:
+            return self._enter(FlightPhase.ARM, now_s, f"in {self.ap.control_mode_name}")
+        if now_s - self.since_s > self.cfg.health_timeout_s:
+            return self.fail(now_s, f"{self.ap.control_mode_name} not accepted within bridge.phases.health_timeout_s = "
+                             f"{self.cfg.health_timeout_s:g} s (ArduPilot needs the EKF's position)",
+                             Failure.MODE_NOT_ACCEPTED)  # fmt: skip
+        if self.retry.due(now_s):
+            self.retry.sent(now_s)
+            out.append(command(self.ap.set_control_mode()))
         return out
+
+    def _arm(self, now_s: float, f: Facts) -> list[Action]:
+        out: list[Action] = []
+        if f.armed:
+            self.ground_z_m = f.z_m
+            return [*self._enter(FlightPhase.TAKEOFF, now_s, "armed"), *self._takeoff_command(now_s)]
+        if self.ap.mode_before_arm and not f.in_control_mode:
+            return self.fail(now_s, f"left {self.ap.control_mode_name} before arming ({f.mode_name})", Failure.DISARMED)
+        if self.arming.due(now_s):
+            if self.arming.exhausted:
+                return self.fail(now_s, f"not armed after {self.arming.attempts} attempts (bridge.max_arm_attempts)",
+                                 Failure.NOT_ARMED)  # fmt: skip
+            self.arming.sent(now_s)
+            out.append(command(self.ap.arm()))
+        return out
+
+    def _takeoff(self, now_s: float, f: Facts) -> list[Action]:
+        out: list[Action] = []
+        if not f.armed:
+            return self.fail(now_s, f"disarmed during the take-off ({f.mode_name})", Failure.DISARMED)
+        if self._climbed(f) >= self.cfg.takeoff_alt_m - self.cfg.takeoff_tolerance_m:
+            self.agreement.propose(int(now_s * 1e6), int(self.cfg.start_lead_s * 1e6))
+            return self._enter(FlightPhase.WAIT_START, now_s, f"take-off altitude reached ({self._climbed(f):.2f} m "
+                               f"above the ground); ready, proposing to start at {self.agreement.start_us / 1e6:.3f} s")  # fmt: skip
+        if now_s - self.since_s > self.cfg.takeoff_timeout_s:
+            return [*self._enter(FlightPhase.LAND, now_s, f"take-off not done within bridge.phases.takeoff_timeout_s = "
+                                 f"{self.cfg.takeoff_timeout_s:g} s ({self._climbed(f):.2f} m)")]  # fmt: skip
+        if self.takeoff.due(now_s) and self.takeoff_acked is False:
+            if self.takeoff.exhausted:
+                return self._enter(FlightPhase.LAND, now_s, f"take-off command not accepted after {self.takeoff.attempts} tries")
+            out.extend(self._takeoff_command(now_s))
+        return out
+
+    def _wait_start(self, now_s: float, f: Facts) -> list[Action]:
+        out: list[Action] = []
+        if not f.armed:
+            return self.fail(now_s, f"disarmed while waiting at the start ({f.mode_name})", Failure.DISARMED)
+        a = self.agreement
+        if a.due(int(now_s * 1e6)):
+            self.handover_s = now_s
+            return [*self._enter(FlightPhase.RUN, now_s, f"start time {a.start_us / 1e6:.3f} s confirmed by all "
+                                 f"{a.n} vehicles: handing over"), Action(Do.HANDOVER)]  # fmt: skip
+        if now_s - self.since_s > self.cfg.agree_timeout_s:
+            not_ready, not_confirmed = a.missing()
+            why = (f"no confirmed start within bridge.phases.agree_timeout_s = {self.cfg.agree_timeout_s:g} s "
+                   f"(not ready: {not_ready or 'none'}; not confirmed: {not_confirmed})")  # fmt: skip
+            return self._enter(FlightPhase.LAND if self.cfg.on_timeout == "land" else FlightPhase.HOLD, now_s, why)
+        if a.confirmed and not self.ap.mode_before_arm and now_s >= a.start_us / 1e6 - self.offboard_stream_s:
+            out.append(Action(Do.STREAM))  # armed (checked above): PX4 takes OFFBOARD only with setpoints flowing
+        return out
+
+    def _run(self, now_s: float, f: Facts) -> list[Action]:
+        out: list[Action] = []
+        if self.cfg.run_s > 0 and self.handover_s is not None and now_s - self.handover_s >= self.cfg.run_s:
+            nxt = FlightPhase.LAND if self.cfg.at_end == "land" else FlightPhase.HOLD
+            return [Action(Do.STOP), *self._enter(nxt, now_s, f"end of the run (bridge.phases.run_s = {self.cfg.run_s:g} s)")]
+        return out
+
+    def _hold(self, now_s: float, f: Facts) -> list[Action]:
+        out: list[Action] = []
+        if f.armed and not self._holding(f) and self.retry.due(now_s):
+            self.retry.sent(now_s)
+            out.append(command(self.ap.hold()))
+        return out
+
+    def _land(self, now_s: float, f: Facts) -> list[Action]:
+        out: list[Action] = []
+        if not f.armed:
+            return self._enter(FlightPhase.LANDED, now_s, f"disarmed ({f.mode_name})")
+        if not self.ap.is_landing(f.custom_mode) and self.retry.due(now_s):
+            self.retry.sent(now_s)
+            out.append(command(self.ap.land()))
+        return out
+
+    # the phases after HEALTH, each a method (functions here: called with the plan as ``self``)
+    _BY_PHASE = {FlightPhase.MODE: _mode, FlightPhase.ARM: _arm, FlightPhase.TAKEOFF: _takeoff,
+                 FlightPhase.WAIT_START: _wait_start, FlightPhase.RUN: _run, FlightPhase.HOLD: _hold,
+                 FlightPhase.LAND: _land}  # fmt: skip
 
     def on_ack(self, command: int, result: int) -> None:
         if command == CMD_NAV_TAKEOFF and self.phase == FlightPhase.TAKEOFF:
@@ -265,7 +285,6 @@ class FlightPlan:
         if f.z_m is None:
             missing.append("no LOCAL_POSITION_NED")
         if missing:
-            assert self.since_s is not None  # step() set it before calling this
             if now_s - self.since_s > self.cfg.health_timeout_s:
                 return self.fail(now_s, f"not healthy within bridge.phases.health_timeout_s = {self.cfg.health_timeout_s:g} s: "
                                  + "; ".join(missing), Failure.NOT_HEALTHY)  # fmt: skip
