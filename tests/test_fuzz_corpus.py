@@ -126,7 +126,7 @@ def test_harness_catches_own_state_moved_by_a_stranger(monkeypatch):
 def test_sitl_harness_flies_and_catches_an_unchecked_setpoint(monkeypatch):
     from rdv_mav.fuzz.seeds import Sender, _meta, sitl_frames
     from rdv_mav.fuzz.sitl_entry import SitlHarness
-    from sim import server
+    from sim import setpoints
 
     h = SitlHarness(4)  # PX4, unsigned, flying
     slot = h.s.slots[1]
@@ -136,16 +136,16 @@ def test_sitl_harness_flies_and_catches_an_unchecked_setpoint(monkeypatch):
     run = ENTRIES["sitl"].run_one()
     data = encode(Sequence(4, [Chunk(_meta(0, False, 1), fast)]))
     run(data)  # rejected (counted out of range): nothing held
-    monkeypatch.setattr(server.Sitl, "_on_set_attitude_target", _accept_anything)
+    monkeypatch.setattr(setpoints, "attitude", _accept_anything)
     with pytest.raises(C.Violation, match="thrust"):
         run(data)
     assert math.isfinite(slot.vehicle.state[0])
 
 
-def _accept_anything(self, slot, m, addr):
+def _accept_anything(slot, m, cfg):
     from sim.vehicle import Setpoint
 
-    slot.vehicle.setpoint = Setpoint("rate", (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), thrust=m.thrust)
+    return Setpoint("rate", (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), thrust=m.thrust)
 
 
 def test_neighbour_harness_catches_a_lockout(monkeypatch):

@@ -56,7 +56,7 @@ def physics_only_speed(n: int, duration_s: float) -> float:
     ticks = int(round(duration_s / s.tick_s))
     t0 = time.perf_counter()
     for _ in range(ticks):
-        s._physics_step(s.substeps)  # exactly what a lockstep tick integrates
+        s.physics_step(s.substeps)  # exactly what a lockstep tick integrates
     return duration_s / (time.perf_counter() - t0)
 
 

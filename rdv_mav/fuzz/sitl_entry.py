@@ -84,22 +84,22 @@ class SitlHarness:
         from rdv_mav.fuzz.seeds import Sender, sitl_frames
 
         s = self.s
-        snd = Sender(2, 191, C.autopilot_key(2) if signed else None, s._sign_clock_us)
-        s._jump_to_release_time()  # as run() does: the warm-up's seconds (ArduPilot's position estimate) at once
+        snd = Sender(2, 191, C.autopilot_key(2) if signed else None, s.sign_clock_us)
+        s.jump_to_release_time()  # as run() does: the warm-up's seconds (ArduPilot's position estimate) at once
         for k in range(12):
             s.handle_datagram(1, sitl_frames(snd, int(round(s.t * 1000)), ardu)["setpoint"], self.addrs[0])
             self.tick()
             if k == 8:
                 s.handle_datagram(1, sitl_frames(snd, 0, ardu)["mode"], self.addrs[0])
                 s.handle_datagram(1, sitl_frames(snd, 0, ardu)["arm"], self.addrs[0])
-        s._release_all()  # as run() does once the vehicles are ready (here: vehicle 2 armed, 1 and 3 as they are)
+        s.release_all()  # as run() does once the vehicles are ready (here: vehicle 2 armed, 1 and 3 as they are)
         self.check()
 
     def tick(self) -> None:
         s = self.s
-        s._physics_step(s.substeps)
-        s._radio_deliver()
-        s._telemetry_due()
+        s.physics_step(s.substeps)
+        s.radio_deliver()
+        s.telemetry_due()
 
     def feed(self, meta: int, data: bytes) -> None:
         for _ in range((meta >> 3) & 3):
