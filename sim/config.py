@@ -174,40 +174,13 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
     raw = scenario.raw.get("sitl", {})
     t = Table(raw, "sitl", scenario.source, set(scenario.overridden))
     autopilot = t.string("autopilot", "px4", choices=AUTOPILOTS)
-    st = t.table("streams_hz")
-    rates = {}
-    for name, default in DEFAULT_STREAM_RATES[autopilot].items():
-        rates[name] = st.number(name, default, ge=0.0)
-    st.done()
-    # [sitl.streams_hz] keys set both links; the rest are the personality's per-link defaults
-    gcs_rates = {name: (rates[name] if st.has(name) else r) for name, r in DEFAULT_GCS_STREAM_RATES[autopilot].items()}
-    if rates["HEARTBEAT"] < 1.0:
-        raise st.fail("HEARTBEAT", rates["HEARTBEAT"], "clients drop a vehicle after ~3 s of silence: keep >= 1 Hz")
+    rates, gcs_rates = _stream_rates(t, autopilot)
     gr = t.table("ground")
     ra = t.table("radio")
     bind_base = t.integer("bind_port_base", PX4_DEFAULT_BIND_BASE, ge=1, lt=65536)
     px4_layout = bind_base == PX4_DEFAULT_BIND_BASE
     ground_start = _ground_start(t, scenario.n)
-    px4 = Px4Options(
-        offboard_loss_timeout_s=t.number("COM_OF_LOSS_T_s", 1.0, gt=0.0),
-        failsafe_delay_s=t.number("px4_failsafe_delay_s", 0.4, ge=0.0),
-        failsafe_clear_s=t.number("px4_failsafe_clear_s", 0.5, ge=0.0),
-        failsafe_descend_mps=t.number("px4_failsafe_descend_mps", 0.85, gt=0.0),
-        failsafe_land_after_s=t.number("failsafe_land_after_s", 0.0, ge=0.0),
-        hover_thrust=t.number("hover_thrust_param", 0.5 if autopilot == "px4" else 0.39, gt=0.0, lt=1.0),
-        land_speed_mps=t.number("land_speed_mps", 0.7, gt=0.0),
-        takeoff_speed_mps=t.number("takeoff_speed_mps", 1.5, gt=0.0),
-        takeoff_alt_m=t.number("takeoff_alt_m", 2.5, gt=0.0),
-        disarm_land_s=t.number("disarm_land_s", 2.0),
-        disarm_preflight_s=t.number("disarm_preflight_s", 10.0),
-    )
-    ardu = ArduOptions(
-        position_ready_s=t.number("ekf_position_ready_s", 20.0, ge=0.0),
-        hover_thrust=px4.hover_thrust,
-        hover_learn=t.integer("hover_learn", 2, ge=0, lt=3),
-        guid_timeout_s=t.number("guid_timeout_s", 3.0, gt=0.0),
-        disarm_delay_s=t.integer("disarm_delay_s", 10, ge=0),
-    )
+    px4, ardu = _personality_options(t, autopilot)
     cfg = SitlConfig(
         host=t.string("host", "127.0.0.1"),
         bind_port_base=bind_base,
@@ -258,6 +231,52 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
     gr.done()
     ra.done()
     t.done()
+    _check_layout(cfg, scenario)
+    return cfg
+
+
+def _stream_rates(t: Table, autopilot: str) -> tuple[dict[str, float], dict[str, float]]:
+    """``[sitl.streams_hz]``: the offboard link's rates and the other link's."""
+    st = t.table("streams_hz")
+    rates: dict[str, float] = {}
+    for name, default in DEFAULT_STREAM_RATES[autopilot].items():
+        rates[name] = st.number(name, default, ge=0.0)
+    st.done()
+    # [sitl.streams_hz] keys set both links; the rest are the personality's per-link defaults
+    gcs_rates = {name: (rates[name] if st.has(name) else r) for name, r in DEFAULT_GCS_STREAM_RATES[autopilot].items()}
+    if rates["HEARTBEAT"] < 1.0:
+        raise st.fail("HEARTBEAT", rates["HEARTBEAT"], "clients drop a vehicle after ~3 s of silence: keep >= 1 Hz")
+    return rates, gcs_rates
+
+
+def _personality_options(t: Table, autopilot: str) -> tuple[Px4Options, ArduOptions]:
+    px4 = Px4Options(
+        offboard_loss_timeout_s=t.number("COM_OF_LOSS_T_s", 1.0, gt=0.0),
+        failsafe_delay_s=t.number("px4_failsafe_delay_s", 0.4, ge=0.0),
+        failsafe_clear_s=t.number("px4_failsafe_clear_s", 0.5, ge=0.0),
+        failsafe_descend_mps=t.number("px4_failsafe_descend_mps", 0.85, gt=0.0),
+        failsafe_land_after_s=t.number("failsafe_land_after_s", 0.0, ge=0.0),
+        hover_thrust=t.number("hover_thrust_param", 0.5 if autopilot == "px4" else 0.39, gt=0.0, lt=1.0),
+        land_speed_mps=t.number("land_speed_mps", 0.7, gt=0.0),
+        takeoff_speed_mps=t.number("takeoff_speed_mps", 1.5, gt=0.0),
+        takeoff_alt_m=t.number("takeoff_alt_m", 2.5, gt=0.0),
+        disarm_land_s=t.number("disarm_land_s", 2.0),
+        disarm_preflight_s=t.number("disarm_preflight_s", 10.0),
+    )
+    ardu = ArduOptions(
+        position_ready_s=t.number("ekf_position_ready_s", 20.0, ge=0.0),
+        hover_thrust=px4.hover_thrust,
+        hover_learn=t.integer("hover_learn", 2, ge=0, lt=3),
+        guid_timeout_s=t.number("guid_timeout_s", 3.0, gt=0.0),
+        disarm_delay_s=t.integer("disarm_delay_s", 10, ge=0),
+    )
+    return px4, ardu
+
+
+def _check_layout(cfg: SitlConfig, scenario: Scenario) -> None:
+    """What no single key can be checked for: the ground plane a ground start needs, the physics
+    rate against the control tick, and the port ranges."""
+    ground_start = cfg.start_on_ground
     if any(ground_start) and not cfg.ground_enabled:
         raise ConfigError(f"{scenario.source}: sitl.start_on_ground needs the ground plane: remove sitl.ground.enabled = false")
     ratio = cfg.physics_rate_hz / scenario.controller.control_rate_hz
@@ -286,7 +305,6 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         raise ConfigError(f"{scenario.source}: sitl.tcp_port_base = {cfg.tcp_port_base}: ports exceed 65535 for {scenario.n} vehicles")
     if max(ports) > 65535:
         raise ConfigError(f"{scenario.source}: sitl ports exceed 65535 for {scenario.n} vehicles")
-    return cfg
 
 
 def _thrust_model(th: Table, n: int) -> ThrustModel:

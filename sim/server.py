@@ -35,7 +35,7 @@ from types import FrameType
 
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
-from rdv_mav.dynamics import DisturbanceModel
+from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams
 from sim import release, setpoints
 from sim.commands import COMMANDS, Commands
 from sim.config import TCP_STRIDE, SitlConfig
@@ -50,6 +50,23 @@ from sim.streams import Streams, statustext
 from sim.transport import Addr, LoopbackTransport, Transport, UdpTransport
 
 MISSES_BEFORE_GIVING_UP = 3
+
+
+def _disturbances(scenario: Scenario, enabled: bool | None) -> DisturbanceParams:
+    """The scenario's disturbances, switched on or off when ``enabled`` says otherwise."""
+    dp = scenario.disturbances
+    if enabled is not None and enabled != dp.enabled:
+        dp = DisturbanceParams(**{**dp.__dict__, "enabled": enabled})
+    return dp
+
+
+def _udp_transport(cfg: SitlConfig, n: int) -> UdpTransport:
+    return UdpTransport(
+        cfg.host, [cfg.bind_port_base + i for i in range(n)],
+        gcs_ports=[cfg.gcs_bind_port_base + i if cfg.gcs_bind_port_base else 0 for i in range(n)] if cfg.gcs_port else None,
+        tcp_ports=[cfg.tcp_port_base + TCP_STRIDE * i if cfg.tcp_port_base else 0 for i in range(n)]
+        if cfg.tcp_port_base >= 0 else None,
+    )  # fmt: skip
 
 
 class Sitl:
@@ -79,12 +96,7 @@ class Sitl:
         self.duration_s = duration_s
         self.out_dir = Path(out_dir) if out_dir else None
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-        dp = scenario.disturbances
-        if disturbances is not None and disturbances != dp.enabled:
-            from rdv_mav.dynamics import DisturbanceParams
-
-            dp = DisturbanceParams(**{**dp.__dict__, "enabled": disturbances})
-        self.disturbance_params = dp
+        self.disturbance_params = dp = _disturbances(scenario, disturbances)
         self.dist = DisturbanceModel(dp, scenario.n, self.seed)
         self.h = 1.0 / cfg.physics_rate_hz
         self.tick_s = 1.0 / scenario.controller.control_rate_hz
@@ -107,13 +119,7 @@ class Sitl:
         self.commands = Commands(self.streams, self.log)
         self.inbox = Inbox(cfg.radio_relay_msgids, self.sign_clock_us)
         self.slots = [make_slot(i, scenario, cfg, self.dist, self.sign_clock_us) for i in range(scenario.n)]
-        n = scenario.n
-        self.transport: Transport = transport or UdpTransport(
-            cfg.host, [cfg.bind_port_base + i for i in range(n)],
-            gcs_ports=[cfg.gcs_bind_port_base + i if cfg.gcs_bind_port_base else 0 for i in range(n)] if cfg.gcs_port else None,
-            tcp_ports=[cfg.tcp_port_base + TCP_STRIDE * i if cfg.tcp_port_base else 0 for i in range(n)]
-            if cfg.tcp_port_base >= 0 else None,
-        )  # fmt: skip
+        self.transport: Transport = transport or _udp_transport(cfg, scenario.n)
         if clock == "realtime" and any(cfg.start_on_ground):
             self.t_release = 0.0  # vehicles on the ground are live from boot: scenario time = time since boot
         self.ground_truth = GroundTruth(cfg.ground_truth_rate_hz)
