@@ -1,4 +1,5 @@
-"""``rdv-mav bridge``: the per-vehicle companion-computer daemon.
+"""``rdv-mav bridge``: the per-vehicle companion-computer daemon, which wires the bridge's jobs and runs
+their loop (docs/architecture.md, "One bridge, by job").
 
 Autopilot link (UDP, the rdv-mav dialect = common + neighbour link): wait for the autopilot's
 heartbeat, request telemetry (SET_MESSAGE_INTERVAL), stream setpoints, arm, enter OFFBOARD
@@ -8,9 +9,14 @@ Neighbour link: one RDV_NEIGHBOUR_STATE per tick to each graph neighbour (unicas
 realtime; through the SITL's simulated radio in lockstep). Every packet in and out, plus one
 RDV_BRIDGE_TICK per tick, goes to ``bridge.tlog``. On SIGINT/SIGTERM the bridge stops sending,
 so the autopilot's own failsafe takes over; it never re-requests a mode someone else changed.
-Docs: docs/bridge.md.
-"""
 
+What is decided where: receiving in ``link/inbox.py``, sending in ``link/outbox.py``, the tick's
+computation in ``tick/control.py``, every entry, pause, recovery and flight-phase decision in
+``supervisor/`` (Actions this module carries out in :meth:`Bridge._do`). This module still holds
+the handling of the autopilot's messages (heartbeat, ACKs, STATUSTEXT, TIMESYNC, parameters), the
+tick's I/O and timing, the public seams (:meth:`Bridge.feed`, :meth:`Bridge.tick`, ...) and the
+run loop; it decides no phase itself. Docs: docs/bridge.md.
+"""
 from __future__ import annotations
 
 import math
@@ -833,10 +839,6 @@ class Bridge:
         self.log(f"stopped: {summary['counters']['ticks']} ticks, {summary['counters']['setpoints_sent']} setpoints sent, "
                  f"phase {self.phase.value}; wrote {self.out}/summary.json and bridge.tlog")  # fmt: skip
         return summary
-
-    def _offboard_s(self) -> float:
-        """Time this bridge has been commanding (its own control time only: phases.ControlClock)."""
-        return self.control_clock.seconds
 
     def partial_summary(self) -> dict:
         """What a running bridge keeps on disk (cheap: no percentiles over the run's samples)."""
