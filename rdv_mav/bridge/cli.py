@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"rdv-mav bridge: --vehicle {args.vehicle}: the scenario has vehicles 1..{sc.n}", file=sys.stderr)
             return 2
         if args.clock == "lockstep" and cfg.autopilot_url:
-            from rdv_mav.bridge.connection import lockstep_problem
+            from rdv_mav.bridge.link.url import lockstep_problem
 
             if why := lockstep_problem(cfg.autopilot_url[args.vehicle - 1]):
                 print(f"rdv-mav bridge: bridge.autopilot_url = {why}", file=sys.stderr)

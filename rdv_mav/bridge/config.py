@@ -111,7 +111,7 @@ def _urls(t: Table, sc: Scenario, sitl: dict) -> tuple[str, ...]:
     """``bridge.autopilot_url``: one URL for every vehicle (with placeholders) or a list of one per vehicle.
     Placeholders: {i} (0-based index), {id} (1-based), {port} (autopilot_port_base + i), {tcp_port}
     (sitl.tcp_port_base, else 5760, + 10 i: ArduPilot SITL's serial0 layout)."""
-    from rdv_mav.bridge.connection import parse_url  # the link layer; config stays importable alone
+    from rdv_mav.bridge.link.url import parse_url  # the link layer; config stays importable alone
 
     v = t.raw("autopilot_url", None)
     if v is None:

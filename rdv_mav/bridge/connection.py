@@ -1,28 +1,14 @@
-"""The autopilot link given as a connection URL, and MAVLink over byte streams (docs/bridge.md "Links").
-
-URL forms are MAVSDK v2's (``src/mavsdk/core/cli_arg.cpp``; docs/decisions.md D65):
-
-- ``udpin://HOST:PORT``: bind HOST:PORT and listen; the autopilot's address is learnt from its first
-  heartbeat (today's default, ``udpin://{autopilot_host}:{autopilot_port_base + i}``).
-- ``udpout://HOST:PORT``: send to HOST:PORT from an OS-chosen port (the reply address is ours);
-  the autopilot's address is HOST:PORT from the start and nothing from elsewhere is accepted.
-- ``tcpout://HOST:PORT``: connect (ArduPilot SITL's serial0 listens on 5760 + 10 i); reconnect with
-  a bounded backoff when the connection drops.
-- ``tcpin://HOST:PORT`` (HOST may be empty = all interfaces): listen and accept one connection.
-- ``serial:///dev/ttyACM0:921600``: a UART (termios raw mode on the file descriptor).
-- ``udp://`` and ``tcp://``: MAVSDK's deprecated aliases. As MAVSDK reads them, an empty host or
-  0.0.0.0 means listen (udpin/tcpin) and any other host means send/connect (udpout/tcpout).
-
-Byte streams (TCP, serial) carry MAVLink with no datagram boundaries: :class:`StreamParser` cuts
-them into frames (pure logic; ``feed(bytes) -> list[frame]``) and :class:`StreamEndpoint` reads at
-most a byte and frame budget per loop pass, like :class:`rdv_mav.bridge.links.UdpEndpoint`.
+"""The bridge's autopilot endpoints and their factory (docs/bridge.md "Links"): ``udpin``/``udpout``
+(``UdpEndpoint``, ``UdpOutEndpoint``), ``tcpin``/``tcpout``/``serial`` (:class:`StreamEndpoint`: reads at
+most a byte and frame budget per loop pass, like :class:`rdv_mav.bridge.links.UdpEndpoint`, reconnects
+with a bounded backoff), and :func:`open_autopilot_link`, which opens the one a URL names (the URL
+forms: ``link/url.py``; the stream parser: ``link/stream.py``).
 """
 
 from __future__ import annotations
 
 import errno
 import os
-import re
 import select
 import selectors
 import socket
@@ -30,219 +16,17 @@ import termios
 import time
 import tty
 from collections import deque
-from dataclasses import dataclass
 from typing import Callable, cast
 
+from rdv_mav.bridge.link.stream import StreamParser
+from rdv_mav.bridge.link.url import BAUDS, LinkUrl
 from rdv_mav.bridge.links import UdpEndpoint
-from rdv_mav.mavlink import dialect as mavlink
 
 Addr = tuple[str, int]
-SCHEMES = ("udpin", "udpout", "tcpin", "tcpout", "serial")
-ACCEPTED = ("udpin://HOST:PORT (listen, e.g. udpin://0.0.0.0:14540), udpout://HOST:PORT (send to), "
-            "tcpout://HOST:PORT (connect, e.g. tcpout://127.0.0.1:5760), tcpin://[HOST]:PORT (listen, accept one), "
-            "serial:///dev/DEVICE:BAUD (e.g. serial:///dev/ttyACM0:921600); udp:// and tcp:// are deprecated aliases")  # fmt: skip
-BAUDS = {int(k[1:]): getattr(termios, k) for k in dir(termios) if re.fullmatch(r"B\d+", k) and int(k[1:]) > 0}
-MAX_FRAME = 280  # MAVLink 2: 10 header + 255 payload + 2 CRC + 13 signature
+
 STREAM_TX_BUFFER = 64 << 10  # bytes waiting to be written to a stream; beyond, frames are dropped (counted)
 BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)  # tcpout/serial reconnect delays; the last repeats
 CONNECT_TIMEOUT_S = 2.0
-
-
-class UrlError(ValueError):
-    pass
-
-
-@dataclass(frozen=True)
-class LinkUrl:
-    scheme: str  # one of SCHEMES (an alias is resolved)
-    host: str = ""
-    port: int = 0
-    path: str = ""  # serial device
-    baud: int = 0
-    alias: str = ""  # "udp" / "tcp" when given in the deprecated form
-
-    @property
-    def stream(self) -> bool:
-        return self.scheme in ("tcpin", "tcpout", "serial")
-
-    def __str__(self) -> str:
-        if self.scheme == "serial":
-            return f"serial://{self.path}:{self.baud}"
-        return f"{self.scheme}://{self.host}:{self.port}"
-
-    def note(self) -> str:
-        """The deprecation note for an alias ("" otherwise), as MAVSDK logs it."""
-        if not self.alias:
-            return ""
-        return (f"connection using {self.alias}:// is deprecated (MAVSDK v2), read as {self}; "
-                f"write {self.alias}in:// or {self.alias}out://")  # fmt: skip
-
-
-def parse_url(text: str) -> LinkUrl:
-    """One connection URL; :class:`UrlError` names the accepted forms."""
-
-    def bad(why: str) -> UrlError:
-        return UrlError(f"{text!r}: {why}; accepted: {ACCEPTED}")
-
-    if not isinstance(text, str) or "://" not in text:
-        raise bad("not a connection URL")
-    scheme, rest = text.split("://", 1)
-    alias = ""
-    if scheme == "serial":
-        path, sep, baud = rest.rpartition(":")
-        if not sep or not path.startswith("/") or path.strip("/").isdigit():
-            raise bad("serial needs an absolute device path and a baud rate")
-        if not baud.isdigit() or int(baud) not in BAUDS:
-            raise bad(f"baud rate {baud!r} is not one the UART supports ({', '.join(str(b) for b in sorted(BAUDS) if b >= 9600)})")
-        return LinkUrl("serial", path=path, baud=int(baud))
-    if scheme not in ("udp", "tcp", "udpin", "udpout", "tcpin", "tcpout"):
-        raise bad(f"unknown scheme {scheme + '://'!r}")
-    host, sep, port = rest.rpartition(":")
-    if not sep or not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise bad("expected HOST:PORT with a port 1-65535")
-    if "/" in host or "@" in host or ":" in host:
-        raise bad(f"host {host!r} is not a host name or IPv4 address")
-    if scheme in ("udp", "tcp"):  # MAVSDK: empty or 0.0.0.0 listens, anything else sends/connects
-        alias = scheme
-        scheme += "in" if host in ("", "0.0.0.0") else "out"
-    if scheme.endswith("out") and host in ("", "0.0.0.0"):
-        raise bad(f"{scheme} needs the remote host (0.0.0.0 can only be listened on)")
-    if scheme.endswith("in") and host == "":
-        host = "0.0.0.0"
-    return LinkUrl(scheme, host=host, port=int(port), alias=alias)
-
-
-def lockstep_problem(text: str) -> str | None:
-    """Why ``text`` cannot carry a lockstep run, or None. The bundled SITL's lockstep tick (telemetry
-    burst, SYSTEM_TIME marker, the wait for each setpoint) runs on its offboard link only: the
-    datagrams it sends to offboard_port_base + i, which a udpin URL on that port receives."""
-    url = parse_url(text)
-    if url.scheme == "udpin":
-        return None
-    return (f"{text}: --clock lockstep runs on the bundled SITL's offboard UDP link only (it sends its tick to "
-            f"sitl.offboard_port_base + i): use udpin://HOST:{{port}} or leave bridge.autopilot_url unset, "
-            f"or run with --clock realtime")  # fmt: skip
-
-
-# --- the byte-stream parser (pure) ------------------------------------------------------------
-_START = re.compile(rb"[\xfd\xfe]")
-
-
-_MCRF4XX = getattr(mavlink, "mcrf4xx", None)  # fastcrc's C CRC when installed (pymavlink uses it too)
-
-
-def _crc(data: bytes | bytearray, extra: int) -> int:
-    """CRC-16/MCRF4XX of ``data`` then the CRC extra byte (MAVLink's checksum)."""
-    if _MCRF4XX is not None:
-        return _MCRF4XX(bytes((extra,)), _MCRF4XX(data, 0xFFFF))
-    c = mavlink.x25crc(bytes(data))
-    c.accumulate(bytes((extra,)))
-    return c.crc
-
-
-def dialect_crc_extras() -> dict[int, int]:
-    """msgid -> CRC extra of every message the bridge's dialect defines."""
-    return {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
-
-
-class StreamParser:
-    """Cut a MAVLink byte stream into CRC-valid frames, resynchronising after anything else.
-
-    ``feed(data)`` returns the whole frames completed by ``data``, in order, as ``bytes`` (MAVLink 2
-    and 1; a signed MAVLink 2 frame with its signature, which the caller verifies). A start byte
-    (0xFD, 0xFE) begins a candidate; its length field says where it ends; it is a frame only if its
-    message id is in the dialect and its CRC (with the CRC extra) matches. Otherwise only that start
-    byte is skipped and the scan resumes at the next byte, so a false start marker in garbage never
-    swallows a real frame that begins inside its claimed length. Every byte fed ends up in exactly
-    one of: a frame, ``garbage_bytes``, or the kept partial frame (``len(self.buf)`` < ``max_buffer``).
-    """
-
-    def __init__(self, crc_extras: dict[int, int] | None = None, max_buffer: int = 4096) -> None:
-        self.extras = dialect_crc_extras() if crc_extras is None else crc_extras
-        self.max_buffer = max_buffer
-        self.buf = bytearray()
-        self.frames = 0
-        self.frame_bytes = 0
-        self.garbage_bytes = 0  # bytes outside any frame (including rejected start bytes)
-        self.garbage_runs = 0  # maximal runs of such bytes between frames
-        self.bad_crc = 0
-        self.unknown_msgid = 0
-        self.bad_flags = 0  # MAVLink 2 incompat flags other than "signed"
-        self.too_long = 0  # a candidate longer than max_buffer
-        self._in_garbage = False
-
-    def _skip(self, n: int) -> None:
-        if n > 0:
-            self.garbage_bytes += n
-            if not self._in_garbage:
-                self.garbage_runs += 1
-                self._in_garbage = True
-
-    def feed(self, data: bytes) -> list[bytes]:
-        buf = self.buf
-        buf += data
-        out: list[bytes] = []
-        n = len(buf)
-        i = 0
-        extras = self.extras
-        search = _START.search
-        while i < n:
-            m = search(buf, i)
-            if m is None:
-                self._skip(n - i)
-                i = n
-                break
-            k = m.start()
-            self._skip(k - i)
-            i = k
-            if buf[k] == 0xFD:
-                if k + 10 > n:
-                    break  # header incomplete: wait
-                flags = buf[k + 2]
-                if flags & ~1:
-                    self.bad_flags += 1
-                    self._skip(1)
-                    i = k + 1
-                    continue
-                body = 10 + buf[k + 1]
-                size = body + 2 + (13 if flags else 0)
-                msgid = buf[k + 7] | (buf[k + 8] << 8) | (buf[k + 9] << 16)
-            else:
-                if k + 6 > n:
-                    break
-                body = 6 + buf[k + 1]
-                size = body + 2
-                msgid = buf[k + 5]
-            if size > self.max_buffer:
-                self.too_long += 1
-                self._skip(1)
-                i = k + 1
-                continue
-            extra = extras.get(msgid)
-            if extra is None:
-                self.unknown_msgid += 1
-                self._skip(1)
-                i = k + 1
-                continue
-            if k + size > n:
-                break  # partial frame: kept for the next feed
-            if _crc(buf[k + 1 : k + body], extra) != (buf[k + body] | (buf[k + body + 1] << 8)):
-                self.bad_crc += 1
-                self._skip(1)
-                i = k + 1
-                continue
-            out.append(bytes(buf[k : k + size]))
-            self.frames += 1
-            self.frame_bytes += size
-            self._in_garbage = False
-            i = k + size
-        del buf[:i]
-        return out
-
-    def counts(self) -> dict:
-        return {"frames": self.frames, "garbage_bytes": self.garbage_bytes, "garbage_runs": self.garbage_runs,
-                "bad_crc": self.bad_crc, "unknown_msgid": self.unknown_msgid, "bad_flags": self.bad_flags,
-                "too_long": self.too_long, "partial_bytes": len(self.buf)}  # fmt: skip
 
 
 # --- endpoints ------------------------------------------------------------------------------------

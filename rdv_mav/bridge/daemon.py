@@ -31,12 +31,13 @@ from rdv_mav.bridge.autopilot import ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.origin import FrameOrigin
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.config import BridgeConfig
-from rdv_mav.bridge.connection import open_autopilot_link, parse_url
+from rdv_mav.bridge.connection import open_autopilot_link
 from rdv_mav.bridge.geofence import GeofenceMonitor, autopilot_fence_params
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT, GuardLimits, GuardStats
 from rdv_mav.bridge.link.clock import make_clock
 from rdv_mav.bridge.link.inbox import ApMessage, ForeignHeartbeat, Inbox, LinkEvent, PhaseFrame, TickMarker
 from rdv_mav.bridge.link.outbox import COMP_ONBOARD_COMPUTER, Outbox
+from rdv_mav.bridge.link.url import parse_url
 from rdv_mav.bridge.links import (
     AutopilotAuthority,
     CommandAcks,

@@ -51,7 +51,7 @@ ENTRIES: dict[str, Entry] = {
         Entry("config_reader", "rdv_mav.fuzz.io_entries:run_config", (), text=True,
               about="rdv_mav.scenarios.load.load_scenario + parse_bridge + parse_sitl"),
         Entry("stream_parser", "rdv_mav.fuzz.stream_entry:run_stream", _BRIDGE_IN,
-              about="rdv_mav.bridge.connection.StreamParser.feed (serial and TCP autopilot links)"),
+              about="rdv_mav.bridge.link.stream.StreamParser.feed (serial and TCP autopilot links)"),
     )
 }
 

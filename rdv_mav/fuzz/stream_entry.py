@@ -1,5 +1,5 @@
 """Fuzz entry point g: the resyncing byte-stream parser of serial and TCP autopilot links
-(``rdv_mav.bridge.connection.StreamParser``, docs/bridge.md "Connection URLs").
+(``rdv_mav.bridge.link.stream.StreamParser``, docs/bridge.md "Connection URLs").
 
 One parser per input, fed the input's chunks in order as the pieces a serial or TCP read returns.
 Flags byte: bits 0-1 the parser's ``max_buffer`` (4096, the bridge's; 300; 64; 281, one byte above
@@ -35,7 +35,7 @@ _FALSE_HEADER = bytes((0xFD, 40, 0, 0, 0, 2, 1, 30, 0, 0))  # MAVLink 2, 40-byte
 
 
 def _extras() -> dict[int, int]:
-    from rdv_mav.bridge.connection import dialect_crc_extras
+    from rdv_mav.bridge.link.stream import dialect_crc_extras
 
     return dialect_crc_extras()
 
@@ -71,7 +71,7 @@ def _frame_problem(f: bytes, extras: dict[int, int]) -> str | None:
 
 
 def run_stream(data: bytes) -> None:
-    from rdv_mav.bridge.connection import StreamParser
+    from rdv_mav.bridge.link.stream import StreamParser
 
     s = decode(data)
     extras = _extras()

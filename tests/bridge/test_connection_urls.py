@@ -25,14 +25,9 @@ import tty
 
 import pytest
 
-from rdv_mav.bridge.connection import (
-    ACCEPTED,
-    LinkUrl,
-    StreamEndpoint,
-    StreamParser,
-    UrlError,
-    parse_url,
-)
+from rdv_mav.bridge.connection import StreamEndpoint
+from rdv_mav.bridge.link.stream import StreamParser
+from rdv_mav.bridge.link.url import ACCEPTED, LinkUrl, UrlError, parse_url
 from rdv_mav.config import ConfigError
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.scenarios.load import load_scenario
@@ -126,7 +121,7 @@ def test_a_url_that_names_the_autopilot_fixes_the_lock_for_good():
 
 
 def test_lockstep_is_refused_on_a_link_that_cannot_carry_its_tick(tmp_path):
-    from rdv_mav.bridge.connection import lockstep_problem
+    from rdv_mav.bridge.link.url import lockstep_problem
 
     assert lockstep_problem("udpin://127.0.0.1:14540") is None
     for url in ("udpout://127.0.0.1:14580", "tcpout://127.0.0.1:5760", "serial:///dev/ttyACM0:921600"):

@@ -174,7 +174,7 @@ def test_neighbour_harness_catches_a_lockout(monkeypatch):
 def test_stream_harness_catches_a_parser_without_crc_check(monkeypatch):
     """The serial/TCP stream parser drops a frame whose CRC does not match; with the check broken
     (every CRC accepted), the harness's independent checksum reports the frame it returned."""
-    from rdv_mav.bridge import connection
+    from rdv_mav.bridge.link import stream
     from rdv_mav.fuzz.seeds import stream_seeds
 
     run = ENTRIES["stream_parser"].run_one()
@@ -182,7 +182,7 @@ def test_stream_harness_catches_a_parser_without_crc_check(monkeypatch):
     frame[-1] ^= 0x55  # a corrupted CRC
     bad = encode(Sequence(0, [Chunk(0, bytes(frame))]))
     run(bad)  # the parser drops it as garbage: nothing to report
-    monkeypatch.setattr(connection, "_crc", lambda data, extra: int.from_bytes(bytes(frame[-2:]), "little"))
+    monkeypatch.setattr(stream, "_crc", lambda data, extra: int.from_bytes(bytes(frame[-2:]), "little"))
     with pytest.raises(C.Violation, match="wrong CRC"):
         run(bad)
 
@@ -190,13 +190,13 @@ def test_stream_harness_catches_a_parser_without_crc_check(monkeypatch):
 def test_stream_harness_catches_a_parse_that_depends_on_the_cut(monkeypatch):
     """A parser that forgets a partial frame between reads loses every frame a read cut in two;
     the harness compares the cut stream's parse with the whole stream's and reports it."""
-    from rdv_mav.bridge import connection
+    from rdv_mav.bridge.link import stream
     from rdv_mav.fuzz.seeds import stream_seeds
 
     run = ENTRIES["stream_parser"].run_one()
     cut = stream_seeds()["seed-cut"]
     run(cut)
-    feed = connection.StreamParser.feed
+    feed = stream.StreamParser.feed
 
     def forgetful(self, data):
         out = feed(self, data)
@@ -204,6 +204,6 @@ def test_stream_harness_catches_a_parse_that_depends_on_the_cut(monkeypatch):
         self.buf.clear()
         return out
 
-    monkeypatch.setattr(connection.StreamParser, "feed", forgetful)
+    monkeypatch.setattr(stream.StreamParser, "feed", forgetful)
     with pytest.raises(C.Violation, match="depends on how the stream was cut"):
         run(cut)
