@@ -48,7 +48,7 @@ from rdv_mav.bridge.neighbour_link import NeighbourLink, peer_addresses
 from rdv_mav.bridge.statustext import AutopilotVoice, Refusal
 from rdv_mav.bridge.supervisor.actions import Action, Do
 from rdv_mav.bridge.supervisor.agreement import FlightPhase, PhaseLink, StartAgreement, phase_verifier
-from rdv_mav.bridge.supervisor.entry import EntryConfig, EntryCounters, EntryPlan, Phase
+from rdv_mav.bridge.supervisor.entry import ENTRY_PHASES, EntryConfig, EntryCounters, EntryPlan, Phase
 from rdv_mav.bridge.supervisor.facts import Facts
 from rdv_mav.bridge.supervisor.failure import Failure
 from rdv_mav.bridge.supervisor.flight import FlightPlan
@@ -703,8 +703,10 @@ class Bridge:
         if ph == Phase.CONFIGURE:
             self._configure(now)
             return
-        health = self.inbox.health
-        self._do(self.entry.step(now, health.fresh(now), health.back_at, self.lockstep and self.last_tick_ms is None), now)
+        pre_release = self.lockstep and self.stats.last_tick_ms is None
+        if ph in ENTRY_PHASES or ph == Phase.RECOVER or (ph == Phase.RUN and pre_release):  # else nothing to step
+            health = self.inbox.health
+            self._do(self.entry.step(now, health.fresh(now), health.back_at, pre_release), now)
 
     def _catch_up(self, late: float) -> None:
         """The loop stalled (the process was stopped or starved) for longer than bridge.link_loss_s: hear

@@ -211,8 +211,12 @@ class Inbox:
                 self.counters["rx_signing_rejected"] += 1  # unsigned, wrongly signed, replayed: reason in the counts
                 continue
             fast = _FAST.decode(frame)
-            if fast is not None:
-                yield from self._fast(fast, addr, origin)
+            if fast is not None:  # the hot path: a plain call, not a generator per frame
+                item = self._fast(fast, addr, origin)
+                if self._events:
+                    yield from self._flush_events()
+                if item is not None:
+                    yield item
             else:
                 yield from self._slow(self.parse(frame), addr, origin)
 
@@ -324,8 +328,9 @@ class Inbox:
         o.pos_time_boot_ms = t_ms
         o.t_pos_us = self.clock.sample_us(t_ms)
 
-    def _fast(self, fast: tuple, addr: Addr | None, origin: str) -> Iterator[Inbound]:
-        """The hot messages, decoded by struct (same semantics as the pymavlink path below)."""
+    def _fast(self, fast: tuple, addr: Addr | None, origin: str) -> TickMarker | None:
+        """The hot messages, decoded by struct (same semantics as the pymavlink path below). Link events
+        it causes wait in ``_events`` (the caller hands them up before the tick marker)."""
         name, f, src, comp = fast
         self.counters["rx_packets"] += 1
         if name == "RDV_NEIGHBOUR_STATE":
@@ -333,17 +338,12 @@ class Inbox:
             if self._neighbour_allowed(origin):
                 self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
                                       (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
-            return
-        if src != self.sysid or comp != 1:
-            return
-        believed = self._from_autopilot(addr, False)
-        if self._events:
-            yield from self._flush_events()
-        if not believed:
-            return
+            return None
+        if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
+            return None
         if name != "SYSTEM_TIME" and not own_sample_ok(name == "ATTITUDE_QUATERNION", f[1:8], self.meas.table.limits):
             self.counters["rx_malformed"] += 1  # never used, nor relayed (fuzzing, D70)
-            return
+            return None
         if name == "ATTITUDE_QUATERNION":  # time_boot_ms, q1..q4, p, q, r, repr_offset_q[4]
             self._own_attitude(f[0], (f[1], f[2], f[3], f[4]), (f[5], f[6], f[7]))
         elif name == "LOCAL_POSITION_NED":  # time_boot_ms, x, y, z, vx, vy, vz
@@ -351,7 +351,8 @@ class Inbox:
         elif name == "SYSTEM_TIME":  # time_unix_usec, time_boot_ms
             self.clock.saw(f[1])
             if self.clock.lockstep:
-                yield TickMarker(f[1])
+                return TickMarker(f[1])
+        return None
 
     def _flush_events(self) -> Iterator[LinkEvent]:
         ev, self._events = self._events, []

@@ -13,7 +13,7 @@ from typing import Any
 
 from rdv_mav.bridge.guard import GuardStats, guard_rate, guard_torque
 from rdv_mav.bridge.measurement import BridgeMeasurement
-from rdv_mav.bridge.tick.result import TickResult, UsedNeighbour
+from rdv_mav.bridge.tick.result import TickResult
 from rdv_mav.bridge.tick.thrust import ThrustMap
 from rdv_mav.config.controller import is_finite_output
 from rdv_mav.geometry import quat_to_rot
@@ -61,5 +61,4 @@ class ControlTick:
                 demand.update(cmd.omega_cmd, out.u / tm.max_thrust_N if h is None else out.u * h / tm.mg, out.T_d,
                               inp.up_body)  # fmt: skip
             rates, thrust, g = guard_rate(cmd.omega_cmd, x, tm.limits, self.gstats)
-        return TickResult(rates, thrust, torque, g, tuple(UsedNeighbour(*u) for u in used), self.u_N, self.u_dot_Nps,
-                          *stamps, True)  # fmt: skip
+        return TickResult(rates, thrust, torque, g, used, self.u_N, self.u_dot_Nps, *stamps, True)

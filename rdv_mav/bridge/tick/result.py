@@ -8,27 +8,21 @@ mode: the autopilot's throttle; torque mode: u / u_max); ``u_N`` the paper's thr
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from typing import NamedTuple
 
 Vec3 = tuple[float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class UsedNeighbour:
-    """A neighbour sample the controller used this tick: vehicle id, its sequence number, its fade weight."""
+class TickResult(NamedTuple):
+    """A NamedTuple, not a dataclass: one is built every tick, and a frozen dataclass's ``__init__``
+    costs several times a tuple's (the per-tick budget: docs/realtime.md)."""
 
-    vehicle_id: int
-    seq: int
-    fade: float
-
-
-@dataclass(frozen=True, slots=True)
-class TickResult:
     rates_frd_radps: Vec3  # rate mode's body-rate setpoint (zeros in torque mode)
     thrust: float  # normalised thrust setpoint
     torque_frd_Nm: Vec3  # torque mode's torque setpoint (zeros in rate mode)
     guard_flags: int  # rdv_mav/bridge/guard.py FLAG_* bits the guard set (clipped, non-finite)
-    used: tuple[UsedNeighbour, ...]  # neighbour samples in the controller's input, in table order
+    used: Sequence[tuple[int, int, float]]  # (vehicle id, seq, fade) of each neighbour sample in the input, table order
     u_N: float  # the thrust the bridge announces to its neighbours (last finite value)
     u_dot_Nps: float
     att_stamp_ms: int  # time_boot_ms of the own attitude and position the tick used (0: none yet)
@@ -39,4 +33,4 @@ class TickResult:
         """(ids, seqs, fades) of the first ``n`` used neighbours, zero-padded to ``n`` (the tick record's layout)."""
         u = self.used[:n]
         pad = n - len(u)
-        return ([x.vehicle_id for x in u] + [0] * pad, [x.seq for x in u] + [0] * pad, [x.fade for x in u] + [0.0] * pad)
+        return ([x[0] for x in u] + [0] * pad, [x[1] for x in u] + [0] * pad, [x[2] for x in u] + [0.0] * pad)
