@@ -27,12 +27,12 @@ Clocks (docs/sitl.md):
 from __future__ import annotations
 
 import signal
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
+from rdv_mav import logs
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams
@@ -95,7 +95,9 @@ class Sitl:
         self.seed = scenario.seed if seed is None else int(seed)
         self.duration_s = duration_s
         self.out_dir = Path(out_dir) if out_dir else None
-        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        # stdlib logging (rdv_mav/logs.py, at --log-level; the lines carry their own "[sitl]"); a caller's own
+        # ``log`` callable (tests, the fuzz harness) gets every line instead
+        self.log = log or logs.component("sim.server", "").info
         self.disturbance_params = dp = _disturbances(scenario, disturbances)
         self.dist = DisturbanceModel(dp, scenario.n, self.seed)
         self.h = 1.0 / cfg.physics_rate_hz
