@@ -153,6 +153,9 @@ class Bridge:
         self.control_clock = ControlClock(1000.0 * self.period)  # time_in_offboard_s: our own control time
         self._stall_pending = 0.0  # a pass stalled (s) after its check: catch up before the next tick
         self._tick_w0 = 0.0
+        # perf_counter when the loop last made sure it had heard everything (its stall check): a setpoint
+        # sent later than link_loss_s after it is stale, however the stall fell between the check and the send
+        self._heard_at = time.perf_counter()
         self._hb_second = -1
 
     def _build_links(self, key_dir: Path | None) -> None:
@@ -303,8 +306,10 @@ class Bridge:
         return self.entry.ticking(self.autopilot_off)
 
     def tick(self, t_us: int, t_ms: int) -> None:
-        """One control tick at ``t_us`` (shared clock, µs); ``t_ms`` stamps the setpoint. Realtime: the
-        run loop's timer calls it; lockstep: each SITL SYSTEM_TIME marker does."""
+        """One control tick at ``t_us`` (shared clock, µs); ``t_ms`` stamps the setpoint, for a harness
+        that has fed what there was to hear (the run loop ticks by its timer; lockstep, each SITL
+        SYSTEM_TIME marker ticks)."""
+        self._heard_at = time.perf_counter()
         self._tick(t_us, t_ms)
 
     def replay_tick(self, t_us: int, sent: bool) -> TickResult:
@@ -406,11 +411,12 @@ class Bridge:
         self.outbox.command_long(cmd, params)
 
     def _setpoint(self, t_ms: int, rates, thrust: float, torque=None, in_tick: bool = False) -> None:
-        if in_tick and not self.lockstep and time.perf_counter() - self._tick_w0 > self.cfg.link_loss_s:
-            # the process stalled inside this tick: its setpoint is stale, and the autopilot may have failed
-            # over meanwhile (PX4 returns to OFFBOARD on the first setpoint): hear it first
+        if in_tick and not self.lockstep and time.perf_counter() - self._heard_at > self.cfg.link_loss_s:
+            # the process stalled since the loop last heard the autopilot (in this tick, or between the loop's
+            # stall check and the tick): the setpoint is stale, and the autopilot may have failed over
+            # meanwhile (PX4 returns to OFFBOARD on the first setpoint): hear it first
             self.counters["setpoints_withheld_after_stall"] += 1
-            self._stall_pending = max(self._stall_pending, time.perf_counter() - self._tick_w0)
+            self._stall_pending = max(self._stall_pending, time.perf_counter() - self._heard_at)
             return
         self.outbox.setpoint(t_ms, rates, thrust, torque)
 
@@ -811,6 +817,7 @@ class Bridge:
                 if not self.lockstep and (now - last_pass > self.cfg.link_loss_s or self._stall_pending):
                     self._catch_up(now - last_pass)  # the process was stopped or starved: hear first, then act
                     now = time.monotonic()
+                self._heard_at = time.perf_counter()
                 self._sequence(now)
                 if not self.lockstep and self.entry.ticking(self.autopilot_off) and now >= self._next_tick:
                     late = now - self._next_tick
