@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rdv_mav.bridge.geofence import parse_geofence
+from rdv_mav.bridge.geofence import GeofenceConfig, parse_geofence
 from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
 from rdv_mav.bridge.supervisor.agreement import MAX_VEHICLES
 from rdv_mav.bridge.supervisor.flight import PhaseConfig, parse_phases
@@ -74,7 +74,7 @@ class BridgeConfig:
     autopilot_url: tuple[str, ...] = ()
     stream_max_bytes_per_poll: int = 8192  # byte streams (TCP, serial): bytes read per loop pass; the rest waits
     hover_from_autopilot: bool = False  # read MPC_THR_HOVER / MOT_THST_HOVER: seeds the normalisation and the estimate (D55)
-    geofence: object = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
+    geofence: GeofenceConfig | None = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
     phases: PhaseConfig = PhaseConfig()  # [bridge.phases]: ground to landing (rdv_mav/bridge/supervisor/flight.py, docs/phases.md)
 
 

@@ -41,7 +41,7 @@ ENTRIES: dict[str, Entry] = {
     for e in (
         Entry("sitl", "rdv_mav.fuzz.sitl_entry:run_sitl", _SITL_IN, about="sim.server.Sitl.handle_datagram"),
         Entry("bridge_autopilot", "rdv_mav.fuzz.bridge_entry:run_autopilot", _BRIDGE_IN,
-              about='rdv_mav.bridge.daemon.Bridge._handle(data, addr, "ap")'),
+              about='rdv_mav.bridge.daemon.Bridge.feed(data, addr, "ap")'),
         Entry("bridge_neighbour", "rdv_mav.fuzz.bridge_entry:run_neighbour", _BRIDGE_IN,
               about="rdv_mav.bridge.daemon.Bridge._neighbour_datagram"),
         Entry("link_proxy", "rdv_mav.fuzz.io_entries:run_proxy", _BRIDGE_IN + _SITL_IN,

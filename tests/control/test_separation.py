@@ -215,6 +215,7 @@ def test_realtime_bridge_sends_its_state_to_every_vehicle_not_only_graph_neighbo
 
     from rdv_mav.bridge.config import parse_bridge
     from rdv_mav.bridge.daemon import Bridge
+    from rdv_mav.bridge.loop import Sockets
     from rdv_mav.mavlink import rdv_mav_dialect as mavlink
 
     base = random_port_base(50)
@@ -228,8 +229,9 @@ def test_realtime_bridge_sends_its_state_to_every_vehicle_not_only_graph_neighbo
             s.settimeout(5.0)
             socks.append(s)
         b = Bridge(sc, parse_bridge(sc), 0, clock="realtime", out_dir=tmp_path / "b")
-        b._open()
-        b._neighbour_state(1_000_000)
+        endpoints = Sockets(b)  # the bridge's own sockets, as its run loop opens them
+        b.attach(endpoints.ap_ep, endpoints.nb_ep, None)
+        b.outbox.neighbour_state(1_000_000, b.meas.own, b.control.u_N, b.control.u_dot_Nps, b.vid, 0)
         mav = mavlink.MAVLink(None)
         for j, s in zip((2, 3, 4), socks):
             m = mav.parse_char(s.recv(1024))
@@ -241,7 +243,6 @@ def test_realtime_bridge_sends_its_state_to_every_vehicle_not_only_graph_neighbo
         if b is not None:
             for ep in (b.ap_ep, b.nb_ep):
                 ep.close()
-            b.tlog.close()
 
 
 def test_the_study_results_hold_and_the_docs_quote_them():

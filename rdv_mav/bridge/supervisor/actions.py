@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from rdv_mav.bridge.autopilot.base import Command
+from rdv_mav.bridge.autopilot.params import ParamRead, ParamSet
 from rdv_mav.bridge.supervisor.failure import Failure
 
 
@@ -29,6 +30,9 @@ class Do(StrEnum):
     PARAMS = "params"  # the link set-up: (re)send the parameter sets and reads still unconfirmed
     ORIGIN = "origin"  # the link set-up: ask for the autopilot's EKF origin (GPS_GLOBAL_ORIGIN)
     CONFIGURED = "configured"  # the link set-up is confirmed: on to the entry (or the flight plan)
+    FOUND = "found"  # the autopilot's first heartbeat is in: on to the link set-up (CONFIGURE)
+    PARAM = "param"  # send ``param`` (a PARAM_SET or a PARAM_REQUEST_READ) to the autopilot
+    TIMESYNC = "timesync"  # answer the autopilot's TIMESYNC request: ``timesync`` = (tc1, ts1)
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,6 +43,8 @@ class Action:
     mode: int | None = None  # EVENT: the autopilot custom mode the event is about
     more: bool = False  # COMMAND: another request of the ACK round the plan began (CommandAcks.start)
     failure: Failure | None = None  # FAILED: the kind (``text`` the details)
+    param: ParamRead | ParamSet | None = None  # PARAM: the request
+    timesync: tuple[int, int] | None = None  # TIMESYNC: our time (ns) and the request's ts1
 
 
 def event(text: str, mode: int | None = None) -> Action:
