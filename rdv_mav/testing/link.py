@@ -1,0 +1,217 @@
+"""One vehicle's impaired link between the user's client and the SITL, on simulated time.
+
+Owns two loopback UDP sockets per vehicle and the impairment channels between them (the model of
+``rdv-mav link``, rdv_mav/link/impairment.py, seeded from the run seed and the vehicle, so a
+lockstep test repeats exactly), the deliveries waiting on the link, the changes a test makes while
+it runs (:meth:`Link.set`, :meth:`Link.partition`, :meth:`Link.clear`) and the records of what
+entered and left each end (rdv_mav/testing/capture.py).
+
+* ``vehicle_sock`` is bound where the SITL sends vehicle ``i``'s offboard link
+  (``sitl.offboard_port_base + i``); what the client sends up leaves from it, so the SITL sees one
+  steady peer.
+* ``client_sock`` is what the client talks to: the SITL's traffic comes down from it to the client
+  port (where a ``udpin:`` client binds) or, once the client has sent something, to the address it
+  last sent from (a ``udpout:`` client).
+
+Moves datagrams only when the sim calls :meth:`Link.pump` with the simulated time: no thread, no
+wall clock. Delays are rounded up to the sim's tick (a packet is delivered at the first tick at or
+after its time).
+"""
+
+from __future__ import annotations
+
+import heapq
+import socket
+from dataclasses import dataclass, replace
+
+from rdv_mav.link.impairment import IDEAL, ChannelCounters, GilbertElliott, ImpairedChannel, ImpairmentSpec, derive_seed
+from rdv_mav.testing.capture import Direction, RecordLog, Side
+
+Addr = tuple[str, int]
+DEFAULT_BURST_LENGTH = 4.0  # packets: mean length of a loss burst when set(burst_loss=...) names none
+_DIRS = {"both": (Direction.TO_VEHICLE, Direction.FROM_VEHICLE), "up": (Direction.TO_VEHICLE,),
+         "down": (Direction.FROM_VEHICLE,)}  # fmt: skip
+
+
+def _udp(host: str, port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind((host, port))
+    except OSError as e:
+        s.close()
+        raise RuntimeError(f"rdv_mav.testing: cannot bind UDP {host}:{port} ({e.strerror}); another run on it?") from None
+    s.setblocking(False)
+    for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+        try:
+            s.setsockopt(socket.SOL_SOCKET, opt, 1 << 21)
+        except OSError:
+            pass
+    return s
+
+
+@dataclass
+class _Channel:
+    """One direction: the current channel and the counters of the ones it replaced."""
+
+    channel: ImpairedChannel
+    generation: int = 0
+    retired: ChannelCounters | None = None
+
+    def counters(self) -> ChannelCounters:
+        total = ChannelCounters()
+        if self.retired is not None:
+            total.add(self.retired)
+        total.add(self.channel.counters)
+        return total
+
+
+class Link:
+    """Vehicle ``vehicle`` (1-based)'s link; see the module docstring."""
+
+    def __init__(self, vehicle: int, host: str, vehicle_port: int, client_port: int, sitl_addr: Addr, *, seed: int,
+                 tick_s: float, log: RecordLog) -> None:  # fmt: skip
+        self.vehicle = vehicle
+        self.host = host
+        self.seed = seed
+        self.tick_s = tick_s
+        self.sitl_addr = sitl_addr
+        self.client_addr: Addr = (host, client_port)
+        self._log = log
+        self.vehicle_sock = _udp(host, vehicle_port)
+        try:
+            self.client_sock = _udp(host, 0)
+        except RuntimeError:
+            self.vehicle_sock.close()
+            raise
+        self.link_port: int = self.client_sock.getsockname()[1]
+        self._heap: list[tuple[float, int, Direction, float, bytes]] = []
+        self._seq = 0
+        self.send_errors = 0
+        self.lost_in_flight = 0  # deliveries dropped by a partition() that began while they were on the link
+        self._ch = {d: _Channel(self._channel(IDEAL, d, 0)) for d in Direction}
+
+    def _channel(self, spec: ImpairmentSpec, d: Direction, generation: int) -> ImpairedChannel:
+        return ImpairedChannel(spec, derive_seed(self.seed, "rdv_mav.testing", self.vehicle, d.value, generation),
+                               grid_s=self.tick_s)  # fmt: skip
+
+    # --- changing the link ------------------------------------------------------------------------
+    def spec(self, direction: str = "up") -> ImpairmentSpec:
+        """The impairment now in force ``"up"`` (client -> vehicle) or ``"down"``."""
+        return self._ch[_DIRS[direction][0]].channel.spec
+
+    def _replace(self, direction: str, make: type[ImpairmentSpec] | None = None, **changes: object) -> None:
+        if direction not in _DIRS:
+            raise ValueError(f"direction = {direction!r}: expected 'both', 'up' or 'down'")
+        for d in _DIRS[direction]:
+            c = self._ch[d]
+            new = IDEAL if make is not None else replace(c.channel.spec, **changes)  # type: ignore[arg-type]
+            retired = c.counters()
+            c.generation += 1
+            c.channel = self._channel(new, d, c.generation)
+            c.retired = retired
+
+    def set(self, *, loss: float | None = None, burst_loss: float | None = None, burst_length: float | None = None,
+            delay_ms: float | None = None, jitter_ms: float | None = None, duplicate: float | None = None,
+            reorder: float | None = None, reorder_delay_ms: float | None = None, corrupt: float | None = None,
+            bandwidth_kbps: float | None = None, direction: str = "both") -> None:  # fmt: skip
+        """Change the impairment from now on (fields not given stay as they are); ``direction``:
+        ``"both"``, ``"up"`` (client -> vehicle) or ``"down"``. ``burst_loss`` is the mean loss rate
+        of bursty (Gilbert) loss with bursts of ``burst_length`` packets on average
+        (:data:`DEFAULT_BURST_LENGTH`); 0 turns bursts off. Packets already on the link keep their
+        fate. Each change draws from a fresh seeded stream, so a test repeats exactly."""
+        ch: dict[str, object] = {}
+        for key, v, scale in (("loss", loss, 1.0), ("delay_s", delay_ms, 1e-3), ("jitter_s", jitter_ms, 1e-3),
+                              ("duplicate", duplicate, 1.0), ("reorder", reorder, 1.0),
+                              ("reorder_delay_s", reorder_delay_ms, 1e-3), ("corrupt", corrupt, 1.0),
+                              ("bandwidth_bps", bandwidth_kbps, 1e3)):  # fmt: skip
+            if v is not None:
+                ch[key] = float(v) * scale
+        if burst_loss is not None:
+            ch["gilbert_elliott"] = (None if burst_loss == 0 else
+                                     GilbertElliott.from_mean(burst_loss, burst_length or DEFAULT_BURST_LENGTH))  # fmt: skip
+        elif burst_length is not None:
+            raise ValueError("burst_length without burst_loss: give the mean loss rate too (burst_loss=0.2, burst_length=4)")
+        for d in _DIRS.get(direction, ()):
+            ImpairmentSpec(**{**self._ch[d].channel.spec.__dict__, **ch})  # check the whole spec before changing anything
+        self._replace(direction, **ch)
+
+    def partition(self, duration_s: float, *, start_s: float | None = None, direction: str = "both") -> None:
+        """The link down (nothing gets through, both ways by default) for ``duration_s`` simulated
+        seconds from ``start_s`` (default: now); packets on the link when it goes down are lost."""
+        now = self._log.now()
+        t1 = now if start_s is None else float(start_s)
+        if not duration_s > 0 or t1 < 0:
+            raise ValueError(f"partition({duration_s!r}, start_s={start_s!r}): need duration_s > 0 and start_s >= 0")
+        t2 = t1 + float(duration_s)
+        dirs = _DIRS.get(direction)
+        if dirs is None:
+            raise ValueError(f"direction = {direction!r}: expected 'both', 'up' or 'down'")
+        for d in dirs:
+            spec = self._ch[d].channel.spec
+            self._replace("up" if d is Direction.TO_VEHICLE else "down", partitions=(*spec.partitions, (t1, t2)))
+        kept = [e for e in self._heap if not (e[2] in dirs and e[0] >= t1 and e[3] < t2)]
+        self.lost_in_flight += len(self._heap) - len(kept)
+        heapq.heapify(kept)
+        self._heap = kept
+
+    def clear(self, direction: str = "both") -> None:
+        """An ideal link again (partitions still to come are cancelled too)."""
+        self._replace(direction, make=ImpairmentSpec)
+
+    def counters(self, direction: str = "up") -> ChannelCounters:
+        """The impairment counters of ``"up"`` or ``"down"`` since the start (every change summed)."""
+        return self._ch[_DIRS[direction][0]].counters()
+
+    # --- moving datagrams ---------------------------------------------------------------------------
+    def pump(self, t: float) -> int:
+        """Read both sockets (packets enter the link at ``t``), deliver everything due by ``t``;
+        the number of datagrams read or sent."""
+        moved = self._read(self.client_sock, Direction.TO_VEHICLE, t) + self._read(self.vehicle_sock, Direction.FROM_VEHICLE, t)
+        heap = self._heap
+        limit = t + 1e-9
+        while heap and heap[0][0] <= limit:
+            _, _, d, t_in, data = heapq.heappop(heap)
+            self._deliver(d, data, t, t - t_in)
+            moved += 1
+        return moved
+
+    def _read(self, sock: socket.socket, d: Direction, t: float) -> int:
+        n = 0
+        add = self._log.add
+        while True:
+            try:
+                data, addr = sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return n
+            except OSError:
+                continue  # an ICMP error from an earlier send (nobody listening yet): not a datagram
+            n += 1
+            if d is Direction.TO_VEHICLE:
+                self.client_addr = addr[:2]
+                add(t, self.vehicle, d, Side.CLIENT, data)
+            else:
+                if addr[:2] != self.sitl_addr:
+                    continue  # not the SITL's vehicle socket
+                add(t, self.vehicle, d, Side.VEHICLE, data)
+            for t_d, pkt in self._ch[d].channel.submit(t, data):
+                self._seq += 1
+                heapq.heappush(self._heap, (t_d, self._seq, d, t, pkt))
+
+    def _deliver(self, d: Direction, data: bytes, t: float, latency_s: float) -> None:
+        if d is Direction.TO_VEHICLE:
+            sock, to, side = self.vehicle_sock, self.sitl_addr, Side.VEHICLE
+        else:
+            sock, to, side = self.client_sock, self.client_addr, Side.CLIENT
+        self._log.add(t, self.vehicle, d, side, data, latency_s)
+        try:
+            sock.sendto(data, to)
+        except OSError:
+            self.send_errors += 1  # a client that is not listening (yet): the datagram is gone, as on a real link
+
+    def pending(self) -> int:
+        return len(self._heap)
+
+    def close(self) -> None:
+        for s in (self.vehicle_sock, self.client_sock):
+            s.close()
+        self._heap.clear()
