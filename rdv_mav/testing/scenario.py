@@ -36,6 +36,7 @@ _BASE: dict[str, Any] = {
     "sitl": {
         "autopilot": "px4", "hover_thrust_param": 0.5, "ekf_position_ready_s": 0.0, "motor_time_constant_s": 0.05,
         "max_torque_Nm": 2.0, "gcs_port": 0, "tcp_port_base": -1,
+        "thrust": {"hover_true": 0.4845},  # PX4's own hover estimate in SIH, not the advertised 0.5 (D44)
     },
 }  # fmt: skip
 

@@ -241,6 +241,7 @@ class Sim:
         self.observer = Observer(sc.n, self._truth_rate_hz)
         self.log.now = lambda: s.t
         self.log.t_start = 0.0
+        self.observer.tick(s.slots, s.t)
         s.wall_start = time.perf_counter()
         s.boot_unix_s = time.time()
         if any(cfg.start_on_ground):
@@ -476,18 +477,21 @@ class Sim:
             s = self.sitl
             t = s.t
             self._exchange(t)
-            for slot in release.release_ready(s.slots, t):
+            released = release.release_ready(s.slots, t)
+            for slot in released:
                 if s.t_release is None:
                     s.t_release = t
                     s.wall_release = time.perf_counter()
                 log.info("rdv_mav.testing: vehicle %d released at t = %.3f s", slot.index + 1, t)
+            if released:
+                self.observer.tick(s.slots, t)
             s.radio_deliver()
             s.telemetry_due()
-            self.observer.tick(s.slots, t)
             self._exchange(t)
             if self._run_hooks(t):
                 self._exchange(t)
             s.physics_step(self.substeps)
+            self.observer.tick(s.slots, s.t)  # what the step changed, stamped at its end
             self._cond.notify_all()
 
     def _run_hooks(self, t: float) -> bool:
