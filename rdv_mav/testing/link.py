@@ -23,8 +23,16 @@ from __future__ import annotations
 import heapq
 import socket
 from dataclasses import dataclass, replace
+from typing import Any
 
-from rdv_mav.link.impairment import IDEAL, ChannelCounters, GilbertElliott, ImpairedChannel, ImpairmentSpec, derive_seed
+from rdv_mav.link.impairment import (
+    IDEAL,
+    ChannelCounters,
+    GilbertElliott,
+    ImpairedChannel,
+    ImpairmentSpec,
+    derive_seed,
+)
 from rdv_mav.testing.capture import Direction, RecordLog, Side
 
 Addr = tuple[str, int]
@@ -99,12 +107,12 @@ class Link:
         """The impairment now in force ``"up"`` (client -> vehicle) or ``"down"``."""
         return self._ch[_DIRS[direction][0]].channel.spec
 
-    def _replace(self, direction: str, make: type[ImpairmentSpec] | None = None, **changes: object) -> None:
+    def _replace(self, direction: str, changes: dict[str, Any], *, ideal: bool = False) -> None:
         if direction not in _DIRS:
             raise ValueError(f"direction = {direction!r}: expected 'both', 'up' or 'down'")
         for d in _DIRS[direction]:
             c = self._ch[d]
-            new = IDEAL if make is not None else replace(c.channel.spec, **changes)  # type: ignore[arg-type]
+            new = IDEAL if ideal else replace(c.channel.spec, **changes)
             retired = c.counters()
             c.generation += 1
             c.channel = self._channel(new, d, c.generation)
@@ -133,7 +141,7 @@ class Link:
             raise ValueError("burst_length without burst_loss: give the mean loss rate too (burst_loss=0.2, burst_length=4)")
         for d in _DIRS.get(direction, ()):
             ImpairmentSpec(**{**self._ch[d].channel.spec.__dict__, **ch})  # check the whole spec before changing anything
-        self._replace(direction, **ch)
+        self._replace(direction, ch)
 
     def partition(self, duration_s: float, *, start_s: float | None = None, direction: str = "both") -> None:
         """The link down (nothing gets through, both ways by default) for ``duration_s`` simulated
@@ -148,7 +156,7 @@ class Link:
             raise ValueError(f"direction = {direction!r}: expected 'both', 'up' or 'down'")
         for d in dirs:
             spec = self._ch[d].channel.spec
-            self._replace("up" if d is Direction.TO_VEHICLE else "down", partitions=(*spec.partitions, (t1, t2)))
+            self._replace("up" if d is Direction.TO_VEHICLE else "down", {"partitions": (*spec.partitions, (t1, t2))})
         kept = [e for e in self._heap if not (e[2] in dirs and e[0] >= t1 and e[3] < t2)]
         self.lost_in_flight += len(self._heap) - len(kept)
         heapq.heapify(kept)
@@ -156,7 +164,7 @@ class Link:
 
     def clear(self, direction: str = "both") -> None:
         """An ideal link again (partitions still to come are cancelled too)."""
-        self._replace(direction, make=ImpairmentSpec)
+        self._replace(direction, {}, ideal=True)
 
     def counters(self, direction: str = "up") -> ChannelCounters:
         """The impairment counters of ``"up"`` or ``"down"`` since the start (every change summed)."""

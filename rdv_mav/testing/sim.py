@@ -182,7 +182,7 @@ class Sim:
         if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
             raise ValueError(f"speed = {speed!r}: must be > 0 (realtime speed-up)")
         self.speed = float(speed)
-        self._args = {"personality": personality, "vehicles": vehicles, "scenario": scenario, "sets": list(sets),
+        self._args: dict[str, Any] = {"personality": personality, "vehicles": vehicles, "scenario": scenario, "sets": list(sets),
                       "seed": seed}  # fmt: skip
         self._truth_rate_hz = truth_rate_hz
         self.log = RecordLog()
@@ -213,7 +213,7 @@ class Sim:
         for _ in range(5):  # a port taken between the check and the bind: another block
             n = self._vehicle_count()
             base = free_udp_block(3 * n)
-            b = build(**self._args, bind_port_base=base, offboard_port_base=base + n)  # type: ignore[arg-type]
+            b = build(**self._args, bind_port_base=base, offboard_port_base=base + n)
             sc, cfg = b.scenario, b.sitl
             transport = UdpTransport(cfg.host, [cfg.bind_port_base + i for i in range(sc.n)])
             links: list[Link] = []

@@ -5,7 +5,14 @@ from __future__ import annotations
 
 import time
 
-from rdv_mav.testing import EventKind, assert_event, assert_max_gap, assert_mode, assert_no_event, assert_stays_within
+from rdv_mav.testing import (
+    EventKind,
+    assert_event,
+    assert_max_gap,
+    assert_mode,
+    assert_no_event,
+    assert_stays_within,
+)
 from tests.testing.offboard import ARDU_GUIDED, OffboardClient
 
 
