@@ -57,7 +57,7 @@ class BridgeConfig:
     reenter_after_failsafe: bool = True  # re-enter OFFBOARD after the autopilot's own failsafe (never after a pilot)
     max_reentries: int = 5
     link_loss_s: float = 0.5  # nothing from the autopilot for this long: the link is reported lost
-    max_arm_attempts: int = 10  # refused ARM commands before the bridge gives up (phase "failed")
+    max_arm_attempts: int = 10  # ARM requests (refused or unanswered) before the bridge gives up (phase "failed")
     resume_wait_s: float = 2.0  # PX4 failsafe: ask for OFFBOARD if not back by itself this long after the link is good
     # parameters the bridge sets (and confirms) on its autopilot before streaming (PROTOCOL.md)
     autopilot_params: tuple[tuple[str, float], ...] = ()

@@ -146,11 +146,12 @@ class Bridge:
         self.acks = CommandAcks(self.sysid, COMP_ONBOARD_COMPUTER)  # COMMAND_ACKs of our own commands
         # the one supervisor's control plan (supervisor/entry.py); bridge.phases adds the flight plan below
         self.entry_counters = EntryCounters()
-        self.entry = EntryPlan(self.ap, self.acks, EntryConfig(cfg.retry_s, cfg.offboard_stream_s, cfg.resume_wait_s,
-                                                               cfg.reenter_after_failsafe, cfg.max_reentries),
-                               self.entry_counters)  # fmt: skip
-        self.entry.since = time.monotonic()
         self.facts = Facts()  # what the autopilot said, as the plans read it
+        self.entry = EntryPlan(self.ap, self.acks, EntryConfig(cfg.retry_s, cfg.offboard_stream_s, cfg.resume_wait_s,
+                                                               cfg.reenter_after_failsafe, cfg.max_reentries,
+                                                               cfg.max_arm_attempts),
+                               self.entry_counters, self.facts)  # fmt: skip
+        self.entry.since = time.monotonic()
         self.next_action = 0.0  # the link set-up's request clock (WAIT_HEARTBEAT, CONFIGURE; monotonic s)
         self.mode_events: list[dict] = []
         self._next_stream = 0.0  # pre-controller hover stream schedule (monotonic s)

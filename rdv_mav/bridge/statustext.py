@@ -3,8 +3,9 @@
 Every STATUSTEXT from our autopilot is kept (the last 50, for summary.json) and logged once per
 change. A refused ARM or mode change (COMMAND_ACK) is reported together with the reason the
 autopilot gives in a STATUSTEXT, which may arrive just before or just after the ACK: a refusal
-waits up to ``REASON_WAIT_S`` for it. Arming refusals are bounded (``max_arm_attempts``: then the
-report carries a failure); mode refusals are reported at 1, 2, 5 and every 20. Used by the entry
+waits up to ``REASON_WAIT_S`` for it. An arming refusal's report carries its detail (result and
+reason) for the plans, which give up after bridge.max_arm_attempts requests under their one retry
+policy (supervisor/actions.py ``Retry``); mode refusals are reported at 1, 2, 5 and every 20. Used by the entry
 sequence in daemon.py and by the flight phases (rdv_mav/bridge/supervisor/flight.py). I/O-free: the caller
 passes monotonic times and logs what comes back.
 """
@@ -23,11 +24,11 @@ CMD_ARM = 400
 
 
 class Refusal(NamedTuple):
-    """A refusal to report: ``event`` (None: not worth a line this time), ``failure`` (not None:
-    give up, the bridge enters phase ``failed``)."""
+    """A refusal to report: ``event`` (None: not worth a line this time), ``arm_detail`` (an ARM
+    refusal: its result and the reason, for the plans' give-up sentence; None for a mode refusal)."""
 
     event: str | None
-    failure: str | None
+    arm_detail: str | None
 
 
 class AutopilotVoice:
@@ -76,12 +77,7 @@ class AutopilotVoice:
         if command == CMD_ARM:
             self.arm_refusals += 1
             k, n = self.arm_refusals, self.max_arm_attempts
-            event = f"arming refused ({result}): {self.reason(now)} (attempt {k} of {n})"
-            failure = None
-            if k >= n:
-                failure = (f"the autopilot refused to arm {k} times (last: {result}, {self.reason(now)}); fix the "
-                           "cause it names, or raise bridge.max_arm_attempts")  # fmt: skip
-            return Refusal(event, failure)
+            return Refusal(f"arming refused ({result}): {self.reason(now)} (attempt {k} of {n})", f"{result}, {self.reason(now)}")
         self.mode_refusals += 1
         k = self.mode_refusals
         if k in (1, 2, 5) or k % 20 == 0:

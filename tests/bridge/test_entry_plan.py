@@ -14,6 +14,7 @@ SYS, COMP = 1, 191
 ARMED = 128 | 1
 PX4_OFFBOARD, PX4_POSCTL = 6 << 16, 3 << 16
 ACTIVE, CRITICAL = 4, 5
+CMD_ARM = 400
 
 
 class Vehicle:
@@ -203,3 +204,51 @@ def test_the_geofence_stays_out_and_failure_ends_everything():
     assert v.plan.phase == Phase.FAILED and [a.kind for a in acts] == [Do.EVENT, Do.FAILED]
     assert acts[1].failure is Failure.ARMING_REFUSED and acts[1].failure.message.startswith("the autopilot refused to arm")
     assert not v.plan.ticking(False) and v.plan.step(5.0, True, -1e9, False) == []
+
+
+def _arming_px4(max_arm_attempts: int) -> Vehicle:
+    """PX4 in ARM after the hover stream (mid-air entry), ARM sent once."""
+    v = Vehicle(Px4Adapter(), max_arm_attempts=max_arm_attempts)
+    v.run(v.plan.enter(Phase.STREAM, 0.0))
+    v.step(1.3)  # after bridge.offboard_stream_s: ARM
+    v.step(1.3)
+    assert v.plan.phase == Phase.ARM and v.commands == [CMD_ARM]
+    return v
+
+
+def test_arming_gives_up_after_max_attempts_under_the_one_retry_policy_naming_the_refusal():
+    """D96: the mid-air entry and the flight plan share one give-up (Retry(retry_s, max_arm_attempts)):
+    the failure names the autopilot's last refusal and its reason."""
+    v = _arming_px4(3)
+    facts = v.plan.facts
+    for k, t in enumerate((2.3, 3.3), start=2):
+        facts.arm_refusals, facts.arm_refusal = k - 1, "TEMPORARILY_REJECTED, the autopilot says 'baro stale'"
+        v.step(t)
+    assert v.commands == [CMD_ARM] * 3 and v.plan.phase == Phase.ARM
+    facts.arm_refusals = 3
+    v.step(3.5)  # not due yet (retry_s = 1 s after the third)
+    assert v.plan.phase == Phase.ARM
+    acts = v.plan.step(4.3, True, -1e9, False)
+    failed = [a for a in acts if a.kind is Do.FAILED]
+    assert v.plan.phase == Phase.FAILED and len(failed) == 1 and v.commands == [CMD_ARM] * 3
+    assert failed[0].failure is Failure.ARMING_REFUSED
+    assert "refused to arm 3 times in 3 attempts (last: TEMPORARILY_REJECTED, the autopilot says 'baro stale')" in failed[0].text
+
+
+def test_arming_that_is_never_answered_is_bounded_too():
+    """Before D96 an autopilot that never answered ARM was asked forever in the mid-air entry."""
+    v = _arming_px4(2)
+    v.step(2.3)
+    acts = v.plan.step(3.3, True, -1e9, False)
+    (failed,) = [a for a in acts if a.kind is Do.FAILED]
+    assert failed.failure is Failure.NOT_ARMED and "no refusal came back" in failed.text and v.commands == [CMD_ARM] * 2
+
+
+def test_refusals_of_an_earlier_entry_do_not_count_for_the_re_entry():
+    v = _arming_px4(1)
+    v.plan.facts.arm_refusals = 5  # refused during an earlier entry (before a failsafe)
+    v.run(v.plan.enter(Phase.ARM, 1.3))
+    v.step(1.3)
+    acts = v.plan.step(2.4, True, -1e9, False)
+    (failed,) = [a for a in acts if a.kind is Do.FAILED]
+    assert failed.failure is Failure.NOT_ARMED

@@ -11,7 +11,6 @@ from rdv_mav.bridge.daemon import Bridge
 from rdv_mav.bridge.statustext import REASON_WAIT_S, AutopilotVoice
 from rdv_mav.bridge.supervisor.actions import Do
 from rdv_mav.bridge.supervisor.entry import Phase
-from rdv_mav.bridge.supervisor.failure import Failure
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.scenarios.load import load_scenario
 from tests.conftest import ROOT
@@ -84,7 +83,7 @@ def _refuse_arm(b: Bridge, now: float) -> list:
     return b.watch.message("COMMAND_ACK", ack, now)
 
 
-def test_an_arming_refusal_carries_the_reason_and_the_last_allowed_one_fails_the_plan():
+def test_an_arming_refusal_carries_the_reason_into_the_facts_and_decides_nothing():
     b = _bridge("bridge.max_arm_attempts=2")
     b.entry.enter(Phase.ARM, 0.0)
     said = b.watch.message("STATUSTEXT", mavlink.MAVLink_statustext_message(4, b"Arming denied: throttle not low"), 0.0)
@@ -93,9 +92,10 @@ def test_an_arming_refusal_carries_the_reason_and_the_last_allowed_one_fails_the
     assert kinds(out) == [Do.EVENT]
     assert "arming refused (DENIED): the autopilot says 'Arming denied: throttle not low' (attempt 1 of 2)" in out[0].text
     out = _refuse_arm(b, 0.2)
-    assert kinds(out) == [Do.EVENT, Do.EVENT, Do.FAILED]
-    assert out[-1].failure is Failure.ARMING_REFUSED and "raise bridge.max_arm_attempts" in out[-1].text
-    assert b.entry.phase == Phase.FAILED and b.counters["arm_refusals"] == 2
+    assert kinds(out) == [Do.EVENT]  # the give-up is the plans' (one retry policy), not the watch's
+    f = b.watch.facts
+    assert f.arm_refusals == 2 and f.arm_refusal == "DENIED, the autopilot says 'Arming denied: throttle not low'"
+    assert b.entry.phase == Phase.ARM and b.counters["arm_refusals"] == 2
 
 
 def test_a_refusal_without_a_reason_is_reported_when_its_wait_is_over():
@@ -143,7 +143,7 @@ def test_mode_refusals_are_reported_at_1_2_5_and_every_20():
     for k in range(1, 41):
         r = v.refused(176, MAV_RESULT_TEMPORARILY_REJECTED, 100.0 * k)
         r = r or v.due(100.0 * k + 1.0)
-        assert r is not None and r.failure is None
+        assert r is not None and r.arm_detail is None
         if r.event:
             reported.append(k)
     assert reported == [1, 2, 5, 20, 40]

@@ -30,7 +30,6 @@ from rdv_mav.bridge.supervisor.actions import Action, Do, event, note
 from rdv_mav.bridge.supervisor.agreement import FlightPhase
 from rdv_mav.bridge.supervisor.entry import EntryPlan, Phase
 from rdv_mav.bridge.supervisor.facts import Facts
-from rdv_mav.bridge.supervisor.failure import Failure
 from rdv_mav.bridge.supervisor.flight import FlightPlan
 from rdv_mav.bridge.tick.thrust import ThrustMap
 from rdv_mav.bridge.timesync import TimeSync
@@ -137,14 +136,13 @@ class AutopilotWatch:
         return []
 
     def refusal(self, r: Refusal | None, now: float) -> list[Action]:
-        """Report a refusal (statustext.py); arming refused too often: the entry plan fails."""
+        """Report a refusal (statustext.py); an arming refusal becomes a fact the plans' give-up reads."""
         if r is None:
             return []
         self.counters["arm_refusals"], self.counters["mode_refusals"] = self.voice.arm_refusals, self.voice.mode_refusals
-        out = [event(r.event)] if r.event else []
-        if r.failure:
-            out += self.entry.fail(r.failure, now, Failure.ARMING_REFUSED)
-        return out
+        if r.arm_detail is not None:
+            self.facts.arm_refusals, self.facts.arm_refusal = self.voice.arm_refusals, r.arm_detail
+        return [event(r.event)] if r.event else []
 
     def due(self, now: float) -> list[Action]:
         """A refusal whose STATUSTEXT did not come within its wait: reported without a reason."""

@@ -10,7 +10,7 @@ rendezvous controller commanding, and what happens when it stops (docs/bridge.md
                      the safe sequence (STREAM, GUIDED, ARM) once the link is back
     CONFIGURE -> FLIGHT  with bridge.phases: the flight plan (flight.py) has the autopilot fly; its
                      hand-over enters OFFBOARD (PX4) or RUN (ArduPilot, already GUIDED and armed)
-    any -> FAILED    the autopilot refused to arm bridge.max_arm_attempts times
+    any -> FAILED    not armed after bridge.max_arm_attempts ARM requests (refused, or unanswered)
 
 Pure logic: takes the time (monotonic s), the heartbeat as the adapter decoded it and the ACKs
 (:class:`~rdv_mav.bridge.links.CommandAcks`), and returns
@@ -28,7 +28,8 @@ from enum import Enum
 from rdv_mav.bridge.autopilot.base import AutopilotAdapter, Heartbeat
 from rdv_mav.bridge.links import ACCEPTED, CommandAcks
 from rdv_mav.bridge.supervisor.actions import Action, Do, Retry, command, event, note
-from rdv_mav.bridge.supervisor.failure import Failure
+from rdv_mav.bridge.supervisor.facts import Facts
+from rdv_mav.bridge.supervisor.failure import Failure, arming_failure
 
 ACK_HEARTBEAT_GRACE_S = 0.25  # heartbeats this soon after an ACK may predate what the ACK confirmed
 CMD_ARM, CMD_DO_SET_MODE = 400, 176
@@ -43,7 +44,7 @@ class Phase(Enum):
     RUN = "run"
     PAUSED = "paused"  # someone else changed the mode: we stay out
     RECOVER = "recover"  # left OFFBOARD through the autopilot's failsafe: wait for the link, then re-enter
-    FAILED = "failed"  # the autopilot refused to arm bridge.max_arm_attempts times: nothing more is tried
+    FAILED = "failed"  # not armed after bridge.max_arm_attempts requests: nothing more is tried
     FLIGHT = "flight"  # bridge.phases: the flight plan (supervisor/flight.py) decides, the autopilot flies
 
 
@@ -60,6 +61,7 @@ class EntryConfig:
     resume_wait_s: float = 1.5
     reenter_after_failsafe: bool = True
     max_reentries: int = 3
+    max_arm_attempts: int = 10
 
 
 @dataclass
@@ -71,11 +73,16 @@ class EntryCounters:
 
 
 class EntryPlan:
-    def __init__(self, ap: AutopilotAdapter, acks: CommandAcks, cfg: EntryConfig, counters: EntryCounters) -> None:
+    def __init__(self, ap: AutopilotAdapter, acks: CommandAcks, cfg: EntryConfig, counters: EntryCounters,
+                 facts: Facts | None = None) -> None:  # fmt: skip
+        """``facts``: what the autopilot said (the arming refusals the give-up names), shared with the flight plan."""
         self.ap, self.acks, self.cfg, self.counters = ap, acks, cfg, counters
+        self.facts = facts if facts is not None else Facts()
         self.phase = Phase.WAIT_HEARTBEAT
         self.since = 0.0  # monotonic s the phase began
-        self.retry = Retry(cfg.retry_s)  # the phase's request (ARM, the control mode), restarted in each phase
+        self.retry = Retry(cfg.retry_s)  # the control mode's request, restarted in each phase
+        self.arming = Retry(cfg.retry_s, cfg.max_arm_attempts)  # ARM, restarted in each ARM phase
+        self._refusals_before_arm = 0  # facts.arm_refusals when this ARM phase began
         self.failsafe_mode: int | None = None  # the mode the failsafe left us in (recovery)
         self.reentries = 0
         self.resuming = False  # PX4 failsafe exit: still commanding, waiting for the autopilot to return by itself
@@ -111,6 +118,8 @@ class EntryPlan:
         """``why``: for PAUSED, what made the bridge stop commanding (returned as a PAUSE for the flight plan)."""
         if phase == Phase.ARM:
             self.acks.start(CMD_ARM)  # an ACK from an earlier entry must not count for this one
+            self.arming.restart()
+            self._refusals_before_arm = self.facts.arm_refusals
         elif phase == Phase.OFFBOARD:
             self.acks.start(CMD_DO_SET_MODE)
         self.phase = phase
@@ -268,8 +277,12 @@ class EntryPlan:
         elif ph == Phase.ARM:
             if self.acks.result(CMD_ARM) == ACCEPTED or self.hb_armed:
                 out += self.start_running("and armed", now) if mode_first else self.enter(Phase.OFFBOARD, now)
-            elif self.retry.due(now):
-                self.retry.sent(now)
+            elif self.arming.due(now):
+                if self.arming.exhausted:
+                    refused = self.facts.arm_refusals - self._refusals_before_arm
+                    text, kind = arming_failure(self.arming.attempts, refused, self.facts.arm_refusal)
+                    return out + self.fail(text, now, kind)
+                self.arming.sent(now)
                 out.append(command(self.ap.arm()))
         elif ph == Phase.OFFBOARD:
             if self.acks.result(CMD_DO_SET_MODE) == ACCEPTED:

@@ -17,7 +17,8 @@ class Facts:
     """What the autopilot has said, as the daemon keeps it (None: not heard yet)."""
 
     __slots__ = ("armed", "in_control_mode", "custom_mode", "system_status", "sensors_ok", "prearm_ok",
-                 "missing_sensors", "home_alt_m", "z_m", "ekf_flags", "mode_name")  # fmt: skip
+                 "missing_sensors", "home_alt_m", "z_m", "ekf_flags", "mode_name", "arm_refusals",
+                 "arm_refusal")  # fmt: skip
 
     def __init__(self) -> None:
         self.armed = False
@@ -31,6 +32,8 @@ class Facts:
         self.z_m: float | None = None  # LOCAL_POSITION_NED z (down), the autopilot's own frame
         self.ekf_flags: int | None = None  # EKF_STATUS_REPORT.flags, if the autopilot sends it (ArduPilot)
         self.mode_name = ""
+        self.arm_refusals = 0  # ARM requests the autopilot refused (COMMAND_ACK), over the bridge's life
+        self.arm_refusal: str | None = None  # the last one: its result and the reason the autopilot gave
 
     def heard(self, name: str, m: Any) -> None:
         """SYS_STATUS, HOME_POSITION or EKF_STATUS_REPORT from our autopilot (``m``: the decoded message)."""

@@ -20,6 +20,17 @@ class Failure(StrEnum):
         return _MESSAGES[self]
 
 
+def arming_failure(attempts: int, refusals: int, last_refusal: str | None) -> tuple[str, Failure]:
+    """Why arming ended after ``attempts`` ARM requests (bridge.max_arm_attempts) of which the autopilot
+    refused ``refusals`` (``last_refusal``: the result and the reason it gave): the one give-up of both
+    plans (the entry plan's mid-air arming and the flight plan's on the ground)."""
+    if refusals:
+        return (f"the autopilot refused to arm {refusals} times in {attempts} attempts (last: {last_refusal}); fix "
+                "the cause it names, or raise bridge.max_arm_attempts", Failure.ARMING_REFUSED)  # fmt: skip
+    return (f"not armed after {attempts} attempts (bridge.max_arm_attempts) and no refusal came back: is the "
+            "autopilot answering COMMAND_LONG from this component?", Failure.NOT_ARMED)  # fmt: skip
+
+
 _MESSAGES = {
     Failure.ARMING_REFUSED: "the autopilot refused to arm bridge.max_arm_attempts times (its STATUSTEXT says why)",
     Failure.NOT_ARMED: "not armed after bridge.max_arm_attempts attempts (no refusal came back)",

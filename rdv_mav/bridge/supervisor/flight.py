@@ -28,7 +28,7 @@ from rdv_mav.bridge.autopilot.base import CMD_REQUEST_MESSAGE, MAV_STATE_STANDBY
 from rdv_mav.bridge.supervisor.actions import Action, Do, Retry, command, event
 from rdv_mav.bridge.supervisor.agreement import FlightPhase, StartAgreement
 from rdv_mav.bridge.supervisor.facts import EKF_POS_HORIZ_ABS, Facts
-from rdv_mav.bridge.supervisor.failure import Failure
+from rdv_mav.bridge.supervisor.failure import Failure, arming_failure
 
 CMD_NAV_TAKEOFF = 22
 MSG_HOME_POSITION = 242
@@ -109,6 +109,7 @@ class FlightPlan:
     arming: Retry = field(init=False)
     takeoff: Retry = field(init=False)
     _prearm_since: float | None = None
+    _refusals_before_arm: int = 0  # facts.arm_refusals before the first ARM request
     _home_alt: float | None = None
 
     def __post_init__(self) -> None:
@@ -181,9 +182,11 @@ class FlightPlan:
         if self.ap.mode_before_arm and not f.in_control_mode:
             return self.fail(now_s, f"left {self.ap.control_mode_name} before arming ({f.mode_name})", Failure.DISARMED)
         if self.arming.due(now_s):
+            if self.arming.attempts == 0:
+                self._refusals_before_arm = f.arm_refusals
             if self.arming.exhausted:
-                return self.fail(now_s, f"not armed after {self.arming.attempts} attempts (bridge.max_arm_attempts)",
-                                 Failure.NOT_ARMED)  # fmt: skip
+                text, kind = arming_failure(self.arming.attempts, f.arm_refusals - self._refusals_before_arm, f.arm_refusal)
+                return self.fail(now_s, text, kind)
             self.arming.sent(now_s)
             out.append(command(self.ap.arm()))
         return out
