@@ -14,22 +14,66 @@ from __future__ import annotations
 import selectors
 import signal
 import time
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
 
 from rdv_mav.bridge import realtime
+from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.connection import open_autopilot_link
 from rdv_mav.bridge.link.url import parse_url
-from rdv_mav.bridge.links import UdpEndpoint
+from rdv_mav.bridge.links import AutopilotAuthority, UdpEndpoint
+from rdv_mav.bridge.supervisor.entry import EntryPlan, Phase
+from rdv_mav.bridge.tick.io import StallGate
 from rdv_mav.config.outdir import PartialSummary, write_json_atomic
+from rdv_mav.config.scenario import Scenario
 from rdv_mav.mavlink.tlog import TlogWriter
-
-if TYPE_CHECKING:
-    from rdv_mav.bridge.daemon import Bridge
 
 RUN_CONFIG_FORMAT = "rdv-mav bridge run config 1"
 CATCH_UP_MAX_DATAGRAMS = 8192  # per socket, after a stall
 PARTIAL_EVERY_S = 5.0  # a marked partial summary this often, so that a SIGKILL leaves one (docs/outputs.md)
 
+
+
+class Bridge(Protocol):
+    """What the loop needs of :class:`rdv_mav.bridge.daemon.Bridge` (the daemon imports this module, not
+    the other way round)."""
+
+    cfg: BridgeConfig
+    sc: Scenario
+    i: int
+    vid: int
+    sysid: int
+    nbr_ids: list[int]
+    lockstep: bool
+    out: Path
+    clock: Any
+    counters: dict[str, int]
+    stall: StallGate
+    entry: EntryPlan
+    authority: AutopilotAuthority
+    tlog: Any
+    next_tick: float
+    period: float
+    stop_requested: bool
+    rt_report: dict | None
+    log: Callable[[str], None]
+    warn: Callable[[str], None]
+
+    @property
+    def ticking(self) -> bool: ...
+    @property
+    def ap_time_ms(self) -> int: ...
+    @property
+    def phase(self) -> Phase: ...
+    def attach(self, ap_ep: Any, nb_ep: Any, tlog: Any) -> None: ...
+    def feed(self, data: bytes, addr: Any, origin: str, rx_us: int | None = None, *, step: bool = True) -> None: ...
+    def step(self, now: float) -> None: ...
+    def timer_tick(self, t_us: int, t_ms: int) -> None: ...
+    def event(self, text: str, mode: int | None = None) -> None: ...
+    def partial_summary(self) -> dict: ...
+    def summary(self) -> dict: ...
+    def save_signing(self) -> None: ...
 
 
 class Sockets:
