@@ -38,6 +38,7 @@ from rdv_mav.bench.core import machine_info  # noqa: E402
 from rdv_mav.config.controller import separation_params  # noqa: E402
 from rdv_mav.config.scenario import parse_scenario, read_toml_file  # noqa: E402
 from rdv_mav.control.separation import barrier_value  # noqa: E402
+from rdv_mav.scenarios import toml_out  # noqa: E402
 from rdv_mav.simulation import FixedStepSimulator  # noqa: E402
 
 BASE = ROOT / "configs" / "separation_dense.toml"
@@ -91,41 +92,6 @@ def in_process(raw: dict) -> dict:
             "active_ticks": sum(s["separation"]["active_ticks"])}  # fmt: skip
 
 
-def dump_toml(raw: dict) -> str:
-    """A TOML writer for the scenario's own shapes (tables, arrays of tables, scalars and arrays)."""
-
-    def val(v) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(val(c) for c in v) + "]"
-        if isinstance(v, dict):
-            return "{" + ", ".join(f"{k} = {val(c)}" for k, c in v.items()) + "}"
-        raise TypeError(type(v))
-
-    def table(prefix: str, d: dict, out: list[str]) -> None:
-        scalars = {k: c for k, c in d.items() if not isinstance(c, dict) and not (isinstance(c, list) and c and isinstance(c[0], dict))}
-        if prefix and (scalars or not d):
-            out.append(f"[{prefix}]")
-        out += [f"{k} = {val(c)}" for k, c in scalars.items()]
-        for k, c in d.items():
-            name = f"{prefix}.{k}" if prefix else k
-            if isinstance(c, dict):
-                table(name, c, out)
-            elif isinstance(c, list) and c and isinstance(c[0], dict):
-                for item in c:
-                    out.append(f"[[{name}]]")
-                    out += [f"{kk} = {val(cc)}" for kk, cc in item.items()]
-
-    lines: list[str] = []
-    table("", raw, lines)
-    return "\n".join(lines) + "\n"
-
-
 def over_mavlink(raw: dict, out_dir: Path, port_seed: int, bias_m: float) -> dict:
     raw = copy.deepcopy(raw)
     raw["sitl"]["gnss_bias_m"] = bias_m
@@ -135,7 +101,7 @@ def over_mavlink(raw: dict, out_dir: Path, port_seed: int, bias_m: float) -> dic
     raw["bridge"]["neighbour_port_base"] = base + 60
     out_dir.mkdir(parents=True, exist_ok=True)
     cfg = out_dir / "config.toml"
-    cfg.write_text(dump_toml(raw))
+    cfg.write_text(toml_out.dumps(raw))
     run = out_dir / "run"
     t0 = time.monotonic()
     p = subprocess.run([sys.executable, "-m", "rdv_mav", "swarm", str(cfg), "--clock", "lockstep", "--quiet", "--force",

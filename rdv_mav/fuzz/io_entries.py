@@ -31,6 +31,7 @@ from random import Random
 
 from rdv_mav.fuzz import common as C
 from rdv_mav.fuzz.sequence import decode
+from rdv_mav.scenarios import toml_out
 
 
 def _scratch_dir() -> str:
@@ -245,22 +246,8 @@ def _leaves(t, path=()):
 
 
 def _toml_value(v) -> str:
-    import json
-    import math
-
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float) and not math.isfinite(v):
-        return "nan" if v != v else ("inf" if v > 0 else "-inf")
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
-    return '""'
+    """A pool value as TOML (non-finite numbers included: the configs under test must refuse them)."""
+    return toml_out.value(v, nonfinite=True)
 
 
 def mutate_config_text(text: bytes, rnd: Random) -> bytes:
@@ -296,24 +283,5 @@ def mutate_config_text(text: bytes, rnd: Random) -> bytes:
     return _dump(t).encode()
 
 
-def _dump(t: dict, path=()) -> str:
-    import json
-
-    def key(k):
-        return k if str(k).replace("_", "").replace("-", "").isalnum() else json.dumps(str(k))
-
-    lines, subs = [], []
-    for k, v in t.items():
-        if isinstance(v, dict):
-            subs.append((k, v, False))
-        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-            subs.append((k, v, True))
-        else:
-            lines.append(f"{key(k)} = {_toml_value(v)}")
-    out = "\n".join(lines) + "\n"
-    for k, v, arr in subs:
-        name = ".".join(key(p) for p in path + (k,))
-        for item in v if arr else [v]:
-            out += f"\n[[{name}]]\n" if arr else f"\n[{name}]\n"
-            out += _dump(item, path + (k,))
-    return out
+def _dump(t: dict) -> str:
+    return toml_out.dumps(t, nonfinite=True)

@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rdv_mav.config.scenario import Scenario, apply_overrides, read_toml_file
+from rdv_mav.scenarios import toml_out
 from rdv_mav.scenarios.load import expand_and_parse
 from sim.config import SitlConfig, parse_sitl
 
@@ -96,32 +95,6 @@ def build(*, personality: str | None, vehicles: int | None, scenario: str | Path
     return Built(sc, parse_sitl(sc), raw)
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float) and not math.isfinite(v):
-        return "nan" if v != v else ("inf" if v > 0 else "-inf")
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"cannot write {type(v).__name__} {v!r} as TOML")
-
-
 def to_toml(raw: dict[str, Any]) -> str:
-    """A scenario table as TOML text (top-level tables as ``[name]``, everything inside inline)."""
-    lines = []
-    for name, table in raw.items():
-        if isinstance(table, list):
-            for item in table:
-                lines.append(f"[[{name}]]")
-                lines.extend(f"{json.dumps(k)} = {_toml_value(v)}" for k, v in item.items())
-        else:
-            lines.append(f"[{name}]")
-            lines.extend(f"{json.dumps(k)} = {_toml_value(v)}" for k, v in table.items())
-        lines.append("")
-    return "\n".join(lines)
+    """A scenario table as TOML text (rdv_mav/scenarios/toml_out.py, the project's one writer)."""
+    return toml_out.dumps(raw)
