@@ -157,7 +157,7 @@ def summary(f: RunFacts, slots: Sequence[Slot], radio: Radio, *, disturbances: b
         "wall_time_s": wall_s,
         "boot_unix_s": boot_unix_s,
         "realtime_factor_since_release": (sim_since_release / wall_since_release) if wall_since_release else None,
-        "hover_throttle": sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N,
+        "hover_throttle": sc.hover_throttle,
         "ground_truth_rows": gt_rows,
         "exit_reason": exit_reason,
         "vehicles": vehicles,

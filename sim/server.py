@@ -101,7 +101,7 @@ class Sitl:
         self.disturbance_params = dp = _disturbances(scenario, disturbances)
         self.dist = DisturbanceModel(dp, scenario.n, self.seed)
         self.h = 1.0 / cfg.physics_rate_hz
-        self.tick_s = 1.0 / scenario.controller.control_rate_hz
+        self.tick_s = scenario.controller.period_s
         self.substeps = int(round(cfg.physics_rate_hz / scenario.controller.control_rate_hz))
         self.tick_ms = int(round(1000.0 * self.tick_s))
         self.t = 0.0  # simulated seconds since boot

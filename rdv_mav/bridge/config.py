@@ -205,7 +205,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         raise ConfigError(f"{sc.source}: bridge.fade_start_s = {cfg.fade_start_s:g}: must be < bridge.fade_end_s = {cfg.fade_end_s:g}")
     if not cfg.thrust_min < cfg.thrust_max <= 1.0:
         raise ConfigError(f"{sc.source}: bridge.thrust_max = {cfg.thrust_max:g}: need thrust_min < thrust_max <= 1")
-    hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
+    hover = sc.hover_throttle
     if not cfg.thrust_min < hover < cfg.thrust_max:
         raise ConfigError(f"{sc.source}: bridge thrust limits [{cfg.thrust_min:g}, {cfg.thrust_max:g}] must contain the hover throttle {hover:.3f}")
     for key, base in (("autopilot_port_base", cfg.autopilot_port_base), ("neighbour_port_base", cfg.neighbour_port_base)):

@@ -54,7 +54,7 @@
       <field type="uint32_t" name="confirmed_mask">Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec.</field>
       <field type="uint16_t" name="land_seq">Land-all requests seen (the newest request's sequence number; 0 = none): a higher value than the receiver knows means land now.</field>
       <field type="uint8_t" name="vehicle_id">Sender's 1-based vehicle id in the scenario; 0: the operator's `rdv-mav land`.</field>
-      <field type="uint8_t" name="phase">Sender's flight phase (rdv_mav/bridge/phases.py FlightPhase, by its index).</field>
+      <field type="uint8_t" name="phase">Sender's flight phase (rdv_mav/bridge/supervisor/agreement.py FlightPhase, by its index).</field>
       <field type="uint8_t" name="flags">Bit 0: the sender is ready; bit 1: it has confirmed; bit 2: it failed (will not hand over).</field>
     </message>
   </messages>

@@ -17501,7 +17501,7 @@ class MAVLink(object):
         confirmed_mask            : Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec. (type:uint32_t)
         land_seq                  : Land-all requests seen (the newest request's sequence number; 0 = none): a higher value than the receiver knows means land now. (type:uint16_t)
         vehicle_id                : Sender's 1-based vehicle id in the scenario; 0: the operator's `rdv-mav land`. (type:uint8_t)
-        phase                     : Sender's flight phase (rdv_mav/bridge/phases.py FlightPhase, by its index). (type:uint8_t)
+        phase                     : Sender's flight phase (rdv_mav/bridge/supervisor/agreement.py FlightPhase, by its index). (type:uint8_t)
         flags                     : Bit 0: the sender is ready; bit 1: it has confirmed; bit 2: it failed (will not hand over). (type:uint8_t)
 
         """
@@ -17524,7 +17524,7 @@ class MAVLink(object):
         confirmed_mask            : Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec. (type:uint32_t)
         land_seq                  : Land-all requests seen (the newest request's sequence number; 0 = none): a higher value than the receiver knows means land now. (type:uint16_t)
         vehicle_id                : Sender's 1-based vehicle id in the scenario; 0: the operator's `rdv-mav land`. (type:uint8_t)
-        phase                     : Sender's flight phase (rdv_mav/bridge/phases.py FlightPhase, by its index). (type:uint8_t)
+        phase                     : Sender's flight phase (rdv_mav/bridge/supervisor/agreement.py FlightPhase, by its index). (type:uint8_t)
         flags                     : Bit 0: the sender is ready; bit 1: it has confirmed; bit 2: it failed (will not hand over). (type:uint8_t)
 
         """
