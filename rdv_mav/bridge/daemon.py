@@ -743,7 +743,7 @@ class Bridge:
     # --- flight phases (bridge.phases: rdv_mav/bridge/supervisor/flight.py decides, this only carries it out) ---
     def _flight_init(self, sc: Scenario, key_dir) -> None:
         pc = self.cfg.phases
-        agreement = StartAgreement(sc.n, self.vid)
+        agreement = StartAgreement(sc.n, self.vid, tuple(self.nbr_ids))  # no vehicle speaks for a neighbour (D100)
         self.flight = FlightPlan(pc, self.ap, agreement, retry_s=self.cfg.retry_s,
                                  max_arm_attempts=self.cfg.max_arm_attempts, offboard_stream_s=self.cfg.offboard_stream_s)  # fmt: skip
         verifier = phase_verifier(key_dir, {sc.vehicles[j - 1].system_id: j for j in self.nbr_ids},
@@ -753,7 +753,8 @@ class Bridge:
             addresses = [*self.nlink.peer_of, peer_addresses([pc.operator_host], pc.operator_port, [1])[1]]
         self.plink = PhaseLink(agreement, tuple(v.system_id for v in sc.vehicles), pc.operator_system_id,
                                verifier=verifier, verifier_epoch_us=self.clock.verifier_epoch_us,
-                               future_tol_us=int(self.cfg.neighbour_future_tolerance_s * 1e6), addresses=addresses)  # fmt: skip
+                               future_tol_us=int(self.cfg.neighbour_future_tolerance_s * 1e6), phases=pc,
+                               addresses=addresses)  # fmt: skip
         self._next_announce = -math.inf
         self.inbox.phase_admits = self.plink.admits
 
@@ -775,7 +776,8 @@ class Bridge:
         self._next_announce = t_s + 1.0 / self.cfg.phases.announce_hz
         t_us = self.clock.stamp_us(t_s)
         # lockstep: the SITL's radio relays it (sitl.radio.relay_msgids)
-        self.outbox.neighbours(PhaseLink.encode(self.outbox.mav, self.flight.agreement, self.flight.phase, self.vid, t_us))
+        self.outbox.neighbours(PhaseLink.encode(self.outbox.mav, self.flight.agreement, self.flight.phase, self.vid, t_us,
+                                                 self.plink.run_id))  # fmt: skip
 
     # --- main loop -----------------------------------------------------------------------------
     def run(self) -> dict:

@@ -50,12 +50,15 @@
       <description>Flight-phase agreement between the bridges (docs/phases.md): each bridge's phase, which vehicles it knows to be ready at the start point and which to have confirmed the start time, and the agreed start time (the max of all proposals). Flooded over the neighbour link (graph neighbours, or the SITL's radio in lockstep) at a few Hz; also the land-all request of `rdv-mav land` (vehicle_id 0). Signed when the scenario's signing keys are configured.</description>
       <field type="uint64_t" name="time_usec" units="us">Send time on the shared clock (realtime: Unix time; lockstep: the SITL's time since boot).</field>
       <field type="uint64_t" name="start_usec" units="us">Proposed start time on the same clock: the max of the proposals known to the sender (0 = none yet).</field>
-      <field type="uint32_t" name="ready_mask">Bit j-1: vehicle j is known to be hovering at its start point, ready to hand over.</field>
-      <field type="uint32_t" name="confirmed_mask">Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec.</field>
-      <field type="uint16_t" name="land_seq">Land-all requests seen (the newest request's sequence number; 0 = none): a higher value than the receiver knows means land now.</field>
+      <field type="uint32_t" name="ready_mask">Bit j-1: vehicle j is known to be hovering at its start point, ready to hand over (the sender's own bit is its own statement; the others are what it heard, never trusted by a receiver for itself or its direct neighbours).</field>
+      <field type="uint32_t" name="confirmed_mask">Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec (same trust rule as ready_mask).</field>
+      <field type="uint16_t" name="land_seq">Sequence number of the newest land-all request of land_origin the sender knows (0 = none): a higher value than the receiver knows from that origin means land now.</field>
       <field type="uint8_t" name="vehicle_id">Sender's 1-based vehicle id in the scenario; 0: the operator's `rdv-mav land`.</field>
       <field type="uint8_t" name="phase">Sender's flight phase (rdv_mav/bridge/phases.py FlightPhase, by its index).</field>
       <field type="uint8_t" name="flags">Bit 0: the sender is ready; bit 1: it has confirmed; bit 2: it failed (will not hand over).</field>
+      <extensions/>
+      <field type="uint32_t" name="run_id">The run this message belongs to (bridge.phases.run_id, drawn by `rdv-mav swarm` per realtime run; 0 = not bound to a run). A receiver with a run id drops every message of another.</field>
+      <field type="uint8_t" name="land_origin">Who asked for the land in land_seq: 0 = the operator (`rdv-mav land`; relayed when vehicle_id is not 0), j = vehicle j itself.</field>
     </message>
   </messages>
 </mavlink>

@@ -6656,22 +6656,22 @@ class MAVLink_rdv_phase_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_RDV_PHASE
     msgname = "RDV_PHASE"
-    fieldnames = ["time_usec", "start_usec", "ready_mask", "confirmed_mask", "land_seq", "vehicle_id", "phase", "flags"]
-    ordered_fieldnames = ["time_usec", "start_usec", "ready_mask", "confirmed_mask", "land_seq", "vehicle_id", "phase", "flags"]
-    fieldtypes = ["uint64_t", "uint64_t", "uint32_t", "uint32_t", "uint16_t", "uint8_t", "uint8_t", "uint8_t"]
+    fieldnames = ["time_usec", "start_usec", "ready_mask", "confirmed_mask", "land_seq", "vehicle_id", "phase", "flags", "run_id", "land_origin"]
+    ordered_fieldnames = ["time_usec", "start_usec", "ready_mask", "confirmed_mask", "land_seq", "vehicle_id", "phase", "flags", "run_id", "land_origin"]
+    fieldtypes = ["uint64_t", "uint64_t", "uint32_t", "uint32_t", "uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint32_t", "uint8_t"]
     fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {}
     fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "start_usec": "us"}
-    native_format = bytearray(b"<QQIIHBBB")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7]
-    lengths = [1, 1, 1, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0]
+    native_format = bytearray(b"<QQIIHBBBIB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
     crc_extra = 68
-    unpacker = struct.Struct("<QQIIHBBB")
+    unpacker = struct.Struct("<QQIIHBBBIB")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, start_usec: int, ready_mask: int, confirmed_mask: int, land_seq: int, vehicle_id: int, phase: int, flags: int):
+    def __init__(self, time_usec: int, start_usec: int, ready_mask: int, confirmed_mask: int, land_seq: int, vehicle_id: int, phase: int, flags: int, run_id: int = 0, land_origin: int = 0):
         MAVLink_message.__init__(self, MAVLink_rdv_phase_message.id, MAVLink_rdv_phase_message.msgname)
         self._fieldnames = MAVLink_rdv_phase_message.fieldnames
         self._instance_field = MAVLink_rdv_phase_message.instance_field
@@ -6684,9 +6684,11 @@ class MAVLink_rdv_phase_message(MAVLink_message):
         self.vehicle_id = vehicle_id
         self.phase = phase
         self.flags = flags
+        self.run_id = run_id
+        self.land_origin = land_origin
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.start_usec, self.ready_mask, self.confirmed_mask, self.land_seq, self.vehicle_id, self.phase, self.flags), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.start_usec, self.ready_mask, self.confirmed_mask, self.land_seq, self.vehicle_id, self.phase, self.flags, self.run_id, self.land_origin), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17484,7 +17486,7 @@ class MAVLink(object):
         """
         self.send(self.rdv_bridge_tick_encode(time_usec, tick, att_time_boot_ms, pos_time_boot_ms, neighbour_ids, neighbour_seqs, fades, rates, torque, thrust, u, u_dot, compute_us, flags, compute_us32, wall_interval_us), force_mavlink1=force_mavlink1)
 
-    def rdv_phase_encode(self, time_usec: int, start_usec: int, ready_mask: int, confirmed_mask: int, land_seq: int, vehicle_id: int, phase: int, flags: int) -> MAVLink_rdv_phase_message:
+    def rdv_phase_encode(self, time_usec: int, start_usec: int, ready_mask: int, confirmed_mask: int, land_seq: int, vehicle_id: int, phase: int, flags: int, run_id: int = 0, land_origin: int = 0) -> MAVLink_rdv_phase_message:
         """
         Flight-phase agreement between the bridges (docs/phases.md): each
         bridge's phase, which vehicles it knows to be ready at the
@@ -17497,17 +17499,19 @@ class MAVLink(object):
 
         time_usec                 : Send time on the shared clock (realtime: Unix time; lockstep: the SITL's time since boot). [us] (type:uint64_t)
         start_usec                : Proposed start time on the same clock: the max of the proposals known to the sender (0 = none yet). [us] (type:uint64_t)
-        ready_mask                : Bit j-1: vehicle j is known to be hovering at its start point, ready to hand over. (type:uint32_t)
-        confirmed_mask            : Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec. (type:uint32_t)
-        land_seq                  : Land-all requests seen (the newest request's sequence number; 0 = none): a higher value than the receiver knows means land now. (type:uint16_t)
+        ready_mask                : Bit j-1: vehicle j is known to be hovering at its start point, ready to hand over (the sender's own bit is its own statement; the others are what it heard, never trusted by a receiver for itself or its direct neighbours). (type:uint32_t)
+        confirmed_mask            : Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec (same trust rule as ready_mask). (type:uint32_t)
+        land_seq                  : Sequence number of the newest land-all request of land_origin the sender knows (0 = none): a higher value than the receiver knows from that origin means land now. (type:uint16_t)
         vehicle_id                : Sender's 1-based vehicle id in the scenario; 0: the operator's `rdv-mav land`. (type:uint8_t)
         phase                     : Sender's flight phase (rdv_mav/bridge/phases.py FlightPhase, by its index). (type:uint8_t)
         flags                     : Bit 0: the sender is ready; bit 1: it has confirmed; bit 2: it failed (will not hand over). (type:uint8_t)
+        run_id                    : The run this message belongs to (bridge.phases.run_id, drawn by `rdv-mav swarm` per realtime run; 0 = not bound to a run). A receiver with a run id drops every message of another. (type:uint32_t)
+        land_origin               : Who asked for the land in land_seq: 0 = the operator (`rdv-mav land`; relayed when vehicle_id is not 0), j = vehicle j itself. (type:uint8_t)
 
         """
-        return MAVLink_rdv_phase_message(time_usec, start_usec, ready_mask, confirmed_mask, land_seq, vehicle_id, phase, flags)
+        return MAVLink_rdv_phase_message(time_usec, start_usec, ready_mask, confirmed_mask, land_seq, vehicle_id, phase, flags, run_id, land_origin)
 
-    def rdv_phase_send(self, time_usec: int, start_usec: int, ready_mask: int, confirmed_mask: int, land_seq: int, vehicle_id: int, phase: int, flags: int, force_mavlink1: bool = False) -> None:
+    def rdv_phase_send(self, time_usec: int, start_usec: int, ready_mask: int, confirmed_mask: int, land_seq: int, vehicle_id: int, phase: int, flags: int, run_id: int = 0, land_origin: int = 0, force_mavlink1: bool = False) -> None:
         """
         Flight-phase agreement between the bridges (docs/phases.md): each
         bridge's phase, which vehicles it knows to be ready at the
@@ -17520,15 +17524,17 @@ class MAVLink(object):
 
         time_usec                 : Send time on the shared clock (realtime: Unix time; lockstep: the SITL's time since boot). [us] (type:uint64_t)
         start_usec                : Proposed start time on the same clock: the max of the proposals known to the sender (0 = none yet). [us] (type:uint64_t)
-        ready_mask                : Bit j-1: vehicle j is known to be hovering at its start point, ready to hand over. (type:uint32_t)
-        confirmed_mask            : Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec. (type:uint32_t)
-        land_seq                  : Land-all requests seen (the newest request's sequence number; 0 = none): a higher value than the receiver knows means land now. (type:uint16_t)
+        ready_mask                : Bit j-1: vehicle j is known to be hovering at its start point, ready to hand over (the sender's own bit is its own statement; the others are what it heard, never trusted by a receiver for itself or its direct neighbours). (type:uint32_t)
+        confirmed_mask            : Bit j-1: vehicle j is known to have seen every vehicle ready with this start_usec (same trust rule as ready_mask). (type:uint32_t)
+        land_seq                  : Sequence number of the newest land-all request of land_origin the sender knows (0 = none): a higher value than the receiver knows from that origin means land now. (type:uint16_t)
         vehicle_id                : Sender's 1-based vehicle id in the scenario; 0: the operator's `rdv-mav land`. (type:uint8_t)
         phase                     : Sender's flight phase (rdv_mav/bridge/phases.py FlightPhase, by its index). (type:uint8_t)
         flags                     : Bit 0: the sender is ready; bit 1: it has confirmed; bit 2: it failed (will not hand over). (type:uint8_t)
+        run_id                    : The run this message belongs to (bridge.phases.run_id, drawn by `rdv-mav swarm` per realtime run; 0 = not bound to a run). A receiver with a run id drops every message of another. (type:uint32_t)
+        land_origin               : Who asked for the land in land_seq: 0 = the operator (`rdv-mav land`; relayed when vehicle_id is not 0), j = vehicle j itself. (type:uint8_t)
 
         """
-        self.send(self.rdv_phase_encode(time_usec, start_usec, ready_mask, confirmed_mask, land_seq, vehicle_id, phase, flags), force_mavlink1=force_mavlink1)
+        self.send(self.rdv_phase_encode(time_usec, start_usec, ready_mask, confirmed_mask, land_seq, vehicle_id, phase, flags, run_id, land_origin), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

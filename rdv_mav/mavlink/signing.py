@@ -21,14 +21,27 @@ bridge's fixed epoch plus simulated time, so signed lockstep runs stay byte-iden
 
 Where this differs from pymavlink, deliberately: the signature is checked BEFORE the stream's
 timestamp is advanced (pymavlink advances it first, so one forged frame with a far-future
-timestamp would lock the genuine sender's stream out), and rejections are counted by reason
+timestamp would lock the genuine sender's stream out); a timestamp more than
+:data:`FUTURE_WINDOW` ahead of the receiver's clock is rejected as ``future`` even when the
+signature is good (an insider holding the key could otherwise stamp one frame 2^47-1 and lock the
+genuine sender out for the receiver's life, D101); and rejections are counted by reason
 (pymavlink lumps them into ``badsig_count``/``reject_count``).
+
+Key storage never ends a flight (D105): the timestamp file is written through a unique temporary
+file in the key folder, and a failed write is counted (:attr:`Signer.save_errors`), logged and
+retried, never raised into the caller's loop. A realtime signer holds an exclusive lock on its key
+(``<key>.lock``, :class:`KeyLock`) for its life: a second process signing with the same key would
+reuse timestamps, so it is refused at start with the holder's pid.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import hashlib
+import logging
 import os
+import tempfile
 import secrets
 import struct
 from collections.abc import Callable, Iterable, Mapping
@@ -44,11 +57,18 @@ MAVLINK_EPOCH_UNIX_US = 1_420_070_400 * 1_000_000  # 2015-01-01 00:00 UTC
 TS_PER_S = 100_000  # signing timestamps are in 10 µs units
 NEW_STREAM_WINDOW = 60 * TS_PER_S  # a new stream more than a minute behind our clock is stale (spec, pymavlink)
 REORDER_WINDOW = TS_PER_S  # an old timestamp within 1 s of the stream's newest: counted as reordered
+# a timestamp this far ahead of the receiver's clock is "future" (D101): realtime, the senders' clocks
+# are NTP-synchronised to a few ms (the neighbour link already assumes 50 ms); lockstep, every clock is
+# the SITL's and bridges are one lockstep round (4 ms) apart, up to ~0.1 s before the release. Half a
+# second covers both with room, and is the most a forged in-window frame can lock a genuine stream out.
+FUTURE_WINDOW = TS_PER_S // 2
 SAVE_EVERY_S = 30.0  # the spec asks for at least once a minute
+SAVE_RETRY_S = 1.0  # a failed timestamp save is retried after this much of the signer's time
 MSG_RADIO_STATUS = 109  # the one message accepted unsigned (radios inject it; spec)
 MSG_SETUP_SIGNING = 256  # never accepted from the network, signed or not
 REJECT_REASONS = ("mavlink1", "not_mavlink2", "truncated", "unsigned", "setup_signing", "unknown_key",
-                  "bad_signature", "replayed", "reordered", "duplicate", "stale_stream")  # fmt: skip
+                  "bad_signature", "future", "replayed", "reordered", "duplicate", "stale_stream")  # fmt: skip
+log = logging.getLogger(__name__)
 
 _TS = struct.Struct("<Q")
 _CRC_LINK = struct.Struct("<HB")
@@ -158,9 +178,61 @@ class TimestampStore:
         return int(text)
 
     def save(self, ts: int) -> None:
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(f"{ts}\n")
-        os.replace(tmp, self.path)
+        """Write ``ts`` through a temporary file of a name no other writer uses (mkstemp, in the key's
+        folder so that the rename is atomic), then rename it over the file.
+
+        Raises:
+            OSError: the folder is not writable, the disk is full, ... (the temporary file is removed).
+        """
+        fd, tmp = tempfile.mkstemp(prefix=self.path.name + ".", suffix=".tmp", dir=self.path.parent)
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{ts}\n")
+            os.replace(tmp, self.path)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            raise
+
+
+class KeyLock:
+    """An exclusive lock on one key (``<key>.lock``, ``flock``), held while a realtime signer uses it:
+    two processes signing with one key would send the same timestamps (replays to every receiver)
+    and overwrite each other's saved timestamp. The lock file holds the holder's pid."""
+
+    def __init__(self, key_path: str | Path) -> None:
+        self.path = Path(str(key_path) + ".lock")
+        self.fd: int | None = None
+
+    def acquire(self) -> None:
+        """Take the lock, or raise :class:`KeyFileError` naming the process that holds it."""
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
+        except OSError as e:
+            raise KeyFileError(f"{self.path}: cannot create the key's lock file ({e.strerror}); the key folder "
+                               "must be writable (it also keeps the signing timestamps)") from None  # fmt: skip
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise KeyFileError(f"{self.path}: cannot lock the key ({e.strerror})") from None
+            if holder == str(os.getpid()):
+                return  # this process holds it already (a bridge rebuilt in one process, tests)
+            raise KeyFileError(f"{str(self.path)[:-5]}: in use by another process (pid {holder}); two senders with one "
+                               "key would reuse signing timestamps. Stop the other one, or give each bridge its own "
+                               "vehicle/key folder") from None  # fmt: skip
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing drops the flock
+            self.fd = None
 
 
 class Signer:
@@ -171,7 +243,8 @@ class Signer:
     :meth:`for_realtime`; lockstep: 0, so the signed stream is a function of simulated time only).
     """
 
-    __slots__ = ("key", "link_id", "clock_us", "last", "store", "_saved", "signed")
+    __slots__ = ("key", "link_id", "clock_us", "last", "store", "_saved", "signed", "save_errors", "save_error",
+                 "_retry_at", "lock")  # fmt: skip
 
     def __init__(self, key: bytes, link_id: int, clock_us: Callable[[], int], *, start: int = 0,
                  store: TimestampStore | None = None) -> None:  # fmt: skip
@@ -186,12 +259,22 @@ class Signer:
         self.store = store
         self._saved = start
         self.signed = 0
+        self.save_errors = 0  # timestamp saves that failed (each retried SAVE_RETRY_S later)
+        self.save_error: str | None = None  # the last failure's message, for the summary
+        self._retry_at = 0  # no save attempt before this timestamp (after a failure)
+        self.lock: KeyLock | None = None
 
     @classmethod
     def for_realtime(cls, key_path: str | Path, link_id: int, clock_us: Callable[[], int]) -> Signer:
-        """A signer on Unix time that resumes above the timestamp saved beside the key."""
+        """A signer on Unix time that resumes above the timestamp saved beside the key, holding the
+        key's lock (:class:`KeyLock`; :class:`KeyFileError` if another process signs with it)."""
+        key = read_key(key_path)
+        lock = KeyLock(key_path)
+        lock.acquire()
         store = TimestampStore(key_path)
-        return cls(read_key(key_path), link_id, clock_us, start=store.load(), store=store)
+        s = cls(key, link_id, clock_us, start=store.load(), store=store)
+        s.lock = lock
+        return s
 
     def sign(self, frame: bytes) -> bytes:
         """The signed form of one unsigned MAVLink 2 frame (incompat flag set, CRC recomputed)."""
@@ -206,15 +289,32 @@ class Signer:
         self.last = ts
         head = b"\xfd" + body + _CRC_LINK.pack(crc_x25(body + extra), self.link_id) + _TS.pack(ts)[:6]
         self.signed += 1
-        if self.store is not None and ts - self._saved >= SAVE_EVERY_S * TS_PER_S:
+        if self.store is not None and ts - self._saved >= SAVE_EVERY_S * TS_PER_S and ts >= self._retry_at:
             self.save()
         return head + hashlib.sha256(self.key + head).digest()[:6]
 
-    def save(self) -> None:
-        """Persist the newest timestamp (also done every 30 s of timestamps while signing)."""
-        if self.store is not None:
+    def save(self) -> bool:
+        """Persist the newest timestamp (also done every 30 s of timestamps while signing). Never
+        raises: a failure is counted, logged with its cause and retried SAVE_RETRY_S later (the
+        frames already sent stay valid; only a restart's replay guard is weaker until it works)."""
+        if self.store is None:
+            return True
+        try:
             self.store.save(self.last)
-            self._saved = self.last
+        except OSError as e:
+            self.save_errors += 1
+            self.save_error = f"{self.store.path}: {e.strerror or e}"
+            self._retry_at = self.last + int(SAVE_RETRY_S * TS_PER_S)
+            if self.save_errors == 1 or self.save_errors % 100 == 0:
+                log.warning("cannot save the signing timestamp to %s (%s); retrying, the flight goes on "
+                            "(%d failure(s) so far)", self.store.path, e.strerror or e, self.save_errors)  # fmt: skip
+            return False
+        self._saved = self.last
+        return True
+
+    def counts(self) -> dict:
+        """For summary.json: frames signed, timestamp saves that failed and the last failure."""
+        return {"signed": self.signed, "save_errors": self.save_errors, "save_error": self.save_error}
 
 
 class Verifier:
@@ -229,9 +329,10 @@ class Verifier:
     one SHA-256 over the frame per signed frame, no other allocation beyond the digest.
     """
 
-    __slots__ = ("keys", "allow_unsigned", "streams", "rejected", "accepted", "accepted_unsigned")
+    __slots__ = ("keys", "allow_unsigned", "streams", "rejected", "accepted", "accepted_unsigned", "future_window")
 
-    def __init__(self, keys: Mapping[int, bytes], *, allow_unsigned: Iterable[int] = (MSG_RADIO_STATUS,)) -> None:
+    def __init__(self, keys: Mapping[int, bytes], *, allow_unsigned: Iterable[int] = (MSG_RADIO_STATUS,),
+                 future_window: int = FUTURE_WINDOW) -> None:  # fmt: skip
         for sysid, k in keys.items():
             if len(k) != KEY_LEN:
                 raise ValueError(f"system id {sysid}: a MAVLink signing key has {KEY_LEN} bytes, got {len(k)}")
@@ -241,10 +342,12 @@ class Verifier:
         self.rejected = dict.fromkeys(REJECT_REASONS, 0)
         self.accepted = 0
         self.accepted_unsigned = 0
+        self.future_window = future_window  # signing-timestamp units (10 µs) ahead of rx_us still accepted
 
     def check(self, frame: bytes, rx_us: int | None = None) -> bool:
-        """Whether to accept one whole frame. ``rx_us`` (Unix µs, the link's clock): a stream not
-        seen before must not be more than a minute behind it (a recording from an earlier session)."""
+        """Whether to accept one whole frame. ``rx_us`` (Unix µs, the link's clock): no frame may be
+        stamped more than :attr:`future_window` ahead of it, and a stream not seen before must not be
+        more than a minute behind it (a recording from an earlier session)."""
         why = self._why(frame, rx_us)
         if why is None:
             return True
@@ -274,6 +377,8 @@ class Verifier:
         ts = int.from_bytes(frame[-12:-6], "little")
         stream = (frame[5], frame[6], frame[-13])
         held = self.streams.get(stream)
+        if rx_us is not None and ts > timestamp_of(rx_us) + self.future_window:
+            return "future"  # before the stream is touched: a rejected frame never advances it
         if held is None:
             if rx_us is not None and ts + NEW_STREAM_WINDOW < timestamp_of(rx_us):
                 return "stale_stream"

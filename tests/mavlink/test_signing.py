@@ -94,8 +94,8 @@ def test_every_rejection_is_counted_by_its_reason():
     assert v.check(radio.radio_status_encode(200, 190, 50, 10, 10, 0, 0).pack(radio), NOW_US)  # the one unsigned exception
     assert not v.check(_hb(sysid=3, mav=_pymavlink_signer(K3, sysid=3, ts=timestamp_of(NOW_US) - 61 * 100_000)), NOW_US)
     assert v.rejected == {"mavlink1": 1, "not_mavlink2": 0, "truncated": 1, "unsigned": 1, "setup_signing": 1,
-                          "unknown_key": 1, "bad_signature": 2, "replayed": 1, "reordered": 1, "duplicate": 1,
-                          "stale_stream": 1}  # fmt: skip
+                          "unknown_key": 1, "bad_signature": 2, "future": 0, "replayed": 1, "reordered": 1,
+                          "duplicate": 1, "stale_stream": 1}  # fmt: skip
     assert (v.accepted, v.accepted_unsigned) == (1, 1)
 
 
@@ -232,7 +232,8 @@ def test_over_udp_with_pymavlink_setup_signing_in_another_process(tmp_path):
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         child_port = int(child.stdout.readline())
-        v = Verifier({2: key})
+        # pymavlink signs on the wall clock; the table's receive time here is synthetic (20 s): no upper bound
+        v = Verifier({2: key}, future_window=2**48)
         link = NeighbourLink(NeighbourTable([2]), [1, 2, 3], verifier=v)
         rx_us = 20_000_000 + 80_000
         n = sum(link.frames(rx.recvfrom(65536)[0], rx_us) for _ in range(20))

@@ -54,6 +54,10 @@ class PhaseConfig:
     operator_host: str = "127.0.0.1"  # where `rdv-mav land` sends from (realtime): the only other sender accepted
     operator_port: int = 15530
     operator_system_id: int = 250  # `rdv-mav land`'s MAVLink system id (signs with operator.key)
+    # the receive bounds of RDV_PHASE (docs/SECURITY.md, D102/D103)
+    run_id: int = 0  # this run's id (rdv-mav swarm draws one per realtime run); 0: messages of any run taken
+    max_message_age_s: float = 2.0  # an RDV_PHASE older than this (shared clock) is dropped as "old"
+    max_start_ahead_s: float = 10.0  # a start later than ours must be at most this far ahead (>= start_lead_s)
 
 
 
@@ -77,8 +81,14 @@ def parse_phases(t: Any) -> PhaseConfig:
         operator_host=t.string("operator_host", d.operator_host),
         operator_port=t.integer("operator_port", d.operator_port, ge=1, lt=65536),
         operator_system_id=t.integer("operator_system_id", d.operator_system_id, ge=1, lt=256),
+        run_id=t.integer("run_id", d.run_id, ge=0, lt=1 << 32),
+        max_message_age_s=t.number("max_message_age_s", d.max_message_age_s, gt=0.0),
+        max_start_ahead_s=t.number("max_start_ahead_s", d.max_start_ahead_s, gt=0.0),
     )
     t.done()
+    if cfg.max_start_ahead_s < cfg.start_lead_s:
+        raise t.fail("max_start_ahead_s", cfg.max_start_ahead_s, f"must be >= start_lead_s = {cfg.start_lead_s:g} "
+                     "(a vehicle proposes to start start_lead_s after it is ready; its neighbours must accept that)")  # fmt: skip
     if cfg.takeoff_tolerance_m >= cfg.takeoff_alt_m:
         raise t.fail("takeoff_tolerance_m", cfg.takeoff_tolerance_m, f"must be < takeoff_alt_m = {cfg.takeoff_alt_m:g}")
     return cfg
@@ -101,7 +111,6 @@ class FlightPlan:
     handover_s: float | None = None
     failure: str | None = None
     timeline: list[dict] = field(default_factory=list)
-    land_seq_seen: int = 0
     takeoff_acked: bool | None = None  # None: not sent; False: sent, not accepted yet; True: accepted
     # the one retry policy (supervisor/actions.py): the phase's requests (restarted in each phase),
     # arming (bridge.max_arm_attempts) and the take-off command (TAKEOFF_TRIES)
@@ -135,7 +144,7 @@ class FlightPlan:
 
     # --- requests from outside -----------------------------------------------------------------
     def land_requested(self) -> bool:
-        return self.agreement.land_seq > self.land_seq_seen
+        return bool(self.agreement.land.pending)
 
     def left_control(self, now_s: float, why: str) -> list[Action]:
         """The daemon stopped commanding in RUN for its own reasons (pilot, disarmed): recorded only."""
@@ -150,9 +159,9 @@ class FlightPlan:
             self.timeline.append({"t_s": now_s, "phase": self.phase.label, "why": "start"})
         ph = self.phase
         if self.land_requested() and ph not in (FlightPhase.LAND, FlightPhase.LANDED, FlightPhase.FAILED):
-            self.land_seq_seen = self.agreement.land_seq
+            why = self.agreement.land.take()
             if f.armed:
-                return [Action(Do.STOP), *self._enter(FlightPhase.LAND, now_s, f"land-all request {self.land_seq_seen}")]
+                return [Action(Do.STOP), *self._enter(FlightPhase.LAND, now_s, str(why))]
             if ph in (FlightPhase.ARM, FlightPhase.TAKEOFF, FlightPhase.WAIT_START, FlightPhase.RUN, FlightPhase.HOLD):
                 return self._enter(FlightPhase.LANDED, now_s, "land-all request while disarmed: staying on the ground")
         if ph == FlightPhase.HEALTH:
@@ -212,12 +221,16 @@ class FlightPlan:
         a = self.agreement
         if a.due(int(now_s * 1e6)):
             self.handover_s = now_s
+            a.freeze()  # the start used is final: a later one changes nothing (counted)
             return [*self._enter(FlightPhase.RUN, now_s, f"start time {a.start_us / 1e6:.3f} s confirmed by all "
                                  f"{a.n} vehicles: handing over"), Action(Do.HANDOVER)]  # fmt: skip
         if now_s - self.since_s > self.cfg.agree_timeout_s:
             not_ready, not_confirmed = a.missing()
-            why = (f"no confirmed start within bridge.phases.agree_timeout_s = {self.cfg.agree_timeout_s:g} s "
-                   f"(not ready: {not_ready or 'none'}; not confirmed: {not_confirmed})")  # fmt: skip
+            if not not_ready and not not_confirmed:
+                state = f"confirmed by all, start at {a.start_us / 1e6:.3f} s not reached"
+            else:
+                state = f"not ready: {not_ready or 'none'}; not confirmed: {not_confirmed or 'none'}"
+            why = f"no confirmed start within bridge.phases.agree_timeout_s = {self.cfg.agree_timeout_s:g} s ({state})"
             return self._enter(FlightPhase.LAND if self.cfg.on_timeout == "land" else FlightPhase.HOLD, now_s, why)
         if a.confirmed and not self.ap.mode_before_arm and now_s >= a.start_us / 1e6 - self.offboard_stream_s:
             out.append(Action(Do.STREAM))  # armed (checked above): PX4 takes OFFBOARD only with setpoints flowing
@@ -305,5 +318,5 @@ class FlightPlan:
         a = self.agreement
         return {"phase": self.phase.label, "failure": self.failure, "arm_attempts": self.arm_attempts,
                 "handover_s": self.handover_s, "start_s": a.start_us / 1e6 if a.start_us else None,
-                "ready_mask": a.ready_mask, "confirmed_mask": a.confirmed_mask, "land_seq": a.land_seq,
-                "timeline": list(self.timeline)}  # fmt: skip
+                "ready_mask": a.ready_mask, "confirmed_mask": a.confirmed_mask, "land_seq": a.land.operator_seq,
+                "land": a.land.report(), "agreement": a.report(), "timeline": list(self.timeline)}  # fmt: skip
