@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from typing import Any
 
 from rdv_mav.cli_args import add_scenario_args
 
@@ -61,7 +62,21 @@ def run(args: argparse.Namespace) -> int:
         else:
             b.run()
     except OSError as e:
-        print(f"rdv-mav bridge: vehicle {args.vehicle}: {e} (is another bridge using the port? see bridge.autopilot_port_base)",
-              file=sys.stderr)  # fmt: skip
+        print(f"rdv-mav bridge: vehicle {args.vehicle}: {e}{_port_hint(e, cfg, args.vehicle - 1)}", file=sys.stderr)
         return 2
     return 0
+
+
+def _port_hint(e: OSError, cfg: Any, i: int) -> str:
+    """Which setting names the port an OSError is about (``address in use``): the autopilot link's
+    (``bridge.autopilot_port_base + i``) or the neighbour link's (``bridge.neighbour_port_base + i``);
+    nothing for an error that is not about a port (a key folder, a disk)."""
+    import errno
+
+    if e.errno not in (errno.EADDRINUSE, errno.EADDRNOTAVAIL, errno.EACCES):
+        return ""
+    text = str(e)
+    for key, port in (("bridge.neighbour_port_base", cfg.neighbour_port_base + i), ("bridge.autopilot_port_base", cfg.autopilot_port_base + i)):
+        if f":{port}:" in text:
+            return f" (is another process using port {port}? see {key})"
+    return " (is another bridge using the port? see bridge.autopilot_port_base and bridge.neighbour_port_base)"

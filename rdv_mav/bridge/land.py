@@ -5,8 +5,12 @@ Sends RDV_PHASE with vehicle_id 0 and a land sequence number to every bridge's n
 (``bridge.phases.operator_host:operator_port``, the only non-bridge address a bridge accepts it
 from), signed with ``operator.key`` when ``bridge.signing_key_dir`` is set. Each bridge with
 ``bridge.phases`` on stops streaming and commands its autopilot to land (PX4: MAV_CMD_NAV_LAND;
-ArduPilot: LAND mode), and floods the request on to its graph neighbours. Realtime bridges only:
-a lockstep bridge has no neighbour socket (its neighbour traffic goes through the SITL's radio).
+ArduPilot: LAND mode), and relays the request to its graph neighbours (attributed to it there:
+docs/phases.md). The request carries the run's id (``--run-id``, default ``bridge.phases.run_id``;
+``rdv-mav swarm`` draws one per realtime run and writes it to ``OUT/run_id``) and its send time: a
+bridge drops a request of another run or older than ``bridge.phases.max_message_age_s``, so a
+recorded request cannot land a later run. Realtime bridges only: a lockstep bridge has no neighbour
+socket (its neighbour traffic goes through the SITL's radio).
 """
 
 from __future__ import annotations
@@ -33,16 +37,19 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argp
     p.add_argument("--seq", type=int, default=1, metavar="N",
                    help="land request sequence number, 1..65535 (a bridge acts on a number higher than it has seen)")  # fmt: skip
     p.add_argument("--repeat", type=int, default=3, metavar="K", help="send K times, 0.2 s apart (UDP may drop one)")
+    p.add_argument("--run-id", type=int, default=None, metavar="ID",
+                   help="the run to land (rdv-mav swarm prints it and writes OUT/run_id; default: bridge.phases.run_id)")  # fmt: skip
     return p
 
 
-def send_land(sc: Scenario, cfg: BridgeConfig, *, seq: int = 1, repeat: int = 3,
-              log: Callable[[str], None] = print) -> int:
+def send_land(sc: Scenario, cfg: BridgeConfig, *, seq: int = 1, repeat: int = 3, run_id: int | None = None,
+              log: Callable[[str], None] = print) -> int:  # fmt: skip
     """Send the request; the number of datagrams sent."""
     from rdv_mav.mavlink import dialect as mavlink
     from rdv_mav.mavlink.signing import Signer, operator_key_path, resolve_key_dir
 
     pc = cfg.phases
+    run = pc.run_id if run_id is None else run_id
     signer = None
     key_dir = resolve_key_dir(sc.source, cfg.signing_key_dir)
     if key_dir is not None:
@@ -53,7 +60,7 @@ def send_land(sc: Scenario, cfg: BridgeConfig, *, seq: int = 1, repeat: int = 3,
     try:
         sock.bind((pc.operator_host, pc.operator_port))
         for k in range(repeat):
-            data = mav.rdv_phase_encode(int(time.time() * 1e6), 0, 0, 0, seq, 0, 0, 0).pack(mav)
+            data = mav.rdv_phase_encode(int(time.time() * 1e6), 0, 0, 0, seq, 0, 0, 0, run, 0).pack(mav)
             mav.seq = (mav.seq + 1) % 256
             if signer is not None:
                 data = signer.sign(data)
@@ -66,7 +73,7 @@ def send_land(sc: Scenario, cfg: BridgeConfig, *, seq: int = 1, repeat: int = 3,
         sock.close()
         if signer is not None:
             signer.save()
-    log(f"land-all request {seq} sent to {sc.n} bridges ({'signed' if signer else 'unsigned'}) from "
+    log(f"land-all request {seq} of run {run} sent to {sc.n} bridges ({'signed' if signer else 'unsigned'}) from "
         f"{pc.operator_host}:{pc.operator_port}")  # fmt: skip
     return sent
 
@@ -77,13 +84,13 @@ def run(args: argparse.Namespace) -> int:
     from rdv_mav.mavlink.signing import KeyFileError
     from rdv_mav.scenarios.load import load_scenario
 
-    if not 1 <= args.seq <= 65535 or args.repeat < 1:
-        print("rdv-mav land: --seq must be 1..65535 and --repeat >= 1", file=sys.stderr)
+    if not 1 <= args.seq <= 65535 or args.repeat < 1 or not (args.run_id is None or 0 <= args.run_id < 1 << 32):
+        print("rdv-mav land: --seq must be 1..65535, --repeat >= 1, --run-id 0..4294967295", file=sys.stderr)
         return 2
     try:
         sc = load_scenario(args.config, args.set)
         cfg = parse_bridge(sc)
-        send_land(sc, cfg, seq=args.seq, repeat=args.repeat)
+        send_land(sc, cfg, seq=args.seq, repeat=args.repeat, run_id=args.run_id)
     except (ConfigError, KeyFileError) as e:
         print(f"rdv-mav land: {e}", file=sys.stderr)
         return 2

@@ -29,7 +29,11 @@ LOG_PREFIX = 64
 class UdpEndpoint:
     def __init__(self, host: str, port: int, *, rcvbuf: int, max_datagrams: int, max_bytes: int) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, port))
+        try:
+            self.sock.bind((host, port))
+        except OSError as e:  # name the address: the caller's message names the setting it comes from
+            self.sock.close()
+            raise OSError(e.errno, f"cannot bind UDP {host}:{port}: {e.strerror}") from None
         self.sock.setblocking(False)
         if rcvbuf:
             try:

@@ -41,9 +41,9 @@ import fcntl
 import hashlib
 import logging
 import os
-import tempfile
 import secrets
 import struct
+import tempfile
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 

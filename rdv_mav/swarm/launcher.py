@@ -118,6 +118,20 @@ class BridgeKill:
         return k
 
 
+def run_id_sets(sets: list[str], clock: str, out: Path, log: Callable[[str], None]) -> list[str]:
+    """A realtime run's id (D102): drawn at random unless ``bridge.phases.run_id`` is set, given to every
+    bridge, written to ``OUT/run_id`` for ``rdv-mav land --run-id``. Lockstep runs keep 0 (their
+    RDV_PHASE bytes stay those of every earlier run: a lockstep run repeats byte for byte)."""
+    if clock != "realtime" or any(s.startswith("bridge.phases.run_id") for s in sets):
+        return []
+    import secrets
+
+    run_id = 1 + secrets.randbelow((1 << 32) - 1)
+    (out / "run_id").write_text(f"{run_id}\n")
+    log(f"[swarm] run id {run_id} (bridge.phases.run_id; rdv-mav land --run-id {run_id}, also in {out}/run_id)")
+    return ["--set", f"bridge.phases.run_id={run_id}"]
+
+
 def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed: int | None, no_disturbances: bool,
               sets: list[str], out: Path, log=print, kills: list[BridgeKill] | tuple = (),
               progress: Progress | None = None, bridge_sets: dict[int, list[str]] | None = None) -> dict:  # fmt: skip
@@ -160,9 +174,12 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
         if not sitl.alive():
             stop["why"] = f"the SITL {sitl.how_it_ended()} at start (see {sitl.log_path})"
             return result
+        run_sets = run_id_sets(sets, clock, out, log)
+
         def bridge_child(i: int, name: str) -> Child:
             own = [a for s in (bridge_sets or {}).get(i, []) for a in ("--set", s)]
-            cmd = [*py, "bridge", config, "--vehicle", str(i + 1), "--clock", clock, "--out", str(out / name), *common, *own]
+            cmd = [*py, "bridge", config, "--vehicle", str(i + 1), "--clock", clock, "--out", str(out / name), *common,
+                   *run_sets, *own]  # fmt: skip
             return Child(name, cmd, out / f"{name}.log")
 
         for i in range(sc.n):

@@ -15,15 +15,15 @@ S = 1_000_000
 
 def _flood(agents, edges):
     """One round: every vehicle sends what it knows to its graph neighbours (synchronously)."""
-    snap = {a.vid: (a.start_us, a.ready_mask, a.confirmed_mask, a.land_seq) for a in agents}
+    snap = {a.vid: (a.start_us, a.ready_mask, a.confirmed_mask) for a in agents}
     for i, j in edges:
         for src, dst in ((i, j), (j, i)):
-            agents[dst - 1].merge(*snap[src])
+            agents[dst - 1].merge(src, *snap[src])
 
 
 def test_agreement_over_a_line_graph_is_the_max_and_needs_every_confirmation():
-    agents = [StartAgreement(3, v) for v in (1, 2, 3)]
     edges = [(1, 2), (2, 3)]  # 1 and 3 never hear each other directly
+    agents = [StartAgreement(3, v, tuple(j for e in edges if v in e for j in e if j != v)) for v in (1, 2, 3)]
     agents[0].propose(10 * S, 5 * S)
     agents[2].propose(12 * S, 5 * S)
     for _ in range(3):
@@ -43,11 +43,11 @@ def test_agreement_over_a_line_graph_is_the_max_and_needs_every_confirmation():
 def test_confirmations_of_an_older_start_do_not_count():
     a = StartAgreement(2, 1)
     a.propose(0, 5 * S)
-    a.merge(4 * S, 0b11, 0b10, 0)  # vehicle 2 confirmed an older (smaller) start: not ours
+    a.merge(2, 4 * S, 0b11, 0b10)  # vehicle 2 confirmed an older (smaller) start: not ours
     assert a.start_us == 5 * S and a.confirmed_mask == 0b01 and not a.confirmed
-    a.merge(5 * S, 0b11, 0b10, 0)
+    a.merge(2, 5 * S, 0b11, 0b10)
     assert a.confirmed
-    a.merge(6 * S, 0b11, 0b00, 0)  # a later start resets what was confirmed: only our own confirmation left
+    a.merge(2, 6 * S, 0b11, 0b00)  # a later start resets what was confirmed: only our own confirmation left
     assert a.start_us == 6 * S and a.confirmed_mask == 0b01 and not a.confirmed
 
 
@@ -56,7 +56,7 @@ def test_phase_message_validation():
 
     def why(vid=2, src=12, t=10 * S, start=15 * S, ready=0b011, conf=0b001, phase=4, now=10 * S, last=None):
         return check_phase_message(vid, src, ids, 250, t, start, ready, conf, phase, now, last,
-                                   future_tol_us=50_000, max_lead_us=3600 * S)  # fmt: skip
+                                   future_tol_us=50_000, max_age_us=2 * S, max_ahead_us=10 * S)  # fmt: skip
 
     assert why() is None
     assert why(vid=0, src=250) is None  # the operator
@@ -64,7 +64,7 @@ def test_phase_message_validation():
     assert why(t=10 * S + 60_000) == "future"
     assert why(last=10 * S) == "stale" and why(t=9 * S, last=10 * S) == "stale"
     assert why(ready=0b1000) == "bounds" and why(conf=0b100, ready=0b011) == "bounds" and why(phase=99) == "bounds"
-    assert why(start=10 * S + 4000 * S) == "bounds"
+    assert why(start=10 * S + 4000 * S) == "start_ahead" and why(start=9 * S) == "start_past"
 
 
 class Feed:
@@ -102,7 +102,7 @@ def test_px4_phases_from_the_ground_to_landed():
     assert plan.phase == FlightPhase.WAIT_START and plan.agreement.start_us == 5 * S
     # the other vehicle is not ready: no hand-over, no setpoint stream, even past the start time
     assert all(a.kind not in ("handover", "stream") for a in plan.step(6.0, f))
-    plan.agreement.merge(5 * S, 0b11, 0b10, 0)
+    plan.agreement.merge(2, 5 * S, 0b11, 0b10)
     assert [a.kind for a in plan.step(6.0, f)].count("handover") == 1 and plan.phase == FlightPhase.RUN
     assert plan.step(15.9, f) == []
     acts = plan.step(16.0, f)
@@ -168,7 +168,7 @@ def test_agreement_timeout_lands_and_names_the_missing_vehicle():
     plan.step(0.0, f)
     f.z_m = -5.0
     plan.step(1.0, f)
-    plan.agreement.merge(plan.agreement.start_us, 0b011, 0, 0)  # vehicle 3 never ready
+    plan.agreement.merge(2, plan.agreement.start_us, 0b011, 0)  # vehicle 3 never ready
     plan.step(10.9, f)
     assert plan.phase == FlightPhase.WAIT_START
     plan.step(11.1, f)
@@ -182,7 +182,7 @@ def test_land_all_request_lands_from_any_flying_phase():
     f.armed = True
     plan.step(0.0, f)
     assert plan.phase == FlightPhase.TAKEOFF
-    plan.agreement.merge(0, 0, 0, 1)
+    plan.agreement.land.from_operator(1)
     acts = plan.step(1.0, f)
     assert acts[0].kind == "stop" and plan.phase == FlightPhase.LAND
     assert not math.isnan(plan.timeline[-1]["t_s"])
@@ -210,11 +210,11 @@ def test_phase_link_with_signing_drops_unsigned_and_foreign_keys_and_takes_the_o
     for key in (None, other_key):  # unsigned; signed with vehicle 2's key but claiming the operator
         data, m = frame(key, now)
         assert not link.message(data, m, now)
-    assert link.drops["signature"] == 2 and agreement.land_seq == 0
+    assert link.drops["signature"] == 2 and agreement.land.operator_seq == 0
     data, m = frame(op_key, now + 1)
-    assert link.message(data, m, now + 1) and agreement.land_seq == 1 and link.land_requests == 1
+    assert link.message(data, m, now + 1) and agreement.land.operator_seq == 1 and link.land_requests == {"operator": 1}
     assert not link.message(data, m, now + 2)  # the same frame again: a replay
-    assert agreement.land_seq == 1
+    assert agreement.land.operator_seq == 1
 
 
 def test_hold_at_the_end_asks_for_the_autopilots_hold_until_it_shows():
@@ -285,7 +285,7 @@ def test_a_pilot_taking_over_in_run_moves_the_plan_out_of_run_and_nothing_is_com
     assert b.partial_summary()["flight_phase"] == "hold"
     ap.sent.clear()
     b.flight.cfg = PhaseConfig(enabled=True, run_s=0.001)  # past its end of run: would have commanded LAND
-    b.flight.agreement.land_seq += 1  # and a land-all request: neither overrides the pilot
+    b.flight.agreement.land.from_operator(1)  # and a land-all request: neither overrides the pilot
     for k in range(5):
         b.step(1e9 + k)
     from rdv_mav.mavlink.fastcodec import msgid_v2
