@@ -152,7 +152,9 @@ def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, sig
     try:
         logs = [out / f"bridge{i}.log" for i in (1, 2, 3)]
         assert _wait_for(logs, "phase run:", 40), [p.read_text()[-800:] for p in logs if p.exists()]
-        land = [sys.executable, "-m", "rdv_mav", "land", str(config), *[a for s in sets for a in ("--set", s)]]
+        run_id = (out / "run_id").read_text().strip()  # rdv-mav swarm's id of this run (a land of another is dropped)
+        land = [sys.executable, "-m", "rdv_mav", "land", str(config), "--run-id", run_id,
+                *[a for s in sets for a in ("--set", s)]]  # fmt: skip
         if signed:  # the operator's address, no signature
             wrong = [*land, "--set", 'bridge.signing_key_dir=""']
         else:
@@ -178,7 +180,8 @@ def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, sig
         s = _bridge(out, i)
         tl = s["flight_phases"]["timeline"]
         assert [p["phase"] for p in tl][-3:] == ["run", "land", "landed"], tl
-        assert "land-all request 1" in tl[-2]["why"], tl
+        assert "land-all request 1 from the operator" in tl[-2]["why"], tl
+        assert s["flight_phases"]["link"]["land_requests"].get("operator") == 1, s["flight_phases"]["link"]
         dropped = s["flight_phases"]["link"]["dropped"]
         assert dropped["signature" if signed else "wrong_source"] >= 1, dropped
         assert not sitl["vehicles"][i - 1]["armed"]
