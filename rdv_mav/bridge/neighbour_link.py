@@ -21,7 +21,7 @@ from rdv_mav.bridge.measurement import NeighbourSample, NeighbourTable
 from rdv_mav.geometry import Quat, Vec3
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import msgid_v2, split_frames
-from rdv_mav.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, Verifier, crc_x25
+from rdv_mav.mavlink.signing import IFLAG_SIGNED, LOCKSTEP_FUTURE_WINDOW, SIGNATURE_LEN, Verifier, crc_x25
 
 _NB = mavlink.MAVLink_rdv_neighbour_state_message
 _NB_ID = _NB.id
@@ -70,6 +70,8 @@ class NeighbourLink:
         self.peer_of = None if peers is None else {addr: j for j, addr in peers.items()}
         self.verifier = verifier
         self.verifier_epoch_us = verifier_epoch_us
+        if verifier is not None and verifier_epoch_us:  # lockstep: the SITL's clock jumps at the release (D101)
+            verifier.future_window = LOCKSTEP_FUTURE_WINDOW
         self.drops = dict.fromkeys(DROP_REASONS, 0)
         self.accepted = 0
 

@@ -62,6 +62,10 @@ REORDER_WINDOW = TS_PER_S  # an old timestamp within 1 s of the stream's newest:
 # the SITL's and bridges are one lockstep round (4 ms) apart, up to ~0.1 s before the release. Half a
 # second covers both with room, and is the most a forged in-window frame can lock a genuine stream out.
 FUTURE_WINDOW = TS_PER_S // 2
+# lockstep: the SITL's clock jumps to the release time (sitl.lockstep_release_s) and a bridge's clock
+# follows only at its next telemetry, so a neighbour's first frames after the jump are seconds ahead
+# of it; a minute of simulated time still refuses the 2^47-1 stamp of an insider (D101)
+LOCKSTEP_FUTURE_WINDOW = 60 * TS_PER_S
 SAVE_EVERY_S = 30.0  # the spec asks for at least once a minute
 SAVE_RETRY_S = 1.0  # a failed timestamp save is retried after this much of the signer's time
 MSG_RADIO_STATUS = 109  # the one message accepted unsigned (radios inject it; spec)

@@ -30,7 +30,7 @@ from rdv_mav.bridge.neighbour_link import NeighbourLink
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder, msgid_v2, split_frames
 from rdv_mav.mavlink.parse import parse_datagram
-from rdv_mav.mavlink.signing import Verifier
+from rdv_mav.mavlink.signing import LOCKSTEP_FUTURE_WINDOW, Verifier
 
 Addr = tuple[str, int]
 NEIGHBOUR_MSGID = mavlink.MAVLink_rdv_neighbour_state_message.id
@@ -144,6 +144,8 @@ class Inbox:
         self.clock = clock
         self.authority = authority
         self.ap_verifier = ap_verifier
+        if ap_verifier is not None and clock.lockstep:
+            ap_verifier.future_window = LOCKSTEP_FUTURE_WINDOW  # the SITL's clock jumps at the release (D101)
         self.nlink = nlink
         self.meas = meas
         self.counters = counters

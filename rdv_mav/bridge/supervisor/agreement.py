@@ -14,7 +14,13 @@ from enum import IntEnum
 from typing import Any
 
 from rdv_mav.bridge.supervisor.land_requests import OPERATOR, LandRequests
-from rdv_mav.mavlink.signing import Verifier, neighbour_key_path, operator_key_path, read_key
+from rdv_mav.mavlink.signing import (
+    LOCKSTEP_FUTURE_WINDOW,
+    Verifier,
+    neighbour_key_path,
+    operator_key_path,
+    read_key,
+)
 
 MAX_VEHICLES = 32  # the masks of RDV_PHASE
 
@@ -244,6 +250,8 @@ class PhaseLink:
         self.operator_sysid = operator_sysid
         self.verifier = verifier
         self.verifier_epoch_us = verifier_epoch_us
+        if verifier is not None and verifier_epoch_us:  # lockstep: the SITL's clock jumps at the release (D101)
+            verifier.future_window = LOCKSTEP_FUTURE_WINDOW
         self.future_tol_us = future_tol_us
         self.max_age_us = int(pc.max_message_age_s * 1e6)
         self.max_ahead_us = int(pc.max_start_ahead_s * 1e6)
