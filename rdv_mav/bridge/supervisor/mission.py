@@ -37,7 +37,7 @@ class Mission:
         pc = cfg.phases
         self.vid = vid
         self.announce_period_s = 1.0 / pc.announce_hz
-        agreement = StartAgreement(sc.n, vid)
+        agreement = StartAgreement(sc.n, vid, tuple(nbr_ids))  # no vehicle speaks for a neighbour (D100)
         self.plan = FlightPlan(pc, ap, agreement, retry_s=cfg.retry_s, max_arm_attempts=cfg.max_arm_attempts,
                                offboard_stream_s=cfg.offboard_stream_s)  # fmt: skip
         verifier = phase_verifier(key_dir, {sc.vehicles[j - 1].system_id: j for j in nbr_ids}, pc.operator_system_id, log)
@@ -46,7 +46,9 @@ class Mission:
             addresses = [*neighbour_addresses, peer_addresses([pc.operator_host], pc.operator_port, [1])[1]]
         self.link = PhaseLink(agreement, tuple(v.system_id for v in sc.vehicles), pc.operator_system_id,
                               verifier=verifier, verifier_epoch_us=verifier_epoch_us,
-                              future_tol_us=int(cfg.neighbour_future_tolerance_s * 1e6), addresses=addresses)  # fmt: skip
+                              future_tol_us=int(cfg.neighbour_future_tolerance_s * 1e6), run_id=pc.run_id,
+                              max_message_age_s=pc.max_message_age_s, max_start_ahead_s=pc.max_start_ahead_s,
+                              addresses=addresses)  # fmt: skip
         self.next_announce_s = -math.inf
 
     def sync_failure(self, t_s: float, entry_phase: Phase, failure: str | None) -> None:
@@ -68,4 +70,4 @@ class Mission:
         if t_s < self.next_announce_s:
             return None
         self.next_announce_s = t_s + self.announce_period_s
-        return PhaseLink.encode(mav, self.plan.agreement, self.plan.phase, self.vid, stamp_us(t_s))
+        return PhaseLink.encode(mav, self.plan.agreement, self.plan.phase, self.vid, stamp_us(t_s), self.link.run_id)
