@@ -89,17 +89,15 @@ def test_a_failed_timestamp_save_is_counted_and_retried_never_raised(tmp_path, c
     assert s.save() and s.counts()["save_errors"] == 3
 
 
-def test_a_save_in_a_read_only_key_folder_does_not_raise(tmp_path):
-    if os.geteuid() == 0:
-        pytest.skip("root writes into a read-only folder")
+def test_a_save_the_os_refuses_does_not_raise(tmp_path):
+    """A real OS error, also for root (who writes into read-only folders): the timestamp file's name is
+    taken by a directory, so the rename onto it fails."""
     key = write_key(tmp_path / "k" / "vehicle1.key")
     s = Signer.for_realtime(key, 0, lambda: NOW_US)
-    (tmp_path / "k").chmod(0o500)
-    try:
-        s.sign(_hb())
-        assert s.save() is False and s.save_errors == 2 and "Permission denied" in s.save_error
-    finally:
-        (tmp_path / "k").chmod(0o700)
+    Path(str(key) + ".timestamp").mkdir()
+    s.sign(_hb())
+    assert s.save() is False and s.save_errors >= 1 and "directory" in s.save_error.lower(), s.save_error
+    assert not any(p.name.endswith(".tmp") or ".tmp" in p.name for p in (tmp_path / "k").iterdir())  # nothing left over
 
 
 def test_saves_use_a_temporary_file_no_other_writer_uses(tmp_path):
