@@ -140,11 +140,19 @@ def test_a_wrong_system_id_is_named_with_the_fix(tmp_path):
                "--set", f"sitl.offboard_port_base={sp.offboard}", "--set", f"bridge.neighbour_port_base={sp.gcs + 10}",
                "--set", "bridge.heartbeat_timeout_s=1.0", *[a for s in BRIDGE_ARDU for a in ("--set", s)]]  # fmt: skip
         p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        try:
-            time.sleep(4.0)
+        seen: list[str] = []
+        try:  # until the line comes (a loaded machine may take seconds to start the bridge), then 2 more heartbeats
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and not any("is on this port" in x for x in seen):
+                line = p.stderr.readline()
+                if not line:
+                    break
+                seen.append(line)
+            time.sleep(2.5)
         finally:
             p.send_signal(signal.SIGTERM)
-            _, err = p.communicate(timeout=10)
+            _, rest = p.communicate(timeout=30)
+        err = "".join(seen) + rest
     assert "system id 1 is on this port, but vehicle 2 is configured as system id 2" in err, err
     assert "MAV_SYSID = 2" in err and "--sysid 2" in err, err
     s = json.loads((out / "summary.json").read_text())

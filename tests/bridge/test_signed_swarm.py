@@ -135,10 +135,18 @@ def test_a_signed_bridge_does_not_believe_an_unsigned_autopilot(tmp_path):
     with sitl(tmp_path, 'sitl.signing_key_dir=""', config=cfg, n=4) as sp:  # this autopilot has no key
         out = tmp_path / "bridge1"
         cmd = bridge_command(cfg, out, sp)
-        b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(3.0)
-        b.send_signal(signal.SIGTERM)
-        assert b.wait(10) == 0
+        b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            # its loop runs (a loaded machine may take seconds to start it), and nothing it hears is believed
+            assert wait_for_line(b, "no heartbeat from sysid", 60), "the bridge never reported the missing heartbeat"
+            time.sleep(2.0)
+            b.send_signal(signal.SIGTERM)
+            b.communicate(timeout=30)
+            assert b.returncode == 0
+        finally:
+            if b.poll() is None:
+                b.kill()
+                b.communicate()
     s = json.loads((out / "summary.json").read_text())
     assert s["phase"] == "wait_heartbeat" and s["counters"]["setpoints_sent"] == 0, s["phase"]
     assert s["autopilot_signing"]["rejected"]["unsigned"] > 100 and s["autopilot_signing"]["accepted"] == 0

@@ -217,6 +217,7 @@ def test_realtime_bridge_sends_its_state_to_every_vehicle_not_only_graph_neighbo
     from rdv_mav.bridge.daemon import Bridge
     from rdv_mav.bridge.loop import Sockets
     from rdv_mav.mavlink import rdv_mav_dialect as mavlink
+    from rdv_mav.mavlink.tlog import TlogWriter
 
     base = random_port_base(50)
     sc = load_scenario(FOUR, [f"bridge.neighbour_port_base={base}", f"bridge.autopilot_port_base={base + 20}"])
@@ -230,7 +231,7 @@ def test_realtime_bridge_sends_its_state_to_every_vehicle_not_only_graph_neighbo
             socks.append(s)
         b = Bridge(sc, parse_bridge(sc), 0, clock="realtime", out_dir=tmp_path / "b")
         endpoints = Sockets(b)  # the bridge's own sockets, as its run loop opens them
-        b.attach(endpoints.ap_ep, endpoints.nb_ep, None)
+        b.attach(endpoints.ap_ep, endpoints.nb_ep, TlogWriter(tmp_path / "b" / "bridge.tlog"))
         b.outbox.neighbour_state(1_000_000, b.meas.own, b.control.u_N, b.control.u_dot_Nps, b.vid, 0)
         mav = mavlink.MAVLink(None)
         for j, s in zip((2, 3, 4), socks):
@@ -243,6 +244,7 @@ def test_realtime_bridge_sends_its_state_to_every_vehicle_not_only_graph_neighbo
         if b is not None:
             for ep in (b.ap_ep, b.nb_ep):
                 ep.close()
+            b.tlog.close()
 
 
 def test_the_study_results_hold_and_the_docs_quote_them():

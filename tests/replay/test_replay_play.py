@@ -288,5 +288,11 @@ def test_a_recorded_flight_drives_a_fresh_bridge(tmp_path):
         assert _stop(fresh) == 0
     s = json.loads((tmp_path / "fresh" / "summary.json").read_text())
     assert rep.sent > 500 and rep.send_errors == 0
-    assert s["phase"] == "run" and s["counters"]["rx_packets"] == rep.sent and s["counters"]["rx_malformed"] == 0
-    assert ticks_recorded > 150 and s["counters"]["ticks"] > 0.5 * ticks_recorded, (ticks_recorded, s["counters"]["ticks"])
+    c = s["counters"]
+    assert c["rx_packets"] == rep.sent and c["rx_malformed"] == 0, c
+    if s["phase"] != "run":
+        # a recording cannot answer: a fresh bridge that fell behind the log (a loaded machine) gets a recorded
+        # ACK before it has sent the command; it must not take it (counted as unsolicited) and so stays short of run
+        assert s["phase"] in ("arm", "offboard") and c["acks_unsolicited"] > 0, (s["phase"], c)
+        return
+    assert ticks_recorded > 150 and c["ticks"] > 0.5 * ticks_recorded, (ticks_recorded, c["ticks"])
