@@ -72,6 +72,7 @@ class Param:
     doc: str
     read_only: bool = False
     positive: bool = False  # values <= 0 are refused (answered with the unchanged value)
+    wire_type: int | None = None  # MAV_PARAM_TYPE as the autopilot declares it (None: INT32 or REAL32 from is_int)
 
 
 @dataclass(frozen=True)
@@ -135,6 +136,9 @@ class Autopilot:
     # None, or a method cos(tilt) -> factor on the setpoint thrust (ArduPilot's angle boost); a class
     # attribute, not a dataclass field
     thrust_scale: ClassVar[Callable[[Autopilot, float], float] | None] = None
+    # True: a PARAM_SET's PARAM_VALUE goes to every link (ArduPilot's GCS::send_parameter_value,
+    # autopilot-facts §3.19); False: to the link the PARAM_SET came from
+    param_echo_all_links: ClassVar[bool] = False
 
     # --- parameters -------------------------------------------------------------------------
     def param(self, name: str) -> Param | None:

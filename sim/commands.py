@@ -88,11 +88,11 @@ class Commands:
         return Reply(link, self.streams.emit(slot, link, name, t, t_scn), name)
 
 
-def _param_value(slot: Slot, link: str, k: int) -> Reply:
+def _param_value(slot: Slot, link: str, k: int, index: int | None = None) -> Reply:
     ps = slot.ap.params
     p = ps[k]
-    return Reply(link, slot.tels[link].param_value(p.name, p.value, p.is_int, k, len(ps), slot.ap.param_bytewise),
-                 "PARAM_VALUE")  # fmt: skip
+    return Reply(link, slot.tels[link].param_value(p.name, p.value, p.is_int, k if index is None else index, len(ps),
+                                                   slot.ap.param_bytewise, p.wire_type), "PARAM_VALUE")  # fmt: skip
 
 
 def _param_name(m: Msg) -> str:
@@ -118,4 +118,8 @@ def _param_set(slot: Slot, link: str, m: Msg) -> list[Reply]:
         value = struct.unpack("<i", struct.pack("<f", value))[0]
     p = slot.ap.set_param(name, value)
     assert p is not None  # the parameter exists (looked up above)
-    return [_param_value(slot, link, slot.ap.params.index(p))]
+    k = slot.ap.params.index(p)
+    if slot.ap.param_echo_all_links:
+        # ArduPilot: the saved value goes to every active link, param_index -1 (uint16 65535) (§3.19)
+        return [_param_value(slot, ln, k, 0xFFFF) for ln in slot.tels]
+    return [_param_value(slot, link, k)]

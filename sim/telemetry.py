@@ -268,8 +268,10 @@ class Telemetry:
     def command_ack(self, command: int, result: int, target_system: int, target_component: int) -> bytes:
         return self._pack(self.mav.command_ack_encode(command, result, 0, 0, target_system, target_component))
 
-    def param_value(self, name: str, value: float, is_int: bool, index: int, count: int, bytewise: bool = True) -> bytes:
-        ptype = mavlink.MAV_PARAM_TYPE_INT32 if is_int else mavlink.MAV_PARAM_TYPE_REAL32
+    def param_value(self, name: str, value: float, is_int: bool, index: int, count: int, bytewise: bool = True,
+                    ptype: int | None = None) -> bytes:  # fmt: skip
+        if ptype is None:
+            ptype = mavlink.MAV_PARAM_TYPE_INT32 if is_int else mavlink.MAV_PARAM_TYPE_REAL32
         if is_int and bytewise:
             # MAVLink carries every parameter in a float field: PX4 sends INT32 bytewise (advertised as
             # MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); ArduPilot sends the value as a float

@@ -104,8 +104,28 @@ def px4_params(sysid: int, o: Px4Options) -> list[Param]:
         Param("MIS_TAKEOFF_ALT", o.takeoff_alt_m, False, "default take-off altitude above home, m", positive=True),
         Param("COM_DISARM_LAND", o.disarm_land_s, False, "auto-disarm this long after landing, s (<= 0 off)"),
         Param("COM_DISARM_PRFLT", o.disarm_preflight_s, False, "auto-disarm if no take-off this long after arming, s (<= 0 off)"),
+        *px4_link_and_rc_params(),
         *px4_fence_params(),
     ]
+
+
+# --- the source review of issue 23 (autopilot-facts §2.26-§2.28) -------------------------------------------
+NAV_DLL_DISABLED = 0  # NAV_DLL_ACT 0: no action on a GCS connection loss (commander_params.c)
+COM_RC_IN_MODE_KEEP_FIRST = 3  # COM_RC_IN_MODE 3: "RC or Joystick keep first" (commander_params.c)
+
+
+def px4_link_and_rc_params() -> list[Param]:
+    """NAV_DLL_ACT, COM_DL_LOSS_T and COM_RC_IN_MODE with PX4's defaults (§2.26, §2.27). The SITL has
+    no GCS-heartbeat watch and no stick input: with these defaults PX4 takes no data-link-loss
+    action, and modes that need a pilot are refused (no RC or joystick ever connects)."""
+    return [
+        Param("NAV_DLL_ACT", NAV_DLL_DISABLED, True, "GCS connection loss action: 0 disabled (the only one modelled), "
+              "1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm"),
+        Param("COM_DL_LOSS_T", 10, True, "GCS connection loss timeout, s"),
+        Param("COM_RC_IN_MODE", COM_RC_IN_MODE_KEEP_FIRST, True, "0 RC only, 1 joystick only, 2 both with fallback, "
+              "3 RC or joystick keep first, 4 stick input disabled (no stick input in this SITL)"),
+    ]
+# --- end of the source review ----------------------------------------------------------------------------
 
 
 class Px4Autopilot(Autopilot):
