@@ -2,7 +2,7 @@
 
 Needs only ``pip install rdv-mav`` (the ``rdv_sim`` fixture comes with it). Everything runs on
 simulated time in lockstep: a 10 s flight takes about a second of wall time and gives the same
-result every run. Walkthrough: docs/testing-kit.md.
+result every run. Walkthrough: docs/testing-your-code.md.
 """
 
 from pymavlink import mavutil

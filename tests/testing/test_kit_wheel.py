@@ -16,6 +16,7 @@ tests/testing/test_kit_wheel.py`` runs it (offline, nothing fetched).
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -59,9 +60,15 @@ def _run(argv: list[str], **kw) -> subprocess.CompletedProcess:
 
 @pytest.mark.slow
 def test_wheel_in_a_fresh_venv_runs_a_users_test(tmp_path):
+    src = tmp_path / "src"  # a copy of what the wheel is built from: the build leaves nothing in the tree
+    src.mkdir()
+    for name in ("pyproject.toml", "setup.py", "README.md"):
+        shutil.copy2(ROOT / name, src / name)
+    for pkg in ("rdv_mav", "sim"):
+        shutil.copytree(ROOT / pkg, src / pkg, ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.pyc"))
     wheels = tmp_path / "wheels"
     _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index", "-q",
-          "-w", str(wheels), str(ROOT)])  # fmt: skip
+          "-w", str(wheels), str(src)])  # fmt: skip
     (wheel,) = wheels.glob("rdv_mav-*.whl")
     venv = tmp_path / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
