@@ -448,27 +448,25 @@ class Sim:
 
     # --- the tick ---------------------------------------------------------------------------------------
     def _exchange(self, t: float) -> None:
-        """Move datagrams between the links and the SITL until none is left on 127.0.0.1."""
+        """Move datagrams between the links and the SITL until none is left on 127.0.0.1: a barrier
+        first (everything sent so far has arrived), then a round of reads; a round that moved
+        something may have sent more (answers, forwards), so another barrier and round follow."""
         s = self.sitl
         links = self._links
         poll = s.transport.poll
         handle = s.handle_datagram
         barrier = self._barrier
-        synced = False
         while True:
+            if barrier is not None:
+                barrier.sync()
             moved = 0
             for lk in links:
                 moved += lk.pump(t)
             for i, data, addr in poll(0.0):
                 handle(i, data, addr)
                 moved += 1
-            if moved:
-                synced = False
-                continue
-            if synced or barrier is None:
+            if not moved:
                 return
-            barrier.sync()
-            synced = True
 
     def _tick(self) -> None:
         from sim import release
