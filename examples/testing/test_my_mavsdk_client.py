@@ -45,13 +45,18 @@ async def fly_offboard(url, until):
 
 def test_offboard_failsafe_on_a_partition_and_back(rdv_sim):
     sim = rdv_sim(personality="px4", clock="realtime", seed=1)
-    state = {"t_cut": None, "done": False}
+    state = {"t_cut": None, "asked": False}
+
+    def cut(t):  # runs inside the sim's tick (its clock thread), where the link may be changed
+        state["t_cut"] = t
+        sim.link(1).partition(3.0, direction="up")  # setpoints stop reaching the vehicle
 
     def cut_when_offboard():
-        # in the client's loop: once OFFBOARD, cut the uplink for 3 s; stop 4 s after it healed
-        if state["t_cut"] is None and sim.mode(1) == "OFFBOARD" and sim.armed(1):
-            state["t_cut"] = sim.t
-            sim.link(1).partition(3.0, direction="up")  # setpoints stop reaching the vehicle
+        # polled by the client's loop: once OFFBOARD, cut the uplink for 3 s at the next tick; stop
+        # 4 s after it healed
+        if not state["asked"] and sim.mode(1) == "OFFBOARD" and sim.armed(1):
+            state["asked"] = True
+            sim.at(0.0, cut)  # "at or after 0 s": the next tick
         return state["t_cut"] is not None and sim.t > state["t_cut"] + 7.0
 
     asyncio.run(asyncio.wait_for(fly_offboard(sim.endpoint(1).mavsdk_url, cut_when_offboard), timeout=180.0))

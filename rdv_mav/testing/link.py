@@ -3,7 +3,8 @@
 Owns two loopback UDP sockets per vehicle and the impairment channels between them (the model of
 ``rdv-mav link``, rdv_mav/link/impairment.py, seeded from the run seed and the vehicle, so a
 lockstep test repeats exactly), the deliveries waiting on the link, the changes a test makes while
-it runs (:meth:`Link.set`, :meth:`Link.partition`, :meth:`Link.clear`) and the records of what
+it runs (:meth:`Link.set`, :meth:`Link.partition`, :meth:`Link.clear`, under the sim's lock so that
+in realtime a change never lands in the middle of a tick) and the records of what
 entered and left each end (rdv_mav/testing/capture.py).
 
 * ``vehicle_sock`` is bound where the SITL sends vehicle ``i``'s offboard link
@@ -20,10 +21,13 @@ after its time).
 
 from __future__ import annotations
 
+import functools
 import heapq
 import socket
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, TypeVar, cast
 
 from rdv_mav.link.impairment import (
     IDEAL,
@@ -73,12 +77,27 @@ class _Channel:
         return total
 
 
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _locked(fn: _F) -> _F:
+    """Run a change under the sim's lock: in realtime the clock thread ticks meanwhile."""
+
+    @functools.wraps(fn)
+    def wrapper(self: Link, *a: Any, **kw: Any) -> Any:
+        with self._lock:
+            return fn(self, *a, **kw)
+
+    return cast(_F, wrapper)
+
+
 class Link:
     """Vehicle ``vehicle`` (1-based)'s link; see the module docstring."""
 
     def __init__(self, vehicle: int, host: str, vehicle_port: int, client_port: int, sitl_addr: Addr, *, seed: int,
-                 tick_s: float, log: RecordLog) -> None:  # fmt: skip
+                 tick_s: float, log: RecordLog, lock: threading.RLock | None = None) -> None:  # fmt: skip
         self.vehicle = vehicle
+        self._lock = lock if lock is not None else threading.RLock()  # the sim's: a change never lands mid-tick
         self.host = host
         self.seed = seed
         self.tick_s = tick_s
@@ -118,6 +137,7 @@ class Link:
             c.channel = self._channel(new, d, c.generation)
             c.retired = retired
 
+    @_locked
     def set(self, *, loss: float | None = None, burst_loss: float | None = None, burst_length: float | None = None,
             delay_ms: float | None = None, jitter_ms: float | None = None, duplicate: float | None = None,
             reorder: float | None = None, reorder_delay_ms: float | None = None, corrupt: float | None = None,
@@ -143,6 +163,7 @@ class Link:
             ImpairmentSpec(**{**self._ch[d].channel.spec.__dict__, **ch})  # check the whole spec before changing anything
         self._replace(direction, ch)
 
+    @_locked
     def partition(self, duration_s: float, *, start_s: float | None = None, direction: str = "both") -> None:
         """The link down (nothing gets through, both ways by default) for ``duration_s`` simulated
         seconds from ``start_s`` (default: now); packets on the link when it goes down are lost."""
@@ -162,6 +183,7 @@ class Link:
         heapq.heapify(kept)
         self._heap = kept
 
+    @_locked
     def clear(self, direction: str = "both") -> None:
         """An ideal link again (partitions still to come are cancelled too)."""
         self._replace(direction, {}, ideal=True)

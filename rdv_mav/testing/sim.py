@@ -222,7 +222,7 @@ class Sim:
                 for i in range(sc.n):
                     links.append(Link(i + 1, cfg.host, cfg.offboard_port_base + i, base + 2 * n + i,
                                       (cfg.host, cfg.bind_port_base + i), seed=sc.seed,
-                                      tick_s=1.0 / sc.controller.control_rate_hz, log=self.log))  # fmt: skip
+                                      tick_s=1.0 / sc.controller.control_rate_hz, log=self.log, lock=self._lock))  # fmt: skip
             except (TransportError, RuntimeError) as e:
                 last = e
                 transport.close()
