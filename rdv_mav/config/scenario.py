@@ -27,11 +27,13 @@ from rdv_mav.config.limits import (
     vehicle_bounds,
 )
 from rdv_mav.config.reader import Table
+from rdv_mav.config.sensing import parse_sensing
 from rdv_mav.control.demand import DemandBounds, DemandLimits
 from rdv_mav.control.errors import ClassConditionError, symmetric_pd
 from rdv_mav.control.graph import check_weights
 from rdv_mav.dynamics.disturbances import DisturbanceParams
 from rdv_mav.geometry import quat_normalize
+from rdv_mav.sensing.spec import SensingSpec
 
 SATURATIONS = ("tanh", "algebraic")
 THRUST_DIRECTION_LAWS = ("paper", "saturated_damping")
@@ -150,6 +152,7 @@ class Scenario:
     # bounds (eq. 7, rdv_mav/control/demand.py), kept so that no caller parses the table again (D84)
     limits: DemandLimits | None = None
     demand_bounds: tuple[DemandBounds, ...] = ()
+    sensing: SensingSpec = field(default_factory=SensingSpec)  # [sensing] (docs/sensing.md); default: shared frame
 
     @property
     def n(self) -> int:
@@ -448,6 +451,11 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
 
     separation = _separation(top.table("separation"), model, g, controller, weights, origin)
     _check_formation(vehicles, separation, origin)
+    absolute = [name for name, on in (("controller.drift_removal", drift_on), ("controller.anchor", anchor_on),
+                                      ("vehicles.N.formation_offset_m", vehicles[0].formation_offset_m is not None),
+                                      ("[separation]", separation is not None)) if on]  # fmt: skip
+    sensing = parse_sensing(top.table("sensing"), seed=seed, mass_kg=mass, control_rate_hz=rate_hz,
+                            absolute_features=absolute, origin=origin)  # fmt: skip
 
     # Sections owned by other components are validated by them (the Monte Carlo runner reads
     # [montecarlo]); keep their data intact.
@@ -457,7 +465,7 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
     top.done()
     return Scenario(
         name, description, origin, seed, g, model, tuple(vehicles), weights, controller, dist, sim, tol, raw,
-        frozenset(overridden or ()), separation, limits, bounds,
+        frozenset(overridden or ()), separation, limits, bounds, sensing,
     )
 
 

@@ -1,0 +1,44 @@
+"""The ``[sensing]`` scenario table (rdv_mav/config/sensing.py, docs/config.md): defaults, values and
+one-line errors."""
+
+from __future__ import annotations
+
+import pytest
+
+from rdv_mav.config import ConfigError
+from rdv_mav.sensing import SensingSpec
+from tests.conftest import paper
+
+
+def test_defaults_are_the_shared_frame():
+    s = paper().sensing
+    assert s == SensingSpec(seed=1, estimator=s.estimator) and not s.relative
+    assert s.estimator.mass_kg == 2.0 and s.ideal.rate_hz is None and s.ideal.latency_s == 0.0
+
+
+def test_values_are_read():
+    s = paper("sensing.mode='relative'", "sensing.seed=9", "sensing.ideal.rate_hz=30", "sensing.ideal.latency_s=0.05",
+              "sensing.ideal.position_std_m=0.1", "sensing.estimator.acceleration='constant_velocity'",
+              "sensing.estimator.gate_probability=0.999").sensing  # fmt: skip
+    assert s.relative and s.seed == 9 and s.ideal.rate_hz == 30.0 and s.ideal.latency_s == 0.05
+    assert s.ideal.position_std_m == 0.1 and s.estimator.acceleration == "constant_velocity"
+    assert s.estimator.gate_probability == 0.999
+
+
+@pytest.mark.parametrize("sets, message", [
+    (["sensing.mode='gps'"], "sensing.mode = 'gps' (from --set): must be one of 'shared_frame', 'relative'"),
+    (["sensing.model='camera'"], "the camera model is not built yet"),
+    (["sensing.ideal.rate_hz=1000"], "must be <= controller.control_rate_hz = 250"),
+    (["sensing.ideal.position_std_m=-1"], "sensing.ideal.position_std_m = -1.0 (from --set): must be >= 0"),
+    (["sensing.ideal.latency_s=0.5"], "sensing.ideal.latency_s = 0.5: every estimate would be at least that old"),
+    (["sensing.estimator.gate_probability=1"], "must be < 1"),
+    (["sensing.estimator.fade_end_s=0.05"], "must be > sensing.estimator.fade_start_s = 0.1"),
+    (["sensing.estimator.buffer_s=0.2"], "must be >= sensing.estimator.fade_end_s = 0.5"),
+    (["sensing.ideal.range_m=5"], "sensing.ideal.range_m (from --set): unknown key"),
+    (["sensing.mode='relative'", "controller.drift_removal.enabled=true"], "controller.drift_removal needs a shared frame"),
+    (["sensing.mode='relative'", "controller.anchor.enabled=true"], "controller.anchor needs a shared frame"),
+])  # fmt: skip
+def test_errors_name_the_key(sets, message):
+    with pytest.raises(ConfigError, match=None) as e:
+        paper(*sets)
+    assert message in str(e.value) and "\n" not in str(e.value), str(e.value)
