@@ -71,11 +71,15 @@ class SwarmSpec:
         ``disturbances.enabled`` as in :class:`~rdv_mav.simulation.FixedStepSimulator`.
 
         Raises:
-            ConfigError: the scenario enables the separation guard or formation offsets (per-vehicle only)."""
+            ConfigError: the scenario enables the separation guard, formation offsets or relative sensing
+                (per-vehicle only)."""
         if scenario.separation is not None or scenario.formation:
             what = "separation.enabled = true" if scenario.separation is not None else "vehicles.N.formation_offset_m"
             raise ConfigError(f"{scenario.source}: {what}: the batched engine has no separation guard or formation "
                               "offsets; run it with --engine per-vehicle (docs/separation.md)")  # fmt: skip
+        if scenario.sensing.relative:
+            raise ConfigError(f"{scenario.source}: sensing.mode = 'relative': the batched engine flies the shared "
+                              "frame only; run it with --engine per-vehicle (docs/sensing.md)")  # fmt: skip
         W = np.asarray(scenario.weights, dtype=np.float64)
         i, j = np.nonzero(np.triu(W, 1))
         dp = scenario.disturbances

@@ -166,7 +166,9 @@ class NeighbourTrack:
             return state
         prm = self.params
         thrust_in = prm.acceleration == "thrust"
-        cuts = sorted(set(gyro.breaks(ta, tb)) | set(own_u.breaks(ta, tb)) | set(self.thrust.breaks(ta, tb)))
+        cuts = gyro.breaks(ta, tb) + own_u.breaks(ta, tb) + self.thrust.breaks(ta, tb)
+        if cuts:
+            cuts = sorted(set(cuts))
         p, w, R, wj, Pt, Pr = state
         qa, qr = prm.accel_psd_m2ps3, prm.rate_psd_rad2ps3
         inv_m = 1.0 / prm.mass_kg
@@ -244,7 +246,8 @@ class NeighbourTrack:
         self.nis_n += 1
         if nis > self.nis_max:
             self.nis_max = nis
-        if nis > gate:
+        exact = not (obs.position_std_m or obs.attitude_std_rad or obs.velocity_std_mps or obs.rate_std_radps)
+        if nis > gate and not exact:  # an observation that reports no noise at all is taken as exact (D153)
             self.rejected += 1
             self.streak += 1
             if self.streak >= self.params.reinit_after:  # lost: restart from this observation

@@ -9,6 +9,9 @@ Timeline of control tick ``k`` (``t_k = k Δ``, ``Δ = 1/control_rate_hz``):
    ``k`` itself (``"simultaneous"``, the continuous-time law);
 3. ``(u, τ)`` is held over ``[t_k, t_{k+1})`` (zero-order hold) while RK4 integrates the physics
    in ``physics_substeps`` steps, with the disturbance force/torque in force at each substep.
+
+With ``sensing.mode = "relative"`` step 2 reads no shared frame: each vehicle's input comes from its
+own relative sensor and estimator (rdv_mav/simulation/relative.py, docs/sensing.md).
 """
 
 from __future__ import annotations
@@ -26,9 +29,10 @@ from rdv_mav.config.scenario import Scenario
 from rdv_mav.control.demand import DemandPeaks, merge_reports
 from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams, make_state
 from rdv_mav.dynamics.rate_loop import rate_loop_torque
-from rdv_mav.geometry import orthonormality_error, quat_mul, quat_to_rot
+from rdv_mav.geometry import mat_mul, mat_vec, orthonormality_error, quat_mul, quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement
 from rdv_mav.simulation.metrics import closest_approach, rendezvous_metrics
+from rdv_mav.simulation.relative import RelativeSensing
 from rdv_mav.simulation.swarm import SwarmController, build_rigid_body
 
 ProgressFn = Callable[[float, float, float], None]
@@ -84,6 +88,44 @@ def initial_states(scenario: Scenario) -> list[tuple[float, ...]]:
     return [make_state(v.position_m, v.velocity_mps, v.quaternion_wxyz, v.omega_radps) for v in scenario.vehicles]
 
 
+def _measure(states: Sequence[tuple[float, ...]], t: float, thrusts: Sequence[tuple[float, float]],
+             dist: DisturbanceModel | None, nav: Sequence[Callable[[AbsoluteMeasurement], AbsoluteMeasurement]] | None,
+             ) -> tuple[list[AbsoluteMeasurement], list]:  # fmt: skip
+    """Step 1 of a tick: each vehicle's own measurement at ``t`` (attitude and gyro noise from ``dist``
+    when disturbances are on, in its own navigation frame when ``nav`` is given) and the disturbance
+    samples drawn for it."""
+    meas = []
+    samples = []
+    for i, s in enumerate(states):
+        q = (s[6], s[7], s[8], s[9])
+        if dist is not None:
+            d = dist.at_time(i, t)
+            samples.append(d)
+            R = quat_to_rot(quat_mul(q, d.attitude_noise))
+            rn = d.rate_noise_radps
+            w = (s[10] + rn[0], s[11] + rn[1], s[12] + rn[2])
+        else:
+            R = quat_to_rot(q)
+            w = (s[10], s[11], s[12])
+        m = AbsoluteMeasurement((s[0], s[1], s[2]), (s[3], s[4], s[5]), R, w, thrusts[i][0], thrusts[i][1])
+        meas.append(m if nav is None else nav[i](m))
+    return meas, samples
+
+
+def _nav_frame(offset_m: Sequence[float], yaw_rad: float) -> Callable[[AbsoluteMeasurement], AbsoluteMeasurement]:
+    """A vehicle's own navigation frame: the shared NED frame yawed by ``yaw_rad`` and moved by
+    ``offset_m``: ``x' = R_z x + o``, ``v' = R_z v``, ``R' = R_z R`` (the down axis is kept)."""
+    c, s_ = math.cos(yaw_rad), math.sin(yaw_rad)
+    Rz = (c, -s_, 0.0, s_, c, 0.0, 0.0, 0.0, 1.0)
+    o0, o1, o2 = (float(x) for x in offset_m)
+
+    def apply(m: AbsoluteMeasurement) -> AbsoluteMeasurement:
+        x, v = mat_vec(Rz, m.position_m), mat_vec(Rz, m.velocity_mps)
+        return m._replace(position_m=(x[0] + o0, x[1] + o1, x[2] + o2), velocity_mps=v, R=mat_mul(Rz, m.R))
+
+    return apply
+
+
 class FixedStepSimulator:
     """Fixed-step, controller-in-the-loop simulation of a scenario.
 
@@ -91,11 +133,18 @@ class FixedStepSimulator:
         scenario: the validated scenario.
         seed: disturbance seed (defaults to ``scenario.seed``).
         disturbances: override ``scenario.disturbances.enabled``.
+        nav_frames: per vehicle ``(offset_m, yaw_rad)``: its own navigation reports positions, velocities
+            and attitudes in its own frame, the shared NED frame yawed by ``yaw_rad`` about down and
+            moved by ``offset_m`` (the invariance test's seam; ``None``: every vehicle in the shared frame).
     """
 
     def __init__(self, scenario: Scenario, *, seed: int | None = None, disturbances: bool | None = None,
-                 thrust_scale: Sequence[float] | None = None) -> None:  # fmt: skip
+                 thrust_scale: Sequence[float] | None = None,
+                 nav_frames: Sequence[tuple[tuple[float, float, float], float]] | None = None) -> None:  # fmt: skip
         self.scenario = scenario
+        if nav_frames is not None and len(nav_frames) != scenario.n:
+            raise ValueError(f"nav_frames: expected {scenario.n} (offset_m, yaw_rad) pairs, got {len(nav_frames)}")
+        self.nav_frames = None if nav_frames is None else [_nav_frame(o, y) for o, y in nav_frames]
         # per vehicle: applied thrust / commanded (the hover normalisation error of a real autopilot,
         # h_advertised / h_true; tools/envelope_study.py). None: exact, the paper's plant.
         if thrust_scale is not None and (len(thrust_scale) != scenario.n or not all(s > 0 for s in thrust_scale)):
@@ -152,25 +201,14 @@ class FixedStepSimulator:
         tick_t: list[float] = []
         tick_x: list[list[tuple[float, ...]]] = []
         guard = {"active_ticks": [0] * n, "infeasible_ticks": [0] * n, "min_barrier_m": [math.inf] * n}
+        rel = RelativeSensing(sc, dt) if sc.sensing.relative else None  # own sensing, no shared frame
+        nav = self.nav_frames
 
         for k in range(n_ticks + 1):
             t = k * dt
-            meas = []
-            samples = []
-            for i in range(n):
-                s = states[i]
-                q = (s[6], s[7], s[8], s[9])
-                if noisy:
-                    d = dist.at_time(i, t)
-                    samples.append(d)
-                    R = quat_to_rot(quat_mul(q, d.attitude_noise))
-                    rn = d.rate_noise_radps
-                    w = (s[10] + rn[0], s[11] + rn[1], s[12] + rn[2])
-                else:
-                    R = quat_to_rot(q)
-                    w = (s[10], s[11], s[12])
-                meas.append(AbsoluteMeasurement((s[0], s[1], s[2]), (s[3], s[4], s[5]), R, w, thrusts[i][0], thrusts[i][1]))
-            outs = swarm.evaluate_simultaneous(meas) if (simultaneous or k == 0) else swarm.evaluate(meas)
+            meas, samples = _measure(states, t, thrusts, dist if noisy else None, nav)
+            outs = (rel.evaluate(swarm, t, states, meas, thrusts, simultaneous or k == 0) if rel is not None
+                    else swarm.evaluate_simultaneous(meas) if (simultaneous or k == 0) else swarm.evaluate(meas))  # fmt: skip
             if per_tick:
                 tick_t.append(t)
                 tick_x.append([s[0:3] for s in states])
@@ -192,6 +230,8 @@ class FixedStepSimulator:
                 else:
                     u_cmd[i] = o.u
                     tau_cmd[i] = o.tau
+                if rel is not None:
+                    rel.own_thrust(i, t, u_cmd[i])
                 if peaks is not None:
                     Rm = meas[i].R
                     peaks[i].update(cmd.omega_cmd if rate_mode else None, o.u / max_thrust, o.T_d, (-Rm[6], -Rm[7], -Rm[8]))
@@ -258,6 +298,8 @@ class FixedStepSimulator:
             summ.update(closest_approach(np.asarray(tick_t), np.asarray(tick_x, dtype=float)))
         else:
             summ.update(closest_approach(res.t, res.x))
+        if rel is not None:
+            summ["sensing"] = rel.summary()
         if sc.separation is not None:
             guard["min_barrier_m"] = [v if math.isfinite(v) else None for v in guard["min_barrier_m"]]
             summ["separation"] = {"min_distance_m": sc.separation.min_distance_m, **guard}
