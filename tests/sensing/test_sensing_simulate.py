@@ -21,8 +21,8 @@ REALISTIC = (*RELATIVE, "sensing.ideal.rate_hz=50", "sensing.ideal.latency_s=0.0
 
 def test_exact_sensing_agrees_with_the_shared_frame_on_table1():
     """Table I without disturbances, ideal sensors with twist, no noise, every tick, no latency: the
-    trajectory is the shared-frame run's to 1e-6 m (measured: 4.4e-16 m over the first 20 s; the
-    full 400 s run: docs/sensing.md). 12 s covers vehicle 3's flip from upside down."""
+    trajectory is the shared-frame run's to 1e-6 m (measured: 4.4e-16 m over the first 20 s, 1.2e-14 m
+    over the full 400 s with tools/sensing_study.py). 12 s covers vehicle 3's flip from upside down."""
     shared = FixedStepSimulator(paper(), disturbances=False).run(12.0)
     rel = FixedStepSimulator(paper(*RELATIVE, "sensing.ideal.twist=true"), disturbances=False).run(12.0)
     assert np.abs(shared.x - rel.x).max() <= 1e-6
