@@ -257,5 +257,9 @@ class Autopilot:
         """The autopilot's own geofence (sim/fence.py) at the vehicle's position relative to home (NED, m);
         called after every physics update. The base autopilot has none."""
 
+    def heard_heartbeat(self, t: float, sysid: int) -> None:
+        """A client's HEARTBEAT from system ``sysid`` at simulated time ``t`` (ArduCopter's GCS failsafe
+        counts them, sim/personality/gcs_failsafe.py); the base autopilot ignores it."""
+
     def hover_learn(self, h: float, thrust_norm: float, vz: float) -> None:
         """Called every physics step while armed and in the air (ArduPilot learns its hover)."""

@@ -41,6 +41,9 @@ class Commands:
             return [_param_value(slot, link, k) for k in range(len(slot.ap.params))]
         if req.kind == "PARAM_REQUEST_READ":
             return _param_read(slot, link, m)
+        if req.kind == "HEARTBEAT":  # a client's: no answer; ArduCopter's GCS failsafe counts it
+            slot.ap.heard_heartbeat(t, m.get_srcSystem())
+            return []
         assert req.kind == "PARAM_SET", req.kind  # the inbox routes nothing else here
         return _param_set(slot, link, m)
 

@@ -48,8 +48,9 @@ class RequestIn(NamedTuple):
 Item: TypeAlias = RadioPacket | SetpointIn | RequestIn
 
 # message type -> (is a setpoint, is addressed: target_system/target_component checked); HEARTBEAT:
-# a client's, only remembered as a peer; any other type is counted as ignored
-_ROUTES: dict[str, tuple[bool, bool] | None] = {
+# a client's, remembered as a peer and handed to the autopilot (a GCS failsafe counts them); any other
+# type is counted as ignored
+_ROUTES: dict[str, tuple[bool, bool]] = {
     "COMMAND_LONG": (False, True),
     "COMMAND_INT": (False, True),
     "SET_ATTITUDE_TARGET": (True, True),
@@ -58,7 +59,7 @@ _ROUTES: dict[str, tuple[bool, bool] | None] = {
     "PARAM_REQUEST_READ": (False, True),
     "PARAM_SET": (False, True),
     "TIMESYNC": (False, False),
-    "HEARTBEAT": None,
+    "HEARTBEAT": (False, False),
 }
 
 
@@ -127,10 +128,7 @@ class Inbox:
         if mtype not in _ROUTES:
             c.rx_ignored += 1
             return None
-        route = _ROUTES[mtype]
-        if route is None:
-            return None  # heartbeats of clients: remembered as peers above
-        setpoint, addressed = route
+        setpoint, addressed = _ROUTES[mtype]
         if addressed and not _addressed(slot, m):
             return None
         if setpoint:

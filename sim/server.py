@@ -264,8 +264,11 @@ class Sitl:
         self.k += n
         self.t = self.k * self.h
         for s in self.slots:
+            before = s.ap.mode_label
             s.ap.update(self.t)
             v = s.vehicle
+            if s.ap.mode_label != before:
+                v.hold_target = None  # a failsafe's mode (hold, land) starts where the vehicle is
             if not v.frozen:  # the autopilot's own geofence, from home (its start, sim/fence.py)
                 st, home, mode = v.state, v.spec.position_m, s.ap.mode_label
                 s.ap.fence_check(self.t, (st[0] - home[0], st[1] - home[1], st[2] - v.home_z_m))

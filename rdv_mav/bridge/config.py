@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+from rdv_mav.bridge.autopilot.companion_loss import CompanionLossConfig, parse_companion_loss
 from rdv_mav.bridge.geofence import GeofenceConfig, parse_geofence
 from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
 from rdv_mav.bridge.supervisor.agreement import MAX_VEHICLES
@@ -75,6 +76,7 @@ class BridgeConfig:
     stream_max_bytes_per_poll: int = 8192  # byte streams (TCP, serial): bytes read per loop pass; the rest waits
     hover_from_autopilot: bool = False  # read MPC_THR_HOVER / MOT_THST_HOVER: seeds the normalisation and the estimate (D55)
     geofence: GeofenceConfig | None = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
+    companion_loss: CompanionLossConfig | None = None  # [bridge.companion_loss]: rdv_mav/bridge/autopilot/companion_loss.py
     phases: PhaseConfig = PhaseConfig()  # [bridge.phases]: ground to landing (rdv_mav/bridge/supervisor/flight.py, docs/phases.md)
 
 
@@ -200,6 +202,11 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         geofence=parse_geofence(t, sc, t.data.get("autopilot", _sitl_autopilot(sitl))),
         phases=parse_phases(t.table("phases")),
     )
+    ol_action = cfg.geofence.offboard_loss_action if cfg.geofence is not None else ""
+    try:
+        cfg = replace(cfg, companion_loss=parse_companion_loss(t.table("companion_loss"), cfg.autopilot, ol_action))
+    except ConfigError as e:
+        raise ConfigError(f"{sc.source}: {e}") from None
     t.done()
     if not cfg.fade_start_s < cfg.fade_end_s:
         raise ConfigError(f"{sc.source}: bridge.fade_start_s = {cfg.fade_start_s:g}: must be < bridge.fade_end_s = {cfg.fade_end_s:g}")

@@ -28,6 +28,7 @@ from typing import Any
 from rdv_mav import logs
 from rdv_mav.bridge import loop, report
 from rdv_mav.bridge.autopilot import ParamSync, make_adapter
+from rdv_mav.bridge.autopilot.companion_loss import companion_loss_params, heartbeat_period_s
 from rdv_mav.bridge.autopilot.origin import FrameOrigin
 from rdv_mav.bridge.autopilot.params import ParamSet
 from rdv_mav.bridge.autopilot.watch import AutopilotWatch
@@ -162,6 +163,8 @@ class Bridge:
         targets = dict(cfg.autopilot_params)
         if gf is not None:
             targets.update(autopilot_fence_params(gf, cfg.autopilot, self.spec.position_m))
+        targets.update(companion_loss_params(cfg.companion_loss, cfg.autopilot, self.sysid))  # a dead bridge lands
+        self.heartbeat_s = heartbeat_period_s(cfg.companion_loss, cfg.autopilot)
         reads = (self.ap.hover_param,) if cfg.hover_from_autopilot else ()
         self.params = ParamSync(self.ap, targets, reads)  # set and confirmed before streaming
         self.voice = AutopilotVoice(cfg.max_arm_attempts, cfg.retry_s, self.ap.control_mode_name)  # STATUSTEXT, refusals
@@ -183,6 +186,7 @@ class Bridge:
                               control=self.control, thrust=self.thrust, entry=self.entry, outbox=self.outbox,
                               stats=self.stats, control_clock=self.control_clock, timesync=self.timesync,
                               stall=self.stall, counters=self.counters)  # fmt: skip
+        self.tick_io.heartbeat_ms = round(self.heartbeat_s * 1000)
         # bridge.phases (docs/phases.md): the flight from the ground; None: the paper's frozen start
         self.mission: Mission | None = None
         self.flight: FlightPlan | None = None
@@ -439,7 +443,7 @@ class Bridge:
             self._next_timesync = now + (0.2 if self.timesync.requests < 5 else 1.0)
             self.outbox.timesync(0, self.timesync.request(time.time_ns()))
         if now >= self._next_heartbeat and (not self.lockstep or self.last_tick_ms is None):
-            self._next_heartbeat = now + 1.0  # lockstep after the release: on simulated time, in the tick
+            self._next_heartbeat = now + self.heartbeat_s  # lockstep after the release: on simulated time, in the tick
             self.outbox.heartbeat()
         self._do(self.watch.due(now), now)  # a refusal no STATUSTEXT came with
         if self.mission is not None:

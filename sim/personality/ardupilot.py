@@ -50,6 +50,7 @@ from sim.fence import (
     ardu_fence_params,
     new_breach,
 )
+from sim.personality.gcs_failsafe import LAND_PAUSE_S, GcsFailsafe, gcs_failsafe_params
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 GUID_OPTION_THRUST = 8  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a climb rate (§3.7)
@@ -113,6 +114,7 @@ def ardu_params(sysid: int, o: ArduOptions) -> list[Param]:
         Param("LAND_SPEED", o.land_speed_cms, True, "final landing descent speed, cm/s", positive=True),
         Param("WPNAV_SPEED_UP", o.takeoff_speed_cms, False, "climb speed (GUIDED take-off), cm/s", positive=True),
         *ardu_fence_params(),
+        *gcs_failsafe_params(),  # the GCS failsafe (sim/personality/gcs_failsafe.py)
     ]
 
 
@@ -126,10 +128,14 @@ class ArduCopterAutopilot(Autopilot):
         self.guided_since = -math.inf  # setpoints older than this do not count (entered GUIDED after them)
         self.takeoff_z_m: float | None = None
         self.param_bytewise = False  # values travel as floats (§3.16)
+        self.gcs = GcsFailsafe(self.pval)  # §3.18-§3.22
+        self.land_pause_until = -math.inf  # a failsafe's LAND holds until then (LAND_WITH_DELAY_MS, §3.21)
 
     def shift_time(self, dt: float) -> None:
         super().shift_time(dt)
         self.guided_since += dt
+        self.gcs.shift_time(dt)
+        self.land_pause_until += dt
 
     @property
     def mode_label(self) -> str:
@@ -158,6 +164,8 @@ class ArduCopterAutopilot(Autopilot):
                 return FlightTask("level")  # GUID_TIMEOUT: level, hold altitude, still GUIDED (§3.11)
             return HOLD_TASK
         if m in LANDING_MODES:
+            if m == CopterMode.LAND and self.now < self.land_pause_until:
+                return HOLD_TASK  # the failsafe's land-with-pause (§3.21)
             return FlightTask("descend", self.pval("LAND_SPEED") / 100.0)
         return HOLD_TASK  # STABILIZE/ALT_HOLD without a pilot: the sticks centred, i.e. hold
 
@@ -213,6 +221,8 @@ class ArduCopterAutopilot(Autopilot):
             self._record(t, mode.label, why)
         if mode != CopterMode.GUIDED:
             self.takeoff_z_m = None
+        if mode != CopterMode.LAND:
+            self.land_pause_until = -math.inf
 
     def command(self, t: float, cmd: int, p: tuple[float, ...]) -> int | None:
         if cmd == CMD_ARM_DISARM:
@@ -281,6 +291,7 @@ class ArduCopterAutopilot(Autopilot):
             if delay > 0 and t - self.landed_at >= delay and not (self.takeoff_z_m is not None and not self.in_air
                                                                    and self.last_setpoint_t < self.guided_since):
                 self._do_disarm(t, "auto disarm")  # §3.10
+        self._gcs_failsafe(t)
 
     def on_touchdown(self, crash: bool) -> None:
         super().on_touchdown(crash)
@@ -307,3 +318,27 @@ class ArduCopterAutopilot(Autopilot):
         p = self.param("MOT_THST_HOVER")
         assert p is not None  # one of ardu_params()
         p.value += (thrust_norm - p.value) * h / (h + HOVER_LEARN_TC_S)
+
+    # --- the GCS failsafe (sim/personality/gcs_failsafe.py; autopilot-facts §3.18-§3.22) --------------
+    def heard_heartbeat(self, t: float, sysid: int) -> None:
+        self.gcs.heard(t, sysid)
+
+    def _gcs_failsafe(self, t: float) -> None:
+        pilot = self.mode in (CopterMode.STABILIZE, CopterMode.ACRO, CopterMode.ALT_HOLD, CopterMode.POSHOLD)
+        act = self.gcs.check(t, armed=self.armed, landed=not self.in_air, landing=self.mode in LANDING_MODES,
+                             pilot_mode=pilot, say=self.say)  # fmt: skip
+        if act.kind == "none":
+            return
+        self.failsafe_events += 1
+        why = "failsafe: GCS heartbeat lost"
+        if act.kind == "disarm":
+            self._do_disarm(t, "GCS failsafe")
+        elif act.kind == "land":
+            was_landing = self.mode == CopterMode.LAND
+            self._set_mode(t, CopterMode.LAND, why)
+            if not was_landing:  # set_mode_land_with_pause; already in LAND: ModeLand::init does not run again
+                self.land_pause_until = t + LAND_PAUSE_S
+        elif act.kind == "brake":
+            self._set_mode(t, CopterMode.BRAKE, why)
+        else:
+            self._set_mode(t, CopterMode.RTL, why)  # set_mode_RTL_or_land_with_pause: RTL, flown as a landing here

@@ -79,6 +79,7 @@ class TickIO:
         self.stall, self.counters = stall, counters
         self.announce: Callable[[float], None] | None = None  # bridge.phases: RDV_PHASE into the tick's datagram
         self._hb_second = -1
+        self.heartbeat_ms = 1000  # lockstep heartbeat period on simulated time ([bridge.companion_loss] shortens it)
 
     def begin(self, t_us: int, t_ms: int) -> TickStart | None:
         """A tick at ``t_us`` (shared clock), stamped ``t_ms``; None: lockstep, this tick is answered already."""
@@ -103,8 +104,8 @@ class TickIO:
         else:
             if self.lockstep:
                 self.outbox.begin_batch()
-                if t_ms // 1000 != self._hb_second:  # 1 Hz on simulated time: lockstep output still repeats
-                    self._hb_second = t_ms // 1000
+                if t_ms // self.heartbeat_ms != self._hb_second:  # on simulated time: lockstep output still repeats
+                    self._hb_second = t_ms // self.heartbeat_ms
                     self.outbox.heartbeat()
             o = self.meas.own
             c = self.control
