@@ -25,7 +25,8 @@ def test_both_mission_configs_load_with_everything_on():
         sc = load_scenario(ROOT / "configs" / f"{name}.toml")
         c, b = sc.controller, sc.raw["bridge"]
         assert c.output_mode == "rate" and c.anchor and c.drift_removal and sc.formation and sc.separation, name
-        assert b["phases"]["enabled"] and b["geofence"]["enabled"] and b["offboard_loss"]["action"], name
+        loss = b["offboard_loss"].get("action") or b.get("companion_loss", {}).get("action")  # D140
+        assert b["phases"]["enabled"] and b["geofence"]["enabled"] and loss, name
         assert b["hover_estimate"] and b["hover_from_autopilot"] and sc.raw["sitl"]["start_on_ground"], name
         assert all(v.position_m[2] == 0.0 for v in sc.vehicles), name
         assert sc.raw["sitl"]["gnss_bias_m"] == 0.2 and sc.separation.min_distance_m > 2 * 0.2 + 0.2, name
