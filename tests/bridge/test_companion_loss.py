@@ -24,8 +24,7 @@ from rdv_mav.config import ConfigError
 from rdv_mav.scenarios.load import load_scenario
 from sim.autopilot import SEV_WARNING
 from sim.personality import ArduCopterAutopilot, ArduOptions
-from sim.personality.ardupilot import LAND_DETECTOR_TRIGGER_S, MOT_SPOOL_TIME_DEFAULT_S
-from sim.personality.ardupilot import CopterMode
+from sim.personality.ardupilot import LAND_DETECTOR_TRIGGER_S, MOT_SPOOL_TIME_DEFAULT_S, CopterMode
 from sim.personality.gcs_failsafe import CHECK_PERIOD_S, LAND_PAUSE_S
 from tests.sitl_harness import ROOT
 
