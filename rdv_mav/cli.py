@@ -129,8 +129,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     else:
         Simulator = FixedStepSimulator
 
-    if args.duration is not None and not args.duration > 0:
-        print(f"rdv-mav simulate: --duration {args.duration}: must be > 0", file=sys.stderr)
+    from rdv_mav.config.scenario import MAX_DURATION_S
+
+    if args.duration is not None and not 0 < args.duration <= MAX_DURATION_S:
+        print(f"rdv-mav simulate: --duration {args.duration}: must be > 0 and <= {MAX_DURATION_S:g} s (one simulated day; "
+              "split a longer study into runs)", file=sys.stderr)  # fmt: skip
         return EXIT_CONFIG
     if args.seed is not None and args.seed < 0:
         print(f"rdv-mav simulate: --seed {args.seed}: must be >= 0", file=sys.stderr)

@@ -68,6 +68,8 @@ class Table:
         gt: float | None = None,
         ge: float | None = None,
         lt: float | None = None,
+        le: float | None = None,
+        le_why: str = "",
         integer: bool = False,
     ) -> float:
         v = self.raw(name, default)
@@ -84,6 +86,8 @@ class Table:
             raise self.fail(name, v, f"must be >= {ge:g}")
         if lt is not None and not v < lt:
             raise self.fail(name, v, f"must be < {lt:g}")
+        if le is not None and not v <= le:
+            raise self.fail(name, v, f"must be <= {le:g}" + (f" ({le_why})" if le_why else ""))
         return v
 
     def integer(self, name: str, default: Any = _MISSING, **kw: Any) -> int:

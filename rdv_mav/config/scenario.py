@@ -39,6 +39,9 @@ OUTPUT_MODES = ("torque", "rate")
 NEIGHBOUR_DATA = ("previous_tick", "simultaneous")
 
 MAX_CONFIG_BYTES = 64 * 1024 * 1024  # a scenario file larger than this is refused before parsing
+# bounds on a run's size (issue 21, D121): a rate no MAVLink link carries, or a run no one waits for, is a typo
+MAX_CONTROL_RATE_HZ = 1000.0
+MAX_DURATION_S = 86400.0
 _VEHICLE_TABLE = re.compile(rb"^[ \t]*\[\[[ \t]*vehicles[ \t]*\]\]", re.MULTILINE)
 _NAME_FORBIDDEN = re.compile(r"[/\\\x00-\x1f\x7f]")
 
@@ -362,7 +365,8 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
     omega_sat = ct.number("omega_sat_radps", 2.0, gt=0.0)
     output_mode = ct.string("output_mode", "torque", choices=OUTPUT_MODES)
     rate_gain = ct.number("rate_gain_per_s", 4.0, gt=0.0)
-    rate_hz = ct.number("control_rate_hz", gt=0.0)
+    rate_hz = ct.number("control_rate_hz", gt=0.0, le=MAX_CONTROL_RATE_HZ,
+                        le_why="the lockstep tick is stamped in whole milliseconds and a MAVLink link carries no faster loop")
     dr = ct.table("drift_removal")
     drift_on = dr.boolean("enabled", False)
     drift_gain = dr.number("gain_N", 1.0, gt=0.0)
@@ -428,7 +432,8 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
 
     st = top.table("simulation")
     sim = SimulationSpec(
-        duration_s=st.number("duration_s", 400.0, gt=0.0),
+        duration_s=st.number("duration_s", 400.0, gt=0.0, le=MAX_DURATION_S,
+                             le_why="one simulated day; split a longer study into runs"),
         physics_substeps=st.integer("physics_substeps", 1, ge=1),
         trajectory_rate_hz=st.number("trajectory_rate_hz", 50.0, gt=0.0),
         neighbour_data=st.string("neighbour_data", "previous_tick", choices=NEIGHBOUR_DATA),

@@ -66,8 +66,11 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, ConfigError) as e:
         print(f"rdv-mav swarm: {e}", file=sys.stderr)
         return 2
-    if args.duration is not None and not args.duration > 0:
-        print(f"rdv-mav swarm: --duration {args.duration}: must be > 0", file=sys.stderr)
+    from rdv_mav.config.scenario import MAX_DURATION_S
+
+    if args.duration is not None and not 0 < args.duration <= MAX_DURATION_S:
+        print(f"rdv-mav swarm: --duration {args.duration}: must be > 0 and <= {MAX_DURATION_S:g} s (one simulated day; "
+              "split a longer study into runs)", file=sys.stderr)  # fmt: skip
         return 2
     duration = args.duration if args.duration is not None else sc.simulation.duration_s
     launch = run_swarm(sc, args.config, clock=args.clock, duration_s=duration, seed=args.seed,

@@ -91,8 +91,28 @@ def test_over_max_vehicles_from_overrides_is_refused(tmp_path):
 
 
 def test_absurd_duration_is_refused_before_allocating(tmp_path):
-    p = run("simulate", str(PAPER), "--duration", "1e10", "--out", str(tmp_path / "o"))
-    one_line_refusal(p, "--duration", "GB", "memory")
+    # a day (the longest run allowed) recorded at 250 Hz does not fit in memory: refused before allocating
+    p = run("simulate", str(PAPER), "--duration", "86400", "--set", "simulation.trajectory_rate_hz=250",
+            "--out", str(tmp_path / "o"))  # fmt: skip
+    one_line_refusal(p, "86400 s", "GB", "memory")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("command", ["simulate", "swarm"])
+def test_a_duration_over_a_day_is_refused_naming_the_limit(tmp_path, command):
+    p = run(command, str(PAPER), "--duration", "1e10", "--out", str(tmp_path / "o"))
+    one_line_refusal(p, "--duration", "<= 86400 s")
+    assert not (tmp_path / "o").exists()
+    one_line_refusal(run(command, str(PAPER), "--set", "simulation.duration_s=1e6", "--out", str(tmp_path / "o")),
+                     "simulation.duration_s = 1000000.0 (from --set)", "must be <= 86400")  # fmt: skip
+
+
+@pytest.mark.parametrize("command", ["simulate", "swarm", "sitl", "bridge"])
+def test_a_control_rate_no_link_carries_is_refused_naming_the_key_and_limit(tmp_path, command):
+    """``control_rate_hz = 1e9`` once gave an ETA of 2,228 h (and a silent hang with --quiet)."""
+    extra = ["--vehicle", "1"] if command == "bridge" else []
+    p = run(command, str(PAPER), *extra, "--set", "controller.control_rate_hz=1e9", "--out", str(tmp_path / "o"))
+    one_line_refusal(p, "controller.control_rate_hz = 1000000000.0 (from --set)", "must be <= 1000")
     assert not (tmp_path / "o").exists()
 
 
