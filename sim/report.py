@@ -16,6 +16,7 @@ from typing import Any
 
 from rdv_mav.config.scenario import Scenario
 from sim.config import SitlConfig
+from sim.pacing import PacingMeter
 from sim.radio import Radio
 from sim.slot import Slot
 
@@ -136,8 +137,10 @@ def vehicle_summary(s: Slot, radio: Radio, t_sim: float) -> dict:
 
 def summary(f: RunFacts, slots: Sequence[Slot], radio: Radio, *, disturbances: bool, t: float,
             t_release: float | None, wall_s: float, wall_since_release: float | None, boot_unix_s: float | None,
-            gt_rows: int, exit_reason: str) -> dict:  # fmt: skip
-    """``summary.json`` (docs/outputs.md): keys and their order are part of the interface."""
+            gt_rows: int, exit_reason: str, pacing: PacingMeter | None = None) -> dict:  # fmt: skip
+    """``summary.json`` (docs/outputs.md): keys and their order are part of the interface.
+    ``realtime_pacing`` and ``timing_degraded`` (realtime only; None in lockstep) say whether the
+    run kept up with the wall clock (sim/pacing.py)."""
     sc = f.sc
     sim_since_release = t - t_release if t_release is not None else 0.0
     vehicles = [vehicle_summary(s, radio, t) for s in slots]
@@ -157,6 +160,8 @@ def summary(f: RunFacts, slots: Sequence[Slot], radio: Radio, *, disturbances: b
         "wall_time_s": wall_s,
         "boot_unix_s": boot_unix_s,
         "realtime_factor_since_release": (sim_since_release / wall_since_release) if wall_since_release else None,
+        "realtime_pacing": pacing.report() if pacing is not None else None,
+        "timing_degraded": pacing.degraded if pacing is not None else None,
         "hover_throttle": sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N,
         "ground_truth_rows": gt_rows,
         "exit_reason": exit_reason,

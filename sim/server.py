@@ -41,6 +41,7 @@ from sim.commands import COMMANDS, Commands
 from sim.config import TCP_STRIDE, SitlConfig
 from sim.ground_truth import GroundTruth
 from sim.inbox import Inbox, RadioPacket, RequestIn, SetpointIn
+from sim.pacing import PacingMeter
 from sim.radio import Radio
 from sim.report import ExitReason, RunFacts, banner, counter_table
 from sim.report import partial_summary as _partial_summary
@@ -98,6 +99,7 @@ class Sitl:
         # stdlib logging (rdv_mav/logs.py, at --log-level; the lines carry their own "[sitl]"); a caller's own
         # ``log`` callable (tests, the fuzz harness) gets every line instead
         self.log = log or logs.component("sim.server", "").info
+        warn = log or logs.component("sim.server", "").warning
         self.disturbance_params = dp = _disturbances(scenario, disturbances)
         self.dist = DisturbanceModel(dp, scenario.n, self.seed)
         self.h = 1.0 / cfg.physics_rate_hz
@@ -128,6 +130,8 @@ class Sitl:
         self._partial: PartialSummary | None = None
         self.wall_start = 0.0
         self.boot_unix_s: float | None = None
+        # realtime: the factor kept against the wall clock, from the first step (sim/pacing.py)
+        self.pacing = PacingMeter(self.speed, warn) if clock == "realtime" else None
 
     @property
     def gt_rows(self) -> int:
@@ -312,9 +316,12 @@ class Sitl:
         k0 = self.k
         poll = self.transport.poll
         handle = self.handle_datagram
+        meter = self.pacing if self.clock == "realtime" else None
         while not condition():
             target = wall0 + (self.k + 1 - k0) * self.h / speed
             now = time.perf_counter()
+            if meter is not None:
+                meter.sample(now, self.t)
             if now < target:
                 for i, data, addr in poll(target - now):
                     handle(i, data, addr)
@@ -370,6 +377,8 @@ class Sitl:
         self._open_outputs()
         self.wall_start = time.perf_counter()
         self.boot_unix_s = time.time()  # simulated time 0 (realtime: the clock TIMESYNC answers with)
+        if self.t_release is not None and self.wall_release is None:
+            self.wall_release = self.wall_start  # vehicles on the ground: released at boot (t_release = 0)
         old = {}
         if not isinstance(self.transport, LoopbackTransport):
             for sig in (signal.SIGINT, signal.SIGTERM):
@@ -437,4 +446,5 @@ class Sitl:
         wall_since_release = (time.perf_counter() - self.wall_release) if self.wall_release else None
         return _summary(self._facts(), self.slots, self.radio, disturbances=self.disturbance_params.enabled, t=self.t,
                         t_release=self.t_release, wall_s=wall, wall_since_release=wall_since_release,
-                        boot_unix_s=self.boot_unix_s, gt_rows=self.gt_rows, exit_reason=self.exit_reason)  # fmt: skip
+                        boot_unix_s=self.boot_unix_s, gt_rows=self.gt_rows, exit_reason=self.exit_reason,
+                        pacing=self.pacing)  # fmt: skip

@@ -95,5 +95,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"t = {s['t_final_s']:.1f} s: max pairwise distance {s['max_pairwise_distance_m']:.3g} m, max pairwise speed "
           f"{s['max_pairwise_speed_mps']:.3g} m/s, group speed {s['group_speed_mps']:.3f} m/s, time to rendezvous "
           f"(< {s['rendezvous_tolerance_m']:g} m) " + (f"{ttr:.2f} s" if ttr is not None else "not reached")
-          + (f"; {s['realtime_factor']:.1f}x real time" if s.get("realtime_factor") else ""))  # fmt: skip
+          + (f"; {s['realtime_factor']:.1f}x real time" if s.get("realtime_factor") else "") + _degraded(s))  # fmt: skip
     return 0
+
+
+def _degraded(s: dict) -> str:
+    """The last line's note when the realtime SITL fell behind the wall clock (summary: timing_degraded)."""
+    if not s.get("timing_degraded"):
+        return ""
+    p = s.get("realtime_pacing") or {}
+    return (f"; TIMING DEGRADED: the SITL fell behind the wall clock for {p.get('seconds_below_threshold', 0):g} s "
+            f"(realtime factor min {p.get('min', 0):.2f}, p5 {p.get('p5', 0):.2f})")

@@ -302,6 +302,9 @@ def score(sc: Scenario, out: Path, launch: dict, *, figures: Callable[..., None]
         "disturbances": sitl_summary.get("disturbances"),
         "wall_time_s": launch.get("wall_time_s"),
         "realtime_factor": sitl_summary.get("realtime_factor_since_release"),
+        # realtime: the SITL fell behind the wall clock for longer than its window (sim/pacing.py, D123)
+        "timing_degraded": sitl_summary.get("timing_degraded"),
+        "realtime_pacing": sitl_summary.get("realtime_pacing"),
         "sitl_exit_reason": sitl_summary.get("exit_reason"),
         "stopped_by": launch.get("stopped_by"),
         "faults": launch.get("faults", []),

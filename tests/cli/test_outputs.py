@@ -325,3 +325,22 @@ def test_atomic_summaries_get_a_normal_files_mode(tmp_path):
     finally:
         os.umask(old)
     assert os.stat(p).st_mode & 0o777 == 0o644
+
+
+def test_swarm_score_carries_the_sitls_timing_degraded_flag_and_the_last_line_says_so(tmp_path):
+    """A realtime SITL that fell behind the wall clock (sim/pacing.py) marks the swarm run (D123)."""
+    from rdv_mav.swarm.cli import _degraded
+    from rdv_mav.swarm.launcher import score
+    from tests.conftest import paper
+
+    pacing = {"window_s": 1.0, "threshold": 0.98, "min": 0.41, "p5": 0.6, "median": 0.99,
+              "seconds_below_threshold": 4.5, "warnings": 2, "windows": 300}  # fmt: skip
+    for degraded in (True, False):
+        out = tmp_path / f"swarm-{degraded}"
+        (out / "sitl").mkdir(parents=True)
+        (out / "sitl" / "summary.json").write_text(json.dumps({"component": "sitl", "clock": "realtime",
+                                                               "timing_degraded": degraded, "realtime_pacing": pacing}))  # fmt: skip
+        s = score(paper(), out, {"children": {"sitl": 0}, "ended": {}, "faults": []})
+        assert s["timing_degraded"] is degraded and s["realtime_pacing"] == pacing
+        note = _degraded(s)
+        assert ("TIMING DEGRADED" in note and "4.5 s" in note and "min 0.41" in note) if degraded else note == ""
