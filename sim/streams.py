@@ -27,23 +27,38 @@ class Streams:
     def __init__(self, cfg: SitlConfig, finest_s: float) -> None:
         self.cfg = cfg
         self.finest_s = finest_s
+        # (vehicle index, link) -> the earliest next-due time of its active streams: a
+        # tick with nothing due skips the ~25-stream scan (D124). Only this class writes the
+        # schedules (due, align, set_interval); the last two drop the entry.
+        self._earliest: dict[tuple[int, str], float] = {}
 
     def due(self, slot: Slot, link: str, t: float) -> list[str]:
         """The streams of ``link`` due at ``t``, in table order; their next due times advance."""
-        names = []
+        table = slot.streams[link]
         tt = t + 1e-9
-        for name, st in slot.streams[link].items():
+        key = (slot.index, link)
+        earliest = self._earliest.get(key)
+        if earliest is not None and tt < earliest:
+            return []
+        names = []
+        nxt = math.inf
+        for name, st in table.items():
             iv = st[0]
-            if iv > 0.0 and tt >= st[1]:
-                names.append(name)
-                st[1] += iv
-                if st[1] < t:
-                    st[1] = t + iv
+            if iv > 0.0:
+                if tt >= st[1]:
+                    names.append(name)
+                    st[1] += iv
+                    if st[1] < t:
+                        st[1] = t + iv
+                if st[1] < nxt:
+                    nxt = st[1]
+        self._earliest[key] = nxt
         return names
 
     def align(self, slot: Slot, t: float) -> None:
         """Every stream's phase starts at ``t`` (the lockstep release: runs repeat exactly)."""
-        for streams in slot.streams.values():
+        for link, streams in slot.streams.items():
+            self._earliest.pop((slot.index, link), None)
             for st in streams.values():
                 st[1] = t
 
@@ -57,6 +72,7 @@ class Streams:
         if int(msgid) in self.cfg.refused_interval_msgids:
             return ap_mod.DENIED  # sitl.refused_interval_msgids: an autopilot that refuses this stream request
         st = slot.streams[link][name]
+        self._earliest.pop((slot.index, link), None)
         if interval_us == -1:
             st[0] = 0.0
         elif interval_us == 0:

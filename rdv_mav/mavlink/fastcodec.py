@@ -14,6 +14,22 @@ from typing import Any
 
 from rdv_mav.mavlink import dialect as mavlink
 
+# one C call per frame (fastcrc, which pymavlink's x25crc wraps) over header, payload and CRC extra;
+# pymavlink's own x25crc object (three calls and an object per frame) when fastcrc is not installed
+_mcrf4xx = getattr(mavlink, "mcrf4xx", None)
+_EXTRA = [bytes((k,)) for k in range(256)]
+_CRC = struct.Struct("<H")
+
+
+def frame_crc(body: bytes, crc_extra: int) -> int:
+    """The X.25 CRC of a frame's ``body`` (the bytes after the start byte, up to the checksum)
+    followed by the message's CRC extra byte."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(body + _EXTRA[crc_extra], 0xFFFF)
+    crc = mavlink.x25crc(body)
+    crc.accumulate(_EXTRA[crc_extra])
+    return crc.crc
+
 
 def msgid_v2(frame: bytes) -> int:
     """The 24-bit message id in a MAVLink 2 frame's header (bytes 7-9, little-endian); the caller
@@ -44,9 +60,7 @@ class FastDecoder:
         extra, s, size, name = entry
         if plen > size:
             return None
-        crc = mavlink.x25crc(data[1:n])
-        crc.accumulate(bytes((extra,)))
-        if crc.crc != (data[n] | (data[n + 1] << 8)):
+        if frame_crc(data[1:n], extra) != (data[n] | (data[n + 1] << 8)):
             return None
         return name, s.unpack(bytes(data[10:n]).ljust(size, b"\0")), data[5], data[6]
 
@@ -73,16 +87,11 @@ _HDR = struct.Struct("<BBBBBBBHB")
 def pack_v2(mav: mavlink.MAVLink, msgid: int, crc_extra: int, payload: bytes) -> bytes:
     """Frame an unsigned MAVLink 2 packet exactly as pymavlink does (trailing zero bytes of the
     payload truncated, at least one kept) and advance ``mav.seq``."""
-    n = len(payload)
-    while n > 1 and payload[n - 1] == 0:
-        n -= 1
-    payload = payload[:n]
-    hdr = _HDR.pack(0xFD, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16)
-    crc = mavlink.x25crc(hdr[1:])
-    crc.accumulate(payload)
-    crc.accumulate(bytes((crc_extra,)))
-    mav.seq = (mav.seq + 1) % 256
-    return hdr + payload + struct.pack("<H", crc.crc)
+    payload = payload.rstrip(b"\0") or payload[:1]
+    seq = mav.seq
+    frame = _HDR.pack(0xFD, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16) + payload
+    mav.seq = (seq + 1) % 256
+    return frame + _CRC.pack(frame_crc(frame[1:], crc_extra))
 
 
 class FastEncoder:

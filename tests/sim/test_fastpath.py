@@ -101,3 +101,40 @@ def test_sitl_telemetry_encoders_match_pymavlink():
         b = ref.local_position_ned_encode(t_ms, st[0] - o[0], st[1] - o[1], st[2] - o[2], *st[3:6]).pack(ref)
         ref.seq = (ref.seq + 1) % 256
         assert a == b, k
+
+
+def test_framing_and_decoding_match_pymavlink_on_random_payloads_with_and_without_fastcrc(monkeypatch):
+    """pack_v2 (one CRC call per frame, D124) against pymavlink for random field values, payloads
+    that end in zeros or are all zeros, and every sequence wrap; the decoder reads them back. The
+    same with the pure-Python CRC (no fastcrc installed)."""
+    import random
+
+    from rdv_mav.mavlink import dialect as d
+    from rdv_mav.mavlink import fastcodec
+
+    rng = random.Random(21)
+    for fast in (True, False):
+        if not fast:
+            monkeypatch.setattr(fastcodec, "_mcrf4xx", None)
+        a, b = d.MAVLink(None, 7, 191), d.MAVLink(None, 7, 191)
+        dec = fastcodec.FastDecoder([d.MAVLink_set_attitude_target_message, d.MAVLink_system_time_message])
+        for k in range(600):
+            zeros = k % 5 == 0
+            q = [0.0] * 4 if zeros else [rng.uniform(-1, 1) for _ in range(4)]
+            args = (0 if zeros else rng.randrange(2**32), 0 if zeros else rng.randrange(256), 0 if k % 3 else 1,
+                    0 if zeros else rng.randrange(256), q, *([0.0] * 4 if zeros else [rng.uniform(-5, 5) for _ in range(4)]))  # fmt: skip
+            want = a.set_attitude_target_encode(*args).pack(a)
+            a.seq = (a.seq + 1) % 256
+            got = fastcodec.FastEncoder(d.MAVLink_set_attitude_target_message).pack(
+                b, args[0], *args[4], *args[5:], args[1], args[2], args[3])
+            assert got == want, (fast, k)
+            r = dec.decode(got)
+            assert r is not None and r[0] == "SET_ATTITUDE_TARGET" and r[1][0] == args[0] and r[2:] == (7, 191)
+            unix, boot = (0, 0) if zeros else (rng.randrange(2**64), rng.randrange(2**32))
+            want = a.system_time_encode(unix, boot).pack(a)
+            a.seq = (a.seq + 1) % 256
+            assert pack_system_time(b, unix, boot) == want, (fast, k)
+            assert dec.decode(want) is not None and dec.decode(want)[1] == (unix, boot)  # type: ignore[index]
+            bad = bytearray(want)
+            bad[-2] ^= 0x40
+            assert dec.decode(bytes(bad)) is None
