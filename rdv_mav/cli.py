@@ -32,6 +32,7 @@ BENCH_SUITES = {
     "core": ("rdv_mav.bench.core", "run_core_suite"),
     "sitl": ("rdv_mav.bench.sitl", "run_sitl_suite"),
     "swarm": ("rdv_mav.bench.swarm", "run_swarm_suite"),
+    "lockstep": ("rdv_mav.bench.lockstep", "run_lockstep_suite"),
     "loaded": ("rdv_mav.bench.loaded", "run_loaded_suite"),
     "link": ("rdv_mav.link.bench", "run_link_bench"),
     "scale": ("rdv_mav.bench.scale", "run_scale_bench"),
