@@ -1,5 +1,5 @@
 """``rdv-mav --help`` and ``rdv-mav COMMAND --help`` start without the heavy libraries (issue 21,
-item 6; D122). The start-up time itself is measured by ``rdv-mav bench --suite startup``; this
+item 6; D122). The start-up time itself is measured by ``rdv-mav bench --suite lockstep``; this
 checks the behaviour that makes it short: what building the parser and printing help import."""
 
 from __future__ import annotations
