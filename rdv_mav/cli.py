@@ -157,7 +157,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     prog = Progress("simulate", enabled=not args.quiet)
     prog.phase(f"{sc.n} vehicles, {duration:g} s simulated at {sc.controller.control_rate_hz:g} Hz ({args.engine} engine)")
     try:
-        res = sim.run(args.duration, progress=None if args.quiet else SimProgress(prog))
+        res = sim.run(args.duration, progress=SimProgress(prog))  # quiet: only an ETA over an hour is said
     except KeyboardInterrupt:
         prog.close()
         print("rdv-mav simulate: interrupted, nothing written", file=sys.stderr)

@@ -8,7 +8,9 @@ Every long command (simulate, swarm, montecarlo, replay --check, plot) reports t
   writing); :meth:`Progress.update` reports how far the current phase is, rewritten in place
   on a terminal (``\\r``) and, when stderr is not a terminal (a log file, a pipe, CI), printed as
   a plain line at most every ``every_s`` seconds, so a log gets no carriage returns and no flood;
-- ``enabled=False`` (the commands' ``--quiet``) prints nothing.
+- ``enabled=False`` (the commands' ``--quiet``) prints nothing, except once an ETA over an hour
+  (:data:`LONG_ETA_S`) measured after at least :data:`ETA_SETTLE_S` of work: a quiet run that will
+  take hours says so (issue 21, D121).
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ import sys
 import time
 from collections.abc import Callable
 from typing import TextIO
+
+LONG_ETA_S = 3600.0  # an ETA over this is printed even with --quiet
+ETA_SETTLE_S = 5.0  # ... once the rate has been measured for this long
 
 
 def hms(seconds: float) -> str:
@@ -57,6 +62,7 @@ class Progress:
         self._last_update = -math.inf
         self._live = False  # a terminal line is waiting to be rewritten or ended
         self._width = 0
+        self._long_eta_said = False
 
     def elapsed(self) -> float:
         """Seconds since this Progress was made (or :meth:`restart`)."""
@@ -71,7 +77,13 @@ class Progress:
         wall = self.elapsed()
         if not fraction > 0 or wall <= 0:
             return "?"
-        return hms(wall * (1.0 - min(fraction, 1.0)) / fraction)
+        left = wall * (1.0 - min(fraction, 1.0)) / fraction
+        if not self.enabled and not self._long_eta_said and left > LONG_ETA_S and wall >= ETA_SETTLE_S:
+            self._long_eta_said = True
+            self.stream.write(f"[{self.label}] note: about {hms(left)} left at the rate so far "
+                              f"({100 * fraction:.2g} % done in {hms(wall)}); --quiet hides the progress, not this\n")  # fmt: skip
+            self.stream.flush()
+        return hms(left)
 
     def phase(self, text: str) -> None:
         """A line now, e.g. ``[replay] re-executing 100,000 ticks``."""

@@ -218,3 +218,21 @@ def test_montecarlo_progress_on_a_terminal_is_rewritten_in_place(tmp_path):
     assert proc.wait(timeout=120) == 0
     text = got.decode()
     assert "\r[montecarlo] 1/2 trials done" in text and "\r[montecarlo] 2/2 trials done" in text, text
+
+
+def test_quiet_progress_still_says_an_eta_over_an_hour_once():
+    """--quiet never hides an ETA over an hour (issue 21): one note, after the rate has settled."""
+    out = io.StringIO()
+    clock = FakeClock()
+    p = Progress("swarm", stream=out, enabled=False, clock=clock)
+    clock.t = 2.0
+    assert p.eta(0.0001) != "?" and out.getvalue() == ""  # too early to trust the rate
+    clock.t = 10.0
+    p.update(f"t = 1 s, ETA {p.eta(0.001)}")  # 10 s for 0.1 %: 2h46m left
+    p.eta(0.001)
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("[swarm] note: about 2h46m left") and "--quiet" in lines[0]
+    quiet_short = Progress("swarm", stream=(o2 := io.StringIO()), enabled=False, clock=clock)
+    clock.t = 20.0
+    quiet_short.eta(0.5)  # 10 s more: nothing to say
+    assert o2.getvalue() == ""
