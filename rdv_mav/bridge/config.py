@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rdv_mav.bridge.geofence import parse_geofence
+from rdv_mav.bridge.geofence import GeofenceConfig, parse_geofence
 from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
 from rdv_mav.bridge.supervisor.agreement import MAX_VEHICLES
 from rdv_mav.bridge.supervisor.flight import PhaseConfig, parse_phases
@@ -57,7 +57,7 @@ class BridgeConfig:
     reenter_after_failsafe: bool = True  # re-enter OFFBOARD after the autopilot's own failsafe (never after a pilot)
     max_reentries: int = 5
     link_loss_s: float = 0.5  # nothing from the autopilot for this long: the link is reported lost
-    max_arm_attempts: int = 10  # refused ARM commands before the bridge gives up (phase "failed")
+    max_arm_attempts: int = 10  # ARM requests (refused or unanswered) before the bridge gives up (phase "failed")
     resume_wait_s: float = 2.0  # PX4 failsafe: ask for OFFBOARD if not back by itself this long after the link is good
     # parameters the bridge sets (and confirms) on its autopilot before streaming (PROTOCOL.md)
     autopilot_params: tuple[tuple[str, float], ...] = ()
@@ -74,7 +74,7 @@ class BridgeConfig:
     autopilot_url: tuple[str, ...] = ()
     stream_max_bytes_per_poll: int = 8192  # byte streams (TCP, serial): bytes read per loop pass; the rest waits
     hover_from_autopilot: bool = False  # read MPC_THR_HOVER / MOT_THST_HOVER: seeds the normalisation and the estimate (D55)
-    geofence: object = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
+    geofence: GeofenceConfig | None = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
     phases: PhaseConfig = PhaseConfig()  # [bridge.phases]: ground to landing (rdv_mav/bridge/supervisor/flight.py, docs/phases.md)
 
 
@@ -205,7 +205,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         raise ConfigError(f"{sc.source}: bridge.fade_start_s = {cfg.fade_start_s:g}: must be < bridge.fade_end_s = {cfg.fade_end_s:g}")
     if not cfg.thrust_min < cfg.thrust_max <= 1.0:
         raise ConfigError(f"{sc.source}: bridge.thrust_max = {cfg.thrust_max:g}: need thrust_min < thrust_max <= 1")
-    hover = sc.vehicle.mass_kg * sc.gravity_mps2 / sc.vehicle.max_thrust_N
+    hover = sc.hover_throttle
     if not cfg.thrust_min < hover < cfg.thrust_max:
         raise ConfigError(f"{sc.source}: bridge thrust limits [{cfg.thrust_min:g}, {cfg.thrust_max:g}] must contain the hover throttle {hover:.3f}")
     for key, base in (("autopilot_port_base", cfg.autopilot_port_base), ("neighbour_port_base", cfg.neighbour_port_base)):

@@ -79,8 +79,10 @@ def summary(b: Any) -> dict:
         "neighbour_unknown_sender": b.nlink.drops["wrong_sender"],
         "neighbour_link": b.nlink.counts(),
         "autopilot_signing": b.ap_verifier.counts() if b.ap_verifier is not None else None,
+        "signers": {name: sg.counts() for name, sg in (("neighbour", b.nb_signer), ("autopilot", b.ap_signer))
+                    if sg is not None},  # frames signed and timestamp saves that failed (never fatal, D105)
         "time_in_offboard_s": b.control_clock.seconds,
-        "autopilot_powered_off": b.autopilot_off,
+        "autopilot_powered_off": b.watch.powered_off,
         "autopilot_params": {"confirmed": b.params.confirmed, "not_confirmed": b.params.pending},
         "failure": b.failure,
         "failure_kind": _kind(b),
@@ -97,7 +99,7 @@ def summary(b: Any) -> dict:
                   "autopilot_wrong_source": b.authority.wrong_source,
                   "autopilot_before_lock": b.authority.before_lock, "autopilot_relocks": b.authority.relocks},
         "autopilot_statustext": list(b.voice.messages),
-        "foreign_autopilot_sysids": {str(k): v for k, v in b.foreign_sysids.items()},
+        "foreign_autopilot_sysids": {str(k): v for k, v in b.watch.foreign_sysids.items()},
         "timesync": b.timesync.summary() if not b.lockstep else None,
         "telemetry_age_autopilot_clock_ms": pct(b.stats.att_age_ap_s, 1e3),
         "neighbour_stamp_lag_ms": {str(j): pct([x * 1e-3 for x in v]) for j, v in b.inbox.nb_lag_us.items()},
