@@ -139,8 +139,8 @@ def summary(f: RunFacts, slots: Sequence[Slot], radio: Radio, *, disturbances: b
             t_release: float | None, wall_s: float, wall_since_release: float | None, boot_unix_s: float | None,
             gt_rows: int, exit_reason: str, pacing: PacingMeter | None = None) -> dict:  # fmt: skip
     """``summary.json`` (docs/outputs.md): keys and their order are part of the interface.
-    ``realtime_pacing`` and ``timing_degraded`` (realtime only; None in lockstep) say whether the
-    run kept up with the wall clock (sim/pacing.py)."""
+    ``realtime_pacing`` and ``timing_degraded`` (realtime only; None in lockstep, or when not one
+    whole window was measured) say whether the run kept up with the wall clock (sim/pacing.py)."""
     sc = f.sc
     sim_since_release = t - t_release if t_release is not None else 0.0
     vehicles = [vehicle_summary(s, radio, t) for s in slots]
@@ -160,8 +160,8 @@ def summary(f: RunFacts, slots: Sequence[Slot], radio: Radio, *, disturbances: b
         "wall_time_s": wall_s,
         "boot_unix_s": boot_unix_s,
         "realtime_factor_since_release": (sim_since_release / wall_since_release) if wall_since_release else None,
-        "realtime_pacing": pacing.report() if pacing is not None else None,
-        "timing_degraded": pacing.degraded if pacing is not None else None,
+        "realtime_pacing": (pace := pacing.report() if pacing is not None else None),
+        "timing_degraded": pacing.degraded if pacing is not None and pace is not None else None,  # None: not measured
         "hover_throttle": sc.hover_throttle,
         "ground_truth_rows": gt_rows,
         "exit_reason": exit_reason,
