@@ -32,6 +32,7 @@ BENCH_SUITES = {
     "core": ("rdv_mav.bench.core", "run_core_suite"),
     "sitl": ("rdv_mav.bench.sitl", "run_sitl_suite"),
     "swarm": ("rdv_mav.bench.swarm", "run_swarm_suite"),
+    "lockstep": ("rdv_mav.bench.lockstep", "run_lockstep_suite"),
     "loaded": ("rdv_mav.bench.loaded", "run_loaded_suite"),
     "link": ("rdv_mav.link.bench", "run_link_bench"),
     "scale": ("rdv_mav.bench.scale", "run_scale_bench"),
@@ -129,8 +130,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     else:
         Simulator = FixedStepSimulator
 
-    if args.duration is not None and not args.duration > 0:
-        print(f"rdv-mav simulate: --duration {args.duration}: must be > 0", file=sys.stderr)
+    from rdv_mav.config.scenario import MAX_DURATION_S
+
+    if args.duration is not None and not 0 < args.duration <= MAX_DURATION_S:
+        print(f"rdv-mav simulate: --duration {args.duration}: must be > 0 and <= {MAX_DURATION_S:g} s (one simulated day; "
+              "split a longer study into runs)", file=sys.stderr)  # fmt: skip
         return EXIT_CONFIG
     if args.seed is not None and args.seed < 0:
         print(f"rdv-mav simulate: --seed {args.seed}: must be >= 0", file=sys.stderr)
@@ -153,7 +157,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     prog = Progress("simulate", enabled=not args.quiet)
     prog.phase(f"{sc.n} vehicles, {duration:g} s simulated at {sc.controller.control_rate_hz:g} Hz ({args.engine} engine)")
     try:
-        res = sim.run(args.duration, progress=None if args.quiet else SimProgress(prog))
+        res = sim.run(args.duration, progress=SimProgress(prog))  # quiet: only an ETA over an hour is said
     except KeyboardInterrupt:
         prog.close()
         print("rdv-mav simulate: interrupted, nothing written", file=sys.stderr)
