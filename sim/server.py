@@ -45,6 +45,8 @@ from sim.radio import Radio
 from sim.report import ExitReason, RunFacts, banner, counter_table
 from sim.report import partial_summary as _partial_summary
 from sim.report import summary as _summary
+from sim.sensing import NAME as RELATIVE_POSE
+from sim.sensing import SitlSensing
 from sim.slot import LINKS, Reply, Slot, make_slot, sign_clock_us
 from sim.streams import Streams, statustext
 from sim.transport import Addr, LoopbackTransport, Transport, UdpTransport
@@ -121,6 +123,8 @@ class Sitl:
         self.commands = Commands(self.streams, self.log)
         self.inbox = Inbox(cfg.radio_relay_msgids, self.sign_clock_us)
         self.slots = [make_slot(i, scenario, cfg, self.dist, self.sign_clock_us) for i in range(scenario.n)]
+        # sensing.mode = "relative": each vehicle's onboard relative sensor, sampled once per control tick (sim/sensing.py)
+        self.sensing = SitlSensing(scenario, [s.sysid for s in self.slots], self.tick_s) if scenario.sensing.relative else None
         self.transport: Transport = transport or _udp_transport(cfg, scenario.n)
         if clock == "realtime" and any(cfg.start_on_ground):
             self.t_release = 0.0  # vehicles on the ground are live from boot: scenario time = time since boot
@@ -178,6 +182,9 @@ class Sitl:
                 if slot.links[link]:
                     for name in streams.due(slot, link, t):
                         self._send(slot, Reply(link, streams.emit(slot, link, name, t, t_scn), name))
+        if self.sensing is not None:  # the sensor components' RDV_RELATIVE_POSE, to the bridge like telemetry
+            for slot, data in self.sensing.due(t, self.slots, self.t_release is not None):
+                self._send(slot, Reply("offboard", data, RELATIVE_POSE))
 
     def radio_deliver(self) -> None:
         """The radio's packets due now to their clients (lockstep: into the tick's bundles)."""
@@ -435,6 +442,9 @@ class Sitl:
     def summary(self) -> dict:
         wall = time.perf_counter() - self.wall_start
         wall_since_release = (time.perf_counter() - self.wall_release) if self.wall_release else None
-        return _summary(self._facts(), self.slots, self.radio, disturbances=self.disturbance_params.enabled, t=self.t,
+        out = _summary(self._facts(), self.slots, self.radio, disturbances=self.disturbance_params.enabled, t=self.t,
                         t_release=self.t_release, wall_s=wall, wall_since_release=wall_since_release,
                         boot_unix_s=self.boot_unix_s, gt_rows=self.gt_rows, exit_reason=self.exit_reason)  # fmt: skip
+        if self.sensing is not None:
+            out["sensing"] = self.sensing.summary()
+        return out

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from rdv_mav import logs
-from rdv_mav.bridge import loop, report
+from rdv_mav.bridge import loop, report, sensing
 from rdv_mav.bridge.autopilot import ParamSync, make_adapter
 from rdv_mav.bridge.autopilot.origin import FrameOrigin
 from rdv_mav.bridge.autopilot.params import ParamSet
@@ -199,6 +199,7 @@ class Bridge:
             lockstep=self.lockstep, rate_hz=sc.controller.control_rate_hz if self.lockstep else cfg.telemetry_rate_hz,
             hover_estimate=self.thrust.estimator is not None, phases=self.flight is not None)  # fmt: skip
         self.setup = LinkSetup(self.acks, optional, essential, cfg.retry_s, self.counters)
+        self.relative = sensing.attach(sc, self.i, self.clock, self)  # sensing.mode = "relative" (bridge/sensing.py)
 
     # --- the public seams: the run loop, rdv-mav replay, the fuzz harness and tests drive the bridge by these ---
     def attach(self, ap_ep: Any, nb_ep: Any, tlog: Any) -> None:
@@ -232,6 +233,8 @@ class Bridge:
                     self.inbox.origin_ned = self.origin.offset_ned_m
             elif type(item) is PhaseFrame:
                 self.plink.message(item.frame, item.msgs, item.rx_us)
+            elif type(item) is sensing.RelativePose and self.relative is not None:
+                self.relative.offer(item)
             elif type(item) is LinkEvent:
                 self.event(item.text)
             elif type(item) is ForeignHeartbeat:
@@ -287,7 +290,10 @@ class Bridge:
         return report.partial_summary(self)
 
     def summary(self) -> dict:
-        return report.summary(self)
+        out = report.summary(self)
+        if self.relative is not None:
+            out["sensing"] = self.relative.summary()
+        return out
 
     def save_signing(self) -> None:
         """Realtime: each signer's last timestamp to disk, so the next run starts above it."""

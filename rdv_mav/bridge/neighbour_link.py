@@ -28,6 +28,8 @@ _NB_ID = _NB.id
 _NB_EXTRA = bytes((_NB.crc_extra,))
 _NB_STRUCT = struct.Struct(_NB.unpacker.format)
 _NB_SIZE = _NB_STRUCT.size
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+_Q_IDENTITY: Quat = (1.0, 0.0, 0.0, 0.0)
 DROP_REASONS = ("wrong_source", "not_mavlink2", "not_neighbour_message", "bad_crc", "wrong_sender", "signature")
 
 
@@ -74,6 +76,9 @@ class NeighbourLink:
             verifier.future_window = LOCKSTEP_FUTURE_WINDOW
         self.drops = dict.fromkeys(DROP_REASONS, 0)
         self.accepted = 0
+        # sensing.mode = "relative" (D162): only (u, u_dot), the stamp and the sequence are taken; the absolute
+        # fields are replaced before the table sees them, so nothing absolute can steer (or quarantine) anything
+        self.relative = False
 
     def source(self, addr: tuple[str, int]) -> int | None:
         """The neighbour whose configured address ``addr`` is (0 without an address check), or None
@@ -126,6 +131,8 @@ class NeighbourLink:
         if not (1 <= vid <= len(self.system_ids)) or self.system_ids[vid - 1] != src_sysid or (peer and vid != peer):
             self.drops["wrong_sender"] += 1
             return False
+        if self.relative:
+            pos, vel, q, w = _ZERO3, _ZERO3, _Q_IDENTITY, _ZERO3
         ok = self.table.offer(NeighbourSample(vid, t_us, seq, pos, vel, q, w, u, u_dot), rx_us)
         self.accepted += ok
         return ok

@@ -1,5 +1,5 @@
 <?xml version="1.0"?>
-<!-- rdv-mav dialect: common.xml plus the neighbour link and the bridge's replay record.
+<!-- rdv-mav dialect: common.xml plus the neighbour link, the bridge's replay record and the relative sensor.
      Regenerate rdv_mav/mavlink/rdv_mav_dialect.py with:  python tools/gen_dialect.py
      Message ids 44100-44199 are private to rdv-mav (unused by every dialect pymavlink ships). -->
 <mavlink>
@@ -59,6 +59,28 @@
       <extensions/>
       <field type="uint32_t" name="run_id">The run this message belongs to (bridge.phases.run_id, drawn by `rdv-mav swarm` per realtime run; 0 = not bound to a run). A receiver with a run id drops every message of another.</field>
       <field type="uint8_t" name="land_origin">Who asked for the land in land_seq: 0 = the operator (`rdv-mav land`; relayed when vehicle_id is not 0), j = vehicle j itself.</field>
+    </message>
+    <message id="44103" name="RDV_RELATIVE_POSE">
+      <description>One relative observation by the sending vehicle's onboard sensor (relative sensing, docs/sensing.md): the pose of the observed vehicle in the observer's own FRD body frame, no shared frame involved. Sent by the observer's sensor component (the bundled SITL: MAV_COMP_ID_CAMERA 100, sensing.mode = "relative") with the observer's system id, to its bridge like telemetry; a camera pipeline on a companion computer sends the same message. Never relayed over the neighbour link.</description>
+      <field type="uint64_t" name="time_usec" units="us">Exposure time: when the pose held, on the observer's autopilot clock (time since boot, the clock of ATTITUDE_QUATERNION.time_boot_ms, in µs); not the delivery time.</field>
+      <field type="float" name="x" units="m">Observed vehicle's position relative to the observer, along the observer's body x (forward): R_i^T (x_j - x_i).</field>
+      <field type="float" name="y" units="m">Along the observer's body y (right).</field>
+      <field type="float" name="z" units="m">Along the observer's body z (down).</field>
+      <field type="float[4]" name="q">Relative attitude q_ij = q_i* (x) q_j, unit quaternion (w, x, y, z), Hamilton: rotates the observed vehicle's FRD body coordinates into the observer's (R_ij = R_i^T R_j).</field>
+      <field type="float" name="vx" units="m/s">Relative velocity R_i^T (v_j - v_i), observer's body x; valid when flags bit 0 is set (else 0).</field>
+      <field type="float" name="vy" units="m/s">Relative velocity, observer's body y.</field>
+      <field type="float" name="vz" units="m/s">Relative velocity, observer's body z.</field>
+      <field type="float" name="wx" units="rad/s">Relative angular velocity omega_ij = R_ij omega_j - omega_i in the observer's body frame, x; valid when flags bit 0 is set (else 0).</field>
+      <field type="float" name="wy" units="rad/s">Relative angular velocity, y.</field>
+      <field type="float" name="wz" units="rad/s">Relative angular velocity, z.</field>
+      <field type="float" name="position_std" units="m">1-sigma noise of each position component, isotropic (0: exact).</field>
+      <field type="float" name="attitude_std" units="rad">1-sigma noise of the attitude, a right rotation vector in the observed vehicle's body frame, each component (0: exact).</field>
+      <field type="float" name="velocity_std" units="m/s">1-sigma noise of each relative velocity component (flags bit 0).</field>
+      <field type="float" name="rate_std" units="rad/s">1-sigma noise of each relative angular velocity component (flags bit 0).</field>
+      <field type="uint8_t" name="vehicle_id">Observer's 1-based vehicle id in the scenario.</field>
+      <field type="uint8_t" name="observed_id">Observed vehicle's 1-based vehicle id in the scenario.</field>
+      <field type="uint8_t" name="quality">Detection quality, 0-100 (the ideal sensor: 100); 0: unknown.</field>
+      <field type="uint8_t" name="flags">Bit 0: the twist fields (vx..vz, wx..wz, velocity_std, rate_std) hold a measurement.</field>
     </message>
   </messages>
 </mavlink>

@@ -6319,6 +6319,7 @@ MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_RDV_NEIGHBOUR_STATE = 44100
 MAVLINK_MSG_ID_RDV_BRIDGE_TICK = 44101
 MAVLINK_MSG_ID_RDV_PHASE = 44102
+MAVLINK_MSG_ID_RDV_RELATIVE_POSE = 44103
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6694,6 +6695,69 @@ class MAVLink_rdv_phase_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_rdv_phase_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_rdv_relative_pose_message(MAVLink_message):
+    """
+    One relative observation by the sending vehicle's onboard sensor
+    (relative sensing, docs/sensing.md): the pose of the observed
+    vehicle in the observer's own FRD body frame, no shared frame
+    involved. Sent by the observer's sensor component (the bundled
+    SITL: MAV_COMP_ID_CAMERA 100, sensing.mode = "relative") with the
+    observer's system id, to its bridge like telemetry; a camera
+    pipeline on a companion computer sends the same message. Never
+    relayed over the neighbour link.
+    """
+
+    id = MAVLINK_MSG_ID_RDV_RELATIVE_POSE
+    msgname = "RDV_RELATIVE_POSE"
+    fieldnames = ["time_usec", "x", "y", "z", "q", "vx", "vy", "vz", "wx", "wy", "wz", "position_std", "attitude_std", "velocity_std", "rate_std", "vehicle_id", "observed_id", "quality", "flags"]
+    ordered_fieldnames = ["time_usec", "x", "y", "z", "q", "vx", "vy", "vz", "wx", "wy", "wz", "position_std", "attitude_std", "velocity_std", "rate_std", "vehicle_id", "observed_id", "quality", "flags"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "x": "m", "y": "m", "z": "m", "vx": "m/s", "vy": "m/s", "vz": "m/s", "wx": "rad/s", "wy": "rad/s", "wz": "rad/s", "position_std": "m", "attitude_std": "rad", "velocity_std": "m/s", "rate_std": "rad/s"}
+    native_format = bytearray(b"<QffffffffffffffBBBB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18]
+    lengths = [1, 1, 1, 1, 4, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    crc_extra = 148
+    unpacker = struct.Struct("<Qfff4fffffffffffBBBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, x: float, y: float, z: float, q: Sequence[float], vx: float, vy: float, vz: float, wx: float, wy: float, wz: float, position_std: float, attitude_std: float, velocity_std: float, rate_std: float, vehicle_id: int, observed_id: int, quality: int, flags: int):
+        MAVLink_message.__init__(self, MAVLink_rdv_relative_pose_message.id, MAVLink_rdv_relative_pose_message.msgname)
+        self._fieldnames = MAVLink_rdv_relative_pose_message.fieldnames
+        self._instance_field = MAVLink_rdv_relative_pose_message.instance_field
+        self._instance_offset = MAVLink_rdv_relative_pose_message.instance_offset
+        self.time_usec = time_usec
+        self.x = x
+        self.y = y
+        self.z = z
+        self.q = q
+        self.vx = vx
+        self.vy = vy
+        self.vz = vz
+        self.wx = wx
+        self.wy = wy
+        self.wz = wz
+        self.position_std = position_std
+        self.attitude_std = attitude_std
+        self.velocity_std = velocity_std
+        self.rate_std = rate_std
+        self.vehicle_id = vehicle_id
+        self.observed_id = observed_id
+        self.quality = quality
+        self.flags = flags
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.x, self.y, self.z, self.q[0], self.q[1], self.q[2], self.q[3], self.vx, self.vy, self.vz, self.wx, self.wy, self.wz, self.position_std, self.attitude_std, self.velocity_std, self.rate_std, self.vehicle_id, self.observed_id, self.quality, self.flags), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_rdv_relative_pose_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16772,6 +16836,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_RDV_NEIGHBOUR_STATE: MAVLink_rdv_neighbour_state_message,
     MAVLINK_MSG_ID_RDV_BRIDGE_TICK: MAVLink_rdv_bridge_tick_message,
     MAVLINK_MSG_ID_RDV_PHASE: MAVLink_rdv_phase_message,
+    MAVLINK_MSG_ID_RDV_RELATIVE_POSE: MAVLink_rdv_relative_pose_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17535,6 +17600,74 @@ class MAVLink(object):
 
         """
         self.send(self.rdv_phase_encode(time_usec, start_usec, ready_mask, confirmed_mask, land_seq, vehicle_id, phase, flags, run_id, land_origin), force_mavlink1=force_mavlink1)
+
+    def rdv_relative_pose_encode(self, time_usec: int, x: float, y: float, z: float, q: Sequence[float], vx: float, vy: float, vz: float, wx: float, wy: float, wz: float, position_std: float, attitude_std: float, velocity_std: float, rate_std: float, vehicle_id: int, observed_id: int, quality: int, flags: int) -> MAVLink_rdv_relative_pose_message:
+        """
+        One relative observation by the sending vehicle's onboard sensor
+        (relative sensing, docs/sensing.md): the pose of the observed
+        vehicle in the observer's own FRD body frame, no shared frame
+        involved. Sent by the observer's sensor component (the bundled
+        SITL: MAV_COMP_ID_CAMERA 100, sensing.mode = "relative") with
+        the observer's system id, to its bridge like telemetry; a
+        camera pipeline on a companion computer sends the same
+        message. Never relayed over the neighbour link.
+
+        time_usec                 : Exposure time: when the pose held, on the observer's autopilot clock (time since boot, the clock of ATTITUDE_QUATERNION.time_boot_ms, in µs); not the delivery time. [us] (type:uint64_t)
+        x                         : Observed vehicle's position relative to the observer, along the observer's body x (forward): R_i^T (x_j - x_i). [m] (type:float)
+        y                         : Along the observer's body y (right). [m] (type:float)
+        z                         : Along the observer's body z (down). [m] (type:float)
+        q                         : Relative attitude q_ij = q_i* (x) q_j, unit quaternion (w, x, y, z), Hamilton: rotates the observed vehicle's FRD body coordinates into the observer's (R_ij = R_i^T R_j). (type:float)
+        vx                        : Relative velocity R_i^T (v_j - v_i), observer's body x; valid when flags bit 0 is set (else 0). [m/s] (type:float)
+        vy                        : Relative velocity, observer's body y. [m/s] (type:float)
+        vz                        : Relative velocity, observer's body z. [m/s] (type:float)
+        wx                        : Relative angular velocity omega_ij = R_ij omega_j - omega_i in the observer's body frame, x; valid when flags bit 0 is set (else 0). [rad/s] (type:float)
+        wy                        : Relative angular velocity, y. [rad/s] (type:float)
+        wz                        : Relative angular velocity, z. [rad/s] (type:float)
+        position_std              : 1-sigma noise of each position component, isotropic (0: exact). [m] (type:float)
+        attitude_std              : 1-sigma noise of the attitude, a right rotation vector in the observed vehicle's body frame, each component (0: exact). [rad] (type:float)
+        velocity_std              : 1-sigma noise of each relative velocity component (flags bit 0). [m/s] (type:float)
+        rate_std                  : 1-sigma noise of each relative angular velocity component (flags bit 0). [rad/s] (type:float)
+        vehicle_id                : Observer's 1-based vehicle id in the scenario. (type:uint8_t)
+        observed_id               : Observed vehicle's 1-based vehicle id in the scenario. (type:uint8_t)
+        quality                   : Detection quality, 0-100 (the ideal sensor: 100); 0: unknown. (type:uint8_t)
+        flags                     : Bit 0: the twist fields (vx..vz, wx..wz, velocity_std, rate_std) hold a measurement. (type:uint8_t)
+
+        """
+        return MAVLink_rdv_relative_pose_message(time_usec, x, y, z, q, vx, vy, vz, wx, wy, wz, position_std, attitude_std, velocity_std, rate_std, vehicle_id, observed_id, quality, flags)
+
+    def rdv_relative_pose_send(self, time_usec: int, x: float, y: float, z: float, q: Sequence[float], vx: float, vy: float, vz: float, wx: float, wy: float, wz: float, position_std: float, attitude_std: float, velocity_std: float, rate_std: float, vehicle_id: int, observed_id: int, quality: int, flags: int, force_mavlink1: bool = False) -> None:
+        """
+        One relative observation by the sending vehicle's onboard sensor
+        (relative sensing, docs/sensing.md): the pose of the observed
+        vehicle in the observer's own FRD body frame, no shared frame
+        involved. Sent by the observer's sensor component (the bundled
+        SITL: MAV_COMP_ID_CAMERA 100, sensing.mode = "relative") with
+        the observer's system id, to its bridge like telemetry; a
+        camera pipeline on a companion computer sends the same
+        message. Never relayed over the neighbour link.
+
+        time_usec                 : Exposure time: when the pose held, on the observer's autopilot clock (time since boot, the clock of ATTITUDE_QUATERNION.time_boot_ms, in µs); not the delivery time. [us] (type:uint64_t)
+        x                         : Observed vehicle's position relative to the observer, along the observer's body x (forward): R_i^T (x_j - x_i). [m] (type:float)
+        y                         : Along the observer's body y (right). [m] (type:float)
+        z                         : Along the observer's body z (down). [m] (type:float)
+        q                         : Relative attitude q_ij = q_i* (x) q_j, unit quaternion (w, x, y, z), Hamilton: rotates the observed vehicle's FRD body coordinates into the observer's (R_ij = R_i^T R_j). (type:float)
+        vx                        : Relative velocity R_i^T (v_j - v_i), observer's body x; valid when flags bit 0 is set (else 0). [m/s] (type:float)
+        vy                        : Relative velocity, observer's body y. [m/s] (type:float)
+        vz                        : Relative velocity, observer's body z. [m/s] (type:float)
+        wx                        : Relative angular velocity omega_ij = R_ij omega_j - omega_i in the observer's body frame, x; valid when flags bit 0 is set (else 0). [rad/s] (type:float)
+        wy                        : Relative angular velocity, y. [rad/s] (type:float)
+        wz                        : Relative angular velocity, z. [rad/s] (type:float)
+        position_std              : 1-sigma noise of each position component, isotropic (0: exact). [m] (type:float)
+        attitude_std              : 1-sigma noise of the attitude, a right rotation vector in the observed vehicle's body frame, each component (0: exact). [rad] (type:float)
+        velocity_std              : 1-sigma noise of each relative velocity component (flags bit 0). [m/s] (type:float)
+        rate_std                  : 1-sigma noise of each relative angular velocity component (flags bit 0). [rad/s] (type:float)
+        vehicle_id                : Observer's 1-based vehicle id in the scenario. (type:uint8_t)
+        observed_id               : Observed vehicle's 1-based vehicle id in the scenario. (type:uint8_t)
+        quality                   : Detection quality, 0-100 (the ideal sensor: 100); 0: unknown. (type:uint8_t)
+        flags                     : Bit 0: the twist fields (vx..vz, wx..wz, velocity_std, rate_std) hold a measurement. (type:uint8_t)
+
+        """
+        self.send(self.rdv_relative_pose_encode(time_usec, x, y, z, q, vx, vy, vz, wx, wy, wz, position_std, attitude_std, velocity_std, rate_std, vehicle_id, observed_id, quality, flags), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -5,7 +5,8 @@ parsed (links.AutopilotAuthority), the realtime neighbour socket's peer addresse
 signing (each link its own keys), the fast struct decoder for the hot messages or pymavlink for the
 rest, then the sender: our autopilot (system id, component 1, believed only from the locked
 address), a graph neighbour (RDV_NEIGHBOUR_STATE into the neighbour table through
-:class:`~rdv_mav.bridge.neighbour_link.NeighbourLink`), RDV_PHASE, or somebody else. Every frame is
+:class:`~rdv_mav.bridge.neighbour_link.NeighbourLink`), RDV_PHASE, our own sensor component's
+RDV_RELATIVE_POSE (``sensing.mode = "relative"``: handed up as a :class:`RelativePose`), or somebody else. Every frame is
 logged to the tlog as received, garbage truncated (D70).
 
 Owns: the receive-side counters it is handed, the own-telemetry checks (D70) and writing the own
@@ -30,6 +31,7 @@ from rdv_mav.bridge.neighbour_link import NeighbourLink
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.fastcodec import FastDecoder, msgid_v2, split_frames
 from rdv_mav.mavlink.parse import parse_datagram
+from rdv_mav.mavlink.relative_pose import fields_of as relative_pose_fields
 from rdv_mav.mavlink.signing import LOCKSTEP_FUTURE_WINDOW, Verifier
 
 Addr = tuple[str, int]
@@ -43,7 +45,8 @@ AP_MESSAGES = frozenset(("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT", "TIMESYNC", "
                          "HIGHRES_IMU"))  # fmt: skip
 FACT_TYPES = ("SYS_STATUS", "HOME_POSITION", "EXTENDED_SYS_STATE", "EKF_STATUS_REPORT")  # the flight phases' facts
 _FAST = FastDecoder([mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLink_local_position_ned_message,
-                     mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message])  # fmt: skip
+                     mavlink.MAVLink_system_time_message, mavlink.MAVLink_rdv_neighbour_state_message,
+                     mavlink.MAVLink_rdv_relative_pose_message])  # fmt: skip
 
 
 # --- what comes out --------------------------------------------------------------------------------
@@ -85,7 +88,18 @@ class PhaseFrame:
     rx_us: int
 
 
-Inbound = ApMessage | TickMarker | ForeignHeartbeat | LinkEvent | PhaseFrame
+@dataclass(frozen=True, slots=True)
+class RelativePose:
+    """An RDV_RELATIVE_POSE of our own system (relative mode): its fields in wire order
+    (rdv_mav/mavlink/relative_pose.py), its receive time on the neighbour clock and the newest autopilot
+    time then (µs), from which rdv_mav/bridge/sensing.py puts its exposure on the control clock."""
+
+    fields: tuple
+    rx_us: int
+    ap_us: int
+
+
+Inbound = ApMessage | TickMarker | ForeignHeartbeat | LinkEvent | PhaseFrame | RelativePose
 
 
 # --- the autopilot link's health -------------------------------------------------------------------
@@ -152,6 +166,7 @@ class Inbox:
         self.vid_of_sysid = vid_of_sysid
         self.phases = phases  # bridge.phases: RDV_PHASE and the phases' facts are taken
         self.phase_admits = phase_admits  # realtime: which addresses may send RDV_PHASE
+        self.relative = False  # sensing.mode = "relative": our sensor component's RDV_RELATIVE_POSE is taken
         self.health = LinkHealth()
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
@@ -330,7 +345,15 @@ class Inbox:
         o.pos_time_boot_ms = t_ms
         o.t_pos_us = self.clock.sample_us(t_ms)
 
-    def _fast(self, fast: tuple, addr: Addr | None, origin: str) -> TickMarker | None:
+    def _relative_pose(self, f: tuple, src: int) -> RelativePose | None:
+        """Our own system's observation (any component: the SITL's sensor is 100, a companion pipeline
+        may be another), relative mode only; the rest is counted and dropped."""
+        if not self.relative or src != self.sysid:
+            self.counters["rx_relative_pose_ignored"] = self.counters.get("rx_relative_pose_ignored", 0) + 1
+            return None
+        return RelativePose(f, self.clock.neighbour_rx_us(), 1000 * self.clock.ap_time_ms)
+
+    def _fast(self, fast: tuple, addr: Addr | None, origin: str) -> Inbound | None:
         """The hot messages, decoded by struct (same semantics as the pymavlink path below). Link events
         it causes wait in ``_events`` (the caller hands them up before the tick marker)."""
         name, f, src, comp = fast
@@ -341,6 +364,8 @@ class Inbox:
                 self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
                                       (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16])  # fmt: skip
             return None
+        if name == "RDV_RELATIVE_POSE":
+            return self._relative_pose(f, src)
         if src != self.sysid or comp != 1 or not self._from_autopilot(addr, False):
             return None
         if name != "SYSTEM_TIME" and not own_sample_ok(name == "ATTITUDE_QUATERNION", f[1:8], self.meas.table.limits):
@@ -375,6 +400,11 @@ class Inbox:
                 if self._neighbour_allowed(origin):
                     self._offer_neighbour(src, m.vehicle_id, m.time_usec, m.seq, (m.x, m.y, m.z), (m.vx, m.vy, m.vz),
                                           tuple(m.q), (m.rollspeed, m.pitchspeed, m.yawspeed), m.u, m.u_dot)  # fmt: skip
+                continue
+            if t == "RDV_RELATIVE_POSE":
+                item = self._relative_pose(relative_pose_fields(m), src)
+                if item is not None:
+                    yield item
                 continue
             if src != self.sysid or m.get_srcComponent() != 1:
                 if t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != MAV_TYPE_GCS \

@@ -26,6 +26,9 @@ class ControlTick:
         self.torque_mode = torque_mode
         self.counters = counters
         self.u_N, self.u_dot_Nps = 0.0, 0.0
+        # the controller input at an instant: the measurement layer's (shared frame), or relative mode's
+        # (rdv_mav/bridge/sensing.py), both ``t_us -> (LocalInput, [(id, seq, fade)])``
+        self.build = meas.build
 
     def compute(self, t_us: int) -> TickResult:
         """At ``t_us`` (the shared clock, µs). Without own telemetry yet, the hover setpoint (``ready`` False)."""
@@ -35,7 +38,7 @@ class ControlTick:
         stamps = (o.att_time_boot_ms, o.pos_time_boot_ms)
         if not o.ready:
             return TickResult(rates, thrust, torque, 0, (), self.u_N, self.u_dot_Nps, *stamps, False)
-        inp, used = self.meas.build(t_us)
+        inp, used = self.build(t_us)
         if self.anchor is not None:  # the ABSOLUTE group anchor: own position and velocity, shared frame
             inp = self.anchor.attach(inp, o.position_m, o.velocity_mps, quat_to_rot(o.q))
         out = self.ctrl.compute(inp)

@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 from rdv_mav.bridge.guard import FLAG_OFFBOARD, FLAG_SENT
 from rdv_mav.bridge.link.outbox import Outbox
-from rdv_mav.bridge.measurement import BridgeMeasurement
+from rdv_mav.bridge.measurement import BridgeMeasurement, OwnState
 from rdv_mav.bridge.supervisor.entry import EntryPlan, Phase
 from rdv_mav.bridge.tick.control import ControlTick
 from rdv_mav.bridge.tick.control_time import ControlClock
@@ -29,6 +29,7 @@ from rdv_mav.bridge.tick.thrust import ThrustMap
 from rdv_mav.bridge.timesync import TimeSync
 
 ZERO3 = (0.0, 0.0, 0.0)
+NO_STATE = OwnState()  # relative mode's RDV_NEIGHBOUR_STATE: position, velocity, rates 0, attitude identity (D162)
 
 
 class StallGate:
@@ -78,6 +79,7 @@ class TickIO:
         self.outbox, self.stats, self.control_clock, self.timesync = outbox, stats, control_clock, timesync
         self.stall, self.counters = stall, counters
         self.announce: Callable[[float], None] | None = None  # bridge.phases: RDV_PHASE into the tick's datagram
+        self.share_state = True  # False in relative mode: the neighbour link carries only (u, u_dot), stamp, flags
         self._hb_second = -1
 
     def begin(self, t_us: int, t_ms: int) -> TickStart | None:
@@ -108,7 +110,7 @@ class TickIO:
                     self.outbox.heartbeat()
             o = self.meas.own
             c = self.control
-            self.outbox.neighbour_state(t_us, o, c.u_N, c.u_dot_Nps, self.vid, 1 if entry.phase == Phase.RUN else 0)
+            self.outbox.neighbour_state(t_us, o if self.share_state else NO_STATE, c.u_N, c.u_dot_Nps, self.vid, 1 if entry.phase == Phase.RUN else 0)
             if self.announce is not None and self.lockstep:
                 self.announce(t_ms / 1000.0)  # in the tick's datagram: lockstep delivery stays on the tick grid
             if entry.commanding():
