@@ -14,13 +14,16 @@ a neighbour never heard over the link has weight 0.
 
 Clocks: the estimator runs in seconds on the control clock (lockstep: the SITL's time since boot;
 realtime: Unix time minus the first control instant, so doubles keep µs). An observation's exposure
-(µs on the observer's autopilot clock) is used as is in lockstep; in realtime it becomes the receive
-time minus its age on the autopilot clock (newest autopilot time seen minus the exposure, at least 0).
+(µs on the observer's autopilot clock) is used as is in lockstep; in realtime it is shifted by the
+smallest ``receive time - exposure`` of the last :data:`OFFSET_WINDOW` observations (a minimum-delay
+clock offset, D164): the exposures keep their spacing on the sender's clock, whatever the delivery
+jitter or a burst of observations sent late.
 :func:`attach` does the wiring into the bridge's parts. No I/O.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -33,6 +36,9 @@ from rdv_mav.geometry import quat_to_rot
 from rdv_mav.mavlink import relative_pose
 from rdv_mav.measurement.relative import build_relative_input, up_from_attitude
 from rdv_mav.sensing import Observation, RelativeEstimator
+
+OFFSET_WINDOW = 32  # observations the realtime clock offset is the minimum over (~64 ms for 2 neighbours at 250 Hz)
+PENDING_MAX = 4096  # observations kept for the next tick (before the first tick: the newest only)
 
 
 class RelativeMode:
@@ -48,10 +54,11 @@ class RelativeMode:
         self.clock = clock
         self.u_own = u_own
         self.est = RelativeEstimator(self.ids, self.spec.estimator)
-        self.pending: list[Observation] = []
+        self.pending: deque[Observation] = deque(maxlen=PENDING_MAX)
+        self.offsets_us: deque[int] = deque(maxlen=OFFSET_WINDOW)
         self.epoch_us: int | None = 0 if clock.lockstep else None
         self.t_prev: float | None = None
-        self.counts = {"received": 0, "invalid": 0, "wrong_observer": 0, "future": 0}
+        self.counts = {"received": 0, "invalid": 0, "wrong_observer": 0}
         # per neighbour: ticks fully in use (weight 1), fading (0 < w < 1), out (w = 0), and the oldest estimate used
         self.ticks = {j: [0, 0, 0] for j in self.ids}
         self.max_age_s = dict.fromkeys(self.ids, 0.0)
@@ -70,13 +77,10 @@ class RelativeMode:
         if f[18] != self.vid:  # not observed by this vehicle
             self.counts["wrong_observer"] += 1
             return
-        if self.clock.lockstep:
-            exposure_us = int(f[0])
-        else:
-            age_us = item.ap_us - int(f[0])
-            if age_us < 0:
-                self.counts["future"] += 1
-            exposure_us = item.rx_us - max(age_us, 0)
+        exposure_us = int(f[0])
+        if not self.clock.lockstep:  # the sender's clock onto ours: the minimum delay seen recently
+            self.offsets_us.append(item.rx_us - exposure_us)
+            exposure_us += min(self.offsets_us)
         self.counts["received"] += 1
         self.pending.append(relative_pose.observation(f, self._s(exposure_us), self._s(item.rx_us)))
 
@@ -94,9 +98,11 @@ class RelativeMode:
         for j, nb in zip(self.ids, latest):
             if nb is not None:
                 est.neighbour_thrust(j, self._s(nb.t_us), nb.u)
-        pending, self.pending = self.pending, []
-        for obs in pending:
-            est.observe(obs)
+        keep = t - self.spec.estimator.buffer_s  # older than the gyro history: not filtered
+        while self.pending:
+            obs = self.pending.popleft()
+            if obs.t_exposure_s >= keep:
+                est.observe(obs)
         estimates = est.estimates(t)
         thrusts = [(0.0, 0.0) if nb is None else (nb.u, nb.u_dot) for nb in latest]
         p = self.spec.estimator

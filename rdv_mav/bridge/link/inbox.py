@@ -91,12 +91,11 @@ class PhaseFrame:
 @dataclass(frozen=True, slots=True)
 class RelativePose:
     """An RDV_RELATIVE_POSE of our own system (relative mode): its fields in wire order
-    (rdv_mav/mavlink/relative_pose.py), its receive time on the neighbour clock and the newest autopilot
-    time then (µs), from which rdv_mav/bridge/sensing.py puts its exposure on the control clock."""
+    (rdv_mav/mavlink/relative_pose.py) and its receive time on the neighbour clock (µs), from which
+    rdv_mav/bridge/sensing.py puts its exposure on the control clock."""
 
     fields: tuple
     rx_us: int
-    ap_us: int
 
 
 Inbound = ApMessage | TickMarker | ForeignHeartbeat | LinkEvent | PhaseFrame | RelativePose
@@ -351,7 +350,7 @@ class Inbox:
         if not self.relative or src != self.sysid:
             self.counters["rx_relative_pose_ignored"] = self.counters.get("rx_relative_pose_ignored", 0) + 1
             return None
-        return RelativePose(f, self.clock.neighbour_rx_us(), 1000 * self.clock.ap_time_ms)
+        return RelativePose(f, self.clock.neighbour_rx_us())
 
     def _fast(self, fast: tuple, addr: Addr | None, origin: str) -> Inbound | None:
         """The hot messages, decoded by struct (same semantics as the pymavlink path below). Link events
