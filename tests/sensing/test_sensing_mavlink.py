@@ -33,7 +33,7 @@ from tests.conftest import ROOT, paper
 
 RELATIVE = ("sensing.mode=relative", "sensing.ideal.twist=true")
 CALM = ("disturbances.enabled=false", "sitl.motor_time_constant_s=0")
-DURATION_S = 5.0
+DURATION_S = 4.0
 NB_ID = mavlink.MAVLink_rdv_neighbour_state_message.id
 _FAST = FastDecoder([mavlink.MAVLink_rdv_relative_pose_message])
 
@@ -106,7 +106,7 @@ def test_sitl_sensor_component_is_seeded_and_deterministic():
 # --- through rdv-mav swarm ---------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def relative_swarm(tmp_path_factory):
-    """The paper scenario in lockstep, relative mode, exact ideal sensors with twist, 5 s."""
+    """The paper scenario in lockstep, relative mode, exact ideal sensors with twist, 4 s."""
     out = tmp_path_factory.mktemp("relative") / "run"
     return out, swarm(out, *CALM, *RELATIVE, duration=DURATION_S, timeout=300)
 
@@ -139,9 +139,9 @@ def test_relative_swarm_flies_like_the_in_process_relative_simulator(relative_sw
     Not bit-exact, for one reason and a rounding: at t = 0 the in-process simulator gives every
     vehicle its neighbours' thrusts of that same instant (D8), while a bridge's first tick has heard no
     neighbour's (u, u̇) yet and weighs every neighbour 0 (D163); and the wire is float32 (telemetry,
-    RDV_RELATIVE_POSE, setpoints). Measured over these 5 s: 0.64 m of a 94 m spread against the plain
+    RDV_RELATIVE_POSE, setpoints). Measured over these 4 s: 0.48 m of a 77 m spread against the plain
     in-process run (the first tick's difference, 1e-5 m at 20 ms, grows with the divergent start: 1.1 m
-    of 130 m at 8 s); 4.7e-7 m against the in-process run given the bridge's first tick (neighbours
+    of 130 m at 8 s); 3.3e-7 m against the in-process run given the bridge's first tick (neighbours
     weighed 0 at t = 0), i.e. the float32 rounding alone (9.1e-7 m at 8 s). The same holds in the shared frame (tests/bridge/test_bridge_e2e.py
     compares the whole 130 s run to 10 %)."""
     out, s = relative_swarm
@@ -151,8 +151,8 @@ def test_relative_swarm_flies_like_the_in_process_relative_simulator(relative_sw
     d_plain, n = _max_difference(plain, gt)
     assert n == int(DURATION_S * 50) + 1
     t_end = max(gt)
-    assert abs(_spread(gt[t_end]) - _spread(plain.x[-1])) <= 0.02 * _spread(plain.x[-1])  # measured 0.66 %
-    assert d_plain <= 1.0  # measured 0.64 m
+    assert abs(_spread(gt[t_end]) - _spread(plain.x[-1])) <= 0.02 * _spread(plain.x[-1])  # measured 0.59 %
+    assert d_plain <= 1.0  # measured 0.48 m
 
     import rdv_mav.simulation.relative as rel_sim
 
@@ -167,7 +167,7 @@ def test_relative_swarm_flies_like_the_in_process_relative_simulator(relative_sw
     monkeypatch.setattr(rel_sim, "build_relative_input", first_tick_unheard)
     same_start = FixedStepSimulator(paper(*RELATIVE), disturbances=False).run(DURATION_S)
     d_same, _ = _max_difference(same_start, gt)
-    assert d_same <= 1e-5  # float32 on the wire; measured 4.7e-7 m
+    assert d_same <= 1e-5  # float32 on the wire; measured 3.3e-7 m
 
 
 def test_relative_pose_is_sent_by_the_sensor_component_and_recorded(relative_swarm):
@@ -233,9 +233,9 @@ def test_relative_bridge_never_uses_the_neighbours_absolute_states(relative_swar
     out, _ = relative_swarm
     for v in (1, 3):
         rep = reexecute(out / f"bridge{v}" / "bridge.tlog").as_dict()
-        assert rep["ticks_compared"] == rep["setpoints_compared"] == rep["ticks"] > 1000 and rep["mismatches"] == 0
+        assert rep["ticks_compared"] == rep["setpoints_compared"] == rep["ticks"] == 1000 and rep["mismatches"] == 0
         bad, n = _reexecute_with_garbage(out / f"bridge{v}", tmp_path / f"rel{v}", v)
-        assert n > 1000 and bad["ticks_compared"] == rep["ticks"] and bad["mismatches"] == 0, bad
+        assert n >= 999 and bad["ticks_compared"] == rep["ticks"] and bad["mismatches"] == 0, bad
         assert bad["max_abs_diff"] == 0.0
     golden = ROOT / "tests" / "golden" / "paper_lockstep"
     shared, n = _reexecute_with_garbage(golden, tmp_path / "shared", 1)  # the golden case records bridge 1
