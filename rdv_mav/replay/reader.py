@@ -11,7 +11,8 @@ everything it skips is counted in :class:`ReadStats` by reason.
 
 Message table: pymavlink's ``all`` dialect (common, ardupilotmega, ASLUAV, ... : every message
 set pymavlink ships) overlaid with the rdv-mav dialect (``rdv_mav/mavlink/rdv_mav.xml``: common +
-RDV_NEIGHBOUR_STATE 44100, RDV_BRIDGE_TICK 44101). The two agree on every id they share (tested).
+RDV_NEIGHBOUR_STATE 44100, RDV_BRIDGE_TICK 44101, RDV_PHASE 44102, RDV_RELATIVE_POSE 44103). The two agree
+on every id they share (tested).
 """
 
 from __future__ import annotations
