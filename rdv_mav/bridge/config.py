@@ -208,6 +208,12 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
     except ConfigError as e:
         raise ConfigError(f"{sc.source}: {e}") from None
     t.done()
+    _check(sc, cfg)
+    return cfg
+
+
+def _check(sc: Scenario, cfg: BridgeConfig) -> None:
+    """The checks across keys (and against the scenario) that no single key's bounds can make."""
     if not cfg.fade_start_s < cfg.fade_end_s:
         raise ConfigError(f"{sc.source}: bridge.fade_start_s = {cfg.fade_start_s:g}: must be < bridge.fade_end_s = {cfg.fade_end_s:g}")
     if not cfg.thrust_min < cfg.thrust_max <= 1.0:
@@ -228,4 +234,3 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
     if cfg.phases.enabled and sc.n > MAX_VEHICLES:
         raise ConfigError(f"{sc.source}: bridge.phases.enabled: at most {MAX_VEHICLES} vehicles (RDV_PHASE's masks), "
                           f"the scenario has {sc.n}")  # fmt: skip
-    return cfg
