@@ -370,6 +370,13 @@ class BridgeMeasurement:
         if self.safety is not None or self.heading:
             inp = inp._replace(R_own=meas[0].R if self.heading else None,
                                others=self._others(t_us, meas[0]) if self.safety is not None else ())  # fmt: skip
+            if self.safety is not None and inp.v_own_body is None:
+                # the guard's speed envelope needs the own velocity (D145); the consensus reads
+                # v_own_body only with drift removal on
+                R, v = meas[0].R, own.velocity_mps
+                inp = inp._replace(v_own_body=(R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
+                                               R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
+                                               R[2] * v[0] + R[5] * v[1] + R[8] * v[2]))  # fmt: skip
         return inp, used
 
     def _others(self, t_us: int, me: AbsoluteMeasurement) -> tuple[SafetyNeighbour, ...]:

@@ -118,6 +118,7 @@ class SeparationSpec:
     gamma_per_s: float
     max_speed_mps: float  # v_max of a stale vehicle's ball
     stale_after_s: float  # older data: a ball around the last report, not a cooperating neighbour
+    speed_margin_mps: float = 0.5  # the guard keeps the own speed this far below the fence's maximum (D145)
 
     @property
     def turn_time_s(self) -> float:
@@ -479,7 +480,7 @@ def _separation(t: Table, model: VehicleModel, g: float, c: ControllerSpec, weig
     (docs/separation.md, D60-D62)."""
     if not t.boolean("enabled", False):
         for k in ("min_distance_m", "margin_m", "brake_accel_mps2", "max_accel_mps2", "turn_accel_mps2",
-                  "max_body_rate_radps", "latency_s", "gamma_per_s", "max_speed_mps", "stale_after_s"):  # fmt: skip
+                  "max_body_rate_radps", "latency_s", "gamma_per_s", "max_speed_mps", "stale_after_s", "speed_margin_mps"):  # fmt: skip
             if t.has(k):
                 t.raw(k)
         t.done()
@@ -508,6 +509,7 @@ def _separation(t: Table, model: VehicleModel, g: float, c: ControllerSpec, weig
         gamma_per_s=t.number("gamma_per_s", 1.0, gt=0.0),
         max_speed_mps=t.number("max_speed_mps", 10.0, gt=0.0),
         stale_after_s=t.number("stale_after_s", 0.1, gt=0.0),
+        speed_margin_mps=t.number("speed_margin_mps", 0.5, ge=0.0),
     )
     t.done()
     return spec

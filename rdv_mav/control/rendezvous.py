@@ -64,7 +64,7 @@ class RendezvousController:
         if self.separation is not None:
             # the guard moves T_d only; Ṫ_d, T̈_d stay the nominal's (its own derivative is not
             # computed: the thrust-direction error turns the vehicle), u̇ is re-projected (D61)
-            g = self.last_guard = filter_thrust(self.separation, T, inp.up_body, inp.others)
+            g = self.last_guard = filter_thrust(self.separation, T, inp.up_body, inp.others, inp.v_own_body)
             if g.active:
                 T = g.T_d
                 u = math.sqrt(T[0] * T[0] + T[1] * T[1] + T[2] * T[2])

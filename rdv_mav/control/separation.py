@@ -30,6 +30,12 @@ fallback; pure floats, no solver).
 When the nominal command satisfies every constraint it passes unchanged: far from everyone the
 law is the paper's.
 
+The speed envelope (opt-in, ``speed_limit_mps``; D145): with the own velocity ``v`` (body frame)
+the barrier ``h_v = V² - ‖v‖²`` gives one more half-space, ``v̂·a ≤ γ_v (V² - ‖v‖²) / (2 ‖v‖)``,
+so the commanded motion never leaves ``‖v‖ ≤ V``. It has priority: when the pairs' constraints
+cannot all be met within it (a stale ball that grows faster than ``V`` has swallowed the vehicle)
+the command is the least violation of the pairs projected into the envelope, counted infeasible.
+
 Pure: no clock, no I/O. Frames: every vector is in vehicle i's FRD body frame (a rotation
 preserves the projection, so no heading is needed).
 """
@@ -77,6 +83,9 @@ class SeparationParams(NamedTuple):
         turn_time_s: ``τ``, the time to turn the thrust (π / max body rate plus latency).
         gamma_per_s: ``γ`` of ``ḣ ≥ -γ h``.
         mass_kg, gravity_mps2: the vehicle model of the outer loop.
+        speed_limit_mps: ``V``, the own speed the filtered command keeps (the envelope's maximum
+            speed less a margin, D145); ``inf`` (the default) leaves the speed alone.
+        speed_gamma_per_s: ``γ_v`` of the speed barrier ``ḣ_v ≥ -γ_v h_v``.
     """
 
     min_distance_m: float
@@ -87,6 +96,8 @@ class SeparationParams(NamedTuple):
     gamma_per_s: float
     mass_kg: float
     gravity_mps2: float
+    speed_limit_mps: float = math.inf
+    speed_gamma_per_s: float = 2.0
 
 
 class FilterResult(NamedTuple):
@@ -97,6 +108,7 @@ class FilterResult(NamedTuple):
     constraints: int  # constraints that bound the command (nominal violated them)
     feasible: bool  # the projection satisfies every constraint (to 1e-6 m/s²)
     min_h_m: float  # the smallest barrier value over the pairs (inf without any)
+    speed_limited: bool = False  # the speed envelope's half-space bound the command (D145)
 
 
 def pair_barrier(p: SeparationParams, x: Vec3, v: Vec3, rho: float, rho_dot: float, rho_ddot: float,
@@ -138,8 +150,24 @@ _ITERATIONS = 200
 _TOL = 1e-6
 
 
-def filter_thrust(p: SeparationParams, T_d: Vec3, up_body: Vec3, others: tuple[SafetyNeighbour, ...]) -> FilterResult:
-    """The guard: ``T_d`` (N, body frame) projected so that every pair keeps ``ḣ ≥ -γ h``."""
+def speed_halfspace(p: SeparationParams, v_own_body: Vec3 | None) -> tuple[float, float, float, float] | None:
+    """The speed envelope's half-space ``v̂·a ≤ γ_v (V² - ‖v‖²) / (2 ‖v‖)`` (``ḣ_v ≥ -γ_v h_v`` for
+    ``h_v = V² - ‖v‖²``, ``ḣ_v = -2 v·a``), or None (no limit, no velocity, or at rest)."""
+    V = p.speed_limit_mps
+    if v_own_body is None or not math.isfinite(V):
+        return None
+    v0, v1, v2 = v_own_body
+    s = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    if s < 1e-9:
+        return None
+    return (v0 / s, v1 / s, v2 / s, p.speed_gamma_per_s * (V * V - s * s) / (2.0 * s))
+
+
+def filter_thrust(p: SeparationParams, T_d: Vec3, up_body: Vec3, others: tuple[SafetyNeighbour, ...],
+                  v_own_body: Vec3 | None = None) -> FilterResult:  # fmt: skip
+    """The guard: ``T_d`` (N, body frame) projected so that every pair keeps ``ḣ ≥ -γ h`` and, with
+    ``p.speed_limit_mps`` and ``v_own_body`` (the own velocity, m/s, body frame), the own speed
+    stays within the envelope (module docstring)."""
     m, g = p.mass_kg, p.gravity_mps2
     ux, uy, uz = up_body
     a0 = (T_d[0] / m - g * ux, T_d[1] / m - g * uy, T_d[2] / m - g * uz)
@@ -159,13 +187,38 @@ def filter_thrust(p: SeparationParams, T_d: Vec3, up_body: Vec3, others: tuple[S
         # b >= a_cap is implied by the bound ‖a‖ <= a_cap and left out
         if b < cap:
             halfspaces.append((n[0], n[1], n[2], b))
+    sp = speed_halfspace(p, v_own_body)
+    if sp is not None and sp[3] >= cap:
+        sp = None  # implied by ‖a‖ <= a_cap
     if not active:
-        return FilterResult(T_d, False, 0, True, min_h)
+        if sp is None or _dot(sp, a0) <= sp[3]:
+            return FilterResult(T_d, False, 0, True, min_h)
+        a = _project(a0, halfspaces + [sp], cap)
+        return _result(p, a, halfspaces + [sp], sp, 1, min_h, up_body)
     a = _project(a0, halfspaces, cap)
-    worst = max((h[0] * a[0] + h[1] * a[1] + h[2] * a[2] - h[3] for h in halfspaces), default=0.0)
+    if sp is None or _dot(sp, a) <= sp[3]:
+        return _result(p, a, halfspaces, None, active, min_h, up_body)
+    # the pairs' projection leaves the envelope: the envelope is one more constraint, and it has
+    # priority (D145): if no command meets them all, the least violation projected into it
+    hs = halfspaces + [sp]
+    a = _project(a0, hs, cap)
+    if _dot(sp, a) > sp[3] + _TOL:
+        a = _project(a, [sp], cap)
+    return _result(p, a, hs, sp, active + 1, min_h, up_body)
+
+
+def _dot(h: tuple[float, float, float, float], a: Vec3) -> float:
+    return h[0] * a[0] + h[1] * a[1] + h[2] * a[2]
+
+
+def _result(p: SeparationParams, a: Vec3, halfspaces: list[tuple[float, float, float, float]],
+            sp: tuple[float, float, float, float] | None, active: int, min_h: float, up_body: Vec3) -> FilterResult:  # fmt: skip
+    """The filter's answer for the acceleration ``a``: ``T_d`` and its feasibility."""
+    m, g = p.mass_kg, p.gravity_mps2
+    worst = max((_dot(h, a) - h[3] for h in halfspaces), default=0.0)
     feasible = worst <= _TOL and a[0] * a[0] + a[1] * a[1] + a[2] * a[2] <= p.max_accel_mps2**2 * (1 + 1e-9) + _TOL
-    T = (m * (a[0] + g * ux), m * (a[1] + g * uy), m * (a[2] + g * uz))
-    return FilterResult(T, True, active, feasible, min_h)
+    T = (m * (a[0] + g * up_body[0]), m * (a[1] + g * up_body[1]), m * (a[2] + g * up_body[2]))
+    return FilterResult(T, True, active, feasible, min_h, sp is not None and _dot(sp, a) >= sp[3] - 1e-9)
 
 
 def _project(a0: Vec3, halfspaces: list[tuple[float, float, float, float]], cap: float) -> Vec3:

@@ -349,4 +349,6 @@ def _bridge_digest(b: dict) -> dict:
             "time_in_offboard_s": b.get("time_in_offboard_s"), "guard": b.get("guard"), "partial": bool(b.get("partial")),
             "separation_active_ticks": c.get("separation_active_ticks"),
             "separation_infeasible_ticks": c.get("separation_infeasible_ticks"),
+            **({"separation_speed_limited_ticks": c["separation_speed_limited_ticks"]}
+               if "separation_speed_limited_ticks" in c else {}),  # the guard's speed envelope bound (D145)
             **({"demand": b["demand"]} if "demand" in b else {})}  # fmt: skip

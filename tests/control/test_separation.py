@@ -293,3 +293,85 @@ def test_exact_projection_agrees_with_a_long_dykstra_run():
         assert np.linalg.norm(fast) <= 4.0 * (1 + 1e-6)
         assert np.linalg.norm(np.array(fast) - np.array(slow)) < 1e-3, (a0, hs, fast, slow)
         assert np.linalg.norm(np.array(fast) - a0) <= np.linalg.norm(np.array(slow) - a0) + 1e-4
+
+
+def _flee_from_a_dead_neighbour(speed_limit_mps: float, seconds: float = 20.0) -> tuple[float, int, int]:
+    """Issue 22's kill: vehicle 2 is heard once, 3 m away, then never again. Vehicle 1 (level, 1 kg,
+    configs/small_quad_mission.toml's guard: a_cap = a_b = 8, a_t = 3.25, τ = 0.84 s) holds hover
+    and lets the guard move it, as a double integrator at 100 Hz, while vehicle 2's ball grows for
+    ``seconds``. The own velocity reaches the filter only through the bridge's measurement layer
+    (no drift removal). Returns (max speed m/s, infeasible ticks, speed-limited ticks)."""
+    p = SeparationParams(1.0, 8.0, 8.0, 3.25, 0.84, 1.0, 1.0, 9.80665, speed_limit_mps=speed_limit_mps)
+    m = BridgeMeasurement(1, [2], mass_kg=1.0, gravity_mps2=9.80665, fade_start_s=0.1, fade_end_s=0.5,
+                          max_extrapolation_s=0.2, with_own_velocity=False,
+                          safety=SafetyModel(10.0, 8.0, 0.1))  # fmt: skip
+    m.own.t_att_us = m.own.t_pos_us = 0
+    x, v = [0.0, 0.0, -10.0], [0.0, 0.0, 0.0]
+    assert m.table.offer(_sample(2, 0, (3.0, 0.0, -10.0)))
+    hover = (0.0, 0.0, -9.80665)
+    vmax, infeasible, limited, dt = 0.0, 0, 0, 0.01
+    for k in range(1, int(seconds / dt) + 1):
+        m.own.position_m, m.own.velocity_mps = tuple(x), tuple(v)
+        inp, _ = m.build(k * 10_000)
+        assert inp.v_own_body is not None
+        r = filter_thrust(p, hover, UP, inp.others, inp.v_own_body)
+        infeasible += not r.feasible
+        limited += r.speed_limited
+        a = [r.T_d[i] - hover[i] for i in range(3)]  # level: body = NED, a = T_d/m - g up
+        for i in range(3):
+            v[i] += a[i] * dt
+            x[i] += v[i] * dt
+        vmax = max(vmax, math.sqrt(sum(c * c for c in v)))
+    return vmax, infeasible, limited
+
+
+def test_a_dead_neighbours_ball_does_not_push_the_survivor_past_its_speed_envelope():
+    """D145: the ball grows at 10 + 8 age m/s, faster than any survivor within a 6 m/s envelope, so
+    it swallows the survivor within about a second whatever it does. Without the speed envelope the
+    guard flees at a_cap (the fence's 6 m/s trips, as measured in issue 22); with the bridge's
+    envelope (fence 6 m/s less the 0.5 m/s margin) the commanded speed stays within 5.5 m/s for the
+    whole 20 s, up to the sampling's creep: a command held for dt with a component at a_cap across
+    the velocity settles at sqrt(V² + dt a_cap²/γ_v) = 5.529 m/s (docs/separation.md), and the
+    ticks the ball is not escaped within the envelope are counted infeasible."""
+    before, _, never = _flee_from_a_dead_neighbour(math.inf)
+    assert before > 100.0 and never == 0  # 8 m/s² for ~20 s: far past the fence's 6 m/s
+    after, infeasible, limited = _flee_from_a_dead_neighbour(5.5)
+    assert 5.0 < after <= math.sqrt(5.5**2 + 0.01 * 8.0**2 / 2.0) + 1e-9 < 6.0  # backs away, within the envelope
+    assert limited > 1000 and infeasible > 1000
+
+
+def test_the_speed_envelope_clips_only_what_leaves_it():
+    """The speed half-space v̂·a <= γ_v (V² - ‖v‖²) / (2 ‖v‖): a command accelerating a vehicle at
+    the limit along its velocity loses that component, one braking passes bit for bit, and with no
+    limit (the default) or no velocity the filter is the one without the envelope."""
+    p = P._replace(speed_limit_mps=5.0)
+    far = (SafetyNeighbour(2, (30.0, 0.0, 0.0), (0.0, 0.0, 0.0)),)
+    push = (2.0 * 3.0, 0.0, HOVER[2])  # 3 m/s² forward
+    r = filter_thrust(p, push, UP, far, (5.0, 0.0, 0.0))
+    assert r.active and r.speed_limited and r.feasible and abs(r.T_d[0]) < 1e-9
+    brake = (-2.0 * 3.0, 0.0, HOVER[2])
+    assert filter_thrust(p, brake, UP, far, (5.0, 0.0, 0.0)) == filter_thrust(P, brake, UP, far)
+    assert filter_thrust(P, push, UP, far, (5.0, 0.0, 0.0)) == filter_thrust(P, push, UP, far)
+    assert filter_thrust(p, push, UP, far) == filter_thrust(P, push, UP, far)
+    slow = filter_thrust(p, push, UP, far, (1.0, 0.0, 0.0))  # far below the limit: implied by a_cap
+    assert not slow.active and slow.T_d == push
+
+
+def test_the_bridge_gives_the_guard_its_fences_speed_less_the_margin():
+    """D145's wiring: with [separation] and bridge.geofence on, the guard's speed limit is the fence's
+    maximum less separation.speed_margin_mps; off with the fence off; a margin that leaves nothing is
+    a config error naming both keys."""
+    from rdv_mav.bridge.config import parse_bridge
+    from rdv_mav.bridge.tick.build import build_tick
+
+    mission = ROOT / "configs" / "small_quad_mission.toml"
+
+    def limit(sets: list[str]) -> float:
+        sc = load_scenario(mission, sets)
+        return build_tick(sc, parse_bridge(sc), 0, {}, lockstep=True).ctrl.separation.speed_limit_mps
+
+    assert limit([]) == 6.0 - 0.5
+    assert limit(["separation.speed_margin_mps=1.5"]) == 4.5
+    assert limit(["bridge.geofence.enabled=false"]) == math.inf
+    with pytest.raises(ConfigError, match=r"separation.speed_margin_mps.*bridge.geofence.max_speed_mps"):
+        limit(["separation.speed_margin_mps=6"])

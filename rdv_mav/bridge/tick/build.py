@@ -16,6 +16,7 @@ from rdv_mav.bridge.tick.control import ControlTick
 from rdv_mav.bridge.tick.control_time import ControlClock
 from rdv_mav.bridge.tick.record import TickStats
 from rdv_mav.bridge.tick.thrust import ThrustMap
+from rdv_mav.config import ConfigError
 from rdv_mav.config.controller import build_anchor, build_controller
 from rdv_mav.config.scenario import Scenario
 
@@ -36,6 +37,7 @@ def build_tick(sc: Scenario, cfg: BridgeConfig, index: int, counters: dict[str, 
     """Vehicle ``index`` (0-based)'s tick; ``counters``: the bridge's shared counts (non-finite outputs)."""
     vid = index + 1
     ctrl = build_controller(sc, index)
+    _guard_speed_envelope(sc, cfg, ctrl)
     anchor = build_anchor(sc, index)
     # graph neighbours, or every vehicle with the separation guard (safety data all-to-all; the
     # consensus still weighs only its graph neighbours: docs/separation.md)
@@ -57,3 +59,17 @@ def build_tick(sc: Scenario, cfg: BridgeConfig, index: int, counters: dict[str, 
                           counters=counters)  # fmt: skip
     return TickParts(nbr_ids, ctrl, anchor, meas, thrust, gstats, control, TickStats(lockstep),
                      ControlClock(1000.0 * sc.controller.period_s))  # fmt: skip
+
+
+def _guard_speed_envelope(sc: Scenario, cfg: BridgeConfig, ctrl: Any) -> None:
+    """With the separation guard and the bridge's geofence both on, the guard keeps the own speed
+    below the fence's maximum less ``separation.speed_margin_mps`` (D145), so that its avoidance
+    never trips the fence's speed check."""
+    sep, fence = sc.separation, cfg.geofence
+    if sep is None or ctrl.separation is None or fence is None or not fence.enabled:
+        return
+    limit = fence.max_speed_mps - sep.speed_margin_mps
+    if not limit > 0.0:
+        raise ConfigError(f"{sc.source}: separation.speed_margin_mps: {sep.speed_margin_mps:g} must be below "
+                          f"bridge.geofence.max_speed_mps = {fence.max_speed_mps:g} (the guard's speed envelope)")  # fmt: skip
+    ctrl.separation = ctrl.separation._replace(speed_limit_mps=limit)

@@ -46,6 +46,8 @@ class ControlTick:
             c, gr = self.counters, self.ctrl.last_guard
             c["separation_active_ticks"] = c.get("separation_active_ticks", 0) + gr.active
             c["separation_infeasible_ticks"] = c.get("separation_infeasible_ticks", 0) + (not gr.feasible)
+            if gr.speed_limited:  # the guard held the own speed to the fence's envelope (D145)
+                c["separation_speed_limited_ticks"] = c.get("separation_speed_limited_ticks", 0) + 1
         if is_finite_output(out):
             self.u_N, self.u_dot_Nps = out.u, out.u_dot
         else:
