@@ -108,7 +108,7 @@ class FilterResult(NamedTuple):
     constraints: int  # constraints that bound the command (nominal violated them)
     feasible: bool  # the projection satisfies every constraint (to 1e-6 m/s²)
     min_h_m: float  # the smallest barrier value over the pairs (inf without any)
-    speed_limited: bool = False  # the speed envelope's half-space bound the command (D145)
+    speed_limited: bool = False  # the command left the speed envelope and was held in it (D145)
 
 
 def pair_barrier(p: SeparationParams, x: Vec3, v: Vec3, rho: float, rho_dot: float, rho_ddot: float,
@@ -213,12 +213,13 @@ def _dot(h: tuple[float, float, float, float], a: Vec3) -> float:
 
 def _result(p: SeparationParams, a: Vec3, halfspaces: list[tuple[float, float, float, float]],
             sp: tuple[float, float, float, float] | None, active: int, min_h: float, up_body: Vec3) -> FilterResult:  # fmt: skip
-    """The filter's answer for the acceleration ``a``: ``T_d`` and its feasibility."""
+    """The filter's answer for the acceleration ``a``: ``T_d`` and its feasibility; ``sp``: the
+    speed envelope's half-space when it was a constraint (the command without it left it)."""
     m, g = p.mass_kg, p.gravity_mps2
     worst = max((_dot(h, a) - h[3] for h in halfspaces), default=0.0)
     feasible = worst <= _TOL and a[0] * a[0] + a[1] * a[1] + a[2] * a[2] <= p.max_accel_mps2**2 * (1 + 1e-9) + _TOL
     T = (m * (a[0] + g * up_body[0]), m * (a[1] + g * up_body[1]), m * (a[2] + g * up_body[2]))
-    return FilterResult(T, True, active, feasible, min_h, sp is not None and _dot(sp, a) >= sp[3] - 1e-9)
+    return FilterResult(T, True, active, feasible, min_h, sp is not None)
 
 
 def _project(a0: Vec3, halfspaces: list[tuple[float, float, float, float]], cap: float) -> Vec3:
