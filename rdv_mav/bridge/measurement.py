@@ -25,6 +25,7 @@ from rdv_mav.control.inputs import LocalInput
 from rdv_mav.control.separation import SafetyNeighbour, stale_ball
 from rdv_mav.geometry import Quat, Vec3, quat_mul, quat_normalize, quat_to_rot
 from rdv_mav.measurement.absolute import AbsoluteMeasurement, build_local_input
+from rdv_mav.sensing import fade_weight  # the one fade of a neighbour by its data's age
 
 if TYPE_CHECKING:
     from rdv_mav.bridge.config import BridgeConfig
@@ -102,16 +103,6 @@ class _Track:
         self.streak = 0  # consecutive consistent in-bound samples while quarantined
         self.seen_t: int | None = None  # newest in-order stamp and its seq (loss accounting)
         self.seen_seq = 0
-
-
-def fade_weight(age_s: float, start_s: float, end_s: float) -> float:
-    """1 below ``start_s``, 0 above ``end_s``, C¹-smooth in between."""
-    if age_s <= start_s:
-        return 1.0
-    if age_s >= end_s:
-        return 0.0
-    s = (age_s - start_s) / (end_s - start_s)
-    return 1.0 - s * s * (3.0 - 2.0 * s)
 
 
 def _advance_quat(q: Quat, w: Vec3, dt: float) -> Quat:

@@ -29,13 +29,13 @@ from typing import Any
 
 from rdv_mav.bridge.link.clock import BridgeClock
 from rdv_mav.bridge.link.inbox import RelativePose
-from rdv_mav.bridge.measurement import BridgeMeasurement, fade_weight
+from rdv_mav.bridge.measurement import BridgeMeasurement
 from rdv_mav.config.scenario import Scenario
 from rdv_mav.control.inputs import LocalInput
 from rdv_mav.geometry import quat_to_rot
 from rdv_mav.mavlink import relative_pose
 from rdv_mav.measurement.relative import build_relative_input, up_from_attitude
-from rdv_mav.sensing import Observation, RelativeEstimator
+from rdv_mav.sensing import Observation, RelativeEstimator, fade_weight
 
 OFFSET_WINDOW = 32  # observations the realtime clock offset is the minimum over (~64 ms for 2 neighbours at 250 Hz)
 PENDING_MAX = 4096  # observations kept for the next tick (before the first tick: the newest only)
