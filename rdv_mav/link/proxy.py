@@ -107,7 +107,7 @@ class LinkProxy:
             s.close()
             raise ProxyError(f"--listen {self.listen[0]}:{self.listen[1]}: cannot bind ({e.strerror}): "
                              "choose a free port or a local address") from None  # fmt: skip
-        _tune(s)
+        tune_socket(s)
         self._sock = s
         self.bound = s.getsockname()[:2]
         # select() has microsecond timeouts; epoll (the default selector) rounds up to 1 ms
@@ -244,7 +244,7 @@ class LinkProxy:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         host = "127.0.0.1" if self._to_resolved[0].startswith("127.") else "0.0.0.0"  # type: ignore[index]
         s.bind((host, 0))
-        _tune(s)
+        tune_socket(s)
         if self.per_client:  # seeded by the client's address: the same sender gets the same draws
             up = ImpairedChannel(self.up, derive_seed(self.seed, "up", *addr))
             down = ImpairedChannel(self.down, derive_seed(self.seed, "down", *addr))
@@ -315,7 +315,8 @@ def _send(sock: socket.socket, data: bytes, addr: Addr, st: DirectionStats) -> N
         st.send_errors += 1
 
 
-def _tune(s: socket.socket) -> None:
+def tune_socket(s: socket.socket) -> None:
+    """Non-blocking, 2 MB buffers both ways (best effort): the proxy's and the testing kit's sockets."""
     s.setblocking(False)
     for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
         try:

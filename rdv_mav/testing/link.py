@@ -37,6 +37,7 @@ from rdv_mav.link.impairment import (
     ImpairmentSpec,
     derive_seed,
 )
+from rdv_mav.link.proxy import tune_socket
 from rdv_mav.testing.capture import Direction, RecordLog, Side
 
 Addr = tuple[str, int]
@@ -52,12 +53,7 @@ def _udp(host: str, port: int) -> socket.socket:
     except OSError as e:
         s.close()
         raise RuntimeError(f"rdv_mav.testing: cannot bind UDP {host}:{port} ({e.strerror}); another run on it?") from None
-    s.setblocking(False)
-    for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
-        try:
-            s.setsockopt(socket.SOL_SOCKET, opt, 1 << 21)
-        except OSError:
-            pass
+    tune_socket(s)
     return s
 
 
