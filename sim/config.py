@@ -153,6 +153,12 @@ class SitlConfig:
     gnss_bias_ned_m: tuple[tuple[float, float, float], ...] = ()
     # SET_MESSAGE_INTERVAL for these message ids is answered DENIED (an autopilot that refuses a stream request)
     refused_interval_msgids: tuple[int, ...] = ()
+    # per vehicle: where its offboard link sends (the companion's address); () = ``host`` for every vehicle
+    offboard_hosts: tuple[str, ...] = ()
+
+    def offboard_host(self, i: int) -> str:
+        """Where vehicle ``i`` (0-based) sends its offboard link: ``offboard_hosts[i]``, else ``host``."""
+        return self.offboard_hosts[i] if self.offboard_hosts else self.host
 
     @property
     def offboard_loss_timeout_s(self) -> float:
@@ -227,6 +233,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         signing_key_dir=t.string("signing_key_dir", _bridge_key_dir(scenario)),
         gnss_bias_ned_m=_gnss_bias(t, scenario),
         refused_interval_msgids=tuple(_int_list(t, "refused_interval_msgids")),
+        offboard_hosts=_offboard_hosts(t, scenario.n),
     )
     gr.done()
     ra.done()
@@ -403,6 +410,17 @@ def _faults(t: Table, n: int) -> dict[int, tuple[Fault, ...]]:
         for i in ids:
             out.setdefault(i - 1, []).append(Fault(text, start, until))
     return {k: tuple(v) for k, v in out.items()}
+
+
+def _offboard_hosts(t: Table, n: int) -> tuple[str, ...]:
+    """``sitl.offboard_hosts``: one address per vehicle, where its offboard link sends (a companion on
+    another host or network namespace; docs/faults.md "Across hosts"); absent = ``sitl.host`` for all."""
+    v = t.raw("offboard_hosts", None)
+    if v is None:
+        return ()
+    if not (isinstance(v, list) and len(v) == n and all(isinstance(h, str) and h for h in v)):
+        raise t.fail("offboard_hosts", v, f"expected {n} addresses, one per vehicle (where its companion listens)")
+    return tuple(v)
 
 
 def _int_list(t: Table, name: str) -> list[int]:

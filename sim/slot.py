@@ -126,7 +126,7 @@ def make_slot(i: int, sc: Scenario, cfg: SitlConfig, dist: DisturbanceModel, clo
     ap = make_autopilot(cfg, i, spec.system_id, v.home_z_m)
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
-    off = (cfg.host, cfg.offboard_port_base + i)
+    off = (cfg.offboard_host(i), cfg.offboard_port_base + i)
     links: dict[str, list[Addr]] = {"offboard": [off], "other": [(cfg.gcs_host, cfg.gcs_port)] if cfg.gcs_port else []}
     tels = {k: Telemetry(mavlink.MAVLink(None, srcSystem=ap.sysid, srcComponent=1), cfg, v) for k in LINKS}
     streams = {k: {name: [cfg.stream_interval_s(name, k), 0.0] for name in STREAMS} for k in LINKS}

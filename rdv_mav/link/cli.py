@@ -38,6 +38,10 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--per-client", action="store_true",
                    help="impair each client's traffic on its own channels (seeded by its address), e.g. one proxy in "
                    "front of a bridge's neighbour port: one link per sending neighbour")  # fmt: skip
+    p.add_argument("--from", dest="source", metavar="HOST:PORT",
+                   help="bind the target-facing socket here (one client only), so the target sees the proxy at a "
+                   "fixed address: for receivers that check the source, e.g. a bridge's neighbour link "
+                   "(bridge.peer_hosts; docs/link.md)")  # fmt: skip
     p.add_argument("--stats", metavar="FILE", help="write the counters as JSON here on exit")
     p.add_argument("--quiet", action="store_true", help="no counters on stderr at exit")
     add_impairment_flags(p)
@@ -63,6 +67,9 @@ def build_proxy(args: argparse.Namespace):
     if listen is None or to is None:
         where = f" (not in [links.{args.link}] either)" if cfg else ""
         raise ConfigError(f"--listen HOST:PORT and --to HOST:PORT are required{where}")
+    source = parse_addr(args.source, "--from") if args.source else None
+    if source is not None and (args.per_client or (cfg and cfg.per_client)):
+        raise ConfigError("--from HOST:PORT gives the link one target-facing address, so one client: drop --per-client")
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed {args.seed}: must be >= 0")
     if args.max_clients < 1:
@@ -79,7 +86,8 @@ def build_proxy(args: argparse.Namespace):
         specs[d] = merge_spec(layers, f"{d} direction", names)
     seed = args.seed if args.seed is not None else (cfg.seed if cfg and cfg.seed is not None else 0)
     return LinkProxy(listen, to, specs["up"], specs["down"], seed=seed, max_clients=args.max_clients,
-                     name=args.link or "", per_client=args.per_client or bool(cfg and cfg.per_client))  # fmt: skip
+                     name=args.link or "", per_client=args.per_client or bool(cfg and cfg.per_client),
+                     source=source)  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

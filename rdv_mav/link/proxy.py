@@ -27,6 +27,7 @@ from rdv_mav.link.impairment import ChannelCounters, ImpairedChannel, Impairment
 Addr = tuple[str, int]
 _RECV_BURST = 256  # datagrams read from one socket before looking at the others and the timers
 _WAKE = "wake"  # selector data of the self-pipe (signals, stop())
+_NO_CLIENT = "no client"  # selector data of --from's socket until the first client speaks
 
 
 class ProxyError(RuntimeError):
@@ -40,6 +41,7 @@ class DirectionStats:
     send_errors: int = 0  # sendto failed (buffer full, no route): the datagram is gone
     foreign_source_dropped: int = 0  # down only: not from the target
     clients_refused: int = 0  # up only: more than max_clients client addresses
+    before_client_dropped: int = 0  # down only, with ``source``: from the target before any client spoke
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -68,6 +70,9 @@ class LinkProxy:
     max_clients: int = 16
     name: str = ""
     per_client: bool = False  # one channel pair per client address instead of one for the link
+    # --from: the target-facing socket binds this address (one client only), so a receiver that checks
+    # where a datagram comes from (the bridge's neighbour link) sees the proxy at a fixed, known address
+    source: Addr | None = None
     t0: float = 0.0  # time.monotonic() at bind: t = 0 of the partition schedule
     # the receive-time clock (tests and the fuzz harness drive it; run() schedules on time.monotonic)
     clock: Callable[[], float] = field(default=time.monotonic, repr=False)
@@ -89,7 +94,10 @@ class LinkProxy:
         self.bound: Addr | None = None
         self._to_resolved: Addr | None = None
         self._wake_r = self._wake_w = None
+        self._source_sock: socket.socket | None = None
         self.wall_end: float | None = None
+        if self.source is not None and self.per_client:
+            raise ValueError("--from HOST:PORT gives the link one target-facing address, so one client: drop --per-client")
 
     # --- lifecycle --------------------------------------------------------------------------------
     def open(self) -> Addr:
@@ -117,6 +125,18 @@ class LinkProxy:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self._sel.register(self._wake_r, selectors.EVENT_READ, _WAKE)
+        if self.source is not None:
+            src = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                src.bind(self.source)
+            except OSError as e:
+                src.close()
+                self.close()
+                raise ProxyError(f"--from {self.source[0]}:{self.source[1]}: cannot bind ({e.strerror}): "
+                                 "choose a free port on a local address") from None  # fmt: skip
+            tune_socket(src)
+            self._source_sock = src
+            self._sel.register(src, selectors.EVENT_READ, _NO_CLIENT)
         self.t0 = time.monotonic()
         return self.bound
 
@@ -158,7 +178,10 @@ class LinkProxy:
 
     def close(self) -> None:
         sel = self._sel
-        for s in [self._sock, self._wake_r, self._wake_w, *(c.sock for c in self.clients.values())]:
+        socks = [self._sock, self._wake_r, self._wake_w, *(c.sock for c in self.clients.values())]
+        if self._source_sock is not None and not self.clients:
+            socks.append(self._source_sock)
+        for s in socks:
             if s is None:
                 continue
             if sel is not None:
@@ -171,6 +194,7 @@ class LinkProxy:
             sel.close()
         self._sel = None
         self._sock = None
+        self._source_sock = None
         self._wake_r = self._wake_w = None
 
     # --- the loop -----------------------------------------------------------------------------------
@@ -197,6 +221,8 @@ class LinkProxy:
                         pass
                 elif key.data is None:
                     self._from_clients(key.fileobj)  # type: ignore[arg-type]
+                elif key.data is _NO_CLIENT:
+                    self._before_client(key.fileobj)  # type: ignore[arg-type]
                 else:
                     self._from_target(key.fileobj, key.data)  # type: ignore[arg-type]
             if heap:
@@ -239,12 +265,16 @@ class LinkProxy:
             self._schedule(t, c.up.submit(t - self.t0, data), c.sock, to, st)
 
     def _new_client(self, addr: Addr, t: float) -> _Client | None:
-        if len(self.clients) >= self.max_clients:
+        if len(self.clients) >= (1 if self.source is not None else self.max_clients):
             return None
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        host = "127.0.0.1" if self._to_resolved[0].startswith("127.") else "0.0.0.0"  # type: ignore[index]
-        s.bind((host, 0))
-        tune_socket(s)
+        if self._source_sock is not None:
+            s = self._source_sock
+            self._sel.unregister(s)  # type: ignore[union-attr]  # registered below as the client's
+        else:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            host = "127.0.0.1" if self._to_resolved[0].startswith("127.") else "0.0.0.0"  # type: ignore[index]
+            s.bind((host, 0))
+            tune_socket(s)
         if self.per_client:  # seeded by the client's address: the same sender gets the same draws
             up = ImpairedChannel(self.up, derive_seed(self.seed, "up", *addr))
             down = ImpairedChannel(self.down, derive_seed(self.seed, "down", *addr))
@@ -254,6 +284,17 @@ class LinkProxy:
         self.clients[addr] = c
         self._sel.register(s, selectors.EVENT_READ, c)  # type: ignore[union-attr]
         return c
+
+    def _before_client(self, sock: socket.socket) -> None:
+        """``--from``'s socket before any client spoke: nowhere to deliver; read and counted."""
+        for _ in range(_RECV_BURST):
+            try:
+                sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            self.down_stats.before_client_dropped += 1
 
     def _from_target(self, sock: socket.socket, client: _Client) -> None:
         st = self.down_stats
@@ -285,6 +326,7 @@ class LinkProxy:
             "name": self.name,
             "listen": _fmt(self.bound or self.listen),
             "to": _fmt(self.to),
+            "from": _fmt(self.source) if self.source is not None else None,
             "seed": self.seed,
             "wall_s": end - self.t0 if self.t0 else 0.0,
             "stopped_by": self.stopped_by,

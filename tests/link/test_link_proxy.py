@@ -325,6 +325,38 @@ def test_per_client_channels_are_separate_links_seeded_by_the_sender(tmp_path, e
     assert per[f"127.0.0.1:{a.port}"]["delivered"] == len(kept2[0])
 
 
+def test_from_gives_the_target_one_fixed_source_and_one_client(tmp_path, ends):
+    """--from: the target sees every forwarded datagram come from that address (so a receiver that
+    checks the source, like the bridge's neighbour link, can be told it), replies sent there reach
+    the client, a second client is refused, and what the target sends before any client is counted."""
+    target, make_client = ends
+    a, b = make_client(), make_client()
+    src = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    src.bind(("127.0.0.1", 0))
+    from_port = src.getsockname()[1]
+    src.close()
+    px = Proxy(tmp_path, target.port, "--from", f"127.0.0.1:{from_port}")
+    try:
+        for k in range(3):  # before any client: nowhere to go
+            target.sock.sendto(stamped(target.conn.mav, 500 + k), ("127.0.0.1", from_port))
+        time.sleep(0.3)
+        for k in range(50):
+            a.sock.sendto(stamped(a.conn.mav, k), px.addr)
+        b.sock.sendto(stamped(b.conn.mav, 1000), px.addr)
+        time.sleep(0.3)
+        for k in range(20):
+            target.sock.sendto(stamped(target.conn.mav, 2000 + k), ("127.0.0.1", from_port))
+        time.sleep(0.3)
+        s = px.stop()
+    finally:
+        px.kill()
+    assert {addr for *_, addr in target.got} == {("127.0.0.1", from_port)}
+    assert sorted(k for k, *_ in arrivals(target)) == list(range(50))  # b's datagram was not forwarded
+    assert sorted(k for k, *_ in arrivals(a)) == list(range(2000, 2020)) and not b.got
+    assert s["from"] == f"127.0.0.1:{from_port}" and len(s["clients"]) == 1
+    assert s["up"]["clients_refused"] == 1 and s["down"]["before_client_dropped"] == 3, s
+
+
 def test_in_front_of_the_sitl_the_autopilot_link_goes_down_and_back(tmp_path):
     """The proxy takes the port the SITL sends vehicle 1's telemetry to (as it would PX4's 14540)
     and forwards to a pymavlink client, whose commands go back through it. A partition silences
@@ -382,6 +414,8 @@ def test_config_file_link_and_flags_layer_over_it(tmp_path, ends):
         (["--listen", "127.0.0.1:0", "--to", "127.0.0.1:9", "--config", "x.toml"], "--config FILE and --link NAME go together"),
         (["--listen", "127.0.0.1:0", "--to", "127.0.0.1:9", "--config", "/nonexistent.toml", "--link", "a"], "no such file"),
         (["--listen", "BUSY", "--to", "127.0.0.1:9"], "cannot bind"),
+        (["--listen", "127.0.0.1:0", "--to", "127.0.0.1:9", "--from", "BUSY"], "--from 127.0.0.1:"),
+        (["--listen", "127.0.0.1:0", "--to", "127.0.0.1:9", "--from", "127.0.0.1:9", "--per-client"], "so one client: drop --per-client"),
     ],
 )  # fmt: skip
 def test_bad_command_line_exits_2_with_one_line(argv, message):
