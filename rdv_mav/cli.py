@@ -26,6 +26,7 @@ SUBCOMMANDS = {
     "montecarlo": "rdv_mav.montecarlo.cli",
     "keygen": "rdv_mav.bridge.keygen_cli",
     "land": "rdv_mav.bridge.land",
+    "soak": "rdv_mav.soak.cli",
 }
 # rdv-mav bench --suite NAME: (module, function(json_path=, quick=) -> exit code)
 BENCH_SUITES = {

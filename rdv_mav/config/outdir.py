@@ -106,6 +106,7 @@ RUN_OUTPUTS: dict[str, tuple[str, ...]] = {
     "montecarlo": ("summary.json", "manifest.json", "results.jsonl", "results.csv", "convergence.png",
                    "time_to_rendezvous.png", "worst_attitudes.png", "nonconverged"),  # fmt: skip
     "replay": ("log_summary.json", "setpoints.csv", "replay_summary.json"),
+    "soak": ("soak_report.json", "soak_report.md", "mission[0-9]*"),
     "plot": ("figure3.png", "figure3_centroid.png", "timing.png", "*_figure3.png", "*_figure3_centroid.png", "*_timing.png"),
 }
 _ALL_OUTPUTS = sorted({pat for pats in RUN_OUTPUTS.values() for pat in pats})
