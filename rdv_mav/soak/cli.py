@@ -9,7 +9,7 @@ import sys
 from rdv_mav.cli_args import add_scenario_args
 
 
-def add_parser(sub) -> argparse.ArgumentParser:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "soak",
         help="fly missions back to back in realtime with random faults and check the invariants after each",

@@ -16,8 +16,12 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rdv_mav.soak import invariants, resources, schedule
+
+if TYPE_CHECKING:
+    from sim.config import SitlConfig
 
 WARMUP_S = 20.0  # a process's first seconds (imports, first allocations) are not judged for growth
 OWN_WARMUP_MISSIONS = 2  # the soak process itself is judged from the end of its second mission on
@@ -90,9 +94,9 @@ def run_soak(plan: SoakPlan, log: Callable[[str], None]) -> dict:
     return build_report(plan, rows, own, time.monotonic() - t0)
 
 
-def _bias(sitl_cfg) -> float:
-    b = getattr(sitl_cfg, "gnss_bias_ned_m", ())
-    return max((sum(c * c for c in v) ** 0.5 for v in b), default=0.0)
+def _bias(sitl_cfg: SitlConfig) -> float:
+    """The largest GNSS position bias of any vehicle (m)."""
+    return max((sum(c * c for c in v) ** 0.5 for v in sitl_cfg.gnss_bias_ned_m), default=0.0)
 
 
 def _read(p: Path) -> dict | None:
@@ -159,7 +163,7 @@ def markdown(r: dict) -> str:
                   f"descriptors {g['fds'][0]} -> {g['fds'][1]} (from mission {OWN_WARMUP_MISSIONS} to the last)."]  # fmt: skip
     lines += ["", "| mission | autopilot | faults | wall s | closest m | violations |", "|---|---|---|---|---|---|"]
     for row in r["rows"]:
-        sep = next((c for c in row["checks"] if c["name"] == "separation"), {})
+        sep: dict = next((c for c in row["checks"] if c["name"] == "separation"), {})
         closest = sep.get("closest_m")
         faults = "; ".join(f"{f['kind']} v{f['vehicle']} @{f['time_s']} s" for f in row["faults"]) or "-"
         lines.append(f"| {row['mission']} | {row['autopilot']} | {faults} | {row['wall_s']:.0f} | "
