@@ -63,6 +63,7 @@ class Progress:
         self._live = False  # a terminal line is waiting to be rewritten or ended
         self._width = 0
         self._long_eta_said = False
+        self._first: tuple[float, float] | None = None  # (clock, fraction) of the first progress seen
 
     def elapsed(self) -> float:
         """Seconds since this Progress was made (or :meth:`restart`)."""
@@ -71,14 +72,27 @@ class Progress:
     def restart(self) -> None:
         """Measure :meth:`elapsed` and :meth:`eta` from now (e.g. after a set-up phase)."""
         self.t0 = self.clock()
+        self._first = None
 
     def eta(self, fraction: float) -> str:
-        """Time left if the work goes on at the rate it has so far, ``fraction`` (0..1) being done."""
+        """Time left if the work goes on at the rate it has so far, ``fraction`` (0..1) being done.
+
+        Once progress has been seen for :data:`ETA_SETTLE_S`, the rate is measured from the first
+        progress seen, so a set-up that made none (a swarm's take-off before the release, process
+        start-up) does not count as slow work; before that, from the start."""
         wall = self.elapsed()
         if not fraction > 0 or wall <= 0:
             return "?"
-        left = wall * (1.0 - min(fraction, 1.0)) / fraction
-        if not self.enabled and not self._long_eta_said and left > LONG_ETA_S and wall >= ETA_SETTLE_S:
+        now = self.clock()
+        if self._first is None:
+            self._first = (now, fraction)
+        t1, f1 = self._first
+        settled = now - t1 >= ETA_SETTLE_S and fraction > f1
+        if settled:
+            left = (now - t1) * (1.0 - min(fraction, 1.0)) / (fraction - f1)
+        else:
+            left = wall * (1.0 - min(fraction, 1.0)) / fraction
+        if not self.enabled and not self._long_eta_said and left > LONG_ETA_S and settled:
             self._long_eta_said = True
             self.stream.write(f"[{self.label}] note: about {hms(left)} left at the rate so far "
                               f"({100 * fraction:.2g} % done in {hms(wall)}); --quiet hides the progress, not this\n")  # fmt: skip

@@ -228,11 +228,26 @@ def test_quiet_progress_still_says_an_eta_over_an_hour_once():
     clock.t = 2.0
     assert p.eta(0.0001) != "?" and out.getvalue() == ""  # too early to trust the rate
     clock.t = 10.0
-    p.update(f"t = 1 s, ETA {p.eta(0.001)}")  # 10 s for 0.1 %: 2h46m left
+    p.update(f"t = 1 s, ETA {p.eta(0.001)}")  # 8 s for 0.09 % since the first progress: 2h28m left
     p.eta(0.001)
     lines = out.getvalue().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("[swarm] note: about 2h46m left") and "--quiet" in lines[0]
+    assert len(lines) == 1 and lines[0].startswith("[swarm] note: about 2h28m left") and "--quiet" in lines[0]
     quiet_short = Progress("swarm", stream=(o2 := io.StringIO()), enabled=False, clock=clock)
     clock.t = 20.0
     quiet_short.eta(0.5)  # 10 s more: nothing to say
     assert o2.getvalue() == ""
+
+
+def test_a_slow_start_with_no_progress_is_not_a_long_eta():
+    """A swarm mission from the ground makes no simulated progress until the release (take-off,
+    start agreement): 16 s for 0.24 % would be "1h48m left"; the rate since progress began is not."""
+    out = io.StringIO()
+    clock = FakeClock()
+    p = Progress("swarm", stream=out, enabled=False, clock=clock)
+    clock.t = 16.0
+    p.eta(0.0024)
+    for k in range(1, 30):
+        clock.t = 16.0 + k
+        p.eta(0.0024 + 0.02 * k)  # 2 % a second from now on: under a minute left
+    assert out.getvalue() == ""
+    assert p.eta(0.0024 + 0.02 * 29) == "21s"
