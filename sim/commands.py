@@ -16,6 +16,7 @@ import struct
 from collections.abc import Callable
 
 from sim import autopilot as ap_mod
+from sim.failures import CMD_INJECT_FAILURE, px4_inject
 from sim.inbox import RequestIn
 from sim.slot import Msg, Reply, Slot
 from sim.streams import STREAM_BY_ID, Streams, statustext
@@ -57,6 +58,10 @@ class Commands:
         result = slot.ap.command(t, cmd, p)  # the personality's commands (arming, modes, take-off, landing)
         if result is not None:
             pass
+        elif cmd == CMD_INJECT_FAILURE and slot.ap.param("SYS_FAILURE_EN") is not None:  # PX4 (ArduPilot: UNSUPPORTED)
+            v = slot.vehicle
+            result = px4_inject(slot.ap.pval("SYS_FAILURE_EN") == 1, v.fail, p, t, v.state, lambda: v.gyro(t_scn),
+                                lambda: v.sensors(t_scn).accel)  # fmt: skip
         elif cmd == ap_mod.CMD_SET_MESSAGE_INTERVAL:
             result = self.streams.set_interval(slot, link, p[0], p[1], t)
         elif cmd in (ap_mod.CMD_REQUEST_MESSAGE, ap_mod.CMD_REQUEST_AUTOPILOT_CAPABILITIES):

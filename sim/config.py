@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, field
 
 from rdv_mav.config import ConfigError, Scenario
+from rdv_mav.config.faults import SITL_KINDS, FaultSpec, only, parse_faults
 from rdv_mav.config.reader import Table
 from rdv_mav.link.impairment import ImpairmentSpec, derive_seed
 from rdv_mav.link.spec import parse_link_policy
@@ -147,6 +148,7 @@ class SitlConfig:
     # link impairments (rdv_mav.link, docs/link.md): spec per directed graph edge, 0-based (src, dst)
     radio_links: dict[tuple[int, int], ImpairmentSpec] = field(default_factory=dict)
     faults: dict[int, tuple[Fault, ...]] = field(default_factory=dict)  # 0-based vehicle -> arming faults
+    fault_entries: tuple[FaultSpec, ...] = ()  # the scenario's [[faults]] (all kinds; sim/failures.py)
     # MAVLink 2 signing like an autopilot with a key set (docs/SECURITY.md): "" = off; relative to the config
     signing_key_dir: str = ""
     # per-vehicle GNSS position bias, m, NED, added to every position the SITL reports (not ground truth)
@@ -157,6 +159,10 @@ class SitlConfig:
     @property
     def offboard_loss_timeout_s(self) -> float:
         return self.px4.offboard_loss_timeout_s
+
+    def fault_entries_of(self, index: int) -> tuple[FaultSpec, ...]:
+        """The SITL's own ``[[faults]]`` entries for vehicle ``index`` (0-based)."""
+        return tuple(f for f in only(self.fault_entries, SITL_KINDS) if f.vehicle == index + 1)
 
     def stream_interval_s(self, name: str, link: str = "offboard") -> float:
         r = (self.stream_rates_hz if link == "offboard" else self.gcs_stream_rates_hz)[name]
@@ -224,6 +230,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         radio_relay_msgids=tuple(int(m) for m in _int_list(ra, "relay_msgids")),
         radio_links=_radio_links(ra, scenario),
         faults=_faults(t, scenario.n),
+        fault_entries=parse_faults(scenario.raw, scenario.n, scenario.source, scenario.overridden, streams=STREAMS),
         signing_key_dir=t.string("signing_key_dir", _bridge_key_dir(scenario)),
         gnss_bias_ned_m=_gnss_bias(t, scenario),
         refused_interval_msgids=tuple(_int_list(t, "refused_interval_msgids")),

@@ -13,6 +13,7 @@ import heapq
 
 from rdv_mav.link.impairment import IDEAL, ChannelCounters, ImpairedChannel, derive_seed
 from sim.config import SitlConfig
+from sim.failures import RadioLoss
 
 
 class Radio:
@@ -30,6 +31,7 @@ class Radio:
         self.queue: list[tuple[float, int, int, bytes]] = []  # heap: (deliver at t, order, to slot, packet)
         self.order = 0  # ties in delivery time go in submission order
         self.channels: dict[tuple[int, int], ImpairedChannel] | None = None  # (src, dst) slots; from the release
+        self.fault_loss = RadioLoss(cfg.fault_entries, seed)  # [[faults]] neighbour_loss windows (sim/failures.py)
 
     def submit(self, src: int, packet: bytes, t: float, t_release: float | None) -> None:
         """Relay ``packet`` from slot ``src`` at simulated time ``t`` to the client of every graph
@@ -49,6 +51,8 @@ class Radio:
                 heapq.heappush(q, (floor, self.order, j, packet))
                 continue
             assert t_release is not None  # the channels are opened at the release
+            if self.fault_loss.faults and self.fault_loss.drops(src, j, t - t_release, packet):
+                continue
             for t_d, pkt in chans[src, j].submit(t - t_release, packet):
                 due = t_release + t_d - 1e-9
                 self.order += 1
@@ -90,5 +94,8 @@ class Radio:
                 inbound.add(ch.counters)
             if i == index:
                 outbound.add(ch.counters)
-        return {"impaired": bool(self.cfg.radio_links), "in": inbound.as_dict(), "out": outbound.as_dict(),
-                "links_in": links_in, "pending": sum(1 for e in self.queue if e[2] == index)}  # fmt: skip
+        out = {"impaired": bool(self.cfg.radio_links), "in": inbound.as_dict(), "out": outbound.as_dict(),
+               "links_in": links_in, "pending": sum(1 for e in self.queue if e[2] == index)}  # fmt: skip
+        if self.fault_loss.faults:
+            out["fault_lost"] = self.fault_loss.lost_by(index)
+        return out

@@ -132,6 +132,7 @@ def vehicle_summary(s: Slot, radio: Radio, t_sim: float) -> dict:
         "dropped_total": c.dropped(),
         "attitude_quaternion_wall_interval": _jitter(s.att_intervals),
         "tx_rate_hz": {k: v / t_sim for k, v in c.tx_by_message.items()} if t_sim > 0 else {},
+        **({"failures": s.vehicle.fail.summary()} if s.vehicle.fail.events else {}),  # sim/failures.py
     }
 
 

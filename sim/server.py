@@ -39,6 +39,7 @@ from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams
 from sim import release, setpoints
 from sim.commands import COMMANDS, Commands
 from sim.config import TCP_STRIDE, SitlConfig
+from sim.failures import FaultHolds
 from sim.ground_truth import GroundTruth
 from sim.inbox import Inbox, RadioPacket, RequestIn, SetpointIn
 from sim.pacing import PacingMeter
@@ -136,6 +137,8 @@ class Sitl:
         self.boot_unix_s: float | None = None
         # realtime: the factor kept against the wall clock, from the first step (sim/pacing.py)
         self.pacing = PacingMeter(self.speed, warn) if clock == "realtime" else None
+        # lockstep under rdv-mav swarm: stop at each process fault's time for the launcher (sim/failures.py)
+        self.holds = FaultHolds(cfg.fault_entries, self.out_dir, self.log) if clock == "lockstep" else None
 
     @property
     def gt_rows(self) -> int:
@@ -152,6 +155,9 @@ class Sitl:
     def _send(self, slot: Slot, r: Reply) -> None:
         """``r`` to every peer of its link, signed when signing is on (lockstep: the offboard
         client's copy into the tick's bundle)."""
+        if r.link == "offboard" and slot.vehicle.fail.partitioned:
+            slot.vehicle.fail.dropped_partition += 1  # [[faults]] link_partition: the link is down
+            return
         data = r.data
         if slot.signers is not None:
             data = slot.signers[r.link].sign(data)
@@ -195,6 +201,9 @@ class Sitl:
         bundle = self._bundle
         slots = self.slots
         for j, pkt in self.radio.due(self.t):
+            if slots[j].vehicle.fail.partitioned:  # the radio relay shares the partitioned socket
+                slots[j].vehicle.fail.dropped_partition += 1
+                continue
             if bundle is not None:
                 bundle[j].append(pkt)
             else:
@@ -205,6 +214,9 @@ class Sitl:
     def handle_datagram(self, i: int, data: bytes, addr: Addr) -> None:
         """One datagram to vehicle ``i`` from ``addr``: each item the inbox reads is acted on in turn."""
         slot = self.slots[i]
+        if slot.vehicle.fail.partitioned and addr == slot.offboard_addr:
+            slot.vehicle.fail.dropped_partition += 1
+            return
         for item in self.inbox.read(slot, data, addr):
             if isinstance(item, RadioPacket):
                 self.radio.submit(i, item.packet, self.t, self.t_release)
@@ -274,10 +286,13 @@ class Sitl:
             s.vehicle.advance(s.ap, t_scn, self.h, n)
         self.k += n
         self.t = self.k * self.h
+        t_after = self._t_scn()
         for s in self.slots:
+            v = s.vehicle
+            if self.t_release is not None and (v.fail.schedule or v.fail.active):
+                self._failures_due(s, t_after)
             before = s.ap.mode_label
             s.ap.update(self.t)
-            v = s.vehicle
             if s.ap.mode_label != before:
                 v.hold_target = None  # a failsafe's mode (hold, land) starts where the vehicle is
             if not v.frozen:  # the autopilot's own geofence, from home (its start, sim/fence.py)
@@ -288,6 +303,14 @@ class Sitl:
             if s.ap.statustext:
                 for r in statustext(s, self.log):
                     self._send(s, r)
+
+    def _failures_due(self, s: Slot, t_scn: float) -> None:
+        """Start and end vehicle ``s``'s ``[[faults]]`` entries at scenario time ``t_scn`` (sim/failures.py)."""
+        v = s.vehicle
+        was = v.fail.partitioned
+        v.fail.due(t_scn, self.t, v.state, lambda: v.gyro(t_scn), lambda: v.sensors(t_scn).accel)
+        if was and not v.fail.partitioned:
+            s.misses = 0  # the link is back: wait for its client again from the next tick (lockstep repeats)
 
     def _open_outputs(self) -> None:
         if self.out_dir is None:
@@ -345,6 +368,8 @@ class Sitl:
 
     def _lockstep_ticks(self) -> None:
         while True:
+            if self.holds is not None and self.holds.times:
+                self.holds.due(self._t_scn())
             tick_ms = int(round(self.t * 1000.0))
             self._bundle = {s.index: [] for s in self.slots} if self.cfg.lockstep_bundle else None
             self.radio_deliver()
@@ -460,4 +485,6 @@ class Sitl:
                         pacing=self.pacing)  # fmt: skip
         if self.sensing is not None:
             out["sensing"] = self.sensing.summary()
+        if self.holds is not None and self.holds.holds:
+            out["fault_holds"] = self.holds.holds
         return out

@@ -53,7 +53,8 @@ class Streams:
                 if st[1] < nxt:
                     nxt = st[1]
         self._earliest[key] = nxt
-        return names
+        hidden = slot.vehicle.fail.hidden_streams(t)  # a failure stops these (sim/failures.py); schedules run on
+        return [n for n in names if n not in hidden] if hidden else names
 
     def align(self, slot: Slot, t: float) -> None:
         """Every stream's phase starts at ``t`` (the lockstep release: runs repeat exactly)."""
@@ -103,6 +104,8 @@ class Streams:
             return _SENSOR_STREAMS[name](tel, t_ms, t_us, slot.vehicle.sensors(t_scn))
         if name in _AUTOPILOT_STREAMS:
             return _AUTOPILOT_STREAMS[name](tel, t, t_us, slot.ap)
+        if name == "GPS_RAW_INT" and slot.vehicle.fail.gps_stuck is not None:
+            return tel.gps_raw_int(t_us, slot.vehicle.fail.gps_stuck)  # a stuck receiver repeats its last fix
         return _STATE_STREAMS[name](tel, t_ms, t_us)
 
 

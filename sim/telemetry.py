@@ -91,9 +91,9 @@ class Telemetry:
         o = self.origin
         return _ENC_LPOS.pack(self.mav, t_ms, st[0] - o[0], st[1] - o[1], st[2] - o[2], st[3], st[4], st[5])
 
-    def _latlon(self) -> tuple[float, float]:
+    def _latlon(self, state: tuple[float, ...] | None = None) -> tuple[float, float]:
         c = self.cfg
-        st = self.v.state
+        st = self.v.state if state is None else state
         b = self.bias
         lat = c.home_lat_deg + math.degrees((st[0] + b[0]) / EARTH_RADIUS_M)
         lon = c.home_lon_deg + math.degrees((st[1] + b[1]) / (EARTH_RADIUS_M * math.cos(math.radians(c.home_lat_deg))))
@@ -136,13 +136,15 @@ class Telemetry:
     def _amsl(self) -> float:
         return self.cfg.home_alt_m - (self.v.state[2] + self.bias[2])
 
-    def gps_raw_int(self, t_us: int) -> bytes:
-        st = self.v.state
-        lat, lon = self._latlon()
+    def gps_raw_int(self, t_us: int, state: tuple[float, ...] | None = None) -> bytes:
+        """``state``: the vehicle state to report instead of the current one (a stuck receiver)."""
+        st = self.v.state if state is None else state
+        lat, lon = self._latlon(st)
         gs = math.hypot(st[3], st[4])
         cog = int(round(math.degrees(math.atan2(st[4], st[3])) * 100)) % 36000 if gs > 0.05 else 65535
         return self._pack(self.mav.gps_raw_int_encode(
-            t_us, mavlink.GPS_FIX_TYPE_3D_FIX, _i32(lat * 1e7), _i32(lon * 1e7), _i32(_finite(self._amsl()) * 1000),
+            t_us, mavlink.GPS_FIX_TYPE_3D_FIX, _i32(lat * 1e7), _i32(lon * 1e7),
+            _i32(_finite(self.cfg.home_alt_m - (st[2] + self.bias[2])) * 1000),
             80, 120, min(65534, int(gs * 100)), cog, 12,
         ))  # fmt: skip
 

@@ -18,6 +18,7 @@ from rdv_mav.dynamics.rigid_body import fast_kernels
 from rdv_mav.geometry import Mat3, Quat, Vec3, mat_t_vec, quat_mul, quat_to_rot
 from sim.autopilot import Autopilot, FlightTask
 from sim.config import SitlConfig
+from sim.failures import Failures, QuadMixer
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
 CLIMB_KP_PER_S = 2.0  # take-off: altitude error -> climb-rate command
@@ -90,6 +91,8 @@ class SimVehicle:
         self._acc_rng = np.random.default_rng([dist.seed, 0xACC, index])
         self._acc_k = -1
         self._acc_noise: Vec3 = ZERO3
+        self.fail = Failures(cfg.fault_entries_of(index))  # injected failures (sim/failures.py)
+        self._mixer: QuadMixer | None = None  # per-rotor allocation, once a motor is cut
 
     # --- sensors ---------------------------------------------------------------------------
     def disturbance(self, t_scn: float) -> DisturbanceSample:
@@ -115,9 +118,14 @@ class SimVehicle:
                 self._acc_noise = (float(nd[0]), float(nd[1]), float(nd[2]))
                 self._acc_k = k
             f = (f[0] + self._acc_noise[0], f[1] + self._acc_noise[1], f[2] + self._acc_noise[2])
+        if self.fail.accel_stuck is not None:
+            f = self.fail.accel_stuck  # a stuck accelerometer reports its last value
         return Sensors(q, self.gyro(t_scn), f)
 
     def gyro(self, t_scn: float) -> Vec3:
+        """The gyro the autopilot's rate loop and the telemetry read (stuck: frozen, for both)."""
+        if self.fail.gyro_stuck is not None:
+            return self.fail.gyro_stuck
         s = self.state
         rn = self.disturbance(t_scn).rate_noise_radps
         return (s[10] + rn[0], s[11] + rn[1], s[12] + rn[2])
@@ -220,6 +228,7 @@ class SimVehicle:
             and ap.armed
             and sp is not None
             and ap.offboard_active()
+            and not self.fail.dynamics  # a motor out or a stuck gyro: the Python path
         ):
             for j in range(n):
                 self.step(ap, t_scn + j * h, h)
@@ -268,6 +277,10 @@ class SimVehicle:
         u = min(max(u, 0.0), self.max_thrust)
         mt = self.cfg.max_torque_Nm
         tau = (min(max(tau[0], -mt), mt), min(max(tau[1], -mt), mt), min(max(tau[2], -mt), mt))
+        if self.fail.motors_off:  # the rotors left give what they can (sim/failures.py)
+            if self._mixer is None:
+                self._mixer = QuadMixer(self.max_thrust, mt)
+            u, tau = self._mixer.cut(u, tau, self.fail.motors_off)
         self.u_cmd = u
         if self.cfg.motor_time_constant_s > 0.0:
             if h != self._lag_h:

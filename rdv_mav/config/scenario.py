@@ -465,7 +465,7 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
 
     # Sections owned by other components are validated by them (the Monte Carlo runner reads
     # [montecarlo]); keep their data intact.
-    for later in ("sitl", "bridge", "links", "montecarlo"):
+    for later in ("sitl", "bridge", "links", "montecarlo", "faults"):
         if top.has(later):
             top.raw(later)
     top.done()

@@ -60,6 +60,9 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         kills = [BridgeKill.parse(k, sc.n) for k in args.kill_bridge]
+        from rdv_mav.swarm.faults import check
+
+        check(parse_sitl(sc).fault_entries, args.clock)
         bridge_sets = _bridge_sets(args.bridge_set, sc.n)
         for extra in bridge_sets.values():  # each bridge's own config must load too, before anything starts
             parse_bridge(load_scenario(args.config, [*args.set, *extra]))
@@ -73,10 +76,12 @@ def run(args: argparse.Namespace) -> int:
               "split a longer study into runs)", file=sys.stderr)  # fmt: skip
         return 2
     duration = args.duration if args.duration is not None else sc.simulation.duration_s
+    sitl_cfg = parse_sitl(sc)
     launch = run_swarm(sc, args.config, clock=args.clock, duration_s=duration, seed=args.seed,
                        no_disturbances=args.no_disturbances, sets=args.set, out=out, kills=kills,
                        log=lambda m: print(m, file=sys.stderr, flush=True),
-                       progress=Progress("swarm", enabled=not args.quiet), bridge_sets=bridge_sets)  # fmt: skip
+                       progress=Progress("swarm", enabled=not args.quiet), bridge_sets=bridge_sets,
+                       faults=sitl_cfg.fault_entries, release_s=sitl_cfg.lockstep_release_s)  # fmt: skip
     from rdv_mav.plotting import draw_run_figures
 
     s = score(sc, out, launch, figures=draw_run_figures)

@@ -26,6 +26,7 @@ from rdv_mav.config.scenario import Scenario
 from rdv_mav.control.demand import merge_reports
 from rdv_mav.progress import Progress
 from rdv_mav.simulation.metrics import closest_approach, rendezvous_metrics
+from rdv_mav.swarm.faults import FaultRunner
 
 NEIGHBOUR_MSGID = 44100
 PHASE_MSGID = 44102  # RDV_PHASE (bridge.phases): relayed by the lockstep radio too
@@ -39,14 +40,15 @@ def _pdeathsig() -> None:
 
 
 class Child:
-    def __init__(self, name: str, cmd: list[str], log_path: Path) -> None:
+    def __init__(self, name: str, cmd: list[str], log_path: Path, env: dict[str, str] | None = None) -> None:
         # a rerun into the same folder: an earlier run's summary must not pass for this child's
         (log_path.parent / name / "summary.json").unlink(missing_ok=True)
         self.name = name
         self.log_path = log_path
         self.log = open(log_path, "w")
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     start_new_session=True, preexec_fn=_pdeathsig)  # fmt: skip
+                                     start_new_session=True, preexec_fn=_pdeathsig,
+                                     env={**os.environ, **env} if env else None)  # fmt: skip
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -134,11 +136,14 @@ def run_id_sets(sets: list[str], clock: str, out: Path, log: Callable[[str], Non
 
 def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed: int | None, no_disturbances: bool,
               sets: list[str], out: Path, log=print, kills: list[BridgeKill] | tuple = (),
-              progress: Progress | None = None, bridge_sets: dict[int, list[str]] | None = None) -> dict:  # fmt: skip
+              progress: Progress | None = None, bridge_sets: dict[int, list[str]] | None = None,
+              faults: tuple = (), release_s: float = 10.0) -> dict:  # fmt: skip
     """Run the swarm into ``out``; returns what the launch did (children's exit codes, faults,
     ``stopped_by``: None, or why the run ended early). ``log`` gets one-line events; ``progress``
     (if given) the simulated time every few seconds; ``bridge_sets`` maps a 0-based vehicle index to
-    overrides for that vehicle's bridge only (e.g. a wrong key, for a test)."""
+    overrides for that vehicle's bridge only (e.g. a wrong key, for a test); ``faults``: the scenario's
+    ``[[faults]]`` (the process kinds are run here, rdv_mav/swarm/faults.py; ``release_s``: the SITL's
+    lockstep release time, sitl.lockstep_release_s)."""
     out.mkdir(parents=True, exist_ok=True)
     py = [sys.executable, "-m", "rdv_mav"]
     common = [a for s in sets for a in ("--set", s)]
@@ -165,8 +170,9 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     wall0 = time.perf_counter()
     result: dict = {"children": {}, "ended": {}, "faults": []}
+    runner = FaultRunner(tuple(faults), clock, release_s, out, log, result["faults"])
     try:
-        sitl = Child("sitl", sitl_cmd, out / "sitl.log")
+        sitl = Child("sitl", sitl_cmd, out / "sitl.log", env=runner.sitl_env())
         children.append(sitl)
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and sitl.alive() and "stay frozen" not in sitl.log_path.read_text():
@@ -180,7 +186,7 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
             own = [a for s in (bridge_sets or {}).get(i, []) for a in ("--set", s)]
             cmd = [*py, "bridge", config, "--vehicle", str(i + 1), "--clock", clock, "--out", str(out / name), *common,
                    *run_sets, *own]  # fmt: skip
-            return Child(name, cmd, out / f"{name}.log")
+            return Child(name, cmd, out / f"{name}.log", env=runner.bridge_env(i))
 
         for i in range(sc.n):
             children.append(bridge_child(i, f"bridge{i + 1}"))
@@ -199,7 +205,9 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
             if dead:
                 stop["why"] = f"{dead[0].name} {dead[0].how_it_ended()} (see {dead[0].log_path})"
                 break
-            t_sim = _last_time(gt) if pending else None
+            t_sim = _last_time(gt) if pending or (runner.pending and clock != "lockstep") else None
+            runner.step(t_sim, sitl, lambda v: [c for c in children[1:] if c.name.split("-")[0] == f"bridge{v}" and c.alive()],
+                        lambda i: _spawn(children, bridge_child, i), killed)  # fmt: skip
             while pending and t_sim is not None and t_sim >= pending[0].at_s:
                 k = pending.pop(0)
                 victim = [c for c in children[1:] if c.name.split("-")[0] == f"bridge{k.vehicle}" and c.alive()]
@@ -228,6 +236,7 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
                                     f"ETA {progress.eta(t_sim / duration_s if duration_s > 0 else 1.0)}")  # fmt: skip
             time.sleep(0.05)
     finally:
+        runner.close()
         for c in children[1:]:
             c.terminate()
         if stop["why"] is not None:
@@ -244,6 +253,14 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
         result["stopped_by"] = stop["why"]
         result["wall_time_s"] = time.perf_counter() - wall0
     return result
+
+
+def _spawn(children: list[Child], bridge_child: Callable[[int, str], Child], i: int) -> Child:
+    """Vehicle ``i``'s (0-based) bridge again, as ``bridgeI-restartK``."""
+    n_prev = sum(1 for c in children if c.name.startswith(f"bridge{i + 1}-restart"))
+    c = bridge_child(i, f"bridge{i + 1}-restart{n_prev + 1}")
+    children.append(c)
+    return c
 
 
 def _last_time(path: Path) -> float | None:

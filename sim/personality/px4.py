@@ -106,6 +106,7 @@ def px4_params(sysid: int, o: Px4Options) -> list[Param]:
         Param("COM_DISARM_PRFLT", o.disarm_preflight_s, False, "auto-disarm if no take-off this long after arming, s (<= 0 off)"),
         *px4_link_and_rc_params(),
         *px4_fence_params(),
+        Param("SYS_FAILURE_EN", 0, True, "allow MAV_CMD_INJECT_FAILURE (1); 0: such commands are DENIED (§2.30)"),
     ]
 
 

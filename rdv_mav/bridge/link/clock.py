@@ -18,11 +18,13 @@ the epoch is the lockstep wire contract (rdv_mav/mavlink/lockstep.py). In realti
 receive time is taken once (:meth:`received`) so that its tlog stamp and the sample time the
 measurement layer uses are the same number and a replay re-executes it exactly (D21).
 
-Owns only these two numbers; reads nothing but the wall clock (realtime).
+Owns only these two numbers; reads nothing but the wall clock (realtime) and, for the fault
+injection of docs/faults.md (a companion's clock step), one environment variable.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 from rdv_mav.mavlink.lockstep import LOCKSTEP_EPOCH_US
@@ -122,10 +124,86 @@ class LockstepClock(BridgeClock):
         return self.log_us() * 1000
 
 
-def make_clock(kind: str) -> BridgeClock:
-    """``"realtime"`` or ``"lockstep"``."""
-    if kind == "lockstep":
-        return LockstepClock()
-    if kind == "realtime":
-        return BridgeClock()
-    raise ValueError(f"clock must be realtime or lockstep, got {kind!r}")
+CLOCK_STEP_ENV = "RDV_MAV_FAULT_CLOCK_STEP"  # "AT_MS:STEP_S", set by rdv-mav swarm's clock_step fault
+
+
+class _Stepped:
+    """A companion whose wall (Unix) clock jumps by ``step_s`` once the autopilot's clock reaches
+    ``at_ms`` (``[[faults]]`` clock_step, docs/faults.md): every time base that is the companion's
+    own clock moves (tlog, signing, verifying, neighbour stamps, the shared clock, TIMESYNC); the
+    autopilot's (own samples in lockstep) does not."""
+
+    __slots__ = ()
+    at_ms: int
+    step_us: int
+
+    def _off(self) -> int:
+        return self.step_us if self.ap_time_ms >= self.at_ms else 0  # type: ignore[attr-defined]
+
+
+def _stepped(base: type[BridgeClock], at_ms: int, step_s: float) -> BridgeClock:
+    step_us = int(round(step_s * 1e6))
+    if base is LockstepClock:
+        class SteppedLockstep(_Stepped, LockstepClock):
+            __slots__ = ()
+
+            def log_us(self) -> int:
+                return LockstepClock.log_us(self) + self._off()
+
+            rx_log_us = sign_us = verify_us = log_us
+
+            def neighbour_rx_us(self) -> int:
+                return 1000 * self.ap_time_ms + self._off()
+
+            def shared_s(self) -> float:
+                return (self.ap_time_ms * 1000 + self._off()) / 1e6
+
+            def stamp_us(self, shared_s: float) -> int:
+                return self.ap_time_ms * 1000 + self._off()
+
+        cls: type = SteppedLockstep
+    else:
+        class SteppedRealtime(_Stepped, BridgeClock):
+            __slots__ = ()
+
+            def received(self, rx_us: int | None) -> None:
+                BridgeClock.received(self, rx_us)
+                if rx_us is None:
+                    self.rx_us += self._off()
+
+            def log_us(self) -> int:
+                return BridgeClock.log_us(self) + self._off()
+
+            sign_us = log_us
+
+            def shared_s(self) -> float:
+                return time.time() + self._off() / 1e6
+
+            def timesync_ns(self) -> int:
+                return time.time_ns() + 1000 * self._off()
+
+        cls = SteppedRealtime
+    setattr(cls, "at_ms", at_ms)  # noqa: B010 (class attributes of a class made here)
+    setattr(cls, "step_us", step_us)  # noqa: B010
+    return cls()
+
+
+def clock_step_from_env() -> tuple[int, float] | None:
+    """``(at_ms, step_s)`` from :data:`CLOCK_STEP_ENV`, or None."""
+    v = os.environ.get(CLOCK_STEP_ENV)
+    if not v:
+        return None
+    try:
+        at, step = v.split(":")
+        return int(at), float(step)
+    except ValueError:
+        raise ValueError(f"{CLOCK_STEP_ENV}={v!r}: expected AT_MS:STEP_S (autopilot time in ms, jump in s)") from None
+
+
+def make_clock(kind: str, step: tuple[int, float] | None = None) -> BridgeClock:
+    """``"realtime"`` or ``"lockstep"``; ``step`` (default: from :data:`CLOCK_STEP_ENV`): a clock step fault."""
+    if kind not in ("realtime", "lockstep"):
+        raise ValueError(f"clock must be realtime or lockstep, got {kind!r}")
+    base = LockstepClock if kind == "lockstep" else BridgeClock
+    step = step if step is not None else clock_step_from_env()
+    return base() if step is None else _stepped(base, *step)
