@@ -1,5 +1,6 @@
-"""Injected failures of the simulated vehicles: PX4's MAV_CMD_INJECT_FAILURE (autopilot-facts §2.30-
-§2.35), the SITL's own ``[[faults]]`` entries, and the lockstep holds of the launcher's process faults.
+"""Injected failures of the simulated vehicles: PX4's MAV_CMD_INJECT_FAILURE (autopilot-facts
+§2.30-§2.34, §3.29), the SITL's own ``[[faults]]`` entries, and the lockstep holds of the launcher's
+process faults.
 
 Owns per vehicle :class:`Failures` (what is broken now: GPS off or stuck, motors off, gyro/accel
 stuck, streams off, the offboard link partitioned, neighbour-radio loss windows) and the answer to
@@ -36,7 +37,7 @@ TYPE_OK, TYPE_OFF, TYPE_STUCK, TYPE_GARBAGE, TYPE_WRONG, TYPE_SLOW, TYPE_DELAYED
 PX4_ACCEPTS = {UNIT_GYRO: {TYPE_OFF, TYPE_STUCK}, UNIT_ACCEL: {TYPE_OFF, TYPE_STUCK}, UNIT_MAG: {TYPE_OFF, TYPE_STUCK},
                UNIT_BARO: {TYPE_OFF, TYPE_STUCK}, UNIT_DISTANCE: {TYPE_OFF, TYPE_STUCK},
                UNIT_GPS: {TYPE_OFF, TYPE_STUCK, TYPE_WRONG}, UNIT_BATTERY: {TYPE_OFF, TYPE_WRONG},
-               UNIT_MOTOR: {TYPE_OFF}}  # fmt: skip
+               UNIT_MOTOR: {TYPE_OFF, TYPE_WRONG}}  # fmt: skip  (motor wrong: ESC telemetry only, no effect here)
 ESC_MAX = 8  # esc_status_s::CONNECTED_ESC_MAX: motor instances 1..8 are accepted (§2.32)
 EKF2_NOAID_TOUT_S = 5.0  # PX4's inertial dead-reckoning limit: then the horizontal solution is invalid (§2.33)
 GPS_STREAMS = frozenset({"GPS_RAW_INT", "GPS_STATUS"})
@@ -167,9 +168,9 @@ def px4_inject(enabled: bool, fail: Failures, p: tuple[float, ...], t: float, st
         mask = 0xF if inst == 0 else (1 << (inst - 1)) & 0xF
         if kind == TYPE_OK:
             fail.motors_off &= ~mask
-        else:
+        elif kind == TYPE_OFF:
             fail.motors_off |= mask
-        fail.note(t, f"MAV_CMD_INJECT_FAILURE motor {inst} {'ok' if kind == TYPE_OK else 'off'} (mask {fail.motors_off:#x})")
+        fail.note(t, f"MAV_CMD_INJECT_FAILURE motor {inst} type {kind} (motors off: {fail.motors_off:#x})")
         return ACCEPTED
     if inst not in (0, 1):
         return ACCEPTED  # another instance: accepted, none here to break (as the module's loops)

@@ -1,4 +1,4 @@
-"""MAV_CMD_INJECT_FAILURE in the bundled SITL (autopilot-facts §2.30-§2.35) and the ``[[faults]]``
+"""MAV_CMD_INJECT_FAILURE in the bundled SITL (autopilot-facts §2.30-§2.34, §3.29) and the ``[[faults]]``
 table's parser: the pure logic, then a real SITL process answering a pymavlink client."""
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ def test_sitl_inject_failure_over_mavlink(tmp_path):
 
 
 def test_ardupilot_does_not_know_the_command(tmp_path):
-    """ArduCopter has no MAV_CMD_INJECT_FAILURE handler: UNSUPPORTED, and no SYS_FAILURE_EN (§2.35)."""
+    """ArduCopter has no MAV_CMD_INJECT_FAILURE handler: UNSUPPORTED, and no SYS_FAILURE_EN (§3.29)."""
     with sitl(tmp_path, "disturbances.enabled=false", 'sitl.autopilot="ardupilot"', "sitl.tcp_port_base=-1", n=5) as sp:
         c = client(sp.offboard)
         try:
