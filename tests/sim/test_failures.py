@@ -28,7 +28,7 @@ from sim.failures import (
     QuadMixer,
     px4_inject,
 )
-from tests.sitl_harness import client, command, drain, sitl, wait
+from tests.sitl_harness import ROOT, client, command, drain, sitl, wait
 
 STATE = (1.0, 2.0, -3.0, 0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 GYRO = (0.01, -0.02, 0.03)
@@ -148,3 +148,39 @@ def test_ardupilot_does_not_know_the_command(tmp_path):
             assert wait(c, "PARAM_VALUE", 1.0, lambda m: m.param_id == "SYS_FAILURE_EN") is None
         finally:
             c.close()
+
+
+def test_stuck_gps_repeats_its_fix_and_off_hides_the_streams():
+    """Streams and telemetry encoders of a real slot: a stuck receiver's GPS_RAW_INT keeps the fix of the
+    moment it stuck while the vehicle moves; GPS off hides GPS_RAW_INT, then LOCAL_POSITION_NED."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from rdv_mav.dynamics import DisturbanceModel
+    from rdv_mav.scenarios.load import load_scenario
+    from sim.config import parse_sitl
+    from sim.slot import make_slot
+    from sim.streams import Streams
+
+    sc = load_scenario(str(ROOT / "configs" / "paper_table1.toml"))
+    cfg = parse_sitl(sc)
+    slot = make_slot(0, sc, cfg, DisturbanceModel(sc.disturbances, sc.n, 1), lambda: 0)
+    streams = Streams(cfg, 0.004)
+    mav = mavlink.MAVLink(None)
+
+    def fix() -> tuple[int, int, int]:
+        m = mav.parse_char(streams.emit(slot, "offboard", "GPS_RAW_INT", 1.0, 0.0))
+        return m.lat, m.lon, m.alt
+
+    v = slot.vehicle
+    first = fix()
+    v.fail.gps_stuck = tuple(v.state)
+    v.state = (v.state[0] + 5.0, v.state[1] - 3.0, v.state[2] - 2.0, *v.state[3:])
+    assert fix() == first  # stuck: the old fix
+    v.fail.gps_stuck = None
+    assert fix() != first  # healthy again: where the vehicle is
+    slot.streams["offboard"]["GPS_RAW_INT"] = [0.1, 0.0]  # scheduled (the config pins fewer streams)
+    assert "GPS_RAW_INT" in streams.due(slot, "offboard", 0.5)
+    v.fail.gps_off_at = 1.0
+    due = streams.due(slot, "offboard", 1.0)
+    assert "GPS_RAW_INT" not in due and "LOCAL_POSITION_NED" in due
+    assert "LOCAL_POSITION_NED" not in streams.due(slot, "offboard", 1.0 + EKF2_NOAID_TOUT_S)
