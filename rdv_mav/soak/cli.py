@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argp
     p.add_argument("--autopilot", choices=["px4", "ardupilot", "both"], default="both",
                    help="the SITL personality; both: in turn, px4 first (default)")  # fmt: skip
     p.add_argument("--kinds", metavar="K,K", help="fault kinds to draw from (default: bridge_kill, bridge_pause, "
-                   "link_partition, neighbour_loss, clock_step; also gps_off, motor_off)")  # fmt: skip
+                   "link_partition; also gps_off, stream_off, motor_off)")  # fmt: skip
     p.add_argument("--no-faults", action="store_true", help="fly the missions without faults (a baseline)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-soak)")
     p.add_argument("--force", action="store_true", help="write into --out even if it holds another run's files")

@@ -3,9 +3,10 @@
 Pure: no clock, no I/O. The rows are what a user would write in a scenario's ``[[faults]]`` table
 (docs/faults.md), so a failing mission is re-flown with the same faults by pasting them. Each kind
 draws its own parameters from a range chosen to be a fault the system is meant to survive (a
-process dies or stalls, a link goes away, a clock jumps, the GNSS drops out); kinds that end a
-flight by physics (a motor off on a quadrotor) are not in :data:`DEFAULT_KINDS` and must be asked
-for with ``--kinds``.
+companion process dies or stalls, the companion-autopilot link goes away). Kinds whose outcome the
+bridge does not yet handle (a position stream that stops: GPS off, stream off; docs/faults.md) or
+that end a flight by physics (a motor off on a quadrotor) are not in :data:`DEFAULT_KINDS` and must
+be asked for with ``--kinds``.
 """
 
 from __future__ import annotations
@@ -29,14 +30,6 @@ def _partition(r: random.Random) -> Row:
     return {"duration_s": round(r.uniform(0.5, 3.0), 2)}
 
 
-def _neighbour_loss(r: random.Random) -> Row:
-    return {"duration_s": round(r.uniform(2.0, 8.0), 2), "loss": round(r.uniform(0.3, 1.0), 2)}
-
-
-def _clock_step(r: random.Random) -> Row:
-    return {"step_s": round(r.choice((-1.0, 1.0)) * r.uniform(0.5, 5.0), 2)}
-
-
 def _gps_off(r: random.Random) -> Row:
     return {"duration_s": round(r.uniform(1.0, 5.0), 2)}
 
@@ -45,12 +38,18 @@ def _motor_off(r: random.Random) -> Row:
     return {"motor": r.randint(1, 4)}
 
 
+def _stream_off(r: random.Random) -> Row:
+    return {"duration_s": round(r.uniform(0.5, 3.0), 2), "stream": "LOCAL_POSITION_NED"}
+
+
+# The soak flies in realtime: `clock_step` needs lockstep (the launcher refuses it in realtime) and
+# `neighbour_loss` is the SITL radio's, which realtime neighbour links do not cross (docs/faults.md)
 KIND_DRAWS: dict[str, Callable[[random.Random], Row]] = {
-    "bridge_kill": _kill, "bridge_pause": _pause, "link_partition": _partition, "neighbour_loss": _neighbour_loss,
-    "clock_step": _clock_step, "gps_off": _gps_off, "motor_off": _motor_off,
+    "bridge_kill": _kill, "bridge_pause": _pause, "link_partition": _partition, "gps_off": _gps_off,
+    "stream_off": _stream_off, "motor_off": _motor_off,
 }  # fmt: skip
-DEFAULT_KINDS = ("bridge_kill", "bridge_pause", "link_partition", "neighbour_loss", "clock_step")
-PROCESS_KINDS = ("bridge_kill", "bridge_pause", "clock_step")  # at most one of these per vehicle and mission
+DEFAULT_KINDS = ("bridge_kill", "bridge_pause", "link_partition")
+PROCESS_KINDS = ("bridge_kill", "bridge_pause")  # at most one of these per vehicle and mission
 COUNTS = (0, 1, 1, 2, 2, 3)  # faults per mission, drawn uniformly: mean 1.5, one mission in six clean
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from rdv_mav.config.scenario import apply_overrides
 from rdv_mav.soak import invariants, resources, schedule
+from tests.sitl_harness import ROOT
 
 
 def test_a_schedule_is_a_function_of_its_seed_and_stays_in_its_window():
@@ -29,10 +30,22 @@ def test_a_schedule_is_a_function_of_its_seed_and_stays_in_its_window():
 
 def test_the_schedule_reaches_the_scenario_as_a_faults_table():
     rows = [{"time_s": 3.5, "vehicle": 2, "kind": "bridge_kill", "duration_s": 0.0},
-            {"time_s": 9.0, "vehicle": 1, "kind": "neighbour_loss", "duration_s": 2.5, "loss": 0.5}]  # fmt: skip
+            {"time_s": 9.0, "vehicle": 1, "kind": "stream_off", "duration_s": 2.5, "stream": "LOCAL_POSITION_NED"}]  # fmt: skip
     raw, _ = apply_overrides({}, [schedule.as_set(rows)])
     assert raw["faults"] == rows
     assert json.loads(json.dumps(raw["faults"])) == rows
+
+
+def test_every_drawn_schedule_is_a_valid_faults_table():
+    """What the soak draws, the scenario parser takes (kinds, keys and ranges agree)."""
+    from rdv_mav.config.faults import parse_faults
+    from rdv_mav.scenarios.load import load_scenario
+
+    for seed in range(60):
+        rows = schedule.mission_faults(seed, 3, (2.0, 25.0), tuple(schedule.KIND_DRAWS))
+        sc = load_scenario(str(ROOT / "configs" / "small_quad_mission.toml"), [schedule.as_set(rows)] if rows else [])
+        got = parse_faults(sc.raw, sc.n, sc.source)
+        assert [(f.kind, f.vehicle, f.time_s) for f in got] == [(r["kind"], r["vehicle"], r["time_s"]) for r in rows]
 
 
 def _truth(frames):
