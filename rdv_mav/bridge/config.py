@@ -9,6 +9,7 @@ from rdv_mav.bridge.geofence import GeofenceConfig, parse_geofence
 from rdv_mav.bridge.realtime import RealtimeOptions, parse_realtime
 from rdv_mav.bridge.supervisor.agreement import MAX_VEHICLES
 from rdv_mav.bridge.supervisor.flight import PhaseConfig, parse_phases
+from rdv_mav.bridge.supervisor.lost import LostMemberConfig, complete, parse_lost_member
 from rdv_mav.config import ConfigError, Scenario
 from rdv_mav.config.reader import Table
 from rdv_mav.mavlink.tlog import MIN_SEGMENT_BYTES
@@ -78,6 +79,7 @@ class BridgeConfig:
     geofence: GeofenceConfig | None = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
     companion_loss: CompanionLossConfig | None = None  # [bridge.companion_loss]: rdv_mav/bridge/autopilot/companion_loss.py
     phases: PhaseConfig = PhaseConfig()  # [bridge.phases]: ground to landing (rdv_mav/bridge/supervisor/flight.py, docs/phases.md)
+    lost_member: LostMemberConfig | None = None  # [bridge.lost_member]: rdv_mav/bridge/supervisor/lost.py (docs/faults.md)
 
 
 def _params(t: Table, ap: str) -> tuple[tuple[str, float], ...]:
@@ -207,6 +209,11 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         cfg = replace(cfg, companion_loss=parse_companion_loss(t.table("companion_loss"), cfg.autopilot, ol_action))
     except ConfigError as e:
         raise ConfigError(f"{sc.source}: {e}") from None
+    lost = complete(parse_lost_member(t.table("lost_member")), source=sc.source, autopilot=cfg.autopilot,
+                    companion_loss=cfg.companion_loss, phases=cfg.phases.enabled, fade_end_s=cfg.fade_end_s,
+                    offboard_loss_timeout_s=cfg.geofence.offboard_loss_timeout_s if cfg.geofence is not None else 0.0,
+                    turn_accel_mps2=sc.separation.turn_accel_mps2 if sc.separation is not None else None)  # fmt: skip
+    cfg = replace(cfg, lost_member=lost)
     t.done()
     _check(sc, cfg)
     return cfg

@@ -48,6 +48,7 @@ from rdv_mav.bridge.supervisor.facts import Facts
 from rdv_mav.bridge.supervisor.failure import Failure
 from rdv_mav.bridge.supervisor.fence import fence_step
 from rdv_mav.bridge.supervisor.flight import FlightPlan
+from rdv_mav.bridge.supervisor.lost import LostPolicy
 from rdv_mav.bridge.supervisor.mission import Mission
 from rdv_mav.bridge.supervisor.setup import LinkSetup, interval_requests
 from rdv_mav.bridge.tick.build import build_tick
@@ -204,6 +205,9 @@ class Bridge:
             hover_estimate=self.thrust.estimator is not None, phases=self.flight is not None)  # fmt: skip
         self.setup = LinkSetup(self.acks, optional, essential, cfg.retry_s, self.counters)
         self.relative = sensing.attach(sc, self.i, self.clock, self)  # sensing.mode = "relative" (bridge/sensing.py)
+        lm = cfg.lost_member  # [bridge.lost_member]: the measurement layer declares, supervisor/lost.py decides
+        self.lost = None if lm is None else LostPolicy(lm, self.vid, sc.n, [(i + 1, j + 1) for i in range(sc.n)
+                                                                            for j in sc.neighbours(i) if i < j])  # fmt: skip
 
     # --- the public seams: the run loop, rdv-mav replay, the fuzz harness and tests drive the bridge by these ---
     def attach(self, ap_ep: Any, nb_ep: Any, tlog: Any) -> None:
@@ -427,6 +431,8 @@ class Bridge:
             now = time.monotonic()
             self._do(fence_step(self.fence, t_ms, self.meas.own, self.entry, self.ap, now, self.counters), now)
         self.tick_io.answer(t_us, t_ms, s)
+        if self.lost is not None and self.meas.lost_events:  # declared in this tick's measurement
+            self._do(self.lost.declared(self.meas.take_lost_events(), self.flight), time.monotonic())
 
     def _announce(self, t_s: float) -> None:
         """bridge.phases: this vehicle's RDV_PHASE to its graph neighbours if one is due (lockstep: the

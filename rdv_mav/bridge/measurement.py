@@ -9,6 +9,9 @@
 - Staleness: a neighbour's weight fades smoothly (``1 - smoothstep``) from 1 at age
   ``fade_start_s`` to 0 at ``fade_end_s`` and back when fresh data arrives; an abrupt drop would
   break the graph's symmetry and spike ``ω̇_ref``.
+- Lost members (``[bridge.lost_member]``, supervisor/lost.py): a vehicle silent for ``timeout_s`` of
+  control time is declared lost here, tick by tick (so replay re-executes it): out of the consensus
+  until it is heard again, and in the guard a ball that stops growing at its landing radius.
 Times are integer microseconds on the swarm's shared clock (simulated time in lockstep, Unix time
 otherwise): ages and extrapolation intervals are then exact differences, so a lockstep run does
 not depend on when (in absolute time) the release happened.
@@ -21,6 +24,7 @@ from array import array
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from rdv_mav.bridge.supervisor.lost import finite_speed, landing_radius
 from rdv_mav.control.inputs import LocalInput
 from rdv_mav.control.separation import SafetyNeighbour, stale_ball
 from rdv_mav.geometry import Quat, Vec3, quat_mul, quat_normalize, quat_to_rot
@@ -29,6 +33,7 @@ from rdv_mav.sensing import fade_weight  # the one fade of a neighbour by its da
 
 if TYPE_CHECKING:
     from rdv_mav.bridge.config import BridgeConfig
+    from rdv_mav.bridge.supervisor.lost import LostMemberConfig
 
 
 @dataclass(slots=True)
@@ -314,8 +319,12 @@ class BridgeMeasurement:
     def __init__(self, vehicle_id: int, neighbour_ids: list[int], *, mass_kg: float, gravity_mps2: float,
                  fade_start_s: float, fade_end_s: float, max_extrapolation_s: float, with_own_velocity: bool,
                  limits: NeighbourLimits | None = None, safety: SafetyModel | None = None,
-                 heading: bool = False) -> None:  # fmt: skip
+                 heading: bool = False, lost: LostMemberConfig | None = None) -> None:  # fmt: skip
         self.vehicle_id = vehicle_id
+        self.lost_cfg = lost  # [bridge.lost_member]: declare silent vehicles lost (None: never)
+        self.lost: dict[int, tuple[int, float]] = {}  # vehicle -> (stamp of its last sample, landing radius m)
+        self.lost_events: list[tuple[str, int, int, str]] = []  # (lost | rejoined, vehicle, t_us, text): the daemon takes them
+        self._first_tick_us: int | None = None
         self.safety = safety  # the separation guard's view of every vehicle (LocalInput.others)
         self.heading = heading  # formation: pass the own attitude as the heading reference (LocalInput.R_own)
         self.safety_unheard_ticks = 0  # vehicle-ticks with a vehicle the guard has never heard from
@@ -332,6 +341,8 @@ class BridgeMeasurement:
         """The controller input at ``t_us`` and, per neighbour, ``(id, seq used, fade)``."""
         own = self.own
         meas = [AbsoluteMeasurement(own.position_m, own.velocity_mps, quat_to_rot(own.q), own.omega, u_own, u_dot_own)]
+        if self.lost_cfg is not None:
+            self._declare(t_us)
         ids, fades, used = [], [], []
         for j in self.table.ids:
             st = self.table.stats[j]
@@ -345,7 +356,7 @@ class BridgeMeasurement:
             age = (t_us - nb.t_us) * 1e-6
             if len(st.ages_s) < 500000:  # bounded memory on long runs
                 st.ages_s.append(age)
-            f = fade_weight(age, self.fade_start, self.fade_end)
+            f = 0.0 if j in self.lost else fade_weight(age, self.fade_start, self.fade_end)
             if f < 1.0:
                 st.stale_ticks += 1
                 if f == 0.0:
@@ -369,6 +380,33 @@ class BridgeMeasurement:
                                                R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
                                                R[2] * v[0] + R[5] * v[1] + R[8] * v[2]))  # fmt: skip
         return inp, used
+
+    def _declare(self, t_us: int) -> None:
+        """Declare lost every vehicle silent for ``timeout_s`` since its last sample (or since this
+        bridge's first tick, if later), and re-admit a lost one whose data has come back (D200)."""
+        cfg = self.lost_cfg
+        assert cfg is not None
+        if self._first_tick_us is None:
+            self._first_tick_us = t_us
+        timeout_us = int(round(cfg.timeout_s * 1e6))
+        for j in self.table.ids:
+            nb = self.table.latest.get(j)
+            held = self.lost.get(j)
+            if held is not None:
+                if nb is not None and nb.t_us > held[0]:
+                    del self.lost[j]
+                    self.lost_events.append(("rejoined", j, t_us, f"vehicle {j} heard again: back in the consensus"))
+                continue
+            since = self._first_tick_us if nb is None else max(nb.t_us, self._first_tick_us)
+            if t_us - since > timeout_us:
+                radius = math.inf if nb is None else landing_radius(finite_speed(nb.velocity_mps), cfg)
+                self.lost[j] = (-1 if nb is None else nb.t_us, radius)
+                silence = (t_us - (since if nb is None else nb.t_us)) * 1e-6
+                self.lost_events.append(("lost", j, t_us, _lost_text(j, silence, cfg, radius)))
+
+    def take_lost_events(self) -> list[tuple[str, int, int, str]]:
+        out, self.lost_events = self.lost_events, []
+        return out
 
     def _others(self, t_us: int, me: AbsoluteMeasurement) -> tuple[SafetyNeighbour, ...]:
         """Every vehicle in the table for the separation guard, whatever its fade or quarantine:
@@ -398,6 +436,9 @@ class BridgeMeasurement:
                 p, v = nb.position_m, (0.0, 0.0, 0.0)
                 rho, rho_d, rho_dd = stale_ball(age, sm.max_speed_mps, sm.max_accel_mps2)
                 coop = False
+                lost = self.lost.get(j)
+                if lost is not None and rho >= lost[1]:  # landing by its failsafe: the ball stops growing (D201)
+                    rho, rho_d, rho_dd = lost[1], 0.0, 0.0
             d0, d1, d2 = p[0] - xi[0], p[1] - xi[1], p[2] - xi[2]
             e0, e1, e2 = v[0] - vi[0], v[1] - vi[1], v[2] - vi[2]
             out.append(SafetyNeighbour(
@@ -407,6 +448,12 @@ class BridgeMeasurement:
                 rho, rho_d, rho_dd, coop,
             ))  # fmt: skip
         return tuple(out)
+
+
+def _lost_text(j: int, silence_s: float, cfg: LostMemberConfig, radius_m: float) -> str:
+    where = f"landing within {radius_m:.1f} m of its last report" if math.isfinite(radius_m) else "never heard"
+    return (f"lost vehicle {j}: silent for {silence_s:.2f} s > bridge.lost_member.timeout_s = {cfg.timeout_s:g} s "
+            f"({where}); policy {cfg.policy}")
 
 
 def _not_newer(s: NeighbourSample, ref: NeighbourSample | None, st: NeighbourStats) -> bool:

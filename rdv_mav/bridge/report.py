@@ -46,7 +46,8 @@ def partial_summary(b: Any) -> dict:
             "counters": counters(b),
             "time_in_offboard_s": b.control_clock.seconds, "failure": b.failure, "failure_kind": _kind(b),
             "mode_events": list(b.mode_events),
-            **({"flight_phases": _flight_report(b)} if b.flight is not None else {})}  # fmt: skip
+            **({"flight_phases": _flight_report(b)} if b.flight is not None else {}),
+            **({"lost_member": b.lost.report()} if b.lost is not None else {})}  # fmt: skip
 
 
 def summary(b: Any) -> dict:
@@ -107,4 +108,5 @@ def summary(b: Any) -> dict:
         "tlog_records": b.tlog.records,
         "tlog_segments": b.tlog.segments,
         **({"flight_phases": _flight_report(b)} if b.flight is not None else {}),
+        **({"lost_member": b.lost.report()} if b.lost is not None else {}),
     }

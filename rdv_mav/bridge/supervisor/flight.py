@@ -147,6 +147,20 @@ class FlightPlan:
     def land_requested(self) -> bool:
         return bool(self.agreement.land.pending)
 
+    def record(self, now_s: float, what: str) -> None:
+        """An event of the mission that is not a phase change (a lost member): into the timeline, with
+        ``"event": True`` and the phase it happened in."""
+        self.timeline.append({"t_s": now_s, "phase": self.phase.label, "why": what, "event": True})
+
+    def lost_member(self, now_s: float, why: str) -> list[Action]:
+        """A vehicle of the group is lost and the policy lands (supervisor/lost.py): from RUN (stop
+        commanding first) or HOLD; elsewhere nothing (before the hand-over the agreement times out)."""
+        if self.phase == FlightPhase.RUN:
+            return [Action(Do.STOP), *self._enter(FlightPhase.LAND, now_s, why)]
+        if self.phase == FlightPhase.HOLD:
+            return self._enter(FlightPhase.LAND, now_s, why)
+        return []
+
     def left_control(self, now_s: float, why: str) -> list[Action]:
         """The daemon stopped commanding in RUN for its own reasons (pilot, disarmed): recorded only."""
         if self.phase != FlightPhase.RUN:

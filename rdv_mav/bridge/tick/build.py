@@ -49,7 +49,7 @@ def build_tick(sc: Scenario, cfg: BridgeConfig, index: int, counters: dict[str, 
         with_own_velocity=sc.controller.drift_removal,
         limits=NeighbourLimits.from_config(cfg, sc.controller.control_rate_hz),
         safety=None if sep is None else SafetyModel(sep.max_speed_mps, sep.max_accel_mps2, sep.stale_after_s),
-        heading=sc.formation,
+        heading=sc.formation, lost=cfg.lost_member,
     )  # fmt: skip
     thrust = ThrustMap(sc.vehicle.mass_kg, sc.gravity_mps2, sc.vehicle.max_thrust_N, max_rate_radps=cfg.max_rate_radps,
                        thrust_min=cfg.thrust_min, thrust_max=cfg.thrust_max, max_torque_Nm=cfg.max_torque_Nm,

@@ -1,0 +1,177 @@
+"""The swarm's policy for a lost member (``[bridge.lost_member]``, docs/faults.md "A lost member", D200-D204).
+
+Unit: the config's checks, the landing radius, the remaining graph's components, the measurement
+layer's declaration (lost after the timeout, out of the consensus, a ball that stops growing at the
+landing radius, back on fresh data).
+End to end (SITL + 3 bridge processes, lockstep, real UDP on 127.0.0.1): the small-quad mission from
+the ground (a 2 m take-off), bridge 2 SIGKILLed 3 s after the hand-over and never restarted; its
+vehicle lands by itself (companion_loss) and the survivors, each bridge with its own geofence on,
+either fly the rest of the run (``continue``) or land (``land``) without any fence breach, on each
+personality.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from rdv_mav.bridge.config import parse_bridge
+from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample, SafetyModel
+from rdv_mav.bridge.supervisor.lost import LostMemberConfig, components, landing_radius
+from rdv_mav.config import ConfigError
+from rdv_mav.config.scenario import read_toml_file
+from rdv_mav.scenarios.load import load_scenario
+from rdv_mav.scenarios.toml_out import dumps as toml_dumps
+from tests.sitl_harness import ROOT, free_port_block
+
+MISSION = ROOT / "configs" / "small_quad_mission.toml"
+KILL_AT_S = 3.0  # ground-truth time (from the release, i.e. the hand-over)
+
+
+# --- settings --------------------------------------------------------------------------------
+def _cfg(tmp_path, autopilot: str, lost: dict, change=None):
+    raw = read_toml_file(MISSION)
+    raw["sitl"]["autopilot"] = autopilot
+    if lost:
+        raw["bridge"]["lost_member"] = lost
+    if change is not None:
+        change(raw["bridge"])
+    p = tmp_path / "s.toml"
+    p.write_text(toml_dumps(raw))
+    return parse_bridge(load_scenario(p))
+
+
+def test_config_reads_fills_the_timeline_and_checks(tmp_path):
+    c = _cfg(tmp_path, "ardupilot", {"policy": "continue", "timeout_s": 1.5}).lost_member
+    # ArduCopter: GUID_TIMEOUT = bridge.offboard_loss.timeout_s 1 s, failsafe FS_GCS_TIMEOUT 2 s + 0.3 s check;
+    # the acceleration while the last command acts: separation.turn_accel_mps2 (3.25)
+    assert (c.policy, c.timeout_s, c.accel_mps2, c.brake_accel_mps2) == ("continue", 1.5, 3.25, 2.5)
+    assert (c.command_s, c.failsafe_s) == (1.0, pytest.approx(2.3))
+    p = _cfg(tmp_path, "px4", {"policy": "land"}).lost_member
+    assert p.command_s == p.failsafe_s == 1.5  # COM_OF_LOSS_T 1 s + the failsafe's delay (§2.14), rounded up
+    assert _cfg(tmp_path, "px4", {}).lost_member is None
+    with pytest.raises(ConfigError, match="companion_loss"):
+        _cfg(tmp_path, "px4", {"policy": "continue"}, lambda b: b["companion_loss"].update(action="rtl"))
+    with pytest.raises(ConfigError, match="companion_loss"):
+        _cfg(tmp_path, "ardupilot", {"policy": "continue"}, lambda b: b.pop("companion_loss"))
+    with pytest.raises(ConfigError, match="bridge.phases.enabled"):
+        _cfg(tmp_path, "px4", {"policy": "land"}, lambda b: b["phases"].update(enabled=False))
+    with pytest.raises(ConfigError, match="fade_end_s"):
+        _cfg(tmp_path, "px4", {"policy": "continue", "timeout_s": 0.2})
+    with pytest.raises(ConfigError, match="policy"):
+        _cfg(tmp_path, "px4", {"policy": "ignore"})
+
+
+def test_landing_radius_and_components():
+    c = LostMemberConfig("continue", 1.0, 3.25, 2.5, 1.0, 2.3)
+    # accelerate 1 s at 3.25 (1.625 m), coast 1.3 s at 3.25 m/s (4.225 m), brake 3.25^2 / 5 (2.1125 m)
+    assert landing_radius(0.0, c) == pytest.approx(1.625 + 4.225 + 2.1125)
+    assert landing_radius(1.0, c) > landing_radius(0.0, c)
+    assert components(3, [(1, 2), (2, 3), (1, 3)], {2}) == [[1, 3]]
+    assert components(3, [(1, 2), (2, 3)], {2}) == [[1], [3]]  # a path without its middle
+    assert components(4, [(1, 2), (2, 3), (3, 4)], set()) == [[1, 2, 3, 4]]
+
+
+def _sample(j: int, t_us: int, seq: int, x: float) -> NeighbourSample:
+    return NeighbourSample(j, t_us, seq, (x, 0.0, -10.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 9.8, 0.0)
+
+
+def test_measurement_declares_caps_and_readmits():
+    cfg = LostMemberConfig("continue", 1.0, 3.25, 2.5, 1.0, 2.3)
+    m = BridgeMeasurement(1, [2, 3], mass_kg=1.0, gravity_mps2=9.8, fade_start_s=0.1, fade_end_s=0.5,
+                          max_extrapolation_s=0.2, with_own_velocity=False,
+                          safety=SafetyModel(10.0, 8.0, 0.1), lost=cfg)  # fmt: skip
+    m.own.t_att_us = m.own.t_pos_us = 0
+    m.own.position_m = (0.0, 0.0, -10.0)
+    for k in range(100):  # vehicle 3 talks throughout; vehicle 2 stops at 0.1 s
+        m.table.offer(_sample(3, k * 10_000, k, 5.0))
+        if k <= 10:
+            m.table.offer(_sample(2, k * 10_000, k, -5.0))
+        m.build(k * 10_000)
+    assert m.lost == {} and m.take_lost_events() == []
+    ev = []
+    for k in range(100, 400):
+        m.table.offer(_sample(3, k * 10_000, k, 5.0))
+        inp, used = m.build(k * 10_000)
+        ev += m.take_lost_events()
+        if k == 110:  # 1.00 s after the last sample (0.10 s): not yet (strictly longer than the timeout)
+            assert ev == []
+    assert [(e[0], e[1]) for e in ev] == [("lost", 2)] and "lost vehicle 2" in ev[0][3], ev
+    assert ev[0][2] == 1_110_000  # the first tick more than 1 s after its last sample
+    assert [u for u in used if u[0] == 2][0][2] == 0.0 and [n.vehicle_id for n in inp.neighbours] == [3]  # out of the consensus
+    ball = {o.vehicle_id: o for o in inp.others}[2]
+    r = landing_radius(0.0, cfg)
+    assert ball.radius_m == r and ball.radius_rate_mps == 0.0 and not ball.cooperative  # stopped growing
+    m.table.offer(_sample(2, 4_000_000, 500, -5.0))  # heard again
+    inp, used = m.build(4_000_000)
+    assert [e[:2] for e in m.take_lost_events()] == [("rejoined", 2)] and m.lost == {} and 2 in [n.vehicle_id for n in inp.neighbours]
+
+
+# --- end to end: SIGKILL a bridge in the mission -----------------------------------------------
+def mission_raw(autopilot: str, policy: str, run_s: float) -> dict:
+    raw = read_toml_file(MISSION)
+    raw["sitl"].update(autopilot=autopilot, ekf_position_ready_s=0.5, gnss_bias_m=0.0)
+    ph = raw["bridge"]["phases"]
+    ph.update(takeoff_alt_m=2.0, takeoff_tolerance_m=0.3, start_lead_s=1.0, run_s=run_s)
+    raw["bridge"]["geofence"]["altitude_min_m"] = 1.0
+    raw["controller"]["anchor"]["target_ned_m"] = [0.0, 0.0, -2.0]
+    raw["bridge"]["lost_member"] = {"policy": policy, "timeout_s": 1.0}
+    return raw
+
+
+def run_mission(raw: dict, tmp_path, duration_s: float, kill: str) -> dict:
+    cfg = tmp_path / "scenario.toml"
+    cfg.write_text(toml_dumps(raw))
+    b, o, g = free_port_block(6)
+    sets = [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
+            f"bridge.neighbour_port_base={o + 3}"]  # fmt: skip
+    args = [sys.executable, "-m", "rdv_mav", "swarm", str(cfg), "--clock", "lockstep", "--duration", str(duration_s),
+            "--out", str(tmp_path / "run"), "--force", "--quiet", *[a for s in sets for a in ("--set", s)],
+            "--kill-bridge", kill]  # fmt: skip
+    p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads((tmp_path / "run" / "summary.json").read_text())
+
+
+def _bridge(tmp_path, i: int) -> dict:
+    return json.loads((tmp_path / "run" / f"bridge{i}" / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+@pytest.mark.parametrize("policy", ["continue", "land"])
+def test_a_killed_member_is_lost_and_the_survivors_keep_their_fences(autopilot, policy, tmp_path):
+    run_s = 12.0
+    run_mission(mission_raw(autopilot, policy, run_s), tmp_path, run_s + 2.0, f"2@{KILL_AT_S}:never")
+    sitl = json.loads((tmp_path / "run" / "sitl" / "summary.json").read_text())
+    v2 = sitl["vehicles"][1]
+    assert v2["mode_changes"][-1]["mode"] in ("LAND", "AUTO.LAND"), v2["mode_changes"]  # landing by its failsafe
+    for i in (1, 3):
+        b = _bridge(tmp_path, i)
+        assert b["geofence"]["breach"] is None, (i, b["geofence"])
+        lm = b["lost_member"]
+        assert list(lm["lost"]) == ["2"] and lm["graph_components"] == [[1, 3]], lm
+        t_lost = lm["lost"]["2"]["t_s"]
+        tl = b["flight_phases"]["timeline"]
+        noted = [e for e in tl if e.get("event")]
+        assert len(noted) == 1 and noted[0]["why"].startswith("lost vehicle 2: silent for") and noted[0]["phase"] == "run"
+        phases = [e["phase"] for e in tl if not e.get("event")]
+        assert phases[-2:] == ["run", "land"], tl
+        land = [e for e in tl if e["phase"] == "land" and not e.get("event")][0]
+        if policy == "land":
+            assert "lost vehicle 2" in land["why"] and land["t_s"] == t_lost, land
+            assert lm["landed_for"] == land["why"]
+        else:
+            assert land["why"].startswith("end of the run"), land
+            assert lm["landed_for"] is None
+        v = sitl["vehicles"][i - 1]
+        assert v["armed"] or v["arming_events"][-1]["why"] == "landing", v["arming_events"]
+        assert v["mode_changes"][-1]["mode"] in ("LAND", "AUTO.LAND"), v["mode_changes"]  # the bridge's landing
+    # the dead vehicle's silence was declared about KILL + timeout after the hand-over
+    b1 = _bridge(tmp_path, 1)
+    handover = b1["flight_phases"]["handover_s"]
+    assert 0.0 < b1["lost_member"]["lost"]["2"]["t_s"] - handover - KILL_AT_S < 2.0, (b1["lost_member"], handover)
+    assert math.isfinite(handover)
