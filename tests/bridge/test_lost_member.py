@@ -141,8 +141,9 @@ def _bridge(tmp_path, i: int) -> dict:
     return json.loads((tmp_path / "run" / f"bridge{i}" / "summary.json").read_text())
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-@pytest.mark.parametrize("policy", ["continue", "land"])
+@pytest.mark.parametrize(("autopilot", "policy"), [
+    ("ardupilot", "continue"), ("px4", "land"),  # each personality once in the default run (~40 s wall each, loaded)
+    pytest.param("px4", "continue", marks=pytest.mark.slow), pytest.param("ardupilot", "land", marks=pytest.mark.slow)])
 def test_a_killed_member_is_lost_and_the_survivors_keep_their_fences(autopilot, policy, tmp_path):
     run_s = 12.0
     run_mission(mission_raw(autopilot, policy, run_s), tmp_path, run_s + 2.0, f"2@{KILL_AT_S}:never")
@@ -159,7 +160,8 @@ def test_a_killed_member_is_lost_and_the_survivors_keep_their_fences(autopilot, 
         noted = [e for e in tl if e.get("event")]
         assert len(noted) == 1 and noted[0]["why"].startswith("lost vehicle 2: silent for") and noted[0]["phase"] == "run"
         phases = [e["phase"] for e in tl if not e.get("event")]
-        assert phases[-2:] == ["run", "land"], tl
+        k = phases.index("run")
+        assert phases[k:k + 2] == ["run", "land"] and phases[k + 2:] in ([], ["landed"]), tl
         land = [e for e in tl if e["phase"] == "land" and not e.get("event")][0]
         if policy == "land":
             assert "lost vehicle 2" in land["why"] and land["t_s"] == t_lost, land

@@ -15,6 +15,7 @@ COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED"
                 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD",
                 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL"}  # fmt: skip
 COPTER_GUIDED, COPTER_LOITER, COPTER_LAND = 4, 5, 9
+COPTER_RETURNS = (6, 21, 27)  # RTL, SMART_RTL, AUTO_RTL
 CMD_NAV_TAKEOFF = 22
 
 
@@ -60,3 +61,6 @@ class ArduPilotAdapter(AutopilotAdapter):
 
     def is_holding(self, custom_mode: int | None) -> bool:
         return custom_mode == COPTER_LOITER
+
+    def is_returning(self, custom_mode: int | None) -> bool:
+        return custom_mode in COPTER_RETURNS

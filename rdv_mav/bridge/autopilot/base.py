@@ -112,6 +112,14 @@ class AutopilotAdapter:
     def is_holding(self, custom_mode: int | None) -> bool:
         raise NotImplementedError
 
+    def is_returning(self, custom_mode: int | None) -> bool:
+        """The autopilot's own return to launch (a failsafe's RTL)."""
+        raise NotImplementedError
+
+    def landing_by_itself(self, custom_mode: int | None) -> bool:
+        """LAND or RTL: the autopilot brings the vehicle down by itself; a bridge never takes it back (D205)."""
+        return self.is_landing(custom_mode) or self.is_returning(custom_mode)
+
     # --- parameters ------------------------------------------------------------------------
     def param_to_wire(self, ptype: int, value: float) -> float:
         """The float a PARAM_SET carries for ``value`` of MAV_PARAM_TYPE ``ptype``."""

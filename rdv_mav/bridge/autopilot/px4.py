@@ -10,7 +10,7 @@ PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFF
 PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
             9: "PRECLAND"}  # fmt: skip
 PX4_MAIN_OFFBOARD = 6
-PX4_MAIN_AUTO, PX4_AUTO_LOITER, PX4_AUTO_LAND = 4, 3, 6
+PX4_MAIN_AUTO, PX4_AUTO_LOITER, PX4_AUTO_RTL, PX4_AUTO_LAND = 4, 3, 5, 6
 CMD_NAV_LAND, CMD_NAV_TAKEOFF = 21, 22
 
 
@@ -62,3 +62,6 @@ class Px4Adapter(AutopilotAdapter):
 
     def is_holding(self, custom_mode: int | None) -> bool:
         return custom_mode == (PX4_MAIN_AUTO << 16) | (PX4_AUTO_LOITER << 24)
+
+    def is_returning(self, custom_mode: int | None) -> bool:
+        return custom_mode == (PX4_MAIN_AUTO << 16) | (PX4_AUTO_RTL << 24)

@@ -7,7 +7,9 @@ rendezvous controller commanding, and what happens when it stops (docs/bridge.md
                      the bridge stays out (never re-requests a mode someone else chose)
     RUN -> RECOVER   left the control mode by the autopilot's own failsafe: PX4 returns by itself when
                      setpoints resume (asked for after bridge.resume_wait_s); ArduPilot re-enters by
-                     the safe sequence (STREAM, GUIDED, ARM) once the link is back
+                     the safe sequence (STREAM, GUIDED, ARM) once the link is back; never when the
+                     autopilot is landing (LAND, RTL) by itself, and neither does an entry that finds
+                     the vehicle armed so (a restarted bridge): PAUSED (D205)
     CONFIGURE -> FLIGHT  with bridge.phases: the flight plan (flight.py) has the autopilot fly; its
                      hand-over enters OFFBOARD (PX4) or RUN (ArduPilot, already GUIDED and armed)
     any -> FAILED    not armed after bridge.max_arm_attempts ARM requests (refused, or unanswered)
@@ -70,6 +72,7 @@ class EntryCounters:
     offboard_reentries: int = 0
     autopilot_resumed: int = 0
     disarmed_stops: int = 0
+    autopilot_landing_left_alone: int = 0  # found the autopilot landing (LAND/RTL) by itself: not taken back (D205)
 
 
 class EntryPlan:
@@ -186,7 +189,13 @@ class EntryPlan:
         if not armed and self.arm_grace(now):
             return out  # sent before the arming the ACK confirmed
         name = self.ap.mode_name(mode)
-        if self.phase == Phase.RUN and self.in_control_mode() and not in_offboard:
+        if armed and self.phase in RECOVERY_PHASES and self.ap.landing_by_itself(mode):
+            # a restarted bridge (or one back from a stall) finds the autopilot's own landing: never take it back (D205)
+            self.counters.autopilot_landing_left_alone += 1
+            out = [event(f"the vehicle is armed in {name}: {self.ap.label} is landing it by itself; not taking it back "
+                         f"(no {self.ap.control_mode_name} over the autopilot's own landing), staying out", mode),
+                   *self.stay_out(now, "the autopilot is landing the vehicle by itself")]  # fmt: skip
+        elif self.phase == Phase.RUN and self.in_control_mode() and not in_offboard:
             out = self._left_control_mode(hb, now, fence_breached)
         elif self.phase == Phase.RUN and not armed:
             # e.g. ArduPilot auto-disarmed on the ground and still reports GUIDED: never stream to a disarmed vehicle
@@ -268,6 +277,11 @@ class EntryPlan:
             return []
         if ph not in ENTRY_PHASES and not (ph == Phase.RUN and pre_release):
             return []
+        if self.hb_armed and self.ap.landing_by_itself(self.hb_mode):  # as last heard, also before this phase (D205)
+            self.counters.autopilot_landing_left_alone += 1
+            return [event(f"the vehicle is armed in {self.ap.mode_name(self.hb_mode or 0)}: {self.ap.label} is landing "
+                          "it by itself; not taking it back, staying out", self.hb_mode),
+                    *self.stay_out(now, "the autopilot is landing the vehicle by itself")]  # fmt: skip
         out = [Action(Do.STREAM)]  # 50 Hz hover setpoints before the controller runs
         # PX4: stream, arm, OFFBOARD. ArduPilot: stream, GUIDED, arm (arming needs GUIDED's position check,
         # and an armed vehicle left on the ground auto-disarms: docs/autopilot-facts.md)

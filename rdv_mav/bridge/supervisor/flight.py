@@ -120,6 +120,7 @@ class FlightPlan:
     _prearm_since: float | None = None
     _refusals_before_arm: int = 0  # facts.arm_refusals before the first ARM request
     _home_alt: float | None = None
+    hands_off: bool = False  # found flying in the autopilot's own mode (a restarted bridge): never command it (D205)
 
     def __post_init__(self) -> None:
         self.retry = Retry(self.retry_s)
@@ -262,6 +263,8 @@ class FlightPlan:
 
     def _hold(self, now_s: float, f: Facts) -> list[Action]:
         out: list[Action] = []
+        if self.hands_off:
+            return [] if f.armed else self._enter(FlightPhase.LANDED, now_s, f"disarmed ({f.mode_name})")
         if f.armed and not self._holding(f) and self.retry.due(now_s):
             self.retry.sent(now_s)
             out.append(command(self.ap.hold()))
@@ -271,7 +274,7 @@ class FlightPlan:
         out: list[Action] = []
         if not f.armed:
             return self._enter(FlightPhase.LANDED, now_s, f"disarmed ({f.mode_name})")
-        if not self.ap.is_landing(f.custom_mode) and self.retry.due(now_s):
+        if not self.hands_off and not self.ap.is_landing(f.custom_mode) and self.retry.due(now_s):
             self.retry.sent(now_s)
             out.append(command(self.ap.land()))
         return out
@@ -298,7 +301,27 @@ class FlightPlan:
     def _holding(self, f: Facts) -> bool:
         return self.ap.is_holding(f.custom_mode)
 
+    def _found_flying(self, now_s: float, f: Facts) -> list[Action]:
+        """A bridge (re)started with its vehicle armed in the air (D205): in the control mode it re-joins
+        (RUN, the run's end counted from now); in any other mode (the autopilot's failsafe LAND or RTL, a
+        pilot's) it never takes the vehicle back: LAND (landing by itself) or HOLD, commanding nothing."""
+        found = f"found the vehicle armed in the air in {f.mode_name} (a restarted bridge)"
+        if f.in_control_mode:
+            self.handover_s = now_s
+            self.agreement.freeze()
+            return [*self._enter(FlightPhase.RUN, now_s, f"{found}: re-joining, handing over"), Action(Do.HANDOVER)]
+        self.hands_off = True
+        landing = self.ap.landing_by_itself(f.custom_mode)
+        why = f"{found}: {self.ap.label}'s own {'landing' if landing else 'mode'}, not taking it back"
+        return self._enter(FlightPhase.LAND if landing else FlightPhase.HOLD, now_s, why)
+
     def _health(self, now_s: float, f: Facts) -> list[Action]:
+        if f.armed:
+            return self._found_flying(now_s, f)
+        started = self.agreement.group_started
+        if started is not None:
+            return self._enter(FlightPhase.LANDED, now_s, f"the group handed over before this bridge was up ({started}): "
+                               "not taking off alone")  # fmt: skip
         missing = []
         if f.system_status != MAV_STATE_STANDBY:
             missing.append(f"heartbeat system_status {f.system_status} (want STANDBY)")

@@ -148,7 +148,7 @@ class LostPolicy:
             parts = components(self.n, self.edges, gone)
             why = None
             if self.cfg.policy == "land":
-                why = f"{text}; bridge.lost_member.policy = \"land\": the group lands"
+                why = f"{text}: the group lands"
             elif len(parts) > 1:
                 why = f"{text}; the graph without {sorted(gone)} falls apart into {parts}: no rendezvous of the group, landing"
             if why is not None:
