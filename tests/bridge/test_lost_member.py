@@ -177,3 +177,63 @@ def test_a_killed_member_is_lost_and_the_survivors_keep_their_fences(autopilot, 
     handover = b1["flight_phases"]["handover_s"]
     assert 0.0 < b1["lost_member"]["lost"]["2"]["t_s"] - handover - KILL_AT_S < 2.0, (b1["lost_member"], handover)
     assert math.isfinite(handover)
+
+
+# --- a killed bridge restarted mid-run (D205) ---------------------------------------------------
+def _control_modes_after(v: dict, t_s: float) -> list[str]:
+    return [m["mode"] for m in v["mode_changes"] if m["t_s"] > t_s and m["mode"] in ("GUIDED", "OFFBOARD")]
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_restarted_bridge_never_takes_back_the_autopilots_landing(autopilot, tmp_path):
+    """Killed 3 s after the hand-over, restarted 2 wall s later: by then the failsafe (companion_loss)
+    is landing the vehicle (PX4 AUTO.LAND 1.5 s, ArduCopter LAND 2.3 s after the last setpoint), and
+    the restarted bridge leaves it alone (found armed in LAND: phase land, nothing commanded; or, on a
+    fast machine, found it disarmed on the ground after the group's hand-over: not taking off alone)."""
+    run_mission(mission_raw(autopilot, "continue", 12.0), tmp_path, 16.0, f"2@{KILL_AT_S}:2")
+    sitl = json.loads((tmp_path / "run" / "sitl" / "summary.json").read_text())
+    v2 = sitl["vehicles"][1]
+    fs = [m for m in v2["mode_changes"] if m["mode"] in ("LAND", "AUTO.LAND")]
+    assert fs, v2["mode_changes"]
+    assert _control_modes_after(v2, fs[0]["t_s"]) == [], v2["mode_changes"]  # never taken back
+    assert [e["armed"] for e in v2["arming_events"]].count(True) == 1, v2["arming_events"]  # never re-armed
+    b = json.loads((tmp_path / "run" / "bridge2-restart1" / "summary.json").read_text())
+    tl = b["flight_phases"]["timeline"]
+    last = tl[-1]
+    found_landing = last["phase"] in ("land", "landed") and any("not taking it back" in e["why"] for e in tl)
+    found_down = last["phase"] == "landed" and "not taking off alone" in last["why"]
+    assert found_landing or found_down, tl
+    assert b["time_in_offboard_s"] == 0.0 and b["counters"]["setpoints_sent"] == 0 or found_down, b["counters"]
+
+
+def test_a_restarted_bridge_rejoins_a_vehicle_still_in_guided_with_signing(tmp_path):
+    """ArduCopter with a 60 s GCS failsafe: the killed bridge's vehicle levels and holds in GUIDED
+    (GUID_TIMEOUT); the restarted bridge finds it armed in GUIDED, re-joins (RUN, control setpoints,
+    signed: the SITL and the other bridges accept its frames), and its neighbours take it back into
+    the consensus."""
+    raw = mission_raw("ardupilot", "continue", 12.0)
+    raw["bridge"]["companion_loss"]["timeout_s"] = 60.0
+    raw["bridge"]["signing_key_dir"] = "keys"
+    (tmp_path / "scenario.toml").write_text(toml_dumps(raw))
+    p = subprocess.run([sys.executable, "-m", "rdv_mav", "keygen", str(tmp_path / "scenario.toml")], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    run_mission(raw, tmp_path, 16.0, f"2@{KILL_AT_S}:1")
+    b = json.loads((tmp_path / "run" / "bridge2-restart1" / "summary.json").read_text())
+    tl = b["flight_phases"]["timeline"]
+    phases = [e["phase"] for e in tl if not e.get("event")]
+    assert phases[:2] == ["health", "run"] and "re-joining" in tl[1]["why"], tl
+    assert phases[2:] in ([], ["land"]), tl  # the group's run end (run_s from the group's start), not one of its own
+    assert not [e for e in tl if e.get("event")], tl  # it lost nobody: the others land when it does
+    assert b["time_in_offboard_s"] > 1.0, b["time_in_offboard_s"]
+    sitl = json.loads((tmp_path / "run" / "sitl" / "summary.json").read_text())
+    v2 = sitl["vehicles"][1]
+    assert [m["mode"] for m in v2["mode_changes"]].count("LAND") <= 1 and "RTL" not in str(v2["mode_changes"])
+    sig = v2["signing"]  # the autopilot link: both bridge processes' frames accepted, none refused as a replay
+    assert sig["accepted"] > 0 and not any(sig["rejected"].values()), sig
+    for i in (1, 3):
+        s = _bridge(tmp_path, i)
+        nb = s["neighbours"]["2"]
+        assert nb["sender_restarts"] >= 1 and s["neighbour_link"]["signing"]["rejected"].get("bad_signature", 0) == 0, nb
+        rec = s["lost_member"]["lost"].get("2")
+        assert rec is not None and rec.get("rejoined_t_s"), s["lost_member"]  # lost, then back in the consensus

@@ -87,6 +87,7 @@ class StartAgreement:
     late_starts: int = 0  # larger starts heard after the hand-over (changed nothing)
     false_claims: dict[int, int] = field(default_factory=dict)  # sender -> claims that we were ready/confirmed when not
     group_started: str | None = None  # before our own start: a neighbour said it is past the hand-over (D205)
+    group_start_us: int = 0  # the start vehicles in RUN or later say they fly by (a re-joined bridge ends its run with it)
 
     def __post_init__(self) -> None:
         if self.neighbours is None:
@@ -317,6 +318,8 @@ class PhaseLink:
                                   max_ahead_us=self.max_ahead_us, current_start_us=a.start_us, frozen=a.frozen,
                                   run_id=getattr(m, "run_id", 0), own_run_id=self.run_id,
                                   land_origin=getattr(m, "land_origin", 0))  # fmt: skip
+        if why in ("start_past", None) and m.phase >= FlightPhase.RUN and m.vehicle_id and m.start_usec:
+            a.group_start_us = max(a.group_start_us, m.start_usec)  # the start the group flies by
         if why == "start_past" and m.phase >= FlightPhase.RUN and a.group_started is None and not a.ready:
             # its start has passed and it flies: this bridge came up after the hand-over (restarted, D205)
             a.group_started = f"vehicle {m.vehicle_id} in {FlightPhase(m.phase).label} since {m.start_usec / 1e6:.3f} s"

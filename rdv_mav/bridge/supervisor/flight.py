@@ -120,6 +120,7 @@ class FlightPlan:
     _prearm_since: float | None = None
     _refusals_before_arm: int = 0  # facts.arm_refusals before the first ARM request
     _home_alt: float | None = None
+    rejoined: bool = False  # found flying in the control mode (a restarted bridge) and handed over again (D205)
     hands_off: bool = False  # found flying in the autopilot's own mode (a restarted bridge): never command it (D205)
 
     def __post_init__(self) -> None:
@@ -256,7 +257,10 @@ class FlightPlan:
 
     def _run(self, now_s: float, f: Facts) -> list[Action]:
         out: list[Action] = []
-        if self.cfg.run_s > 0 and self.handover_s is not None and now_s - self.handover_s >= self.cfg.run_s:
+        t0 = self.handover_s
+        if self.rejoined and self.agreement.group_start_us:  # re-joined: the group's run, not one of its own
+            t0 = self.agreement.group_start_us / 1e6
+        if self.cfg.run_s > 0 and t0 is not None and now_s - t0 >= self.cfg.run_s:
             nxt = FlightPhase.LAND if self.cfg.at_end == "land" else FlightPhase.HOLD
             return [Action(Do.STOP), *self._enter(nxt, now_s, f"end of the run (bridge.phases.run_s = {self.cfg.run_s:g} s)")]
         return out
@@ -307,7 +311,7 @@ class FlightPlan:
         pilot's) it never takes the vehicle back: LAND (landing by itself) or HOLD, commanding nothing."""
         found = f"found the vehicle armed in the air in {f.mode_name} (a restarted bridge)"
         if f.in_control_mode:
-            self.handover_s = now_s
+            self.handover_s, self.rejoined = now_s, True
             self.agreement.freeze()
             return [*self._enter(FlightPhase.RUN, now_s, f"{found}: re-joining, handing over"), Action(Do.HANDOVER)]
         self.hands_off = True
