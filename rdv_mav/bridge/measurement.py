@@ -10,8 +10,9 @@
   ``fade_start_s`` to 0 at ``fade_end_s`` and back when fresh data arrives; an abrupt drop would
   break the graph's symmetry and spike ``ω̇_ref``.
 - Lost members (``[bridge.lost_member]``, supervisor/lost.py): a vehicle silent for ``timeout_s`` of
-  control time is declared lost here, tick by tick (so replay re-executes it): out of the consensus
-  until it is heard again, and in the guard a ball that stops growing at its landing radius.
+  control time is declared lost here, tick by tick (so replay re-executes it); its consensus weight
+  has faded to 0 already (``timeout_s >= fade_end_s``), and in the guard its ball stops growing at
+  its landing radius until it is heard again.
 Times are integer microseconds on the swarm's shared clock (simulated time in lockstep, Unix time
 otherwise): ages and extrapolation intervals are then exact differences, so a lockstep run does
 not depend on when (in absolute time) the release happened.
@@ -356,7 +357,7 @@ class BridgeMeasurement:
             age = (t_us - nb.t_us) * 1e-6
             if len(st.ages_s) < 500000:  # bounded memory on long runs
                 st.ages_s.append(age)
-            f = 0.0 if j in self.lost else fade_weight(age, self.fade_start, self.fade_end)
+            f = fade_weight(age, self.fade_start, self.fade_end)  # a lost vehicle's is 0: timeout_s >= fade_end_s
             if f < 1.0:
                 st.stale_ticks += 1
                 if f == 0.0:

@@ -252,3 +252,22 @@ def test_refusals_of_an_earlier_entry_do_not_count_for_the_re_entry():
     acts = v.plan.step(2.4, True, -1e9, False)
     (failed,) = [a for a in acts if a.kind is Do.FAILED]
     assert failed.failure is Failure.NOT_ARMED
+
+
+def test_a_bridge_that_finds_the_autopilot_landing_by_itself_never_takes_it_back():
+    """D205: a (re)started bridge whose vehicle is armed in the failsafe's LAND or RTL stays out, on
+    both autopilots: no ARM, no OFFBOARD/GUIDED, not even after the stream; and one back from a stall
+    (RECOVER) does not re-enter over the autopilot's own landing either."""
+    px4_land, px4_rtl = (4 << 16) | (6 << 24), (4 << 16) | (5 << 24)
+    for ap, mode in ((Px4Adapter(), px4_land), (Px4Adapter(), px4_rtl), (ArduPilotAdapter(), 9), (ArduPilotAdapter(), 6)):
+        v = Vehicle(ap)
+        v.heartbeat(mode, True, CRITICAL, 0.0)  # heard while configuring (not yet in an entry phase)
+        v.run(v.plan.enter(Phase.STREAM, 0.1))
+        for k in range(30):
+            v.step(0.1 + 0.1 * k)
+        assert v.plan.phase == Phase.PAUSED and v.commands == [] and Do.STREAM not in v.kinds, (ap.label, mode, v.kinds)
+        assert v.counters.autopilot_landing_left_alone == 1 and "landing it by itself" in v.events[0], v.events
+    v = _running_px4()
+    v.heartbeat(px4_land, True, CRITICAL, 2.0)  # the failsafe lands it while the bridge stalls: no resumption
+    assert v.plan.phase == Phase.PAUSED and v.counters.autopilot_landing_left_alone == 1 and not v.plan.commanding()
+    assert "landing the vehicle by itself" in v.events[-1], v.events

@@ -36,8 +36,9 @@ KILL_AT_S = 3.0  # ground-truth time (from the release, i.e. the hand-over)
 def _cfg(tmp_path, autopilot: str, lost: dict, change=None):
     raw = read_toml_file(MISSION)
     raw["sitl"]["autopilot"] = autopilot
-    if lost:
-        raw["bridge"]["lost_member"] = lost
+    raw["bridge"]["lost_member"] = lost  # configs/small_quad_mission.toml's own: continue
+    if not lost:
+        raw["bridge"].pop("lost_member")
     if change is not None:
         change(raw["bridge"])
     p = tmp_path / "s.toml"

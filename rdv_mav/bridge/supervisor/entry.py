@@ -241,6 +241,9 @@ class EntryPlan:
             why = f"bridge.max_reentries = {c.max_reentries} reached"
         elif fence_breached:
             why = "the geofence was breached (bridge/geofence.py): never back in after a breach"
+        elif self.ap.landing_by_itself(mode):  # D205: never over the autopilot's own landing
+            self.counters.autopilot_landing_left_alone += 1
+            why = f"{self.ap.label} is landing the vehicle by itself"
         if why:
             return [event(f"left {cm} by the autopilot's failsafe ({name}); staying out: {why}", mode),
                     *self.enter(Phase.PAUSED, now, "left the control mode by the autopilot's failsafe, staying out")]  # fmt: skip
