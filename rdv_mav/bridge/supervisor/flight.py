@@ -120,6 +120,8 @@ class FlightPlan:
     _prearm_since: float | None = None
     _refusals_before_arm: int = 0  # facts.arm_refusals before the first ARM request
     _home_alt: float | None = None
+    rejoined: bool = False  # found flying in the control mode (a restarted bridge) and handed over again (D205)
+    hands_off: bool = False  # found flying in the autopilot's own mode (a restarted bridge): never command it (D205)
 
     def __post_init__(self) -> None:
         self.retry = Retry(self.retry_s)
@@ -146,6 +148,20 @@ class FlightPlan:
     # --- requests from outside -----------------------------------------------------------------
     def land_requested(self) -> bool:
         return bool(self.agreement.land.pending)
+
+    def record(self, now_s: float, what: str) -> None:
+        """An event of the mission that is not a phase change (a lost member): into the timeline, with
+        ``"event": True`` and the phase it happened in."""
+        self.timeline.append({"t_s": now_s, "phase": self.phase.label, "why": what, "event": True})
+
+    def lost_member(self, now_s: float, why: str) -> list[Action]:
+        """A vehicle of the group is lost and the policy lands (supervisor/lost.py): from RUN (stop
+        commanding first) or HOLD; elsewhere nothing (before the hand-over the agreement times out)."""
+        if self.phase == FlightPhase.RUN:
+            return [Action(Do.STOP), *self._enter(FlightPhase.LAND, now_s, why)]
+        if self.phase == FlightPhase.HOLD:
+            return self._enter(FlightPhase.LAND, now_s, why)
+        return []
 
     def left_control(self, now_s: float, why: str) -> list[Action]:
         """The daemon stopped commanding in RUN for its own reasons (pilot, disarmed): recorded only."""
@@ -241,13 +257,18 @@ class FlightPlan:
 
     def _run(self, now_s: float, f: Facts) -> list[Action]:
         out: list[Action] = []
-        if self.cfg.run_s > 0 and self.handover_s is not None and now_s - self.handover_s >= self.cfg.run_s:
+        t0 = self.handover_s
+        if self.rejoined and self.agreement.group_start_us:  # re-joined: the group's run, not one of its own
+            t0 = self.agreement.group_start_us / 1e6
+        if self.cfg.run_s > 0 and t0 is not None and now_s - t0 >= self.cfg.run_s:
             nxt = FlightPhase.LAND if self.cfg.at_end == "land" else FlightPhase.HOLD
             return [Action(Do.STOP), *self._enter(nxt, now_s, f"end of the run (bridge.phases.run_s = {self.cfg.run_s:g} s)")]
         return out
 
     def _hold(self, now_s: float, f: Facts) -> list[Action]:
         out: list[Action] = []
+        if self.hands_off:
+            return [] if f.armed else self._enter(FlightPhase.LANDED, now_s, f"disarmed ({f.mode_name})")
         if f.armed and not self._holding(f) and self.retry.due(now_s):
             self.retry.sent(now_s)
             out.append(command(self.ap.hold()))
@@ -257,7 +278,7 @@ class FlightPlan:
         out: list[Action] = []
         if not f.armed:
             return self._enter(FlightPhase.LANDED, now_s, f"disarmed ({f.mode_name})")
-        if not self.ap.is_landing(f.custom_mode) and self.retry.due(now_s):
+        if not self.hands_off and not self.ap.is_landing(f.custom_mode) and self.retry.due(now_s):
             self.retry.sent(now_s)
             out.append(command(self.ap.land()))
         return out
@@ -284,7 +305,27 @@ class FlightPlan:
     def _holding(self, f: Facts) -> bool:
         return self.ap.is_holding(f.custom_mode)
 
+    def _found_flying(self, now_s: float, f: Facts) -> list[Action]:
+        """A bridge (re)started with its vehicle armed in the air (D205): in the control mode it re-joins
+        (RUN, the run's end counted from now); in any other mode (the autopilot's failsafe LAND or RTL, a
+        pilot's) it never takes the vehicle back: LAND (landing by itself) or HOLD, commanding nothing."""
+        found = f"found the vehicle armed in the air in {f.mode_name} (a restarted bridge)"
+        if f.in_control_mode:
+            self.handover_s, self.rejoined = now_s, True
+            self.agreement.freeze()
+            return [*self._enter(FlightPhase.RUN, now_s, f"{found}: re-joining, handing over"), Action(Do.HANDOVER)]
+        self.hands_off = True
+        landing = self.ap.landing_by_itself(f.custom_mode)
+        why = f"{found}: {self.ap.label}'s own {'landing' if landing else 'mode'}, not taking it back"
+        return self._enter(FlightPhase.LAND if landing else FlightPhase.HOLD, now_s, why)
+
     def _health(self, now_s: float, f: Facts) -> list[Action]:
+        if f.armed:
+            return self._found_flying(now_s, f)
+        started = self.agreement.group_started
+        if started is not None:
+            return self._enter(FlightPhase.LANDED, now_s, f"the group handed over before this bridge was up ({started}): "
+                               "not taking off alone")  # fmt: skip
         missing = []
         if f.system_status != MAV_STATE_STANDBY:
             missing.append(f"heartbeat system_status {f.system_status} (want STANDBY)")
