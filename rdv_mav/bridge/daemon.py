@@ -64,7 +64,8 @@ COUNTERS = ("rx_packets", "rx_malformed", "rx_unknown", "setpoints_sent", "neigh
             "ticks_without_telemetry", "overruns", "controller_nonfinite", "autopilot_link_losses", "arm_refusals",
             "mode_refusals", "acks_not_for_us", "acks_unsolicited", "interval_refusals", "rx_logged_truncated",
             "rx_neighbour_on_autopilot_link", "rx_not_neighbour_on_neighbour_link", "heartbeats_sent", "stalls",
-            "setpoints_withheld_after_stall", "rx_signing_rejected")  # fmt: skip
+            "setpoints_withheld_after_stall", "rx_signing_rejected", "ticks_own_position_stale",
+            "setpoints_withheld_position_stale")  # fmt: skip
 
 
 def _vec3(v: Sequence[float]) -> tuple[float, float, float]:
@@ -205,6 +206,9 @@ class Bridge:
             hover_estimate=self.thrust.estimator is not None, phases=self.flight is not None)  # fmt: skip
         self.setup = LinkSetup(self.acks, optional, essential, cfg.retry_s, self.counters)
         self.relative = sensing.attach(sc, self.i, self.clock, self)  # sensing.mode = "relative" (bridge/sensing.py)
+        if self.relative is None:  # the shared frame flies on the own position: a stale one stops the setpoints (D242)
+            self.tick_io.position_timeout_us = round(cfg.own_position_timeout_s * 1e6)
+            self.tick_io.on_position_stale = self._position_stale
         lm = cfg.lost_member  # [bridge.lost_member]: the measurement layer declares, supervisor/lost.py decides
         self.lost = None if lm is None else LostPolicy(lm, self.vid, sc.n, [(i + 1, j + 1) for i in range(sc.n)
                                                                             for j in sc.neighbours(i) if i < j])  # fmt: skip
@@ -434,6 +438,13 @@ class Bridge:
         if self.lost is not None and self.meas.lost_events:  # declared in this tick's measurement
             self._do(self.lost.declared(self.meas.take_lost_events(), self.flight), time.monotonic())
 
+    def _position_stale(self, stale: bool, age_s: float) -> None:
+        if stale:
+            self.event(f"own position stale (no LOCAL_POSITION_NED for {age_s:.2f} s > bridge.own_position_timeout_s): "
+                       "no setpoints, no neighbour state; the autopilot's offboard-loss failsafe takes over")  # fmt: skip
+        else:
+            self.event("own position back: commanding again")
+
     def _announce(self, t_s: float) -> None:
         """bridge.phases: this vehicle's RDV_PHASE to its graph neighbours if one is due (lockstep: the
         SITL's radio relays it, sitl.radio.relay_msgids)."""
@@ -479,4 +490,6 @@ class Bridge:
         pre_release = self.lockstep and self.stats.last_tick_ms is None
         if ph in ENTRY_PHASES or ph == Phase.RECOVER or (ph == Phase.RUN and pre_release):  # else nothing to step
             health = self.inbox.health
-            self._do(self.entry.step(now, health.fresh(now), health.back_at, pre_release), now)
+            # a stale own position is no link to fly on: no re-entry asked for until it is back (D242)
+            fresh = health.fresh(now) and not self.tick_io.position_stale
+            self._do(self.entry.step(now, fresh, health.back_at, pre_release), now)

@@ -91,3 +91,35 @@ def test_a_paused_bridge_ticks_without_sending_a_setpoint():
     b._do(b.entry.stay_out(0.0, "test"), 0.0)  # PAUSED: someone else has the vehicle
     b.tick(8_000, 8)
     assert cap.types().count("SET_ATTITUDE_TARGET") == 1
+
+
+def _telemetry(t_ms: int, position: bool) -> bytes:
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    out = mav.attitude_quaternion_encode(t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav)
+    if position:
+        out += mav.local_position_ned_encode(t_ms, 8.0, 0.0, -10.0, 0.0, 0.0, 0.0).pack(mav)
+    return out
+
+
+def test_a_stale_own_position_stops_setpoints_and_neighbour_state_until_it_is_back():
+    """GPS lost or the position stream off (docs/faults.md): the bridge does not fly the consensus
+    on a position older than bridge.own_position_timeout_s (0.5 s); it sends nothing, so the
+    autopilot's offboard-loss failsafe decides, and resumes on the first fresh position (D242)."""
+    b, cap = _commanding("lockstep")
+
+    def tick(t_ms: int, position: bool) -> list[str]:
+        cap.sent.clear()
+        b.feed(_telemetry(t_ms, position), ("127.0.0.1", 14540), "ap", t_ms * 1000, step=False)
+        b.tick(t_ms * 1000, t_ms)
+        return cap.types()
+
+    assert "SET_ATTITUDE_TARGET" in tick(4, True) and "RDV_NEIGHBOUR_STATE" in tick(8, True)
+    sent = [tick(t, False) for t in range(12, 516, 4)]  # the last, at 512 ms, is 504 ms after the last position
+    assert all("SET_ATTITUDE_TARGET" in s for s in sent[:-1]), "still fresh: 500 ms is the limit"
+    assert "SET_ATTITUDE_TARGET" not in sent[-1] and "RDV_NEIGHBOUR_STATE" not in sent[-1]
+    assert b.counters["setpoints_withheld_position_stale"] == b.counters["ticks_own_position_stale"] >= 1
+    assert any("own position stale" in e["event"] for e in b.mode_events)
+    assert "SET_ATTITUDE_TARGET" in tick(520, True)
+    assert b.mode_events[-1]["event"] == "own position back: commanding again"
+    b.tick_io.position_timeout_us = 0  # bridge.own_position_timeout_s = 0: off
+    assert all("SET_ATTITUDE_TARGET" in tick(t, False) for t in range(524, 1200, 4))

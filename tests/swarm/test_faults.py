@@ -105,14 +105,27 @@ def _failsafe_then_back(r: Run, i: int, bridge: str) -> None:
 
 
 # --- the SITL's kinds -----------------------------------------------------------------------------------
-def test_gps_off_stops_the_position_after_the_noaid_timeout_unnoticed(sitl_run):
+STALE = ("own position stale (no LOCAL_POSITION_NED for 0.50 s > bridge.own_position_timeout_s): no setpoints, "
+         "no neighbour state; the autopilot's offboard-loss failsafe takes over")  # fmt: skip
+
+
+def test_gps_off_stops_the_position_and_the_bridge_hands_the_vehicle_to_the_failsafe(sitl_run):
+    """GPS_RAW_INT stops at once, LOCAL_POSITION_NED 5 s later (EKF2_NOAID_TOUT, at 16.0 s): 3 s of the
+    9 s run. 0.5 s later the bridge stops its setpoints and neighbour state (D242), PX4's offboard loss
+    follows 1.4 s after the last setpoint, and the bridge does not ask for OFFBOARD again while its
+    position stays stale."""
     r = sitl_run
-    # GPS_RAW_INT stops at once, LOCAL_POSITION_NED 5 s later (EKF2_NOAID_TOUT): 3 s of the 9 s run
     missing = r.sent(4, "LOCAL_POSITION_NED") - r.sent(1, "LOCAL_POSITION_NED")
     assert abs(missing - 3 * RATE_HZ) <= 8, missing
     assert r.sent(1, "GPS_RAW_INT") < r.sent(4, "GPS_RAW_INT")
-    assert r.events("bridge1") == [(19000, "the autopilot announced its power-off: control loop stopped")]
-    _flies_on(r, 1, "bridge1")
+    ev = r.events("bridge1")
+    assert ev[0] == (16500, STALE) and ev[-1] == (19000, "the autopilot announced its power-off: control loop stopped"), ev
+    modes = [(round(m["t_s"], 3), m["mode"], m["why"]) for m in r.v(1)["mode_changes"]]
+    assert modes[1:] == [(17.896, "POSCTL", "failsafe: offboard setpoints lost")], modes
+    b = r.bridge("bridge1")
+    assert b["counters"]["setpoints_withheld_position_stale"] == 2.5 * RATE_HZ, b["counters"]
+    v = r.v(1)
+    assert v["armed"] and not v["crashed"] and v["mode"] == "POSCTL"
 
 
 def test_motor_off_crashes_and_the_bridge_stops(sitl_run):
@@ -142,11 +155,17 @@ def test_accel_stuck_is_flown_through(sitl_run):
     _flies_on(r, 4, "bridge4")
 
 
-def test_stream_off_goes_unnoticed_and_gps_stuck_freezes_the_fix(sitl_run):
+def test_stream_off_stops_the_setpoints_until_it_is_back_and_gps_stuck_freezes_the_fix(sitl_run):
+    """The position stream off from 11.0 to 13.0 s: the bridge stops at 11.5 s (D242), PX4's failsafe
+    at 12.9 s, the stream and the setpoints back at 13.0 s, OFFBOARD again at 13.5 s."""
     r = sitl_run
     missing = r.sent(4, "LOCAL_POSITION_NED") - r.sent(5, "LOCAL_POSITION_NED")
     assert abs(missing - 2 * RATE_HZ) <= 8, missing  # 2 s without the stream
-    assert r.events("bridge5") == [(19000, "the autopilot announced its power-off: control loop stopped")]
+    ev = r.events("bridge5")
+    assert ev[0] == (11500, STALE) and (13000, "own position back: commanding again") in ev, ev
+    modes = [(round(m["t_s"], 3), m["mode"]) for m in r.v(5)["mode_changes"]]
+    assert modes[1:] == [(12.896, "POSCTL"), (13.5, "OFFBOARD")], modes
+    assert r.bridge("bridge5")["counters"]["setpoints_withheld_position_stale"] == 1.5 * RATE_HZ
     _flies_on(r, 5, "bridge5")
     # gps_stuck: the bridge does not read GPS_RAW_INT (it turns the stream off in lockstep), so the frozen fix
     # (tests/sim/test_failures.py) changes nothing it sees

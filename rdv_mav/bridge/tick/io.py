@@ -62,12 +62,14 @@ class StallGate:
 
 
 class TickStart(NamedTuple):
-    """What :meth:`TickIO.begin` computed: the result, whether the own state was ready, the start time."""
+    """What :meth:`TickIO.begin` computed: the result, whether the own state was ready (and fresh), the
+    start time, and whether the own position had gone stale (``bridge.own_position_timeout_s``)."""
 
     result: TickResult
     ready: bool
     w0: float
     wall_dt: float
+    position_stale: bool = False
 
 
 class TickIO:
@@ -82,6 +84,11 @@ class TickIO:
         self.share_state = True  # False in relative mode: the neighbour link carries only (u, u_dot), stamp, flags
         self._hb_second = -1
         self.heartbeat_ms = 1000  # lockstep heartbeat period on simulated time ([bridge.companion_loss] shortens it)
+        # bridge.own_position_timeout_s (µs; 0 = off): an own position older than this is stale; the tick then
+        # sends neither a setpoint nor the neighbour state, and the autopilot's offboard-loss failsafe takes over
+        self.position_timeout_us = 0
+        self.position_stale = False
+        self.on_position_stale: Callable[[bool, float], None] | None = None  # (stale now, age s): the daemon's event
 
     def begin(self, t_us: int, t_ms: int) -> TickStart | None:
         """A tick at ``t_us`` (shared clock), stamped ``t_ms``; None: lockstep, this tick is answered already."""
@@ -93,13 +100,32 @@ class TickIO:
         wall_dt = self.stats.begin(t_ms, w0)
         self.counters["ticks"] += 1
         ready = self.meas.own.ready
-        return TickStart(self.control.compute(t_us), ready, w0, wall_dt)
+        stale = ready and self._position_stale(t_us)
+        return TickStart(self.control.compute(t_us), ready and not stale, w0, wall_dt, stale)
+
+    def _position_stale(self, t_us: int) -> bool:
+        o = self.meas.own
+        if not self.position_timeout_us or o.t_pos_us is None:
+            return False
+        age_us = t_us - o.t_pos_us
+        stale = age_us > self.position_timeout_us
+        if stale != self.position_stale:
+            self.position_stale = stale
+            if self.on_position_stale is not None:
+                self.on_position_stale(stale, age_us / 1e6)
+        return stale
 
     def answer(self, t_us: int, t_ms: int, s: TickStart) -> None:
         """The tick's messages out and its record."""
         r, entry = s.result, self.entry
         rates, thrust, torque, flags = r.rates_frd_radps, r.thrust, r.torque_frd_Nm, r.guard_flags
-        if not s.ready:
+        if s.position_stale:  # no setpoint, no neighbour state: the autopilot's own failsafe decides (D242)
+            self.counters["ticks_own_position_stale"] += 1
+            if entry.commanding():
+                self.counters["setpoints_withheld_position_stale"] += 1
+            self.thrust.sent(None)
+            self.control_clock.stop()
+        elif not s.ready:
             self.counters["ticks_without_telemetry"] += 1
             if entry.commanding():  # no telemetry yet: answer the tick with the safe hover setpoint
                 self.setpoint(t_ms, ZERO3, self.thrust.hover, ZERO3 if self.torque_mode else None, in_tick=True)
