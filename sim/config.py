@@ -157,6 +157,8 @@ class SitlConfig:
     refused_interval_msgids: tuple[int, ...] = ()
     # per vehicle: where its offboard link sends (the companion's address); () = ``host`` for every vehicle
     offboard_hosts: tuple[str, ...] = ()
+    # end the run (before duration) once every vehicle has flown and is disarmed again, after this many s; <0: off
+    end_when_landed_s: float = -1.0
 
     def offboard_host(self, i: int) -> str:
         """Where vehicle ``i`` (0-based) sends its offboard link: ``offboard_hosts[i]``, else ``host``."""
@@ -241,6 +243,7 @@ def parse_sitl(scenario: Scenario) -> SitlConfig:
         gnss_bias_ned_m=_gnss_bias(t, scenario),
         refused_interval_msgids=tuple(_int_list(t, "refused_interval_msgids")),
         offboard_hosts=_offboard_hosts(t, scenario.n),
+        end_when_landed_s=t.number("end_when_landed_s", -1.0),
     )
     gr.done()
     ra.done()

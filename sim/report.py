@@ -29,9 +29,32 @@ class ExitReason(Enum):
     STOPPED = "stopped"
     SIGNAL = "signal {name}"
     NO_RELEASE = "no release within sitl.release_timeout_s = {timeout_s:g} s"
+    ALL_LANDED = "every vehicle landed and disarmed (sitl.end_when_landed_s)"
 
     def message(self, **detail: Any) -> str:
         return self.value.format(**detail)
+
+
+class LandedWatch:
+    """``sitl.end_when_landed_s``: done once every vehicle has been armed and has been disarmed again
+    for ``after_s`` of simulated time (its bridge's landed phase is then on record)."""
+
+    def __init__(self, n: int, after_s: float) -> None:
+        self.after_s = after_s
+        self.flew = [False] * n
+        self.since: float | None = None
+
+    def done(self, t_s: float, armed: Sequence[bool]) -> bool:
+        if self.after_s < 0:
+            return False
+        for i, a in enumerate(armed):
+            self.flew[i] = self.flew[i] or a
+        if not all(self.flew) or any(armed):
+            self.since = None
+            return False
+        if self.since is None:
+            self.since = t_s
+        return t_s - self.since >= self.after_s
 
 
 @dataclass(frozen=True)

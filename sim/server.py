@@ -44,7 +44,7 @@ from sim.ground_truth import GroundTruth
 from sim.inbox import Inbox, RadioPacket, RequestIn, SetpointIn
 from sim.pacing import PacingMeter
 from sim.radio import Radio
-from sim.report import ExitReason, RunFacts, banner, counter_table
+from sim.report import ExitReason, LandedWatch, RunFacts, banner, counter_table
 from sim.report import partial_summary as _partial_summary
 from sim.report import summary as _summary
 from sim.sensing import NAME as RELATIVE_POSE
@@ -116,6 +116,7 @@ class Sitl:
         self.stop_requested = False
         self._bundle: dict[int, list[bytes]] | None = None
         self.exit_reason = ""
+        self.landed = LandedWatch(scenario.n, cfg.end_when_landed_s)
         self._measure_att = clock == "realtime"  # the wall-clock interval of ATTITUDE_QUATERNION (summary)
         grid = self.tick_s if clock == "lockstep" else self.h  # the finest stream interval, the radio's delivery grid
         # whom the radio relays a vehicle's RDV_NEIGHBOUR_STATE to: its graph neighbours, or everyone
@@ -331,6 +332,9 @@ class Sitl:
             return True
         if self.duration_s is not None and self.t_release is not None and self._t_scn() >= self.duration_s - 1e-9:
             self.exit_reason = ExitReason.DURATION.message()
+            return True
+        if self.landed.done(self.t, [s.ap.armed for s in self.slots]):
+            self.exit_reason = ExitReason.ALL_LANDED.message()
             return True
         if (
             self.cfg.release_timeout_s > 0

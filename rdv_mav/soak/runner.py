@@ -24,6 +24,8 @@ if TYPE_CHECKING:
     from sim.config import SitlConfig
 
 WARMUP_S = 20.0  # a process's first seconds (imports, first allocations) are not judged for growth
+LANDED_DWELL_S = 2.0  # sitl.end_when_landed_s: the bridges record their landed phase meanwhile
+CAP_S = 120.0  # beyond the scenario's duration: longer than any phase timeout (agreement 60 s) plus a landing
 OWN_WARMUP_MISSIONS = 2  # the soak process itself is judged from the end of its second mission on
 
 
@@ -61,9 +63,13 @@ def run_soak(plan: SoakPlan, log: Callable[[str], None]) -> dict:
         seed = mission_seed(plan.seed, k)
         base = [*plan.sets, f'sitl.autopilot="{ap}"']
         sc0 = load_scenario(plan.config, base)
-        cfg0 = parse_bridge(sc0)
-        run_s = cfg0.phases.run_s if cfg0.phases.enabled and cfg0.phases.run_s > 0 else sc0.simulation.duration_s
-        faults = schedule.mission_faults(seed, sc0.n, (2.0, max(3.0, run_s - 5.0)), plan.kinds) if plan.faults else []
+        parse_bridge(sc0)
+        nominal_s = sc0.simulation.duration_s
+        # faults anywhere from the take-off to the landing (scenario time: from boot for a mission from the ground)
+        faults = schedule.mission_faults(seed, sc0.n, (2.0, max(3.0, nominal_s - 10.0)), plan.kinds) if plan.faults else []
+        # the mission ends when every vehicle has landed (2 s after the last disarm), at the latest CAP_S after
+        # its nominal duration: a fault may cost an agreement timeout or a slow landing, never an open end
+        base = [*base, f"sitl.end_when_landed_s={LANDED_DWELL_S}"]
         sets = [*base, schedule.as_set(faults)] if faults else base
         sc = load_scenario(plan.config, sets)
         sitl_cfg = parse_sitl(sc)
@@ -72,8 +78,9 @@ def run_soak(plan: SoakPlan, log: Callable[[str], None]) -> dict:
         kinds = ", ".join(f"{f['kind']}@{f['time_s']}s v{f['vehicle']}" for f in faults) or "no faults"
         log(f"[soak] mission {k} ({ap}, seed {seed}): {kinds}")
         sampler = resources.Sampler().start()
-        launch = run_swarm(sc, plan.config, clock="realtime", duration_s=sc.simulation.duration_s, seed=seed,
-                           no_disturbances=False, sets=sets, out=out, log=lambda m: None)  # fmt: skip
+        launch = run_swarm(sc, plan.config, clock="realtime", duration_s=nominal_s + CAP_S, seed=seed,
+                           no_disturbances=False, sets=sets, out=out, log=lambda m: None,
+                           faults=sitl_cfg.fault_entries, release_s=sitl_cfg.lockstep_release_s)  # fmt: skip
         series = sampler.stop()
         summ = score(sc, out, launch)
         bridges = _bridge_summaries(out)
