@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 from typing import Any
 
 from rdv_mav.cli_args import add_scenario_args
@@ -19,7 +20,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argp
         "autopilot's failsafe takes over. Writes bridge.tlog and summary.json into --out (docs/bridge.md).",
     )
     add_scenario_args(p, run=False)
-    p.add_argument("--vehicle", type=int, required=True, metavar="I", help="1-based index into the config's vehicles")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--vehicle", type=int, metavar="I", help="1-based index into the config's vehicles")
+    which.add_argument("--vehicles", metavar="I,J,...",
+                       help="lockstep only: host the bridges of these vehicles in this one process, each its own "
+                       "MAVLink endpoint, state, tlog and log (OUT/bridgeI/, OUT/bridgeI.log; rdv-mav swarm "
+                       "--host-bridges starts these)")  # fmt: skip
+    p.add_argument("--vehicle-set", action="append", default=[], metavar="I:KEY=VALUE",
+                   help="with --vehicles: an override for vehicle I's bridge only (repeatable)")
     p.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime",
                    help="lockstep: answer the SITL's tick markers (default: realtime, fixed-rate wall-clock loop)")  # fmt: skip
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-bridge<I>)")
@@ -36,6 +44,8 @@ def run(args: argparse.Namespace) -> int:
     from rdv_mav.mavlink.signing import KeyFileError
     from rdv_mav.scenarios.load import load_scenario
 
+    if args.vehicles is not None:
+        return _run_hosted(args)
     try:
         sc = load_scenario(args.config, args.set)
         cfg = parse_bridge(sc)
@@ -63,6 +73,59 @@ def run(args: argparse.Namespace) -> int:
             b.run()
     except OSError as e:
         print(f"rdv-mav bridge: vehicle {args.vehicle}: {e}{_port_hint(e, cfg, args.vehicle - 1)}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _run_hosted(args: argparse.Namespace) -> int:
+    """``--vehicles``: several lockstep bridges in this process (rdv_mav/bridge/host.py)."""
+    from rdv_mav.bridge.config import parse_bridge
+    from rdv_mav.bridge.daemon import Bridge
+    from rdv_mav.bridge.host import member_logger, parse_vehicles, run_hosted
+    from rdv_mav.config import ConfigError
+    from rdv_mav.config.outdir import check_out_dir
+    from rdv_mav.control.errors import ClassConditionError
+    from rdv_mav.mavlink.signing import KeyFileError
+    from rdv_mav.scenarios.load import load_scenario
+
+    if args.clock != "lockstep" or not args.out:
+        print("rdv-mav bridge: --vehicles needs --clock lockstep and --out DIR (each bridge writes DIR/bridgeI/ and "
+              "DIR/bridgeI.log); run a realtime bridge as its own process with --vehicle I", file=sys.stderr)  # fmt: skip
+        return 2
+    bridges = []
+    try:
+        sc = load_scenario(args.config, args.set)
+        vids = parse_vehicles(args.vehicles, sc.n)
+        own: dict[int, list[str]] = {}
+        for it in args.vehicle_set:
+            head, sep, rest = it.partition(":")
+            if not sep or not head.isdigit() or int(head) not in vids or "=" not in rest:
+                raise ValueError(f"--vehicle-set {it!r}: expected I:KEY=VALUE with I one of --vehicles {args.vehicles}")
+            own.setdefault(int(head), []).append(rest)
+        for vid in vids:
+            vsc = load_scenario(args.config, [*args.set, *own.get(vid, [])]) if vid in own else sc
+            cfg = parse_bridge(vsc)
+            if cfg.autopilot_url:
+                raise ValueError("--vehicles: bridge.autopilot_url is set; host only bridges on the default UDP "
+                                 "link (run the others with --vehicle I)")  # fmt: skip
+            out = check_out_dir(Path(args.out) / f"bridge{vid}", "bridge", force=args.force)
+            out.mkdir(parents=True, exist_ok=True)
+            bridges.append(Bridge(vsc, cfg, vid - 1, clock="lockstep", out_dir=out,
+                                  logger=member_logger(vid, Path(args.out) / f"bridge{vid}.log")))  # fmt: skip
+    except (ConfigError, ClassConditionError, ValueError, KeyFileError) as e:
+        print(f"rdv-mav bridge: {e}", file=sys.stderr)
+        return 2
+    try:
+        prof = os.environ.get("RDV_MAV_PROFILE_BRIDGE")  # developer aid: cProfile a host ("host:FILE")
+        if prof and prof.startswith("host:"):
+            import cProfile
+
+            cProfile.runctx("run_hosted(bridges)", globals(), {"run_hosted": run_hosted, "bridges": bridges},
+                            prof.split(":", 1)[1])  # fmt: skip
+        else:
+            run_hosted(bridges)
+    except OSError as e:
+        print(f"rdv-mav bridge: vehicles {args.vehicles}: {e}{_port_hint(e, bridges[0].cfg, bridges[0].i)}", file=sys.stderr)
         return 2
     return 0
 

@@ -86,9 +86,10 @@ class _NullTlog:
 class Bridge:
     def __init__(self, sc: Scenario, cfg: BridgeConfig, index: int, *, clock: str = "realtime",
                  out_dir: str | Path | None = None, log: Callable[[str], None] | None = None,
-                 replay: bool = False) -> None:  # fmt: skip
+                 replay: bool = False, logger: Any = None) -> None:  # fmt: skip
         """``replay``: rebuilt from a recording by ``rdv-mav replay`` (no sockets, nothing logged, ticks
-        driven by the log's tick records through :meth:`replay_tick`, not by SYSTEM_TIME)."""
+        driven by the log's tick records through :meth:`replay_tick`, not by SYSTEM_TIME). ``logger``: the
+        logger the lines go to (default the ``rdv_mav.bridge`` one; a hosted bridge's own, bridge/host.py)."""
         self.sc, self.cfg, self.i = sc, cfg, index
         self.clock = make_clock(clock)  # the time bases (link/clock.py)
         self.lockstep = self.clock.lockstep
@@ -100,7 +101,7 @@ class Bridge:
         self.period = sc.controller.period_s
         # stdlib logging (rdv_mav/logs.py: ``[bridge N] ...`` on stderr at --log-level); a caller's own ``log``
         # callable (tests, the fuzz harness, replay) gets every line instead, warnings included
-        logger = logs.component("rdv_mav.bridge", f"[bridge {self.vid}] ")
+        logger = logger or logs.component("rdv_mav.bridge", f"[bridge {self.vid}] ")
         self.log = log or logger.info
         self.warn = log or logger.warning
         self.out = Path(out_dir) if out_dir else Path("runs") / f"{sc.name}-bridge{self.vid}"

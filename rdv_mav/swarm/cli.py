@@ -26,7 +26,29 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    "again R wall seconds later (default 2; 'never' for no restart); the restart logs to bridgeI-restartK/")  # fmt: skip
     p.add_argument("--bridge-set", action="append", default=[], metavar="I:KEY=VALUE",
                    help="an override for bridge I only (repeatable), e.g. --bridge-set '3:bridge.signing_key_dir=\"other\"'")  # fmt: skip
+    p.add_argument("--host-bridges", nargs="?", type=int, const=0, default=None, metavar="K",
+                   help="lockstep: run the bridges in K processes (default: one per core but the SITL's, at least 1), "
+                   "each bridge still its own MAVLink endpoint with its own sockets, state, tlog and log; fewer "
+                   "process wake-ups per tick, the same bytes")  # fmt: skip
     return p
+
+
+def host_processes(k: int | None, n: int, clock: str, kills: list) -> int | None:
+    """``--host-bridges [K]`` checked: None (one process per bridge) or the number of host processes."""
+    if k is None:
+        return None
+    if clock != "lockstep":
+        raise ValueError("--host-bridges needs --clock lockstep (a realtime bridge keeps its own process and timer)")
+    if kills:
+        raise ValueError("--host-bridges and --kill-bridge: a killed host would take its other bridges with it; "
+                         "drop one of the two")  # fmt: skip
+    if k < 0:
+        raise ValueError(f"--host-bridges {k}: must be >= 1 (or given without a number: one per core but one)")
+    if k == 0:
+        import os
+
+        k = max(1, (os.cpu_count() or 2) - 1)
+    return min(k, n)
 
 
 def _bridge_sets(items: list[str], n: int) -> dict[int, list[str]]:
@@ -61,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         kills = [BridgeKill.parse(k, sc.n) for k in args.kill_bridge]
         bridge_sets = _bridge_sets(args.bridge_set, sc.n)
+        hosts = host_processes(args.host_bridges, sc.n, args.clock, kills)
         for extra in bridge_sets.values():  # each bridge's own config must load too, before anything starts
             parse_bridge(load_scenario(args.config, [*args.set, *extra]))
     except (ValueError, ConfigError) as e:
@@ -76,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
     launch = run_swarm(sc, args.config, clock=args.clock, duration_s=duration, seed=args.seed,
                        no_disturbances=args.no_disturbances, sets=args.set, out=out, kills=kills,
                        log=lambda m: print(m, file=sys.stderr, flush=True),
-                       progress=Progress("swarm", enabled=not args.quiet), bridge_sets=bridge_sets)  # fmt: skip
+                       progress=Progress("swarm", enabled=not args.quiet), bridge_sets=bridge_sets,
+                       host_bridges=hosts)  # fmt: skip
     from rdv_mav.plotting import draw_run_figures
 
     s = score(sc, out, launch, figures=draw_run_figures)

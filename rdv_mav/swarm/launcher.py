@@ -134,11 +134,14 @@ def run_id_sets(sets: list[str], clock: str, out: Path, log: Callable[[str], Non
 
 def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed: int | None, no_disturbances: bool,
               sets: list[str], out: Path, log=print, kills: list[BridgeKill] | tuple = (),
-              progress: Progress | None = None, bridge_sets: dict[int, list[str]] | None = None) -> dict:  # fmt: skip
+              progress: Progress | None = None, bridge_sets: dict[int, list[str]] | None = None,
+              host_bridges: int | None = None) -> dict:  # fmt: skip
     """Run the swarm into ``out``; returns what the launch did (children's exit codes, faults,
     ``stopped_by``: None, or why the run ended early). ``log`` gets one-line events; ``progress``
     (if given) the simulated time every few seconds; ``bridge_sets`` maps a 0-based vehicle index to
-    overrides for that vehicle's bridge only (e.g. a wrong key, for a test)."""
+    overrides for that vehicle's bridge only (e.g. a wrong key, for a test). ``host_bridges`` (lockstep):
+    the bridges run in that many processes (``host1`` ...), each hosting several as separate endpoints
+    (rdv_mav/bridge/host.py, D190); ``hosted`` in the result names each process's bridges."""
     out.mkdir(parents=True, exist_ok=True)
     py = [sys.executable, "-m", "rdv_mav"]
     common = [a for s in sets for a in ("--set", s)]
@@ -164,7 +167,7 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     wall0 = time.perf_counter()
-    result: dict = {"children": {}, "ended": {}, "faults": []}
+    result: dict = {"children": {}, "ended": {}, "faults": [], "hosted": {}}
     try:
         sitl = Child("sitl", sitl_cmd, out / "sitl.log")
         children.append(sitl)
@@ -182,9 +185,15 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
                    *run_sets, *own]  # fmt: skip
             return Child(name, cmd, out / f"{name}.log")
 
-        for i in range(sc.n):
-            children.append(bridge_child(i, f"bridge{i + 1}"))
-        log(f"[swarm] started the SITL and {sc.n} bridges ({clock}); logs in {out}/")
+        if host_bridges:
+            for k, group in enumerate(host_groups(sc.n, host_bridges)):
+                children.append(_host_child(k + 1, group, py, config, out, [*common, *run_sets], bridge_sets or {}))
+                result["hosted"][f"host{k + 1}"] = [f"bridge{i + 1}" for i in group]
+        else:
+            for i in range(sc.n):
+                children.append(bridge_child(i, f"bridge{i + 1}"))
+        how = f" in {host_bridges} process{'es' if host_bridges > 1 else ''}" if host_bridges else ""
+        log(f"[swarm] started the SITL and {sc.n} bridges{how} ({clock}); logs in {out}/")
         gt = out / "sitl" / "ground_truth.csv"
         next_report = time.monotonic() + 2.0
         pending = sorted(kills, key=lambda k: k.at_s)
@@ -246,6 +255,29 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
     return result
 
 
+def host_groups(n: int, k: int) -> list[list[int]]:
+    """Vehicles ``0..n-1`` in ``k`` contiguous groups of near-equal size (the first ones one larger)."""
+    k = max(1, min(k, n))
+    size, extra = divmod(n, k)
+    out, i = [], 0
+    for g in range(k):
+        m = size + (1 if g < extra else 0)
+        out.append(list(range(i, i + m)))
+        i += m
+    return out
+
+
+def _host_child(k: int, group: list[int], py: list[str], config: str, out: Path, sets: list[str],
+                bridge_sets: dict[int, list[str]]) -> Child:  # fmt: skip
+    """The process hosting the bridges of ``group`` (0-based vehicles): ``rdv-mav bridge --vehicles``."""
+    for i in group:  # a rerun into the same folder: an earlier run's summary must not pass for this one's
+        (out / f"bridge{i + 1}" / "summary.json").unlink(missing_ok=True)
+    own = [a for i in group for s in bridge_sets.get(i, []) for a in ("--vehicle-set", f"{i + 1}:{s}")]
+    cmd = [*py, "bridge", config, "--vehicles", ",".join(str(i + 1) for i in group), "--clock", "lockstep",
+           "--out", str(out), "--force", *sets, *own]  # fmt: skip
+    return Child(f"host{k}", cmd, out / f"host{k}.log")
+
+
 def _last_time(path: Path) -> float | None:
     try:
         with open(path, "rb") as f:
@@ -276,7 +308,9 @@ def score(sc: Scenario, out: Path, launch: dict, *, figures: Callable[..., None]
     ``partial_summaries`` naming the children, when a child left no summary (killed) or only a
     partial one (a PartialSummary written while it ran); a bridge SIGKILLed by ``--kill-bridge``
     is expected to leave none and is not counted."""
-    names = list(launch.get("children") or {}) or ["sitl", *(f"bridge{i + 1}" for i in range(sc.n))]
+    hosted = launch.get("hosted") or {}  # a host process's summaries are its bridges' (D190)
+    names = [m for c in (launch.get("children") or {}) for m in hosted.get(c, [c])]
+    names = names or ["sitl", *(f"bridge{i + 1}" for i in range(sc.n))]
     injected = {f["killed"] for f in launch.get("faults", []) if "killed" in f}
     found: dict[str, dict] = {}
     missing, partial = [], []
