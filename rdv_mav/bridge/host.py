@@ -19,6 +19,7 @@ Owns: the shared selector and its dispatch, the per-bridge log files, the signal
 
 from __future__ import annotations
 
+import gc
 import logging
 import selectors
 import signal
@@ -33,6 +34,31 @@ from rdv_mav.config.outdir import PartialSummary
 from rdv_mav.mavlink.tlog import TlogWriter
 
 STEP_EVERY_S = 0.01  # a bridge that heard nothing is still stepped this often (its own loop's select timeout)
+
+
+class HeldSends:
+    """A hosted bridge's autopilot endpoint as its outbox sees it: what it sends waits in the host's
+    queue until the pass has served every ready bridge, then leaves in order (:meth:`flush`), so the
+    SITL is woken once per pass rather than preempting the host after each bridge's datagram. The
+    bytes, their order per bridge and their destination are unchanged."""
+
+    __slots__ = ("ep", "queue")
+
+    def __init__(self, ep: Any, queue: list) -> None:
+        self.ep, self.queue = ep, queue
+
+    def sendto(self, data: bytes, addr: Any) -> None:
+        self.queue.append((self.ep, data, addr))
+
+    def counts(self) -> dict:
+        """The endpoint's receive counts (the summary's ``links.autopilot``)."""
+        return self.ep.counts()
+
+    @staticmethod
+    def flush(queue: list) -> None:
+        for ep, data, addr in queue:
+            ep.sendto(data, addr)
+        queue.clear()
 
 
 def member_logger(vid: int, path: Path) -> logs.Prefixed:
@@ -74,13 +100,13 @@ class Member:
     closed: bool = field(default=False)
 
 
-def _open(b: Any) -> Member:
+def _open(b: Any, queue: list) -> Member:
     socks = loop.Sockets(b)
     if socks.ap_stream is not None or socks.nb_ep is not None:
         socks.close()
         raise ValueError(f"bridge {b.vid}: only a lockstep bridge on a UDP autopilot link can be hosted "
                          "(run it as its own rdv-mav bridge process)")  # fmt: skip
-    b.attach(socks.ap_ep, socks.nb_ep, TlogWriter(b.out / "bridge.tlog", max_bytes=b.cfg.tlog_max_bytes))
+    b.attach(HeldSends(socks.ap_ep, queue), socks.nb_ep, TlogWriter(b.out / "bridge.tlog", max_bytes=b.cfg.tlog_max_bytes))
     loop.write_run_config(b)
     c = b.cfg
     where = c.autopilot_url[b.i] if c.autopilot_url else f"{c.autopilot_host}:{c.autopilot_port_base + b.i}"
@@ -102,9 +128,10 @@ def _close(m: Member) -> dict:
     return summary
 
 
-def _serve(members: list[Member], sel: selectors.BaseSelector) -> None:
+def _serve(members: list[Member], sel: selectors.BaseSelector, queue: list) -> None:
     """Until a signal: each ready socket to its own bridge; every bridge that heard something (or nothing
-    for STEP_EVERY_S) then steps, as its own loop's lockstep pass does (loop._one_pass)."""
+    for STEP_EVERY_S) then steps, as its own loop's lockstep pass does (loop._one_pass); then what the
+    pass's bridges sent leaves (HeldSends)."""
     select, monotonic = sel.select, time.monotonic
     while not members[0].b.stop_requested:
         for key, _ in select(STEP_EVERY_S):
@@ -120,6 +147,8 @@ def _serve(members: list[Member], sel: selectors.BaseSelector) -> None:
                 m.last_step = now
                 m.b.stall.heard()
                 m.b.step(monotonic())
+        if queue:
+            HeldSends.flush(queue)
 
 
 def run_hosted(bridges: list[Any]) -> list[dict]:
@@ -143,18 +172,22 @@ def run_hosted(bridges: list[Any]) -> list[dict]:
     first = bridges[0]
     loop_gc = realtime.LoopGc(first.cfg.realtime)  # per process: the first bridge's [bridge.realtime]
     summaries: list[dict] = []
+    queue: list = []
     try:
         for b in bridges:
-            members.append(_open(b))
+            members.append(_open(b, queue))
             for origin, ep in members[-1].socks.endpoints():
                 sel.register(ep.sock, selectors.EVENT_READ, (members[-1], origin, ep))
         rt = realtime.apply(first.cfg.realtime, lambda msg: (first.warn if msg.startswith("warning:") else first.log)(msg))
+        gc.freeze()  # the start-up's objects (modules, configs) are never scanned again: cheaper collections
         loop_gc.start()
         for b in bridges:
             b.rt_report = dict(rt)
             b.next_tick = time.monotonic()
-        _serve(members, sel)
+        _serve(members, sel, queue)
     finally:
+        if queue:
+            HeldSends.flush(queue)
         loop_gc.stop()
         for sig, h in old.items():
             signal.signal(sig, h)

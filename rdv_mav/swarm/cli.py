@@ -27,7 +27,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--bridge-set", action="append", default=[], metavar="I:KEY=VALUE",
                    help="an override for bridge I only (repeatable), e.g. --bridge-set '3:bridge.signing_key_dir=\"other\"'")  # fmt: skip
     p.add_argument("--host-bridges", nargs="?", type=int, const=0, default=None, metavar="K",
-                   help="lockstep: run the bridges in K processes (default: one per core but the SITL's, at least 1), "
+                   help="lockstep: run the bridges in K processes (default: one per core), "
                    "each bridge still its own MAVLink endpoint with its own sockets, state, tlog and log; fewer "
                    "process wake-ups per tick, the same bytes")  # fmt: skip
     return p
@@ -43,11 +43,11 @@ def host_processes(k: int | None, n: int, clock: str, kills: list) -> int | None
         raise ValueError("--host-bridges and --kill-bridge: a killed host would take its other bridges with it; "
                          "drop one of the two")  # fmt: skip
     if k < 0:
-        raise ValueError(f"--host-bridges {k}: must be >= 1 (or given without a number: one per core but one)")
+        raise ValueError(f"--host-bridges {k}: must be >= 1 (or given without a number: one per core)")
     if k == 0:
         import os
 
-        k = max(1, (os.cpu_count() or 2) - 1)
+        k = os.cpu_count() or 1  # the SITL waits while the bridges compute (lockstep is a chain): every core for them
     return min(k, n)
 
 
