@@ -113,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--suite", default="core", choices=list(BENCH_SUITES), help="benchmark suite (default: core)")
     b.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run, not for reporting)")
+    b.add_argument("--full", action="store_true", help="--suite swarm: the full-length runs (300 s paper swarm)")
     return ap
 
 
@@ -186,7 +187,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     module, func = BENCH_SUITES[args.suite]
-    return getattr(importlib.import_module(module), func)(json_path=args.json, quick=args.quick)
+    if args.full and args.suite != "swarm":
+        print("rdv-mav bench: --full applies to --suite swarm only", file=sys.stderr)
+        return EXIT_CONFIG
+    extra = {"full": True} if args.full else {}
+    return getattr(importlib.import_module(module), func)(json_path=args.json, quick=args.quick, **extra)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,8 +14,6 @@ command line.
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
 import subprocess
 import sys
@@ -24,36 +22,7 @@ import time
 from pathlib import Path
 
 from rdv_mav.bench.core import PAPER, machine_info, machine_line, write_json
-from rdv_mav.bench.swarm import _ports, n_vehicle_config
-
-
-def whole_run(rate_hz: float, duration_s: float, *, python: str = sys.executable, config: Path = PAPER, n: int = 5,
-              cwd: Path | None = None) -> dict:  # fmt: skip
-    """One ``rdv-mav swarm --clock lockstep --no-disturbances`` run, timed from start to exit."""
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "run"
-        sets = [*_ports(n), f"controller.control_rate_hz={rate_hz}"]
-        cmd = [python, "-m", "rdv_mav", "swarm", str(config), "--clock", "lockstep", "--no-disturbances", "--quiet",
-               "--duration", str(duration_s), "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
-        load = os.getloadavg()[0]
-        t0 = time.perf_counter()
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=7200, cwd=cwd)
-        wall = time.perf_counter() - t0
-        if p.returncode != 0:
-            raise RuntimeError(f"swarm failed: {p.stderr[-2000:]}")
-        s = json.loads((out / "summary.json").read_text())
-        sitl = json.loads((out / "sitl" / "summary.json").read_text())
-    return {"control_rate_hz": rate_hz, "vehicles": n, "simulated_s": duration_s, "whole_run_wall_s": wall,
-            "whole_run_speedup": duration_s / wall, "lockstep_speedup": s["realtime_factor"],
-            "sitl_wall_s": sitl["wall_time_s"], "deterministic": s["deterministic"], "loadavg_1min_before": load}  # fmt: skip
-
-
-def in_process_speedup(rate_hz: float, duration_s: float, config: Path = PAPER) -> float:
-    from rdv_mav.scenarios.load import load_scenario
-    from rdv_mav.simulation import FixedStepSimulator
-
-    sc = load_scenario(config, [f"controller.control_rate_hz={rate_hz}"])
-    return FixedStepSimulator(sc, disturbances=False).run(duration_s).summary["realtime_factor"]
+from rdv_mav.bench.swarm import in_process_speedup, n_vehicle_config, whole_run
 
 
 def startup_s(argv: list[str], repeats: int = 11, python: str = sys.executable) -> float:

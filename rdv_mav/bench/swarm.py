@@ -1,7 +1,9 @@
-"""``rdv-mav bench --suite swarm``: the whole swarm over MAVLink (SITL + 5 bridge processes).
+"""``rdv-mav bench --suite swarm``: the whole swarm over MAVLink (the SITL and its bridges).
 
-* Lockstep, paper scenario (disturbances on), 100 Hz and 250 Hz control: wall time, speed-up over
-  real time, per-tick bridge compute time; beside the in-process simulator on the same scenario.
+* Lockstep, whole run (``rdv-mav swarm`` start to exit, paper scenario without disturbances), 100 and
+  250 Hz control, 5 and 20 vehicles, each bridge in its own process and ``--host-bridges``, alternating,
+  medians, the load average of each run; beside the in-process simulator (issue 21). Short runs by
+  default; ``--full``: 300 s (5 vehicles) and 60 s (20 vehicles), one run each.
 * Realtime at 250 Hz and 500 Hz: loop-period jitter (|period - nominal|, p99 over bridges) and the
   age of the attitude telemetry when the controller used it (telemetry-to-setpoint latency).
 """
@@ -9,9 +11,13 @@
 from __future__ import annotations
 
 import json
+import os
 import random
+import statistics
 import subprocess
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 from rdv_mav.bench.core import PAPER, machine_info, machine_line, swarm_cmd, write_json
@@ -39,6 +45,35 @@ def n_vehicle_config(n: int, path: Path) -> Path:
     return path
 
 
+def whole_run(rate_hz: float, duration_s: float, *, python: str = sys.executable, config: Path = PAPER, n: int = 5,
+              cwd: Path | None = None, extra: tuple[str, ...] = ()) -> dict:  # fmt: skip
+    """One ``rdv-mav swarm --clock lockstep --no-disturbances`` run (``extra``: more of its options, e.g.
+    ``--host-bridges``), timed from start to exit."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        sets = [*_ports(n), f"controller.control_rate_hz={rate_hz}"]
+        cmd = [python, "-m", "rdv_mav", "swarm", str(config), "--clock", "lockstep", "--no-disturbances", "--quiet",
+               "--duration", str(duration_s), "--out", str(out), *[a for s in sets for a in ("--set", s)], *extra]  # fmt: skip
+        load = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=7200, cwd=cwd)
+        wall = time.perf_counter() - t0
+        if p.returncode != 0:
+            raise RuntimeError(f"swarm failed: {p.stderr[-2000:]}")
+        s = json.loads((out / "summary.json").read_text())
+        sitl = json.loads((out / "sitl" / "summary.json").read_text())
+    return {"control_rate_hz": rate_hz, "vehicles": n, "simulated_s": duration_s, "whole_run_wall_s": wall,
+            "whole_run_speedup": duration_s / wall, "lockstep_speedup": s["realtime_factor"],
+            "sitl_wall_s": sitl["wall_time_s"], "deterministic": s["deterministic"], "loadavg_1min_before": load,
+            "loadavg_1min_after": os.getloadavg()[0], "options": list(extra)}  # fmt: skip
+
+
+def in_process_speedup(rate_hz: float, duration_s: float, config: Path = PAPER) -> float:
+
+    sc = load_scenario(config, [f"controller.control_rate_hz={rate_hz}"])
+    return FixedStepSimulator(sc, disturbances=False).run(duration_s).summary["realtime_factor"]
+
+
 def _swarm(clock: str, rate: float, duration: float, config: Path = PAPER, n: int = 5) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
@@ -52,24 +87,53 @@ def _swarm(clock: str, rate: float, duration: float, config: Path = PAPER, n: in
         return json.loads((out / "summary.json").read_text())
 
 
-def run_swarm_suite(json_path: str | None = None, quick: bool = False) -> int:
+MODES = {"processes": (), "hosted": ("--host-bridges",)}  # one process per bridge; one host per core (D190)
+
+
+def whole_run_matrix(quick: bool, full: bool) -> tuple[list[dict], list[dict]]:
+    """Whole-run speed-up (``rdv-mav swarm`` start to exit, lockstep, no disturbances) at 100 and 250 Hz for
+    5 and 20 vehicles, each bridge in its own process and hosted, alternating (the order swapped every
+    round), beside the in-process simulator: the runs and the cells' medians."""
+    repeats = 1 if quick or full else 3
+    durs = {5: 300.0, 20: 60.0} if full else {5: 10.0, 20: 4.0} if quick else {5: 30.0, 20: 10.0}
+    runs, cells = [], []
+    print(f"\nlockstep swarm, paper scenario without disturbances, whole run (rdv-mav swarm start to exit), "
+          f"median of {repeats}; processes: one per bridge; hosted: --host-bridges (one host per core)")  # fmt: skip
+    print(f"  {'vehicles':>8} {'control':>8} {'simulated':>9} {'mode':>9} {'wall s':>7} {'whole run':>9} "
+          f"{'lockstep':>9} {'in-process':>11} {'load 1 min':>11}")  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        for n, dur in durs.items():
+            config = PAPER if n == 5 else n_vehicle_config(n, Path(tmp) / f"n{n}.toml")
+            for rate in (100.0, 250.0):
+                ref = in_process_speedup(rate, min(dur, 60.0), config)
+                got: dict[str, list[dict]] = {m: [] for m in MODES}
+                for r in range(repeats):
+                    for mode in (list(MODES) if r % 2 == 0 else list(MODES)[::-1]):
+                        row = whole_run(rate, dur, config=config, n=n, extra=MODES[mode])
+                        row.update(mode=mode, in_process_speedup=ref)
+                        runs.append(row)
+                        got[mode].append(row)
+                for mode, rows in got.items():
+                    cell = {"vehicles": n, "control_rate_hz": rate, "simulated_s": dur, "mode": mode, "runs": len(rows),
+                            "whole_run_speedup": statistics.median(x["whole_run_speedup"] for x in rows),
+                            "whole_run_speedup_range": [min(x["whole_run_speedup"] for x in rows),
+                                                        max(x["whole_run_speedup"] for x in rows)],
+                            "whole_run_wall_s": statistics.median(x["whole_run_wall_s"] for x in rows),
+                            "lockstep_speedup": statistics.median(x["lockstep_speedup"] for x in rows),
+                            "in_process_speedup": ref, "deterministic": all(x["deterministic"] for x in rows),
+                            "loadavg_1min": statistics.median(x["loadavg_1min_before"] for x in rows)}  # fmt: skip
+                    cells.append(cell)
+                    print(f"  {n:>8} {rate:>6.0f}Hz {dur:>8.0f}s {mode:>9} {cell['whole_run_wall_s']:>7.1f} "
+                          f"{cell['whole_run_speedup']:>8.2f}x {cell['lockstep_speedup']:>8.2f}x {ref:>10.1f}x "
+                          f"{cell['loadavg_1min']:>11.2f}", flush=True)  # fmt: skip
+    return runs, cells
+
+
+def run_swarm_suite(json_path: str | None = None, quick: bool = False, full: bool = False) -> int:
     info = machine_info()
     print(machine_line(info, quick))
-    dur = 5.0 if quick else 30.0
-    print(f"\nlockstep swarm, paper scenario with disturbances, {dur:g} s simulated (SITL + 5 bridge processes)")
-    print(f"  {'control':>8} {'speed-up':>9} {'wall s':>7} {'bridge compute p50/p99 us':>27} {'in-process':>11}")
-    lock = []
-    for rate in (100.0, 250.0):
-        s = _swarm("lockstep", rate, dur)
-        comp = [b["compute_us"] for b in s["bridges"].values()]
-        sc = load_scenario(PAPER, [f"controller.control_rate_hz={rate}"])
-        ref = FixedStepSimulator(sc).run(dur).summary["realtime_factor"]
-        row = {"control_rate_hz": rate, "simulated_s": dur, "realtime_factor": s["realtime_factor"], "wall_time_s": s["wall_time_s"],
-               "bridge_compute_us_p50": max(c["p50"] for c in comp), "bridge_compute_us_p99": max(c["p99"] for c in comp),
-               "in_process_realtime_factor": ref, "lost_setpoints": s["lockstep_lost_setpoints"]}  # fmt: skip
-        lock.append(row)
-        print(f"  {rate:>6.0f}Hz {row['realtime_factor']:>8.2f}x {row['wall_time_s']:>7.1f} "
-              f"{row['bridge_compute_us_p50']:>12.0f} / {row['bridge_compute_us_p99']:<12.0f} {ref:>10.1f}x", flush=True)  # fmt: skip
+    print(f"load average at the start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    runs, cells = whole_run_matrix(quick, full)
     rdur = 4.0 if quick else 15.0
     print(f"\nrealtime swarm, {rdur:g} s: loop period and telemetry age at use (worst bridge)")
     rt = []
@@ -101,12 +165,15 @@ def run_swarm_suite(json_path: str | None = None, quick: bool = False) -> int:
                 break
     held = [r["vehicles"] for r in cap if r["jitter_p99_ms"] is not None and r["jitter_p99_ms"] <= 2.0]
     print(f"  holds {max(held) if held else 'fewer than 5'} vehicles at 250 Hz with jitter p99 <= 2 ms")
-    targets = {
-        "lockstep_100Hz_ge_10x": bool(lock[0]["realtime_factor"] >= 10.0),
-        "lockstep_250Hz_ge_4x": bool(lock[1]["realtime_factor"] >= 4.0),
+    best = {rate: max(c["whole_run_speedup"] for c in cells if c["vehicles"] == 5 and c["control_rate_hz"] == rate)
+            for rate in (100.0, 250.0)}  # fmt: skip
+    targets = {  # issue 21: the 5-vehicle paper swarm, whole run, in the faster mode
+        "lockstep_250Hz_whole_run_ge_10x": bool(best[250.0] >= 10.0),
+        "lockstep_100Hz_whole_run_ge_25x": bool(best[100.0] >= 25.0),
         "realtime_250Hz_jitter_p99_le_2ms": bool(rt[0]["jitter_p99_ms"] <= 2.0),
     }
-    print("\ntargets: " + ", ".join(f"{k}: {'met' if v else 'NOT met'}" for k, v in targets.items()))
-    write_json(json_path, {"suite": "swarm", "quick": quick, "machine": info, "lockstep": lock, "realtime": rt,
-                           "capacity_250Hz": cap, "targets": targets})  # fmt: skip
+    print(f"\nload average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print("targets: " + ", ".join(f"{k}: {'met' if v else 'NOT met'}" for k, v in targets.items()))
+    write_json(json_path, {"suite": "swarm", "quick": quick, "full": full, "machine": info, "whole_run": cells,
+                           "whole_run_runs": runs, "realtime": rt, "capacity_250Hz": cap, "targets": targets})  # fmt: skip
     return 0
