@@ -35,6 +35,7 @@ from rdv_mav.bridge.autopilot.watch import AutopilotWatch
 from rdv_mav.bridge.config import BridgeConfig
 from rdv_mav.bridge.geofence import GeofenceMonitor, autopilot_fence_params
 from rdv_mav.bridge.guard import GuardLimits
+from rdv_mav.bridge.link.aptime import AutopilotTime
 from rdv_mav.bridge.link.clock import make_clock
 from rdv_mav.bridge.link.inbox import ApMessage, ForeignHeartbeat, Inbox, LinkEvent, PhaseFrame, TickMarker
 from rdv_mav.bridge.link.keys import link_keys
@@ -93,6 +94,8 @@ class Bridge:
         self.sc, self.cfg, self.i = sc, cfg, index
         self.clock = make_clock(clock)  # the time bases (link/clock.py)
         self.lockstep = self.clock.lockstep
+        # realtime: the phases' duration clock and the drift to the autopilot's clock (link/aptime.py, D191)
+        self.aptime = None if self.lockstep else AutopilotTime()
         self.spec = sc.vehicles[index]
         self.vid = index + 1
         self.sysid = self.spec.system_id
@@ -454,12 +457,13 @@ class Bridge:
             self._next_heartbeat = now + self.heartbeat_s  # lockstep after the release: on simulated time, in the tick
             self.outbox.heartbeat()
         self._do(self.watch.due(now), now)  # a refusal no STATUSTEXT came with
+        d = self.aptime.now(now, self.clock.ap_time_ms) if self.aptime is not None else None
         if self.mission is not None:
             t = self.clock.shared_s()
             self.mission.sync_failure(t, self.phase, self.failure)
             if not (self.lockstep and self.ticking and self.last_tick_ms is not None):
                 self._announce(t)  # once ticking in lockstep, it goes in the tick's datagram
-            self._do(self.mission.step(t, self.phase, self.facts, self.meas.own), now)
+            self._do(self.mission.step(t, self.phase, self.facts, self.meas.own, d), now)
             ph = self.phase
         if ph in (Phase.FAILED, Phase.FLIGHT):
             return

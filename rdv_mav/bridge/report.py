@@ -101,6 +101,8 @@ def summary(b: Any) -> dict:
         "autopilot_statustext": list(b.voice.messages),
         "foreign_autopilot_sysids": {str(k): v for k, v in b.watch.foreign_sysids.items()},
         "timesync": b.timesync.summary() if not b.lockstep else None,
+        # realtime: the autopilot's clock against the bridge's (link/aptime.py, D191); lockstep: the same clock
+        "autopilot_clock": b.aptime.report() if b.aptime is not None else None,
         "telemetry_age_autopilot_clock_ms": pct(b.stats.att_age_ap_s, 1e3),
         "neighbour_stamp_lag_ms": {str(j): pct([x * 1e-3 for x in v]) for j, v in b.inbox.nb_lag_us.items()},
         "mode_events": b.mode_events,

@@ -128,5 +128,11 @@ def _degraded(s: dict) -> str:
     if not s.get("timing_degraded"):
         return ""
     p = s.get("realtime_pacing") or {}
-    return (f"; TIMING DEGRADED: the SITL fell behind the wall clock for {p.get('seconds_below_threshold', 0):g} s "
-            f"(realtime factor min {p.get('min', 0):.2f}, p5 {p.get('p5', 0):.2f})")
+    out = "; TIMING DEGRADED:"
+    if p.get("seconds_below_threshold"):
+        out += (f" the SITL fell behind the wall clock for {p.get('seconds_below_threshold', 0):g} s "
+                f"(realtime factor min {p.get('min', 0):.2f}, p5 {p.get('p5', 0):.2f})")
+    behind = s.get("bridges_autopilot_clock_behind_s") or {}
+    if behind:
+        out += f" autopilot clock up to {max(v or 0.0 for v in behind.values()):.2f} s behind the bridges'"
+    return out

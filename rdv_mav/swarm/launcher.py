@@ -353,8 +353,11 @@ def score(sc: Scenario, out: Path, launch: dict, *, figures: Callable[..., None]
         "disturbances": sitl_summary.get("disturbances"),
         "wall_time_s": launch.get("wall_time_s"),
         "realtime_factor": sitl_summary.get("realtime_factor_since_release"),
-        # realtime: the SITL fell behind the wall clock for longer than its window (sim/pacing.py, D123)
-        "timing_degraded": sitl_summary.get("timing_degraded"),
+        # realtime: the SITL fell behind the wall clock for longer than its window (sim/pacing.py, D123), or a
+        # bridge saw the autopilot's clock fall more than 1 s behind its own (bridge/link/aptime.py, D191)
+        "timing_degraded": _timing_degraded(sitl_summary, bridges),
+        "bridges_autopilot_clock_behind_s": {k: (b.get("autopilot_clock") or {}).get("max_behind_s")
+                                             for k, b in bridges.items() if b.get("autopilot_clock")} or None,
         "realtime_pacing": sitl_summary.get("realtime_pacing"),
         "sitl_exit_reason": sitl_summary.get("exit_reason"),
         "stopped_by": launch.get("stopped_by"),
@@ -372,6 +375,15 @@ def score(sc: Scenario, out: Path, launch: dict, *, figures: Callable[..., None]
     summ["deterministic"] = (bool(lost) and all(x == 0 for x in lost) and not summ["faults"]) if summ["clock"] == "lockstep" else None
     write_json_atomic(out / "summary.json", summ, default=str)
     return summ
+
+
+def _timing_degraded(sitl: dict, bridges: dict[str, dict]) -> bool | None:
+    """True if the SITL or any bridge says the run fell behind the wall clock; None in lockstep (no clock to fall behind)."""
+    own = sitl.get("timing_degraded")
+    clocks = [b["autopilot_clock"] for b in bridges.values() if b.get("autopilot_clock")]
+    if own is None and not clocks:
+        return None
+    return bool(own) or any(c.get("degraded") for c in clocks)
 
 
 def _bridge_digest(b: dict) -> dict:

@@ -15,7 +15,11 @@ to the rendezvous controller, stop commanding); requests repeat under the one
 vehicles through :class:`~rdv_mav.bridge.supervisor.agreement.StartAgreement`.
 
 Times: ``now_s`` is seconds on the shared clock (realtime: Unix time; lockstep: the SITL's time
-since boot).
+since boot): the agreed start and the timeline. Durations (``health_timeout_s``, ``prearm_wait_s``,
+``takeoff_timeout_s``, ``agree_timeout_s``, ``run_s``) are counted on ``d_s``, the duration clock the
+daemon passes (the autopilot's clock, rdv_mav/bridge/link/aptime.py; lockstep: the shared clock
+itself), so that a simulator that falls behind the wall clock still flies ``run_s`` of its own time
+(D192).
 """
 
 from __future__ import annotations
@@ -117,7 +121,10 @@ class FlightPlan:
     retry: Retry = field(init=False)
     arming: Retry = field(init=False)
     takeoff: Retry = field(init=False)
-    _prearm_since: float | None = None
+    _prearm_since: float | None = None  # on the duration clock
+    d_s: float = math.nan  # now on the duration clock (the last step's)
+    since_d: float = math.nan  # when the phase began, on the duration clock
+    handover_d: float | None = None
     _refusals_before_arm: int = 0  # facts.arm_refusals before the first ARM request
     _home_alt: float | None = None
 
@@ -133,6 +140,7 @@ class FlightPlan:
     def _enter(self, phase: FlightPhase, now_s: float, why: str) -> list[Action]:
         self.phase = phase
         self.since_s = now_s
+        self.since_d = self.d_s
         self.retry.restart()
         self.timeline.append({"t_s": now_s, "phase": phase.label, "why": why})
         return [event(f"phase {phase.label}: {why}")]
@@ -154,9 +162,16 @@ class FlightPlan:
         return self._enter(FlightPhase.HOLD, now_s, why)
 
     # --- the machine ---------------------------------------------------------------------------
-    def step(self, now_s: float, f: Facts) -> list[Action]:
+    def _elapsed(self) -> float:
+        """Seconds in this phase, on the duration clock."""
+        return self.d_s - self.since_d
+
+    def step(self, now_s: float, f: Facts, d_s: float | None = None) -> list[Action]:
+        """``d_s``: now on the duration clock (None: the shared clock, ``now_s``)."""
+        self.d_s = now_s if d_s is None else d_s
         if math.isnan(self.since_s):
             self.since_s = now_s
+            self.since_d = self.d_s
             self.timeline.append({"t_s": now_s, "phase": self.phase.label, "why": "start"})
         ph = self.phase
         if self.land_requested() and ph not in (FlightPhase.LAND, FlightPhase.LANDED, FlightPhase.FAILED):
@@ -174,7 +189,7 @@ class FlightPlan:
         out: list[Action] = []
         if f.in_control_mode:
             return self._enter(FlightPhase.ARM, now_s, f"in {self.ap.control_mode_name}")
-        if now_s - self.since_s > self.cfg.health_timeout_s:
+        if self._elapsed() > self.cfg.health_timeout_s:
             return self.fail(now_s, f"{self.ap.control_mode_name} not accepted within bridge.phases.health_timeout_s = "
                              f"{self.cfg.health_timeout_s:g} s (ArduPilot needs the EKF's position)",
                              Failure.MODE_NOT_ACCEPTED)  # fmt: skip
@@ -208,7 +223,7 @@ class FlightPlan:
             self.agreement.propose(int(now_s * 1e6), int(self.cfg.start_lead_s * 1e6))
             return self._enter(FlightPhase.WAIT_START, now_s, f"take-off altitude reached ({self._climbed(f):.2f} m "
                                f"above the ground); ready, proposing to start at {self.agreement.start_us / 1e6:.3f} s")  # fmt: skip
-        if now_s - self.since_s > self.cfg.takeoff_timeout_s:
+        if self._elapsed() > self.cfg.takeoff_timeout_s:
             return [*self._enter(FlightPhase.LAND, now_s, f"take-off not done within bridge.phases.takeoff_timeout_s = "
                                  f"{self.cfg.takeoff_timeout_s:g} s ({self._climbed(f):.2f} m)")]  # fmt: skip
         if self.takeoff.due(now_s) and self.takeoff_acked is False:
@@ -224,10 +239,11 @@ class FlightPlan:
         a = self.agreement
         if a.due(int(now_s * 1e6)):
             self.handover_s = now_s
+            self.handover_d = self.d_s
             a.freeze()  # the start used is final: a later one changes nothing (counted)
             return [*self._enter(FlightPhase.RUN, now_s, f"start time {a.start_us / 1e6:.3f} s confirmed by all "
                                  f"{a.n} vehicles: handing over"), Action(Do.HANDOVER)]  # fmt: skip
-        if now_s - self.since_s > self.cfg.agree_timeout_s:
+        if self._elapsed() > self.cfg.agree_timeout_s:
             not_ready, not_confirmed = a.missing()
             if not not_ready and not not_confirmed:
                 state = f"confirmed by all, start at {a.start_us / 1e6:.3f} s not reached"
@@ -241,7 +257,7 @@ class FlightPlan:
 
     def _run(self, now_s: float, f: Facts) -> list[Action]:
         out: list[Action] = []
-        if self.cfg.run_s > 0 and self.handover_s is not None and now_s - self.handover_s >= self.cfg.run_s:
+        if self.cfg.run_s > 0 and self.handover_d is not None and self.d_s - self.handover_d >= self.cfg.run_s:
             nxt = FlightPhase.LAND if self.cfg.at_end == "land" else FlightPhase.HOLD
             return [Action(Do.STOP), *self._enter(nxt, now_s, f"end of the run (bridge.phases.run_s = {self.cfg.run_s:g} s)")]
         return out
@@ -301,16 +317,16 @@ class FlightPlan:
         if f.z_m is None:
             missing.append("no LOCAL_POSITION_NED")
         if missing:
-            if now_s - self.since_s > self.cfg.health_timeout_s:
+            if self._elapsed() > self.cfg.health_timeout_s:
                 return self.fail(now_s, f"not healthy within bridge.phases.health_timeout_s = {self.cfg.health_timeout_s:g} s: "
                                  + "; ".join(missing), Failure.NOT_HEALTHY)  # fmt: skip
             return out
         if f.prearm_ok is False:
             if self._prearm_since is None:
-                self._prearm_since = now_s
+                self._prearm_since = self.d_s
                 return [event("pre-arm check bit clear in SYS_STATUS: waiting up to bridge.phases.prearm_wait_s = "
                              f"{self.cfg.prearm_wait_s:g} s, then trying to arm to hear why")]  # fmt: skip
-            if now_s - self._prearm_since < self.cfg.prearm_wait_s:
+            if self.d_s - self._prearm_since < self.cfg.prearm_wait_s:
                 return []
         self._home_alt = f.home_alt_m
         nxt = FlightPhase.MODE if self.ap.mode_before_arm else FlightPhase.ARM

@@ -56,14 +56,14 @@ class Mission:
         if entry_phase == Phase.FAILED and self.plan.phase != FlightPhase.FAILED:
             self.plan.fail(t_s, failure or "the bridge failed")  # its FAILED action is the bridge's own: not carried out
 
-    def step(self, t_s: float, entry_phase: Phase, facts: Facts, own: Any) -> list[Action]:
-        """The plan at ``t_s`` (shared clock) beside the entry plan in ``entry_phase``: stepped while the
-        autopilot flies (FLIGHT) or, in its RUN, while the bridge commands."""
+    def step(self, t_s: float, entry_phase: Phase, facts: Facts, own: Any, d_s: float | None = None) -> list[Action]:
+        """The plan at ``t_s`` (shared clock; ``d_s``: the duration clock, FlightPlan) beside the entry plan
+        in ``entry_phase``: stepped while the autopilot flies (FLIGHT) or, in its RUN, while the bridge commands."""
         fl = self.plan
         if entry_phase != Phase.FLIGHT and not (entry_phase in STEPPED_WITH_CONTROL and fl.phase == FlightPhase.RUN):
             return []
         facts.z_m = own.position_m[2] if own.t_pos_us is not None else None
-        return fl.step(t_s, facts)
+        return fl.step(t_s, facts, d_s)
 
     def announcement(self, t_s: float, mav: Any, stamp_us: Callable[[float], int]) -> bytes | None:
         """This vehicle's RDV_PHASE if one is due at ``t_s`` (stamped ``stamp_us(t_s)``), packed with ``mav``."""
