@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import resource
 import statistics
 import subprocess
 import sys
@@ -49,15 +50,29 @@ def whole_run(rate_hz: float, duration_s: float, *, python: str = sys.executable
               cwd: Path | None = None, extra: tuple[str, ...] = ()) -> dict:  # fmt: skip
     """One ``rdv-mav swarm --clock lockstep --no-disturbances`` run (``extra``: more of its options, e.g.
     ``--host-bridges``), timed from start to exit."""
+    for attempt in range(3):  # a shared machine: another process may hold one of the random ports
+        try:
+            return _whole_run_once(rate_hz, duration_s, python, config, n, cwd, extra)
+        except RuntimeError:
+            if attempt == 2:
+                raise
+    raise AssertionError("unreachable")
+
+
+def _whole_run_once(rate_hz: float, duration_s: float, python: str, config: Path, n: int, cwd: Path | None,
+                    extra: tuple[str, ...]) -> dict:  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         sets = [*_ports(n), f"controller.control_rate_hz={rate_hz}"]
         cmd = [python, "-m", "rdv_mav", "swarm", str(config), "--clock", "lockstep", "--no-disturbances", "--quiet",
                "--duration", str(duration_s), "--out", str(out), *[a for s in sets for a in ("--set", s)], *extra]  # fmt: skip
         load = os.getloadavg()[0]
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=7200, cwd=cwd)
         wall = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)  # every process of the run, start to exit
         if p.returncode != 0:
             raise RuntimeError(f"swarm failed: {p.stderr[-2000:]}")
         s = json.loads((out / "summary.json").read_text())
@@ -65,11 +80,11 @@ def whole_run(rate_hz: float, duration_s: float, *, python: str = sys.executable
     return {"control_rate_hz": rate_hz, "vehicles": n, "simulated_s": duration_s, "whole_run_wall_s": wall,
             "whole_run_speedup": duration_s / wall, "lockstep_speedup": s["realtime_factor"],
             "sitl_wall_s": sitl["wall_time_s"], "deterministic": s["deterministic"], "loadavg_1min_before": load,
-            "loadavg_1min_after": os.getloadavg()[0], "options": list(extra)}  # fmt: skip
+            "loadavg_1min_after": os.getloadavg()[0], "options": list(extra), "cpu_s": cpu,
+            "cpu_s_per_simulated_s": cpu / duration_s}  # fmt: skip
 
 
 def in_process_speedup(rate_hz: float, duration_s: float, config: Path = PAPER) -> float:
-
     sc = load_scenario(config, [f"controller.control_rate_hz={rate_hz}"])
     return FixedStepSimulator(sc, disturbances=False).run(duration_s).summary["realtime_factor"]
 
@@ -100,7 +115,7 @@ def whole_run_matrix(quick: bool, full: bool) -> tuple[list[dict], list[dict]]:
     print(f"\nlockstep swarm, paper scenario without disturbances, whole run (rdv-mav swarm start to exit), "
           f"median of {repeats}; processes: one per bridge; hosted: --host-bridges (one host per core)")  # fmt: skip
     print(f"  {'vehicles':>8} {'control':>8} {'simulated':>9} {'mode':>9} {'wall s':>7} {'whole run':>9} "
-          f"{'lockstep':>9} {'in-process':>11} {'load 1 min':>11}")  # fmt: skip
+          f"{'lockstep':>9} {'in-process':>11} {'CPU s/sim s':>11} {'load 1 min':>11}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for n, dur in durs.items():
             config = PAPER if n == 5 else n_vehicle_config(n, Path(tmp) / f"n{n}.toml")
@@ -121,11 +136,12 @@ def whole_run_matrix(quick: bool, full: bool) -> tuple[list[dict], list[dict]]:
                             "whole_run_wall_s": statistics.median(x["whole_run_wall_s"] for x in rows),
                             "lockstep_speedup": statistics.median(x["lockstep_speedup"] for x in rows),
                             "in_process_speedup": ref, "deterministic": all(x["deterministic"] for x in rows),
-                            "loadavg_1min": statistics.median(x["loadavg_1min_before"] for x in rows)}  # fmt: skip
+                            "loadavg_1min": statistics.median(x["loadavg_1min_before"] for x in rows),
+                            "cpu_s_per_simulated_s": statistics.median(x["cpu_s_per_simulated_s"] for x in rows)}  # fmt: skip
                     cells.append(cell)
                     print(f"  {n:>8} {rate:>6.0f}Hz {dur:>8.0f}s {mode:>9} {cell['whole_run_wall_s']:>7.1f} "
                           f"{cell['whole_run_speedup']:>8.2f}x {cell['lockstep_speedup']:>8.2f}x {ref:>10.1f}x "
-                          f"{cell['loadavg_1min']:>11.2f}", flush=True)  # fmt: skip
+                          f"{cell['cpu_s_per_simulated_s']:>11.3f} {cell['loadavg_1min']:>11.2f}", flush=True)  # fmt: skip
     return runs, cells
 
 

@@ -220,7 +220,7 @@ def test_phase_link_with_signing_drops_unsigned_and_foreign_keys_and_takes_the_o
 def test_hold_at_the_end_asks_for_the_autopilots_hold_until_it_shows():
     for ap, hold_mode, want in ((Px4Adapter(), (4 << 16) | (3 << 24), (1.0, 4.0, 3.0)), (ArduPilotAdapter(), 5, (1.0, 5.0, 0.0))):
         plan = FlightPlan(PhaseConfig(enabled=True, run_s=5.0, at_end="hold"), ap, StartAgreement(1, 1), retry_s=1.0)
-        plan.phase, plan.handover_s = FlightPhase.RUN, 0.0
+        plan.phase, plan.handover_s, plan.handover_d = FlightPhase.RUN, 0.0, 0.0  # the run starts on both clocks (D192)
         f = Feed().f
         f.armed = True
         assert plan.step(4.9, f) == []
@@ -268,7 +268,7 @@ def _running_mission_bridge():
         b.feed(mavlink.MAVLink_heartbeat_message(2, 12, 129 | 128, main_mode << 16, status, 3).pack(mav), ("127.0.0.1", 1), "ap")
 
     heartbeat(6)  # armed, OFFBOARD: locks the autopilot's address
-    b.flight.phase, b.flight.handover_s = FlightPhase.RUN, 0.0
+    b.flight.phase, b.flight.handover_s, b.flight.handover_d = FlightPhase.RUN, 0.0, 0.0
     b.assume_running("test: handed over")
     return b, ap, heartbeat
 
