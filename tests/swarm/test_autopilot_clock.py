@@ -87,3 +87,25 @@ def test_a_slow_and_stopped_realtime_sitl_still_gets_run_s_of_control(tmp_path):
         c = bs["autopilot_clock"]
         assert c["degraded"] and c["max_behind_s"] > 1.0 and c["rate"] < 0.7, c
         assert s["bridges_autopilot_clock_behind_s"][str(i)] == c["max_behind_s"]
+
+
+def test_a_bridge_behind_the_autopilot_clock_marks_the_swarm_run(tmp_path):
+    """score(): the SITL kept up, but a bridge saw the autopilot's clock fall 1.5 s behind -> degraded;
+    lockstep bridges (no autopilot_clock) and a SITL without pacing leave it null."""
+    from rdv_mav.swarm.cli import _degraded
+    from rdv_mav.swarm.launcher import score
+    from tests.conftest import paper
+
+    for behind, want in ((1.5, True), (0.2, False), (None, None)):
+        out = tmp_path / f"s{behind}"
+        (out / "sitl").mkdir(parents=True)
+        (out / "bridge1").mkdir()
+        clock = "lockstep" if behind is None else "realtime"
+        (out / "sitl" / "summary.json").write_text(json.dumps({"component": "sitl", "clock": clock,
+                                                               "timing_degraded": None if behind is None else False}))  # fmt: skip
+        ac = None if behind is None else {"max_behind_s": behind, "degraded": behind > 1.0}
+        (out / "bridge1" / "summary.json").write_text(json.dumps({"component": "bridge", "autopilot_clock": ac}))
+        s = score(paper(), out, {"children": {"sitl": 0, "bridge1": 0}, "ended": {}, "faults": []})
+        assert s["timing_degraded"] is want, (behind, s["timing_degraded"])
+        note = _degraded(s)
+        assert ("TIMING DEGRADED" in note and "1.50 s behind" in note) if want else note == ""
