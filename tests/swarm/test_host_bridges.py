@@ -77,6 +77,10 @@ def test_a_hosted_bridge_refuses_realtime():
     p = subprocess.run([sys.executable, "-m", "rdv_mav", "bridge", str(ROOT / "configs" / "paper_table1.toml"),
                         "--vehicles", "1,2", "--out", "x"], cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
     assert p.returncode == 2 and "--vehicles needs --clock lockstep" in p.stderr
+    p = subprocess.run([sys.executable, "-m", "rdv_mav", "bridge", str(ROOT / "configs" / "paper_table1.toml"),
+                        "--vehicles", "1,2", "--clock", "lockstep", "--out", "x", "--vehicle-set", "3:bridge.retry_s=2"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert p.returncode == 2 and "--vehicle-set '3:bridge.retry_s=2'" in p.stderr and not (ROOT / "x").exists()
 
 
 def test_host_groups_and_vehicle_lists():
