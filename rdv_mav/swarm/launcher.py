@@ -185,15 +185,10 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
                    *run_sets, *own]  # fmt: skip
             return Child(name, cmd, out / f"{name}.log")
 
-        if host_bridges:
-            for k, group in enumerate(host_groups(sc.n, host_bridges)):
-                children.append(_host_child(k + 1, group, py, config, out, [*common, *run_sets], bridge_sets or {}))
-                result["hosted"][f"host{k + 1}"] = [f"bridge{i + 1}" for i in group]
-        else:
-            for i in range(sc.n):
-                children.append(bridge_child(i, f"bridge{i + 1}"))
-        how = f" in {host_bridges} process{'es' if host_bridges > 1 else ''}" if host_bridges else ""
-        log(f"[swarm] started the SITL and {sc.n} bridges{how} ({clock}); logs in {out}/")
+        hosts = _host_children(sc.n, host_bridges, py, config, out, [*common, *run_sets], bridge_sets or {}, result)
+        children.extend(hosts or [bridge_child(i, f"bridge{i + 1}") for i in range(sc.n)])
+        log(f"[swarm] started the SITL and {sc.n} bridges{f' in {len(hosts)} host processes' if hosts else ''} ({clock}); "
+            f"logs in {out}/")  # fmt: skip
         gt = out / "sitl" / "ground_truth.csv"
         next_report = time.monotonic() + 2.0
         pending = sorted(kills, key=lambda k: k.at_s)
@@ -265,6 +260,16 @@ def host_groups(n: int, k: int) -> list[list[int]]:
         out.append(list(range(i, i + m)))
         i += m
     return out
+
+
+def _host_children(n: int, k: int | None, py: list[str], config: str, out: Path, sets: list[str],
+                   bridge_sets: dict[int, list[str]], result: dict) -> list[Child]:  # fmt: skip
+    """``--host-bridges``: the ``k`` host processes (none without it), their bridges in ``result["hosted"]``."""
+    hosts = []
+    for h, group in enumerate(host_groups(n, k) if k else []):
+        hosts.append(_host_child(h + 1, group, py, config, out, sets, bridge_sets))
+        result["hosted"][f"host{h + 1}"] = [f"bridge{i + 1}" for i in group]
+    return hosts
 
 
 def _host_child(k: int, group: list[int], py: list[str], config: str, out: Path, sets: list[str],
