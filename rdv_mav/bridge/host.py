@@ -24,7 +24,7 @@ import logging
 import selectors
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -90,14 +90,13 @@ def parse_vehicles(text: str, n: int) -> list[int]:
 
 @dataclass
 class Member:
-    """One hosted bridge: the bridge, its sockets, its partial summary, its log's handler."""
+    """One hosted bridge: the bridge, its sockets, its partial summary, when it last stepped."""
 
     b: Any  # rdv_mav.bridge.daemon.Bridge (the loop's Protocol)
     socks: loop.Sockets
     partial: PartialSummary
     last_step: float = 0.0
     got: bool = False
-    closed: bool = field(default=False)
 
 
 def _open(b: Any, queue: list) -> Member:
@@ -117,7 +116,6 @@ def _open(b: Any, queue: list) -> Member:
 
 def _close(m: Member) -> dict:
     b = m.b
-    m.closed = True
     b.tlog.close()
     b.save_signing()
     m.socks.close()
