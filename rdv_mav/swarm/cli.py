@@ -26,7 +26,29 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    "again R wall seconds later (default 2; 'never' for no restart); the restart logs to bridgeI-restartK/")  # fmt: skip
     p.add_argument("--bridge-set", action="append", default=[], metavar="I:KEY=VALUE",
                    help="an override for bridge I only (repeatable), e.g. --bridge-set '3:bridge.signing_key_dir=\"other\"'")  # fmt: skip
+    p.add_argument("--host-bridges", nargs="?", type=int, const=0, default=None, metavar="K",
+                   help="lockstep: run the bridges in K processes (default: one per core), "
+                   "each bridge still its own MAVLink endpoint with its own sockets, state, tlog and log; fewer "
+                   "process wake-ups per tick, the same bytes")  # fmt: skip
     return p
+
+
+def host_processes(k: int | None, n: int, clock: str, kills: list) -> int | None:
+    """``--host-bridges [K]`` checked: None (one process per bridge) or the number of host processes."""
+    if k is None:
+        return None
+    if clock != "lockstep":
+        raise ValueError("--host-bridges needs --clock lockstep (a realtime bridge keeps its own process and timer)")
+    if kills:
+        raise ValueError("--host-bridges with --kill-bridge or a process fault ([[faults]] bridge_kill, bridge_pause, "
+                         "clock_step): a killed or paused host would take its other bridges with it; drop one of the two")  # fmt: skip
+    if k < 0:
+        raise ValueError(f"--host-bridges {k}: must be >= 1 (or given without a number: one per core)")
+    if k == 0:
+        import os
+
+        k = os.cpu_count() or 1  # the SITL waits while the bridges compute (lockstep is a chain): every core for them
+    return min(k, n)
 
 
 def _bridge_sets(items: list[str], n: int) -> dict[int, list[str]]:
@@ -64,6 +86,10 @@ def run(args: argparse.Namespace) -> int:
 
         check(parse_sitl(sc).fault_entries, args.clock)
         bridge_sets = _bridge_sets(args.bridge_set, sc.n)
+        from rdv_mav.config.faults import PROCESS_KINDS
+
+        process_faults = [f for f in parse_sitl(sc).fault_entries if f.kind in PROCESS_KINDS]
+        hosts = host_processes(args.host_bridges, sc.n, args.clock, [*kills, *process_faults])
         for extra in bridge_sets.values():  # each bridge's own config must load too, before anything starts
             parse_bridge(load_scenario(args.config, [*args.set, *extra]))
     except (ValueError, ConfigError) as e:
@@ -81,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
                        no_disturbances=args.no_disturbances, sets=args.set, out=out, kills=kills,
                        log=lambda m: print(m, file=sys.stderr, flush=True),
                        progress=Progress("swarm", enabled=not args.quiet), bridge_sets=bridge_sets,
-                       faults=sitl_cfg.fault_entries, release_s=sitl_cfg.lockstep_release_s)  # fmt: skip
+                       faults=sitl_cfg.fault_entries, release_s=sitl_cfg.lockstep_release_s,
+                       host_bridges=hosts)  # fmt: skip
     from rdv_mav.plotting import draw_run_figures
 
     s = score(sc, out, launch, figures=draw_run_figures)
@@ -109,5 +136,11 @@ def _degraded(s: dict) -> str:
     if not s.get("timing_degraded"):
         return ""
     p = s.get("realtime_pacing") or {}
-    return (f"; TIMING DEGRADED: the SITL fell behind the wall clock for {p.get('seconds_below_threshold', 0):g} s "
-            f"(realtime factor min {p.get('min', 0):.2f}, p5 {p.get('p5', 0):.2f})")
+    out = "; TIMING DEGRADED:"
+    if p.get("seconds_below_threshold"):
+        out += (f" the SITL fell behind the wall clock for {p.get('seconds_below_threshold', 0):g} s "
+                f"(realtime factor min {p.get('min', 0):.2f}, p5 {p.get('p5', 0):.2f})")
+    behind = s.get("bridges_autopilot_clock_behind_s") or {}
+    if behind:
+        out += f" autopilot clock up to {max(v or 0.0 for v in behind.values()):.2f} s behind the bridges'"
+    return out

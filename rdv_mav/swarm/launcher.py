@@ -137,13 +137,15 @@ def run_id_sets(sets: list[str], clock: str, out: Path, log: Callable[[str], Non
 def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed: int | None, no_disturbances: bool,
               sets: list[str], out: Path, log=print, kills: list[BridgeKill] | tuple = (),
               progress: Progress | None = None, bridge_sets: dict[int, list[str]] | None = None,
-              faults: tuple = (), release_s: float = 10.0) -> dict:  # fmt: skip
+              faults: tuple = (), release_s: float = 10.0, host_bridges: int | None = None) -> dict:  # fmt: skip
     """Run the swarm into ``out``; returns what the launch did (children's exit codes, faults,
     ``stopped_by``: None, or why the run ended early). ``log`` gets one-line events; ``progress``
     (if given) the simulated time every few seconds; ``bridge_sets`` maps a 0-based vehicle index to
     overrides for that vehicle's bridge only (e.g. a wrong key, for a test); ``faults``: the scenario's
     ``[[faults]]`` (the process kinds are run here, rdv_mav/swarm/faults.py; ``release_s``: the SITL's
-    lockstep release time, sitl.lockstep_release_s)."""
+    lockstep release time, sitl.lockstep_release_s). ``host_bridges`` (lockstep): the bridges run in that
+    many processes (``host1`` ...), each hosting several as separate endpoints (rdv_mav/bridge/host.py,
+    D190); ``hosted`` in the result names each process's bridges."""
     out.mkdir(parents=True, exist_ok=True)
     py = [sys.executable, "-m", "rdv_mav"]
     common = [a for s in sets for a in ("--set", s)]
@@ -169,7 +171,7 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     wall0 = time.perf_counter()
-    result: dict = {"children": {}, "ended": {}, "faults": []}
+    result: dict = {"children": {}, "ended": {}, "faults": [], "hosted": {}}
     runner = FaultRunner(tuple(faults), clock, release_s, out, log, result["faults"])
     try:
         sitl = Child("sitl", sitl_cmd, out / "sitl.log", env=runner.sitl_env())
@@ -188,9 +190,10 @@ def run_swarm(sc: Scenario, config: str, *, clock: str, duration_s: float, seed:
                    *run_sets, *own]  # fmt: skip
             return Child(name, cmd, out / f"{name}.log", env=runner.bridge_env(i))
 
-        for i in range(sc.n):
-            children.append(bridge_child(i, f"bridge{i + 1}"))
-        log(f"[swarm] started the SITL and {sc.n} bridges ({clock}); logs in {out}/")
+        hosts = _host_children(sc.n, host_bridges, py, config, out, [*common, *run_sets], bridge_sets or {}, result)
+        children.extend(hosts or [bridge_child(i, f"bridge{i + 1}") for i in range(sc.n)])
+        log(f"[swarm] started the SITL and {sc.n} bridges{f' in {len(hosts)} host processes' if hosts else ''} ({clock}); "
+            f"logs in {out}/")  # fmt: skip
         gt = out / "sitl" / "ground_truth.csv"
         next_report = time.monotonic() + 2.0
         pending = sorted(kills, key=lambda k: k.at_s)
@@ -263,6 +266,39 @@ def _spawn(children: list[Child], bridge_child: Callable[[int, str], Child], i: 
     return c
 
 
+def host_groups(n: int, k: int) -> list[list[int]]:
+    """Vehicles ``0..n-1`` in ``k`` contiguous groups of near-equal size (the first ones one larger)."""
+    k = max(1, min(k, n))
+    size, extra = divmod(n, k)
+    out, i = [], 0
+    for g in range(k):
+        m = size + (1 if g < extra else 0)
+        out.append(list(range(i, i + m)))
+        i += m
+    return out
+
+
+def _host_children(n: int, k: int | None, py: list[str], config: str, out: Path, sets: list[str],
+                   bridge_sets: dict[int, list[str]], result: dict) -> list[Child]:  # fmt: skip
+    """``--host-bridges``: the ``k`` host processes (none without it), their bridges in ``result["hosted"]``."""
+    hosts = []
+    for h, group in enumerate(host_groups(n, k) if k else []):
+        hosts.append(_host_child(h + 1, group, py, config, out, sets, bridge_sets))
+        result["hosted"][f"host{h + 1}"] = [f"bridge{i + 1}" for i in group]
+    return hosts
+
+
+def _host_child(k: int, group: list[int], py: list[str], config: str, out: Path, sets: list[str],
+                bridge_sets: dict[int, list[str]]) -> Child:  # fmt: skip
+    """The process hosting the bridges of ``group`` (0-based vehicles): ``rdv-mav bridge --vehicles``."""
+    for i in group:  # a rerun into the same folder: an earlier run's summary must not pass for this one's
+        (out / f"bridge{i + 1}" / "summary.json").unlink(missing_ok=True)
+    own = [a for i in group for s in bridge_sets.get(i, []) for a in ("--vehicle-set", f"{i + 1}:{s}")]
+    cmd = [*py, "bridge", config, "--vehicles", ",".join(str(i + 1) for i in group), "--clock", "lockstep",
+           "--out", str(out), "--force", *sets, *own]  # fmt: skip
+    return Child(f"host{k}", cmd, out / f"host{k}.log")
+
+
 def _last_time(path: Path) -> float | None:
     try:
         with open(path, "rb") as f:
@@ -293,7 +329,9 @@ def score(sc: Scenario, out: Path, launch: dict, *, figures: Callable[..., None]
     ``partial_summaries`` naming the children, when a child left no summary (killed) or only a
     partial one (a PartialSummary written while it ran); a bridge SIGKILLed by ``--kill-bridge``
     is expected to leave none and is not counted."""
-    names = list(launch.get("children") or {}) or ["sitl", *(f"bridge{i + 1}" for i in range(sc.n))]
+    hosted = launch.get("hosted") or {}  # a host process's summaries are its bridges' (D190)
+    names = [m for c in (launch.get("children") or {}) for m in hosted.get(c, [c])]
+    names = names or ["sitl", *(f"bridge{i + 1}" for i in range(sc.n))]
     injected = {f["killed"] for f in launch.get("faults", []) if "killed" in f}
     found: dict[str, dict] = {}
     missing, partial = [], []
@@ -336,8 +374,11 @@ def score(sc: Scenario, out: Path, launch: dict, *, figures: Callable[..., None]
         "disturbances": sitl_summary.get("disturbances"),
         "wall_time_s": launch.get("wall_time_s"),
         "realtime_factor": sitl_summary.get("realtime_factor_since_release"),
-        # realtime: the SITL fell behind the wall clock for longer than its window (sim/pacing.py, D123)
-        "timing_degraded": sitl_summary.get("timing_degraded"),
+        # realtime: the SITL fell behind the wall clock for longer than its window (sim/pacing.py, D123), or a
+        # bridge saw the autopilot's clock fall more than 1 s behind its own (bridge/link/aptime.py, D191)
+        "timing_degraded": _timing_degraded(sitl_summary, bridges),
+        "bridges_autopilot_clock_behind_s": {k: (b.get("autopilot_clock") or {}).get("max_behind_s")
+                                             for k, b in bridges.items() if b.get("autopilot_clock")} or None,
         "realtime_pacing": sitl_summary.get("realtime_pacing"),
         "sitl_exit_reason": sitl_summary.get("exit_reason"),
         "stopped_by": launch.get("stopped_by"),
@@ -355,6 +396,15 @@ def score(sc: Scenario, out: Path, launch: dict, *, figures: Callable[..., None]
     summ["deterministic"] = (bool(lost) and all(x == 0 for x in lost) and not summ["faults"]) if summ["clock"] == "lockstep" else None
     write_json_atomic(out / "summary.json", summ, default=str)
     return summ
+
+
+def _timing_degraded(sitl: dict, bridges: dict[str, dict]) -> bool | None:
+    """True if the SITL or any bridge says the run fell behind the wall clock; None in lockstep (no clock to fall behind)."""
+    own = sitl.get("timing_degraded")
+    clocks = [b["autopilot_clock"] for b in bridges.values() if b.get("autopilot_clock")]
+    if own is None and not clocks:
+        return None
+    return bool(own) or any(c.get("degraded") for c in clocks)
 
 
 def _bridge_digest(b: dict) -> dict:
