@@ -82,6 +82,9 @@ def run_soak(plan: SoakPlan, log: Callable[[str], None]) -> dict:
                            no_disturbances=False, sets=sets, out=out, log=lambda m: None,
                            faults=sitl_cfg.fault_entries, release_s=sitl_cfg.lockstep_release_s)  # fmt: skip
         series = sampler.stop()
+        if str(launch.get("stopped_by") or "").startswith("signal"):  # Ctrl-C / SIGTERM: the soak ends here
+            log(f"[soak] stopped by {launch['stopped_by']} during mission {k}: that mission is not judged")
+            break
         summ = score(sc, out, launch)
         bridges = _bridge_summaries(out)
         sitl = _read(out / "sitl" / "summary.json")
@@ -98,7 +101,9 @@ def run_soak(plan: SoakPlan, log: Callable[[str], None]) -> dict:
         log(f"[soak] mission {k} done in {row['wall_s']:.0f} s: " + (f"VIOLATIONS {bad}" if bad else "all invariants hold"))
         report = build_report(plan, rows, own, time.monotonic() - t0)
         write_report(plan.out, report)
-    return build_report(plan, rows, own, time.monotonic() - t0)
+    report = build_report(plan, rows, own, time.monotonic() - t0)
+    write_report(plan.out, report)
+    return report
 
 
 def _bias(sitl_cfg: SitlConfig) -> float:
