@@ -3,7 +3,9 @@
 
 Owns the delivery heap (deliver at t, submission order, to slot, packet), the per-edge
 :class:`~rdv_mav.link.impairment.ImpairedChannel` objects from the release on, and the relay lists
-(whom each vehicle's packets go to). Returns what is due; never sends, never counts in a slot, and
+(whom each vehicle's packets go to). A signed frame with a link id names its one receiver (the
+bridges sign one copy per neighbour with that edge's key, link id = the neighbour's vehicle id, D170):
+it goes to that neighbour only. Returns what is due; never sends, never counts in a slot, and
 reads no clock but the simulated times it is handed.
 """
 
@@ -30,6 +32,7 @@ class Radio:
         self.queue: list[tuple[float, int, int, bytes]] = []  # heap: (deliver at t, order, to slot, packet)
         self.order = 0  # ties in delivery time go in submission order
         self.channels: dict[tuple[int, int], ImpairedChannel] | None = None  # (src, dst) slots; from the release
+        self.misrouted: dict[int, int] = {}  # per source slot: signed copies whose link id names no neighbour of it
 
     def submit(self, src: int, packet: bytes, t: float, t_release: float | None) -> None:
         """Relay ``packet`` from slot ``src`` at simulated time ``t`` to the client of every graph
@@ -43,7 +46,7 @@ class Radio:
         chans = self.channels
         if chans is None and t_release is not None:
             chans = self.channels = self._open()
-        for j in self.neighbours[src]:
+        for j in self._receivers(src, packet):
             if chans is None:
                 self.order += 1
                 heapq.heappush(q, (floor, self.order, j, packet))
@@ -53,6 +56,19 @@ class Radio:
                 due = t_release + t_d - 1e-9
                 self.order += 1
                 heapq.heappush(q, (due if due > floor else floor, self.order, j, pkt))
+
+    def _receivers(self, src: int, packet: bytes) -> list[int]:
+        """Every graph neighbour of ``src``; a signed MAVLink 2 frame with link id L > 0: slot L - 1 only."""
+        nbrs = self.neighbours[src]
+        if len(packet) < 25 or packet[0] != 0xFD or not packet[2] & 0x01 or len(packet) != packet[1] + 25:
+            return nbrs
+        link = packet[-13]
+        if link == 0:
+            return nbrs
+        if link - 1 in nbrs:
+            return [link - 1]
+        self.misrouted[src] = self.misrouted.get(src, 0) + 1
+        return []
 
     def _open(self) -> dict[tuple[int, int], ImpairedChannel]:
         """One channel per directed graph edge, told how the radio delivers (at least
@@ -91,4 +107,5 @@ class Radio:
             if i == index:
                 outbound.add(ch.counters)
         return {"impaired": bool(self.cfg.radio_links), "in": inbound.as_dict(), "out": outbound.as_dict(),
-                "links_in": links_in, "pending": sum(1 for e in self.queue if e[2] == index)}  # fmt: skip
+                "links_in": links_in, "pending": sum(1 for e in self.queue if e[2] == index),
+                "misrouted": self.misrouted.get(index, 0)}  # fmt: skip

@@ -128,15 +128,15 @@ class Bridge:
         peers = peer_addresses(cfg.peer_hosts, cfg.neighbour_port_base, self.nbr_ids) if not self.lockstep else None
         # MAVLink 2 signing (link/keys.py): the neighbour link's keys and the autopilot link's own key
         keys = link_keys(key_dir, sc, self.vid, self.nbr_ids, lockstep=self.lockstep, sign_us=self.clock.sign_us)
-        self.nb_signer, self.ap_signer, self.ap_verifier = keys.nb_signer, keys.ap_signer, keys.ap_verifier
+        self.nb_signers, self.ap_signer, self.ap_verifier = keys.nb_signers, keys.ap_signer, keys.ap_verifier
         verifier = keys.nb_verifier
         self.sc_vid_of_sysid = {v.system_id: k + 1 for k, v in enumerate(sc.vehicles)}
         self.nlink = NeighbourLink(self.meas.table, [v.system_id for v in sc.vehicles], peers=peers, verifier=verifier,
                                    verifier_epoch_us=self.clock.verifier_epoch_us)  # fmt: skip
         self.authority = AutopilotAuthority(cfg.relock_after_s)
         nb_addrs = [(cfg.peer_hosts[j - 1], cfg.neighbour_port_base + j - 1) for j in self.nbr_ids]
-        self.outbox = Outbox(self.sysid, self.clock, self.authority, ap_signer=self.ap_signer, nb_signer=self.nb_signer,
-                             neighbour_addrs=nb_addrs, counters=self.counters)  # fmt: skip
+        self.outbox = Outbox(self.sysid, self.clock, self.authority, ap_signer=self.ap_signer, nb_signers=self.nb_signers,
+                             neighbour_ids=self.nbr_ids, neighbour_addrs=nb_addrs, counters=self.counters)  # fmt: skip
         self.inbox = Inbox(self.sysid, self.clock, self.authority, self.ap_verifier, self.nlink, self.meas, self.counters,
                            vid_of_sysid=self.sc_vid_of_sysid, phases=cfg.phases.enabled)  # fmt: skip
 
@@ -301,7 +301,7 @@ class Bridge:
 
     def save_signing(self) -> None:
         """Realtime: each signer's last timestamp to disk, so the next run starts above it."""
-        for signer in (self.nb_signer, self.ap_signer):
+        for signer in (*self.nb_signers.values(), self.ap_signer):
             if signer is not None:
                 signer.save()
 

@@ -1,7 +1,9 @@
 """``rdv-mav keygen CONFIG``: the MAVLink 2 signing keys a scenario names (docs/SECURITY.md).
 
-Finds the key folder in the scenario's ``bridge.signing_key_dir`` and writes the files of
-:mod:`rdv_mav.mavlink.keygen` into it. Prints the paths, never a key.
+Finds the key folder in the scenario's ``bridge.signing_key_dir`` and the neighbour-link edges in its
+graph (:meth:`~rdv_mav.config.Scenario.link_neighbours`: all pairs with the separation guard on) and
+writes the pairwise files of :mod:`rdv_mav.mavlink.keygen` into it (D170); an old per-sender folder is
+migrated (its autopilot keys kept, its per-sender keys removed). Prints counts, never a key.
 """
 
 from __future__ import annotations
@@ -16,8 +18,10 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argp
     p = sub.add_parser(
         "keygen",
         help="make the MAVLink 2 signing key files a scenario names",
-        description="Write one neighbour-link key and one autopilot-link key per vehicle (32 random bytes, "
-        "mode 0600) into bridge.signing_key_dir. Existing keys are kept unless --force.",
+        description="Write the pairwise signing keys into bridge.signing_key_dir (32 random bytes each, mode "
+        "0600): linkJ-I.key per direction of each graph edge, operatorI.key and autopilotI.key per vehicle. "
+        "Existing keys are kept unless --force; the per-sender keys of the old layout (vehicleI.key, "
+        "operator.key) are removed.",
     )
     add_scenario_args(p, run=False)
     p.add_argument("--vehicle", type=int, action="append", metavar="I", help="only vehicle I (repeatable; default: all)")
@@ -28,7 +32,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argp
 def run(args: argparse.Namespace) -> int:
     from rdv_mav.bridge.config import parse_bridge
     from rdv_mav.config import ConfigError
-    from rdv_mav.mavlink.keygen import key_paths, write_keys
+    from rdv_mav.mavlink.keygen import key_paths, remove_old_layout, write_keys
     from rdv_mav.mavlink.signing import resolve_key_dir
     from rdv_mav.scenarios.load import load_scenario
 
@@ -47,10 +51,13 @@ def run(args: argparse.Namespace) -> int:
     if bad:
         print(f"rdv-mav keygen: --vehicle {bad[0]}: the scenario has vehicles 1..{sc.n}", file=sys.stderr)
         return 2
+    edges = [(i + 1, j + 1) for i in range(sc.n) for j in sc.link_neighbours(i)]
     try:
-        made, kept = write_keys(key_paths(d, ids, operator=not args.vehicle), force=args.force)
+        made, kept = write_keys(key_paths(d, ids, edges), force=args.force)
+        gone = remove_old_layout(d) if not args.vehicle else []
     except OSError as e:
         print(f"rdv-mav keygen: {e.filename}: {e.strerror}", file=sys.stderr)
         return 2
-    print(f"{d}: {made} key(s) written" + (f", {kept} existing kept (--force replaces them)" if kept else ""))
+    print(f"{d}: {made} key(s) written" + (f", {kept} existing kept (--force replaces them)" if kept else "")
+          + (f"; {sum(p.suffix == '.key' for p in gone)} old per-sender key(s) removed" if gone else ""))  # fmt: skip
     return 0

@@ -3,7 +3,9 @@
 Sends RDV_PHASE with vehicle_id 0 and a land sequence number to every bridge's neighbour port
 (``bridge.peer_hosts[j-1]:neighbour_port_base + j - 1``), from the operator's address
 (``bridge.phases.operator_host:operator_port``, the only non-bridge address a bridge accepts it
-from), signed with ``operator.key`` when ``bridge.signing_key_dir`` is set. Each bridge with
+from); with ``bridge.signing_key_dir`` set, one copy per bridge, signed with that bridge's own
+operator key ``operatorI.key`` (link id I; D170), so that no bridge holds a key that passes for the
+operator at another. Each bridge with
 ``bridge.phases`` on stops streaming and commands its autopilot to land (PX4: MAV_CMD_NAV_LAND;
 ArduPilot: LAND mode), and relays the request to its graph neighbours (attributed to it there:
 docs/phases.md). The request carries the run's id (``--run-id``, default ``bridge.phases.run_id``;
@@ -46,14 +48,24 @@ def send_land(sc: Scenario, cfg: BridgeConfig, *, seq: int = 1, repeat: int = 3,
               log: Callable[[str], None] = print) -> int:  # fmt: skip
     """Send the request; the number of datagrams sent."""
     from rdv_mav.mavlink import dialect as mavlink
-    from rdv_mav.mavlink.signing import Signer, operator_key_path, resolve_key_dir
+    from rdv_mav.mavlink.signing import Signer, layout_error, operator_key_path, resolve_key_dir
 
     pc = cfg.phases
     run = pc.run_id if run_id is None else run_id
-    signer = None
+    signers: list[Signer] = []
     key_dir = resolve_key_dir(sc.source, cfg.signing_key_dir)
     if key_dir is not None:
-        signer = Signer.for_realtime(operator_key_path(key_dir), 0, lambda: int(time.time() * 1e6))
+        err = layout_error(key_dir, operator_key_path(key_dir, 1), sc.source or "CONFIG")
+        if err is not None:
+            raise err
+        try:
+            for j in range(1, sc.n + 1):
+                signers.append(Signer.for_realtime(operator_key_path(key_dir, j), j, lambda: int(time.time() * 1e6)))
+        except BaseException:
+            for sg in signers:
+                if sg.lock is not None:
+                    sg.lock.release()
+            raise
     mav = mavlink.MAVLink(None, srcSystem=pc.operator_system_id, srcComponent=190)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sent = 0
@@ -62,18 +74,19 @@ def send_land(sc: Scenario, cfg: BridgeConfig, *, seq: int = 1, repeat: int = 3,
         for k in range(repeat):
             data = mav.rdv_phase_encode(int(time.time() * 1e6), 0, 0, 0, seq, 0, 0, 0, run, 0).pack(mav)
             mav.seq = (mav.seq + 1) % 256
-            if signer is not None:
-                data = signer.sign(data)
             for j in range(1, sc.n + 1):
-                sock.sendto(data, (cfg.peer_hosts[j - 1], cfg.neighbour_port_base + j - 1))
+                copy = signers[j - 1].sign(data) if signers else data
+                sock.sendto(copy, (cfg.peer_hosts[j - 1], cfg.neighbour_port_base + j - 1))
                 sent += 1
             if k + 1 < repeat:
                 time.sleep(0.2)
     finally:
         sock.close()
-        if signer is not None:
-            signer.save()
-    log(f"land-all request {seq} of run {run} sent to {sc.n} bridges ({'signed' if signer else 'unsigned'}) from "
+        for sg in signers:
+            sg.save()
+            if sg.lock is not None:
+                sg.lock.release()
+    log(f"land-all request {seq} of run {run} sent to {sc.n} bridges ({'signed, one key per bridge' if signers else 'unsigned'}) from "
         f"{pc.operator_host}:{pc.operator_port}")  # fmt: skip
     return sent
 

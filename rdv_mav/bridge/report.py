@@ -79,8 +79,9 @@ def summary(b: Any) -> dict:
         "neighbour_unknown_sender": b.nlink.drops["wrong_sender"],
         "neighbour_link": b.nlink.counts(),
         "autopilot_signing": b.ap_verifier.counts() if b.ap_verifier is not None else None,
-        "signers": {name: sg.counts() for name, sg in (("neighbour", b.nb_signer), ("autopilot", b.ap_signer))
-                    if sg is not None},  # frames signed and timestamp saves that failed (never fatal, D105)
+        "signers": {name: sg.counts() for name, sg in (*((f"link{b.vid}-{j}", s) for j, s in b.nb_signers.items()),
+                                                        ("autopilot", b.ap_signer)) if sg is not None},
+        # frames signed and timestamp saves that failed (never fatal, D105), per key (D170)
         "time_in_offboard_s": b.control_clock.seconds,
         "autopilot_powered_off": b.watch.powered_off,
         "autopilot_params": {"confirmed": b.params.confirmed, "not_confirmed": b.params.pending},

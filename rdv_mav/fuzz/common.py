@@ -32,8 +32,9 @@ class Violation(AssertionError):
 
 
 def neighbour_key(vehicle_id: int) -> bytes:
-    """The fuzz harness's fixed key of vehicle ``vehicle_id``'s neighbour messages (known to the
-    mutator so that it can re-sign what it edits; never a real key)."""
+    """The fuzz harness's fixed key of vehicle ``vehicle_id``'s neighbour messages to the bridge under
+    test, vehicle 2 (``linkJ-2.key``; for vehicle 2 itself, its links to 1 and 3), known to the mutator
+    so that it can re-sign what it edits; never a real key."""
     return hashlib.sha256(b"rdv-mav fuzz neighbour %d" % vehicle_id).digest()
 
 
@@ -46,11 +47,12 @@ def key_dir() -> str:
     """A private folder with the fixed keys (mode 0600), made once per process."""
     d = Path(tempfile.mkdtemp(prefix="rdv-fuzz-keys-"))
     atexit.register(shutil.rmtree, d, True)
-    for j in range(1, N_VEHICLES + 1):
-        for name, key in ((f"vehicle{j}.key", neighbour_key(j)), (f"autopilot{j}.key", autopilot_key(j))):
-            fd = os.open(d / name, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-            os.write(fd, key)
-            os.close(fd)
+    files = [(f"autopilot{j}.key", autopilot_key(j)) for j in range(1, N_VEHICLES + 1)]
+    files += [(f"link{j}-2.key", neighbour_key(j)) for j in (1, 3)] + [(f"link2-{j}.key", neighbour_key(2)) for j in (1, 3)]
+    for name, key in files:
+        fd = os.open(d / name, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.write(fd, key)
+        os.close(fd)
     return str(d)
 
 

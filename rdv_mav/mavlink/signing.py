@@ -13,8 +13,9 @@ the other way round):
 - timestamps increase by at least 1 per frame on a link; a receiver keeps the newest one per
   stream ``(system id, component id, link id)`` and rejects anything not newer.
 
-Keys: one per vehicle for what it sends (the verifier picks the key by the frame's system id, so a
-stolen key lets its holder speak only as that vehicle), and one per autopilot link. Key files hold
+Keys: one per direction of each neighbour-link edge and one per operator-bridge pair (D170; the
+verifier picks the key by the frame's system id, so a key lets its holder speak only as its sender,
+and only to its one receiver), and one per autopilot link. Key files hold
 the 32 raw bytes, mode 0600 (``rdv-mav keygen``); a key never appears in a config, log, summary
 or tlog. Times here are integer Unix µs on the link's clock: Unix time in realtime; in lockstep the
 bridge's fixed epoch plus simulated time, so signed lockstep runs stay byte-identical.
@@ -71,7 +72,8 @@ SAVE_RETRY_S = 1.0  # a failed timestamp save is retried after this much of the 
 MSG_RADIO_STATUS = 109  # the one message accepted unsigned (radios inject it; spec)
 MSG_SETUP_SIGNING = 256  # never accepted from the network, signed or not
 REJECT_REASONS = ("mavlink1", "not_mavlink2", "truncated", "unsigned", "setup_signing", "unknown_key",
-                  "bad_signature", "future", "replayed", "reordered", "duplicate", "stale_stream")  # fmt: skip
+                  "bad_signature", "impersonation", "future", "replayed", "reordered", "duplicate",
+                  "stale_stream")  # fmt: skip
 log = logging.getLogger(__name__)
 
 _TS = struct.Struct("<Q")
@@ -109,9 +111,10 @@ def resolve_key_dir(config_source: str, key_dir: str) -> Path | None:
     return d
 
 
-def neighbour_key_path(key_dir: str | Path, vehicle_id: int) -> Path:
-    """The key vehicle ``vehicle_id`` (1-based) signs its neighbour messages with."""
-    return Path(key_dir) / f"vehicle{vehicle_id}.key"
+def link_key_path(key_dir: str | Path, sender: int, receiver: int) -> Path:
+    """The key vehicle ``sender`` (1-based) signs its neighbour-link frames to vehicle ``receiver`` with:
+    one key per direction of each graph edge, held by those two bridges only (D170)."""
+    return Path(key_dir) / f"link{sender}-{receiver}.key"
 
 
 def autopilot_key_path(key_dir: str | Path, vehicle_id: int) -> Path:
@@ -119,9 +122,35 @@ def autopilot_key_path(key_dir: str | Path, vehicle_id: int) -> Path:
     return Path(key_dir) / f"autopilot{vehicle_id}.key"
 
 
-def operator_key_path(key_dir: str | Path) -> Path:
-    """The key ``rdv-mav land`` signs its land-all request with (every bridge holds a copy; docs/phases.md)."""
-    return Path(key_dir) / "operator.key"
+def operator_key_path(key_dir: str | Path, vehicle_id: int) -> Path:
+    """The key ``rdv-mav land`` signs its land-all request to bridge ``vehicle_id`` with (that bridge and the
+    operator hold it; docs/phases.md, D170)."""
+    return Path(key_dir) / f"operator{vehicle_id}.key"
+
+
+OLD_LAYOUT_GLOBS = ("vehicle*.key", "operator.key")  # one key per sender, before D170
+
+
+def old_layout_files(key_dir: str | Path) -> list[Path]:
+    """The key files of the layout before pairwise keys (``vehicleI.key``, ``operator.key``) in ``key_dir``."""
+    d = Path(key_dir)
+    return sorted(p for g in OLD_LAYOUT_GLOBS for p in d.glob(g) if p.name[:-4].removeprefix("vehicle").isdigit()
+                  or p.name == "operator.key")  # fmt: skip
+
+
+def layout_error(key_dir: str | Path, needed: Path, config: str = "CONFIG") -> KeyFileError | None:
+    """A clear error when ``needed`` is missing and ``key_dir`` holds the old per-sender layout (D170):
+    the command that fixes it names ``config``. None when the key is there or the folder is not old."""
+    if needed.exists():
+        return None
+    old = old_layout_files(key_dir)
+    if not old:
+        return None
+    return KeyFileError(
+        f"{key_dir}: old key layout ({', '.join(p.name for p in old[:3])}{', ...' if len(old) > 3 else ''}: one key "
+        f"per sender, which every neighbour holds); the bridges now use one key per graph-edge direction and per "
+        f"operator-bridge pair ({needed.name} is missing). Run `rdv-mav keygen {config}`: it writes the pairwise "
+        "keys, keeps the autopilot keys and removes the old ones; then give every bridge the new folder")
 
 
 def write_key(path: str | Path, *, overwrite: bool = False) -> Path:
@@ -325,7 +354,8 @@ class Verifier:
     """Accepts a frame of one link only if it is MAVLink 2, signed with the key of its system id,
     and newer than the newest accepted frame of its stream ``(sysid, compid, link id)``.
 
-    ``keys``: system id -> key. Unsigned frames are accepted only for the message ids in
+    ``keys``: system id -> key (a bridge: each neighbour's key for the link to it, the operator's for it).
+    A frame signed with another sender's key it holds is ``impersonation``, attributed. Unsigned frames are accepted only for the message ids in
     ``allow_unsigned`` (RADIO_STATUS); SETUP_SIGNING never. Every rejection is counted in
     :attr:`rejected` by reason (:data:`REJECT_REASONS`); a duplicate (the newest frame of a stream
     again, e.g. from a link that duplicates) and a reordered frame (an older timestamp within 1 s)
@@ -333,7 +363,8 @@ class Verifier:
     one SHA-256 over the frame per signed frame, no other allocation beyond the digest.
     """
 
-    __slots__ = ("keys", "allow_unsigned", "streams", "rejected", "accepted", "accepted_unsigned", "future_window")
+    __slots__ = ("keys", "allow_unsigned", "streams", "rejected", "accepted", "accepted_unsigned", "future_window",
+                 "impersonations")
 
     def __init__(self, keys: Mapping[int, bytes], *, allow_unsigned: Iterable[int] = (MSG_RADIO_STATUS,),
                  future_window: int = FUTURE_WINDOW) -> None:  # fmt: skip
@@ -347,6 +378,7 @@ class Verifier:
         self.accepted = 0
         self.accepted_unsigned = 0
         self.future_window = future_window  # signing-timestamp units (10 µs) ahead of rx_us still accepted
+        self.impersonations: dict[str, int] = {}  # "S as C": signed with system S's key, claiming system C (D171)
 
     def check(self, frame: bytes, rx_us: int | None = None) -> bool:
         """Whether to accept one whole frame. ``rx_us`` (Unix µs, the link's clock): no frame may be
@@ -377,7 +409,7 @@ class Verifier:
             return "unknown_key"
         sig = frame[-6:]
         if hashlib.sha256(key + frame[:-6]).digest()[:6] != sig:
-            return "bad_signature"
+            return self._whose(frame, sig)
         ts = int.from_bytes(frame[-12:-6], "little")
         stream = (frame[5], frame[6], frame[-13])
         held = self.streams.get(stream)
@@ -394,7 +426,23 @@ class Verifier:
         self.accepted += 1
         return None
 
+    def _whose(self, frame: bytes, sig: bytes) -> str:
+        """A frame that fails the key of the system it claims: ``impersonation`` when it carries the
+        signature of another key this receiver holds (an insider speaking as someone else; attributed in
+        :attr:`impersonations`), else ``bad_signature``. Costs one SHA-256 per other key held (a bridge's
+        neighbours and its operator key), on the rejection path only (D171)."""
+        claimed = frame[5]
+        own = self.keys[claimed]
+        body = frame[:-6]
+        for sysid, k in self.keys.items():
+            if sysid != claimed and k != own and hashlib.sha256(k + body).digest()[:6] == sig:
+                name = f"{sysid} as {claimed}"
+                self.impersonations[name] = self.impersonations.get(name, 0) + 1
+                return "impersonation"
+        return "bad_signature"
+
     def counts(self) -> dict:
-        """For summary.json: accepted, accepted unsigned, and rejected by reason."""
-        return {"accepted": self.accepted, "accepted_unsigned": self.accepted_unsigned, "rejected": dict(self.rejected)}
+        """For summary.json: accepted, accepted unsigned, rejected by reason, and who impersonated whom."""
+        return {"accepted": self.accepted, "accepted_unsigned": self.accepted_unsigned, "rejected": dict(self.rejected),
+                "impersonations": dict(self.impersonations)}  # fmt: skip
 

@@ -1,6 +1,6 @@
 """Insider attacks on a signed realtime swarm (issue 19): the SITL and three real bridge processes
 over MAVLink UDP on 127.0.0.1, flight phases from the ground, keys from `rdv-mav keygen`. The
-attacker holds vehicle 2's key (every graph neighbour of 2 does) and sends RDV_PHASE frames built
+attacker holds vehicle 2's keys (its bridge's: one per graph edge, D170) and sends RDV_PHASE frames built
 with pymavlink and signed with the project's Signer from the operator's address (the one non-bridge
 address a bridge takes RDV_PHASE from). Vehicle 3 never gets ready (its arming is refused).
 Assertions are on the flight's outcome (who handed over, who landed and why) and on the counted
@@ -16,7 +16,7 @@ import sys
 import time
 
 from rdv_mav.mavlink import dialect as mavlink
-from rdv_mav.mavlink.signing import Signer, neighbour_key_path, read_key
+from rdv_mav.mavlink.signing import Signer, link_key_path, read_key
 from tests.bridge_harness import set_args
 from tests.sitl_harness import ROOT, free_port_block
 
@@ -54,7 +54,7 @@ def test_forged_confirmations_and_a_future_stamp_from_one_vehicle_key_start_nobo
     cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(config), "--clock", "realtime", "--duration", "40",
            "--out", str(out), *set_args(sets)]  # fmt: skip
     swarm = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    key2 = read_key(neighbour_key_path(tmp_path / "keys", 2))
+    key2 = {j: read_key(link_key_path(tmp_path / "keys", 2, j)) for j in (1, 3)}  # 2's keys to its neighbours
     run_id = int((out / "run_id").read_text()) if _wait_for([out / "run_id"], "\n", 30) else 0
     try:
         logs = [out / "bridge1.log", out / "bridge2.log"]
@@ -64,15 +64,15 @@ def test_forged_confirmations_and_a_future_stamp_from_one_vehicle_key_start_nobo
         mav = mavlink.MAVLink(None, srcSystem=sc_sysids[1], srcComponent=191)
         now_us = int(time.time() * 1e6)
         forged = mav.rdv_phase_encode(now_us, now_us + 3_500_000, 0b111, 0b111, 0, 2, 4, 0b11, run_id, 0).pack(mav)
-        forged = Signer(key2, 0, lambda: now_us + 100_000).sign(forged)  # within the future window
+        forged = {j: Signer(key2[j], j, lambda: now_us + 100_000).sign(forged) for j in (1, 3)}  # within the window
         mav.seq += 1
         future = mav.rdv_phase_encode(now_us + 1, 0, 0b010, 0, 0, 2, 4, 0b01, run_id, 0).pack(mav)
-        future = Signer(key2, 0, lambda: 0, start=2**47 - 2).sign(future)  # signing timestamp 2^47-1
+        future = Signer(key2[1], 1, lambda: 0, start=2**47 - 2).sign(future)  # signing timestamp 2^47-1
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             tx.bind(("127.0.0.1", op_port))
             for j in (1, 3):  # 2's neighbours (the graph is a triangle)
-                tx.sendto(forged, ("127.0.0.1", o + n + j - 1))
+                tx.sendto(forged[j], ("127.0.0.1", o + n + j - 1))
             tx.sendto(future, ("127.0.0.1", o + n))
         finally:
             tx.close()

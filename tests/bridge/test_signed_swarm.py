@@ -1,5 +1,5 @@
-"""A signed swarm (MAVLink 2 signing on the neighbour link, a key per vehicle) where one vehicle signs
-with the wrong key: its frames are rejected by reason and it is faded out everywhere, the others
+"""A signed swarm (MAVLink 2 signing on the neighbour link, a key per direction of each graph edge,
+D170) where one vehicle signs with the wrong keys: its frames are rejected by reason and it is faded out everywhere, the others
 still meet. Real SITL (its radio relays the signed frames as they are) and real bridges, lockstep."""
 
 from __future__ import annotations
@@ -36,11 +36,12 @@ def test_a_vehicle_with_the_wrong_key_is_isolated_and_the_others_meet(tmp_path):
     cfg = _ring4(tmp_path / "ring4.toml")
     p = _run("keygen", str(cfg))
     assert p.returncode == 0, p.stderr
-    assert (tmp_path / "keys" / "vehicle3.key").stat().st_mode & 0o777 == 0o600
+    assert (tmp_path / "keys" / "link3-2.key").stat().st_mode & 0o777 == 0o600
     shutil.copytree(tmp_path / "keys", tmp_path / "keys_bad")
-    (tmp_path / "keys_bad" / "vehicle3.key").unlink()
-    (tmp_path / "keys_bad" / "vehicle3.key").write_bytes(bytes(range(32)))  # not the key the others hold
-    (tmp_path / "keys_bad" / "vehicle3.key").chmod(0o600)
+    for name in ("link3-2.key", "link3-4.key"):  # what 3 signs with, to each of its neighbours
+        (tmp_path / "keys_bad" / name).unlink()
+        (tmp_path / "keys_bad" / name).write_bytes(bytes(range(32)))  # not the key the others hold
+        (tmp_path / "keys_bad" / name).chmod(0o600)
     w = 10
     base = random_port_base(4 * w)
     sets = [f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + w}", f"sitl.gcs_port={base + 2 * w}",
@@ -53,7 +54,7 @@ def test_a_vehicle_with_the_wrong_key_is_isolated_and_the_others_meet(tmp_path):
     for i in (2, 4):  # vehicle 3's graph neighbours: every one of its frames rejected as wrongly signed
         sig = b[i]["neighbour_link"]["signing"]
         assert b[i]["neighbours"]["3"]["received"] == 0, b[i]["neighbours"]["3"]
-        assert sig["rejected"]["bad_signature"] > 8000, sig
+        assert sig["rejected"]["bad_signature"] > 8000 and sig["impersonations"] == {}, sig
         assert b[i]["neighbours"]["3"]["faded_out_ticks"] >= 8750
         assert b[i]["neighbours"]["1"]["received"] > 8700  # the genuine neighbour: all accepted
     assert b[3]["neighbour_link"]["signing"]["rejected"].get("bad_signature", 0) == 0  # it holds the others' keys

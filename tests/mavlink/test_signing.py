@@ -80,7 +80,8 @@ def test_every_rejection_is_counted_by_its_reason():
     old = _hb(mav=_pymavlink_signer(K2, ts=timestamp_of(NOW_US) - 5 * 100_000))
     assert not v.check(old, NOW_US)  # 5 s older than the stream's newest: a replay
     assert not v.check(_hb(), NOW_US)  # unsigned
-    assert not v.check(_hb(mav=_pymavlink_signer(K3, sysid=2, ts=timestamp_of(NOW_US) + 9)), NOW_US)  # 3's key, claims 2
+    assert not v.check(_hb(mav=_pymavlink_signer(K3, sysid=2, ts=timestamp_of(NOW_US) + 9)), NOW_US)  # 3's key, claims 2:
+    assert v.impersonations == {"3 as 2": 1}  # a key this receiver holds, for another sender (D171)
     tampered = bytearray(_hb(mav=mav))
     tampered[12] ^= 1
     assert not v.check(bytes(tampered), NOW_US)
@@ -94,7 +95,7 @@ def test_every_rejection_is_counted_by_its_reason():
     assert v.check(radio.radio_status_encode(200, 190, 50, 10, 10, 0, 0).pack(radio), NOW_US)  # the one unsigned exception
     assert not v.check(_hb(sysid=3, mav=_pymavlink_signer(K3, sysid=3, ts=timestamp_of(NOW_US) - 61 * 100_000)), NOW_US)
     assert v.rejected == {"mavlink1": 1, "not_mavlink2": 0, "truncated": 1, "unsigned": 1, "setup_signing": 1,
-                          "unknown_key": 1, "bad_signature": 2, "future": 0, "replayed": 1, "reordered": 1,
+                          "unknown_key": 1, "bad_signature": 1, "impersonation": 1, "future": 0, "replayed": 1, "reordered": 1,
                           "duplicate": 1, "stale_stream": 1}  # fmt: skip
     assert (v.accepted, v.accepted_unsigned) == (1, 1)
 
@@ -179,12 +180,18 @@ def test_key_files_are_0600_32_bytes_never_overwritten_and_checked(tmp_path):
         read_key(tmp_path / "missing.key")
 
 
-def test_keygen_writes_two_keys_per_vehicle_and_prints_none(tmp_path, capsys):
+def test_keygen_writes_pairwise_keys_and_prints_none(tmp_path, capsys):
+    """One key per direction of each graph edge, one operator and one autopilot key per vehicle (D170)."""
+    from rdv_mav.scenarios.load import load_scenario
+
     keys = tmp_path / "keys"
     assert cli_main(["keygen", str(ROOT / "configs/paper_table1.toml"), "--set", f'bridge.signing_key_dir="{keys}"']) == 0
     names = sorted(p.name for p in keys.iterdir())
-    assert names == sorted([f"vehicle{i}.key" for i in range(1, 6)] + [f"autopilot{i}.key" for i in range(1, 6)]
-                           + ["operator.key"])  # rdv-mav land's (docs/phases.md)
+    sc = load_scenario(ROOT / "configs/paper_table1.toml", [])
+    edges = {(i + 1, j + 1) for i in range(sc.n) for j in sc.neighbours(i)}
+    assert len(edges) == 8  # the paper's graph: 4 undirected edges
+    assert names == sorted([f"link{i}-{j}.key" for i, j in edges] + [f"autopilot{i}.key" for i in range(1, 6)]
+                           + [f"operator{i}.key" for i in range(1, 6)])  # rdv-mav land's, one per bridge
     out = capsys.readouterr().out
     for p in keys.iterdir():
         assert stat.S_IMODE(p.stat().st_mode) == 0o600
@@ -287,6 +294,7 @@ def test_signed_neighbour_link_takes_only_the_senders_key_and_still_bounds_an_au
     assert not link.frame(nb(20), sim[0])  # unsigned
     assert not link.frame(thief.sign(nb(20)), sim[0])  # vehicle 3's key, claims to be 2
     assert not link.frame(own.sign(nb(20, u=3e38)), sim[0])  # authenticated, but no vehicle has that thrust
-    assert link.verifier.rejected["unsigned"] == 1 and link.verifier.rejected["bad_signature"] == 1
+    assert link.verifier.rejected["unsigned"] == 1 and link.verifier.rejected["impersonation"] == 1
+    assert link.verifier.impersonations == {"3 as 2": 1}
     assert link.drops["signature"] == 2 and link.table.stats[2].rejected == {"thrust": 1}
     assert link.table.latest[2].u == pytest.approx(19.6)

@@ -1,6 +1,8 @@
 """Everything the bridge sends, framed once: MAVLink sequence numbers, signing, the tlog record of
 each frame, the lockstep tick datagram, and where each frame goes (the autopilot, or the graph
-neighbours' sockets in realtime; in lockstep the SITL's radio relays neighbour frames).
+neighbours' sockets in realtime; in lockstep the SITL's radio relays neighbour frames). Signed, a
+neighbour-link frame leaves as one copy per neighbour, each signed with that edge's key and carrying
+the neighbour's vehicle id as its link id (the SITL's radio delivers it to that neighbour only; D170).
 
 Owns the bridge's MAVLink framing state (``mav``: system id, component 191, sequence) and the
 neighbour message sequence. Decides nothing: the tick, the supervisor and the autopilot watch say
@@ -38,12 +40,14 @@ class Recorder(Protocol):
 
 class Outbox:
     def __init__(self, sysid: int, clock: BridgeClock, authority: AutopilotAuthority, *, ap_signer: Signer | None,
-                 nb_signer: Signer | None, neighbour_addrs: list[Addr], counters: dict[str, int]) -> None:  # fmt: skip
+                 nb_signers: dict[int, Signer], neighbour_ids: list[int], neighbour_addrs: list[Addr],
+                 counters: dict[str, int]) -> None:  # fmt: skip
         self.sysid = sysid
         self.clock = clock
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMP_ONBOARD_COMPUTER)
-        self.ap_signer, self.nb_signer = ap_signer, nb_signer
-        self.neighbour_addrs = neighbour_addrs  # realtime: each graph neighbour's neighbour socket
+        self.ap_signer, self.nb_signers = ap_signer, nb_signers  # nb_signers: per neighbour id (empty: unsigned)
+        self.neighbour_ids = neighbour_ids
+        self.neighbour_addrs = neighbour_addrs  # realtime: each graph neighbour's neighbour socket, as neighbour_ids
         self.counters = counters
         self.ap_ep: Any = None
         self.nb_ep: Any = None
@@ -78,9 +82,12 @@ class Outbox:
     def ap(self, data: bytes) -> None:
         """One frame to the autopilot (signed with the autopilot key unless it is a neighbour frame,
         which comes signed with our own key), recorded, then sent or added to the tick's datagram."""
+        self._to_ap(data)
+        self.mav.seq = (self.mav.seq + 1) % 256
+
+    def _to_ap(self, data: bytes) -> None:
         if self.ap_signer is not None and not data[2] & 1:
             data = self.ap_signer.sign(data)
-        self.mav.seq = (self.mav.seq + 1) % 256
         self.tlog.write(self.clock.log_us(), data)
         if self._batch is not None:
             self._batch.append(data)
@@ -100,10 +107,12 @@ class Outbox:
             self.ap_ep.sendto(b"".join(batch), addr)
 
     def neighbours(self, data: bytes) -> None:
-        """A neighbour-link frame (RDV_NEIGHBOUR_STATE, RDV_PHASE) to the graph neighbours, signed with
-        our own key: lockstep through the SITL's radio (the autopilot link), realtime to each one's socket."""
-        if self.nb_signer is not None:
-            data = self.nb_signer.sign(data)
+        """A neighbour-link frame (RDV_NEIGHBOUR_STATE, RDV_PHASE) to the graph neighbours: lockstep through
+        the SITL's radio (the autopilot link), realtime to each one's socket. Signed: one copy per neighbour
+        with the key of our link to it (one MAVLink sequence number for all copies)."""
+        if self.nb_signers:
+            self._signed_copies(data)
+            return
         if self.clock.lockstep:
             self.ap(data)
             return
@@ -111,6 +120,17 @@ class Outbox:
         self.tlog.write(self.clock.log_us(), data)
         for addr in self.neighbour_addrs:
             self.nb_ep.sendto(data, addr)
+
+    def _signed_copies(self, data: bytes) -> None:
+        copies = [self.nb_signers[j].sign(data) for j in self.neighbour_ids]
+        if self.clock.lockstep:
+            for c in copies:
+                self._to_ap(c)
+        else:
+            for c, addr in zip(copies, self.neighbour_addrs, strict=True):
+                self.tlog.write(self.clock.log_us(), c)
+                self.nb_ep.sendto(c, addr)
+        self.mav.seq = (self.mav.seq + 1) % 256
 
     def record(self, data: bytes) -> None:
         """A frame for the tlog only (the tick record)."""

@@ -17,7 +17,7 @@ from rdv_mav.bridge.supervisor.land_requests import OPERATOR, LandRequests
 from rdv_mav.mavlink.signing import (
     LOCKSTEP_FUTURE_WINDOW,
     Verifier,
-    neighbour_key_path,
+    link_key_path,
     operator_key_path,
     read_key,
 )
@@ -336,13 +336,15 @@ class PhaseLink:
         return out
 
 
-def phase_verifier(key_dir: Any, neighbours: dict[int, int], operator_sysid: int, log: Any) -> Verifier | None:
-    """Signing on (``key_dir``): a verifier with each graph neighbour's key (``neighbours``: system id
-    -> vehicle id) and the operator's (``operator.key``, rdv-mav land) if it exists; else None."""
+def phase_verifier(key_dir: Any, vid: int, neighbours: dict[int, int], operator_sysid: int, log: Any) -> Verifier | None:
+    """Signing on (``key_dir``): a verifier with the key of each graph neighbour's link to us, vehicle
+    ``vid`` (``neighbours``: system id -> vehicle id; ``linkJ-I.key``), and the operator's key for us
+    (``operatorI.key``, rdv-mav land) if it exists; else None. Pairwise (D170): a neighbour's key cannot
+    pass for another neighbour's or the operator's here (``impersonation``)."""
     if key_dir is None:
         return None
-    keys = {sysid: read_key(neighbour_key_path(key_dir, j)) for sysid, j in neighbours.items()}
-    op = operator_key_path(key_dir)
+    keys = {sysid: read_key(link_key_path(key_dir, j, vid)) for sysid, j in neighbours.items()}
+    op = operator_key_path(key_dir, vid)
     if op.exists():
         keys[operator_sysid] = read_key(op)
     else:

@@ -40,7 +40,8 @@ class Mission:
         agreement = StartAgreement(sc.n, vid, tuple(nbr_ids))  # no vehicle speaks for a neighbour (D100)
         self.plan = FlightPlan(pc, ap, agreement, retry_s=cfg.retry_s, max_arm_attempts=cfg.max_arm_attempts,
                                offboard_stream_s=cfg.offboard_stream_s)  # fmt: skip
-        verifier = phase_verifier(key_dir, {sc.vehicles[j - 1].system_id: j for j in nbr_ids}, pc.operator_system_id, log)
+        verifier = phase_verifier(key_dir, vid, {sc.vehicles[j - 1].system_id: j for j in nbr_ids}, pc.operator_system_id,
+                                  log)  # fmt: skip
         addresses = None
         if not lockstep:  # graph neighbours and the operator (rdv-mav land)
             addresses = [*neighbour_addresses, peer_addresses([pc.operator_host], pc.operator_port, [1])[1]]
