@@ -24,6 +24,14 @@ mode changes, bridge 1's phase, and the counters that name what stopped the pack
     sudo .venv/bin/python tools/attack_table.py --out docs/results/attacks.json   # ~9 min
     .venv/bin/python tools/attack_table.py --rows future_1h,hb_hold --out /tmp/a.json
 
+``--insider``: the insider rows of issue 19 instead (tools/insider_rows.py: attacks 1-6 and the
+pairwise-key impersonation, each on a signed 3-vehicle swarm from the ground), each run twice: on
+this tree ("now") and on an older revision exported with git archive ("before": 62e9ff3, before
+issue 19, for attacks 1-6; d0924dd, before the pairwise keys, for the impersonation rows; or
+``--before REV`` for all), so that both columns are measured, not quoted (~15 min):
+
+    .venv/bin/python tools/attack_table.py --insider --out docs/results/insider_attacks.json
+
 Needs root for the forged-source rows (raw sockets); without it they are skipped and said so.
 """
 
@@ -510,7 +518,12 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--keep", metavar="DIR", help="keep each run's swarm folder (logs, tlogs, summaries) under DIR"
     )
+    ap.add_argument("--insider", action="store_true", help="the insider rows of issue 19 (tools/insider_rows.py), "
+                    "each before and now")  # fmt: skip
+    ap.add_argument("--before", metavar="REV", help="--insider: the revision for the 'before' column of every row")
     a = ap.parse_args(argv)
+    if a.insider:
+        return insider_main(a)
     rows = [x for x in a.rows.split(",") if x]
     bad = [x for x in rows if x not in ROWS]
     if bad:
@@ -563,6 +576,43 @@ def main(argv=None) -> int:
     Path(a.out).with_suffix(".md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     print(f"[attacks] wrote {a.out} and {Path(a.out).with_suffix('.md')}", file=sys.stderr)
+    return 0
+
+
+def insider_main(a) -> int:
+    """--insider: every insider row (or those of --rows) before and now, into --out (.json and .md)."""
+    import insider_rows as ir
+
+    rows = [x for x in a.rows.split(",") if x in ir.ROWS] if a.rows != ",".join(ROWS) else list(ir.ROWS)
+    machine = machine_line(machine_info(), False)
+    print(f"[insider] {machine}", file=sys.stderr)
+    results = []
+    with tempfile.TemporaryDirectory(prefix="rdv-insider-trees-") as tmp:
+        trees: dict[str, Path] = {}
+        for k, row in enumerate(rows):
+            rev = a.before or ("d0924dd" if row.startswith("pairwise") else "62e9ff3")
+            if rev not in trees:
+                trees[rev] = ir.export_tree(rev, Path(tmp) / rev)
+            for label, tree in (("before", trees[rev]), ("now", ROOT)):
+                print(f"[insider] {k + 1}/{len(rows)} {row} {label} ({rev if label == 'before' else 'this tree'}), "
+                      f"{machine_line(machine_info(), False)}", file=sys.stderr, flush=True)  # fmt: skip
+                r = ir.run_row(row, tree)
+                r["label"], r["rev"] = label, rev if label == "before" else "HEAD"
+                results.append(r)
+                Path(a.out).write_text(json.dumps({"partial": True, "results": results}, indent=2) + "\n")
+    doc = {"machine": machine, "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+           "config": str(ir.CONFIG.relative_to(ROOT)), "results": results}  # fmt: skip
+    Path(a.out).write_text(json.dumps(doc, indent=2) + "\n")
+    md = [f"# The insider attacks of issue 19, measured before and now ({doc['date_utc']})", "",
+          f"`tools/attack_table.py --insider`: {doc['config']}, signed, realtime, flight phases from the ground, "
+          f"one attack per run. {machine}.", "", "| row | sent | then (the issue) | before | now |", "|---|---|---|---|---|"]
+    for row in rows:
+        rs = {r["label"]: r for r in results if r["row"] == row}
+        cell = {lab: (ir.fmt(r) + (f" (attack failed: {r['attack_error']})" if r["attack_error"] else "")
+                      + f" [{r['rev']}]") for lab, r in rs.items()}  # fmt: skip
+        md.append(f"| {row} | {ir.ROWS[row].sent} | {ir.ROWS[row].then} | {cell.get('before', '-')} | {cell.get('now', '-')} |")
+    Path(a.out).with_suffix(".md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
     return 0
 
 

@@ -86,7 +86,7 @@ def send_land(sc: Scenario, cfg: BridgeConfig, *, seq: int = 1, repeat: int = 3,
             sg.save()
             if sg.lock is not None:
                 sg.lock.release()
-    log(f"land-all request {seq} of run {run} sent to {sc.n} bridges ({'signed, one key per bridge' if signers else 'unsigned'}) from "
+    log(f"land-all request {seq} of run {run} sent to {sc.n} bridges ({'signed' if signers else 'unsigned'}) from "
         f"{pc.operator_host}:{pc.operator_port}")  # fmt: skip
     return sent
 

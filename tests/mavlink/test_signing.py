@@ -298,3 +298,36 @@ def test_signed_neighbour_link_takes_only_the_senders_key_and_still_bounds_an_au
     assert link.verifier.impersonations == {"3 as 2": 1}
     assert link.drops["signature"] == 2 and link.table.stats[2].rejected == {"thrust": 1}
     assert link.table.latest[2].u == pytest.approx(19.6)
+
+
+def test_an_old_layout_key_folder_names_the_command_that_migrates_it_and_keygen_does(tmp_path, capsys):
+    """D170: a folder of one key per sender (vehicleI.key, operator.key) stops the bridge's key set-up and
+    `rdv-mav land` with the fix; `rdv-mav keygen CONFIG` writes the pairwise keys, keeps the autopilot
+    keys (an autopilot holds them) and removes the per-sender ones."""
+    from rdv_mav.bridge.config import parse_bridge
+    from rdv_mav.bridge.land import send_land
+    from rdv_mav.bridge.link.keys import link_keys
+    from rdv_mav.scenarios.load import load_scenario
+
+    cfg = tmp_path / "three.toml"
+    cfg.write_text((ROOT / "configs/three_rate.toml").read_text().replace("[bridge]\n", '[bridge]\nsigning_key_dir = "keys"\n'))
+    kd = tmp_path / "keys"
+    for name in ("vehicle1.key", "vehicle2.key", "vehicle3.key", "operator.key", "autopilot1.key", "autopilot2.key",
+                 "autopilot3.key"):  # fmt: skip
+        write_key(kd / name)
+    (kd / "vehicle1.key.timestamp").write_text("5\n")
+    ap1 = read_key(kd / "autopilot1.key")
+    sc = load_scenario(cfg, [])
+    with pytest.raises(KeyFileError, match=r"old key layout .*Run `rdv-mav keygen .*three\.toml`"):
+        link_keys(kd, sc, 1, [2, 3], lockstep=True, sign_us=lambda: 0)
+    with pytest.raises(KeyFileError, match="rdv-mav keygen"):
+        send_land(sc, parse_bridge(sc), log=lambda _: None)
+    assert cli_main(["keygen", str(cfg)]) == 0
+    assert "old per-sender key(s) removed" in capsys.readouterr().out
+    names = sorted(p.name for p in kd.iterdir() if not p.name.endswith(".lock"))
+    assert names == sorted([f"link{i}-{j}.key" for i in (1, 2, 3) for j in (1, 2, 3) if i != j]
+                           + [f"autopilot{i}.key" for i in (1, 2, 3)] + [f"operator{i}.key" for i in (1, 2, 3)])
+    assert read_key(kd / "autopilot1.key") == ap1  # kept
+    keys = link_keys(kd, sc, 1, [2, 3], lockstep=True, sign_us=lambda: 0)
+    assert sorted(keys.nb_signers) == [2, 3] and keys.nb_signers[3].link_id == 3
+    assert keys.nb_signers[2].key == read_key(kd / "link1-2.key") != keys.nb_signers[3].key
