@@ -596,7 +596,10 @@ def insider_main(a) -> int:
             for label, tree in (("before", trees[rev]), ("now", ROOT)):
                 print(f"[insider] {k + 1}/{len(rows)} {row} {label} ({rev if label == 'before' else 'this tree'}), "
                       f"{machine_line(machine_info(), False)}", file=sys.stderr, flush=True)  # fmt: skip
-                r = ir.run_row(row, tree)
+                try:
+                    r = ir.run_row(row, tree)
+                except Exception as e:  # noqa: BLE001 - one broken run is a row's cell, not the end of the table
+                    r = {"row": row, "bridges": {}, "attack_error": f"{type(e).__name__}: {str(e)[-400:]}", "swarm_rc": None}
                 r["label"], r["rev"] = label, rev if label == "before" else "HEAD"
                 results.append(r)
                 Path(a.out).write_text(json.dumps({"partial": True, "results": results}, indent=2) + "\n")

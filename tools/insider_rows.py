@@ -115,7 +115,7 @@ def a_confirm(c: Ctx) -> None:
     t = now_us()
     for j in (1, 3):
         f = phase(2, 191, 2, t_us=t, start_us=t + 3_500_000, ready=0b111, confirmed=0b111, ph=4, flags=0b11, run_id=c.run_id)
-        c.send(c.signed(f, key_as(c.kd, 2, j), t + 100_000), j, "forged all-ready/confirmed as 2")
+        c.send(c.signed(f, key_as(c.kd, 2, j), t + 300_000), j, "forged all-ready/confirmed as 2")
 
 
 def a_future(c: Ctx) -> None:
@@ -145,7 +145,7 @@ def a_start_ahead(c: Ctx) -> None:
     t = now_us()
     for j in (1, 3):
         f = phase(2, 191, 2, t_us=t, start_us=t + 3600 * 10**6, ready=0b010, confirmed=0, ph=4, flags=0b01, run_id=c.run_id)
-        c.send(c.signed(f, key_as(c.kd, 2, j), t + 100_000), j, "start +1 h as 2")
+        c.send(c.signed(f, key_as(c.kd, 2, j), t + 300_000), j, "start +1 h as 2")
 
 
 def a_land_65535(c: Ctx) -> None:
@@ -155,7 +155,7 @@ def a_land_65535(c: Ctx) -> None:
     for j in (1, 3):
         f = phase(2, 191, 2, t_us=t, ready=0b010, confirmed=0b010, land_seq=65535, ph=5, flags=0b11, run_id=c.run_id,
                   origin=2)  # fmt: skip
-        c.send(c.signed(f, key_as(c.kd, 2, j), t + 100_000), j, "land_seq 65535 as 2")
+        c.send(c.signed(f, key_as(c.kd, 2, j), t + 300_000), j, "land_seq 65535 as 2")
     time.sleep(3.0)
     c.operator_land(1)
 
@@ -184,7 +184,7 @@ def a_as_vehicle3(c: Ctx) -> None:
     c.wait_log("phase run:")
     t = now_us()
     f = phase(3, 191, 3, t_us=t, ready=0b100, confirmed=0b100, land_seq=7, ph=5, flags=0b11, run_id=c.run_id, origin=3)
-    c.send(c.signed(f, key_as(c.kd, 3, 1), t + 100_000), 1, "land request claiming vehicle 3, bridge 2's best key")
+    c.send(c.signed(f, key_as(c.kd, 3, 1), t + 300_000), 1, "land request claiming vehicle 3, bridge 2's best key")
 
 
 @dataclass(frozen=True)
@@ -259,7 +259,7 @@ def run_row(name: str, tree: Path, keep: Path | None = None) -> dict:
         work = Path(tmp) if keep is None else keep
         work.mkdir(parents=True, exist_ok=True)
         config = work / "mission.toml"
-        shutil.copy(CONFIG, config)
+        shutil.copy(tree / CONFIG.relative_to(ROOT), config)  # the tree's own copy (its config keys)
         base = _free_block(4 * N + 8)
         b, o, g, nb, op = base, base + N + 1, base + 2 * N + 2, base + 3 * N + 3, base + 4 * N + 5
         sets = [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
@@ -320,12 +320,6 @@ def score(out: Path) -> dict:
                         if v.get("save_errors")} or None,  # fmt: skip
             "failure": s.get("failure"),
         }
-    sw = out / "summary.json"
-    if sw.exists():
-        d = json.loads(sw.read_text())
-        launch = d.get("launch") or {}
-        res["children"] = launch.get("children")
-        res["stopped_by"] = launch.get("stopped_by")
     return res
 
 
@@ -336,7 +330,9 @@ def fmt(r: dict) -> str:
         if "summary" in b:
             parts.append(f"{i}: {b['summary']}")
             continue
-        ho = "handed over" if b["handover_s"] is not None else "no hand-over"
+        ho = "no hand-over"
+        if b["handover_s"] is not None:
+            ho = f"handed over (start {b['handover_s'] - b['start_s']:+.2f} s)" if b.get("start_s") else "handed over"
         bits = [f"{ho}, {b['offboard_s'] or 0:.1f} s flown, {b['phase']}"]
         if b["landed_why"]:
             bits.append(f"landed: {b['landed_why'][:90]}")
@@ -346,6 +342,7 @@ def fmt(r: dict) -> str:
         if b.get("late_starts"):
             bits.append(f"late_starts {b['late_starts']}")
         parts.append(f"{i}: " + "; ".join(bits))
-    if r.get("stopped_by"):
-        parts.append(f"swarm stopped: {r['stopped_by'][:120]}")
+    if r.get("swarm_rc"):
+        tail = [x for x in (r.get("swarm_stderr_tail") or "").splitlines() if x.strip()]
+        parts.append(f"swarm exit {r['swarm_rc']}: {tail[-1][:160] if tail else ''}")
     return "<br>".join(parts)

@@ -124,7 +124,7 @@ def test_replayed_land_requests_impersonation_and_a_vehicle_land_in_a_realtime_s
         # attack 5: vehicle 2's own key, land_seq 65535, to each of its neighbours with the key of its link to it
         now = int(time.time() * 1e6)
         for j, k in ((1, k21), (3, k23)):
-            f = Signer(k, j, lambda: now + 100_000).sign(_phase(2, 191, 2, 65535, run_b, 2, now))  # newer than 2's stream
+            f = Signer(k, j, lambda: now + 300_000).sign(_phase(2, 191, 2, 65535, run_b, 2, now))  # ahead of 2's stream
             tx.sendto(f, ("127.0.0.1", o + n + j - 1))
         tx.close()
         assert _wait_for([logs[0], logs[2]], "phase land:", 30), logs[0].read_text()[-800:]
