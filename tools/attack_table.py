@@ -606,17 +606,27 @@ def insider_main(a) -> int:
     doc = {"machine": machine, "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
            "config": str(ir.CONFIG.relative_to(ROOT)), "results": results}  # fmt: skip
     Path(a.out).write_text(json.dumps(doc, indent=2) + "\n")
+    print(render_insider(doc, Path(a.out)))
+    return 0
+
+
+def render_insider(doc: dict, out: Path) -> str:
+    """The Markdown table of an --insider JSON document (rows in their order), written beside it (.md)."""
+    import insider_rows as ir
+
+    rows = list(dict.fromkeys(r["row"] for r in doc["results"]))
     md = [f"# The insider attacks of issue 19, measured before and now ({doc['date_utc']})", "",
           f"`tools/attack_table.py --insider`: {doc['config']}, signed, realtime, flight phases from the ground, "
-          f"one attack per run. {machine}.", "", "| row | sent | then (the issue) | before | now |", "|---|---|---|---|---|"]
+          f"one attack per run. {doc['machine']}.", "", "| row | sent | then (the issue) | before | now |",
+          "|---|---|---|---|---|"]  # fmt: skip
     for row in rows:
-        rs = {r["label"]: r for r in results if r["row"] == row}
+        rs = {r["label"]: r for r in doc["results"] if r["row"] == row}
         cell = {lab: (ir.fmt(r) + (f" (attack failed: {r['attack_error']})" if r["attack_error"] else "")
                       + f" [{r['rev']}]") for lab, r in rs.items()}  # fmt: skip
         md.append(f"| {row} | {ir.ROWS[row].sent} | {ir.ROWS[row].then} | {cell.get('before', '-')} | {cell.get('now', '-')} |")
-    Path(a.out).with_suffix(".md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
-    return 0
+    text = "\n".join(md) + "\n"
+    out.with_suffix(".md").write_text(text)
+    return text
 
 
 if __name__ == "__main__":

@@ -119,11 +119,12 @@ def a_confirm(c: Ctx) -> None:
 
 
 def a_future(c: Ctx) -> None:
-    """2: one frame with bridge 1's operator key at signing timestamp 2^47-1, then the genuine operator land."""
+    """2: one frame with each bridge's operator key at signing timestamp 2^47-1, then the genuine operator land."""
     c.wait_log("phase run:")
     t = now_us()
-    c.send(c.signed(phase(OP_SYSID, 190, 0, t_us=t, ph=0, run_id=c.run_id), operator_key(c.kd, 1), 0, 2**47 - 2), 1,
-           "operator key, signing timestamp 2^47-1")  # fmt: skip
+    for j in range(1, N + 1):
+        c.send(c.signed(phase(OP_SYSID, 190, 0, t_us=t, ph=0, run_id=c.run_id), operator_key(c.kd, j), 0, 2**47 - 2), j,
+               "operator key, signing timestamp 2^47-1")  # fmt: skip
     time.sleep(1.0)
     c.operator_land(1)
 
@@ -201,8 +202,8 @@ ROWS: dict[str, Row] = {
                            "while 3 is not ready", "1 and 2 handed over and flew 8.1 s beside an unready 3",
                            ('sitl.faults=[{vehicle = 3, text = "Preflight Fail: baro stale"}]', "bridge.max_arm_attempts=3",
                             "bridge.phases.agree_timeout_s=10"), 35.0),  # fmt: skip
-    "insider_future": Row(a_future, "one RDV_PHASE with bridge 1's operator key at signing timestamp 2^47-1, then the "
-                          "genuine land-all", "the genuine `rdv-mav land` rejected as replayed; flew on to run_s",
+    "insider_future": Row(a_future, "one RDV_PHASE with the operator key at signing timestamp 2^47-1 to every bridge, "
+                          "then the genuine land-all", "the genuine `rdv-mav land` rejected as replayed; flew on to run_s",
                           ("bridge.phases.run_s=20",), 30.0),  # fmt: skip
     "insider_land_replay": Row(a_replay, "`rdv-mav land` of another run (same keys) replayed 6.5 s later",
                                "run B landed mid-rendezvous", ("bridge.phases.run_s=20",), 35.0),  # fmt: skip
