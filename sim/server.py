@@ -177,6 +177,16 @@ class Sitl:
             if parts:
                 self.transport.send(s.index, b"".join(parts), s.offboard_addr)
 
+    def burst(self) -> None:
+        """:meth:`radio_deliver` and :meth:`telemetry_due`, each vehicle's share to its offboard peer
+        as one datagram (the lockstep bundle), for a driver of these seams (the testing kit, D180)."""
+        self._bundle = {s.index: [] for s in self.slots}
+        try:
+            self.radio_deliver()
+            self.telemetry_due()
+        finally:
+            self._flush_bundles()
+
     def telemetry_due(self) -> None:
         """Every stream due now, on every link that has a peer."""
         t, t_scn = self.t, self._t_scn()
@@ -184,8 +194,8 @@ class Sitl:
         for slot in self.slots:
             for link in LINKS:
                 if slot.links[link]:
-                    for name in streams.due(slot, link, t):
-                        self._send(slot, Reply(link, streams.emit(slot, link, name, t, t_scn), name))
+                    for name, data in streams.emit_due(slot, link, t, t_scn):
+                        self._send(slot, Reply(link, data, name))
         if self.sensing is not None:  # the sensor components' RDV_RELATIVE_POSE, to the bridge like telemetry
             for slot, data in self.sensing.due(t, self.slots, self.t_release is not None):
                 self._send(slot, Reply("offboard", data, RELATIVE_POSE))

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from sim import autopilot as ap_mod
 from sim.config import STREAMS, SitlConfig
 from sim.slot import LINKS, Reply, Slot
+from sim.vehicle import Sensors
 
 STREAM_BY_ID = {mid: name for name, mid in STREAMS.items()}
 
@@ -89,21 +90,30 @@ class Streams:
         st[1] = t
         return ap_mod.ACCEPTED
 
-    def emit(self, slot: Slot, link: str, name: str, t: float, t_scn: float) -> bytes:
+    def emit(self, slot: Slot, link: str, name: str, t: float, t_scn: float, sensors: Sensors | None = None) -> bytes:
         """One sample of stream ``name`` on ``link`` at simulated time ``t`` (``t_scn``: scenario
-        time, which the sensor noise is drawn on)."""
+        time, which the sensor noise is drawn on; ``sensors``: the vehicle's sensors now, if read)."""
         t_ms = int(round(t * 1000.0))
         t_us = int(round(t * 1e6))
         tel = slot.tels[link]
         if name == "LOCAL_POSITION_NED":
             return tel.local_position_ned(t_ms)
         if name == "ATTITUDE_QUATERNION":
-            return tel.attitude_quaternion(t_ms, slot.vehicle.sensors(t_scn))
+            return tel.attitude_quaternion(t_ms, sensors or slot.vehicle.sensors(t_scn))
         if name in _SENSOR_STREAMS:
-            return _SENSOR_STREAMS[name](tel, t_ms, t_us, slot.vehicle.sensors(t_scn))
+            return _SENSOR_STREAMS[name](tel, t_ms, t_us, sensors or slot.vehicle.sensors(t_scn))
         if name in _AUTOPILOT_STREAMS:
             return _AUTOPILOT_STREAMS[name](tel, t, t_us, slot.ap)
         return _STATE_STREAMS[name](tel, t_ms, t_us)
+
+    def emit_due(self, slot: Slot, link: str, t: float, t_scn: float) -> list[tuple[str, bytes]]:
+        """``(name, sample)`` of every stream of ``link`` due at ``t`` (:meth:`due`, :meth:`emit`),
+        the vehicle's sensors read once for all of them (the same values: nothing moves in between)."""
+        names = self.due(slot, link, t)
+        if not names:
+            return []
+        sens = slot.vehicle.sensors(t_scn) if any(n in _READ_SENSORS for n in names) else None
+        return [(name, self.emit(slot, link, name, t, t_scn, sens)) for name in names]
 
 
 def statustext(slot: Slot, log: Callable[[str], None]) -> list[Reply]:
@@ -127,6 +137,7 @@ _SENSOR_STREAMS = {  # streams that read the (noisy) sensors
     "VFR_HUD": lambda tel, t_ms, t_us, sens: tel.vfr_hud(sens),
     "NAV_CONTROLLER_OUTPUT": lambda tel, t_ms, t_us, sens: tel.nav_controller_output(sens),
 }
+_READ_SENSORS = frozenset(_SENSOR_STREAMS) | {"ATTITUDE_QUATERNION"}
 _AUTOPILOT_STREAMS = {  # streams that read the autopilot, the simulated clock, or neither
     "HEARTBEAT": lambda tel, t, t_us, ap: tel.heartbeat(ap),
     "SYS_STATUS": lambda tel, t, t_us, ap: tel.sys_status(ap, t),

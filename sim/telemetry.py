@@ -1,14 +1,22 @@
-"""MAVLink telemetry of one simulated vehicle, stamped with simulated time."""
+"""MAVLink telemetry of one simulated vehicle, stamped with simulated time.
+
+Owns the packets' contents and their encoding: every message is framed by encoders compiled once
+per message type from pymavlink's own tables (:class:`_Packers`, D181), the same bytes as
+``mav.<msg>_encode(...).pack(mav)`` in a fraction of its time (tests/sim/test_telemetry_packers.py).
+"""
 
 from __future__ import annotations
 
+import inspect
 import math
 import struct
+from collections.abc import Callable
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from rdv_mav.geometry import mat_t_vec, quat_to_euler, quat_to_rot
-from rdv_mav.mavlink.fastcodec import FastEncoder
+from rdv_mav.mavlink.fastcodec import FastEncoder, pack_v2
 from rdv_mav.mavlink.lockstep import LOCKSTEP_EPOCH_US as UNIX_EPOCH_US
 from sim.autopilot import LANDED_ON_GROUND, STATE_POWEROFF, Autopilot
 from sim.config import SitlConfig
@@ -49,6 +57,40 @@ _ENC_ATTQ = FastEncoder(mavlink.MAVLink_attitude_quaternion_message)
 _ENC_LPOS = FastEncoder(mavlink.MAVLink_local_position_ned_message)
 
 
+def compile_packer(name: str) -> Callable[..., bytes]:
+    """``pack(mav, *args, **kw)`` taking ``mav.<name>_encode``'s arguments (and defaults): one
+    ``struct`` call and :func:`pack_v2`, advancing ``mav.seq``; unsigned MAVLink 2 only (the
+    SITL signs afterwards). Generated from the message class's field tables: wire order, numeric
+    arrays flattened as pymavlink's generated ``pack`` does, ``char`` arrays as bytes."""
+    cls = getattr(mavlink, f"MAVLink_{name}_message")
+    params = list(inspect.signature(getattr(mavlink.MAVLink, f"{name}_encode")).parameters.values())[1:]
+    if [p.name for p in params] != list(cls.fieldnames):
+        raise RuntimeError(f"{name}_encode's arguments are not the fields of {cls.msgname}: pymavlink changed")
+    arg = {f: f"a{k}" for k, f in enumerate(cls.fieldnames)}
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    values = []
+    for f, n in zip(cls.ordered_fieldnames, cls.array_lengths):
+        values += [f"{arg[f]}[{j}]" for j in range(n)] if n and types[f] != "char" else [arg[f]]
+    sig = ", ".join(arg[p.name] if p.default is p.empty else f"{arg[p.name]}=_d{k}" for k, p in enumerate(params))
+    ns: dict[str, Any] = {"_v2": pack_v2, "_s": struct.Struct(cls.unpacker.format).pack,
+                          **{f"_d{k}": p.default for k, p in enumerate(params) if p.default is not p.empty}}  # fmt: skip
+    exec(f"def pack(mav, {sig}):\n    return _v2(mav, {cls.id}, {cls.crc_extra}, _s({', '.join(values)}))", ns)  # noqa: S102 - from pymavlink's tables
+    fn: Callable[..., bytes] = ns["pack"]
+    return fn
+
+
+class _Packers:
+    """``_P.<name>(mav, ...)``: :func:`compile_packer` of ``name``, compiled on first use."""
+
+    def __getattr__(self, name: str) -> Callable[..., bytes]:
+        fn = compile_packer(name)
+        setattr(self, name, fn)
+        return fn
+
+
+_P = _Packers()
+
+
 class Telemetry:
     """Builds the packets of one vehicle (``mav`` holds its system id and sequence numbers)."""
 
@@ -65,17 +107,11 @@ class Telemetry:
         self.origin = (self.origin[0] - b[0], self.origin[1] - b[1], self.origin[2] - b[2])
         self.true_origin = vehicle.spec.local_origin_ned_m
 
-    def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
-        """Pack and advance the sequence number (``msg.pack`` alone does not; ``mav.send`` would)."""
-        data = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        return data
-
     def heartbeat(self, ap: Autopilot, power_off: bool = False) -> bytes:
         autopilot, base, custom, status = ap.heartbeat()  # the personality's fields (docs/autopilot-facts.md)
         if power_off:
             status = STATE_POWEROFF  # the SITL is shutting down: clients stop using its data
-        return self._pack(self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, autopilot, base, custom, status, 3))
+        return _P.heartbeat(self.mav, mavlink.MAV_TYPE_QUADROTOR, autopilot, base, custom, status, 3)
 
     def attitude_quaternion(self, t_ms: int, s: Sensors) -> bytes:
         q, w = s.q, s.gyro  # wire order: time_boot_ms, q1..q4, rates, repr_offset_q[4] (extension, zero)
@@ -84,7 +120,7 @@ class Telemetry:
     def attitude(self, t_ms: int, s: Sensors) -> bytes:
         r, p, y = quat_to_euler(s.q)
         w = s.gyro
-        return self._pack(self.mav.attitude_encode(t_ms, r, p, y, w[0], w[1], w[2]))
+        return _P.attitude(self.mav, t_ms, r, p, y, w[0], w[1], w[2])
 
     def local_position_ned(self, t_ms: int) -> bytes:
         st = self.v.state
@@ -104,10 +140,10 @@ class Telemetry:
         lat, lon = self._latlon()
         _, _, yaw = quat_to_euler(s.q)
         hdg = int(round(math.degrees(yaw) * 100)) % 36000
-        return self._pack(self.mav.global_position_int_encode(
+        return _P.global_position_int(self.mav,
             t_ms, _i32(lat * 1e7), _i32(lon * 1e7), _i32(self._amsl() * 1000), _i32(-(st[2] + self.bias[2]) * 1000),
             _i16(st[3] * 100), _i16(st[4] * 100), _i16(st[5] * 100), hdg,
-        ))  # fmt: skip
+        )  # fmt: skip
 
     def highres_imu(self, t_us: int, s: Sensors) -> bytes:
         a, w = s.accel, s.gyro
@@ -115,22 +151,22 @@ class Telemetry:
         mag = mat_t_vec(quat_to_rot(s.q), (0.21, -0.03, 0.43))  # a plausible field, gauss, NED
         alt = self.cfg.home_alt_m - st[2]
         p = 1013.25 * math.exp(-_finite(alt) / 8434.0)
-        return self._pack(self.mav.highres_imu_encode(
+        return _P.highres_imu(self.mav,
             t_us, a[0], a[1], a[2], w[0], w[1], w[2], mag[0], mag[1], mag[2], p, 0.0, alt, 20.0, 0x1FFF
-        ))
+        )
 
     def sys_status(self, ap: Autopilot, t: float) -> bytes:
         ok = not ap.crashed and ap.active_fault(t) is None
         health = SENSORS if ok else SENSORS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
-        return self._pack(self.mav.sys_status_encode(SENSORS, SENSORS, health, 100, 16000, 1000, 90, 0, 0, 0, 0, 0, 0))
+        return _P.sys_status(self.mav, SENSORS, SENSORS, health, 100, 16000, 1000, 90, 0, 0, 0, 0, 0, 0)
 
     def extended_sys_state(self, ap: Autopilot) -> bytes:
         v = self.v
         landed = ap.landed_state(v.frozen or v.landed or v.crashed)
-        return self._pack(self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_MC, landed))
+        return _P.extended_sys_state(self.mav, mavlink.MAV_VTOL_STATE_MC, landed)
 
     def statustext(self, severity: int, text: str) -> bytes:
-        return self._pack(self.mav.statustext_encode(severity, text.encode()[:50], 0, 0))
+        return _P.statustext(self.mav, severity, text.encode()[:50], 0, 0)
 
     # --- the rest of PX4's onboard streams (autopilot-facts §2.9): real values from the state ---
     def _amsl(self) -> float:
@@ -141,69 +177,69 @@ class Telemetry:
         lat, lon = self._latlon()
         gs = math.hypot(st[3], st[4])
         cog = int(round(math.degrees(math.atan2(st[4], st[3])) * 100)) % 36000 if gs > 0.05 else 65535
-        return self._pack(self.mav.gps_raw_int_encode(
+        return _P.gps_raw_int(self.mav,
             t_us, mavlink.GPS_FIX_TYPE_3D_FIX, _i32(lat * 1e7), _i32(lon * 1e7), _i32(_finite(self._amsl()) * 1000),
             80, 120, min(65534, int(gs * 100)), cog, 12,
-        ))  # fmt: skip
+        )  # fmt: skip
 
     def gps_status(self) -> bytes:
         z = [0] * 20
-        return self._pack(self.mav.gps_status_encode(12, z, z, z, z, z))
+        return _P.gps_status(self.mav, 12, z, z, z, z, z)
 
     def servo_output_raw(self, t_us: int, ap: Autopilot) -> bytes:
         v = self.v
         pwm = (1000 + int(round(1000 * min(max(v.u_act / v.max_thrust, 0.0), 1.0)))) if ap.armed else 900
-        return self._pack(self.mav.servo_output_raw_encode(t_us % (1 << 32), 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0))
+        return _P.servo_output_raw(self.mav, t_us % (1 << 32), 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0)
 
     def nav_controller_output(self, s: Sensors) -> bytes:
         r, p, y = quat_to_euler(s.q)
-        return self._pack(self.mav.nav_controller_output_encode(math.degrees(r), math.degrees(p), 0, 0, 0, 0.0, 0.0, 0.0))
+        return _P.nav_controller_output(self.mav, math.degrees(r), math.degrees(p), 0, 0, 0, 0.0, 0.0, 0.0)
 
     def vfr_hud(self, s: Sensors) -> bytes:
         st = self.v.state
         gs = math.hypot(st[3], st[4])
         _, _, yaw = quat_to_euler(s.q)
         throttle = int(round(100 * min(max(self.v.u_act / self.v.max_thrust, 0.0), 1.0)))
-        return self._pack(self.mav.vfr_hud_encode(gs, gs, int(round(math.degrees(yaw))) % 360, throttle,
-                                                  _finite(self._amsl()), -st[5]))  # fmt: skip
+        return _P.vfr_hud(self.mav, gs, gs, int(round(math.degrees(yaw))) % 360, throttle,
+                                                  _finite(self._amsl()), -st[5])  # fmt: skip
 
     def position_target_local_ned(self, t_ms: int) -> bytes:
         st = self.v.state
         o = self.origin
         tgt = self.v.hold_target or (st[0], st[1], st[2])
-        return self._pack(self.mav.position_target_local_ned_encode(
+        return _P.position_target_local_ned(self.mav,
             t_ms, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, tgt[0] - o[0], tgt[1] - o[1], tgt[2] - o[2],
             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-        ))  # fmt: skip
+        )  # fmt: skip
 
     def attitude_target(self, t_ms: int) -> bytes:
         sp = self.v.setpoint
         rates = sp.rates if sp is not None else (0.0, 0.0, 0.0)
         thrust = sp.thrust if sp is not None else 0.0
-        return self._pack(self.mav.attitude_target_encode(t_ms, 128, [1.0, 0.0, 0.0, 0.0], *rates, thrust))
+        return _P.attitude_target(self.mav, t_ms, 128, [1.0, 0.0, 0.0, 0.0], *rates, thrust)
 
     def battery_status(self) -> bytes:
-        return self._pack(self.mav.battery_status_encode(
+        return _P.battery_status(self.mav,
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, [4000] * 4 + [65535] * 6,
             1000, -1, -1, 90,
-        ))  # fmt: skip
+        )  # fmt: skip
 
     def altitude(self, t_us: int) -> bytes:
         st = self.v.state
         amsl = _finite(self._amsl())
         rel = _finite(self.v.home_z_m - st[2])
-        return self._pack(self.mav.altitude_encode(t_us, amsl, amsl, -(st[2] - self.origin[2]), rel, math.nan, math.nan))
+        return _P.altitude(self.mav, t_us, amsl, amsl, -(st[2] - self.origin[2]), rel, math.nan, math.nan)
 
     def estimator_status(self, t_us: int) -> bytes:
         flags = 1 | 2 | 4 | 8 | 16 | 32 | 256 | 512  # attitude, velocity, position (rel/abs), predicted: all good
-        return self._pack(self.mav.estimator_status_encode(t_us, flags, 0.1, 0.1, 0.1, 0.05, 0.0, 0.0, 0.5, 0.8))
+        return _P.estimator_status(self.mav, t_us, flags, 0.1, 0.1, 0.1, 0.05, 0.0, 0.0, 0.5, 0.8)
 
     def wind_cov(self, t_us: int) -> bytes:
-        return self._pack(self.mav.wind_cov_encode(t_us, 0.0, 0.0, 0.0, 0.0, 0.0, _finite(self._amsl()), 0.0, 0.0))
+        return _P.wind_cov(self.mav, t_us, 0.0, 0.0, 0.0, 0.0, 0.0, _finite(self._amsl()), 0.0, 0.0)
 
     def vibration(self, t_us: int) -> bytes:
         a = self.cfg.accel_noise_max_mps2
-        return self._pack(self.mav.vibration_encode(t_us, a, a, a, 0, 0, 0))
+        return _P.vibration(self.mav, t_us, a, a, a, 0, 0, 0)
 
     def odometry(self, t_us: int, s: Sensors) -> bytes:
         st = self.v.state
@@ -211,25 +247,25 @@ class Telemetry:
         vb = mat_t_vec(quat_to_rot(s.q), (st[3], st[4], st[5]))  # velocity in the child (body FRD) frame
         w = s.gyro
         nan21 = [math.nan] * 21
-        return self._pack(self.mav.odometry_encode(
+        return _P.odometry(self.mav,
             t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, st[0] - o[0], st[1] - o[1], st[2] - o[2],
             list(s.q), vb[0], vb[1], vb[2], w[0], w[1], w[2], nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
-        ))  # fmt: skip
+        )  # fmt: skip
 
     def utm_global_position(self, t_us: int, ap: Autopilot) -> bytes:
         st = self.v.state
         lat, lon = self._latlon()
         alt = _i32(_finite(self._amsl()) * 1000)
         state = 2 if ap.landed_state(self.v.frozen or self.v.landed) == LANDED_ON_GROUND else 3  # ground / airborne
-        return self._pack(self.mav.utm_global_position_encode(
+        return _P.utm_global_position(self.mav,
             UNIX_EPOCH_US + t_us, bytes(18), _i32(lat * 1e7), _i32(lon * 1e7), alt, _i32(-st[2] * 1000),
             _i16(st[3] * 100), _i16(st[4] * 100), _i16(st[5] * 100), 80, 120, 30, _i32(lat * 1e7), _i32(lon * 1e7),
             alt, 100, state, 0b11111,
-        ))  # fmt: skip
+        )  # fmt: skip
 
     def timesync_request(self, t_ns: int) -> bytes:
         """PX4 sends TIMESYNC requests itself (tc1 = 0, ts1 = its time in ns) at 10 Hz."""
-        return self._pack(self.mav.timesync_encode(0, t_ns))
+        return _P.timesync(self.mav, 0, t_ns)
 
     def system_time(self, t_us: int) -> bytes:
         return pack_system_time(self.mav, UNIX_EPOCH_US + t_us, t_us // 1000)  # lockstep hot path
@@ -237,10 +273,10 @@ class Telemetry:
     def home_position(self, t_us: int) -> bytes:
         c = self.cfg
         o = self.true_origin
-        return self._pack(self.mav.home_position_encode(
+        return _P.home_position(self.mav,
             _i32(c.home_lat_deg * 1e7), _i32(c.home_lon_deg * 1e7), _i32(c.home_alt_m * 1000),
             -o[0], -o[1], -o[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us,
-        ))  # fmt: skip
+        )  # fmt: skip
 
     def gps_global_origin(self, t_us: int) -> bytes:
         """The EKF origin: where this vehicle's LOCAL_POSITION_NED is zero (``local_origin_ned_m`` in
@@ -249,7 +285,7 @@ class Telemetry:
         o = self.true_origin
         lat = c.home_lat_deg + math.degrees(o[0] / EARTH_RADIUS_M)
         lon = c.home_lon_deg + math.degrees(o[1] / (EARTH_RADIUS_M * math.cos(math.radians(c.home_lat_deg))))
-        return self._pack(self.mav.gps_global_origin_encode(_i32(lat * 1e7), _i32(lon * 1e7), _i32((c.home_alt_m - o[2]) * 1000), t_us))
+        return _P.gps_global_origin(self.mav, _i32(lat * 1e7), _i32(lon * 1e7), _i32((c.home_alt_m - o[2]) * 1000), t_us)
 
     def autopilot_version(self, bytewise: bool = True) -> bytes:
         caps = (
@@ -261,12 +297,12 @@ class Telemetry:
         )
         sysid = self.mav.srcSystem
         version = (1 << 24) | (14 << 16) | (0 << 8) | 255 if bytewise else (4 << 24) | (6 << 16) | (0 << 8) | 255
-        return self._pack(self.mav.autopilot_version_encode(
+        return _P.autopilot_version(self.mav,
             caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x2DAE, 0x0001, sysid,
-        ))  # fmt: skip
+        )  # fmt: skip
 
     def command_ack(self, command: int, result: int, target_system: int, target_component: int) -> bytes:
-        return self._pack(self.mav.command_ack_encode(command, result, 0, 0, target_system, target_component))
+        return _P.command_ack(self.mav, command, result, 0, 0, target_system, target_component)
 
     def param_value(self, name: str, value: float, is_int: bool, index: int, count: int, bytewise: bool = True,
                     ptype: int | None = None) -> bytes:  # fmt: skip
@@ -276,7 +312,7 @@ class Telemetry:
             # MAVLink carries every parameter in a float field: PX4 sends INT32 bytewise (advertised as
             # MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); ArduPilot sends the value as a float
             value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        return self._pack(self.mav.param_value_encode(name.encode(), float(value), ptype, count, index))
+        return _P.param_value(self.mav, name.encode(), float(value), ptype, count, index)
 
     def timesync(self, tc1: int, ts1: int) -> bytes:
-        return self._pack(self.mav.timesync_encode(tc1, ts1))
+        return _P.timesync(self.mav, tc1, ts1)

@@ -220,3 +220,33 @@ class LoopbackTransport:
 
     def close(self) -> None:
         pass
+
+
+class DirectTransport:
+    """In-process transport for a driver that owns every vehicle's offboard peer and feeds the SITL
+    through ``handle_datagram`` itself (the testing kit, D180): what vehicle ``i`` sends to its
+    offboard peer ``peers[i]`` goes to ``deliver(i, data)``; there is no other peer (a send to any
+    other address is counted in ``tx_errors``), and ``poll`` has nothing."""
+
+    def __init__(self, peers: list[Addr], deliver: Callable[[int, bytes], None]) -> None:
+        self.peers = peers
+        self.deliver = deliver
+        self.tx_errors = [0] * len(peers)
+
+    def open(self) -> None:
+        pass
+
+    def send(self, i: int, data: bytes, addr: Addr, gcs: bool = False) -> None:
+        if addr == self.peers[i]:
+            self.deliver(i, data)
+        else:
+            self.tx_errors[i] += 1
+
+    def poll(self, timeout: float) -> list[tuple[int, bytes, Addr]]:
+        return []
+
+    def bound_port(self, kind: str, i: int) -> int:
+        return 0
+
+    def close(self) -> None:
+        pass

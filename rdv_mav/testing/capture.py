@@ -145,10 +145,14 @@ class RecordLog:
     t_start: float = 0.0
 
     def add(self, t_s: float, vehicle: int, direction: Direction, side: Side, data: bytes,
-            latency_s: float | None = None) -> None:  # fmt: skip
+            latency_s: float | None = None) -> list[bytes]:  # fmt: skip
+        """Record each frame of ``data``; the frames (they cover all of ``data`` when it is whole frames)."""
         app = self.records.append
+        frames = []
         for msgid, sysid, compid, seq, frame in split_frames(data):
             app(Record(t_s, vehicle, direction, side, _name(msgid), sysid, compid, seq, frame, latency_s))
+            frames.append(frame)
+        return frames
 
 
 _WHERE = {

@@ -1,22 +1,24 @@
 """One vehicle's impaired link between the user's client and the SITL, on simulated time.
 
-Owns two loopback UDP sockets per vehicle and the impairment channels between them (the model of
+Owns the client's loopback UDP socket, the impairment channels of both directions (the model of
 ``rdv-mav link``, rdv_mav/link/impairment.py, seeded from the run seed and the vehicle, so a
 lockstep test repeats exactly), the deliveries waiting on the link, the changes a test makes while
 it runs (:meth:`Link.set`, :meth:`Link.partition`, :meth:`Link.clear`, under the sim's lock so that
-in realtime a change never lands in the middle of a tick) and the records of what
-entered and left each end (rdv_mav/testing/capture.py).
+in realtime a change never lands in the middle of a tick) and the records of what entered and left
+each end (rdv_mav/testing/capture.py).
 
-* ``vehicle_sock`` is bound where the SITL sends vehicle ``i``'s offboard link
-  (``sitl.offboard_port_base + i``); what the client sends up leaves from it, so the SITL sees one
-  steady peer.
+* The SITL's end is in-process (D180): the SITL's transport hands what it sends to vehicle ``i``'s
+  offboard peer to :meth:`Link.from_vehicle`, and what reaches the vehicle goes to the sim's
+  handler (``Sitl.handle_datagram``) from ``vehicle_addr``, the peer the SITL is configured with.
 * ``client_sock`` is what the client talks to: the SITL's traffic comes down from it to the client
   port (where a ``udpin:`` client binds) or, once the client has sent something, to the address it
-  last sent from (a ``udpout:`` client).
+  last sent from (a ``udpout:`` client). Each MAVLink frame is impaired on its own; the frames
+  delivered at one tick leave in one datagram (a corrupted one alone), as PX4 and ArduPilot pack
+  several messages into one UDP datagram (docs/autopilot-facts.md).
 
-Moves datagrams only when the sim calls :meth:`Link.pump` with the simulated time: no thread, no
-wall clock. Delays are rounded up to the sim's tick (a packet is delivered at the first tick at or
-after its time).
+Moves datagrams only when the sim calls :meth:`Link.read_client` and :meth:`Link.deliver` with the
+simulated time: no thread, no wall clock. Delays are rounded up to the sim's tick (a packet is
+delivered at the first tick at or after its time).
 """
 
 from __future__ import annotations
@@ -90,24 +92,20 @@ def _locked(fn: _F) -> _F:
 class Link:
     """Vehicle ``vehicle`` (1-based)'s link; see the module docstring."""
 
-    def __init__(self, vehicle: int, host: str, vehicle_port: int, client_port: int, sitl_addr: Addr, *, seed: int,
+    def __init__(self, vehicle: int, host: str, client_port: int, vehicle_addr: Addr, *, seed: int,
                  tick_s: float, log: RecordLog, lock: threading.RLock | None = None) -> None:  # fmt: skip
         self.vehicle = vehicle
         self._lock = lock if lock is not None else threading.RLock()  # the sim's: a change never lands mid-tick
         self.host = host
         self.seed = seed
         self.tick_s = tick_s
-        self.sitl_addr = sitl_addr
+        self.vehicle_addr = vehicle_addr  # the SITL's offboard peer: what reaches the vehicle comes from here
         self.client_addr: Addr = (host, client_port)
         self._log = log
-        self.vehicle_sock = _udp(host, vehicle_port)
-        try:
-            self.client_sock = _udp(host, 0)
-        except RuntimeError:
-            self.vehicle_sock.close()
-            raise
+        self.client_sock = _udp(host, 0)
         self.link_port: int = self.client_sock.getsockname()[1]
-        self._heap: list[tuple[float, int, Direction, float, bytes]] = []
+        # (due, order, direction, entered, frame, alone): ``alone`` keeps a corrupted frame out of a shared datagram
+        self._heap: list[tuple[float, int, Direction, float, bytes, bool]] = []
         self._seq = 0
         self.send_errors = 0
         self.lost_in_flight = 0  # deliveries dropped by a partition() that began while they were on the link
@@ -189,21 +187,19 @@ class Link:
         return self._ch[_DIRS[direction][0]].counters()
 
     # --- moving datagrams ---------------------------------------------------------------------------
-    def pump(self, t: float) -> int:
-        """Read both sockets (packets enter the link at ``t``), deliver everything due by ``t``;
-        the number of datagrams read or sent."""
-        moved = self._read(self.client_sock, Direction.TO_VEHICLE, t) + self._read(self.vehicle_sock, Direction.FROM_VEHICLE, t)
-        heap = self._heap
-        limit = t + 1e-9
-        while heap and heap[0][0] <= limit:
-            _, _, d, t_in, data = heapq.heappop(heap)
-            self._deliver(d, data, t, t - t_in)
-            moved += 1
-        return moved
+    def from_vehicle(self, data: bytes) -> None:
+        """A datagram the SITL sends toward the client, now (the log's time): recorded at the
+        vehicle's end; each of its MAVLink frames enters the link on its own."""
+        t = self._log.now()
+        frames = self._log.add(t, self.vehicle, Direction.FROM_VEHICLE, Side.VEHICLE, data)
+        if sum(map(len, frames)) != len(data):
+            frames = [data]  # not whole frames: the datagram as it is
+        self._submit(Direction.FROM_VEHICLE, t, frames)
 
-    def _read(self, sock: socket.socket, d: Direction, t: float) -> int:
+    def read_client(self, t: float) -> int:
+        """Everything the client has sent enters the link at ``t``; the number of datagrams."""
         n = 0
-        add = self._log.add
+        sock = self.client_sock
         while True:
             try:
                 data, addr = sock.recvfrom(65536)
@@ -212,32 +208,55 @@ class Link:
             except OSError:
                 continue  # an ICMP error from an earlier send (nobody listening yet): not a datagram
             n += 1
-            if d is Direction.TO_VEHICLE:
-                self.client_addr = addr[:2]
-                add(t, self.vehicle, d, Side.CLIENT, data)
-            else:
-                if addr[:2] != self.sitl_addr:
-                    continue  # not the SITL's vehicle socket
-                add(t, self.vehicle, d, Side.VEHICLE, data)
-            for t_d, pkt in self._ch[d].channel.submit(t, data):
-                self._seq += 1
-                heapq.heappush(self._heap, (t_d, self._seq, d, t, pkt))
+            self.client_addr = addr[:2]
+            self._log.add(t, self.vehicle, Direction.TO_VEHICLE, Side.CLIENT, data)
+            self._submit(Direction.TO_VEHICLE, t, [data])
 
-    def _deliver(self, d: Direction, data: bytes, t: float, latency_s: float) -> None:
-        if d is Direction.TO_VEHICLE:
-            sock, to, side = self.vehicle_sock, self.sitl_addr, Side.VEHICLE
-        else:
-            sock, to, side = self.client_sock, self.client_addr, Side.CLIENT
-        self._log.add(t, self.vehicle, d, side, data, latency_s)
+    def _submit(self, d: Direction, t: float, packets: list[bytes]) -> None:
+        submit = self._ch[d].channel.submit
+        heap = self._heap
+        for p in packets:
+            for t_d, pkt in submit(t, p):
+                self._seq += 1
+                heapq.heappush(heap, (t_d, self._seq, d, t, pkt, pkt is not p))
+
+    def deliver(self, t: float, to_vehicle: Callable[[bytes, Addr], object]) -> int:
+        """Deliver everything due by ``t``: up to ``to_vehicle(data, vehicle_addr)`` (which may send
+        answers: due now, they go out too), down to the client, the frames of one pass in one
+        datagram; the number of datagrams sent to the client."""
+        heap = self._heap
+        limit = t + 1e-9
+        sent = 0
+        add = self._log.add
+        while heap and heap[0][0] <= limit:
+            batch: list[bytes] = []
+            while heap and heap[0][0] <= limit:
+                _, _, d, t_in, data, alone = heapq.heappop(heap)
+                if d is Direction.TO_VEHICLE:
+                    add(t, self.vehicle, d, Side.VEHICLE, data, t - t_in)
+                    to_vehicle(data, self.vehicle_addr)
+                    continue
+                add(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
+                if alone:
+                    sent += self._to_client(batch) + self._to_client([data])
+                    batch = []
+                else:
+                    batch.append(data)
+            sent += self._to_client(batch)
+        return sent
+
+    def _to_client(self, frames: list[bytes]) -> int:
+        if not frames:
+            return 0
         try:
-            sock.sendto(data, to)
+            self.client_sock.sendto(frames[0] if len(frames) == 1 else b"".join(frames), self.client_addr)
         except OSError:
             self.send_errors += 1  # a client that is not listening (yet): the datagram is gone, as on a real link
+        return 1
 
     def pending(self) -> int:
         return len(self._heap)
 
     def close(self) -> None:
-        for s in (self.vehicle_sock, self.client_sock):
-            s.close()
+        self.client_sock.close()
         self._heap.clear()

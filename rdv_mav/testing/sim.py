@@ -21,6 +21,7 @@ clock times ``speed``, for clients that run on their own (MAVSDK, processes, rdv
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -193,6 +194,8 @@ class Sim:
         self._processes: list[Process] = []
         self._conns: list[Any] = []
         self._barrier: _Barrier | None = None
+        self._user_ran = True  # lockstep: the user's code ran since the clients' sockets were last read
+        self._unsynced = False  # lockstep: something went to a client since the last barrier
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -207,32 +210,25 @@ class Sim:
         if self._started:
             return self
         from sim.server import Sitl
-        from sim.transport import TransportError, UdpTransport
+        from sim.transport import DirectTransport
 
-        last: Exception | None = None
-        for _ in range(5):  # a port taken between the check and the bind: another block
-            n = self._vehicle_count()
-            base = free_udp_block(3 * n)
-            b = build(**self._args, bind_port_base=base, offboard_port_base=base + n)
-            sc, cfg = b.scenario, b.sitl
-            transport = UdpTransport(cfg.host, [cfg.bind_port_base + i for i in range(sc.n)])
-            links: list[Link] = []
-            try:
-                transport.open()
-                for i in range(sc.n):
-                    links.append(Link(i + 1, cfg.host, cfg.offboard_port_base + i, base + 2 * n + i,
-                                      (cfg.host, cfg.bind_port_base + i), seed=sc.seed,
-                                      tick_s=sc.controller.period_s, log=self.log, lock=self._lock))  # fmt: skip
-            except (TransportError, RuntimeError) as e:
-                last = e
-                transport.close()
-                for lk in links:
-                    lk.close()
-                continue
-            break
-        else:
-            raise RuntimeError(f"rdv_mav.testing: could not bind the run's ports: {last}")
+        n = self._vehicle_count()
+        base = free_udp_block(3 * n)  # the SITL's ports (unbound: its end is in-process), its peers', the clients'
+        b = build(**self._args, bind_port_base=base, offboard_port_base=base + n)
+        sc, cfg = b.scenario, b.sitl
+        peers = [(cfg.host, cfg.offboard_port_base + i) for i in range(sc.n)]
+        links: list[Link] = []
+        try:
+            for i in range(sc.n):
+                links.append(Link(i + 1, cfg.host, base + 2 * n + i, peers[i], seed=sc.seed,
+                                  tick_s=sc.controller.period_s, log=self.log, lock=self._lock))  # fmt: skip
+        except RuntimeError:
+            for lk in links:
+                lk.close()
+            raise
+        transport = DirectTransport(peers, lambda i, data: links[i].from_vehicle(data))
         self.built = b
+        self._handlers = [functools.partial(self._to_vehicle, i) for i in range(sc.n)]
         self._links = links
         sitl_log = logging.getLogger("rdv_mav.testing.sitl")
         self.sitl = s = Sitl(sc, cfg, clock="lockstep", seed=sc.seed, transport=transport, log=sitl_log.info)
@@ -404,6 +400,7 @@ class Sim:
         if self.clock is Clock.LOCKSTEP:
             for _ in range(ticks):
                 self._tick()
+            self._back_to_user()
             return float(s.t)
         target = s.t + ticks * self.tick_s - 1e-9
         with self._cond:
@@ -421,6 +418,7 @@ class Sim:
         end = t0 + timeout_s - 1e-9
         while True:
             with self._lock:
+                self._back_to_user()  # the predicate is the user's code: it may read, and send
                 if predicate():
                     return float(s.t) - t0
                 if s.t >= end:
@@ -447,26 +445,38 @@ class Sim:
         return "\n".join(lines)
 
     # --- the tick ---------------------------------------------------------------------------------------
-    def _exchange(self, t: float) -> None:
-        """Move datagrams between the links and the SITL until none is left on 127.0.0.1: a barrier
-        first (everything sent so far has arrived), then a round of reads; a round that moved
-        something may have sent more (answers, forwards), so another barrier and round follow."""
-        s = self.sitl
-        links = self._links
-        poll = s.transport.poll
-        handle = s.handle_datagram
-        barrier = self._barrier
-        while True:
-            if barrier is not None:
-                barrier.sync()
-            moved = 0
-            for lk in links:
-                moved += lk.pump(t)
-            for i, data, addr in poll(0.0):
-                handle(i, data, addr)
-                moved += 1
-            if not moved:
+    # Lockstep reads the clients' sockets only after the user's code ran (a hook, or the test between
+    # calls), behind a barrier, and puts a barrier between what went to the clients and the user's
+    # code that reads it; the SITL's end of each link is in-process (D180). Realtime reads every tick.
+    def _take_in(self, t: float) -> None:
+        """What the clients sent since the last read enters their links at ``t``."""
+        if self._barrier is not None:
+            if not (self._user_ran or self._processes):
                 return
+            self._barrier.sync()
+            self._unsynced = False
+            self._user_ran = False
+        for lk in self._links:
+            lk.read_client(t)
+
+    def _deliver(self, t: float) -> None:
+        """Every delivery due at ``t``, both ways (the SITL answers at once; its answers due now too)."""
+        for lk, handle in zip(self._links, self._handlers):
+            if lk.deliver(t, handle):
+                self._unsynced = True
+
+    def _back_to_user(self) -> None:
+        self._to_user()
+        self._user_ran = True
+
+    def _to_vehicle(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
+        self.sitl.handle_datagram(i, data, addr)
+
+    def _to_user(self) -> None:
+        """Before the user's code runs: everything sent to the clients is in their sockets."""
+        if self._unsynced and self._barrier is not None:
+            self._barrier.sync()
+            self._unsynced = False
 
     def _tick(self) -> None:
         from sim import release
@@ -474,7 +484,8 @@ class Sim:
         with self._lock:
             s = self.sitl
             t = s.t
-            self._exchange(t)
+            self._take_in(t)
+            self._deliver(t)
             released = release.release_ready(s.slots, t)
             for slot in released:
                 if s.t_release is None:
@@ -483,31 +494,34 @@ class Sim:
                 log.info("rdv_mav.testing: vehicle %d released at t = %.3f s", slot.index + 1, t)
             if released:
                 self.observer.tick(s.slots, t)
-            s.radio_deliver()
-            s.telemetry_due()
-            self._exchange(t)
+            s.burst()
+            self._deliver(t)
             if self._run_hooks(t):
-                self._exchange(t)
+                self._take_in(t)
+                self._deliver(t)
             s.physics_step(self.substeps)
             self.observer.tick(s.slots, s.t)  # what the step changed, stamped at its end
             self._cond.notify_all()
 
     def _run_hooks(self, t: float) -> bool:
-        ran = False
         limit = t + 1e-9
-        for h in list(self._hooks):
-            if h.cancelled or h.next_s > limit:
-                continue
+        due = [h for h in self._hooks if not h.cancelled and h.next_s <= limit]
+        if not due:
+            return False
+        self._to_user()
+        for h in due:
+            if h.cancelled:
+                continue  # cancelled by a hook before it this tick
             h.calls += 1
-            ran = True
             if h.period_s is None:
                 h.cancelled = True
             else:
                 while h.next_s <= limit:  # a period shorter than the tick runs once per tick
                     h.next_s += h.period_s
+            self._user_ran = True
             h.fn(t)
         self._hooks = [h for h in self._hooks if not h.cancelled]
-        return ran
+        return True
 
     def _realtime_loop(self) -> None:
         wall0 = time.perf_counter()
