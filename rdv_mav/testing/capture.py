@@ -155,6 +155,16 @@ class RecordLog:
         return frames
 
 
+    def add_frame(self, t_s: float, vehicle: int, direction: Direction, side: Side, f: bytes,
+                  latency_s: float | None = None) -> None:  # fmt: skip
+        """Record one whole frame as :func:`split_frames` yields it (its header read directly)."""
+        if f[0] == 0xFD:
+            msgid, sysid, compid, seq = f[7] | f[8] << 8 | f[9] << 16, f[5], f[6], f[4]
+        else:
+            msgid, sysid, compid, seq = f[5], f[3], f[4], f[2]
+        self.records.append(Record(t_s, vehicle, direction, side, _name(msgid), sysid, compid, seq, f, latency_s))
+
+
 _WHERE = {
     (Side.CLIENT, Direction.TO_VEHICLE): "sent by the client",
     (Side.CLIENT, Direction.FROM_VEHICLE): "received by the client",

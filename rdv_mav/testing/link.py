@@ -104,10 +104,12 @@ class Link:
         self._log = log
         self.client_sock = _udp(host, 0)
         self.link_port: int = self.client_sock.getsockname()[1]
-        # (due, order, direction, entered, frame, alone): ``alone`` keeps a corrupted frame out of a shared datagram
+        # (due, order, direction, entered, packet, alone): ``alone``: not known to be one whole frame (corrupted, or
+        # from the client), never shares a datagram
         self._heap: list[tuple[float, int, Direction, float, bytes, bool]] = []
         self._seq = 0
         self.send_errors = 0
+        self.datagrams_down = 0  # datagrams sent to the client (the frames of one delivery pass share one)
         self.lost_in_flight = 0  # deliveries dropped by a partition() that began while they were on the link
         self._ch = {d: _Channel(self._channel(IDEAL, d, 0)) for d in Direction}
 
@@ -192,9 +194,8 @@ class Link:
         vehicle's end; each of its MAVLink frames enters the link on its own."""
         t = self._log.now()
         frames = self._log.add(t, self.vehicle, Direction.FROM_VEHICLE, Side.VEHICLE, data)
-        if sum(map(len, frames)) != len(data):
-            frames = [data]  # not whole frames: the datagram as it is
-        self._submit(Direction.FROM_VEHICLE, t, frames)
+        whole = sum(map(len, frames)) == len(data)
+        self._submit(Direction.FROM_VEHICLE, t, frames if whole else [data], whole)
 
     def read_client(self, t: float) -> int:
         """Everything the client has sent enters the link at ``t``; the number of datagrams."""
@@ -210,15 +211,16 @@ class Link:
             n += 1
             self.client_addr = addr[:2]
             self._log.add(t, self.vehicle, Direction.TO_VEHICLE, Side.CLIENT, data)
-            self._submit(Direction.TO_VEHICLE, t, [data])
+            self._submit(Direction.TO_VEHICLE, t, [data], False)
 
-    def _submit(self, d: Direction, t: float, packets: list[bytes]) -> None:
+    def _submit(self, d: Direction, t: float, packets: list[bytes], frames: bool) -> None:
+        """``packets`` onto the link; ``frames``: each is one whole frame (unless the link corrupts it)."""
         submit = self._ch[d].channel.submit
         heap = self._heap
         for p in packets:
             for t_d, pkt in submit(t, p):
                 self._seq += 1
-                heapq.heappush(heap, (t_d, self._seq, d, t, pkt, pkt is not p))
+                heapq.heappush(heap, (t_d, self._seq, d, t, pkt, not (frames and pkt is p)))
 
     def deliver(self, t: float, to_vehicle: Callable[[bytes, Addr], object]) -> int:
         """Deliver everything due by ``t``: up to ``to_vehicle(data, vehicle_addr)`` (which may send
@@ -227,7 +229,7 @@ class Link:
         heap = self._heap
         limit = t + 1e-9
         sent = 0
-        add = self._log.add
+        add, add_frame = self._log.add, self._log.add_frame
         while heap and heap[0][0] <= limit:
             batch: list[bytes] = []
             while heap and heap[0][0] <= limit:
@@ -236,11 +238,12 @@ class Link:
                     add(t, self.vehicle, d, Side.VEHICLE, data, t - t_in)
                     to_vehicle(data, self.vehicle_addr)
                     continue
-                add(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
-                if alone:
+                if alone:  # corrupted, or not one whole frame: its own datagram, split as it comes
+                    add(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
                     sent += self._to_client(batch) + self._to_client([data])
                     batch = []
                 else:
+                    add_frame(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
                     batch.append(data)
             sent += self._to_client(batch)
         return sent
@@ -252,6 +255,7 @@ class Link:
             self.client_sock.sendto(frames[0] if len(frames) == 1 else b"".join(frames), self.client_addr)
         except OSError:
             self.send_errors += 1  # a client that is not listening (yet): the datagram is gone, as on a real link
+        self.datagrams_down += 1
         return 1
 
     def pending(self) -> int:
