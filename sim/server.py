@@ -177,15 +177,23 @@ class Sitl:
             if parts:
                 self.transport.send(s.index, b"".join(parts), s.offboard_addr)
 
-    def burst(self) -> None:
-        """:meth:`radio_deliver` and :meth:`telemetry_due`, each vehicle's share to its offboard peer
-        as one datagram (the lockstep bundle), for a driver of these seams (the testing kit, D180)."""
+    def burst(self, marker: bool = False) -> None:
+        """:meth:`radio_deliver` and :meth:`telemetry_due` (``marker``: then the lockstep tick marker),
+        each vehicle's share to its offboard peer as one datagram (the lockstep bundle), for a driver
+        of these seams (the testing kit, D180, D182)."""
         self._bundle = {s.index: [] for s in self.slots}
         try:
             self.radio_deliver()
             self.telemetry_due()
+            if marker:
+                self._tick_markers()
         finally:
             self._flush_bundles()
+
+    def _tick_markers(self) -> None:
+        """Lockstep: SYSTEM_TIME stamped with the tick, closing each vehicle's tick burst."""
+        for s in self.slots:
+            self._send(s, Reply("offboard", s.tels["offboard"].system_time(int(round(self.t * 1e6))), "SYSTEM_TIME(tick)"))
 
     def telemetry_due(self) -> None:
         """Every stream due now, on every link that has a peer."""
@@ -364,8 +372,7 @@ class Sitl:
                 if self._bundle is not None:
                     self._flush_bundles()
                 break
-            for s in self.slots:
-                self._send(s, Reply("offboard", s.tels["offboard"].system_time(int(round(self.t * 1e6))), "SYSTEM_TIME(tick)"))
+            self._tick_markers()
             if self._bundle is not None:
                 self._flush_bundles()
             self._wait_for_setpoints(tick_ms)

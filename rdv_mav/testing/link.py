@@ -26,6 +26,7 @@ from __future__ import annotations
 import functools
 import heapq
 import socket
+import struct
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -40,12 +41,29 @@ from rdv_mav.link.impairment import (
     derive_seed,
 )
 from rdv_mav.link.proxy import tune_socket
-from rdv_mav.testing.capture import Direction, RecordLog, Side
+from rdv_mav.testing.capture import Direction, RecordLog, Side, split_frames
 
 Addr = tuple[str, int]
 DEFAULT_BURST_LENGTH = 4.0  # packets: mean length of a loss burst when set(burst_loss=...) names none
 _DIRS = {"both": (Direction.TO_VEHICLE, Direction.FROM_VEHICLE), "up": (Direction.TO_VEHICLE,),
          "down": (Direction.FROM_VEHICLE,)}  # fmt: skip
+
+
+_SYSTEM_TIME, _SET_ATTITUDE_TARGET, _SET_ACTUATOR_CONTROL_TARGET = 2, 82, 139
+_SETPOINT_IDS = (_SET_ATTITUDE_TARGET, _SET_ACTUATOR_CONTROL_TARGET)
+_U32, _U64 = struct.Struct("<I"), struct.Struct("<Q")
+
+
+def _stamp_ms(msgid: int, frame: bytes) -> int:
+    """The time_boot_ms a SYSTEM_TIME or setpoint frame carries (the lockstep protocol's stamps,
+    docs/sitl.md): SYSTEM_TIME.time_boot_ms, SET_ATTITUDE_TARGET.time_boot_ms,
+    SET_ACTUATOR_CONTROL_TARGET.time_usec // 1000 (MAVLink 2 drops a payload's trailing zeros)."""
+    p = frame[10 : 10 + frame[1]].ljust(12, b"\0")
+    if msgid == _SYSTEM_TIME:  # time_unix_usec (uint64), time_boot_ms (uint32)
+        return int(_U32.unpack_from(p, 8)[0])
+    if msgid == _SET_ACTUATOR_CONTROL_TARGET:
+        return int(_U64.unpack_from(p, 0)[0]) // 1000
+    return int(_U32.unpack_from(p, 0)[0])
 
 
 def _udp(host: str, port: int) -> socket.socket:
@@ -109,6 +127,11 @@ class Link:
         self._heap: list[tuple[float, int, Direction, float, bytes, bool]] = []
         self._seq = 0
         self.send_errors = 0
+        # lockstep with a process as the client (D182): the newest tick marker delivered to it, the
+        # newest setpoint stamp it sent (time_boot_ms); kept only when ``watch_stamps``
+        self.watch_stamps = False
+        self.marker_ms: int | None = None
+        self.answered_ms: int | None = None
         self.datagrams_down = 0  # datagrams sent to the client (the frames of one delivery pass share one)
         self.lost_in_flight = 0  # deliveries dropped by a partition() that began while they were on the link
         self._ch = {d: _Channel(self._channel(IDEAL, d, 0)) for d in Direction}
@@ -199,16 +222,31 @@ class Link:
 
     def read_client(self, t: float) -> int:
         """Everything the client has sent enters the link at ``t``; the number of datagrams."""
-        n = 0
+        got = self.recv_client()
+        self.enter(t, got)
+        return len(got)
+
+    def recv_client(self) -> list[tuple[bytes, Addr]]:
+        """The datagrams waiting at the client's end (not yet on the link: :meth:`enter` them); with
+        ``watch_stamps``, ``answered_ms`` follows the setpoints among them."""
+        out: list[tuple[bytes, Addr]] = []
         sock = self.client_sock
         while True:
             try:
                 data, addr = sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
-                return n
+                return out
             except OSError:
                 continue  # an ICMP error from an earlier send (nobody listening yet): not a datagram
-            n += 1
+            out.append((data, addr))
+            if self.watch_stamps:
+                for f in split_frames(data):
+                    if f[0] in _SETPOINT_IDS and f[4][0] == 0xFD:
+                        self.answered_ms = _stamp_ms(f[0], f[4])
+
+    def enter(self, t: float, datagrams: list[tuple[bytes, Addr]]) -> None:
+        """Datagrams from the client enter the link at ``t``, in order."""
+        for data, addr in datagrams:
             self.client_addr = addr[:2]
             self._log.add(t, self.vehicle, Direction.TO_VEHICLE, Side.CLIENT, data)
             self._submit(Direction.TO_VEHICLE, t, [data], False)
@@ -245,6 +283,8 @@ class Link:
                 else:
                     add_frame(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
                     batch.append(data)
+                    if self.watch_stamps and data[0] == 0xFD and data[7] == _SYSTEM_TIME and not data[8] and not data[9]:
+                        self.marker_ms = _stamp_ms(_SYSTEM_TIME, data)
             sent += self._to_client(batch)
         return sent
 

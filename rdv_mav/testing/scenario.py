@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from rdv_mav.config.scenario import Scenario, apply_overrides, read_toml_file
+from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.scenarios import toml_out
 from rdv_mav.scenarios.load import expand_and_parse
 from sim.config import SitlConfig, parse_sitl
@@ -36,6 +37,8 @@ _BASE: dict[str, Any] = {
         "autopilot": "px4", "hover_thrust_param": 0.5, "ekf_position_ready_s": 0.0, "motor_time_constant_s": 0.05,
         "max_torque_Nm": 2.0, "gcs_port": 0, "tcp_port_base": -1,
         "thrust": {"hover_true": 0.4845},  # PX4's own hover estimate in SIH, not the advertised 0.5 (D44)
+        # lockstep bridges reach their neighbours through the SITL's radio (as ``rdv-mav swarm --clock lockstep``)
+        "radio": {"relay_msgids": [mavlink.MAVLINK_MSG_ID_RDV_NEIGHBOUR_STATE, mavlink.MAVLINK_MSG_ID_RDV_PHASE]},
     },
 }  # fmt: skip
 

@@ -41,6 +41,7 @@ from typing import Any
 
 from rdv_mav.testing.capture import Capture, RecordLog, Side
 from rdv_mav.testing.link import Link
+from rdv_mav.testing.lockstep import Lockstep
 from rdv_mav.testing.observe import Event, EventKind, Observer, TruthSample, sample
 from rdv_mav.testing.ports import HOST, free_udp_block
 from rdv_mav.testing.scenario import Built, build, to_toml
@@ -196,6 +197,8 @@ class Sim:
         self._barrier: _Barrier | None = None
         self._user_ran = True  # lockstep: the user's code ran since the clients' sockets were last read
         self._unsynced = False  # lockstep: something went to a client since the last barrier
+        self._lockstep: Lockstep | None = None  # lockstep with processes as clients (D182)
+        self._jump_s = 0.0  # simulated seconds the release jump added (processes in lockstep)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -245,6 +248,7 @@ class Sim:
         self._started = True
         if self.clock is Clock.LOCKSTEP:
             self._barrier = _Barrier()
+            self._lockstep = Lockstep(links, tick_s=self.tick_s, speed=self.speed, timeout_s=cfg.lockstep_timeout_s)
         else:
             self._thread = threading.Thread(target=self._realtime_loop, name="rdv_mav.testing clock", daemon=True)
             self._thread.start()
@@ -283,6 +287,8 @@ class Sim:
             self.sitl.transport.close()
         if self._barrier is not None:
             self._barrier.close()
+        if self._lockstep is not None:
+            self._lockstep.close()
         if self._workdir is not None:
             shutil.rmtree(self._workdir, ignore_errors=True)
 
@@ -414,14 +420,14 @@ class Sim:
         the simulated seconds that took. Raises :class:`SimTimeout` (an AssertionError) after
         ``timeout_s`` simulated seconds, naming ``what`` (else the predicate) and each vehicle's state."""
         s = self._need()
-        t0 = float(s.t)
+        t0, j0 = float(s.t), self._jump_s
         end = t0 + timeout_s - 1e-9
         while True:
             with self._lock:
                 self._back_to_user()  # the predicate is the user's code: it may read, and send
                 if predicate():
-                    return float(s.t) - t0
-                if s.t >= end:
+                    return float(s.t) - t0 - (self._jump_s - j0)
+                if s.t - (self._jump_s - j0) >= end:
                     break
             if self.clock is Clock.LOCKSTEP:
                 self._tick()
@@ -483,25 +489,50 @@ class Sim:
 
         with self._lock:
             s = self.sitl
+            ls = self._lockstep if self._lockstep is not None and self._lockstep.active else None
+            if ls is not None and not ls.ticking:
+                self._process_release(ls)
             t = s.t
             self._take_in(t)
             self._deliver(t)
-            released = release.release_ready(s.slots, t)
-            for slot in released:
-                if s.t_release is None:
-                    s.t_release = t
-                    s.wall_release = time.perf_counter()
-                log.info("rdv_mav.testing: vehicle %d released at t = %.3f s", slot.index + 1, t)
-            if released:
-                self.observer.tick(s.slots, t)
-            s.burst()
+            if ls is None:
+                released = release.release_ready(s.slots, t)
+                for slot in released:
+                    if s.t_release is None:
+                        s.t_release = t
+                        s.wall_release = time.perf_counter()
+                    log.info("rdv_mav.testing: vehicle %d released at t = %.3f s", slot.index + 1, t)
+                if released:
+                    self.observer.tick(s.slots, t)
+            s.burst(marker=ls is not None and ls.ticking)
             self._deliver(t)
             if self._run_hooks(t):
                 self._take_in(t)
                 self._deliver(t)
+            if ls is not None and ls.ticking:
+                ls.wait(t)  # each process's answer to this tick, read into its link at t
+                self._deliver(t)
             s.physics_step(self.substeps)
             self.observer.tick(s.slots, s.t)  # what the step changed, stamped at its end
             self._cond.notify_all()
+
+    def _process_release(self, ls: Lockstep) -> None:
+        """Processes in lockstep, before the release: ticks on the wall clock; once every vehicle is
+        ready, the clock jumps to ``sitl.lockstep_release_s`` and all are released together (as the
+        SITL's lockstep: what follows repeats from run to run)."""
+        from sim import release
+
+        s = self.sitl
+        ls.pace()
+        if not release.all_ready(s.slots):
+            return
+        t0 = s.t
+        s.jump_to_release_time()
+        self._jump_s += s.t - t0
+        s.release_all()
+        ls.released()
+        self.observer.tick(s.slots, s.t)
+        log.info("rdv_mav.testing: all %d vehicles released together at t = %.3f s (lockstep with processes)", s.sc.n, s.t)
 
     def _run_hooks(self, t: float) -> bool:
         limit = t + 1e-9
@@ -583,6 +614,8 @@ class Sim:
             out.close()
         p = Process(label, proc, path)
         self._processes.append(p)
+        if vehicle is not None and self._lockstep is not None:
+            self._lockstep.watch(vehicle)  # it speaks the lockstep protocol: each tick waits for its answer
         log.info("rdv_mav.testing: started %s (pid %d): %s", label, proc.pid, " ".join(argv))
         return p
 
@@ -597,11 +630,11 @@ class Sim:
             raw = {**b.raw, "bridge": {**b.raw.get("bridge", {}), "neighbour_port_base": nb}}
             raw["sitl"] = {**raw.get("sitl", {}), "offboard_port_base": self._client_port(1)}
             path.write_text(to_toml(raw))
-        return [sys.executable, "-m", "rdv_mav", "bridge", str(path), "--vehicle", str(vehicle), "--clock", "realtime",
+        return [sys.executable, "-m", "rdv_mav", "bridge", str(path), "--vehicle", str(vehicle), "--clock", self.clock.value,
                 "--out", str(self.workdir / f"bridge{vehicle}"), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
 
     def start_bridges(self, *sets: str) -> list[Process]:
-        """An rdv-mav bridge per vehicle (realtime clock only: a bridge paces itself on the wall clock)."""
-        if self.clock is not Clock.REALTIME:
-            raise RuntimeError("start_bridges(): rdv-mav bridges run on the wall clock; use clock='realtime'")
-        return [self.spawn(self.bridge_argv(k, *sets), name=f"bridge{k}") for k in range(1, self.n + 1)]
+        """An rdv-mav bridge per vehicle, on the run's clock: realtime, or lockstep (``--clock
+        lockstep``: each tick waits for every bridge's answer, D182)."""
+        self._need()
+        return [self.spawn(self.bridge_argv(k, *sets), vehicle=k, name=f"bridge{k}") for k in range(1, self.n + 1)]
