@@ -1,16 +1,15 @@
 """The issue's "Done when": the built wheel, installed into a fresh venv, gives a user's test file
 the documented fixtures through its ``pytest11`` entry point, and the file passes.
 
-Offline: the wheel is built from this tree with the test environment's setuptools
-(``pip wheel --no-deps --no-build-isolation``) and installed with ``--no-deps --no-index``. The fresh
-venv gets its third-party dependencies (numpy, scipy, pymavlink, pytest) from this environment
-through a folder of links that leaves out everything of rdv-mav's (its editable install, its
-metadata, ``sim``), so what the user's file imports and the entry point pytest finds can only
-come from the wheel; the user's file checks that too.
-
-Marked slow: building the wheel (with its optional C kernel) and the venv take ~30 s on a loaded
-2-core machine, most of the default run's budget for the kit; ``python -m pytest -m slow
-tests/testing/test_kit_wheel.py`` runs it (offline, nothing fetched).
+Offline and cheap enough for the default run (D183): the wheel is built from a copy of this tree
+with the test environment's setuptools (``pip wheel --no-deps --no-build-isolation --no-index``, the
+optional C kernel included), and this environment's pip installs it into the fresh venv's prefix
+(``pip install --prefix VENV --no-deps --no-index --no-compile``: no second pip to start, no
+bytecode). The fresh venv gets its third-party dependencies (numpy, scipy, pymavlink, pytest) from
+this environment through a folder of links that leaves out everything of rdv-mav's (its editable
+install, its metadata, ``sim``), so what the user's file imports and the entry point pytest finds
+can only come from the wheel; the user's file checks that too. ~10 s on an idle 2-core machine,
+~25 s at a load average of 18.
 """
 
 from __future__ import annotations
@@ -21,8 +20,6 @@ import subprocess
 import sys
 import sysconfig
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -58,7 +55,6 @@ def _run(argv: list[str], **kw) -> subprocess.CompletedProcess:
     return r
 
 
-@pytest.mark.slow
 def test_wheel_in_a_fresh_venv_runs_a_users_test(tmp_path):
     src = tmp_path / "src"  # a copy of what the wheel is built from: the build leaves nothing in the tree
     src.mkdir()
@@ -73,14 +69,18 @@ def test_wheel_in_a_fresh_venv_runs_a_users_test(tmp_path):
     venv = tmp_path / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
     py = venv / "bin" / "python"
-    _run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", "--no-index", str(wheel)])
+    site = Path(_run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).stdout.strip())
+    _run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-index", "--no-compile", "--prefix", str(venv),
+          str(wheel)])  # fmt: skip
+    (dist,) = site.glob("rdv_mav-*.dist-info")  # the wheel's metadata, in the venv
+    assert dist.name == "-".join(wheel.name.split("-")[:2]) + ".dist-info"
+    assert "pytest11" in (dist / "entry_points.txt").read_text()
     deps = tmp_path / "deps"
     deps.mkdir()
     here = Path(sysconfig.get_paths()["purelib"])
     for entry in here.iterdir():
         if not _own(entry.name):
             (deps / entry.name).symlink_to(entry)
-    site = Path(_run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).stdout.strip())
     (site / "zz_test_deps.pth").write_text(f"{deps}\n")  # after the venv's own site-packages: the wheel wins
     user = tmp_path / "user"
     user.mkdir()
