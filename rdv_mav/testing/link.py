@@ -12,9 +12,9 @@ each end (rdv_mav/testing/capture.py).
   handler (``Sitl.handle_datagram``) from ``vehicle_addr``, the peer the SITL is configured with.
 * ``client_sock`` is what the client talks to: the SITL's traffic comes down from it to the client
   port (where a ``udpin:`` client binds) or, once the client has sent something, to the address it
-  last sent from (a ``udpout:`` client). Each MAVLink frame is impaired on its own; the frames
-  delivered at one tick leave in one datagram (a corrupted one alone), as PX4 and ArduPilot pack
-  several messages into one UDP datagram (docs/autopilot-facts.md).
+  last sent from (a ``udpout:`` client). The SITL's tick burst reaches the link in one call; each
+  MAVLink frame of it is impaired on its own and leaves in its own datagram, as PX4 and ArduPilot
+  send one MAVLink packet per UDP datagram (docs/autopilot-facts.md §1.7).
 
 Moves datagrams only when the sim calls :meth:`Link.read_client` and :meth:`Link.deliver` with the
 simulated time: no thread, no wall clock. Delays are rounded up to the sim's tick (a packet is
@@ -122,8 +122,8 @@ class Link:
         self._log = log
         self.client_sock = _udp(host, 0)
         self.link_port: int = self.client_sock.getsockname()[1]
-        # (due, order, direction, entered, packet, alone): ``alone``: not known to be one whole frame (corrupted, or
-        # from the client), never shares a datagram
+        # (due, order, direction, entered, packet, alone): ``alone``: not known to be one whole frame (corrupted,
+        # or from the client): recorded by splitting it
         self._heap: list[tuple[float, int, Direction, float, bytes, bool]] = []
         self._seq = 0
         self.send_errors = 0
@@ -132,7 +132,7 @@ class Link:
         self.watch_stamps = False
         self.marker_ms: int | None = None
         self.answered_ms: int | None = None
-        self.datagrams_down = 0  # datagrams sent to the client (the frames of one delivery pass share one)
+        self.datagrams_down = 0  # datagrams sent to the client (one per frame)
         self.lost_in_flight = 0  # deliveries dropped by a partition() that began while they were on the link
         self._ch = {d: _Channel(self._channel(IDEAL, d, 0)) for d in Direction}
 
@@ -262,41 +262,31 @@ class Link:
 
     def deliver(self, t: float, to_vehicle: Callable[[bytes, Addr], object]) -> int:
         """Deliver everything due by ``t``: up to ``to_vehicle(data, vehicle_addr)`` (which may send
-        answers: due now, they go out too), down to the client, the frames of one pass in one
-        datagram; the number of datagrams sent to the client."""
+        answers: due now, they go out too), down to the client, each frame its own datagram (as PX4
+        and ArduPilot send them, autopilot-facts §1.7); the number of datagrams sent to the client."""
         heap = self._heap
         limit = t + 1e-9
         sent = 0
         add, add_frame = self._log.add, self._log.add_frame
         while heap and heap[0][0] <= limit:
-            batch: list[bytes] = []
-            while heap and heap[0][0] <= limit:
-                _, _, d, t_in, data, alone = heapq.heappop(heap)
-                if d is Direction.TO_VEHICLE:
-                    add(t, self.vehicle, d, Side.VEHICLE, data, t - t_in)
-                    to_vehicle(data, self.vehicle_addr)
-                    continue
-                if alone:  # corrupted, or not one whole frame: its own datagram, split as it comes
-                    add(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
-                    sent += self._to_client(batch) + self._to_client([data])
-                    batch = []
-                else:
-                    add_frame(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
-                    batch.append(data)
-                    if self.watch_stamps and data[0] == 0xFD and data[7] == _SYSTEM_TIME and not data[8] and not data[9]:
-                        self.marker_ms = _stamp_ms(_SYSTEM_TIME, data)
-            sent += self._to_client(batch)
+            _, _, d, t_in, data, alone = heapq.heappop(heap)
+            if d is Direction.TO_VEHICLE:
+                add(t, self.vehicle, d, Side.VEHICLE, data, t - t_in)
+                to_vehicle(data, self.vehicle_addr)
+                continue
+            if alone:  # corrupted, or not one whole frame: split as it comes
+                add(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
+            else:
+                add_frame(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
+                if self.watch_stamps and data[0] == 0xFD and data[7] == _SYSTEM_TIME and not data[8] and not data[9]:
+                    self.marker_ms = _stamp_ms(_SYSTEM_TIME, data)
+            try:
+                self.client_sock.sendto(data, self.client_addr)
+            except OSError:
+                self.send_errors += 1  # a client that is not listening (yet): the datagram is gone, as on a real link
+            self.datagrams_down += 1
+            sent += 1
         return sent
-
-    def _to_client(self, frames: list[bytes]) -> int:
-        if not frames:
-            return 0
-        try:
-            self.client_sock.sendto(frames[0] if len(frames) == 1 else b"".join(frames), self.client_addr)
-        except OSError:
-            self.send_errors += 1  # a client that is not listening (yet): the datagram is gone, as on a real link
-        self.datagrams_down += 1
-        return 1
 
     def pending(self) -> int:
         return len(self._heap)

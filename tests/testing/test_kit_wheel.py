@@ -4,8 +4,9 @@ the documented fixtures through its ``pytest11`` entry point, and the file passe
 Offline and cheap enough for the default run (D183): the wheel is built from a copy of this tree
 with the test environment's setuptools (``pip wheel --no-deps --no-build-isolation --no-index``, the
 optional C kernel included), and this environment's pip installs it into the fresh venv's prefix
-(``pip install --prefix VENV --no-deps --no-index --no-compile``: no second pip to start, no
-bytecode). The fresh venv gets its third-party dependencies (numpy, scipy, pymavlink, pytest) from
+(``pip install --prefix VENV --ignore-installed --no-deps --no-index --no-compile``: no second pip
+to start, no bytecode; ``--ignore-installed`` so that pip leaves this environment's own rdv-mav
+alone, which it would otherwise uninstall first). The fresh venv gets its third-party dependencies (numpy, scipy, pymavlink, pytest) from
 this environment through a folder of links that leaves out everything of rdv-mav's (its editable
 install, its metadata, ``sim``), so what the user's file imports and the entry point pytest finds
 can only come from the wheel; the user's file checks that too. ~10 s on an idle 2-core machine,
@@ -70,8 +71,10 @@ def test_wheel_in_a_fresh_venv_runs_a_users_test(tmp_path):
     _run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
     py = venv / "bin" / "python"
     site = Path(_run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).stdout.strip())
-    _run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-index", "--no-compile", "--prefix", str(venv),
-          str(wheel)])  # fmt: skip
+    # --ignore-installed: pip must not uninstall this environment's own (editable) rdv-mav on the way
+    _run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-index", "--no-compile", "--ignore-installed",
+          "--no-warn-script-location", "--prefix", str(venv), str(wheel)])  # fmt: skip
+    assert (ROOT / "rdv_mav").is_dir() and _run([sys.executable, "-c", "import rdv_mav"], cwd=tmp_path)  # still ours
     (dist,) = site.glob("rdv_mav-*.dist-info")  # the wheel's metadata, in the venv
     assert dist.name == "-".join(wheel.name.split("-")[:2]) + ".dist-info"
     assert "pytest11" in (dist / "entry_points.txt").read_text()
