@@ -14,7 +14,7 @@ each end (rdv_mav/testing/capture.py).
   port (where a ``udpin:`` client binds) or, once the client has sent something, to the address it
   last sent from (a ``udpout:`` client). The SITL's tick burst reaches the link in one call; each
   MAVLink frame of it is impaired on its own and leaves in its own datagram, as PX4 and ArduPilot
-  send one MAVLink packet per UDP datagram (docs/autopilot-facts.md §1.7).
+  send one MAVLink packet per UDP datagram (docs/autopilot-facts.md §1.6).
 
 Moves datagrams only when the sim calls :meth:`Link.read_client` and :meth:`Link.deliver` with the
 simulated time: no thread, no wall clock. Delays are rounded up to the sim's tick (a packet is
@@ -263,7 +263,7 @@ class Link:
     def deliver(self, t: float, to_vehicle: Callable[[bytes, Addr], object]) -> int:
         """Deliver everything due by ``t``: up to ``to_vehicle(data, vehicle_addr)`` (which may send
         answers: due now, they go out too), down to the client, each frame its own datagram (as PX4
-        and ArduPilot send them, autopilot-facts §1.7); the number of datagrams sent to the client."""
+        and ArduPilot send them, autopilot-facts §1.6); the number of datagrams sent to the client."""
         heap = self._heap
         limit = t + 1e-9
         sent = 0

@@ -1,5 +1,5 @@
 """What the kit's links send a client: each MAVLink frame in its own UDP datagram, as PX4 and
-ArduPilot send them (autopilot-facts §1.7; the SITL hands the link its whole tick burst in-process,
+ArduPilot send them (autopilot-facts §1.6; the SITL hands the link its whole tick burst in-process,
 D180), impaired frame by frame; a pymavlink ``udpin`` client reads every one, in order."""
 
 from __future__ import annotations
