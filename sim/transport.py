@@ -225,28 +225,37 @@ class LoopbackTransport:
 class DirectTransport:
     """In-process transport for a driver that owns every vehicle's offboard peer and feeds the SITL
     through ``handle_datagram`` itself (the testing kit, D180): what vehicle ``i`` sends to its
-    offboard peer ``peers[i]`` goes to ``deliver(i, data)``; there is no other peer (a send to any
-    other address is counted in ``tx_errors``), and ``poll`` has nothing."""
+    offboard peer ``peers[i]`` goes to ``deliver(i, data)`` in the same call. Anything else goes
+    through ``other`` (a :class:`UdpTransport` on the SITL's own ports, so another peer, e.g. a
+    ground station, can still talk to it), counted in ``sent_other``; without ``other`` it is a
+    ``tx_error``. ``poll`` reads ``other``."""
 
-    def __init__(self, peers: list[Addr], deliver: Callable[[int, bytes], None]) -> None:
+    def __init__(self, peers: list[Addr], deliver: Callable[[int, bytes], None], other: UdpTransport | None = None) -> None:
         self.peers = peers
         self.deliver = deliver
+        self.other = other
+        self.sent_other = 0
         self.tx_errors = [0] * len(peers)
 
     def open(self) -> None:
-        pass
+        if self.other is not None:
+            self.other.open()
 
     def send(self, i: int, data: bytes, addr: Addr, gcs: bool = False) -> None:
         if addr == self.peers[i]:
             self.deliver(i, data)
+        elif self.other is not None:
+            self.sent_other += 1
+            self.other.send(i, data, addr, gcs)
         else:
             self.tx_errors[i] += 1
 
     def poll(self, timeout: float) -> list[tuple[int, bytes, Addr]]:
-        return []
+        return self.other.poll(timeout) if self.other is not None else []
 
     def bound_port(self, kind: str, i: int) -> int:
-        return 0
+        return self.other.bound_port(kind, i) if self.other is not None else 0
 
     def close(self) -> None:
-        pass
+        if self.other is not None:
+            self.other.close()

@@ -2,21 +2,24 @@
 
 Owns the run's life (free ports, start, close of every socket, thread and process it opened), the
 clock that drives the SITL through its public seams (``handle_datagram``, ``physics_step``,
-``radio_deliver``, ``telemetry_due``; docs/sitl.md) and the user's hooks on simulated time. The
-SITL's jobs, the link model, the records and the observations live in their own modules; this one
-only calls them in order, once per control tick:
+``burst``; docs/sitl.md) and the user's hooks on simulated time. The SITL's end of each link is
+in-process (``sim.transport.DirectTransport``, D180); the client's end is a real UDP socket. The
+SITL's jobs, the link model, the records, the observations and the lockstep protocol with processes
+(rdv_mav/testing/lockstep.py) live in their own modules; this one only calls them in order, once
+per control tick:
 
-1. what arrived (through the links) reaches the SITL, which answers;
+1. what the clients sent enters their links; what is due crosses them (the SITL answers at once);
 2. vehicles that are armed and in OFFBOARD/GUIDED are released (the frozen start ends);
-3. the telemetry and radio deliveries due now; events and ground truth sampled;
-4. that traffic crosses the links to the clients; the hooks due now run (the user's code);
-5. what the hooks sent crosses the links to the SITL; physics advances one tick.
+3. the radio deliveries and telemetry due now (one burst per vehicle) cross the links to the clients;
+4. the hooks due now run (the user's code); what they sent crosses the links to the SITL;
+5. processes in lockstep: their answers to this tick are waited for; physics advances one tick.
 
 Clocks: ``"lockstep"`` (default): nothing moves unless the test calls :meth:`Sim.advance` or
-:meth:`Sim.run_until`, which run ticks as fast as the machine allows; every datagram on 127.0.0.1
-is waited for (a barrier datagram after each exchange), so the same test and seed give the same
-result however loaded the machine is. ``"realtime"``: a thread runs the ticks paced by the wall
-clock times ``speed``, for clients that run on their own (MAVSDK, processes, rdv-mav bridges).
+:meth:`Sim.run_until`, which run ticks as fast as the machine allows; before the user's code runs
+and after it sent, a barrier datagram makes sure every datagram on 127.0.0.1 has arrived, so the
+same test and seed give the same result however loaded the machine is. ``"realtime"``: a thread
+runs the ticks paced by the wall clock times ``speed``, for clients that run on their own (MAVSDK,
+processes, rdv-mav bridges).
 """
 
 from __future__ import annotations
@@ -199,6 +202,7 @@ class Sim:
         self._unsynced = False  # lockstep: something went to a client since the last barrier
         self._lockstep: Lockstep | None = None  # lockstep with processes as clients (D182)
         self._jump_s = 0.0  # simulated seconds the release jump added (processes in lockstep)
+        self._sent_other = 0  # the SITL's sends to peers on its own port, at the last barrier
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -213,26 +217,35 @@ class Sim:
         if self._started:
             return self
         from sim.server import Sitl
-        from sim.transport import DirectTransport
+        from sim.transport import DirectTransport, TransportError, UdpTransport
 
-        n = self._vehicle_count()
-        base = free_udp_block(3 * n)  # the SITL's ports (unbound: its end is in-process), its peers', the clients'
-        b = build(**self._args, bind_port_base=base, offboard_port_base=base + n)
-        sc, cfg = b.scenario, b.sitl
-        peers = [(cfg.host, cfg.offboard_port_base + i) for i in range(sc.n)]
-        links: list[Link] = []
-        try:
-            for i in range(sc.n):
-                links.append(Link(i + 1, cfg.host, base + 2 * n + i, peers[i], seed=sc.seed,
-                                  tick_s=sc.controller.period_s, log=self.log, lock=self._lock))  # fmt: skip
-        except RuntimeError:
-            for lk in links:
-                lk.close()
-            raise
-        transport = DirectTransport(peers, lambda i, data: links[i].from_vehicle(data))
+        last: Exception | None = None
+        for _ in range(5):  # a port taken between the check and the bind: another block
+            n = self._vehicle_count()
+            base = free_udp_block(3 * n)  # the SITL's own ports (other peers), its offboard peers' (in-process), the clients'
+            b = build(**self._args, bind_port_base=base, offboard_port_base=base + n)
+            sc, cfg = b.scenario, b.sitl
+            peers = [(cfg.host, cfg.offboard_port_base + i) for i in range(sc.n)]
+            links: list[Link] = []
+            other = UdpTransport(cfg.host, [cfg.bind_port_base + i for i in range(sc.n)])
+            transport = DirectTransport(peers, self._from_vehicle, other)
+            try:
+                transport.open()
+                for i in range(sc.n):
+                    links.append(Link(i + 1, cfg.host, base + 2 * n + i, peers[i], seed=sc.seed,
+                                      tick_s=sc.controller.period_s, log=self.log, lock=self._lock))  # fmt: skip
+            except (TransportError, RuntimeError) as e:
+                last = e
+                transport.close()
+                for lk in links:
+                    lk.close()
+                continue
+            break
+        else:
+            raise RuntimeError(f"rdv_mav.testing: could not bind the run's ports: {last}")
         self.built = b
-        self._handlers = [functools.partial(self._to_vehicle, i) for i in range(sc.n)]
         self._links = links
+        self._handlers = [functools.partial(self._to_vehicle, i) for i in range(sc.n)]
         sitl_log = logging.getLogger("rdv_mav.testing.sitl")
         self.sitl = s = Sitl(sc, cfg, clock="lockstep", seed=sc.seed, transport=transport, log=sitl_log.info)
         self.substeps = s.substeps
@@ -464,6 +477,9 @@ class Sim:
             self._user_ran = False
         for lk in self._links:
             lk.read_client(t)
+        s = self.sitl
+        for i, data, addr in s.transport.poll(0.0):  # another peer on the SITL's own port (not through a link)
+            s.handle_datagram(i, data, addr)
 
     def _deliver(self, t: float) -> None:
         """Every delivery due at ``t``, both ways (the SITL answers at once; its answers due now too)."""
@@ -475,11 +491,18 @@ class Sim:
         self._to_user()
         self._user_ran = True
 
+    def _from_vehicle(self, i: int, data: bytes) -> None:
+        self._links[i].from_vehicle(data)
+
     def _to_vehicle(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
         self.sitl.handle_datagram(i, data, addr)
 
     def _to_user(self) -> None:
         """Before the user's code runs: everything sent to the clients is in their sockets."""
+        tr = self.sitl.transport
+        if tr.sent_other != self._sent_other:  # the SITL sent to another peer on its own port
+            self._sent_other = tr.sent_other
+            self._unsynced = True
         if self._unsynced and self._barrier is not None:
             self._barrier.sync()
             self._unsynced = False
@@ -597,7 +620,8 @@ class Sim:
               env: dict[str, str] | None = None, cwd: str | Path | None = None) -> Process:  # fmt: skip
         """Start a process (stopped at close, output in its log). With ``vehicle``, each argument
         may name ``{url}``, ``{udpout_url}``, ``{mavsdk_url}``, ``{port}``, ``{sysid}``, ``{vehicle}``
-        of that vehicle's endpoint. A process runs on the wall clock: use ``clock="realtime"``."""
+        of that vehicle's endpoint. A process runs on the wall clock: use ``clock="realtime"``, or, in
+        lockstep, a process per vehicle that speaks the SITL's lockstep protocol (D182)."""
         self._need()
         if vehicle is not None:
             ep = self.endpoint(vehicle)
