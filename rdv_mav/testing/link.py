@@ -1,22 +1,24 @@
 """One vehicle's impaired link between the user's client and the SITL, on simulated time.
 
-Owns two loopback UDP sockets per vehicle and the impairment channels between them (the model of
+Owns the client's loopback UDP socket, the impairment channels of both directions (the model of
 ``rdv-mav link``, rdv_mav/link/impairment.py, seeded from the run seed and the vehicle, so a
 lockstep test repeats exactly), the deliveries waiting on the link, the changes a test makes while
 it runs (:meth:`Link.set`, :meth:`Link.partition`, :meth:`Link.clear`, under the sim's lock so that
-in realtime a change never lands in the middle of a tick) and the records of what
-entered and left each end (rdv_mav/testing/capture.py).
+in realtime a change never lands in the middle of a tick) and the records of what entered and left
+each end (rdv_mav/testing/capture.py).
 
-* ``vehicle_sock`` is bound where the SITL sends vehicle ``i``'s offboard link
-  (``sitl.offboard_port_base + i``); what the client sends up leaves from it, so the SITL sees one
-  steady peer.
+* The SITL's end is in-process (D180): the SITL's transport hands what it sends to vehicle ``i``'s
+  offboard peer to :meth:`Link.from_vehicle`, and what reaches the vehicle goes to the sim's
+  handler (``Sitl.handle_datagram``) from ``vehicle_addr``, the peer the SITL is configured with.
 * ``client_sock`` is what the client talks to: the SITL's traffic comes down from it to the client
   port (where a ``udpin:`` client binds) or, once the client has sent something, to the address it
-  last sent from (a ``udpout:`` client).
+  last sent from (a ``udpout:`` client). The SITL's tick burst reaches the link in one call; each
+  MAVLink frame of it is impaired on its own and leaves in its own datagram, as PX4 and ArduPilot
+  send one MAVLink packet per UDP datagram (docs/autopilot-facts.md §1.6).
 
-Moves datagrams only when the sim calls :meth:`Link.pump` with the simulated time: no thread, no
-wall clock. Delays are rounded up to the sim's tick (a packet is delivered at the first tick at or
-after its time).
+Moves datagrams only when the sim calls :meth:`Link.read_client` and :meth:`Link.deliver` with the
+simulated time: no thread, no wall clock. Delays are rounded up to the sim's tick (a packet is
+delivered at the first tick at or after its time).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 import functools
 import heapq
 import socket
+import struct
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -38,12 +41,29 @@ from rdv_mav.link.impairment import (
     derive_seed,
 )
 from rdv_mav.link.proxy import tune_socket
-from rdv_mav.testing.capture import Direction, RecordLog, Side
+from rdv_mav.testing.capture import Direction, RecordLog, Side, split_frames
 
 Addr = tuple[str, int]
 DEFAULT_BURST_LENGTH = 4.0  # packets: mean length of a loss burst when set(burst_loss=...) names none
 _DIRS = {"both": (Direction.TO_VEHICLE, Direction.FROM_VEHICLE), "up": (Direction.TO_VEHICLE,),
          "down": (Direction.FROM_VEHICLE,)}  # fmt: skip
+
+
+_SYSTEM_TIME, _SET_ATTITUDE_TARGET, _SET_ACTUATOR_CONTROL_TARGET = 2, 82, 139
+_SETPOINT_IDS = (_SET_ATTITUDE_TARGET, _SET_ACTUATOR_CONTROL_TARGET)
+_U32, _U64 = struct.Struct("<I"), struct.Struct("<Q")
+
+
+def _stamp_ms(msgid: int, frame: bytes) -> int:
+    """The time_boot_ms a SYSTEM_TIME or setpoint frame carries (the lockstep protocol's stamps,
+    docs/sitl.md): SYSTEM_TIME.time_boot_ms, SET_ATTITUDE_TARGET.time_boot_ms,
+    SET_ACTUATOR_CONTROL_TARGET.time_usec // 1000 (MAVLink 2 drops a payload's trailing zeros)."""
+    p = frame[10 : 10 + frame[1]].ljust(12, b"\0")
+    if msgid == _SYSTEM_TIME:  # time_unix_usec (uint64), time_boot_ms (uint32)
+        return int(_U32.unpack_from(p, 8)[0])
+    if msgid == _SET_ACTUATOR_CONTROL_TARGET:
+        return int(_U64.unpack_from(p, 0)[0]) // 1000
+    return int(_U32.unpack_from(p, 0)[0])
 
 
 def _udp(host: str, port: int) -> socket.socket:
@@ -90,26 +110,29 @@ def _locked(fn: _F) -> _F:
 class Link:
     """Vehicle ``vehicle`` (1-based)'s link; see the module docstring."""
 
-    def __init__(self, vehicle: int, host: str, vehicle_port: int, client_port: int, sitl_addr: Addr, *, seed: int,
+    def __init__(self, vehicle: int, host: str, client_port: int, vehicle_addr: Addr, *, seed: int,
                  tick_s: float, log: RecordLog, lock: threading.RLock | None = None) -> None:  # fmt: skip
         self.vehicle = vehicle
         self._lock = lock if lock is not None else threading.RLock()  # the sim's: a change never lands mid-tick
         self.host = host
         self.seed = seed
         self.tick_s = tick_s
-        self.sitl_addr = sitl_addr
+        self.vehicle_addr = vehicle_addr  # the SITL's offboard peer: what reaches the vehicle comes from here
         self.client_addr: Addr = (host, client_port)
         self._log = log
-        self.vehicle_sock = _udp(host, vehicle_port)
-        try:
-            self.client_sock = _udp(host, 0)
-        except RuntimeError:
-            self.vehicle_sock.close()
-            raise
+        self.client_sock = _udp(host, 0)
         self.link_port: int = self.client_sock.getsockname()[1]
-        self._heap: list[tuple[float, int, Direction, float, bytes]] = []
+        # (due, order, direction, entered, packet, alone): ``alone``: not known to be one whole frame (corrupted,
+        # or from the client): recorded by splitting it
+        self._heap: list[tuple[float, int, Direction, float, bytes, bool]] = []
         self._seq = 0
         self.send_errors = 0
+        # lockstep with a process as the client (D182): the newest tick marker delivered to it, the
+        # newest setpoint stamp it sent (time_boot_ms); kept only when ``watch_stamps``
+        self.watch_stamps = False
+        self.marker_ms: int | None = None
+        self.answered_ms: int | None = None
+        self.datagrams_down = 0  # datagrams sent to the client (one per frame)
         self.lost_in_flight = 0  # deliveries dropped by a partition() that began while they were on the link
         self._ch = {d: _Channel(self._channel(IDEAL, d, 0)) for d in Direction}
 
@@ -189,55 +212,85 @@ class Link:
         return self._ch[_DIRS[direction][0]].counters()
 
     # --- moving datagrams ---------------------------------------------------------------------------
-    def pump(self, t: float) -> int:
-        """Read both sockets (packets enter the link at ``t``), deliver everything due by ``t``;
-        the number of datagrams read or sent."""
-        moved = self._read(self.client_sock, Direction.TO_VEHICLE, t) + self._read(self.vehicle_sock, Direction.FROM_VEHICLE, t)
-        heap = self._heap
-        limit = t + 1e-9
-        while heap and heap[0][0] <= limit:
-            _, _, d, t_in, data = heapq.heappop(heap)
-            self._deliver(d, data, t, t - t_in)
-            moved += 1
-        return moved
+    def from_vehicle(self, data: bytes) -> None:
+        """A datagram the SITL sends toward the client, now (the log's time): recorded at the
+        vehicle's end; each of its MAVLink frames enters the link on its own."""
+        t = self._log.now()
+        frames = self._log.add(t, self.vehicle, Direction.FROM_VEHICLE, Side.VEHICLE, data)
+        whole = sum(map(len, frames)) == len(data)
+        self._submit(Direction.FROM_VEHICLE, t, frames if whole else [data], whole)
 
-    def _read(self, sock: socket.socket, d: Direction, t: float) -> int:
-        n = 0
-        add = self._log.add
+    def read_client(self, t: float) -> int:
+        """Everything the client has sent enters the link at ``t``; the number of datagrams."""
+        got = self.recv_client()
+        self.enter(t, got)
+        return len(got)
+
+    def recv_client(self) -> list[tuple[bytes, Addr]]:
+        """The datagrams waiting at the client's end (not yet on the link: :meth:`enter` them); with
+        ``watch_stamps``, ``answered_ms`` follows the setpoints among them."""
+        out: list[tuple[bytes, Addr]] = []
+        sock = self.client_sock
         while True:
             try:
                 data, addr = sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
-                return n
+                return out
             except OSError:
                 continue  # an ICMP error from an earlier send (nobody listening yet): not a datagram
-            n += 1
-            if d is Direction.TO_VEHICLE:
-                self.client_addr = addr[:2]
-                add(t, self.vehicle, d, Side.CLIENT, data)
-            else:
-                if addr[:2] != self.sitl_addr:
-                    continue  # not the SITL's vehicle socket
-                add(t, self.vehicle, d, Side.VEHICLE, data)
-            for t_d, pkt in self._ch[d].channel.submit(t, data):
-                self._seq += 1
-                heapq.heappush(self._heap, (t_d, self._seq, d, t, pkt))
+            out.append((data, addr))
+            if self.watch_stamps:
+                for f in split_frames(data):
+                    if f[0] in _SETPOINT_IDS and f[4][0] == 0xFD:
+                        self.answered_ms = _stamp_ms(f[0], f[4])
 
-    def _deliver(self, d: Direction, data: bytes, t: float, latency_s: float) -> None:
-        if d is Direction.TO_VEHICLE:
-            sock, to, side = self.vehicle_sock, self.sitl_addr, Side.VEHICLE
-        else:
-            sock, to, side = self.client_sock, self.client_addr, Side.CLIENT
-        self._log.add(t, self.vehicle, d, side, data, latency_s)
-        try:
-            sock.sendto(data, to)
-        except OSError:
-            self.send_errors += 1  # a client that is not listening (yet): the datagram is gone, as on a real link
+    def enter(self, t: float, datagrams: list[tuple[bytes, Addr]]) -> None:
+        """Datagrams from the client enter the link at ``t``, in order."""
+        for data, addr in datagrams:
+            self.client_addr = addr[:2]
+            self._log.add(t, self.vehicle, Direction.TO_VEHICLE, Side.CLIENT, data)
+            self._submit(Direction.TO_VEHICLE, t, [data], False)
+
+    def _submit(self, d: Direction, t: float, packets: list[bytes], frames: bool) -> None:
+        """``packets`` onto the link; ``frames``: each is one whole frame (unless the link corrupts it)."""
+        submit = self._ch[d].channel.submit
+        heap = self._heap
+        for p in packets:
+            for t_d, pkt in submit(t, p):
+                self._seq += 1
+                heapq.heappush(heap, (t_d, self._seq, d, t, pkt, not (frames and pkt is p)))
+
+    def deliver(self, t: float, to_vehicle: Callable[[bytes, Addr], object]) -> int:
+        """Deliver everything due by ``t``: up to ``to_vehicle(data, vehicle_addr)`` (which may send
+        answers: due now, they go out too), down to the client, each frame its own datagram (as PX4
+        and ArduPilot send them, autopilot-facts §1.6); the number of datagrams sent to the client."""
+        heap = self._heap
+        limit = t + 1e-9
+        sent = 0
+        add, add_frame = self._log.add, self._log.add_frame
+        while heap and heap[0][0] <= limit:
+            _, _, d, t_in, data, alone = heapq.heappop(heap)
+            if d is Direction.TO_VEHICLE:
+                add(t, self.vehicle, d, Side.VEHICLE, data, t - t_in)
+                to_vehicle(data, self.vehicle_addr)
+                continue
+            if alone:  # corrupted, or not one whole frame: split as it comes
+                add(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
+            else:
+                add_frame(t, self.vehicle, d, Side.CLIENT, data, t - t_in)
+                if self.watch_stamps and data[0] == 0xFD and data[7] == _SYSTEM_TIME and not data[8] and not data[9]:
+                    self.marker_ms = _stamp_ms(_SYSTEM_TIME, data)
+            try:
+                self.client_sock.sendto(data, self.client_addr)
+            except OSError:
+                self.send_errors += 1  # a client that is not listening (yet): the datagram is gone, as on a real link
+            self.datagrams_down += 1
+            sent += 1
+        return sent
 
     def pending(self) -> int:
         return len(self._heap)
 
     def close(self) -> None:
-        for s in (self.vehicle_sock, self.client_sock):
-            s.close()
+        self.client_sock.close()
         self._heap.clear()

@@ -2,25 +2,29 @@
 
 Owns the run's life (free ports, start, close of every socket, thread and process it opened), the
 clock that drives the SITL through its public seams (``handle_datagram``, ``physics_step``,
-``radio_deliver``, ``telemetry_due``; docs/sitl.md) and the user's hooks on simulated time. The
-SITL's jobs, the link model, the records and the observations live in their own modules; this one
-only calls them in order, once per control tick:
+``burst``; docs/sitl.md) and the user's hooks on simulated time. The SITL's end of each link is
+in-process (``sim.transport.DirectTransport``, D180); the client's end is a real UDP socket. The
+SITL's jobs, the link model, the records, the observations and the lockstep protocol with processes
+(rdv_mav/testing/lockstep.py) live in their own modules; this one only calls them in order, once
+per control tick:
 
-1. what arrived (through the links) reaches the SITL, which answers;
+1. what the clients sent enters their links; what is due crosses them (the SITL answers at once);
 2. vehicles that are armed and in OFFBOARD/GUIDED are released (the frozen start ends);
-3. the telemetry and radio deliveries due now; events and ground truth sampled;
-4. that traffic crosses the links to the clients; the hooks due now run (the user's code);
-5. what the hooks sent crosses the links to the SITL; physics advances one tick.
+3. the radio deliveries and telemetry due now (one burst per vehicle) cross the links to the clients;
+4. the hooks due now run (the user's code); what they sent crosses the links to the SITL;
+5. processes in lockstep: their answers to this tick are waited for; physics advances one tick.
 
 Clocks: ``"lockstep"`` (default): nothing moves unless the test calls :meth:`Sim.advance` or
-:meth:`Sim.run_until`, which run ticks as fast as the machine allows; every datagram on 127.0.0.1
-is waited for (a barrier datagram after each exchange), so the same test and seed give the same
-result however loaded the machine is. ``"realtime"``: a thread runs the ticks paced by the wall
-clock times ``speed``, for clients that run on their own (MAVSDK, processes, rdv-mav bridges).
+:meth:`Sim.run_until`, which run ticks as fast as the machine allows; before the user's code runs
+and after it sent, a barrier datagram makes sure every datagram on 127.0.0.1 has arrived, so the
+same test and seed give the same result however loaded the machine is. ``"realtime"``: a thread
+runs the ticks paced by the wall clock times ``speed``, for clients that run on their own (MAVSDK,
+processes, rdv-mav bridges).
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -40,6 +44,7 @@ from typing import Any
 
 from rdv_mav.testing.capture import Capture, RecordLog, Side
 from rdv_mav.testing.link import Link
+from rdv_mav.testing.lockstep import Lockstep
 from rdv_mav.testing.observe import Event, EventKind, Observer, TruthSample, sample
 from rdv_mav.testing.ports import HOST, free_udp_block
 from rdv_mav.testing.scenario import Built, build, to_toml
@@ -193,6 +198,11 @@ class Sim:
         self._processes: list[Process] = []
         self._conns: list[Any] = []
         self._barrier: _Barrier | None = None
+        self._user_ran = True  # lockstep: the user's code ran since the clients' sockets were last read
+        self._unsynced = False  # lockstep: something went to a client since the last barrier
+        self._lockstep: Lockstep | None = None  # lockstep with processes as clients (D182)
+        self._jump_s = 0.0  # simulated seconds the release jump added (processes in lockstep)
+        self._sent_other = 0  # the SITL's sends to peers on its own port, at the last barrier
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -207,21 +217,22 @@ class Sim:
         if self._started:
             return self
         from sim.server import Sitl
-        from sim.transport import TransportError, UdpTransport
+        from sim.transport import DirectTransport, TransportError, UdpTransport
 
         last: Exception | None = None
         for _ in range(5):  # a port taken between the check and the bind: another block
             n = self._vehicle_count()
-            base = free_udp_block(3 * n)
+            base = free_udp_block(3 * n)  # the SITL's own ports (other peers), its offboard peers' (in-process), the clients'
             b = build(**self._args, bind_port_base=base, offboard_port_base=base + n)
             sc, cfg = b.scenario, b.sitl
-            transport = UdpTransport(cfg.host, [cfg.bind_port_base + i for i in range(sc.n)])
+            peers = [(cfg.host, cfg.offboard_port_base + i) for i in range(sc.n)]
             links: list[Link] = []
+            other = UdpTransport(cfg.host, [cfg.bind_port_base + i for i in range(sc.n)])
+            transport = DirectTransport(peers, self._from_vehicle, other)
             try:
                 transport.open()
                 for i in range(sc.n):
-                    links.append(Link(i + 1, cfg.host, cfg.offboard_port_base + i, base + 2 * n + i,
-                                      (cfg.host, cfg.bind_port_base + i), seed=sc.seed,
+                    links.append(Link(i + 1, cfg.host, base + 2 * n + i, peers[i], seed=sc.seed,
                                       tick_s=sc.controller.period_s, log=self.log, lock=self._lock))  # fmt: skip
             except (TransportError, RuntimeError) as e:
                 last = e
@@ -234,6 +245,7 @@ class Sim:
             raise RuntimeError(f"rdv_mav.testing: could not bind the run's ports: {last}")
         self.built = b
         self._links = links
+        self._handlers = [functools.partial(self._to_vehicle, i) for i in range(sc.n)]
         sitl_log = logging.getLogger("rdv_mav.testing.sitl")
         self.sitl = s = Sitl(sc, cfg, clock="lockstep", seed=sc.seed, transport=transport, log=sitl_log.info)
         self.substeps = s.substeps
@@ -249,6 +261,7 @@ class Sim:
         self._started = True
         if self.clock is Clock.LOCKSTEP:
             self._barrier = _Barrier()
+            self._lockstep = Lockstep(links, tick_s=self.tick_s, speed=self.speed, timeout_s=cfg.lockstep_timeout_s)
         else:
             self._thread = threading.Thread(target=self._realtime_loop, name="rdv_mav.testing clock", daemon=True)
             self._thread.start()
@@ -287,6 +300,8 @@ class Sim:
             self.sitl.transport.close()
         if self._barrier is not None:
             self._barrier.close()
+        if self._lockstep is not None:
+            self._lockstep.close()
         if self._workdir is not None:
             shutil.rmtree(self._workdir, ignore_errors=True)
 
@@ -404,6 +419,7 @@ class Sim:
         if self.clock is Clock.LOCKSTEP:
             for _ in range(ticks):
                 self._tick()
+            self._back_to_user()
             return float(s.t)
         target = s.t + ticks * self.tick_s - 1e-9
         with self._cond:
@@ -417,13 +433,14 @@ class Sim:
         the simulated seconds that took. Raises :class:`SimTimeout` (an AssertionError) after
         ``timeout_s`` simulated seconds, naming ``what`` (else the predicate) and each vehicle's state."""
         s = self._need()
-        t0 = float(s.t)
+        t0, j0 = float(s.t), self._jump_s
         end = t0 + timeout_s - 1e-9
         while True:
             with self._lock:
+                self._back_to_user()  # the predicate is the user's code: it may read, and send
                 if predicate():
-                    return float(s.t) - t0
-                if s.t >= end:
+                    return float(s.t) - t0 - (self._jump_s - j0)
+                if s.t - (self._jump_s - j0) >= end:
                     break
             if self.clock is Clock.LOCKSTEP:
                 self._tick()
@@ -447,67 +464,118 @@ class Sim:
         return "\n".join(lines)
 
     # --- the tick ---------------------------------------------------------------------------------------
-    def _exchange(self, t: float) -> None:
-        """Move datagrams between the links and the SITL until none is left on 127.0.0.1: a barrier
-        first (everything sent so far has arrived), then a round of reads; a round that moved
-        something may have sent more (answers, forwards), so another barrier and round follow."""
-        s = self.sitl
-        links = self._links
-        poll = s.transport.poll
-        handle = s.handle_datagram
-        barrier = self._barrier
-        while True:
-            if barrier is not None:
-                barrier.sync()
-            moved = 0
-            for lk in links:
-                moved += lk.pump(t)
-            for i, data, addr in poll(0.0):
-                handle(i, data, addr)
-                moved += 1
-            if not moved:
+    # Lockstep reads the clients' sockets only after the user's code ran (a hook, or the test between
+    # calls), behind a barrier, and puts a barrier between what went to the clients and the user's
+    # code that reads it; the SITL's end of each link is in-process (D180). Realtime reads every tick.
+    def _take_in(self, t: float) -> None:
+        """What the clients sent since the last read enters their links at ``t``."""
+        if self._barrier is not None:
+            if not (self._user_ran or self._processes):
                 return
+            self._barrier.sync()
+            self._unsynced = False
+            self._user_ran = False
+        for lk in self._links:
+            lk.read_client(t)
+        s = self.sitl
+        for i, data, addr in s.transport.poll(0.0):  # another peer on the SITL's own port (not through a link)
+            s.handle_datagram(i, data, addr)
+
+    def _deliver(self, t: float) -> None:
+        """Every delivery due at ``t``, both ways (the SITL answers at once; its answers due now too)."""
+        for lk, handle in zip(self._links, self._handlers):
+            if lk.deliver(t, handle):
+                self._unsynced = True
+
+    def _back_to_user(self) -> None:
+        self._to_user()
+        self._user_ran = True
+
+    def _from_vehicle(self, i: int, data: bytes) -> None:
+        self._links[i].from_vehicle(data)
+
+    def _to_vehicle(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
+        self.sitl.handle_datagram(i, data, addr)
+
+    def _to_user(self) -> None:
+        """Before the user's code runs: everything sent to the clients is in their sockets."""
+        tr = self.sitl.transport
+        if tr.sent_other != self._sent_other:  # the SITL sent to another peer on its own port
+            self._sent_other = tr.sent_other
+            self._unsynced = True
+        if self._unsynced and self._barrier is not None:
+            self._barrier.sync()
+            self._unsynced = False
 
     def _tick(self) -> None:
         from sim import release
 
         with self._lock:
             s = self.sitl
+            ls = self._lockstep if self._lockstep is not None and self._lockstep.active else None
+            if ls is not None and not ls.ticking:
+                self._process_release(ls)
             t = s.t
-            self._exchange(t)
-            released = release.release_ready(s.slots, t)
-            for slot in released:
-                if s.t_release is None:
-                    s.t_release = t
-                    s.wall_release = time.perf_counter()
-                log.info("rdv_mav.testing: vehicle %d released at t = %.3f s", slot.index + 1, t)
-            if released:
-                self.observer.tick(s.slots, t)
-            s.radio_deliver()
-            s.telemetry_due()
-            self._exchange(t)
+            self._take_in(t)
+            self._deliver(t)
+            if ls is None:
+                released = release.release_ready(s.slots, t)
+                for slot in released:
+                    if s.t_release is None:
+                        s.t_release = t
+                        s.wall_release = time.perf_counter()
+                    log.info("rdv_mav.testing: vehicle %d released at t = %.3f s", slot.index + 1, t)
+                if released:
+                    self.observer.tick(s.slots, t)
+            s.burst(marker=ls is not None and ls.ticking)
+            self._deliver(t)
             if self._run_hooks(t):
-                self._exchange(t)
+                self._take_in(t)
+                self._deliver(t)
+            if ls is not None and ls.ticking:
+                ls.wait(t)  # each process's answer to this tick, read into its link at t
+                self._deliver(t)
             s.physics_step(self.substeps)
             self.observer.tick(s.slots, s.t)  # what the step changed, stamped at its end
             self._cond.notify_all()
 
+    def _process_release(self, ls: Lockstep) -> None:
+        """Processes in lockstep, before the release: ticks on the wall clock; once every vehicle is
+        ready, the clock jumps to ``sitl.lockstep_release_s`` and all are released together (as the
+        SITL's lockstep: what follows repeats from run to run)."""
+        from sim import release
+
+        s = self.sitl
+        ls.pace()
+        if not release.all_ready(s.slots):
+            return
+        t0 = s.t
+        s.jump_to_release_time()
+        self._jump_s += s.t - t0
+        s.release_all()
+        ls.released()
+        self.observer.tick(s.slots, s.t)
+        log.info("rdv_mav.testing: all %d vehicles released together at t = %.3f s (lockstep with processes)", s.sc.n, s.t)
+
     def _run_hooks(self, t: float) -> bool:
-        ran = False
         limit = t + 1e-9
-        for h in list(self._hooks):
-            if h.cancelled or h.next_s > limit:
-                continue
+        due = [h for h in self._hooks if not h.cancelled and h.next_s <= limit]
+        if not due:
+            return False
+        self._to_user()
+        for h in due:
+            if h.cancelled:
+                continue  # cancelled by a hook before it this tick
             h.calls += 1
-            ran = True
             if h.period_s is None:
                 h.cancelled = True
             else:
                 while h.next_s <= limit:  # a period shorter than the tick runs once per tick
                     h.next_s += h.period_s
+            self._user_ran = True
             h.fn(t)
         self._hooks = [h for h in self._hooks if not h.cancelled]
-        return ran
+        return True
 
     def _realtime_loop(self) -> None:
         wall0 = time.perf_counter()
@@ -552,7 +620,8 @@ class Sim:
               env: dict[str, str] | None = None, cwd: str | Path | None = None) -> Process:  # fmt: skip
         """Start a process (stopped at close, output in its log). With ``vehicle``, each argument
         may name ``{url}``, ``{udpout_url}``, ``{mavsdk_url}``, ``{port}``, ``{sysid}``, ``{vehicle}``
-        of that vehicle's endpoint. A process runs on the wall clock: use ``clock="realtime"``."""
+        of that vehicle's endpoint. A process runs on the wall clock: use ``clock="realtime"``, or, in
+        lockstep, a process per vehicle that speaks the SITL's lockstep protocol (D182)."""
         self._need()
         if vehicle is not None:
             ep = self.endpoint(vehicle)
@@ -569,6 +638,8 @@ class Sim:
             out.close()
         p = Process(label, proc, path)
         self._processes.append(p)
+        if vehicle is not None and self._lockstep is not None:
+            self._lockstep.watch(vehicle)  # it speaks the lockstep protocol: each tick waits for its answer
         log.info("rdv_mav.testing: started %s (pid %d): %s", label, proc.pid, " ".join(argv))
         return p
 
@@ -583,11 +654,11 @@ class Sim:
             raw = {**b.raw, "bridge": {**b.raw.get("bridge", {}), "neighbour_port_base": nb}}
             raw["sitl"] = {**raw.get("sitl", {}), "offboard_port_base": self._client_port(1)}
             path.write_text(to_toml(raw))
-        return [sys.executable, "-m", "rdv_mav", "bridge", str(path), "--vehicle", str(vehicle), "--clock", "realtime",
+        return [sys.executable, "-m", "rdv_mav", "bridge", str(path), "--vehicle", str(vehicle), "--clock", self.clock.value,
                 "--out", str(self.workdir / f"bridge{vehicle}"), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
 
     def start_bridges(self, *sets: str) -> list[Process]:
-        """An rdv-mav bridge per vehicle (realtime clock only: a bridge paces itself on the wall clock)."""
-        if self.clock is not Clock.REALTIME:
-            raise RuntimeError("start_bridges(): rdv-mav bridges run on the wall clock; use clock='realtime'")
-        return [self.spawn(self.bridge_argv(k, *sets), name=f"bridge{k}") for k in range(1, self.n + 1)]
+        """An rdv-mav bridge per vehicle, on the run's clock: realtime, or lockstep (``--clock
+        lockstep``: each tick waits for every bridge's answer, D182)."""
+        self._need()
+        return [self.spawn(self.bridge_argv(k, *sets), vehicle=k, name=f"bridge{k}") for k in range(1, self.n + 1)]
