@@ -35,14 +35,27 @@ class ExitReason(Enum):
         return self.value.format(**detail)
 
 
-class LandedWatch:
-    """``sitl.end_when_landed_s``: done once every vehicle has been armed and has been disarmed again
-    for ``after_s`` of simulated time (its bridge's landed phase is then on record)."""
+class EndWatch:
+    """Why the run should end now, if it should (asked every step): the duration (scenario time), no
+    release within ``sitl.release_timeout_s`` (wall time), or ``sitl.end_when_landed_s``: every vehicle
+    has been armed and has been disarmed again for that long (its bridge's landed phase is on record)."""
 
-    def __init__(self, n: int, after_s: float) -> None:
-        self.after_s = after_s
+    def __init__(self, cfg: SitlConfig, n: int, duration_s: float | None) -> None:
+        self.duration_s = duration_s
+        self.release_timeout_s = cfg.release_timeout_s
+        self.after_s = cfg.end_when_landed_s
         self.flew = [False] * n
         self.since: float | None = None
+
+    def reason(self, t_s: float, t_scn: float | None, wall_waited_s: float, armed: Sequence[bool]) -> str:
+        """``t_scn``: scenario time (None before the release); "" while the run goes on."""
+        if self.duration_s is not None and t_scn is not None and t_scn >= self.duration_s - 1e-9:
+            return ExitReason.DURATION.message()
+        if self.done(t_s, armed):
+            return ExitReason.ALL_LANDED.message()
+        if self.release_timeout_s > 0 and t_scn is None and wall_waited_s > self.release_timeout_s:
+            return ExitReason.NO_RELEASE.message(timeout_s=self.release_timeout_s)
+        return ""
 
     def done(self, t_s: float, armed: Sequence[bool]) -> bool:
         if self.after_s < 0:

@@ -38,20 +38,20 @@ from rdv_mav.config.scenario import Scenario
 from rdv_mav.dynamics import DisturbanceModel, DisturbanceParams
 from sim import release, setpoints
 from sim.commands import COMMANDS, Commands
-from sim.config import TCP_STRIDE, SitlConfig
+from sim.config import SitlConfig
 from sim.failures import FaultHolds
 from sim.ground_truth import GroundTruth
 from sim.inbox import Inbox, RadioPacket, RequestIn, SetpointIn
 from sim.pacing import PacingMeter
 from sim.radio import Radio
-from sim.report import ExitReason, LandedWatch, RunFacts, banner, counter_table
+from sim.report import EndWatch, ExitReason, RunFacts, banner, counter_table
 from sim.report import partial_summary as _partial_summary
 from sim.report import summary as _summary
 from sim.sensing import NAME as RELATIVE_POSE
 from sim.sensing import SitlSensing
 from sim.slot import LINKS, Reply, Slot, make_slot, sign_clock_us
 from sim.streams import Streams, statustext
-from sim.transport import Addr, LoopbackTransport, Transport, UdpTransport
+from sim.transport import Addr, LoopbackTransport, Transport, udp_transport
 
 MISSES_BEFORE_GIVING_UP = 3
 
@@ -62,15 +62,6 @@ def _disturbances(scenario: Scenario, enabled: bool | None) -> DisturbanceParams
     if enabled is not None and enabled != dp.enabled:
         dp = DisturbanceParams(**{**dp.__dict__, "enabled": enabled})
     return dp
-
-
-def _udp_transport(cfg: SitlConfig, n: int) -> UdpTransport:
-    return UdpTransport(
-        cfg.host, [cfg.bind_port_base + i for i in range(n)],
-        gcs_ports=[cfg.gcs_bind_port_base + i if cfg.gcs_bind_port_base else 0 for i in range(n)] if cfg.gcs_port else None,
-        tcp_ports=[cfg.tcp_port_base + TCP_STRIDE * i if cfg.tcp_port_base else 0 for i in range(n)]
-        if cfg.tcp_port_base >= 0 else None,
-    )  # fmt: skip
 
 
 class Sitl:
@@ -116,7 +107,7 @@ class Sitl:
         self.stop_requested = False
         self._bundle: dict[int, list[bytes]] | None = None
         self.exit_reason = ""
-        self.landed = LandedWatch(scenario.n, cfg.end_when_landed_s)
+        self.ending = EndWatch(cfg, scenario.n, duration_s)
         self._measure_att = clock == "realtime"  # the wall-clock interval of ATTITUDE_QUATERNION (summary)
         grid = self.tick_s if clock == "lockstep" else self.h  # the finest stream interval, the radio's delivery grid
         # whom the radio relays a vehicle's RDV_NEIGHBOUR_STATE to: its graph neighbours, or everyone
@@ -129,7 +120,7 @@ class Sitl:
         self.slots = [make_slot(i, scenario, cfg, self.dist, self.sign_clock_us) for i in range(scenario.n)]
         # sensing.mode = "relative": each vehicle's onboard relative sensor, sampled once per control tick (sim/sensing.py)
         self.sensing = SitlSensing(scenario, [s.sysid for s in self.slots], self.tick_s) if scenario.sensing.relative else None
-        self.transport: Transport = transport or _udp_transport(cfg, scenario.n)
+        self.transport: Transport = transport or udp_transport(cfg, scenario.n)
         if clock == "realtime" and any(cfg.start_on_ground):
             self.t_release = 0.0  # vehicles on the ground are live from boot: scenario time = time since boot
         self.ground_truth = GroundTruth(cfg.ground_truth_rate_hz)
@@ -348,20 +339,11 @@ class Sitl:
     def _done(self) -> bool:
         if self.stop_requested:
             return True
-        if self.duration_s is not None and self.t_release is not None and self._t_scn() >= self.duration_s - 1e-9:
-            self.exit_reason = ExitReason.DURATION.message()
-            return True
-        if self.landed.done(self.t, [s.ap.armed for s in self.slots]):
-            self.exit_reason = ExitReason.ALL_LANDED.message()
-            return True
-        if (
-            self.cfg.release_timeout_s > 0
-            and self.t_release is None
-            and time.perf_counter() - self.wall_start > self.cfg.release_timeout_s
-        ):
-            self.exit_reason = ExitReason.NO_RELEASE.message(timeout_s=self.cfg.release_timeout_s)
-            return True
-        return False
+        why = self.ending.reason(self.t, None if self.t_release is None else self._t_scn(),
+                                 time.perf_counter() - self.wall_start, [s.ap.armed for s in self.slots])  # fmt: skip
+        if why:
+            self.exit_reason = why
+        return bool(why)
 
     # --- main loops ----------------------------------------------------------------------------
     def _realtime_until(self, condition: Callable[[], bool]) -> None:

@@ -6,7 +6,10 @@ import errno
 import selectors
 import socket
 from collections.abc import Callable
-from typing import Protocol, cast
+from typing import TYPE_CHECKING, Protocol, cast
+
+if TYPE_CHECKING:
+    from sim.config import SitlConfig
 
 Addr = tuple[str, int]
 
@@ -259,3 +262,15 @@ class DirectTransport:
     def close(self) -> None:
         if self.other is not None:
             self.other.close()
+
+
+def udp_transport(cfg: SitlConfig, n: int) -> UdpTransport:
+    """The SITL's sockets for ``n`` vehicles as ``cfg`` lays them out (docs/sitl.md, "Ports")."""
+    from sim.config import TCP_STRIDE
+
+    return UdpTransport(
+        cfg.host, [cfg.bind_port_base + i for i in range(n)],
+        gcs_ports=[cfg.gcs_bind_port_base + i if cfg.gcs_bind_port_base else 0 for i in range(n)] if cfg.gcs_port else None,
+        tcp_ports=[cfg.tcp_port_base + TCP_STRIDE * i if cfg.tcp_port_base else 0 for i in range(n)]
+        if cfg.tcp_port_base >= 0 else None,
+    )  # fmt: skip

@@ -105,6 +105,9 @@ def replays(out: Path) -> Check:
         if not tlog.exists() or not (d / "run_config.json").exists():
             bad.append(f"{d.name}: no tlog or run_config.json")
             continue
+        if _ticks(d) == 0:  # e.g. a restarted bridge that found the autopilot landing the vehicle: nothing to re-execute
+            results[d.name] = {"ticks": 0, "mismatches": 0}
+            continue
         try:
             rep = reexecute(tlog)
         except Exception as e:  # a tlog that cannot be re-executed is a violation, not a soak crash
@@ -114,6 +117,16 @@ def replays(out: Path) -> Check:
         if rep.mismatches:
             bad.append(f"{d.name}: {rep.mismatches} mismatches, first {rep.first_mismatch}")
     return Check("replay", not bad, "; ".join(bad) or f"{len(results)} tlogs re-executed bit-exactly", {"tlogs": results})
+
+
+def _ticks(d: Path) -> int | None:
+    """The control ticks the bridge in ``d`` ran, from its summary (None: no readable summary)."""
+    import json
+
+    try:
+        return int(json.loads((d / "summary.json").read_text())["counters"]["ticks"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def no_tracebacks(out: Path) -> Check:

@@ -96,10 +96,15 @@ def _failsafe_then_back(r: Run, i: int, bridge: str) -> None:
     """PX4's offboard loss 1.4 s after the last setpoint (COM_OF_LOSS_T 1 + 0.4; COM_OBL_RC_ACT 0:
     POSCTL), cleared 0.5 s after the setpoints resume at 2.5 s (autopilot-facts §2.16): back in
     OFFBOARD by itself at 13.0 s. The bridge, silent from 11.0 to 12.5 s, sees no failsafe (its
-    1 Hz heartbeat missed the 0.6 s in POSCTL) and flies on."""
+    1 Hz heartbeat missed the 0.6 s in POSCTL) and flies on. The first setpoint after the silence lands
+    on the 12.500 s tick or a few ticks later: a stopped process answers again when the wall clock lets
+    it, which the lockstep SITL does not wait for (docs/faults.md, "Deterministic in lockstep")."""
     modes = [(round(m["t_s"], 3), m["mode"], m["why"]) for m in r.v(i)["mode_changes"]]
-    assert modes[1:] == [(12.396, "POSCTL", "failsafe: offboard setpoints lost"),
-                         (13.0, "OFFBOARD", "failsafe cleared: setpoints resumed at 12.500 s")], modes  # fmt: skip
+    assert [m[:2] for m in modes[1:]] == [(12.396, "POSCTL"), (modes[2][0], "OFFBOARD")], modes
+    why = modes[2][2]
+    assert why.startswith("failsafe cleared: setpoints resumed at "), modes
+    resumed = float(why.rsplit(" at ", 1)[1].removesuffix(" s"))
+    assert 12.5 <= resumed <= 12.6 and modes[2][0] == round(resumed + 0.5, 3), modes  # cleared 0.5 s after (§2.16)
     assert r.events(bridge) == [(17000, "the autopilot announced its power-off: control loop stopped")]
     _flies_on(r, i, bridge)
 
