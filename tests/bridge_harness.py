@@ -95,10 +95,11 @@ def swarm_ports(n: int = 5) -> list[str]:
 
 
 def swarm(out: Path, *sets: str, clock: str = "lockstep", duration: float = 5.0, timeout: float = 300,
-          extra: tuple[str, ...] = ()):  # fmt: skip
-    """``rdv-mav swarm`` on the paper scenario to ``out`` (must exit 0); its summary.json."""
+          extra: tuple[str, ...] = (), plots: bool = False):  # fmt: skip
+    """``rdv-mav swarm`` on the paper scenario to ``out`` (must exit 0); its summary.json. ``plots``:
+    draw figure.png and figure_centroid.png too (seconds per run; --no-plots otherwise)."""
     args = [sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--clock", clock, "--duration", str(duration),
-            "--out", str(out), *set_args((*swarm_ports(), *sets)), *extra]  # fmt: skip
+            "--out", str(out), *(() if plots else ("--no-plots",)), *set_args((*swarm_ports(), *sets)), *extra]  # fmt: skip
     p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     assert p.returncode == 0, f"rc {p.returncode}\n{p.stdout}\n{p.stderr[-4000:]}"
     return json.loads((out / "summary.json").read_text())

@@ -77,7 +77,7 @@ def test_the_lockstep_paper_swarm_sends_the_golden_bytes(tmp_path):
             f"bridge.neighbour_port_base={o + n}", *case["sets"]]  # fmt: skip
     out = tmp_path / "run"
     p = subprocess.run([sys.executable, "-m", "rdv_mav", "swarm", str(ROOT / case["config"]), "--clock", case["clock"],
-                        "--duration", str(case["duration"]), "--out", str(out), "--quiet",
+                        "--duration", str(case["duration"]), "--out", str(out), "--quiet", "--no-plots",
                         *[a for s in sets for a in ("--set", s)]], cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
     assert p.returncode == 0, p.stderr[-3000:]
     for i, want in doc["bridges"].items():

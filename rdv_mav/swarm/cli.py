@@ -21,6 +21,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-swarm)")
     p.add_argument("--force", action="store_true", help="write into --out even if it holds another run's files")
     p.add_argument("--quiet", action="store_true", help="no progress lines (events such as a killed child are still reported)")
+    p.add_argument("--no-plots", action="store_true", help="skip figure.png and figure_centroid.png (as rdv-mav montecarlo)")
     p.add_argument("--kill-bridge", action="append", default=[], metavar="I@T[:R]",
                    help="fault injection (repeatable): SIGKILL bridge I when the SITL's clock reaches T s and start it "
                    "again R wall seconds later (default 2; 'never' for no restart); the restart logs to bridgeI-restartK/")  # fmt: skip
@@ -77,9 +78,12 @@ def run(args: argparse.Namespace) -> int:
                        no_disturbances=args.no_disturbances, sets=args.set, out=out, kills=kills,
                        log=lambda m: print(m, file=sys.stderr, flush=True),
                        progress=Progress("swarm", enabled=not args.quiet), bridge_sets=bridge_sets)  # fmt: skip
-    from rdv_mav.plotting import draw_run_figures
+    if args.no_plots:
+        s = score(sc, out, launch)
+    else:
+        from rdv_mav.plotting import draw_run_figures
 
-    s = score(sc, out, launch, figures=draw_run_figures)
+        s = score(sc, out, launch, figures=draw_run_figures)
     print(f"wrote {out}/summary.json" + (", figure.png" if s.get("figure") else "") + f" (logs: {out}/*.log)")
     if s.get("partial"):
         what = [f"{n}: no summary ({launch['ended'].get(n, 'did not run')})" for n in s["missing_summaries"]]

@@ -177,7 +177,7 @@ def test_three_vehicles_in_rate_mode_fly_both_personalities_with_one_config(tmp_
     base = random_port_base(4 * w)
     sets = [f'sitl.autopilot="{autopilot}"', f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + w}",
             f"sitl.gcs_port={base + 2 * w}", f"bridge.neighbour_port_base={base + 3 * w}"]  # fmt: skip
-    cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(THREE), "--clock", clock, "--duration", "16", "--quiet",
+    cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(THREE), "--clock", clock, "--duration", "16", "--quiet", "--no-plots",
            "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]

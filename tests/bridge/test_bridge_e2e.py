@@ -63,7 +63,7 @@ def test_one_bridge_flies_and_sigterm_hands_over_to_the_failsafe(tmp_path):
 def paper_swarm(tmp_path_factory):
     """The paper scenario, torque mode, ideal actuators, no disturbances, lockstep (130 s)."""
     out = tmp_path_factory.mktemp("swarm") / "run"
-    return out, swarm(out, "disturbances.enabled=false", "sitl.motor_time_constant_s=0", duration=130.0, timeout=600)
+    return out, swarm(out, "disturbances.enabled=false", "sitl.motor_time_constant_s=0", duration=130.0, timeout=600, plots=True)
 
 
 def test_swarm_reaches_rendezvous_on_ground_truth(paper_swarm):

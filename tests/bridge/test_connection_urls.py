@@ -142,7 +142,7 @@ def test_a_udpin_url_gives_the_default_links_lockstep_run_byte_for_byte(tmp_path
     for name, extra in (("default", []), ("url", ['bridge.autopilot_url="udpin://127.0.0.1:{port}"'])):
         out = tmp_path / name
         p = subprocess.run([sys.executable, "-m", "rdv_mav", "swarm", str(THREE), "--clock", "lockstep", "--duration", "3",
-                            "--quiet", "--out", str(out), *[a for s in sets + extra for a in ("--set", s)]],
+                            "--quiet", "--no-plots", "--out", str(out), *[a for s in sets + extra for a in ("--set", s)]],
                            cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
         assert p.returncode == 0, p.stderr[-3000:]
         runs[name] = (out / "sitl" / "ground_truth.csv").read_bytes()

@@ -32,7 +32,7 @@ def _ports(n: int = 3) -> tuple[list[str], int]:
 
 def _swarm_cmd(out: Path, sets, clock: str, duration: float) -> list[str]:
     return [sys.executable, "-m", "rdv_mav", "swarm", str(THREE), "--clock", clock, "--duration", str(duration),
-            "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+            "--out", str(out), "--no-plots", *[a for s in sets for a in ("--set", s)]]  # fmt: skip
 
 
 def _bridge(out: Path, i: int) -> dict:

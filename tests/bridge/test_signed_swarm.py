@@ -46,7 +46,7 @@ def test_a_vehicle_with_the_wrong_key_is_isolated_and_the_others_meet(tmp_path):
     sets = [f"sitl.bind_port_base={base}", f"sitl.offboard_port_base={base + w}", f"sitl.gcs_port={base + 2 * w}",
             f"bridge.neighbour_port_base={base + 3 * w}"]  # fmt: skip
     out = tmp_path / "run"
-    p = _run("swarm", str(cfg), "--duration", "35", "--quiet", "--out", str(out), *[a for s in sets for a in ("--set", s)],
+    p = _run("swarm", str(cfg), "--duration", "35", "--quiet", "--no-plots", "--out", str(out), *[a for s in sets for a in ("--set", s)],
              "--bridge-set", '3:bridge.signing_key_dir="keys_bad"')  # fmt: skip
     assert p.returncode == 0, p.stderr[-3000:]
     b = {i: json.loads((out / f"bridge{i}" / "summary.json").read_text()) for i in (1, 2, 3, 4)}

@@ -91,7 +91,7 @@ def test_realtime_bridges_measure_the_sitl_clock(tmp_path, autopilot):
     sets = [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
             f"bridge.neighbour_port_base={o + 4}", f'sitl.autopilot="{autopilot}"']  # fmt: skip
     cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(ROOT / "configs" / "three_rate.toml"), "--clock", "realtime",
-           "--duration", "6", "--quiet", "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+           "--duration", "6", "--quiet", "--no-plots", "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
     t0 = time.time()
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]

@@ -199,7 +199,7 @@ def _children(pid: int) -> dict[str, int]:
 def test_swarm_reports_a_killed_bridge_and_writes_a_partial_summary(tmp_path):
     out = tmp_path / "swarm"
     proc = subprocess.Popen([sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--duration", "600", "--out", str(out),
-                             "--quiet", *set_args(swarm_ports())], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+                             "--quiet", "--no-plots", *set_args(swarm_ports())], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         deadline = time.monotonic() + 120
         kids: dict[str, int] = {}

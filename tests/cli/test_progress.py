@@ -155,7 +155,7 @@ def swarm_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("progress") / "swarm"
     b, o, g = free_port_block(10)
     sets = [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}", f"bridge.neighbour_port_base={o + 5}"]
-    p = run("swarm", str(PAPER), "--duration", "1", "--quiet", "--out", str(out), *[a for s in sets for a in ("--set", s)])
+    p = run("swarm", str(PAPER), "--duration", "1", "--quiet", "--no-plots", "--out", str(out), *[a for s in sets for a in ("--set", s)])
     assert p.returncode == 0, p.stderr
     assert "[swarm] t =" not in p.stderr  # --quiet: no progress lines (events still shown)
     return out

@@ -175,7 +175,7 @@ def _swarm(cfg, out, duration: float, *sets: str) -> dict:
     ports = (f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
              f"bridge.neighbour_port_base={o + n}")  # fmt: skip
     args = [sys.executable, "-m", "rdv_mav", "swarm", str(cfg), "--clock", "lockstep", "--duration", str(duration),
-            "--out", str(out), "--quiet", *[a for s in (*ports, *sets) for a in ("--set", s)]]  # fmt: skip
+            "--out", str(out), "--quiet", "--no-plots", *[a for s in (*ports, *sets) for a in ("--set", s)]]  # fmt: skip
     p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, f"rc {p.returncode}\n{p.stdout}\n{p.stderr[-4000:]}"
     return json.loads((out / "summary.json").read_text())

@@ -41,7 +41,7 @@ def x500_px4(tmp_path_factory):
             f"bridge.neighbour_port_base={o + n}", f"bridge.phases.operator_port={o + 2 * n}"]  # fmt: skip
     # PX4 disarms ~55 s after the hand-over (run_s 30 + the landing): 60 s is enough and cheaper than 70
     cmd = [sys.executable, "-m", "rdv_mav", "swarm", str(MISSION), "--clock", "lockstep", "--duration", "60",
-           "--out", str(out), "--quiet", *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+           "--out", str(out), "--quiet", "--no-plots", *[a for s in sets for a in ("--set", s)]]  # fmt: skip
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     return report(out, MISSION)
