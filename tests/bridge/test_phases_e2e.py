@@ -7,6 +7,7 @@ counts, orders, phases and SITL/autopilot clock stamps, never on wall-clock spee
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -109,8 +110,13 @@ def test_an_arming_refusal_ends_failed_with_the_reason_and_the_others_land(tmp_p
     sets, _ = _ports()
     sets += [*GROUND, "bridge.max_arm_attempts=3", "bridge.phases.agree_timeout_s=6", "bridge.phases.on_timeout=\"land\"",
              'sitl.faults=[{vehicle = 2, text = "Preflight Fail: baro stale"}]']  # fmt: skip
-    p = subprocess.run(_swarm_cmd(out, sets, "realtime", 30.0), cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr[-3000:]
+    swarm = subprocess.Popen(_swarm_cmd(out, sets, "realtime", 60.0), cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:  # the outcome is decided once 2 has failed and 1 and 3 have landed: stop the run there
+        assert _wait_for([out / "bridge2.log"], "phase failed:", 50), _tails(out)
+        assert _wait_for([out / "bridge1.log", out / "bridge3.log"], "phase landed:", 50), _tails(out)
+    finally:
+        _stop(swarm, out)
     s2 = _bridge(out, 2)
     assert s2["phase"] == "failed" and s2["flight_phases"]["phase"] == "failed", s2["flight_phases"]
     assert s2["counters"]["arm_refusals"] == 3 and "baro stale" in s2["failure"], (s2["counters"], s2["failure"])
@@ -136,6 +142,30 @@ def _wait_for(paths, text, timeout):
     return False
 
 
+def _tails(out: Path) -> list[str]:
+    return [p.read_text()[-800:] for p in sorted(out.glob("bridge*.log"))]
+
+
+def _stop(swarm: subprocess.Popen, out: Path) -> None:
+    """SIGTERM ``rdv-mav swarm`` once the outcome is in (rather than idling to --duration): it must
+    exit 130 naming the signal as the only reason it stopped early (a child that crashed, or a run
+    that ended by itself, fails the test) and every process must have written its summary (none
+    missing or partial)."""
+    try:
+        assert swarm.poll() is None, "the swarm ended before the outcome was in"
+        swarm.send_signal(signal.SIGTERM)
+        _, err = swarm.communicate(timeout=60)
+        assert swarm.returncode == 130 and "stopped early: signal SIGTERM\n" in err, (swarm.returncode, err[-3000:])
+        s = json.loads((out / "summary.json").read_text())
+        assert "partial" not in s and "max_pairwise_distance_m" in s, {k: s.get(k) for k in ("partial", "missing_summaries")}
+    finally:
+        if swarm.poll() is None:
+            swarm.kill()
+            swarm.wait(30)
+        swarm.stdout.close()
+        swarm.stderr.close()
+
+
 @pytest.mark.parametrize("signed", [False, True])
 def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, signed):
     """Not signed: a request from another address is dropped. Signed (keys configured): an unsigned
@@ -146,7 +176,7 @@ def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, sig
     sets += [*GROUND]
     if signed:
         config = _keys(tmp_path, sets)
-    cmd = _swarm_cmd(out, sets, "realtime", 45.0)
+    cmd = _swarm_cmd(out, sets, "realtime", 90.0)  # an upper bound: stopped once every vehicle has landed
     cmd[cmd.index(str(THREE))] = str(config)
     swarm = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -167,14 +197,8 @@ def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, sig
         assert r.returncode == 0 and "sent to 3 bridges" in r.stdout, (r.stdout, r.stderr)
         assert ("(signed)" in r.stdout) == signed, r.stdout
         assert _wait_for(logs, "phase landed:", 40), [p.read_text()[-800:] for p in logs]
-        rc = swarm.wait(120)
-        assert rc == 0, swarm.stderr.read()[-3000:]
     finally:
-        if swarm.poll() is None:
-            swarm.terminate()
-            swarm.wait(30)
-        swarm.stdout.close()
-        swarm.stderr.close()
+        _stop(swarm, out)  # every vehicle has landed: the rest of --duration would be idle
     sitl = json.loads((out / "sitl" / "summary.json").read_text())
     for i in (1, 2, 3):
         s = _bridge(out, i)
