@@ -152,7 +152,7 @@ def test_bridge_breach_stops_setpoints_and_commands_hold(tmp_path):
     hold the fence parameters the bridges set."""
     raw = study.scenario_raw(3, study.CASES[3]["all_low"], 20.0, envelope=False)
     raw["bridge"]["geofence"].update(enabled=True, altitude_max_m=22.0)
-    study.run_swarm(raw, tmp_path, 20.0)
+    study.run_swarm(raw, tmp_path, 20.0, extra=("--no-plots",))
     run = tmp_path / "run"
     for k in (1, 2, 3):
         b = json.loads((run / f"bridge{k}" / "summary.json").read_text())
@@ -187,7 +187,7 @@ def test_killed_bridge_the_autopilot_fence_holds(tmp_path):
     raw["sitl"]["thrust"]["drag_N_per_mps"] = 0.0
     raw["controller"]["anchor"]["target_ned_m"] = [8.0, -4.0, -21.0]
     raw["bridge"]["geofence"].update(radius_m=12.0, autopilot_margin_m=1.0)
-    study.run_swarm(raw, tmp_path, 22.0, extra=("--kill-bridge", "2@8:never"))
+    study.run_swarm(raw, tmp_path, 22.0, extra=("--no-plots", "--kill-bridge", "2@8:never"))
     run = tmp_path / "run"
     b1 = json.loads((run / "bridge1" / "summary.json").read_text())
     radius = b1["autopilot_params"]["confirmed"]  # vehicle 1's; vehicle 2's from its home offset:

@@ -109,7 +109,7 @@ def _mavlink(tmp_path, hover_true, duration, *, envelope=True, edit=None):
     raw = study.scenario_raw(3, hover_true, duration, envelope)
     if edit is not None:
         edit(raw)
-    study.run_swarm(raw, tmp_path, duration)
+    study.run_swarm(raw, tmp_path, duration, extra=("--no-plots",))
     t, z, v = study.ground_truth(tmp_path / "run" / "sitl" / "ground_truth.csv")
     return raw, t, z, v
 
