@@ -67,8 +67,11 @@ def test_from_the_ground_take_off_hand_over_together_run_and_land(tmp_path, auto
         config = _keys(tmp_path, sets)
         cmd = _swarm_cmd(out, sets, "lockstep", 40.0)
         cmd[cmd.index(str(THREE))] = str(config)
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert p.returncode == 0, p.stderr[-3000:]
+    swarm = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:  # --duration is an upper bound: the run is over once every vehicle has landed
+        assert _wait_for([out / f"bridge{i}.log" for i in (1, 2, 3)], "phase landed:", 240, swarm), _tails(out)
+    finally:
+        _stop(swarm, out)
     sitl = json.loads((out / "sitl" / "summary.json").read_text())
     first_ticks, starts = set(), set()
     for i in (1, 2, 3):
@@ -113,8 +116,8 @@ def test_an_arming_refusal_ends_failed_with_the_reason_and_the_others_land(tmp_p
     swarm = subprocess.Popen(_swarm_cmd(out, sets, "realtime", 60.0), cwd=ROOT, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:  # the outcome is decided once 2 has failed and 1 and 3 have landed: stop the run there
-        assert _wait_for([out / "bridge2.log"], "phase failed:", 50), _tails(out)
-        assert _wait_for([out / "bridge1.log", out / "bridge3.log"], "phase landed:", 50), _tails(out)
+        assert _wait_for([out / "bridge2.log"], "phase failed:", 50, swarm), _tails(out)
+        assert _wait_for([out / "bridge1.log", out / "bridge3.log"], "phase landed:", 50, swarm), _tails(out)
     finally:
         _stop(swarm, out)
     s2 = _bridge(out, 2)
@@ -133,11 +136,14 @@ def test_an_arming_refusal_ends_failed_with_the_reason_and_the_others_land(tmp_p
         assert all(armed for _, armed in sent)
 
 
-def _wait_for(paths, text, timeout):
+def _wait_for(paths, text, timeout, proc: subprocess.Popen | None = None):
+    """Every file in ``paths`` holds ``text``: True; False after ``timeout`` or once ``proc`` has exited."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if all(p.exists() and text in p.read_text() for p in paths):
             return True
+        if proc is not None and proc.poll() is not None:
+            return all(p.exists() and text in p.read_text() for p in paths)
         time.sleep(0.2)
     return False
 
@@ -181,7 +187,7 @@ def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, sig
     swarm = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         logs = [out / f"bridge{i}.log" for i in (1, 2, 3)]
-        assert _wait_for(logs, "phase run:", 40), [p.read_text()[-800:] for p in logs if p.exists()]
+        assert _wait_for(logs, "phase run:", 40, swarm), [p.read_text()[-800:] for p in logs if p.exists()]
         run_id = (out / "run_id").read_text().strip()  # rdv-mav swarm's id of this run (a land of another is dropped)
         land = [sys.executable, "-m", "rdv_mav", "land", str(config), "--run-id", run_id,
                 *[a for s in sets for a in ("--set", s)]]  # fmt: skip
@@ -196,7 +202,7 @@ def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, sig
         r = subprocess.run(land, cwd=ROOT, capture_output=True, text=True, timeout=30)
         assert r.returncode == 0 and "sent to 3 bridges" in r.stdout, (r.stdout, r.stderr)
         assert ("(signed)" in r.stdout) == signed, r.stdout
-        assert _wait_for(logs, "phase landed:", 40), [p.read_text()[-800:] for p in logs]
+        assert _wait_for(logs, "phase landed:", 40, swarm), [p.read_text()[-800:] for p in logs]
     finally:
         _stop(swarm, out)  # every vehicle has landed: the rest of --duration would be idle
     sitl = json.loads((out / "sitl" / "summary.json").read_text())
