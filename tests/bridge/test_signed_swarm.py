@@ -94,7 +94,14 @@ def test_with_a_key_set_the_sitl_refuses_unsigned_commands_and_replayed_setpoint
         b = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             wait_for_line(b, "running the rendezvous controller", 25)  # on to the attack even if it timed out
-            time.sleep(1.0)
+
+            def signed_setpoints() -> list[bytes]:  # the bridge's own signed setpoints, in its tlog
+                return [p for _, p in iter_tlog(out / "bridge.tlog") if p[5] == 1 and p[6] == 191 and p[2] & 1
+                        and msgid_v2(p) == 82]  # fmt: skip
+
+            deadline = time.monotonic() + 30  # > 100 of them to replay (a fixed 1 s sleep was too short at load 15)
+            while len(signed_setpoints()) <= 100 and time.monotonic() < deadline and b.poll() is None:
+                time.sleep(0.2)
             evil = mavlink.MAVLink(None, srcSystem=200, srcComponent=190)
             tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             try:
@@ -102,8 +109,7 @@ def test_with_a_key_set_the_sitl_refuses_unsigned_commands_and_replayed_setpoint
                 tx.sendto(evil.command_long_encode(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0).pack(evil), to)  # force disarm
                 tx.sendto(evil.command_long_encode(1, 1, 176, 0, 1, 4, 6, 0, 0, 0, 0).pack(evil), to)  # AUTO.LAND
                 # the bridge's own signed setpoints, recorded in its tlog, sent again
-                sent = [p for _, p in iter_tlog(out / "bridge.tlog") if p[5] == 1 and p[6] == 191 and p[2] & 1
-                        and msgid_v2(p) == 82]  # fmt: skip
+                sent = signed_setpoints()
                 assert len(sent) > 100
                 for p in sent[:50]:
                     tx.sendto(p, to)
