@@ -37,6 +37,37 @@ def pytest_sessionstart(session) -> None:
         compileall.compile_dir(str(ROOT / pkg), quiet=1, workers=1)
 
 
+# The longest test files, longest first (per-file totals of a measured run, docs/testing.md
+# "Budget"). pyproject.toml runs `--dist loadfile --no-loadscope-reorder`: xdist hands the files to
+# its two workers in collection order, each worker taking the next file when it is nearly done, so
+# the long files start first and the many short ones fill in at the end, and no worker is left
+# running one long file alone at the end of the run (xdist's own reorder puts the files with the
+# most tests first, which put the few-test swarm files last). A file not listed keeps its place.
+LONGEST_FIRST = (
+    "tests/bridge/test_dropouts.py",
+    "tests/bridge/test_phases_e2e.py",
+    "tests/bridge/test_bridge_e2e.py",
+    "tests/bridge/test_bridge_autopilots.py",
+    "tests/control/test_envelope.py",
+    "tests/plotting/test_plot.py",
+    "tests/bridge/test_signed_swarm.py",
+    "tests/bridge/test_insider_attacks.py",
+    "tests/swarm/test_missions.py",
+    "tests/bridge/test_hover_estimate.py",
+    "tests/simulation/test_paper_disturbed_seeds.py",
+    "tests/cli/test_cli.py",
+    "tests/simulation/test_simulation.py",
+    "tests/bridge/test_geofence.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:
+    """The files of LONGEST_FIRST first, in its order; the rest as collected (a stable sort: the
+    tests of a file keep their order, so its module fixtures run once)."""
+    rank = {f: i for i, f in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::", 1)[0], len(rank)))
+
+
 def paper_raw() -> dict:
     return tomllib.loads(PAPER.read_text())
 
