@@ -102,4 +102,7 @@ def swarm(out: Path, *sets: str, clock: str = "lockstep", duration: float = 5.0,
             "--out", str(out), *(() if plots else ("--no-plots",)), *set_args((*swarm_ports(), *sets)), *extra]  # fmt: skip
     p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     assert p.returncode == 0, f"rc {p.returncode}\n{p.stdout}\n{p.stderr[-4000:]}"
-    return json.loads((out / "summary.json").read_text())
+    s = json.loads((out / "summary.json").read_text())
+    drawn = [f.name for f in out.glob("figure*.png")]
+    assert (drawn == []) == (not plots) and ("figure" in s) == plots, (plots, drawn, s.get("figure"))
+    return s
