@@ -59,11 +59,18 @@ def test_one_bridge_flies_and_sigterm_hands_over_to_the_failsafe(tmp_path):
     assert {0, 31, 32, 139, 44100, 44101} <= kinds  # heartbeat, telemetry, torque setpoints, neighbour, tick records
 
 
+# The paper scenario at 100 Hz control, as tests/bridge/test_dropouts.py runs it (D233): a run to
+# rendezvous is 2.5x fewer lockstep ticks than at the config's 250 Hz, whose tick grid, setpoint
+# stream and bytes the short runs below and tests/test_golden.py check
+RATE_HZ = 100
+PAPER_SWARM = ("disturbances.enabled=false", "sitl.motor_time_constant_s=0", f"controller.control_rate_hz={RATE_HZ}")
+
+
 @pytest.fixture(scope="module")
 def paper_swarm(tmp_path_factory):
     """The paper scenario, torque mode, ideal actuators, no disturbances, lockstep (130 s)."""
     out = tmp_path_factory.mktemp("swarm") / "run"
-    return out, swarm(out, "disturbances.enabled=false", "sitl.motor_time_constant_s=0", duration=130.0, timeout=600, plots=True)
+    return out, swarm(out, *PAPER_SWARM, duration=130.0, timeout=600, plots=True)
 
 
 def test_swarm_reaches_rendezvous_on_ground_truth(paper_swarm):
@@ -73,8 +80,9 @@ def test_swarm_reaches_rendezvous_on_ground_truth(paper_swarm):
     assert all(rc == 0 for rc in s["exit_codes"].values())
     assert (out / "figure.png").stat().st_size > 20000
     for k, b in s["bridges"].items():
-        assert b["phase"] == "run" and b["ticks"] >= 130 * 250, k
-        assert b["loop_period_ms"]["p50"] == pytest.approx(4.0) and b["loop_period_ms"]["max"] == pytest.approx(4.0)
+        assert b["phase"] == "run" and b["ticks"] >= 130 * RATE_HZ, k
+        period_ms = 1000.0 / RATE_HZ
+        assert b["loop_period_ms"]["p50"] == pytest.approx(period_ms) and b["loop_period_ms"]["max"] == pytest.approx(period_ms)
 
 
 def test_swarm_matches_the_in_process_simulator(paper_swarm):
@@ -82,7 +90,7 @@ def test_swarm_matches_the_in_process_simulator(paper_swarm):
     from rdv_mav.scenarios.load import load_scenario
     from rdv_mav.simulation import FixedStepSimulator
 
-    ref = FixedStepSimulator(load_scenario(PAPER), disturbances=False).run(130.0).summary
+    ref = FixedStepSimulator(load_scenario(PAPER, [f"controller.control_rate_hz={RATE_HZ}"]), disturbances=False).run(130.0).summary
     assert s["time_to_rendezvous_s"] == pytest.approx(ref["time_to_rendezvous_s"], rel=0.10)
     assert abs(s["group_speed_mps"] - ref["group_speed_mps"]) < 0.3
 
