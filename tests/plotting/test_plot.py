@@ -43,8 +43,9 @@ def run_dir(tmp_path_factory):
     b, o, g = free_port_block(10)
     sets = [f"sitl.bind_port_base={b}", f"sitl.offboard_port_base={o}", f"sitl.gcs_port={g}",
             f"bridge.neighbour_port_base={o + 5}", "disturbances.enabled=false"]  # fmt: skip
-    args = [sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--clock", "lockstep", "--duration", "2", "--out", str(out),
-            *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+    # --no-plots: the figures under test are rdv-mav plot's, drawn from this folder below
+    args = [sys.executable, "-m", "rdv_mav", "swarm", str(PAPER), "--clock", "lockstep", "--duration", "2", "--no-plots",
+            "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
     p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stderr[-3000:]
     return out
