@@ -7,6 +7,7 @@ counts, orders, phases and SITL/autopilot clock stamps, never on wall-clock spee
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -32,7 +33,7 @@ def _ports(n: int = 3) -> tuple[list[str], int]:
 
 def _swarm_cmd(out: Path, sets, clock: str, duration: float) -> list[str]:
     return [sys.executable, "-m", "rdv_mav", "swarm", str(THREE), "--clock", clock, "--duration", str(duration),
-            "--out", str(out), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+            "--out", str(out), "--no-plots", *[a for s in sets for a in ("--set", s)]]  # fmt: skip
 
 
 def _bridge(out: Path, i: int) -> dict:
@@ -66,8 +67,11 @@ def test_from_the_ground_take_off_hand_over_together_run_and_land(tmp_path, auto
         config = _keys(tmp_path, sets)
         cmd = _swarm_cmd(out, sets, "lockstep", 40.0)
         cmd[cmd.index(str(THREE))] = str(config)
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert p.returncode == 0, p.stderr[-3000:]
+    swarm = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:  # --duration is an upper bound: the run is over once every vehicle has landed
+        assert _wait_for([out / f"bridge{i}.log" for i in (1, 2, 3)], "phase landed:", 240, swarm), _tails(out)
+    finally:
+        _stop(swarm, out)
     sitl = json.loads((out / "sitl" / "summary.json").read_text())
     first_ticks, starts = set(), set()
     for i in (1, 2, 3):
@@ -109,8 +113,13 @@ def test_an_arming_refusal_ends_failed_with_the_reason_and_the_others_land(tmp_p
     sets, _ = _ports()
     sets += [*GROUND, "bridge.max_arm_attempts=3", "bridge.phases.agree_timeout_s=6", "bridge.phases.on_timeout=\"land\"",
              'sitl.faults=[{vehicle = 2, text = "Preflight Fail: baro stale"}]']  # fmt: skip
-    p = subprocess.run(_swarm_cmd(out, sets, "realtime", 30.0), cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr[-3000:]
+    swarm = subprocess.Popen(_swarm_cmd(out, sets, "realtime", 60.0), cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:  # the outcome is decided once 2 has failed and 1 and 3 have landed: stop the run there
+        assert _wait_for([out / "bridge2.log"], "phase failed:", 50, swarm), _tails(out)
+        assert _wait_for([out / "bridge1.log", out / "bridge3.log"], "phase landed:", 50, swarm), _tails(out)
+    finally:
+        _stop(swarm, out)
     s2 = _bridge(out, 2)
     assert s2["phase"] == "failed" and s2["flight_phases"]["phase"] == "failed", s2["flight_phases"]
     assert s2["counters"]["arm_refusals"] == 3 and "baro stale" in s2["failure"], (s2["counters"], s2["failure"])
@@ -127,13 +136,40 @@ def test_an_arming_refusal_ends_failed_with_the_reason_and_the_others_land(tmp_p
         assert all(armed for _, armed in sent)
 
 
-def _wait_for(paths, text, timeout):
+def _wait_for(paths, text, timeout, proc: subprocess.Popen | None = None):
+    """Every file in ``paths`` holds ``text``: True; False after ``timeout`` or once ``proc`` has exited."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if all(p.exists() and text in p.read_text() for p in paths):
             return True
+        if proc is not None and proc.poll() is not None:
+            return all(p.exists() and text in p.read_text() for p in paths)
         time.sleep(0.2)
     return False
+
+
+def _tails(out: Path) -> list[str]:
+    return [p.read_text()[-800:] for p in sorted(out.glob("bridge*.log"))]
+
+
+def _stop(swarm: subprocess.Popen, out: Path) -> None:
+    """SIGTERM ``rdv-mav swarm`` once the outcome is in (rather than idling to --duration): it must
+    exit 130 naming the signal as the only reason it stopped early (a child that crashed, or a run
+    that ended by itself, fails the test) and every process must have written its summary (none
+    missing or partial)."""
+    try:
+        assert swarm.poll() is None, "the swarm ended before the outcome was in"
+        swarm.send_signal(signal.SIGTERM)
+        _, err = swarm.communicate(timeout=60)
+        assert swarm.returncode == 130 and "stopped early: signal SIGTERM\n" in err, (swarm.returncode, err[-3000:])
+        s = json.loads((out / "summary.json").read_text())
+        assert "partial" not in s and "max_pairwise_distance_m" in s, {k: s.get(k) for k in ("partial", "missing_summaries")}
+    finally:
+        if swarm.poll() is None:
+            swarm.kill()
+            swarm.wait(30)
+        swarm.stdout.close()
+        swarm.stderr.close()
 
 
 @pytest.mark.parametrize("signed", [False, True])
@@ -146,12 +182,12 @@ def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, sig
     sets += [*GROUND]
     if signed:
         config = _keys(tmp_path, sets)
-    cmd = _swarm_cmd(out, sets, "realtime", 45.0)
+    cmd = _swarm_cmd(out, sets, "realtime", 90.0)  # an upper bound: stopped once every vehicle has landed
     cmd[cmd.index(str(THREE))] = str(config)
     swarm = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         logs = [out / f"bridge{i}.log" for i in (1, 2, 3)]
-        assert _wait_for(logs, "phase run:", 40), [p.read_text()[-800:] for p in logs if p.exists()]
+        assert _wait_for(logs, "phase run:", 40, swarm), [p.read_text()[-800:] for p in logs if p.exists()]
         run_id = (out / "run_id").read_text().strip()  # rdv-mav swarm's id of this run (a land of another is dropped)
         land = [sys.executable, "-m", "rdv_mav", "land", str(config), "--run-id", run_id,
                 *[a for s in sets for a in ("--set", s)]]  # fmt: skip
@@ -166,15 +202,9 @@ def test_rdv_mav_land_lands_a_running_swarm_only_from_the_operator(tmp_path, sig
         r = subprocess.run(land, cwd=ROOT, capture_output=True, text=True, timeout=30)
         assert r.returncode == 0 and "sent to 3 bridges" in r.stdout, (r.stdout, r.stderr)
         assert ("(signed)" in r.stdout) == signed, r.stdout
-        assert _wait_for(logs, "phase landed:", 40), [p.read_text()[-800:] for p in logs]
-        rc = swarm.wait(120)
-        assert rc == 0, swarm.stderr.read()[-3000:]
+        assert _wait_for(logs, "phase landed:", 40, swarm), [p.read_text()[-800:] for p in logs]
     finally:
-        if swarm.poll() is None:
-            swarm.terminate()
-            swarm.wait(30)
-        swarm.stdout.close()
-        swarm.stderr.close()
+        _stop(swarm, out)  # every vehicle has landed: the rest of --duration would be idle
     sitl = json.loads((out / "sitl" / "summary.json").read_text())
     for i in (1, 2, 3):
         s = _bridge(out, i)
