@@ -1,5 +1,5 @@
 """The SITL's onboard relative sensors (``sensing.mode = "relative"``, docs/sensing.md): per vehicle,
-the same :mod:`rdv_mav.sensing` models the in-process simulator runs, on the SITL's ground truth,
+the same :mod:`rdv_mav.sensing` models (``ideal`` or ``camera``) the in-process simulator runs, on the SITL's ground truth,
 each observation one RDV_RELATIVE_POSE from the observer's sensor component (MAV_COMP_ID_CAMERA 100,
 the observer's system id), sent to its bridge on the offboard link like telemetry.
 
@@ -19,23 +19,24 @@ from rdv_mav.config.scenario import Scenario
 from rdv_mav.geometry import quat_to_rot
 from rdv_mav.mavlink import dialect as mavlink
 from rdv_mav.mavlink.relative_pose import SENSOR_COMPONENT_ID, pack
-from rdv_mav.sensing import IdealSensorArray, TruthState
+from rdv_mav.sensing import CameraSensorArray, TruthState, sensor_array
 from sim.slot import Slot
 
 NAME = "RDV_RELATIVE_POSE"
 
 
 class SitlSensing:
-    """Every vehicle's ``ideal`` sensor. ``sample_period_s``: the server's finest sampling period (the
+    """Every vehicle's sensor (``sensing.model``: ``ideal`` or ``camera``). ``sample_period_s``: the server's finest sampling period (the
     control tick in lockstep, the physics step in realtime): the rate when ``sensing.ideal.rate_hz`` is
     unset."""
 
     def __init__(self, scenario: Scenario, sysids: Sequence[int], sample_period_s: float) -> None:
         spec = scenario.sensing
         self.neighbours = [scenario.neighbours(i) for i in range(scenario.n)]
-        self.array = IdealSensorArray(spec.ideal, self.neighbours, sample_period_s, spec.seed)
+        self.array = sensor_array(spec, self.neighbours, sample_period_s)
         self.encoders = [mavlink.MAVLink(None, srcSystem=s, srcComponent=SENSOR_COMPONENT_ID) for s in sysids]
         self.sent = [0] * scenario.n
+        self.model = spec.model
 
     def due(self, t: float, slots: Sequence[Slot], released: bool) -> list[tuple[Slot, bytes]]:
         """Sample the truth at simulated time ``t`` if due (``released``: the vehicles move) and return
@@ -51,7 +52,11 @@ class SitlSensing:
         return out
 
     def summary(self) -> dict:
-        return {"mode": "relative", "component_id": SENSOR_COMPONENT_ID, "observations_sent": list(self.sent)}
+        out = {"mode": "relative", "model": self.model, "component_id": SENSOR_COMPONENT_ID,
+               "observations_sent": list(self.sent)}  # fmt: skip
+        if isinstance(self.array, CameraSensorArray):
+            out["camera"] = self.array.summary()
+        return out
 
 
 def _truth(slot: Slot) -> TruthState:

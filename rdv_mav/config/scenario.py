@@ -27,7 +27,7 @@ from rdv_mav.config.limits import (
     vehicle_bounds,
 )
 from rdv_mav.config.reader import Table
-from rdv_mav.config.sensing import parse_sensing
+from rdv_mav.config.sensing import gyro_noise_psd, parse_sensing
 from rdv_mav.control.demand import DemandBounds, DemandLimits
 from rdv_mav.control.errors import ClassConditionError, symmetric_pd
 from rdv_mav.control.graph import check_weights
@@ -461,7 +461,7 @@ def parse_scenario(raw: dict[str, Any], origin: str = "<config>", overridden: se
                                       ("vehicles.N.formation_offset_m", vehicles[0].formation_offset_m is not None),
                                       ("[separation]", separation is not None)) if on]  # fmt: skip
     sensing = parse_sensing(top.table("sensing"), seed=seed, mass_kg=mass, control_rate_hz=rate_hz,
-                            absolute_features=absolute, origin=origin)  # fmt: skip
+                            absolute_features=absolute, origin=origin, gyro_noise_psd=gyro_noise_psd(dist))  # fmt: skip
 
     # Sections owned by other components are validated by them (the Monte Carlo runner reads
     # [montecarlo]); keep their data intact.

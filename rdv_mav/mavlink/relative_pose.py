@@ -28,8 +28,10 @@ _ENC = FastEncoder(MSG)
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
-def pack(mav: mavlink.MAVLink, obs: Observation, exposure_us: int, quality: int = QUALITY_IDEAL) -> bytes:
+def pack(mav: mavlink.MAVLink, obs: Observation, exposure_us: int, quality: int | None = None) -> bytes:
     """One frame from ``mav`` (the sensor component's encoder: system id, component, sequence)."""
+    if quality is None:
+        quality = obs.quality
     p = obs.position_body_m
     q = rot_to_quat(obs.R_rel)
     twist = obs.velocity_body_mps is not None and obs.omega_rel_body_radps is not None
@@ -67,4 +69,4 @@ def observation(f: tuple, t_exposure_s: float, t_delivery_s: float) -> Observati
     twist = bool(f[21] & FLAG_TWIST)
     return Observation(f[18], f[19], t_exposure_s, t_delivery_s, (f[1], f[2], f[3]), quat_to_rot(q),
                        (f[8], f[9], f[10]) if twist else None, (f[11], f[12], f[13]) if twist else None,
-                       f[14], f[15], f[16] if twist else 0.0, f[17] if twist else 0.0)  # fmt: skip
+                       f[14], f[15], f[16] if twist else 0.0, f[17] if twist else 0.0, int(f[20]))  # fmt: skip

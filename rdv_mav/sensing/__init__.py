@@ -1,9 +1,10 @@
 """Relative sensing without a shared frame (issue 20, docs/sensing.md): the onboard relative sensor
-models (:mod:`~rdv_mav.sensing.models`), the per-neighbour estimator in the own body frame
+models (:mod:`~rdv_mav.sensing.models`: ``ideal``; :mod:`~rdv_mav.sensing.camera`: ``camera``), the per-neighbour estimator in the own body frame
 (:mod:`~rdv_mav.sensing.estimator`), their settings (:mod:`~rdv_mav.sensing.spec`) and the SO(3)
 maps they share (:mod:`~rdv_mav.sensing.so3`). Pure: no I/O, no clock, seeded randomness only.
 """
 
+from rdv_mav.sensing.camera import CameraSensorArray, sensor_array
 from rdv_mav.sensing.estimator import (
     NeighbourEstimate,
     NeighbourTrack,
@@ -17,13 +18,16 @@ from rdv_mav.sensing.spec import (
     ACCELERATION_MODELS,
     SENSING_MODES,
     SENSOR_MODELS,
+    CameraMount,
+    CameraSensorParams,
     EstimatorParams,
     IdealSensorParams,
     SensingSpec,
 )
 
 __all__ = [
-    "ACCELERATION_MODELS", "SENSING_MODES", "SENSOR_MODELS", "EstimatorParams", "IdealSensorArray", "IdealSensorParams",
+    "ACCELERATION_MODELS", "SENSING_MODES", "SENSOR_MODELS", "CameraMount", "CameraSensorArray", "CameraSensorParams",
+    "EstimatorParams", "IdealSensorArray", "IdealSensorParams",
     "NeighbourEstimate", "NeighbourTrack", "Observation", "RelativeEstimator", "SensingSpec", "StepSignal",
-    "TrackStats", "TruthState", "fade_weight", "relative_truth",
+    "TrackStats", "TruthState", "fade_weight", "relative_truth", "sensor_array",
 ]  # fmt: skip

@@ -12,7 +12,10 @@ Over a step ``h`` with the gyro held at ``ω_i`` (``Φ = exp(ω_i h)``): ``p⁺ 
 ``w⁺ = Φᵀ(w + a h)``, ``R_ij⁺ = Φᵀ R_ij exp(ω_j h)``, exact for constant ``ω_i``, ``ω_j`` and inertial
 ``a``. With isotropic process and measurement noise the translation covariance is a 2x2 matrix
 times ``I₃`` (the rotation ``Φ`` leaves it unchanged), so each filter runs on floats; the attitude
-block uses the same form (its ``ω_j × δθ`` coupling is left out of the covariance).
+block uses the same form (its ``ω_j × δθ`` coupling is left out of the covariance). The own gyro's
+white noise (``gyro_noise_psd_rad2ps``) turns the propagated frame at random: it adds ``(2/3) q h``
+times ``(|p|², p·w, |w|²)`` to the translation block (the isotropic share of ``q h (|p|² I - p pᵀ)``)
+and ``q h`` to the attitude.
 
 Latency: each track holds its state at the exposure time of its last accepted observation; the
 gyro and thrust histories (:class:`StepSignal`) carry it to a later exposure and to the control
@@ -170,7 +173,7 @@ class NeighbourTrack:
         if cuts:
             cuts = sorted(set(cuts))
         p, w, R, wj, Pt, Pr = state
-        qa, qr = prm.accel_psd_m2ps3, prm.rate_psd_rad2ps3
+        qa, qr, qg = prm.accel_psd_m2ps3, prm.rate_psd_rad2ps3, prm.gyro_noise_psd_rad2ps
         inv_m = 1.0 / prm.mass_kg
         t0 = ta
         for t1 in [*cuts, tb]:
@@ -193,6 +196,13 @@ class NeighbourTrack:
             Pt = (a + 2.0 * h * b + h * h * c + qa * h3, b + h * c + qa * hh, c + qa * h)
             a, b, c = Pr
             Pr = (a + 2.0 * h * b + h * h * c + qr * h3, b + h * c + qr * hh, c + qr * h)
+            if qg > 0.0:  # the gyro's error turns the frame: δp = p × δφ, δw = w × δφ, δθ = R_ijᵀ δφ (D221)
+                g = qg * h
+                g3 = g / 1.5
+                a, b, c = Pt
+                Pt = (a + g3 * (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]), b + g3 * (p[0] * w[0] + p[1] * w[1] + p[2] * w[2]),
+                      c + g3 * (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))  # fmt: skip
+                Pr = (Pr[0] + g, Pr[1], Pr[2])
             t0 = t1
         return p, w, R, wj, Pt, Pr
 

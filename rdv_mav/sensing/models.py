@@ -7,9 +7,9 @@ Frames: world NED, body FRD; an observation is in the OBSERVER's body frame: ``R
 ``ω_ij = R_ij ω_j - ω_i`` (the paper's Definition 3). The world frame only enters through
 differences, so the sensor is blind to any common offset or rotation of the truth.
 
-Built here: the ``ideal`` model (exact relative pose, optional twist, rate, constant latency and
-isotropic Gaussian noise). The ``camera`` model (field of view, range, occlusion, detection
-probability, jitter) is not built yet.
+Here: the ``ideal`` model (exact relative pose, optional twist, rate, constant latency and isotropic
+Gaussian noise). The ``camera`` model (cameras, field of view, range, occlusion, detection probability,
+jitter) is :mod:`rdv_mav.sensing.camera`.
 """
 
 from __future__ import annotations
@@ -57,6 +57,7 @@ class Observation(NamedTuple):
     attitude_std_rad: float = 0.0  # right rotation vector, body j
     velocity_std_mps: float = 0.0
     rate_std_radps: float = 0.0
+    quality: int = 100  # 0-100 as RDV_RELATIVE_POSE.quality (ideal: 100; camera: falls with range)
 
 
 def relative_truth(i: TruthState, j: TruthState) -> tuple[Vec3, Mat3, Vec3, Vec3]:

@@ -1,5 +1,5 @@
 """The in-process simulator's relative sensing (``sensing.mode = "relative"``, docs/sensing.md):
-every vehicle's ``ideal`` sensor, its per-neighbour estimator and the controller input built from
+every vehicle's sensor (``ideal`` or ``camera``), its per-neighbour estimator and the controller input built from
 them, with the same code a bridge will run (rdv_mav/sensing/, rdv_mav/measurement/relative.py).
 
 Per control tick ``t_k``: the sensors sample the true states (only differences), each estimator takes
@@ -17,7 +17,7 @@ from rdv_mav.control import RCOutput
 from rdv_mav.geometry import Mat3, quat_to_rot
 from rdv_mav.measurement import AbsoluteMeasurement
 from rdv_mav.measurement.relative import build_relative_input, up_from_attitude
-from rdv_mav.sensing import IdealSensorArray, RelativeEstimator, TruthState
+from rdv_mav.sensing import CameraSensorArray, RelativeEstimator, TruthState, sensor_array
 from rdv_mav.simulation.swarm import SwarmController
 
 
@@ -30,12 +30,19 @@ class RelativeSensing:
         self.n = scenario.n
         self.nb = [scenario.neighbours(i) for i in range(self.n)]
         self.ids = [[j + 1 for j in nb] for nb in self.nb]
-        self.sensor = IdealSensorArray(spec.ideal, self.nb, period_s, spec.seed)
+        self.sensor = sensor_array(spec, self.nb, period_s)
         self.est = [RelativeEstimator(ids, spec.estimator) for ids in self.ids]
         self.t_prev: float | None = None
         # per vehicle, per neighbour: ticks fully in use (fade 1), fading (0 < fade < 1), out (fade 0)
         self.ticks = [[[0, 0, 0] for _ in nb] for nb in self.nb]
         self.max_age = [[0.0 for _ in nb] for nb in self.nb]
+        # the sensing graph in use (an edge when either end weighs the other > 0): ticks it was disconnected,
+        # the last tick it was connected
+        self.edges = sorted({(min(i, j), max(i, j)) for i in range(self.n) for j in self.nb[i]})
+        self.disconnected_ticks = 0
+        self.ticks_total = 0
+        self.last_connected_s: float | None = None
+        self.first_disconnected_s: float | None = None
 
     def evaluate(self, swarm: SwarmController, t: float, states: Sequence[Sequence[float]],
                  meas: Sequence[AbsoluteMeasurement], thrusts: Sequence[tuple[float, float]],
@@ -46,6 +53,7 @@ class RelativeSensing:
         truth = [TruthState((s[0], s[1], s[2]), (s[3], s[4], s[5]), _rot(s), (s[10], s[11], s[12])) for s in states]
         self.sensor.sample(t, truth)
         inputs = []
+        in_use: set[tuple[int, int]] = set()
         for i, est in enumerate(self.est):
             m = meas[i]
             est.gyro(t, m.omega_body)
@@ -60,9 +68,13 @@ class RelativeSensing:
                                               self.spec.estimator.fade_end_s)  # fmt: skip
             for k, (f, e) in enumerate(zip(fades, estimates)):
                 self.ticks[i][k][0 if f == 1.0 else (1 if f > 0.0 else 2)] += 1
+                if f > 0.0:
+                    j = self.nb[i][k]
+                    in_use.add((min(i, j), max(i, j)))
                 if e is not None and e.age_s > self.max_age[i][k]:
                     self.max_age[i][k] = e.age_s
             inputs.append(inp)
+        self._connectivity(t, in_use)
         self.t_prev = t
         ctl = swarm.controllers
         outs = [c.compute(inp) for c, inp in zip(ctl, inputs)]
@@ -74,6 +86,15 @@ class RelativeSensing:
                                                                 for nb in inp.neighbours)))
                         for c, inp in zip(ctl, inputs)]  # fmt: skip
         return outs
+
+    def _connectivity(self, t: float, in_use: set[tuple[int, int]]) -> None:
+        self.ticks_total += 1
+        if connected(self.n, in_use):
+            self.last_connected_s = t
+            return
+        self.disconnected_ticks += 1
+        if self.first_disconnected_s is None:
+            self.first_disconnected_s = t
 
     def own_thrust(self, i: int, t: float, u: float) -> None:
         """Vehicle ``i``'s (0-based) commanded thrust from ``t`` on (the estimator's known input)."""
@@ -96,8 +117,28 @@ class RelativeSensing:
                     "nis_max": s.nis_max,
                 })  # fmt: skip
             per.append({"vehicle": i + 1, "neighbours": rows})
-        return {"mode": self.spec.mode, "model": self.spec.model, "seed": self.spec.seed,
-                "observations": sum(self.sensor.fired), "per_vehicle": per}  # fmt: skip
+        summ: dict = {"mode": self.spec.mode, "model": self.spec.model, "seed": self.spec.seed,
+               "observations": sum(self.sensor.fired), "per_vehicle": per,
+               "graph": {"edges": len(self.edges), "ticks": self.ticks_total, "disconnected_ticks": self.disconnected_ticks,
+                         "first_disconnected_s": self.first_disconnected_s, "last_connected_s": self.last_connected_s}}  # fmt: skip
+        if isinstance(self.sensor, CameraSensorArray):
+            summ["camera"] = self.sensor.summary()
+        return summ
+
+
+def connected(n: int, edges: set[tuple[int, int]]) -> bool:
+    """Whether ``n`` vertices (0-based) are connected by the undirected ``edges``."""
+    parent = list(range(n))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, b in edges:
+        parent[root(a)] = root(b)
+    return len({root(a) for a in range(n)}) == 1
 
 
 def _rot(s: Sequence[float]) -> Mat3:
