@@ -37,11 +37,14 @@ class SitlSensing:
         self.encoders = [mavlink.MAVLink(None, srcSystem=s, srcComponent=SENSOR_COMPONENT_ID) for s in sysids]
         self.sent = [0] * scenario.n
         self.model = spec.model
+        self.enabled = spec.sitl_sensor  # false: a camera pipeline of the user's own sends (bridge.sensing_port_base)
 
     def due(self, t: float, slots: Sequence[Slot], released: bool) -> list[tuple[Slot, bytes]]:
         """Sample the truth at simulated time ``t`` if due (``released``: the vehicles move) and return
         every observation delivered by ``t``, per observer, oldest first."""
         arr = self.array
+        if not self.enabled:
+            return []
         if released:
             arr.sample(t, [_truth(s) for s in slots])
         out = []
@@ -52,7 +55,7 @@ class SitlSensing:
         return out
 
     def summary(self) -> dict:
-        out = {"mode": "relative", "model": self.model, "component_id": SENSOR_COMPONENT_ID,
+        out = {"mode": "relative", "model": self.model, "sitl_sensor": self.enabled, "component_id": SENSOR_COMPONENT_ID,
                "observations_sent": list(self.sent)}  # fmt: skip
         if isinstance(self.array, CameraSensorArray):
             out["camera"] = self.array.summary()

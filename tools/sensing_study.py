@@ -7,6 +7,10 @@
    rate, latency and noise (pose only by default): final spread and estimator figures.
 
     nice -n 10 .venv/bin/python tools/sensing_study.py --duration 400 --seeds 1 2 3 --out /tmp/sensing.json
+    nice -n 10 .venv/bin/python tools/sensing_study.py --skip-agreement --duration 150 --seeds $(seq 1 20) --jobs 2 \
+        --set sensing.estimator.gyro_noise_psd_rad2ps=0 --out /tmp/no_gyro_term.json
+
+``--set`` adds overrides to the relative runs (e.g. the ``camera`` model).
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing
 import time
 import tomllib
 from pathlib import Path
@@ -40,6 +45,27 @@ def run(sc, duration: float, **kw) -> tuple[object, float]:
     return res, time.perf_counter() - t0
 
 
+def seed_row(job: tuple[int, float, list[str], bool]) -> dict:
+    """One seed of the disturbed scenario: shared frame (unless skipped) and relative."""
+    seed, duration, sets, skip_shared = job
+    row: dict = {"seed": seed}
+    if not skip_shared:
+        shared, ws = run(scenario(), duration, seed=seed)
+        row.update(final_spread_shared_m=shared.summary["max_pairwise_distance_m"],
+                   group_speed_shared_mps=shared.summary["group_speed_mps"], wall_shared_s=ws)
+    rel, wr = run(scenario(*sets, f"sensing.seed={seed}"), duration, seed=seed)
+    sens = rel.summary["sensing"]
+    nb = [r for v in sens["per_vehicle"] for r in v["neighbours"]]
+    row.update(final_spread_relative_m=rel.summary.get("max_pairwise_distance_m"),
+               group_speed_relative_mps=rel.summary.get("group_speed_mps"), nan=rel.summary["nan_detected"],
+               rejected=sum(r["rejected"] for r in nb), accepted=sum(r["accepted"] for r in nb),
+               reinits=sum(r["reinits"] for r in nb), late=sum(r["late"] for r in nb),
+               nis_mean_per_dof=float(np.mean([r["nis_mean_per_dof"] or 0.0 for r in nb])), wall_relative_s=wr,
+               graph=sens["graph"], camera=sens.get("camera"))  # fmt: skip
+    log.info("seed %d: %s", seed, {k: v for k, v in row.items() if k not in ("graph", "camera")})
+    return row
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--duration", type=float, default=400.0)
@@ -48,6 +74,10 @@ def main() -> int:
     ap.add_argument("--latency-s", type=float, default=0.05)
     ap.add_argument("--position-std-m", type=float, default=0.05)
     ap.add_argument("--attitude-std-rad", type=float, default=0.01)
+    ap.add_argument("--set", dest="sets", action="append", default=[],
+                    help="an extra scenario override for the relative runs (repeatable)")
+    ap.add_argument("--skip-shared", action="store_true", help="relative runs only")
+    ap.add_argument("--jobs", type=int, default=1, help="seeds run in this many processes")
     ap.add_argument("--skip-agreement", action="store_true")
     ap.add_argument("--out", type=Path)
     a = ap.parse_args()
@@ -64,21 +94,13 @@ def main() -> int:
         log.info("agreement: %s", out["agreement"])
     sets = ["sensing.mode='relative'", f"sensing.ideal.rate_hz={a.rate_hz}", f"sensing.ideal.latency_s={a.latency_s}",
             f"sensing.ideal.position_std_m={a.position_std_m}", f"sensing.ideal.attitude_std_rad={a.attitude_std_rad}"]  # fmt: skip
-    rows = []
-    for seed in a.seeds:
-        shared, _ = run(scenario(), a.duration, seed=seed)
-        rel, wr = run(scenario(*sets, f"sensing.seed={seed}"), a.duration, seed=seed)
-        sens = rel.summary["sensing"]["per_vehicle"]
-        nb = [r for v in sens for r in v["neighbours"]]
-        row = {"seed": seed, "final_spread_shared_m": shared.summary["max_pairwise_distance_m"],
-               "final_spread_relative_m": rel.summary["max_pairwise_distance_m"],
-               "group_speed_shared_mps": shared.summary["group_speed_mps"],
-               "group_speed_relative_mps": rel.summary["group_speed_mps"],
-               "rejected": sum(r["rejected"] for r in nb), "accepted": sum(r["accepted"] for r in nb),
-               "reinits": sum(r["reinits"] for r in nb),
-               "nis_mean_per_dof": float(np.mean([r["nis_mean_per_dof"] for r in nb])), "wall_relative_s": wr}  # fmt: skip
-        rows.append(row)
-        log.info("seed %d: %s", seed, row)
+    sets += a.sets
+    jobs = [(seed, a.duration, sets, a.skip_shared) for seed in a.seeds]
+    if a.jobs > 1:
+        with multiprocessing.Pool(a.jobs) as pool:
+            rows = pool.map(seed_row, jobs)
+    else:
+        rows = [seed_row(j) for j in jobs]
     out["realistic"] = {"settings": sets, "rows": rows}
     if a.out:
         a.out.write_text(json.dumps(out, indent=1))

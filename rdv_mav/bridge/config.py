@@ -77,6 +77,10 @@ class BridgeConfig:
     hover_from_autopilot: bool = False  # read MPC_THR_HOVER / MOT_THST_HOVER: seeds the normalisation and the estimate (D55)
     geofence: GeofenceConfig | None = None  # [bridge.geofence] + [bridge.offboard_loss]: rdv_mav/bridge/geofence.py GeofenceConfig, or None
     companion_loss: CompanionLossConfig | None = None  # [bridge.companion_loss]: rdv_mav/bridge/autopilot/companion_loss.py
+    # relative sensing from a camera pipeline of one's own (docs/sensing.md): vehicle i's bridge listens for
+    # RDV_RELATIVE_POSE on sensing_host:sensing_port_base + i; 0 = no such socket (the autopilot link only)
+    sensing_host: str = "127.0.0.1"
+    sensing_port_base: int = 0
     phases: PhaseConfig = PhaseConfig()  # [bridge.phases]: ground to landing (rdv_mav/bridge/supervisor/flight.py, docs/phases.md)
 
 
@@ -200,6 +204,8 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         stream_max_bytes_per_poll=t.integer("stream_max_bytes_per_poll", 8192, ge=512, lt=1 << 24),
         hover_from_autopilot=t.boolean("hover_from_autopilot", False),
         geofence=parse_geofence(t, sc, t.data.get("autopilot", _sitl_autopilot(sitl))),
+        sensing_host=t.string("sensing_host", "127.0.0.1"),
+        sensing_port_base=t.integer("sensing_port_base", 0, ge=0, lt=65536),
         phases=parse_phases(t.table("phases")),
     )
     ol_action = cfg.geofence.offboard_loss_action if cfg.geofence is not None else ""
@@ -221,7 +227,11 @@ def _check(sc: Scenario, cfg: BridgeConfig) -> None:
     hover = sc.hover_throttle
     if not cfg.thrust_min < hover < cfg.thrust_max:
         raise ConfigError(f"{sc.source}: bridge thrust limits [{cfg.thrust_min:g}, {cfg.thrust_max:g}] must contain the hover throttle {hover:.3f}")
-    for key, base in (("autopilot_port_base", cfg.autopilot_port_base), ("neighbour_port_base", cfg.neighbour_port_base)):
+    if cfg.sensing_port_base and not sc.sensing.relative:
+        raise ConfigError(f"{sc.source}: bridge.sensing_port_base = {cfg.sensing_port_base}: a camera pipeline's port is "
+                          "only read in relative mode; set sensing.mode = 'relative' or bridge.sensing_port_base = 0")  # fmt: skip
+    for key, base in (("autopilot_port_base", cfg.autopilot_port_base), ("neighbour_port_base", cfg.neighbour_port_base),
+                      ("sensing_port_base", cfg.sensing_port_base)):  # fmt: skip
         if base + sc.n - 1 > 65535:
             raise ConfigError(f"{sc.source}: bridge.{key} = {base}: vehicle {sc.n} would listen on port {base + sc.n - 1} "
                               f"> 65535; use bridge.{key} <= {65536 - sc.n}")  # fmt: skip

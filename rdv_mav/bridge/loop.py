@@ -78,7 +78,8 @@ class Bridge(Protocol):
 
 class Sockets:
     """The bridge's endpoints and the selector over them (realtime: autopilot and neighbour sockets;
-    lockstep: the autopilot socket only, the SITL's radio carries the neighbours)."""
+    lockstep: the autopilot socket only, the SITL's radio carries the neighbours; with
+    bridge.sensing_port_base, also a camera pipeline's socket)."""
 
     def __init__(self, b: Bridge) -> None:
         c = b.cfg
@@ -107,6 +108,11 @@ class Sockets:
         if not b.lockstep:
             self.nb_ep = UdpEndpoint(c.neighbour_host, c.neighbour_port_base + b.i, **caps)
             self.sel.register(self.nb_ep.sock, selectors.EVENT_READ, ("nb", self.nb_ep))
+        self.cam_ep: UdpEndpoint | None = None
+        if c.sensing_port_base:  # a camera pipeline's RDV_RELATIVE_POSE (relative mode, docs/sensing.md)
+            self.cam_ep = UdpEndpoint(c.sensing_host, c.sensing_port_base + b.i, **caps)
+            self.sel.register(self.cam_ep.sock, selectors.EVENT_READ, ("cam", self.cam_ep))
+            b.log(f"relative poses from a camera pipeline on {c.sensing_host}:{c.sensing_port_base + b.i}")
 
     def endpoints(self) -> list[tuple[str, Any]]:
         return [key.data for key in self.sel.get_map().values()]
@@ -115,6 +121,8 @@ class Sockets:
         self.ap_ep.close()
         if self.nb_ep:
             self.nb_ep.close()
+        if self.cam_ep:
+            self.cam_ep.close()
         self.sel.close()
 
 

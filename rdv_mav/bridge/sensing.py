@@ -7,7 +7,7 @@ and the per-neighbour visibility counts of the summary. Per control tick (:meth:
 in place of the measurement layer's ``build``): the own gyro (ATTITUDE_QUATERNION) at its stamp, the
 own thrust commanded at the previous tick, each neighbour's communicated ``u_j`` at its stamp
 (RDV_NEIGHBOUR_STATE, whose absolute fields the neighbour link has already discarded), then the
-observations in arrival order, then every estimate carried to the control instant and the input built
+observations in arrival order (one exposed after the control instant waits for a later tick), then every estimate carried to the control instant and the input built
 by :func:`rdv_mav.measurement.relative.build_relative_input`. A neighbour's weight is its estimate's
 fade (age since its last accepted exposure) times its link's (age of its ``(u, u̇)``, bridge.fade_*);
 a neighbour never heard over the link has weight 0.
@@ -99,10 +99,14 @@ class RelativeMode:
             if nb is not None:
                 est.neighbour_thrust(j, self._s(nb.t_us), nb.u)
         keep = t - self.spec.estimator.buffer_s  # older than the gyro history: not filtered
+        held: list[Observation] = []
         while self.pending:
             obs = self.pending.popleft()
-            if obs.t_exposure_s >= keep:
+            if obs.t_exposure_s > t + 1e-9:  # exposed after this control instant (a sender's clock ahead): later
+                held.append(obs)
+            elif obs.t_exposure_s >= keep:
                 est.observe(obs)
+        self.pending.extend(held)
         estimates = est.estimates(t)
         thrusts = [(0.0, 0.0) if nb is None else (nb.u, nb.u_dot) for nb in latest]
         p = self.spec.estimator

@@ -39,6 +39,7 @@ def parse_sensing(t: Table, *, seed: int, mass_kg: float, control_rate_hz: float
     mode = t.string("mode", "shared_frame", choices=SENSING_MODES)
     model = t.string("model", "ideal", choices=SENSOR_MODELS)
     sensor_seed = t.integer("seed", seed, ge=0)
+    sitl_sensor = t.boolean("sitl_sensor", True)
 
     it = t.table("ideal")
     rate = it.number("rate_hz", gt=0.0) if it.has("rate_hz") else None
@@ -90,7 +91,7 @@ def parse_sensing(t: Table, *, seed: int, mass_kg: float, control_rate_hz: float
         raise ConfigError(f"{origin}: sensing.mode = 'relative': {absolute_features[0]} needs a shared frame (an "
                           "absolute position, velocity or heading) and has no relative definition yet; turn it off "
                           "or use sensing.mode = 'shared_frame'")  # fmt: skip
-    return SensingSpec(mode, model, sensor_seed, ideal, camera, est)
+    return SensingSpec(mode, model, sensor_seed, ideal, camera, sitl_sensor, est)
 
 
 def _camera(ct: Table, control_rate_hz: float) -> CameraSensorParams:

@@ -4,7 +4,7 @@ vehicle (docs/sensing.md "The camera model", D220-D223).
 Each vehicle carries one or more body-mounted cameras, exposed together at ``rate_hz``. At each frame
 an observer reports a sensing-graph neighbour when it is within ``max_range_m``, inside at least one
 camera's field of view, its line of sight is not blocked by another vehicle (a sphere of
-``occlusion_radius_m`` around each) and the detection draw succeeds (``detection_probability``). The
+``occlusion_radius_m`` around each, whose centre lies between the two) and the detection draw succeeds (``detection_probability``). The
 pose is the neighbour's true relative pose (the ideal sensor's arithmetic) with isotropic Gaussian
 noise whose 1-σ grows with range (position ``σ₀ + k₂ d²``, attitude ``σ₀ + k₁ d``). A frame's
 detections are delivered together after a latency drawn uniformly in ``[latency_min_s,
@@ -50,7 +50,8 @@ def in_view(R_bc: Mat3, half_h_rad: float, half_v_rad: float, los_body: Vec3) ->
 
 
 def occluded(xi: Vec3, xj: Vec3, others: Sequence[Vec3], radius_m: float) -> bool:
-    """Whether the segment ``xi -> xj`` passes within ``radius_m`` of any of ``others`` (sphere centres)."""
+    """Whether the line of sight ``xi -> xj`` is blocked: one of ``others`` (sphere centres) lies between
+    the two (its projection on the segment strictly inside it) within ``radius_m`` of the line."""
     if radius_m <= 0.0:
         return False
     dx, dy, dz = xj[0] - xi[0], xj[1] - xi[1], xj[2] - xi[2]
@@ -58,7 +59,9 @@ def occluded(xi: Vec3, xj: Vec3, others: Sequence[Vec3], radius_m: float) -> boo
     r2 = radius_m * radius_m
     for xk in others:
         ex, ey, ez = xk[0] - xi[0], xk[1] - xi[1], xk[2] - xi[2]
-        s = 0.0 if dd == 0.0 else min(1.0, max(0.0, (ex * dx + ey * dy + ez * dz) / dd))
+        s = 0.0 if dd == 0.0 else (ex * dx + ey * dy + ez * dz) / dd
+        if not 0.0 < s < 1.0:  # not between the two: behind the observer or beyond the target
+            continue
         fx, fy, fz = ex - s * dx, ey - s * dy, ez - s * dz
         if fx * fx + fy * fy + fz * fz < r2:
             return True

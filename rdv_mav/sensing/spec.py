@@ -138,6 +138,8 @@ class SensingSpec:
         mode: ``"shared_frame"`` (today's: absolute states differenced, the default) or ``"relative"``.
         model: the sensor model, ``"ideal"`` or ``"camera"``.
         seed: the sensor noise seed (default: ``scenario.seed``).
+        sitl_sensor: the bundled SITL's sensor component sends RDV_RELATIVE_POSE (default); ``False``:
+            it sends none, and the bridges take a camera pipeline's from ``bridge.sensing_port_base``.
     """
 
     mode: str = "shared_frame"
@@ -145,6 +147,7 @@ class SensingSpec:
     seed: int = 0
     ideal: IdealSensorParams = field(default_factory=IdealSensorParams)
     camera: CameraSensorParams = field(default_factory=CameraSensorParams)
+    sitl_sensor: bool = True
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
 
     @property

@@ -8,11 +8,14 @@ neighbours' absolute states."""
 
 from __future__ import annotations
 
+import collections
 import csv
 import json
 import math
 import random
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -28,8 +31,9 @@ from rdv_mav.replay.reexec import reexecute
 from rdv_mav.sensing import Observation
 from rdv_mav.simulation import FixedStepSimulator
 from sim.sensing import SitlSensing
-from tests.bridge_harness import swarm
+from tests.bridge_harness import swarm, swarm_ports
 from tests.conftest import ROOT, paper
+from tests.sitl_harness import free_port_block
 
 RELATIVE = ("sensing.mode=relative", "sensing.ideal.twist=true")
 CALM = ("disturbances.enabled=false", "sitl.motor_time_constant_s=0")
@@ -240,3 +244,50 @@ def test_relative_bridge_never_uses_the_neighbours_absolute_states(relative_swar
     golden = ROOT / "tests" / "golden" / "paper_lockstep"
     shared, n = _reexecute_with_garbage(golden, tmp_path / "shared", 1)  # the golden case records bridge 1
     assert n > 0 and shared["mismatches"] > 0
+
+
+def test_a_camera_pipeline_of_ones_own_flies_the_bridges(relative_swarm, tmp_path):
+    """bridge.sensing_port_base, with the SITL's own sensor off (sensing.sitl_sensor = false): the example
+    sender (tools/relative_pose_sender.py) replays the first run's detections, extracted from its bridge
+    tlogs to a CSV, to each bridge's camera socket, paced by the autopilots' clocks read from the SITL's
+    GCS stream (lockstep). Every detection is received from the sender's socket and accepted, none late;
+    the swarm flies the first run's flight to about 1 % of its spread (each detection now arrives up to
+    ~11 ticks after its exposure and is carried to the control instant with the gyro, the twist and the
+    thrust input, not exact through vehicle 3's flip: measured 0.16 m of 77 m); the recording
+    re-executes bit-exactly."""
+    out, _ = relative_swarm
+    detections = tmp_path / "detections.csv"
+    tool = str(ROOT / "tools" / "relative_pose_sender.py")
+    tlogs = [str(out / f"bridge{v}" / "bridge.tlog") for v in range(1, 6)]
+    subprocess.run([sys.executable, tool, "extract", *tlogs, "--out", str(detections)], check=True, timeout=120)
+    with open(detections) as f:
+        per_vehicle = collections.Counter(int(r["vehicle_id"]) for r in csv.DictReader(f))
+    ports = swarm_ports()
+    gcs = int(next(p for p in ports if p.startswith("sitl.gcs_port=")).split("=")[1])
+    cam = free_port_block(5)[0]
+    sender = subprocess.Popen([sys.executable, tool, "send", str(detections), "--port-base", str(cam), "--clock",
+                               "mavlink", "--listen", f"127.0.0.1:{gcs}", "--idle-timeout-s", "5"], cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    try:
+        run = tmp_path / "run"
+        s = swarm(run, *ports, *CALM, *RELATIVE, "sensing.sitl_sensor=false", f"bridge.sensing_port_base={cam}",
+                  duration=DURATION_S, timeout=300)  # fmt: skip
+        log_text = sender.communicate(timeout=120)[0]
+    finally:
+        if sender.poll() is None:
+            sender.kill()
+            sender.wait()
+    assert sender.returncode == 0, log_text
+    assert s["lockstep_lost_setpoints"] == [0] * 5
+    assert json.loads((run / "sitl" / "summary.json").read_text())["sensing"]["observations_sent"] == [0] * 5
+    for v in range(1, 6):
+        sens = json.loads((run / f"bridge{v}" / "summary.json").read_text())["sensing"]
+        assert sens["observations"]["received"] == per_vehicle[v], sens  # everything the sender had for v
+        for row in sens["neighbours"].values():
+            assert row["rejected"] == 0 and row["late"] == 0 and row["ticks_in_use"] >= 0.99 * DURATION_S * 250
+    a, b = _ground_truth(out), _ground_truth(run)
+    common = sorted(set(a) & set(b))
+    assert len(common) >= DURATION_S * 50
+    assert max(float(np.linalg.norm(a[t] - b[t], axis=1).max()) for t in common) < 1.0  # measured 0.16 m of 77 m
+    rep = reexecute(run / "bridge3" / "bridge.tlog").as_dict()
+    assert rep["ticks_compared"] == rep["ticks"] == 1000 and rep["mismatches"] == 0

@@ -182,7 +182,8 @@ class Inbox:
 
     # --- one datagram ------------------------------------------------------------------------------
     def datagram(self, data: bytes, addr: Addr | None, origin: str, rx_us: int | None = None) -> Iterator[Inbound]:
-        """``origin``: ``"ap"`` (the autopilot socket), ``"nb"`` (the realtime neighbour socket) or ``"log"``
+        """``origin``: ``"ap"`` (the autopilot socket), ``"nb"`` (the realtime neighbour socket), ``"cam"`` (a
+        camera pipeline's socket, bridge.sensing_port_base) or ``"log"``
         (a replayed recording: both links, as recorded). ``rx_us``: the receive time (realtime: Unix µs,
         taken once per datagram so the tlog stamp and the sample time are the same number; None: now)."""
         self.clock.received(rx_us)
@@ -190,6 +191,9 @@ class Inbox:
             return  # not our autopilot's address: dropped before parsing or logging (counted)
         if origin == "nb":
             yield from self._neighbour_socket(data, addr)
+            return
+        if origin == "cam":
+            yield from self._camera_socket(data)
             return
         frames = split_frames(data)
         check = self.ap_verifier is not None and origin in ("ap", "log")
@@ -268,6 +272,25 @@ class Inbox:
             f, src = fast[1], fast[2]
             self._offer_neighbour(src, f[17], f[0], f[4], (f[1], f[2], f[3]), (f[5], f[6], f[7]),
                                   (f[8], f[9], f[10], f[11]), (f[12], f[13], f[14]), f[15], f[16], peer)  # fmt: skip
+
+    def _camera_socket(self, data: bytes) -> Iterator[Inbound]:
+        """A camera pipeline's socket (bridge.sensing_port_base): only RDV_RELATIVE_POSE of our own system
+        (any sender address: the pipeline is on the companion); logged as received, so replay re-executes it."""
+        frames = split_frames(data)
+        if frames is None:
+            self.counters["rx_malformed"] += 1
+            self.tlog.write(self.clock.rx_log_us(), data[:LOG_PREFIX])
+            return
+        for frame in frames:
+            self.tlog.write(self.clock.rx_log_us(), frame)
+            fast = _FAST.decode(frame)
+            if fast is None or fast[0] != "RDV_RELATIVE_POSE":
+                self.counters["rx_not_relative_pose_on_sensing_link"] = self.counters.get("rx_not_relative_pose_on_sensing_link", 0) + 1
+                continue
+            self.counters["rx_packets"] += 1
+            item = self._relative_pose(fast[1], fast[2])
+            if item is not None:
+                yield item
 
     def _phase_datagram(self, data: bytes, addr: Addr | None) -> list[PhaseFrame] | None:
         """None if it is not RDV_PHASE traffic; else its frames (none if the sender is not admitted)."""
