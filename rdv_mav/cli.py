@@ -38,6 +38,7 @@ BENCH_SUITES = {
     "scale": ("rdv_mav.bench.scale", "run_scale_bench"),
     "timing": ("rdv_mav.bench.timing", "run_timing_suite"),
     "flood": ("rdv_mav.bench.flood", "run_flood_suite"),
+    "sensing": ("rdv_mav.bench.sensing", "run_sensing_suite"),
 }
 
 

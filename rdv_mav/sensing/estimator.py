@@ -43,20 +43,41 @@ class StepSignal:
     """A zero-order-hold signal from time-ordered samples ``(t, value)``: :meth:`at` gives the sample in
     force at ``t`` (the latest at or before it; the first one before all samples; ``None`` if empty)."""
 
-    __slots__ = ("t", "v")
+    __slots__ = ("t", "v", "dropped", "rewrites")
 
     def __init__(self) -> None:
         self.t: list[float] = []
         self.v: list[Any] = []
+        self.dropped = 0  # samples pruned from the front, so that ``dropped + len(t)`` counts every append
+        self.rewrites = 0  # replacements of the last sample by a different value
 
     def add(self, t: float, value: Any) -> None:
         """Append a sample; one at the same time replaces the last; an older one is ignored."""
         if self.t and t <= self.t[-1]:
-            if t == self.t[-1]:
+            if t == self.t[-1] and value != self.v[-1]:
                 self.v[-1] = value
+                self.rewrites += 1
             return
         self.t.append(t)
         self.v.append(value)
+
+    def mark(self) -> tuple[int, int]:
+        """Where the history stands (for :meth:`unchanged_until`)."""
+        return self.dropped + len(self.t), self.rewrites
+
+    def unchanged_until(self, mark: tuple[int, int], t: float) -> bool:
+        """Whether every sample before ``t`` is as it was at ``mark`` (appends at ``t`` or later only: they
+        change nothing a propagation up to ``t`` uses)."""
+        n, rewrites = mark
+        if rewrites != self.rewrites:
+            return False
+        k = n - self.dropped
+        return k >= len(self.t) or (k >= 0 and self.t[k] >= t)
+
+    def has(self, t: float) -> bool:
+        """A sample at exactly ``t``."""
+        k = bisect.bisect_left(self.t, t)
+        return k < len(self.t) and self.t[k] == t
 
     def at(self, t: float) -> Any:
         if not self.t:
@@ -76,6 +97,7 @@ class StepSignal:
         if k > 0:
             del self.t[:k]
             del self.v[:k]
+            self.dropped += k
 
 
 class NeighbourEstimate(NamedTuple):
@@ -146,7 +168,7 @@ class NeighbourTrack:
     """One neighbour's filter (the module docstring has the model)."""
 
     __slots__ = ("vehicle_id", "params", "thrust", "t_s", "p", "w", "R", "wj", "Pt", "Pr", "accepted", "rejected",
-                 "late", "reinits", "streak", "nis_sum", "nis_n", "nis_max", "dof")  # fmt: skip
+                 "late", "reinits", "streak", "nis_sum", "nis_n", "nis_max", "dof", "cache")  # fmt: skip
 
     def __init__(self, vehicle_id: int, params: EstimatorParams) -> None:
         self.vehicle_id = vehicle_id
@@ -161,6 +183,9 @@ class NeighbourTrack:
         self.nis_n = 0
         self.nis_max = 0.0
         self.dof = 6
+        # the last estimate's (t, state, t_s it was carried from, the three signals' marks): the next one
+        # continues from it when that is the same arithmetic (see :meth:`estimate`)
+        self.cache: tuple | None = None
 
     # -- propagation ---------------------------------------------------------------------------
     def _propagate(self, state: tuple, ta: float, tb: float, gyro: StepSignal, own_u: StepSignal) -> tuple:
@@ -280,7 +305,16 @@ class NeighbourTrack:
             return None
         state = (self.p, self.w, self.R, self.wj, self.Pt, self.Pr)
         if t > self.t_s:
-            state = self._propagate(state, self.t_s, t, gyro, own_u)
+            ta, c = self.t_s, self.cache
+            # continue from the last estimate when the propagation from t_s would cut at its instant anyway
+            # (a sample there) and no sample at or before it changed since: the same steps, bit for bit
+            if (c is not None and c[2] == self.t_s and self.t_s < c[0] <= t
+                    and (gyro.has(c[0]) or own_u.has(c[0]) or self.thrust.has(c[0]))
+                    and gyro.unchanged_until(c[3], c[0]) and own_u.unchanged_until(c[4], c[0])
+                    and self.thrust.unchanged_until(c[5], c[0])):  # fmt: skip
+                ta, state = c[0], c[1]
+            state = self._propagate(state, ta, t, gyro, own_u)
+            self.cache = (t, state, self.t_s, gyro.mark(), own_u.mark(), self.thrust.mark())
         p, w, R, wj, Pt, Pr = state
         return NeighbourEstimate(self.vehicle_id, t, max(0.0, t - self.t_s), p, w, R, wj, math.sqrt(max(Pt[0], 0.0)),
                                  math.sqrt(max(Pt[2], 0.0)), math.sqrt(max(Pr[0], 0.0)), math.sqrt(max(Pr[2], 0.0)))  # fmt: skip

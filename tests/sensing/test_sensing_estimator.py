@@ -189,3 +189,33 @@ def test_sensor_noise_is_seeded():
     assert a == b and a != c and len(a) == 2 * 12
     e1, e2 = fly(sensor, EstimatorParams(), 1.0, seed=5)[1], fly(sensor, EstimatorParams(), 1.0, seed=5)[1]
     assert e1 == e2
+
+
+def test_continuing_from_the_last_estimate_is_bit_identical():
+    """Between observations a track's estimate continues from the previous tick's (rdv_mav/sensing/
+    estimator.py ``cache``) instead of propagating from the last exposure again: every estimate is the
+    same bit for bit as with the continuation turned off (noisy 30 Hz pose, 48 ms latency, thrust input,
+    late thrust samples)."""
+    sensor = IdealSensorParams(rate_hz=30.0, latency_s=0.048, position_std_m=0.05, attitude_std_rad=0.01)
+    params = EstimatorParams(mass_kg=2.0, gyro_noise_psd_rad2ps=2e-4)
+    runs = []
+    for cached in (True, False):
+        arr = IdealSensorArray(sensor, [[1], [0]], DT, 5)
+        est = RelativeEstimator([2], params)
+        out = []
+        for k in range(int(round(3.0 / DT)) + 1):
+            t = k * DT
+            ti, tj = truth(t, (0.2, -0.1, 0.05))
+            arr.sample(t, [ti, tj])
+            est.gyro(t, ti.omega_body)
+            if k:
+                est.own_thrust(t - DT, 19.0 + 0.1 * math.sin(t))
+                if k % 3 == 0:  # the neighbour's thrust, heard late, stamped in the past
+                    est.neighbour_thrust(2, t - 3 * DT, 20.0 + 0.2 * math.cos(t))
+            for o in arr.delivered(0, t):
+                est.observe(o)
+            if not cached:
+                est.tracks[2].cache = None
+            out.append(est.estimates(t)[0])
+        runs.append(out)
+    assert runs[0] == runs[1] and sum(e is not None for e in runs[0]) > 700
