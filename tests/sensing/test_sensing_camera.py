@@ -155,3 +155,38 @@ def test_simulate_flies_on_cameras_seeded():
     rows = [r for v in s["per_vehicle"] for r in v["neighbours"]]
     assert all(r["accepted"] > 40 and r["late"] == 0 for r in rows)
     assert s["graph"]["disconnected_ticks"] < 30  # out of use only until the first frame arrives
+
+
+def test_the_sitl_sends_the_same_camera_detections_seeded():
+    """The SITL's sensor component (sim/sensing.py) runs the same camera model: at the lockstep tick the
+    same truth and seed give the same RDV_RELATIVE_POSE bytes, another seed others; the detections carry
+    the range-dependent σ and quality, pose only; the summary counts each outcome."""
+    from types import SimpleNamespace
+
+    from rdv_mav.mavlink import dialect as mavlink
+    from rdv_mav.sensing.camera import CameraSensorArray as Array
+    from sim.sensing import SitlSensing
+
+    states = [(10.0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0), (0, 10.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0),
+              (0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0), (0, -10.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0),
+              (-10.0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0)]  # fmt: skip
+    slots = [SimpleNamespace(index=i, vehicle=SimpleNamespace(state=s)) for i, s in enumerate(states)]
+
+    def run(*sets):
+        sc = paper(*CAMERA, *sets)
+        s = SitlSensing(sc, [v.system_id for v in sc.vehicles], sc.controller.period_s)
+        assert isinstance(s.array, Array)
+        out = [data for k in range(250) for _, data in s.due(10.0 + 0.004 * k, slots, released=True)]
+        return out, s.summary()
+
+    a, sa = run()
+    b, _ = run()
+    c, _ = run("sensing.seed=3")
+    assert a == b and a != c and len(a) == sum(sa["observations_sent"]) > 0.85 * 8 * 30
+    assert sa["model"] == "camera" and sa["camera"]["frames"] == 30
+    m = mavlink.MAVLink(None).parse_buffer(a[0])[0]
+    d = 10.0 if abs(math.hypot(m.x, m.y, m.z) - 10.0) < 1.0 else 10.0 * math.sqrt(2.0)  # the true range
+    assert m.position_std == pytest.approx(0.01 + 0.001 * d * d, rel=1e-6) and m.flags == 0
+    assert m.quality == round(100 * (1 - d / 100.0)) and m.get_srcComponent() == 100
+    off, _ = run("sensing.sitl_sensor=false")
+    assert off == []
