@@ -65,7 +65,7 @@ class CameraSensorParams:
 
     Attributes:
         cameras: the body-mounted cameras, exposed together at ``rate_hz``; a neighbour seen by several
-            is reported once, from the camera nearest its optical axis.
+            is reported once (one pipeline per vehicle).
         rate_hz: frames per second.
         latency_min_s, latency_max_s: exposure to delivery, uniform in this range per frame; frames
             are delivered in order (a pipeline is first in, first out).
