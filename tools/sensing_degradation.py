@@ -1,7 +1,7 @@
 """The degradation table of relative sensing (docs/sensing.md "Degradation", issue 20): the disturbed
 paper scenario (configs/paper_table1.toml, seed 1) in relative mode on the ``camera`` model, one
-setting changed at a time from a baseline (all-round view, 200 m range, the model's default 30 Hz,
-30-80 ms, detection 0.95 and range-dependent noise), beside the shared frame. Each row says whether
+setting changed at a time from a baseline (all-round view, 200 m range, constant noise 0.05 m and
+0.01 rad, the model's default 30 Hz, 30-80 ms, detection 0.95, occlusion 0.5 m), beside the shared frame. Each row says whether
 the swarm converges, and if not, why: the sensing graph losing connectivity (the graph of neighbours
 in use, an edge when either end weighs the other > 0), the estimator rejecting, or divergence.
 
@@ -17,11 +17,13 @@ import multiprocessing
 import time
 from pathlib import Path
 
-from sensing_study import run, scenario
+from sensing_study import run, scenario, spreads
 
 log = logging.getLogger("sensing_degradation")
 ALL_ROUND = "sensing.camera.cameras=[{hfov_deg=360, vfov_deg=180}]"
-BASE = ["sensing.mode='relative'", "sensing.model='camera'", ALL_ROUND, "sensing.camera.max_range_m=200"]
+CONSTANT_NOISE = ["sensing.camera.position_std_m=0.05", "sensing.camera.position_std_per_m2=0",
+                  "sensing.camera.attitude_std_rad=0.01", "sensing.camera.attitude_std_per_m=0"]  # fmt: skip
+BASE = ["sensing.mode='relative'", "sensing.model='camera'", ALL_ROUND, "sensing.camera.max_range_m=200", *CONSTANT_NOISE]
 FORWARD_HEMISPHERE = "sensing.camera.cameras=[{hfov_deg=180, vfov_deg=180}]"
 FORWARD_90 = "sensing.camera.cameras=[{hfov_deg=90, vfov_deg=90}]"
 CUBE = ("sensing.camera.cameras=[{hfov_deg=90, vfov_deg=90}, {rpy_deg=[0, 0, 90], hfov_deg=90, vfov_deg=90}, "
@@ -30,26 +32,18 @@ CUBE = ("sensing.camera.cameras=[{hfov_deg=90, vfov_deg=90}, {rpy_deg=[0, 0, 90]
 
 # (group, label, overrides on top of BASE)
 ROWS: list[tuple[str, str, list[str]]] = [
-    ("baseline", "camera defaults, 360 x 180, 200 m", []),
+    ("baseline", "360 x 180, 200 m, 0.05 m / 0.01 rad, else the camera defaults", []),
     ("rate", "10 Hz", ["sensing.camera.rate_hz=10"]),
     ("rate", "3 Hz", ["sensing.camera.rate_hz=3"]),
-    ("rate", "1 Hz", ["sensing.camera.rate_hz=1"]),
     ("latency", "150-250 ms", ["sensing.camera.latency_min_s=0.15", "sensing.camera.latency_max_s=0.25"]),
-    ("latency", "300-450 ms", ["sensing.camera.latency_min_s=0.3", "sensing.camera.latency_max_s=0.45",
-                               "sensing.estimator.fade_start_s=0.5", "sensing.estimator.fade_end_s=1.0"]),
-    ("noise", "x10 (position 0.1 m + 0.01 d², attitude 0.05 + 0.02 d rad)",
-     ["sensing.camera.position_std_m=0.1", "sensing.camera.position_std_per_m2=0.01",
-      "sensing.camera.attitude_std_rad=0.05", "sensing.camera.attitude_std_per_m=0.02"]),
-    ("noise", "x30", ["sensing.camera.position_std_m=0.3", "sensing.camera.position_std_per_m2=0.03",
-                      "sensing.camera.attitude_std_rad=0.15", "sensing.camera.attitude_std_per_m=0.06"]),
+    ("noise", "x20 (1 m, 0.2 rad)", ["sensing.camera.position_std_m=1.0", "sensing.camera.attitude_std_rad=0.2"]),
+    ("noise", "the camera's range law (0.01 + 0.001 d² m, 0.005 + 0.002 d rad)",
+     ["sensing.camera.position_std_m=0.01", "sensing.camera.position_std_per_m2=0.001",
+      "sensing.camera.attitude_std_rad=0.005", "sensing.camera.attitude_std_per_m=0.002"]),
     ("field of view", "180 x 180 (forward hemisphere)", [FORWARD_HEMISPHERE]),
     ("field of view", "90 x 90 (one forward camera)", [FORWARD_90]),
-    ("field of view", "six 90 x 90 cameras (cube)", [CUBE]),
-    ("detection", "p = 0.5", ["sensing.camera.detection_probability=0.5"]),
     ("detection", "p = 0.1", ["sensing.camera.detection_probability=0.1"]),
-    ("range", "50 m", ["sensing.camera.max_range_m=50"]),
     ("range", "20 m (the default)", ["sensing.camera.max_range_m=20"]),
-    ("occlusion", "radius 2 m", ["sensing.camera.occlusion_radius_m=2"]),
 ]
 
 
@@ -77,8 +71,10 @@ def one(job: tuple[str, str, list[str], float, int]) -> dict:
                "reinits": sum(r["reinits"] for r in nb),
                "ticks_out_fraction": sum(r["ticks_out"] for r in nb) / max(1, sum(r["ticks_in_use"] + r["ticks_fading"]
                                                                                    + r["ticks_out"] for r in nb))}  # fmt: skip
+    row["spread_m_at"] = spreads(res)
     row["wall_s"] = time.perf_counter() - t0
     log.info("%s / %s: spread %s", group, label, row["final_spread_m"])
+    log.info("ROW %s", json.dumps(row))
     return row
 
 
@@ -115,7 +111,7 @@ def main() -> int:
     jobs += [(g, label, sets, a.duration, a.seed) for g, label, sets in rows]
     if a.jobs > 1:
         with multiprocessing.Pool(a.jobs) as pool:
-            out = pool.map(one, jobs, chunksize=1)
+            out = list(pool.imap(one, jobs, chunksize=1))
     else:
         out = [one(j) for j in jobs]
     shared = out[0]["final_spread_m"]

@@ -51,9 +51,11 @@ def seed_row(job: tuple[int, float, list[str], bool]) -> dict:
     row: dict = {"seed": seed}
     if not skip_shared:
         shared, ws = run(scenario(), duration, seed=seed)
+        row["spread_shared_m_at"] = spreads(shared)
         row.update(final_spread_shared_m=shared.summary["max_pairwise_distance_m"],
                    group_speed_shared_mps=shared.summary["group_speed_mps"], wall_shared_s=ws)
     rel, wr = run(scenario(*sets, f"sensing.seed={seed}"), duration, seed=seed)
+    row["spread_relative_m_at"] = spreads(rel)
     sens = rel.summary["sensing"]
     nb = [r for v in sens["per_vehicle"] for r in v["neighbours"]]
     row.update(final_spread_relative_m=rel.summary.get("max_pairwise_distance_m"),
@@ -63,7 +65,18 @@ def seed_row(job: tuple[int, float, list[str], bool]) -> dict:
                nis_mean_per_dof=float(np.mean([r["nis_mean_per_dof"] or 0.0 for r in nb])), wall_relative_s=wr,
                graph=sens["graph"], camera=sens.get("camera"))  # fmt: skip
     log.info("seed %d: %s", seed, {k: v for k, v in row.items() if k not in ("graph", "camera")})
+    log.info("ROW %s", json.dumps(row))
     return row
+
+
+def spreads(res, every_s: float = 10.0) -> dict[str, float]:
+    """The largest pairwise distance every ``every_s`` of simulated time (the recorded samples)."""
+    out = {}
+    for k, t in enumerate(res.t):
+        if abs(t / every_s - round(t / every_s)) < 1e-9:
+            x = res.x[k]
+            out[f"{t:g}"] = float(max(np.linalg.norm(x[a] - x[b]) for a in range(len(x)) for b in range(a + 1, len(x))))
+    return out
 
 
 def main() -> int:
@@ -98,7 +111,7 @@ def main() -> int:
     jobs = [(seed, a.duration, sets, a.skip_shared) for seed in a.seeds]
     if a.jobs > 1:
         with multiprocessing.Pool(a.jobs) as pool:
-            rows = pool.map(seed_row, jobs)
+            rows = sorted(pool.imap_unordered(seed_row, jobs), key=lambda r: r["seed"])
     else:
         rows = [seed_row(j) for j in jobs]
     out["realistic"] = {"settings": sets, "rows": rows}

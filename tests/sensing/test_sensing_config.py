@@ -65,3 +65,15 @@ def test_errors_name_the_key(sets, message):
     with pytest.raises(ConfigError, match=None) as e:
         paper(*sets)
     assert message in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
+def test_the_camera_pipeline_port_is_for_relative_mode_only():
+    from rdv_mav.bridge.config import parse_bridge
+
+    assert parse_bridge(paper("sensing.mode='relative'", "bridge.sensing_port_base=16540")).sensing_port_base == 16540
+    assert parse_bridge(paper()).sensing_port_base == 0
+    with pytest.raises(ConfigError, match="bridge.sensing_port_base = 16540: a camera pipeline's port is only read in "
+                                          "relative mode"):  # fmt: skip
+        parse_bridge(paper("bridge.sensing_port_base=16540"))
+    with pytest.raises(ConfigError, match="vehicle 5 would listen on port 65538"):
+        parse_bridge(paper("sensing.mode='relative'", "bridge.sensing_port_base=65534"))

@@ -219,3 +219,36 @@ def test_continuing_from_the_last_estimate_is_bit_identical():
             out.append(est.estimates(t)[0])
         runs.append(out)
     assert runs[0] == runs[1] and sum(e is not None for e in runs[0]) > 700
+
+
+@pytest.mark.parametrize("modelled", [True, False])
+def test_the_gyro_noise_term_keeps_the_filter_consistent(modelled):
+    """A far neighbour (40 m) and a noisy gyro (white, 2e-4 rad²/s: the paper's 0.5 rad/s every 4 ms):
+    the propagation turns the frame with the noise, moving the prediction by |p| δφ. With the gyro term
+    in the process model (D221) the NIS per dof stays near 1 and nothing is rejected; without it the
+    filter is overconfident (NIS per dof > 2) and the gate throws good observations away."""
+    import random
+
+    psd = 2e-4
+    sensor = IdealSensorParams(rate_hz=50.0, latency_s=0.02, position_std_m=0.05, attitude_std_rad=0.01)
+    params = EstimatorParams(acceleration="constant_velocity", accel_psd_m2ps3=0.01, rate_psd_rad2ps3=0.01,
+                             gyro_noise_psd_rad2ps=psd if modelled else 0.0)  # fmt: skip
+    arr = IdealSensorArray(sensor, [[1], [0]], DT, 2)
+    est = RelativeEstimator([2], params)
+    rng = random.Random(9)
+    s = math.sqrt(psd / DT)  # per-sample σ of a white noise of this density held for DT
+    far = TruthState((40.0, -10.0, 5.0), (0.0, 0.0, 0.0), R_J0, (0.0, 0.0, 0.0))
+    for k in range(int(round(20.0 / DT)) + 1):
+        t = k * DT
+        ti = TruthState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), so3_exp(tuple(c * t for c in W_I)), W_I)
+        arr.sample(t, [ti, far])
+        est.gyro(t, tuple(w + s * rng.gauss() for w in W_I))
+        for o in arr.delivered(0, t):
+            est.observe(o)
+        est.estimates(t)
+    st = est.stats()[2]
+    per_dof = st.nis_mean / st.nis_dof
+    if modelled:
+        assert 0.6 < per_dof < 1.6 and st.rejected <= 2, st
+    else:
+        assert per_dof > 2.0, st
