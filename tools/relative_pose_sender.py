@@ -44,6 +44,7 @@ from rdv_mav.mavlink import relative_pose  # noqa: E402
 from rdv_mav.sensing import Observation  # noqa: E402
 
 log = logging.getLogger("relative_pose_sender")
+ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 POSE = ("exposure_us", "vehicle_id", "observed_id", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "position_std_m",
         "attitude_std_rad")  # fmt: skip
 TWIST = ("vx_mps", "vy_mps", "vz_mps", "wx_radps", "wy_radps", "wz_radps", "velocity_std_mps", "rate_std_radps")
@@ -117,6 +118,7 @@ class AutopilotClocks:
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.ms: dict[int, int] = {}
+        self.armed: set[int] = set()  # system ids whose HEARTBEAT said armed
         self.last_heard: float | None = None  # the idle timeout counts from the first packet
 
     def poll(self) -> None:
@@ -130,6 +132,8 @@ class AutopilotClocks:
             self.sock.setblocking(False)
             self.last_heard = time.monotonic()
             for m in self.parser.parse_buffer(data) or []:
+                if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.base_mode & ARMED:
+                    self.armed.add(m.get_srcSystem())
                 t = getattr(m, "time_boot_ms", None)
                 if t is not None and m.get_srcComponent() == 1:
                     s = m.get_srcSystem()
@@ -142,6 +146,7 @@ def send(a: argparse.Namespace) -> int:
     encoders: dict[int, mavlink.MAVLink] = {}
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     lat_us = int(round(a.latency_s * 1e6))
+    lead_us = int(round(a.lead_s * 1e6))
     clocks = AutopilotClocks(*_host_port(a.listen)) if a.clock == "mavlink" else None
     t0_wall, t0_us = time.monotonic(), min((r[0] for r in rows), default=0)
     sent = 0
@@ -164,10 +169,12 @@ def send(a: argparse.Namespace) -> int:
         for vid, q in queues.items():
             sysid = sysids[vid - 1] if sysids else vid
             now_us = clocks.ms.get(sysid, -1) * 1000 if clocks is not None else wall_us + t0_us
+            if clocks is not None and a.when_armed and sysid not in clocks.armed:
+                continue
             mav = encoders.get(sysid)
             if mav is None:
                 mav = encoders[sysid] = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=a.component)
-            while q and now_us >= q[0][0] + lat_us:
+            while q and now_us + lead_us >= q[0][0] + lat_us:
                 t_us, obs = q.popleft()
                 sock.sendto(relative_pose.pack(mav, obs, t_us), (a.host, a.port_base + vid - 1))
                 sent += 1
@@ -193,6 +200,11 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--clock", choices=("wall", "mavlink"), default="wall")
     s.add_argument("--listen", default="127.0.0.1:14550", help="--clock mavlink: the telemetry port to read")
     s.add_argument("--latency-s", type=float, default=0.0, help="exposure to sending, s")
+    s.add_argument("--lead-s", type=float, default=0.0,
+                   help="send this far AHEAD of the clock (a replay into a lockstep SITL: the bridge holds an "
+                        "observation until its exposure, so each is used at exactly its tick)")
+    s.add_argument("--when-armed", action="store_true",
+                   help="--clock mavlink: a vehicle's rows wait until its autopilot reports armed (its bridge is up)")
     s.add_argument("--idle-timeout-s", type=float, default=10.0, help="--clock mavlink: stop when telemetry stops this long")
     s.add_argument("--start-timeout-s", type=float, default=120.0, help="--clock mavlink: stop if none comes this long")
     e = sub.add_parser("extract", help="a CSV from the RDV_RELATIVE_POSE in bridge tlogs")

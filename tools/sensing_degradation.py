@@ -51,7 +51,7 @@ def one(job: tuple[str, str, list[str], float, int]) -> dict:
     group, label, sets, duration, seed = job
     t0 = time.perf_counter()
     if group == "shared frame":
-        res, _ = run(scenario(), duration, seed=seed)
+        res, _ = run(scenario(*sets), duration, seed=seed)
         summ = res.summary
         row = {"group": group, "label": label, "final_spread_m": summ.get("max_pairwise_distance_m"),
                "nan": summ["nan_detected"]}  # fmt: skip
@@ -103,12 +103,13 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--only", nargs="*", default=None, help="row labels to run (default: all)")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="an override for every run (both modes)")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     rows = [r for r in ROWS if a.only is None or r[1] in a.only]
-    jobs = [("shared frame", "absolute states differenced", [], a.duration, a.seed)]
-    jobs += [(g, label, sets, a.duration, a.seed) for g, label, sets in rows]
+    jobs = [("shared frame", "absolute states differenced", list(a.sets), a.duration, a.seed)]
+    jobs += [(g, label, [*sets, *a.sets], a.duration, a.seed) for g, label, sets in rows]
     if a.jobs > 1:
         with multiprocessing.Pool(a.jobs) as pool:
             out = list(pool.imap(one, jobs, chunksize=1))
@@ -117,7 +118,8 @@ def main() -> int:
     shared = out[0]["final_spread_m"]
     for r in out[1:]:
         r["verdict"] = verdict(r, shared, a.duration)
-    a.out.write_text(json.dumps({"duration_s": a.duration, "seed": a.seed, "base": BASE, "rows": out}, indent=1))
+    a.out.write_text(json.dumps({"duration_s": a.duration, "seed": a.seed, "base": BASE, "sets": a.sets, "rows": out},
+                                indent=1))  # fmt: skip
     for r in out:
         log.info("| %s | %s | %s | %s |", r["group"], r["label"], r["final_spread_m"], r.get("verdict", ""))
     return 0

@@ -45,16 +45,16 @@ def run(sc, duration: float, **kw) -> tuple[object, float]:
     return res, time.perf_counter() - t0
 
 
-def seed_row(job: tuple[int, float, list[str], bool]) -> dict:
+def seed_row(job: tuple[int, float, list[str], bool, list[str]]) -> dict:
     """One seed of the disturbed scenario: shared frame (unless skipped) and relative."""
-    seed, duration, sets, skip_shared = job
+    seed, duration, sets, skip_shared, both = job
     row: dict = {"seed": seed}
     if not skip_shared:
-        shared, ws = run(scenario(), duration, seed=seed)
+        shared, ws = run(scenario(*both), duration, seed=seed)
         row["spread_shared_m_at"] = spreads(shared)
         row.update(final_spread_shared_m=shared.summary["max_pairwise_distance_m"],
                    group_speed_shared_mps=shared.summary["group_speed_mps"], wall_shared_s=ws)
-    rel, wr = run(scenario(*sets, f"sensing.seed={seed}"), duration, seed=seed)
+    rel, wr = run(scenario(*sets, *both, f"sensing.seed={seed}"), duration, seed=seed)
     row["spread_relative_m_at"] = spreads(rel)
     sens = rel.summary["sensing"]
     nb = [r for v in sens["per_vehicle"] for r in v["neighbours"]]
@@ -89,6 +89,8 @@ def main() -> int:
     ap.add_argument("--attitude-std-rad", type=float, default=0.01)
     ap.add_argument("--set", dest="sets", action="append", default=[],
                     help="an extra scenario override for the relative runs (repeatable)")
+    ap.add_argument("--set-both", action="append", default=[],
+                    help="an override for both modes' runs (repeatable; e.g. the disturbances)")
     ap.add_argument("--skip-shared", action="store_true", help="relative runs only")
     ap.add_argument("--jobs", type=int, default=1, help="seeds run in this many processes")
     ap.add_argument("--skip-agreement", action="store_true")
@@ -108,7 +110,7 @@ def main() -> int:
     sets = ["sensing.mode='relative'", f"sensing.ideal.rate_hz={a.rate_hz}", f"sensing.ideal.latency_s={a.latency_s}",
             f"sensing.ideal.position_std_m={a.position_std_m}", f"sensing.ideal.attitude_std_rad={a.attitude_std_rad}"]  # fmt: skip
     sets += a.sets
-    jobs = [(seed, a.duration, sets, a.skip_shared) for seed in a.seeds]
+    jobs = [(seed, a.duration, sets, a.skip_shared, a.set_both) for seed in a.seeds]
     if a.jobs > 1:
         with multiprocessing.Pool(a.jobs) as pool:
             rows = sorted(pool.imap_unordered(seed_row, jobs), key=lambda r: r["seed"])

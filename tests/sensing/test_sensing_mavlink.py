@@ -250,11 +250,12 @@ def test_a_camera_pipeline_of_ones_own_flies_the_bridges(relative_swarm, tmp_pat
     """bridge.sensing_port_base, with the SITL's own sensor off (sensing.sitl_sensor = false): the example
     sender (tools/relative_pose_sender.py) replays the first run's detections, extracted from its bridge
     tlogs to a CSV, to each bridge's camera socket, paced by the autopilots' clocks read from the SITL's
-    GCS stream (lockstep). Every detection is received from the sender's socket and accepted, none late;
-    the swarm flies the first run's flight to about 1 % of its spread (each detection now arrives up to
-    ~11 ticks after its exposure and is carried to the control instant with the gyro, the twist and the
-    thrust input, not exact through vehicle 3's flip: measured 0.16 m of 77 m); the recording
-    re-executes bit-exactly."""
+    GCS stream (lockstep), from the moment each vehicle is armed (its bridge listens) and 8 s of simulated
+    time ahead (past the SITL's clock jump to the release at 10 s: ``--lead-s``; the bridge holds each
+    detection until its exposure's tick, so the outcome does not depend on when the sender's datagrams
+    arrive, as long as the sender is less than 8 simulated seconds late). Every detection is received from the sender's
+    socket and accepted at its own tick, and the swarm flies the first run's flight bit for bit; the
+    recording re-executes bit-exactly."""
     out, _ = relative_swarm
     detections = tmp_path / "detections.csv"
     tool = str(ROOT / "tools" / "relative_pose_sender.py")
@@ -266,7 +267,7 @@ def test_a_camera_pipeline_of_ones_own_flies_the_bridges(relative_swarm, tmp_pat
     gcs = int(next(p for p in ports if p.startswith("sitl.gcs_port=")).split("=")[1])
     cam = free_port_block(5)[0]
     sender = subprocess.Popen([sys.executable, tool, "send", str(detections), "--port-base", str(cam), "--clock",
-                               "mavlink", "--listen", f"127.0.0.1:{gcs}", "--idle-timeout-s", "5"], cwd=ROOT,
+                               "mavlink", "--listen", f"127.0.0.1:{gcs}", "--lead-s", "8", "--when-armed", "--idle-timeout-s", "5"], cwd=ROOT,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
     try:
         run = tmp_path / "run"
@@ -283,11 +284,12 @@ def test_a_camera_pipeline_of_ones_own_flies_the_bridges(relative_swarm, tmp_pat
     for v in range(1, 6):
         sens = json.loads((run / f"bridge{v}" / "summary.json").read_text())["sensing"]
         assert sens["observations"]["received"] == per_vehicle[v], sens  # everything the sender had for v
-        for row in sens["neighbours"].values():
-            assert row["rejected"] == 0 and row["late"] == 0 and row["ticks_in_use"] >= 0.99 * DURATION_S * 250
+        for row in sens["neighbours"].values():  # as with the SITL's own sensor (the test above)
+            assert row["rejected"] == 0 and row["late"] == 0 and row["max_age_s"] == 0.0
+            assert row["ticks_out"] == 1 and row["ticks_in_use"] == DURATION_S * 250 - 1
     a, b = _ground_truth(out), _ground_truth(run)
     common = sorted(set(a) & set(b))
     assert len(common) >= DURATION_S * 50
-    assert max(float(np.linalg.norm(a[t] - b[t], axis=1).max()) for t in common) < 1.0  # measured 0.16 m of 77 m
+    assert max(float(np.linalg.norm(a[t] - b[t], axis=1).max()) for t in common) == 0.0  # the same flight
     rep = reexecute(run / "bridge3" / "bridge.tlog").as_dict()
     assert rep["ticks_compared"] == rep["ticks"] == 1000 and rep["mismatches"] == 0
