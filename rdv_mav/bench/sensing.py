@@ -6,7 +6,8 @@
   mode's (gyro and thrusts into the estimator, one observation per neighbour per tick, the estimates
   carried to the control instant, :func:`rdv_mav.measurement.relative.build_relative_input`) plus the
   same controller, alternating in the same run; per-tick wall time, median and p99. Pose-only ``ideal``
-  observations with noise and 48 ms latency (the realistic case), and the exact every-tick case.
+  observations with noise and 48 ms latency at 250 Hz (a track updated every tick) and at 30 Hz (a
+  camera's rate: between frames the prediction continues, D225), and the exact every-tick case.
 * The lockstep MAVLink swarm (``rdv-mav swarm --clock lockstep --no-disturbances``) in relative mode
   beside the shared frame, alternating, whole run: simulated seconds per wall second and their ratio.
 """
@@ -34,6 +35,7 @@ from rdv_mav.sensing import IdealSensorArray, IdealSensorParams, RelativeEstimat
 from rdv_mav.simulation import FixedStepSimulator
 
 REALISTIC = IdealSensorParams(rate_hz=250.0, latency_s=0.048, position_std_m=0.05, attitude_std_rad=0.01)
+CAMERA_RATE = IdealSensorParams(rate_hz=30.0, latency_s=0.048, position_std_m=0.05, attitude_std_rad=0.01)
 EXACT = IdealSensorParams(twist=True)
 
 
@@ -110,10 +112,10 @@ def run_sensing_suite(json_path: str | None = None, quick: bool = False) -> int:
     print(machine_line(info, quick))
     ticks = {}
     print("\nper tick, vehicle 3 (2 neighbours), input + controller, µs (median / p99)")
-    for name, sensor in (("realistic", REALISTIC), ("exact", EXACT)):
+    for name, sensor in (("250 Hz, 48 ms", REALISTIC), ("30 Hz, 48 ms", CAMERA_RATE), ("exact", EXACT)):
         r = ticks[name] = tick_times(2.0 if quick else 20.0, sensor)
         sh, re = r["shared_frame_us"], r["relative_us"]
-        print(f"  {name:>9}: shared frame {sh['median']:7.1f} / {sh['p99']:7.1f}   relative {re['median']:7.1f} / "
+        print(f"  {name:>13}: shared frame {sh['median']:7.1f} / {sh['p99']:7.1f}   relative {re['median']:7.1f} / "
               f"{re['p99']:7.1f}   ({r['ticks']} ticks)")  # fmt: skip
     dur = 10.0 if quick else 60.0
     rounds = 1 if quick else 2
