@@ -35,6 +35,7 @@ ROWS: list[tuple[str, str, list[str]]] = [
     ("baseline", "360 x 180, 200 m, 0.05 m / 0.01 rad, else the camera defaults", []),
     ("rate", "10 Hz", ["sensing.camera.rate_hz=10"]),
     ("rate", "3 Hz", ["sensing.camera.rate_hz=3"]),
+    ("rate", "1 Hz", ["sensing.camera.rate_hz=1"]),
     ("latency", "150-250 ms", ["sensing.camera.latency_min_s=0.15", "sensing.camera.latency_max_s=0.25"]),
     ("noise", "x20 (1 m, 0.2 rad)", ["sensing.camera.position_std_m=1.0", "sensing.camera.attitude_std_rad=0.2"]),
     ("noise", "the camera's range law (0.01 + 0.001 d² m, 0.005 + 0.002 d rad)",
@@ -42,6 +43,7 @@ ROWS: list[tuple[str, str, list[str]]] = [
       "sensing.camera.attitude_std_rad=0.005", "sensing.camera.attitude_std_per_m=0.002"]),
     ("field of view", "180 x 180 (forward hemisphere)", [FORWARD_HEMISPHERE]),
     ("field of view", "90 x 90 (one forward camera)", [FORWARD_90]),
+    ("field of view", "six 90 x 90 cameras (cube)", [CUBE]),
     ("detection", "p = 0.1", ["sensing.camera.detection_probability=0.1"]),
     ("range", "20 m (the default)", ["sensing.camera.max_range_m=20"]),
 ]
@@ -79,21 +81,20 @@ def one(job: tuple[str, str, list[str], float, int]) -> dict:
 
 
 def verdict(row: dict, shared_spread: float, duration: float) -> str:
-    """Converges, or why not."""
+    """Converges (within 2x the shared frame's final spread), or why not."""
     g = row.get("graph")
     spread = row["final_spread_m"]
     if row["nan"] or spread is None:
         return "breaks: diverged (non-finite state)"
-    if g is not None and g["last_connected_s"] is not None and g["last_connected_s"] < duration - 1.0:
-        return (f"breaks: the sensing graph loses connectivity (first at {g['first_disconnected_s']:.1f} s, for good "
-                f"after {g['last_connected_s']:.1f} s)")  # fmt: skip
+    out = "" if g is None else f"; the sensing graph disconnected {100 * g['disconnected_ticks'] / g['ticks']:.0f} % of the time"
+    if spread <= 2.0 * shared_spread:
+        return "converges" + out
     if g is not None and g["last_connected_s"] is None:
         return "breaks: the sensing graph is never connected"
-    if spread <= 2.0 * shared_spread:
-        return "converges"
+    if g is not None and g["last_connected_s"] < duration - 5.0:
+        return f"breaks: the sensing graph loses connectivity for good after {g['last_connected_s']:.1f} s"
     if g is not None and g["disconnected_ticks"] > 0.2 * g["ticks"]:
-        frac = g["disconnected_ticks"] / g["ticks"]
-        return f"does not converge in {duration:g} s: the sensing graph is disconnected {100 * frac:.0f} % of the time"
+        return f"does not converge in {duration:g} s" + out
     return f"does not converge in {duration:g} s (spread {spread / shared_spread:.1f}x the shared frame's)"
 
 

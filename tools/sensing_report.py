@@ -12,8 +12,10 @@ import argparse
 import ast
 import json
 import logging
+import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 log = logging.getLogger("sensing_report")
 
 
@@ -31,14 +33,23 @@ def seed_rows(paths: list[Path]) -> dict[int, dict]:
     return dict(sorted(rows.items()))
 
 
-def degradation_rows(paths: list[Path]) -> list[dict]:
+def degradation_rows(paths: list[Path], duration: float) -> list[dict]:
+    """Every row, with its verdict against the shared-frame row of the same log."""
+    from sensing_degradation import verdict
+
     out = []
     for p in paths:
-        out += [json.loads(line[4:]) for line in p.read_text().splitlines() if line.startswith("ROW ")]
+        rows = [json.loads(line[4:]) for line in p.read_text().splitlines() if line.startswith("ROW ")]
+        shared = next(r["final_spread_m"] for r in rows if r["group"] == "shared frame")
+        for r in rows:
+            if r["group"] != "shared frame":
+                r["verdict"] = verdict(r, shared, duration)
+            r["log"] = p.name
+        out += rows
     return out
 
 
-def figure(rows: dict[int, dict], path: Path) -> None:
+def figure(rows: dict[int, dict], nobias: dict[int, dict], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -51,7 +62,15 @@ def figure(rows: dict[int, dict], path: Path) -> None:
     x = range(len(seeds))
     ax[0].semilogy([k - 0.15 for k in x], sh, "o", label="shared frame")
     ax[0].semilogy([k + 0.15 for k in x], re, "s", label="relative (ideal, 50 Hz, 50 ms, 5 cm, 0.01 rad, pose only)")
-    ax[0].set_xticks(list(x), [str(s) for s in seeds])
+    nb_seeds = [s for s in nobias if s in rows or True]
+    allseeds = sorted(set(seeds) | set(nb_seeds))
+    pos = {s: k for k, s in enumerate(allseeds)}
+    ax[0].semilogy([pos[s] + 0.3 for s in nb_seeds], [nobias[s]["final_spread_relative_m"] for s in nb_seeds], "^",
+                   label="relative, gyro bias off")
+    ax[0].semilogy([pos[s] for s in nb_seeds if "final_spread_shared_m" in nobias[s]],
+                   [nobias[s]["final_spread_shared_m"] for s in nb_seeds if "final_spread_shared_m" in nobias[s]], "x",
+                   label="shared frame, gyro bias off")  # fmt: skip
+    ax[0].set_xticks(list(range(len(allseeds))), [str(s) for s in allseeds])
     ax[0].set_xlabel("seed")
     ax[0].set_ylabel("final spread (max pairwise distance), m")
     ax[0].legend(fontsize=7)
@@ -67,7 +86,7 @@ def figure(rows: dict[int, dict], path: Path) -> None:
     ax[1].legend(fontsize=6, ncol=2)
     for a in ax:
         a.grid(True, alpha=0.3)
-    fig.suptitle("Disturbed paper scenario (Table I, the paper's disturbances incl. the 0.1 rad/s gyro bias), in-process",
+    fig.suptitle("Disturbed paper scenario (Table I, the paper's disturbances; right: with the 0.1 rad/s gyro bias), 100 s, in-process",
                  fontsize=9)  # fmt: skip
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -78,18 +97,24 @@ def figure(rows: dict[int, dict], path: Path) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=Path, nargs="*", default=[])
+    ap.add_argument("--seeds-nobias", type=Path, nargs="*", default=[])
     ap.add_argument("--degradation", type=Path, nargs="*", default=[])
+    ap.add_argument("--duration", type=float, default=100.0, help="the degradation runs' duration")
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--figure", type=Path)
     a = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     rows = seed_rows(a.seeds)
-    deg = degradation_rows(a.degradation)
-    a.json.write_text(json.dumps({"seeds": list(rows.values()), "degradation": deg}, indent=1) + "\n")
+    nobias = seed_rows(a.seeds_nobias)
+    deg = degradation_rows(a.degradation, a.duration)
+    a.json.write_text(json.dumps({"seeds_paper_disturbances": list(rows.values()),
+                                  "seeds_gyro_bias_off": list(nobias.values()), "degradation": deg}, indent=1) + "\n")  # fmt: skip
     if a.figure and rows:
-        figure(rows, a.figure)
+        figure(rows, nobias, a.figure)
     for s, r in rows.items():
         log.info("| %d | %s | %s |", s, r.get("final_spread_shared_m"), r.get("final_spread_relative_m"))
+    for r in deg:
+        log.info("| %s | %s | %s | %s |", r["log"], r["label"], r["final_spread_m"], r.get("verdict", ""))
     return 0
 
 

@@ -33,7 +33,6 @@ from rdv_mav.simulation import FixedStepSimulator
 from sim.sensing import SitlSensing
 from tests.bridge_harness import swarm, swarm_ports
 from tests.conftest import ROOT, paper
-from tests.sitl_harness import free_port_block
 
 RELATIVE = ("sensing.mode=relative", "sensing.ideal.twist=true")
 CALM = ("disturbances.enabled=false", "sitl.motor_time_constant_s=0")
@@ -267,7 +266,8 @@ def test_a_camera_pipeline_of_ones_own_flies_the_bridges(relative_swarm, tmp_pat
         per_vehicle = collections.Counter(int(r["vehicle_id"]) for r in csv.DictReader(f))
     ports = swarm_ports()
     gcs = int(next(p for p in ports if p.startswith("sitl.gcs_port=")).split("=")[1])
-    cam = free_port_block(5)[0]
+    # the camera sockets: the second half of the SITL's bind block, which swarm_ports checked free and leaves unused
+    cam = int(next(p for p in ports if p.startswith("sitl.bind_port_base=")).split("=")[1]) + 5
     sender = subprocess.Popen([sys.executable, tool, "send", str(detections), "--port-base", str(cam), "--clock",
                                "mavlink", "--listen", f"127.0.0.1:{gcs}", "--lead-s", "8", "--when-armed", "--idle-timeout-s", "5"], cwd=ROOT,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
