@@ -8,11 +8,14 @@ neighbours' absolute states."""
 
 from __future__ import annotations
 
+import collections
 import csv
 import json
 import math
 import random
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -28,7 +31,7 @@ from rdv_mav.replay.reexec import reexecute
 from rdv_mav.sensing import Observation
 from rdv_mav.simulation import FixedStepSimulator
 from sim.sensing import SitlSensing
-from tests.bridge_harness import swarm
+from tests.bridge_harness import swarm, swarm_ports
 from tests.conftest import ROOT, paper
 
 RELATIVE = ("sensing.mode=relative", "sensing.ideal.twist=true")
@@ -240,3 +243,56 @@ def test_relative_bridge_never_uses_the_neighbours_absolute_states(relative_swar
     golden = ROOT / "tests" / "golden" / "paper_lockstep"
     shared, n = _reexecute_with_garbage(golden, tmp_path / "shared", 1)  # the golden case records bridge 1
     assert n > 0 and shared["mismatches"] > 0
+
+
+def test_a_camera_pipeline_of_ones_own_flies_the_bridges(relative_swarm, tmp_path):
+    """bridge.sensing_port_base, with the SITL's own sensor off (sensing.sitl_sensor = false): the example
+    sender (tools/relative_pose_sender.py) replays the first run's detections, extracted from its bridge
+    tlogs to a CSV, to each bridge's camera socket, paced by the autopilots' clocks read from the SITL's
+    GCS stream (lockstep), from the moment each vehicle is reported armed (its bridge listens) and 8 s
+    of simulated time ahead (``--lead-s``; the bridge holds each detection until its exposure's tick).
+    Every detection is received from the sender's socket and accepted, none late or rejected, the
+    recording re-executes bit-exactly, and the swarm flies the first run's flight to a few % of its
+    spread. Not bit for bit: the SITL's clock jumps to the release (10 s) right after arming, and the
+    GCS heartbeat (1 Hz) tells the sender of the arming only then, so the detections of the first
+    0.1-0.5 s arrive late (measured: the first detection used 28 and 119 ticks after the release in two
+    runs; 3.0 m of a 76 m spread, 1.4 % on the final spread, in the first); how late depends on the
+    machine, hence the loose bounds (a known weakness: the sender cannot see when the bridges listen)."""
+    out, _ = relative_swarm
+    detections = tmp_path / "detections.csv"
+    tool = str(ROOT / "tools" / "relative_pose_sender.py")
+    tlogs = [str(out / f"bridge{v}" / "bridge.tlog") for v in range(1, 6)]
+    subprocess.run([sys.executable, tool, "extract", *tlogs, "--out", str(detections)], check=True, timeout=120)
+    with open(detections) as f:
+        per_vehicle = collections.Counter(int(r["vehicle_id"]) for r in csv.DictReader(f))
+    ports = swarm_ports()
+    gcs = int(next(p for p in ports if p.startswith("sitl.gcs_port=")).split("=")[1])
+    # the camera sockets: the second half of the SITL's bind block, which swarm_ports checked free and leaves unused
+    cam = int(next(p for p in ports if p.startswith("sitl.bind_port_base=")).split("=")[1]) + 5
+    sender = subprocess.Popen([sys.executable, tool, "send", str(detections), "--port-base", str(cam), "--clock",
+                               "mavlink", "--listen", f"127.0.0.1:{gcs}", "--lead-s", "8", "--when-armed", "--idle-timeout-s", "5"], cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    try:
+        run = tmp_path / "run"
+        s = swarm(run, *ports, *CALM, *RELATIVE, "sensing.sitl_sensor=false", f"bridge.sensing_port_base={cam}",
+                  duration=DURATION_S, timeout=300)  # fmt: skip
+        log_text = sender.communicate(timeout=120)[0]
+    finally:
+        if sender.poll() is None:
+            sender.kill()
+            sender.wait()
+    assert sender.returncode == 0, log_text
+    assert s["lockstep_lost_setpoints"] == [0] * 5
+    assert json.loads((run / "sitl" / "summary.json").read_text())["sensing"]["observations_sent"] == [0] * 5
+    for v in range(1, 6):
+        sens = json.loads((run / f"bridge{v}" / "summary.json").read_text())["sensing"]
+        assert sens["observations"]["received"] == per_vehicle[v], sens  # everything the sender had for v
+        for row in sens["neighbours"].values():
+            assert row["rejected"] == 0 and row["late"] == 0 and row["accepted"] >= per_vehicle[v] / len(sens["neighbours"]) - 2
+            assert row["ticks_in_use"] >= 0.5 * DURATION_S * 250  # measured 881 and 972 of 1000 (the start, below)
+    a, b = _ground_truth(out), _ground_truth(run)
+    common = sorted(set(a) & set(b))
+    assert len(common) >= DURATION_S * 50
+    assert abs(_spread(a[common[-1]]) - _spread(b[common[-1]])) <= 0.2 * _spread(a[common[-1]])  # measured 1.4 %
+    rep = reexecute(run / "bridge3" / "bridge.tlog").as_dict()
+    assert rep["ticks_compared"] == rep["ticks"] == 1000 and rep["mismatches"] == 0
