@@ -132,14 +132,19 @@ def _run_hosted(args: argparse.Namespace) -> int:
 
 def _port_hint(e: OSError, cfg: Any, i: int) -> str:
     """Which setting names the port an OSError is about (``address in use``): the autopilot link's
-    (``bridge.autopilot_port_base + i``) or the neighbour link's (``bridge.neighbour_port_base + i``);
+    (``bridge.autopilot_port_base + i``), the neighbour link's (``bridge.neighbour_port_base + i``) or a
+    camera pipeline's (``bridge.sensing_port_base + i``);
     nothing for an error that is not about a port (a key folder, a disk)."""
     import errno
 
     if e.errno not in (errno.EADDRINUSE, errno.EADDRNOTAVAIL, errno.EACCES):
         return ""
     text = str(e)
-    for key, port in (("bridge.neighbour_port_base", cfg.neighbour_port_base + i), ("bridge.autopilot_port_base", cfg.autopilot_port_base + i)):
+    ports = [("bridge.neighbour_port_base", cfg.neighbour_port_base + i), ("bridge.autopilot_port_base", cfg.autopilot_port_base + i)]
+    if cfg.sensing_port_base:
+        ports.append(("bridge.sensing_port_base", cfg.sensing_port_base + i))
+    for key, port in ports:
         if f":{port}:" in text:
             return f" (is another process using port {port}? see {key})"
-    return " (is another bridge using the port? see bridge.autopilot_port_base and bridge.neighbour_port_base)"
+    return (" (is another bridge using the port? see bridge.autopilot_port_base, bridge.neighbour_port_base"
+            + (" and bridge.sensing_port_base)" if cfg.sensing_port_base else ")"))
