@@ -21,7 +21,7 @@ import pytest
 
 from rdv_mav.bridge.config import parse_bridge
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample, SafetyModel
-from rdv_mav.bridge.supervisor.lost import LostMemberConfig, components, landing_radius
+from rdv_mav.bridge.supervisor.lost import LostMemberConfig, LostPolicy, components, landing_radius
 from rdv_mav.config import ConfigError
 from rdv_mav.config.scenario import read_toml_file
 from rdv_mav.scenarios.load import load_scenario
@@ -75,6 +75,41 @@ def test_landing_radius_and_components():
     assert components(3, [(1, 2), (2, 3), (1, 3)], {2}) == [[1, 3]]
     assert components(3, [(1, 2), (2, 3)], {2}) == [[1], [3]]  # a path without its middle
     assert components(4, [(1, 2), (2, 3), (3, 4)], set()) == [[1, 2, 3, 4]]
+
+
+class _Plan:
+    """The flight plan's side of the policy: what it was asked (record, lost_member)."""
+
+    def __init__(self) -> None:
+        self.records: list[str] = []
+        self.landings: list[str] = []
+
+    def record(self, t_s: float, text: str) -> None:
+        self.records.append(text)
+
+    def lost_member(self, t_s: float, why: str) -> list:
+        self.landings.append(why)
+        return [why]
+
+
+def test_policy_continue_lands_only_when_the_graph_falls_apart_and_land_always():
+    c = LostMemberConfig("continue", 1.0, 3.25, 2.5, 1.0, 2.3)
+    ring, path = [(1, 2), (2, 3), (1, 3)], [(1, 2), (2, 3)]
+    plan = _Plan()
+    pol = LostPolicy(c, 1, 3, ring, lost={})
+    pol.declared([("lost", 2, 5_000_000, "lost vehicle 2: ...")], plan)
+    assert plan.records == ["lost vehicle 2: ..."] and plan.landings == [] and pol.landing is None
+    assert pol.report()["graph_components"] == [[1, 3]]
+    plan = _Plan()
+    pol = LostPolicy(c, 1, 3, path, lost={})
+    pol.declared([("lost", 2, 5_000_000, "lost vehicle 2: ...")], plan)
+    assert len(plan.landings) == 1 and "falls apart into [[1], [3]]" in plan.landings[0], plan.landings
+    plan = _Plan()
+    pol = LostPolicy(LostMemberConfig("land", 1.0, 3.25, 2.5, 1.0, 2.3), 1, 3, ring, lost={})
+    pol.declared([("lost", 3, 5_000_000, "lost vehicle 3: ...")], plan)
+    assert plan.landings == ["lost vehicle 3: ...: the group lands"] and pol.landing == plan.landings[0]
+    pol.declared([("rejoined", 3, 9_000_000, "vehicle 3 heard again")], plan)
+    assert pol.report()["lost"]["3"]["rejoined_t_s"] == [9.0] and pol.report()["graph_components"] == [[1, 2, 3]]
 
 
 def _sample(j: int, t_us: int, seq: int, x: float) -> NeighbourSample:
