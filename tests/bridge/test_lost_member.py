@@ -19,8 +19,13 @@ import sys
 
 import pytest
 
+from rdv_mav.bridge.autopilot import ArduPilotAdapter, Px4Adapter
 from rdv_mav.bridge.config import parse_bridge
 from rdv_mav.bridge.measurement import BridgeMeasurement, NeighbourSample, SafetyModel
+from rdv_mav.bridge.supervisor.actions import Do
+from rdv_mav.bridge.supervisor.agreement import FlightPhase, StartAgreement
+from rdv_mav.bridge.supervisor.facts import Facts
+from rdv_mav.bridge.supervisor.flight import FlightPlan, PhaseConfig
 from rdv_mav.bridge.supervisor.lost import LostMemberConfig, LostPolicy, components, landing_radius
 from rdv_mav.config import ConfigError
 from rdv_mav.config.scenario import read_toml_file
@@ -30,6 +35,9 @@ from tests.sitl_harness import ROOT, free_port_block
 
 MISSION = ROOT / "configs" / "small_quad_mission.toml"
 KILL_AT_S = 3.0  # ground-truth time (from the release, i.e. the hand-over)
+# the restart comes R wall seconds after the kill; the survivors' bridges pace the lockstep clock for
+# this long (simulated), so the restarted bridge is up well before the run ends on any machine speed
+RESTART_RUN_S = 60.0
 
 
 # --- settings --------------------------------------------------------------------------------
@@ -208,6 +216,10 @@ def test_a_killed_member_is_lost_and_the_survivors_keep_their_fences(autopilot, 
         v = sitl["vehicles"][i - 1]
         assert v["armed"] or v["arming_events"][-1]["why"] == "landing", v["arming_events"]
         assert v["mode_changes"][-1]["mode"] in ("LAND", "AUTO.LAND"), v["mode_changes"]  # the bridge's landing
+    # the declaration is made in the tick's measurement: a survivor's log re-executes bit for bit
+    p = subprocess.run([sys.executable, "-m", "rdv_mav", "replay", str(tmp_path / "run" / "bridge1" / "bridge.tlog"),
+                        "--check", "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0 and "0 mismatches" in p.stdout + p.stderr, p.stdout + p.stderr
     # the dead vehicle's silence was declared about KILL + timeout after the hand-over
     b1 = _bridge(tmp_path, 1)
     handover = b1["flight_phases"]["handover_s"]
@@ -216,17 +228,47 @@ def test_a_killed_member_is_lost_and_the_survivors_keep_their_fences(autopilot, 
 
 
 # --- a killed bridge restarted mid-run (D205) ---------------------------------------------------
+def _found(ap, mode: int, armed: bool = True, started: str | None = None):
+    plan = FlightPlan(PhaseConfig(enabled=True, run_s=10.0), ap, StartAgreement(3, 2), retry_s=1.0)
+    plan.agreement.group_started = started
+    f = Facts()
+    f.armed, f.custom_mode, f.in_control_mode, f.mode_name = armed, mode, ap.is_control_mode(mode), ap.mode_name(mode)
+    f.system_status, f.z_m = 4, -5.0
+    return plan, f, plan.step(100.0, f)
+
+
+def test_the_flight_plan_of_a_restarted_bridge():
+    px4, ardu = Px4Adapter(), ArduPilotAdapter()
+    for ap, mode in ((px4, (4 << 16) | (6 << 24)), (px4, (4 << 16) | (5 << 24)), (ardu, 9), (ardu, 6), (ardu, 21)):
+        plan, f, acts = _found(ap, mode)  # the failsafe's LAND / RTL: left alone, nothing commanded
+        assert plan.phase == FlightPhase.LAND and plan.hands_off and "not taking it back" in plan.timeline[-1]["why"]
+        for t in range(101, 120):
+            acts += plan.step(float(t), f)
+        assert not [a for a in acts if a.kind in (Do.COMMAND, Do.HANDOVER, Do.STREAM)], (ap.label, mode, acts)
+        f.armed = False
+        plan.step(121.0, f)
+        assert plan.phase == FlightPhase.LANDED
+    plan, f, acts = _found(ardu, 5)  # a pilot's LOITER: hold, commanding nothing
+    assert plan.phase == FlightPhase.HOLD and not [a for a in acts + plan.step(105.0, f) if a.kind is Do.COMMAND]
+    plan, f, acts = _found(ardu, 4)  # GUIDED: re-join
+    assert plan.phase == FlightPhase.RUN and [a.kind for a in acts][-1] is Do.HANDOVER and plan.rejoined
+    plan.agreement.group_start_us = 95_000_000  # the group's start, heard after the re-join: the run ends with it
+    assert [a.kind for a in plan.step(104.9, f)] == [] and plan.step(105.0, f)[0].kind is Do.STOP
+    plan, f, acts = _found(px4, 0, armed=False, started="vehicle 1 in run since 95.000 s")  # landed by its failsafe
+    assert plan.phase == FlightPhase.LANDED and "not taking off alone" in plan.timeline[-1]["why"] and not acts[1:]
+
+
 def _control_modes_after(v: dict, t_s: float) -> list[str]:
     return [m["mode"] for m in v["mode_changes"] if m["t_s"] > t_s and m["mode"] in ("GUIDED", "OFFBOARD")]
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+@pytest.mark.parametrize("autopilot", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)])
 def test_a_restarted_bridge_never_takes_back_the_autopilots_landing(autopilot, tmp_path):
     """Killed 3 s after the hand-over, restarted 2 wall s later: by then the failsafe (companion_loss)
     is landing the vehicle (PX4 AUTO.LAND 1.5 s, ArduCopter LAND 2.3 s after the last setpoint), and
     the restarted bridge leaves it alone (found armed in LAND: phase land, nothing commanded; or, on a
     fast machine, found it disarmed on the ground after the group's hand-over: not taking off alone)."""
-    run_mission(mission_raw(autopilot, "continue", 12.0), tmp_path, 16.0, f"2@{KILL_AT_S}:2")
+    run_mission(mission_raw(autopilot, "continue", RESTART_RUN_S), tmp_path, RESTART_RUN_S, f"2@{KILL_AT_S}:2")
     sitl = json.loads((tmp_path / "run" / "sitl" / "summary.json").read_text())
     v2 = sitl["vehicles"][1]
     fs = [m for m in v2["mode_changes"] if m["mode"] in ("LAND", "AUTO.LAND")]
@@ -247,14 +289,14 @@ def test_a_restarted_bridge_rejoins_a_vehicle_still_in_guided_with_signing(tmp_p
     (GUID_TIMEOUT); the restarted bridge finds it armed in GUIDED, re-joins (RUN, control setpoints,
     signed: the SITL and the other bridges accept its frames), and its neighbours take it back into
     the consensus."""
-    raw = mission_raw("ardupilot", "continue", 12.0)
-    raw["bridge"]["companion_loss"]["timeout_s"] = 60.0
+    raw = mission_raw("ardupilot", "continue", RESTART_RUN_S)
+    raw["bridge"]["companion_loss"]["timeout_s"] = 120.0
     raw["bridge"]["signing_key_dir"] = "keys"
     (tmp_path / "scenario.toml").write_text(toml_dumps(raw))
     p = subprocess.run([sys.executable, "-m", "rdv_mav", "keygen", str(tmp_path / "scenario.toml")], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert p.returncode == 0, p.stderr
-    run_mission(raw, tmp_path, 16.0, f"2@{KILL_AT_S}:1")
+    run_mission(raw, tmp_path, RESTART_RUN_S, f"2@{KILL_AT_S}:1")
     b = json.loads((tmp_path / "run" / "bridge2-restart1" / "summary.json").read_text())
     tl = b["flight_phases"]["timeline"]
     phases = [e["phase"] for e in tl if not e.get("event")]
