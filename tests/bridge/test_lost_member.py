@@ -186,7 +186,7 @@ def _bridge(tmp_path, i: int) -> dict:
 
 
 @pytest.mark.parametrize(("autopilot", "policy"), [
-    ("ardupilot", "continue"), ("px4", "land"),  # each personality once in the default run (~40 s wall each, loaded)
+    ("ardupilot", "continue"), ("px4", "land"),  # each personality once in the default run (50-60 s wall each at load 20)
     pytest.param("px4", "continue", marks=pytest.mark.slow), pytest.param("ardupilot", "land", marks=pytest.mark.slow)])
 def test_a_killed_member_is_lost_and_the_survivors_keep_their_fences(autopilot, policy, tmp_path):
     run_s = 12.0
@@ -262,7 +262,8 @@ def _control_modes_after(v: dict, t_s: float) -> list[str]:
     return [m["mode"] for m in v["mode_changes"] if m["t_s"] > t_s and m["mode"] in ("GUIDED", "OFFBOARD")]
 
 
-@pytest.mark.parametrize("autopilot", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)])
+@pytest.mark.slow  # 95-100 s wall each at load 20 (a 60 s lockstep run); the unit tests above cover the logic
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_a_restarted_bridge_never_takes_back_the_autopilots_landing(autopilot, tmp_path):
     """Killed 3 s after the hand-over, restarted 2 wall s later: by then the failsafe (companion_loss)
     is landing the vehicle (PX4 AUTO.LAND 1.5 s, ArduCopter LAND 2.3 s after the last setpoint), and
