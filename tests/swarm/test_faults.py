@@ -68,8 +68,19 @@ class Run:
         return [(e["t_ms"], e["event"]) for e in self.bridge(name)["mode_events"]
                 if "autopilot link lost" not in e["event"] and "autopilot link back" not in e["event"]]  # fmt: skip
 
-    def sent(self, i: int, name: str) -> int:
-        return self.v(i)["counters"]["tx_by_message"].get(name, 0)
+
+def _tlog(r: Run, bridge: str, mtype: str) -> list[tuple[float, object]]:
+    """``(s on the SITL's clock, message)`` of every ``mtype`` the bridge received (its tlog)."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    out = []
+    for t_us, pkt in iter_tlog(r.path / bridge / "bridge.tlog"):
+        for m in mav.parse_buffer(pkt) or []:
+            if m.get_type() == mtype:
+                out.append(((t_us - LOCKSTEP_EPOCH_US) / 1e6, m))
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -107,10 +118,10 @@ def _failsafe_then_back(r: Run, i: int, bridge: str) -> None:
 # --- the SITL's kinds -----------------------------------------------------------------------------------
 def test_gps_off_stops_the_position_after_the_noaid_timeout_unnoticed(sitl_run):
     r = sitl_run
-    # GPS_RAW_INT stops at once, LOCAL_POSITION_NED 5 s later (EKF2_NOAID_TOUT): 3 s of the 9 s run
-    missing = r.sent(4, "LOCAL_POSITION_NED") - r.sent(1, "LOCAL_POSITION_NED")
-    assert abs(missing - 3 * RATE_HZ) <= 8, missing
-    assert r.sent(1, "GPS_RAW_INT") < r.sent(4, "GPS_RAW_INT")
+    # LOCAL_POSITION_NED stops 5 s after the GPS (EKF2_NOAID_TOUT): what the bridge received, on the SITL's clock
+    t = [t for t, _ in _tlog(r, "bridge1", "LOCAL_POSITION_NED")]
+    assert max(t) == pytest.approx(T0 + 5.0 - 1.0 / RATE_HZ, abs=0.005), max(t)
+    assert sum(1 for x in t if T0 <= x < T0 + 5.0) == pytest.approx(5 * RATE_HZ, abs=2)
     assert r.events("bridge1") == [(19000, "the autopilot announced its power-off: control loop stopped")]
     _flies_on(r, 1, "bridge1")
 
@@ -137,15 +148,18 @@ def test_gyro_stuck_crashes(sitl_run):
 
 def test_accel_stuck_is_flown_through(sitl_run):
     r = sitl_run
-    assert r.v(4)["failures"]["accel_stuck"]
+    acc = [(t, (m.xacc, m.yacc, m.zacc)) for t, m in _tlog(r, "bridge4", "HIGHRES_IMU")]  # the hover estimate's input
+    after = {a for t, a in acc if t > T0 + 0.05}
+    assert len(after) == 1 and len({a for t, a in acc if 10.0 < t < T0}) > 1  # frozen from the fault on
     assert r.events("bridge4") == [(19000, "the autopilot announced its power-off: control loop stopped")]
     _flies_on(r, 4, "bridge4")
 
 
 def test_stream_off_goes_unnoticed_and_gps_stuck_freezes_the_fix(sitl_run):
     r = sitl_run
-    missing = r.sent(4, "LOCAL_POSITION_NED") - r.sent(5, "LOCAL_POSITION_NED")
-    assert abs(missing - 2 * RATE_HZ) <= 8, missing  # 2 s without the stream
+    t = [t for t, _ in _tlog(r, "bridge5", "LOCAL_POSITION_NED")]
+    assert not [x for x in t if T0 + 0.002 < x < T0 + 2.0 - 0.002]  # 2 s without the stream, then back
+    assert sum(1 for x in t if x >= T0 + 2.0) == pytest.approx(6 * RATE_HZ, abs=2)  # 13 s to the end at 19 s
     assert r.events("bridge5") == [(19000, "the autopilot announced its power-off: control loop stopped")]
     _flies_on(r, 5, "bridge5")
     # gps_stuck: the bridge does not read GPS_RAW_INT (it turns the stream off in lockstep), so the frozen fix
