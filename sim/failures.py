@@ -280,8 +280,11 @@ class FaultHolds:
     def _on_go(self, signum: int, frame: FrameType | None) -> None:
         self._go = True
 
-    def due(self, t_scn: float) -> None:
+    def due(self, t_scn: float) -> bool:
+        """Hold for every process fault due by ``t_scn``; True if it held."""
+        held = False
         while self.times and t_scn >= self.times[0] - 1e-9:
+            held = True
             at = self.times.pop(0)
             assert self.out_dir is not None  # holds exist only with an output folder
             self._go = False
@@ -298,3 +301,4 @@ class FaultHolds:
             self.holds.append({"t_s": at, "wall_s": round(wall, 4), "released": self._go})
             if not self._go:
                 self.log(f"[sitl] fault hold at {at:g} s: no word from the launcher in {self.timeout_s:g} s, going on")
+        return held

@@ -368,8 +368,9 @@ class Sitl:
 
     def _lockstep_ticks(self) -> None:
         while True:
-            if self.holds is not None and self.holds.times:
-                self.holds.due(self._t_scn())
+            if self.holds is not None and self.holds.times and self.holds.due(self._t_scn()):
+                for s in self.slots:
+                    s.misses = 0  # after a process fault: wait for every client again (a resumed one too)
             tick_ms = int(round(self.t * 1000.0))
             self._bundle = {s.index: [] for s in self.slots} if self.cfg.lockstep_bundle else None
             self.radio_deliver()
