@@ -184,3 +184,32 @@ def test_stuck_gps_repeats_its_fix_and_off_hides_the_streams():
     due = streams.due(slot, "offboard", 1.0)
     assert "GPS_RAW_INT" not in due and "LOCAL_POSITION_NED" in due
     assert "LOCAL_POSITION_NED" not in streams.due(slot, "offboard", 1.0 + EKF2_NOAID_TOUT_S)
+
+
+def test_clock_step_bases_and_the_launchers_schedule(monkeypatch, tmp_path):
+    """The bridge's stepped clock (rdv_mav/bridge/link/clock.py) and the launcher's side (rdv_mav/swarm/faults.py)."""
+    from rdv_mav.bridge.link.clock import CLOCK_STEP_ENV, make_clock
+    from rdv_mav.swarm.faults import FaultRunner, check
+
+    c = make_clock("lockstep", (11000, -2.0))
+    c.saw(10996)
+    before = (c.log_us(), c.sign_us(), c.neighbour_rx_us(), c.shared_s(), c.sample_us(10996))
+    c.saw(11000)
+    assert c.log_us() - before[0] == 4000 - 2_000_000 and c.sign_us() == c.log_us() == c.verify_us()
+    assert c.neighbour_rx_us() == 11_000_000 - 2_000_000 and c.shared_s() == pytest.approx(9.0)
+    assert c.sample_us(11000) == 11_000_000  # the autopilot's clock does not step
+    monkeypatch.setenv(CLOCK_STEP_ENV, "nonsense")
+    with pytest.raises(ValueError, match=CLOCK_STEP_ENV):
+        make_clock("realtime")
+    monkeypatch.delenv(CLOCK_STEP_ENV)
+    faults = parse_faults(_raw({"time_s": 2.0, "vehicle": 1, "kind": "clock_step", "step_s": 5.0},
+                               {"time_s": 1.0, "vehicle": 2, "kind": "bridge_pause", "duration_s": 1.5},
+                               {"time_s": 1.0, "vehicle": 3, "kind": "bridge_kill", "duration_s": 2.0},
+                               {"time_s": 1.0, "vehicle": 3, "kind": "gps_off"}), 3, "x.toml")  # fmt: skip
+    with pytest.raises(ValueError, match="needs --clock lockstep"):
+        check(faults, "realtime")
+    r = FaultRunner(faults, "lockstep", 10.0, tmp_path, lambda m: None, [])
+    assert r.bridge_env(0) == {CLOCK_STEP_ENV: "12000:5.0"} and r.bridge_env(1) == {}
+    assert [(t, what, f.vehicle) for t, _, what, f in r.events] == [(1.0, "stop", 2), (1.0, "kill", 3), (2.5, "cont", 2),
+                                                                    (3.0, "restart", 3)]  # fmt: skip
+    assert r.sitl_env() == {"RDV_MAV_FAULT_HOLDS": "1"}
