@@ -262,7 +262,11 @@ class FaultHolds:
     def __init__(self, faults: tuple[FaultSpec, ...], out_dir: Path | None, log: Callable[[str], None],
                  timeout_s: float = 30.0) -> None:  # fmt: skip
         times: set[float] = set()
-        if os.environ.get(HOLD_ENV) == "1" and out_dir is not None:
+        launched = os.environ.get(HOLD_ENV) == "1" and out_dir is not None
+        for f in faults:
+            if f.kind in PROCESS_KINDS and not launched:
+                log(f"[sitl] {f.label()}: a process fault, run by rdv-mav swarm (not by the SITL alone)")
+        if launched:
             for f in faults:
                 if f.kind in PROCESS_KINDS and f.kind != "clock_step":  # the bridge steps its own clock
                     times.add(f.time_s)
@@ -275,7 +279,11 @@ class FaultHolds:
         self._go = False
         self.holds: list[dict] = []
         if self.times:
-            signal.signal(signal.SIGUSR1, self._on_go)
+            try:
+                signal.signal(signal.SIGUSR1, self._on_go)
+            except ValueError:  # not the main thread (an in-process SITL): no holds, so no process faults
+                log("[sitl] fault holds need the main thread: the process faults will not run")
+                self.times = []
 
     def _on_go(self, signum: int, frame: FrameType | None) -> None:
         self._go = True
