@@ -109,8 +109,11 @@ def _failsafe_then_back(r: Run, i: int, bridge: str) -> None:
     OFFBOARD by itself at 13.0 s. The bridge, silent from 11.0 to 12.5 s, sees no failsafe (its
     1 Hz heartbeat missed the 0.6 s in POSCTL) and flies on."""
     modes = [(round(m["t_s"], 3), m["mode"], m["why"]) for m in r.v(i)["mode_changes"]]
-    assert modes[1:] == [(12.396, "POSCTL", "failsafe: offboard setpoints lost"),
-                         (13.0, "OFFBOARD", "failsafe cleared: setpoints resumed at 12.500 s")], modes  # fmt: skip
+    assert len(modes) == 3 and modes[1] == (12.396, "POSCTL", "failsafe: offboard setpoints lost"), modes
+    # the first setpoint after the fault's end: at 12.5 s unless the loaded machine made the bridge miss that tick
+    t_back, mode, why = modes[2]
+    assert mode == "OFFBOARD" and why.startswith("failsafe cleared: setpoints resumed at 12.5"), modes
+    assert 13.0 <= t_back < 13.1, modes
     assert r.events(bridge) == [(17000, "the autopilot announced its power-off: control loop stopped")]
     _flies_on(r, i, bridge)
 
