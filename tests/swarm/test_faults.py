@@ -68,8 +68,19 @@ class Run:
         return [(e["t_ms"], e["event"]) for e in self.bridge(name)["mode_events"]
                 if "autopilot link lost" not in e["event"] and "autopilot link back" not in e["event"]]  # fmt: skip
 
-    def sent(self, i: int, name: str) -> int:
-        return self.v(i)["counters"]["tx_by_message"].get(name, 0)
+
+def _tlog(r: Run, bridge: str, mtype: str) -> list[tuple[float, object]]:
+    """``(s on the SITL's clock, message)`` of every ``mtype`` the bridge received (its tlog)."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    out = []
+    for t_us, pkt in iter_tlog(r.path / bridge / "bridge.tlog"):
+        for m in mav.parse_buffer(pkt) or []:
+            if m.get_type() == mtype:
+                out.append(((t_us - LOCKSTEP_EPOCH_US) / 1e6, m))
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -155,7 +166,9 @@ def test_gyro_stuck_crashes(sitl_run):
 
 def test_accel_stuck_is_flown_through(sitl_run):
     r = sitl_run
-    assert r.v(4)["failures"]["accel_stuck"]
+    acc = [(t, (m.xacc, m.yacc, m.zacc)) for t, m in _tlog(r, "bridge4", "HIGHRES_IMU")]  # the hover estimate's input
+    after = {a for t, a in acc if t > T0 + 0.05}
+    assert len(after) == 1 and len({a for t, a in acc if 10.0 < t < T0}) > 1  # frozen from the fault on
     assert r.events("bridge4") == [(19000, "the autopilot announced its power-off: control loop stopped")]
     _flies_on(r, 4, "bridge4")
 
