@@ -32,6 +32,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argp
     p.add_argument("--no-faults", action="store_true", help="fly the missions without faults (a baseline)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>-soak)")
     p.add_argument("--force", action="store_true", help="write into --out even if it holds another run's files")
+    p.add_argument("--rejudge", metavar="DIR", help="check the missions of an earlier soak folder again with today's "
+                   "invariants (exits and resources are kept from its report) and rewrite its report; flies nothing")  # fmt: skip
     return p
 
 
@@ -45,6 +47,18 @@ def run(args: argparse.Namespace) -> int:
     from rdv_mav.soak.runner import SoakPlan, run_soak
     from rdv_mav.soak.schedule import DEFAULT_KINDS, KIND_DRAWS
 
+    if args.rejudge:
+        from rdv_mav.soak.runner import rejudge
+
+        try:
+            rep = rejudge(Path(args.rejudge), log=lambda m: print(m, file=sys.stderr, flush=True))
+        except (OSError, ValueError, KeyError) as e:
+            print(f"rdv-mav soak: --rejudge {args.rejudge}: not a soak folder with a readable soak_report.json ({e})",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        print(f"[soak] re-judged {rep['missions']} missions, {rep['missions_clean']} clean; violations: "
+              f"{rep['violations'] or 'none'}", file=sys.stderr)  # fmt: skip
+        return 0 if rep["missions"] and rep["missions_clean"] == rep["missions"] else 1
     kinds = tuple(k.strip() for k in args.kinds.split(",")) if args.kinds else DEFAULT_KINDS
     bad = [k for k in kinds if k not in KIND_DRAWS]
     hours = args.hours if args.hours is not None else (args.minutes / 60.0 if args.minutes is not None else 1.0)

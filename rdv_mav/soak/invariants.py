@@ -105,7 +105,10 @@ def replays(out: Path) -> Check:
         if not tlog.exists() or not (d / "run_config.json").exists():
             bad.append(f"{d.name}: no tlog or run_config.json")
             continue
-        if _ticks(d) == 0:  # e.g. a restarted bridge that found the autopilot landing the vehicle: nothing to re-execute
+        ticks = _ticks(d)
+        if ticks == 0 or (ticks is None and not _has_ticks(tlog)):
+            # never ran a tick (a restarted bridge that found the autopilot landing the vehicle; one killed
+            # during its take-off, which leaves no summary): nothing to re-execute
             results[d.name] = {"ticks": 0, "mismatches": 0}
             continue
         try:
@@ -127,6 +130,16 @@ def _ticks(d: Path) -> int | None:
         return int(json.loads((d / "summary.json").read_text())["counters"]["ticks"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
+
+
+def _has_ticks(tlog: Path) -> bool:
+    """Whether the tlog holds an RDV_BRIDGE_TICK record (the bridge ran at least one control tick)."""
+    from rdv_mav.mavlink import dialect
+    from rdv_mav.mavlink.fastcodec import msgid_v2
+    from rdv_mav.mavlink.tlog import iter_tlog
+
+    tick = dialect.MAVLink_rdv_bridge_tick_message.id
+    return any(p[:1] == b"\xfd" and msgid_v2(p) == tick for _t, p in iter_tlog(tlog))
 
 
 def no_tracebacks(out: Path) -> Check:

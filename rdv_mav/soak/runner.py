@@ -106,6 +106,37 @@ def run_soak(plan: SoakPlan, log: Callable[[str], None]) -> dict:
     return report
 
 
+def rejudge(out: Path, log: Callable[[str], None]) -> dict:
+    """Check every mission of an existing soak folder again with today's invariants (after a change
+    to a check): the checks that read the mission's files are re-run; ``exits`` and ``resources``,
+    which were taken while it flew, are kept from the report. Rewrites the report."""
+    from rdv_mav.scenarios.load import load_scenario
+    from sim.config import parse_sitl
+
+    report = json.loads((out / "soak_report.json").read_text())
+    kept = ("exits", "resources")
+    for row in report["rows"]:
+        d = out / f"mission{row['mission']:03d}"
+        sets = [f'sitl.autopilot="{row["autopilot"]}"', *([schedule.as_set(row["faults"])] if row["faults"] else [])]
+        sc = load_scenario(report["config"], sets)
+        sep = sc.raw.get("separation", {}) if isinstance(sc.raw.get("separation"), dict) else {}
+        fresh = invariants.check_mission(d, {"children": {}, "faults": row["launch_faults"]}, _read(d / "sitl" / "summary.json"),
+                                         _bridge_summaries(d), bias_m=_bias(parse_sitl(sc)),
+                                         min_distance_m=float(sep["min_distance_m"]) if sep.get("enabled") else None)  # fmt: skip
+        old = {c["name"]: c for c in row["checks"]}
+        row["checks"] = [old[c.name] if c.name in kept and c.name in old else c.as_dict() for c in fresh]
+        row["checks"] += [old[k] for k in kept if k in old and k not in {c["name"] for c in row["checks"]}]
+        was, row["violations"] = row["violations"], [c["name"] for c in row["checks"] if not c["ok"]]
+        if was != row["violations"]:
+            log(f"[soak] mission {row['mission']}: violations {was} -> {row['violations']}")
+    report["violations"] = dict(Counter(v for r in report["rows"] for v in r["violations"]))
+    report["missions_clean"] = sum(1 for r in report["rows"] if not r["violations"])
+    report["rejudged"] = True
+    (out / "soak_report.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
+    (out / "soak_report.md").write_text(markdown(report))
+    return report
+
+
 def _bias(sitl_cfg: SitlConfig) -> float:
     """The largest GNSS position bias of any vehicle (m)."""
     return max((sum(c * c for c in v) ** 0.5 for v in sitl_cfg.gnss_bias_ned_m), default=0.0)

@@ -100,3 +100,20 @@ def test_growth_is_judged_after_the_warm_up():
     s.samples = [(t, 60_000, 12 + (t > 40)) for t in range(0, 60)]  # one more socket: within the slack
     assert resources.flat(resources.growth(s, 20.0))
     assert resources.growth(resources.Series("short", [(t, 1, 1) for t in range(10)]), 20.0) is None
+
+
+def test_a_bridge_that_never_ticked_has_nothing_to_replay_but_one_that_claims_ticks_must(tmp_path):
+    """A restarted bridge that found the autopilot landing the vehicle ran no tick (summary ticks 0); one
+    killed during its take-off left no summary and no tick record: neither is a replay violation. A
+    bridge whose summary claims ticks while its tlog holds none is one."""
+    for name, summary in (("bridge1-restart1", {"counters": {"ticks": 0}}), ("bridge2", None),
+                          ("bridge3", {"counters": {"ticks": 250}})):  # fmt: skip
+        d = tmp_path / name
+        d.mkdir()
+        (d / "bridge.tlog").write_bytes(b"")
+        (d / "run_config.json").write_text("{}")
+        if summary is not None:
+            (d / "summary.json").write_text(json.dumps(summary))
+    c = invariants.replays(tmp_path)
+    assert not c.ok and c.detail.startswith("bridge3:"), c.detail
+    assert c.figures["tlogs"] == {"bridge1-restart1": {"ticks": 0, "mismatches": 0}, "bridge2": {"ticks": 0, "mismatches": 0}}
