@@ -182,7 +182,10 @@ def test_stream_off_stops_the_setpoints_until_it_is_back_and_gps_stuck_freezes_t
     ev = r.events("bridge5")
     assert ev[0] == (11500, STALE) and (13000, "own position back: commanding again") in ev, ev
     modes = [(round(m["t_s"], 3), m["mode"]) for m in r.v(5)["mode_changes"]]
-    assert modes[1:] == [(12.896, "POSCTL"), (13.5, "OFFBOARD")], modes
+    # back 0.5 s after the first setpoint, which is at 13.0 s or a few ticks later on a loaded machine (the
+    # bridge's stall gate is on the wall clock: docs/faults.md, "Deterministic in lockstep")
+    assert [m[1] for m in modes[1:]] == ["POSCTL", "OFFBOARD"] and modes[1][0] == 12.896, modes
+    assert 13.5 <= modes[2][0] <= 13.6, modes
     assert r.bridge("bridge5")["counters"]["setpoints_withheld_position_stale"] == 1.5 * RATE_HZ
     _flies_on(r, 5, "bridge5")
     # gps_stuck: the bridge does not read GPS_RAW_INT (it turns the stream off in lockstep), so the frozen fix
