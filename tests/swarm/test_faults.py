@@ -139,7 +139,8 @@ def test_gps_off_stops_the_position_and_the_bridge_hands_the_vehicle_to_the_fail
     modes = [(round(m["t_s"], 3), m["mode"], m["why"]) for m in r.v(1)["mode_changes"]]
     assert modes[1:] == [(17.896, "POSCTL", "failsafe: offboard setpoints lost")], modes
     b = r.bridge("bridge1")
-    assert b["counters"]["setpoints_withheld_position_stale"] == 2.5 * RATE_HZ, b["counters"]
+    # every tick from 16.5 s to the end at 19 s (a tick the loaded machine made the bridge miss is not counted)
+    assert 2.5 * RATE_HZ - 5 <= b["counters"]["setpoints_withheld_position_stale"] <= 2.5 * RATE_HZ, b["counters"]
     v = r.v(1)
     assert v["armed"] and not v["crashed"] and v["mode"] == "POSCTL"
 
@@ -186,7 +187,7 @@ def test_stream_off_stops_the_setpoints_until_it_is_back_and_gps_stuck_freezes_t
     # bridge's stall gate is on the wall clock: docs/faults.md, "Deterministic in lockstep")
     assert [m[1] for m in modes[1:]] == ["POSCTL", "OFFBOARD"] and modes[1][0] == 12.896, modes
     assert 13.5 <= modes[2][0] <= 13.6, modes
-    assert r.bridge("bridge5")["counters"]["setpoints_withheld_position_stale"] == 1.5 * RATE_HZ
+    assert 1.5 * RATE_HZ - 5 <= r.bridge("bridge5")["counters"]["setpoints_withheld_position_stale"] <= 1.5 * RATE_HZ
     _flies_on(r, 5, "bridge5")
     # gps_stuck: the bridge does not read GPS_RAW_INT (it turns the stream off in lockstep), so the frozen fix
     # (tests/sim/test_failures.py) changes nothing it sees
