@@ -248,7 +248,12 @@ def test_the_flight_plan_of_a_restarted_bridge():
         f.armed = False
         plan.step(121.0, f)
         assert plan.phase == FlightPhase.LANDED
-    plan, f, acts = _found(ardu, 5)  # a pilot's LOITER: hold, commanding nothing
+    for ap, mode in ((ardu, 5), (px4, (4 << 16) | (3 << 24))):  # the autopilot's hold (LOITER, AUTO.LOITER): landed (D243)
+        plan, f, acts = _found(ap, mode)
+        assert plan.phase == FlightPhase.LAND and not plan.hands_off and "landing it" in plan.timeline[-1]["why"]
+        cmds = [a for a in acts + plan.step(105.0, f) if a.kind is Do.COMMAND]
+        assert cmds and cmds[0].command.command == ap.land().command, (ap.label, acts)  # MAV_CMD_NAV_LAND (or the mode)
+    plan, f, acts = _found(ardu, 2)  # a pilot's ALT_HOLD: hold, commanding nothing
     assert plan.phase == FlightPhase.HOLD and not [a for a in acts + plan.step(105.0, f) if a.kind is Do.COMMAND]
     plan, f, acts = _found(ardu, 4)  # GUIDED: re-join
     assert plan.phase == FlightPhase.RUN and [a.kind for a in acts][-1] is Do.HANDOVER and plan.rejoined

@@ -325,13 +325,17 @@ class FlightPlan:
 
     def _found_flying(self, now_s: float, f: Facts) -> list[Action]:
         """A bridge (re)started with its vehicle armed in the air (D205): in the control mode it re-joins
-        (RUN, the run's end counted from now); in any other mode (the autopilot's failsafe LAND or RTL, a
-        pilot's) it never takes the vehicle back: LAND (landing by itself) or HOLD, commanding nothing."""
+        (RUN, the run's end counted from now); in the autopilot's hold (where the plan's take-off ends, or a
+        fence hold) it lands it (D243); in any other mode (the autopilot's failsafe LAND or RTL, a pilot's)
+        it never takes the vehicle back: LAND (landing by itself) or HOLD, commanding nothing."""
         found = f"found the vehicle armed in the air in {f.mode_name} (a restarted bridge)"
         if f.in_control_mode:
             self.handover_s, self.handover_d, self.rejoined = now_s, self.d_s, True
             self.agreement.freeze()
             return [*self._enter(FlightPhase.RUN, now_s, f"{found}: re-joining, handing over"), Action(Do.HANDOVER)]
+        if self._holding(f):  # the plan's own hold (the take-off's end, a fence hold): nobody would ever land it (D243)
+            return self._enter(FlightPhase.LAND, now_s, f"{found}: {self.ap.label}'s hold, which nothing ends by itself: "
+                               "landing it (a restarted bridge does not re-join from a hold)")  # fmt: skip
         self.hands_off = True
         landing = self.ap.landing_by_itself(f.custom_mode)
         why = f"{found}: {self.ap.label}'s own {'landing' if landing else 'mode'}, not taking it back"
