@@ -59,8 +59,8 @@ class BridgeConfig:
     reenter_after_failsafe: bool = True  # re-enter OFFBOARD after the autopilot's own failsafe (never after a pilot)
     max_reentries: int = 5
     link_loss_s: float = 0.5  # nothing from the autopilot for this long: the link is reported lost
-    # an own position (LOCAL_POSITION_NED) older than this: no setpoint, no neighbour state (D242; 0 = off)
-    own_position_timeout_s: float = 0.5
+    # an own position (LOCAL_POSITION_NED) older than this: no setpoint, no neighbour state (D242; 0 = off, the default)
+    own_position_timeout_s: float = 0.0
     max_arm_attempts: int = 10  # ARM requests (refused or unanswered) before the bridge gives up (phase "failed")
     resume_wait_s: float = 2.0  # PX4 failsafe: ask for OFFBOARD if not back by itself this long after the link is good
     # parameters the bridge sets (and confirms) on its autopilot before streaming (PROTOCOL.md)
@@ -193,7 +193,7 @@ def parse_bridge(sc: Scenario) -> BridgeConfig:
         reenter_after_failsafe=t.boolean("reenter_after_failsafe", True),
         max_reentries=t.integer("max_reentries", 5, ge=0),
         link_loss_s=t.number("link_loss_s", 0.5, gt=0.0),
-        own_position_timeout_s=t.number("own_position_timeout_s", 0.5, ge=0.0),
+        own_position_timeout_s=t.number("own_position_timeout_s", 0.0, ge=0.0),
         max_arm_attempts=t.integer("max_arm_attempts", 10, ge=1),
         resume_wait_s=t.number("resume_wait_s", 2.0, gt=0.0),
         autopilot_params=_params(t, t.data.get("autopilot", _sitl_autopilot(sitl))),

@@ -102,10 +102,11 @@ def _telemetry(t_ms: int, position: bool) -> bytes:
 
 
 def test_a_stale_own_position_stops_setpoints_and_neighbour_state_until_it_is_back():
-    """GPS lost or the position stream off (docs/faults.md): the bridge does not fly the consensus
-    on a position older than bridge.own_position_timeout_s (0.5 s); it sends nothing, so the
+    """GPS lost or the position stream off (docs/faults.md): with bridge.own_position_timeout_s = 0.5 the
+    bridge does not fly the consensus on a position older than that; it sends nothing, so the
     autopilot's offboard-loss failsafe decides, and resumes on the first fresh position (D242)."""
     b, cap = _commanding("lockstep")
+    b.tick_io.position_timeout_us = 500_000  # bridge.own_position_timeout_s = 0.5 (opt-in; the default 0 is off)
 
     def tick(t_ms: int, position: bool) -> list[str]:
         cap.sent.clear()

@@ -107,42 +107,26 @@ def _failsafe_then_back(r: Run, i: int, bridge: str) -> None:
     """PX4's offboard loss 1.4 s after the last setpoint (COM_OF_LOSS_T 1 + 0.4; COM_OBL_RC_ACT 0:
     POSCTL), cleared 0.5 s after the setpoints resume at 2.5 s (autopilot-facts §2.16): back in
     OFFBOARD by itself at 13.0 s. The bridge, silent from 11.0 to 12.5 s, sees no failsafe (its
-    1 Hz heartbeat missed the 0.6 s in POSCTL) and flies on. The first setpoint after the silence lands
-    on the 12.500 s tick or a few ticks later: a stopped process answers again when the wall clock lets
-    it, which the lockstep SITL does not wait for (docs/faults.md, "Deterministic in lockstep")."""
+    1 Hz heartbeat missed the 0.6 s in POSCTL) and flies on."""
     modes = [(round(m["t_s"], 3), m["mode"], m["why"]) for m in r.v(i)["mode_changes"]]
-    assert [m[:2] for m in modes[1:]] == [(12.396, "POSCTL"), (modes[2][0], "OFFBOARD")], modes
-    why = modes[2][2]
-    assert why.startswith("failsafe cleared: setpoints resumed at "), modes
-    resumed = float(why.rsplit(" at ", 1)[1].removesuffix(" s"))
-    assert 12.5 <= resumed <= 12.6 and modes[2][0] == round(resumed + 0.5, 3), modes  # cleared 0.5 s after (§2.16)
+    assert len(modes) == 3 and modes[1] == (12.396, "POSCTL", "failsafe: offboard setpoints lost"), modes
+    # the first setpoint after the fault's end: at 12.5 s unless the loaded machine made the bridge miss that tick
+    t_back, mode, why = modes[2]
+    assert mode == "OFFBOARD" and why.startswith("failsafe cleared: setpoints resumed at 12.5"), modes
+    assert 13.0 <= t_back < 13.1, modes
     assert r.events(bridge) == [(17000, "the autopilot announced its power-off: control loop stopped")]
     _flies_on(r, i, bridge)
 
 
 # --- the SITL's kinds -----------------------------------------------------------------------------------
-STALE = ("own position stale (no LOCAL_POSITION_NED for 0.50 s > bridge.own_position_timeout_s): no setpoints, "
-         "no neighbour state; the autopilot's offboard-loss failsafe takes over")  # fmt: skip
-
-
-def test_gps_off_stops_the_position_and_the_bridge_hands_the_vehicle_to_the_failsafe(sitl_run):
-    """GPS_RAW_INT stops at once, LOCAL_POSITION_NED 5 s later (EKF2_NOAID_TOUT, at 16.0 s): 3 s of the
-    9 s run. 0.5 s later the bridge stops its setpoints and neighbour state (D242), PX4's offboard loss
-    follows 1.4 s after the last setpoint, and the bridge does not ask for OFFBOARD again while its
-    position stays stale."""
+def test_gps_off_stops_the_position_after_the_noaid_timeout_unnoticed(sitl_run):
     r = sitl_run
-    missing = r.sent(4, "LOCAL_POSITION_NED") - r.sent(1, "LOCAL_POSITION_NED")
-    assert abs(missing - 3 * RATE_HZ) <= 8, missing
-    assert r.sent(1, "GPS_RAW_INT") < r.sent(4, "GPS_RAW_INT")
-    ev = r.events("bridge1")
-    assert ev[0] == (16500, STALE) and ev[-1] == (19000, "the autopilot announced its power-off: control loop stopped"), ev
-    modes = [(round(m["t_s"], 3), m["mode"], m["why"]) for m in r.v(1)["mode_changes"]]
-    assert modes[1:] == [(17.896, "POSCTL", "failsafe: offboard setpoints lost")], modes
-    b = r.bridge("bridge1")
-    # every tick from 16.5 s to the end at 19 s (a tick the loaded machine made the bridge miss is not counted)
-    assert 2.5 * RATE_HZ - 5 <= b["counters"]["setpoints_withheld_position_stale"] <= 2.5 * RATE_HZ, b["counters"]
-    v = r.v(1)
-    assert v["armed"] and not v["crashed"] and v["mode"] == "POSCTL"
+    # LOCAL_POSITION_NED stops 5 s after the GPS (EKF2_NOAID_TOUT): what the bridge received, on the SITL's clock
+    t = [t for t, _ in _tlog(r, "bridge1", "LOCAL_POSITION_NED")]
+    assert max(t) == pytest.approx(T0 + 5.0 - 1.0 / RATE_HZ, abs=0.005), max(t)
+    assert sum(1 for x in t if T0 <= x < T0 + 5.0) == pytest.approx(5 * RATE_HZ, abs=2)
+    assert r.events("bridge1") == [(19000, "the autopilot announced its power-off: control loop stopped")]
+    _flies_on(r, 1, "bridge1")
 
 
 def test_motor_off_crashes_and_the_bridge_stops(sitl_run):
@@ -174,20 +158,12 @@ def test_accel_stuck_is_flown_through(sitl_run):
     _flies_on(r, 4, "bridge4")
 
 
-def test_stream_off_stops_the_setpoints_until_it_is_back_and_gps_stuck_freezes_the_fix(sitl_run):
-    """The position stream off from 11.0 to 13.0 s: the bridge stops at 11.5 s (D242), PX4's failsafe
-    at 12.9 s, the stream and the setpoints back at 13.0 s, OFFBOARD again at 13.5 s."""
+def test_stream_off_goes_unnoticed_and_gps_stuck_freezes_the_fix(sitl_run):
     r = sitl_run
-    missing = r.sent(4, "LOCAL_POSITION_NED") - r.sent(5, "LOCAL_POSITION_NED")
-    assert abs(missing - 2 * RATE_HZ) <= 8, missing  # 2 s without the stream
-    ev = r.events("bridge5")
-    assert ev[0] == (11500, STALE) and (13000, "own position back: commanding again") in ev, ev
-    modes = [(round(m["t_s"], 3), m["mode"]) for m in r.v(5)["mode_changes"]]
-    # back 0.5 s after the first setpoint, which is at 13.0 s or a few ticks later on a loaded machine (the
-    # bridge's stall gate is on the wall clock: docs/faults.md, "Deterministic in lockstep")
-    assert [m[1] for m in modes[1:]] == ["POSCTL", "OFFBOARD"] and modes[1][0] == 12.896, modes
-    assert 13.5 <= modes[2][0] <= 13.6, modes
-    assert 1.5 * RATE_HZ - 5 <= r.bridge("bridge5")["counters"]["setpoints_withheld_position_stale"] <= 1.5 * RATE_HZ
+    t = [t for t, _ in _tlog(r, "bridge5", "LOCAL_POSITION_NED")]
+    assert not [x for x in t if T0 + 0.002 < x < T0 + 2.0 - 0.002]  # 2 s without the stream, then back
+    assert sum(1 for x in t if x >= T0 + 2.0) == pytest.approx(6 * RATE_HZ, abs=2)  # 13 s to the end at 19 s
+    assert r.events("bridge5") == [(19000, "the autopilot announced its power-off: control loop stopped")]
     _flies_on(r, 5, "bridge5")
     # gps_stuck: the bridge does not read GPS_RAW_INT (it turns the stream off in lockstep), so the frozen fix
     # (tests/sim/test_failures.py) changes nothing it sees
