@@ -25,7 +25,7 @@ from collections import deque
 from collections.abc import Sequence
 
 from rdv_mav.geometry import Mat3, Vec3, euler_to_quat, mat_mul, mat_t_vec, quat_to_rot
-from rdv_mav.sensing.models import IdealSensorArray, Observation, TruthState, relative_truth
+from rdv_mav.sensing.models import IdealSensorArray, Observation, TruthState, pop_delivered, relative_truth
 from rdv_mav.sensing.so3 import so3_exp
 from rdv_mav.sensing.spec import CameraMount, CameraSensorParams, SensingSpec
 
@@ -147,11 +147,7 @@ class CameraSensorArray:
 
     def delivered(self, i: int, t_s: float) -> list[Observation]:
         """Observer ``i``'s (0-based) detections delivered by ``t_s``, oldest first."""
-        q = self.queues[i]
-        out = []
-        while q and q[0].t_delivery_s <= t_s + _EPS_S:
-            out.append(q.popleft())
-        return out
+        return pop_delivered(self.queues[i], t_s)
 
     def summary(self) -> dict:
         """Frames and, per observer, each neighbour-frame's outcome."""

@@ -140,8 +140,12 @@ class IdealSensorArray:
 
     def delivered(self, i: int, t_s: float) -> list[Observation]:
         """Observer ``i``'s (0-based) observations delivered by ``t_s``, oldest first."""
-        q = self.queues[i]
-        out = []
-        while q and q[0].t_delivery_s <= t_s + _EPS_S:
-            out.append(q.popleft())
-        return out
+        return pop_delivered(self.queues[i], t_s)
+
+
+def pop_delivered(q: deque[Observation], t_s: float) -> list[Observation]:
+    """Take from the front of ``q`` (ordered by delivery time) every observation delivered by ``t_s``."""
+    out = []
+    while q and q[0].t_delivery_s <= t_s + _EPS_S:
+        out.append(q.popleft())
+    return out
